@@ -1,0 +1,162 @@
+"""Scenario files (TOML): the contract shared by the offline simulator, the live runner and the
+companion's own limits.
+
+Parsing is strict: an unknown key or a value of the wrong type is an error naming the file and
+the key path (``$.limits.v_max``), before anything flies. The schema is documented key by key
+in the README; positions are local NED metres as PX4 uses them.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Literal
+
+import msgspec
+import numpy as np
+
+from .avoidance import AvoidanceParams, Spheres, Strategy
+
+Triple = tuple[float, float, float]
+
+
+class ScenarioError(ValueError):
+    """A scenario or config file that cannot be used; the message names the file and key."""
+
+
+class _Strict(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+    pass
+
+
+class ScenarioInfo(_Strict):
+    name: str
+    duration_s: float
+    dt_s: float = 0.05
+    comm_delay_s: float = 0.0
+    strategy: Strategy = "keep"
+    arrival_radius_m: float = 2.0
+    seed: int = 0
+    #: Ours: false flies straight at the targets (used to show that a scenario really collides).
+    avoidance: bool = True
+    #: Ours: why the scenario looks the way it does.
+    description: str = ""
+
+
+class Limits(_Strict):
+    """The ``[limits]`` table: the paper's limits, plus our switches (all optional)."""
+
+    v_min: float = 0.0
+    v_max: float = 20.0
+    accel_max: Triple = (3.0, 3.0, 3.0)
+    accel_samples_per_axis: int = 11
+    detection_range_m: float = 500.0
+    d_safe_m: float = 1.0
+    d_th_m: float = 4.0
+    horizon_s: float | None = None
+    radius_margin_m: float = 1.0
+    radius_growth_mps: float = 1.0
+    target_point: Literal["paper", "stopping"] = "stopping"
+    extrapolate: bool = True
+    formation_release_m: float = 10.0
+
+    def to_params(self, decision_dt_s: float) -> AvoidanceParams:
+        return AvoidanceParams(
+            v_min_mps=self.v_min, v_max_mps=self.v_max, accel_max_mps2=self.accel_max,
+            accel_samples_per_axis=self.accel_samples_per_axis,
+            detection_range_m=self.detection_range_m, d_safe_m=self.d_safe_m,
+            d_th_m=self.d_th_m, decision_dt_s=decision_dt_s, horizon_s=self.horizon_s,
+            radius_margin_m=self.radius_margin_m, radius_growth_mps=self.radius_growth_mps,
+            target_point=self.target_point, extrapolate=self.extrapolate,
+            formation_release_m=self.formation_release_m)
+
+
+class VehicleSpec(_Strict):
+    id: int
+    start: Triple
+    target: Triple
+    velocity: Triple = (0.0, 0.0, 0.0)
+
+
+class ObstacleSpec(_Strict):
+    id: str
+    radius_m: float
+    start: Triple
+    velocity: Triple = (0.0, 0.0, 0.0)
+
+
+class Scenario(_Strict):
+    scenario: ScenarioInfo
+    limits: Limits = Limits()
+    vehicles: list[VehicleSpec] = []
+    obstacles: list[ObstacleSpec] = []
+
+    @property
+    def name(self) -> str:
+        return self.scenario.name
+
+    def params(self) -> AvoidanceParams:
+        return self.limits.to_params(self.scenario.dt_s)
+
+    def obstacles_at(self, t_s: float) -> Spheres:
+        """True obstacle state at time ``t_s`` (constant velocity from their starts)."""
+        if not self.obstacles:
+            return Spheres.empty()
+        start = np.array([o.start for o in self.obstacles], dtype=float)
+        vel = np.array([o.velocity for o in self.obstacles], dtype=float)
+        return Spheres(start + vel * t_s, vel, np.array([o.radius_m for o in self.obstacles]))
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and check a scenario file; raises :class:`ScenarioError` saying what to fix."""
+    path = Path(path)
+    try:
+        scenario = msgspec.toml.decode(path.read_bytes(), type=Scenario)
+    except FileNotFoundError as exc:
+        raise ScenarioError(f"{path}: no such scenario file") from exc
+    except (msgspec.ValidationError, msgspec.DecodeError) as exc:
+        raise ScenarioError(f"{path}: {exc}") from exc
+    problems = _check(scenario)
+    if problems:
+        raise ScenarioError(f"{path}: " + "; ".join(problems))
+    return scenario
+
+
+def _check(s: Scenario) -> list[str]:
+    problems = []
+    info = s.scenario
+    if not (info.duration_s > 0 and info.dt_s > 0 and info.dt_s <= info.duration_s):
+        problems.append("$.scenario: need 0 < dt_s <= duration_s")
+    if info.comm_delay_s < 0 or info.arrival_radius_m <= 0:
+        problems.append("$.scenario: comm_delay_s must be >= 0 and arrival_radius_m > 0")
+    try:
+        s.params()
+    except ValueError as exc:
+        problems.append(f"$.limits: {exc}")
+    if not s.vehicles:
+        problems.append("$.vehicles: at least one [[vehicles]] entry is needed")
+    ids = [v.id for v in s.vehicles]
+    if len(set(ids)) != len(ids):
+        problems.append(f"$.vehicles: ids must be unique, got {ids}")
+    if any(i < 0 for i in ids):
+        problems.append("$.vehicles: ids must be >= 0 (vehicle i flies MAVLink sysid i+1)")
+    obstacle_ids = [o.id for o in s.obstacles]
+    if len(set(obstacle_ids)) != len(obstacle_ids):
+        problems.append(f"$.obstacles: ids must be unique, got {obstacle_ids}")
+    for kind, items in (("vehicles", s.vehicles), ("obstacles", s.obstacles)):
+        for i, item in enumerate(items):
+            numbers = [x for f in item.__struct_fields__ for x in _numbers(getattr(item, f))]
+            if not all(math.isfinite(x) for x in numbers):
+                problems.append(f"$.{kind}[{i}]: every number must be finite")
+    if any(o.radius_m <= 0 for o in s.obstacles):
+        problems.append("$.obstacles: radius_m must be > 0")
+    return problems
+
+
+def _numbers(value: object) -> list[float]:
+    if isinstance(value, bool):
+        return []
+    if isinstance(value, (int, float)):
+        return [float(value)]
+    if isinstance(value, tuple):
+        return [float(x) for x in value]
+    return []

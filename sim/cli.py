@@ -1,0 +1,59 @@
+"""``fleet-sim``: the simulation side's one command.
+
+``fleet-sim offline SCENARIO --out DIR`` flies a scenario in the offline numerical simulator and
+writes ``summary.json``, ``trajectory.csv`` and the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from companion.scenario import ScenarioError, load_scenario
+
+
+def _offline(args: argparse.Namespace) -> int:
+    from .metrics import write_outputs
+    from .offline import run_offline
+
+    scenario = load_scenario(args.scenario)
+    if args.no_avoidance:
+        import msgspec
+
+        scenario = msgspec.structs.replace(
+            scenario, scenario=msgspec.structs.replace(scenario.scenario, avoidance=False))
+    result = run_offline(scenario)
+    summary = write_outputs(result.track, Path(args.out), scenario.name,
+                            scenario.limits.d_safe_m, scenario.scenario.arrival_radius_m)
+    brief = {k: summary[k] for k in ("scenario", "collisions", "min_obstacle_clearance_m",
+                                     "min_separation_m", "all_arrived")}
+    print(json.dumps(brief))
+    print(f"wrote {args.out}/summary.json, trajectory.csv and figures")
+    return 0 if summary["collisions"] == 0 and summary["all_arrived"] else 1
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="fleet-sim", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    offline = sub.add_parser("offline", help="fly a scenario in the offline numerical simulator")
+    offline.add_argument("scenario", help="scenario TOML file (see config/scenarios/)")
+    offline.add_argument("--out", required=True, help="output directory")
+    offline.add_argument("--no-avoidance", action="store_true",
+                         help="fly straight at the targets (shows the scenario really collides)")
+    offline.set_defaults(func=_offline)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ScenarioError as exc:
+        print(f"fleet-sim: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,116 @@
+"""The paper's figures for any :class:`~sim.metrics.Track` (Figs. 7-12 in kind).
+
+``obstacle_distance.png``: each vehicle's distance to each obstacle centre, radius drawn;
+``trajectories.png``: 3-D paths with the obstacles drawn at their closest approach, plus a top
+and a side view; ``separation.png``: every inter-vehicle distance with d_safe drawn.
+Altitude is plotted as up (= -down) so the pictures read naturally.
+"""
+
+from __future__ import annotations
+
+from itertools import combinations
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .metrics import Track  # noqa: E402
+
+
+def plot_all(track: Track, out_dir: Path, title: str, d_safe_m: float) -> None:
+    plot_obstacle_distance(track, out_dir / "obstacle_distance.png", title)
+    plot_trajectories(track, out_dir / "trajectories.png", title)
+    plot_separation(track, out_dir / "separation.png", title, d_safe_m)
+
+
+def _label(vid: int) -> str:
+    return f"UAV{vid + 1}"
+
+
+def plot_obstacle_distance(track: Track, path: Path, title: str) -> None:
+    n = max(len(track.obstacle_ids), 1)
+    fig, axes = plt.subplots(n, 1, figsize=(8, 3.2 * n), squeeze=False)
+    for o, oid in enumerate(track.obstacle_ids):
+        ax = axes[o, 0]
+        dist = np.linalg.norm(track.vehicle_ned_m - track.obstacle_ned_m[:, None, o, :], axis=-1)
+        for i, vid in enumerate(track.vehicle_ids):
+            ax.plot(track.t_s, dist[:, i], label=_label(vid))
+        ax.axhline(track.obstacle_radius_m[o], color="red", ls="--",
+                   label=f"radius {track.obstacle_radius_m[o]:g} m")
+        low = np.nanmin(dist)
+        ax.set_ylim(0, max(4 * track.obstacle_radius_m[o], 3 * low))
+        ax.set_ylabel(f"distance to {oid} centre [m]")
+        ax.set_title(f"{title}: closest approach to {oid} {low:.1f} m")
+        ax.legend(fontsize=7, ncol=3)
+        ax.grid(alpha=0.3)
+    axes[-1, 0].set_xlabel("time [s]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_trajectories(track: Track, path: Path, title: str) -> None:
+    fig = plt.figure(figsize=(13, 5))
+    ax3 = fig.add_subplot(1, 3, 1, projection="3d")
+    top = fig.add_subplot(1, 3, 2)
+    side = fig.add_subplot(1, 3, 3)
+    veh = track.vehicle_ned_m
+    for i, vid in enumerate(track.vehicle_ids):
+        n_m, e_m, up_m = veh[:, i, 0], veh[:, i, 1], -veh[:, i, 2]
+        (line,) = ax3.plot(e_m, n_m, up_m, label=_label(vid))
+        top.plot(e_m, n_m, color=line.get_color(), label=_label(vid))
+        side.plot(n_m, up_m, color=line.get_color())
+        tgt = track.target_ned_m[i]
+        top.plot(tgt[1], tgt[0], "x", color=line.get_color())
+    for o, oid in enumerate(track.obstacle_ids):
+        path_o = track.obstacle_ned_m[:, o, :]
+        k = int(np.nanargmin(np.nanmin(np.linalg.norm(veh - path_o[:, None, :], axis=-1), axis=1)))
+        c, r = path_o[k], track.obstacle_radius_m[o]
+        ax3.plot(path_o[:, 1], path_o[:, 0], -path_o[:, 2], "k--", lw=0.8)
+        u, v = np.mgrid[0:2 * np.pi:24j, 0:np.pi:12j]
+        ax3.plot_wireframe(c[1] + r * np.cos(u) * np.sin(v), c[0] + r * np.sin(u) * np.sin(v),
+                           -c[2] + r * np.cos(v), color="gray", lw=0.4)
+        top.plot(path_o[:, 1], path_o[:, 0], "k--", lw=0.8)
+        top.add_patch(plt.Circle((c[1], c[0]), r, color="gray", alpha=0.4))
+        top.annotate(f"{oid} @ {track.t_s[k]:.1f} s", (c[1], c[0]), fontsize=7)
+        side.plot(path_o[:, 0], -path_o[:, 2], "k--", lw=0.8)
+        side.add_patch(plt.Circle((c[0], -c[2]), r, color="gray", alpha=0.4))
+    ax3.set_xlabel("east [m]")
+    ax3.set_ylabel("north [m]")
+    ax3.set_zlabel("up [m]")
+    ax3.set_title(f"{title}: 3-D")
+    top.set_aspect("equal", adjustable="datalim")
+    top.set_xlabel("east [m]")
+    top.set_ylabel("north [m]")
+    top.set_title("top view (obstacles at closest approach)")
+    top.legend(fontsize=7)
+    side.set_aspect("equal", adjustable="datalim")
+    side.set_xlabel("north [m]")
+    side.set_ylabel("up [m]")
+    side.set_title("side view")
+    for ax in (top, side):
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_separation(track: Track, path: Path, title: str, d_safe_m: float) -> None:
+    fig, ax = plt.subplots(figsize=(8, 3.6))
+    veh = track.vehicle_ned_m
+    for i, j in combinations(range(len(track.vehicle_ids)), 2):
+        ax.plot(track.t_s, np.linalg.norm(veh[:, i] - veh[:, j], axis=-1), lw=1,
+                label=f"{_label(track.vehicle_ids[i])}-{_label(track.vehicle_ids[j])}")
+    ax.axhline(d_safe_m, color="red", ls="--", label=f"d_safe {d_safe_m:g} m")
+    ax.set_ylim(bottom=0)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("inter-UAV distance [m]")
+    ax.set_title(f"{title}: distances inside the formation")
+    ax.legend(fontsize=6, ncol=4)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

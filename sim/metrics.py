@@ -1,0 +1,141 @@
+"""One yardstick for every flight: the offline simulator, the live run and a recording's report
+all reduce to a :class:`Track` on a common time grid and are judged by :func:`summarize`.
+
+Distances are checked at every step and between steps: over one step each relative position is
+taken to move on a straight segment, and the segment's closest point counts, so a fast crossing
+between two samples cannot hide.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+Arr = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Track:
+    """Positions on a common time grid, local NED. NaN where a vehicle was not observed."""
+
+    t_s: Arr  # (T,)
+    vehicle_ids: list[int]
+    vehicle_ned_m: Arr  # (T, M, 3)
+    vehicle_vel_ned_mps: Arr  # (T, M, 3)
+    target_ned_m: Arr  # (M, 3)
+    obstacle_ids: list[str]
+    obstacle_ned_m: Arr  # (T, N, 3)
+    obstacle_vel_ned_mps: Arr  # (T, N, 3)
+    obstacle_radius_m: Arr  # (N,)
+
+
+def segment_min_distance(rel_ned_m: Arr) -> Arr:
+    """Smallest distance over each step of relative positions (T, ..., 3): (T-1, ...)."""
+    a, b = rel_ned_m[:-1], rel_ned_m[1:]
+    ab = b - a
+    denom = np.einsum("...j,...j->...", ab, ab)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.clip(-np.einsum("...j,...j->...", a, ab) / denom, 0.0, 1.0)
+    s = np.where(denom > 0, s, 0.0)
+    return np.linalg.norm(a + ab * s[..., None], axis=-1)
+
+
+def _per_step(rel_ned_m: Arr) -> Arr:
+    """Distance per step and between steps: (T,) rows, row k the min over [t_k, t_k+1]."""
+    dist = np.linalg.norm(rel_ned_m, axis=-1)
+    if len(rel_ned_m) < 2:
+        return dist
+    seg = segment_min_distance(rel_ned_m)
+    out = dist.copy()
+    out[:-1] = np.fmin(out[:-1], seg)
+    return out
+
+
+def _events(colliding: NDArray[np.bool_]) -> int:
+    """Number of times a pair enters collision (rising edges along the time axis 0)."""
+    before = np.vstack([np.zeros((1, *colliding.shape[1:]), bool), colliding[:-1]])
+    return int(np.sum(colliding & ~before))
+
+
+def _nanmin(x: Arr) -> float | None:
+    return None if x.size == 0 or np.all(np.isnan(x)) else float(np.nanmin(x))
+
+
+def summarize(track: Track, scenario: str, d_safe_m: float, arrival_radius_m: float) -> dict[str, Any]:
+    """The ``summary.json`` object; its keys are a contract other tools rely on."""
+    t = track.t_s
+    veh = track.vehicle_ned_m
+    m, n = len(track.vehicle_ids), len(track.obstacle_ids)
+    obstacle_dist = _per_step(veh[:, :, None, :] - track.obstacle_ned_m[:, None, :, :])  # (T,M,N)
+    collisions = _events(obstacle_dist < track.obstacle_radius_m)
+    pair_dist = np.full((len(t), m, m), np.nan)
+    if m > 1:
+        i, j = np.triu_indices(m, 1)
+        d = _per_step(veh[:, i, :] - veh[:, j, :])
+        pair_dist[:, i, j] = d
+        pair_dist[:, j, i] = d
+        collisions += _events(np.nan_to_num(d, nan=np.inf) < d_safe_m)
+    to_target = np.linalg.norm(veh - track.target_ned_m[None], axis=-1)  # (T, M)
+    steps = np.linalg.norm(np.diff(veh, axis=0), axis=-1)
+    vehicles: dict[str, Any] = {}
+    for k, vid in enumerate(track.vehicle_ids):
+        reached = np.flatnonzero(to_target[:, k] <= arrival_radius_m)
+        vehicles[str(vid)] = {
+            "arrived": bool(reached.size),
+            "arrival_time_s": float(t[reached[0]]) if reached.size else None,
+            "path_length_m": float(np.nansum(steps[:, k])),
+            "min_obstacle_distance_m": {oid: _nanmin(obstacle_dist[:, k, o])
+                                        for o, oid in enumerate(track.obstacle_ids)},
+            "min_neighbour_distance_m": _nanmin(pair_dist[:, k, :]) if m > 1 else None,
+        }
+    clearance = obstacle_dist - track.obstacle_radius_m
+    return {
+        "scenario": scenario,
+        "duration_s": float(t[-1] - t[0]) if len(t) else 0.0,
+        "collisions": collisions,
+        "min_obstacle_clearance_m": _nanmin(clearance) if n else None,
+        "min_separation_m": _nanmin(pair_dist) if m > 1 else None,
+        "all_arrived": all(v["arrived"] for v in vehicles.values()),
+        "vehicles": vehicles,
+    }
+
+
+TRAJECTORY_COLUMNS = ("t_s", "kind", "id", "n_m", "e_m", "d_m", "vn_mps", "ve_mps", "vd_mps",
+                      "radius_m")
+
+
+def write_trajectory_csv(track: Track, path: Path) -> None:
+    """``trajectory.csv``: one row per object per step (columns in the README)."""
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(TRAJECTORY_COLUMNS)
+        for k, t in enumerate(track.t_s):
+            for i, vid in enumerate(track.vehicle_ids):
+                if not np.isnan(track.vehicle_ned_m[k, i, 0]):
+                    w.writerow([f"{t:.3f}", "vehicle", vid,
+                                *(f"{x:.3f}" for x in track.vehicle_ned_m[k, i]),
+                                *(f"{x:.3f}" for x in track.vehicle_vel_ned_mps[k, i]), ""])
+            for o, oid in enumerate(track.obstacle_ids):
+                w.writerow([f"{t:.3f}", "obstacle", oid,
+                            *(f"{x:.3f}" for x in track.obstacle_ned_m[k, o]),
+                            *(f"{x:.3f}" for x in track.obstacle_vel_ned_mps[k, o]),
+                            f"{track.obstacle_radius_m[o]:.3f}"])
+
+
+def write_outputs(track: Track, out_dir: Path, scenario: str, d_safe_m: float,
+                  arrival_radius_m: float) -> dict[str, Any]:
+    """Write summary.json, trajectory.csv and the figures to ``out_dir``; return the summary."""
+    from .figures import plot_all  # matplotlib is slow to import; only here
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    summary = summarize(track, scenario, d_safe_m, arrival_radius_m)
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    write_trajectory_csv(track, out_dir / "trajectory.csv")
+    plot_all(track, out_dir, scenario, d_safe_m)
+    return summary

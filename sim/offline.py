@@ -1,0 +1,73 @@
+"""Offline numerical simulator: fast, deterministic batches of a scenario.
+
+Point-mass vehicles integrate the chosen acceleration over a fixed step ``dt_s`` (the
+trapezoid rule of Eq. 2.9, so the model is exactly the planner's own prediction). Each vehicle
+knows its own state now and sees its neighbours and the obstacles as they were
+``comm_delay_s`` ago, as the paper's simulation does; the avoidance itself is
+:func:`companion.avoidance.decide_formation`, the same call the companion daemon makes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.avoidance import (Decision, FormationState, Planner, Spheres, confirm,
+                                 decide_formation)
+from companion.scenario import Scenario
+
+from .metrics import Track
+
+
+@dataclass(frozen=True)
+class OfflineResult:
+    track: Track
+    #: decisions[k][i]: vehicle i's decision at step k.
+    decisions: list[list[Decision]]
+
+
+def run_offline(scenario: Scenario) -> OfflineResult:
+    """Fly ``scenario`` and return the track on the step grid."""
+    info = scenario.scenario
+    planner = Planner(scenario.params())
+    dt = info.dt_s
+    steps = int(round(info.duration_s / dt))
+    delay_steps = int(round(info.comm_delay_s / dt))
+    ids = [v.id for v in scenario.vehicles]
+    m = len(ids)
+    target = np.array([v.target for v in scenario.vehicles], dtype=float)
+    pos = np.zeros((steps + 1, m, 3))
+    vel = np.zeros((steps + 1, m, 3))
+    pos[0] = [v.start for v in scenario.vehicles]
+    vel[0] = [v.velocity for v in scenario.vehicles]
+    times = np.arange(steps + 1) * dt
+    obstacles = [scenario.obstacles_at(t) for t in times]
+    a_box = np.array(scenario.limits.accel_max)
+    decisions: list[list[Decision]] = []
+    accel = np.zeros((steps + 1, m, 3))  # accel[k]: applied over step k
+    for k in range(steps):
+        seen = max(k - delay_steps, 0)
+        age = (k - seen) * dt
+        delayed = obstacles[seen]
+        delayed = Spheres(delayed.centre_ned_m, delayed.velocity_ned_mps, delayed.radius_m,
+                          np.full(len(delayed), age))
+        if info.avoidance:
+            snapshot = FormationState(pos[seen], vel[seen], target, np.full(m, age), accel[seen])
+            plan = decide_formation(planner, snapshot, delayed, info.strategy)
+            row = [confirm(planner, plan[i], snapshot, i, pos[k, i], vel[k, i], delayed)
+                   for i in range(m)]
+        else:
+            row = [planner.decide(pos[k, i], vel[k, i], target[i], Spheres.empty())
+                   for i in range(m)]
+        decisions.append(row)
+        accel[k] = np.clip(np.array([d.accel_ned_mps2 for d in row]), -a_box, a_box)
+        vel[k + 1] = vel[k] + accel[k] * dt
+        pos[k + 1] = pos[k] + 0.5 * (vel[k] + vel[k + 1]) * dt
+    obstacle_ned = np.stack([o.centre_ned_m for o in obstacles]) if scenario.obstacles else \
+        np.zeros((steps + 1, 0, 3))
+    obstacle_vel = np.stack([o.velocity_ned_mps for o in obstacles]) if scenario.obstacles else \
+        np.zeros((steps + 1, 0, 3))
+    track = Track(times, ids, pos, vel, target, [o.id for o in scenario.obstacles],
+                  obstacle_ned, obstacle_vel, np.array([o.radius_m for o in scenario.obstacles]))
+    return OfflineResult(track, decisions)

@@ -75,8 +75,8 @@ class AvoidanceParams:
     target_point: Literal["paper", "stopping"] = "stopping"
     #: Dead-reckon observations forward by their age before testing the cones.
     extrapolate: bool = True
-    #: A member this near its own target leaves the formation group and settles into its slot
-    #: alone, so a formation whose shape a detour has bent still ends in its slots.
+    #: When the formation's centre is this near the centre of its targets, the members leave the
+    #: formation and settle into their slots alone, so a shape a detour has bent still ends right.
     formation_release_m: float = 10.0
 
     def __post_init__(self) -> None:
@@ -169,6 +169,8 @@ class Decision:
     part: Part = Part.NONE
     #: True when the formation could not agree on one acceleration and members fly alone.
     formation_broken: bool = False
+    #: Members flying this acceleration together (1: flying alone).
+    group_size: int = 1
     #: Time to the nearest predicted collision at the chosen velocity (inf: none).
     time_to_collision_s: float = float("inf")
 
@@ -371,12 +373,13 @@ def decide_formation(planner: Planner, members: FormationState, obstacles: Spher
     if strategy == "independent" or m == 1:
         return own_decisions
 
-    # Members near their own target leave the formation to settle into their slot.
-    near_target = np.linalg.norm(pos - members.target_ned_m, axis=1) < planner.params.formation_release_m
-    flying = [i for i in range(m) if not near_target[i]]
-    groups: list[list[int]] = [flying] + [[i] for i in range(m) if near_target[i]]
     parts = [Part.NONE] * m
-    if strategy == "split":
+    groups: list[list[int]] = [list(range(m))]
+    # Near the goal the formation dissolves so that every member settles into its own slot.
+    goal_m = np.linalg.norm(pos.mean(axis=0) - members.target_ned_m.mean(axis=0))
+    if goal_m < planner.params.formation_release_m:
+        groups = [[i] for i in range(m)]
+    elif strategy == "split":
         engaged = engaged_obstacle(pos, vel, planner.relevant(pos.mean(axis=0), obstacles))
         if engaged is None:
             groups = [[i] for i in range(m)]
@@ -391,30 +394,34 @@ def decide_formation(planner: Planner, members: FormationState, obstacles: Spher
         for i, d in zip(group, _keep(planner, group, own, evals, own_decisions)):
             out[i] = Decision(d.accel_ned_mps2, d.feasible, d.candidates_feasible, group=min(group),
                               part=parts[i], formation_broken=d.formation_broken,
+                              group_size=1 if d.formation_broken else len(group),
                               time_to_collision_s=d.time_to_collision_s)
     return out
 
 
 def confirm(planner: Planner, decision: Decision, members: FormationState, i: int,
             position: Vec, velocity: Vec, obstacles: Spheres) -> Decision:
-    """Member ``i``'s safety check of a formation decision against its own fresh state.
+    """Member ``i``'s own decision from the formation's, with its fresh state.
 
-    The snapshot the formation decided on is a little old; if the common acceleration is not
-    feasible for this member now, it avoids on its own (``formation_broken``) rather than follow
-    the formation into a cone.
+    The snapshot the formation decided on is a little old. A member flying alone decides again
+    on its fresh state. A member of a group keeps the common acceleration while it is feasible
+    for it now; if not, it avoids on its own (``formation_broken``) rather than follow the
+    formation into a cone.
     """
     pos, vel = _extrapolated(planner, members)
     neighbours = _neighbours(planner, members, pos, vel, i)
     target = members.target_ned_m[i]
-    spheres = planner.constraints(position, obstacles, neighbours)
-    ok, _, _ = planner.evaluate(position, velocity, target, spheres, decision.accel_ned_mps2[None])
-    if ok[0] and decision.feasible:
-        return decision
+    if decision.group_size > 1:
+        spheres = planner.constraints(position, obstacles, neighbours)
+        feasible, _, _ = planner.evaluate(position, velocity, target, spheres,
+                                          decision.accel_ned_mps2[None])
+        if feasible[0]:
+            return decision
     own = planner.decide(position, velocity, target, obstacles, neighbours)
-    return Decision(own.accel_ned_mps2, own.feasible, own.candidates_feasible, group=i,
-                    part=decision.part, formation_broken=True,
+    return Decision(own.accel_ned_mps2, own.feasible, own.candidates_feasible,
+                    group=decision.group, part=decision.part,
+                    formation_broken=decision.group_size > 1 or decision.formation_broken,
                     time_to_collision_s=own.time_to_collision_s)
-
 
 def _keep(planner: Planner, group: list[int], own: list[tuple[int, bool]],
           evals: list[tuple[NDArray[np.bool_], Vec, Vec]],

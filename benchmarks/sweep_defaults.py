@@ -1,0 +1,48 @@
+"""Measure the beyond-the-paper switches on the paper scenarios (how the defaults were chosen).
+
+Run: .venv/bin/python benchmarks/sweep_defaults.py
+Prints one row per (scenario, variant): collisions, min clearance, min separation, arrivals,
+mean path length, and how often the formation broke or a decision was infeasible.
+"""
+
+from __future__ import annotations
+
+import msgspec
+import numpy as np
+
+from companion.scenario import load_scenario
+from sim.metrics import summarize
+from sim.offline import run_offline
+
+VARIANTS: dict[str, dict[str, object]] = {
+    "paper (no switches)": dict(horizon_s=None, radius_margin_m=0.0, radius_growth_mps=0.0,
+                                extrapolate=False, target_point="paper"),
+    "defaults": {},
+    "no margin": dict(radius_margin_m=0.0),
+    "margin 2 m": dict(radius_margin_m=2.0),
+    "no extrapolation": dict(extrapolate=False),
+    "horizon 10 s": dict(horizon_s=10.0),
+    "horizon 5 s": dict(horizon_s=5.0),
+    "paper target point": dict(target_point="paper"),
+}
+
+
+def main() -> None:
+    print(f"{'scenario':16} {'variant':22} coll clear_m  sep_m arrived path_m broken infeas")
+    for name in ("paper_keeping", "paper_splitting"):
+        base = load_scenario(f"config/scenarios/{name}.toml")
+        for label, change in VARIANTS.items():
+            s = msgspec.structs.replace(base, limits=msgspec.structs.replace(base.limits, **change))
+            r = run_offline(s)
+            summ = summarize(r.track, name, s.limits.d_safe_m, s.scenario.arrival_radius_m)
+            flat = [d for row in r.decisions for d in row]
+            path = np.mean([v["path_length_m"] for v in summ["vehicles"].values()])
+            arrived = sum(v["arrived"] for v in summ["vehicles"].values())
+            print(f"{name:16} {label:22} {summ['collisions']:4d} {summ['min_obstacle_clearance_m']:7.2f}"
+                  f" {summ['min_separation_m']:6.2f} {arrived:4d}/{len(summ['vehicles'])} {path:7.1f}"
+                  f" {sum(d.formation_broken for d in flat):6d} {sum(not d.feasible for d in flat):6d}",
+                  flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,81 @@
+"""Acceleration selection (Eqs. 2.7-2.9): the property that matters, and the edge cases."""
+
+import numpy as np
+from hypothesis import given, settings, strategies as st
+
+from companion.avoidance import AvoidanceParams, Planner, Spheres, in_cone
+
+PARAMS = AvoidanceParams(v_min_mps=0.5, v_max_mps=15.0, accel_max_mps2=(4.0, 4.0, 2.0),
+                         accel_samples_per_axis=7, decision_dt_s=0.1, radius_margin_m=0.0,
+                         detection_range_m=300.0)
+PLANNER = Planner(PARAMS)
+
+coord = st.floats(-200, 200, allow_nan=False)
+speed = st.floats(-12, 12, allow_nan=False)
+vec = st.tuples(coord, coord, coord)
+vel = st.tuples(speed, speed, speed)
+
+
+@settings(max_examples=300, deadline=None)
+@given(position=vec, velocity=vel, target=vec,
+       obstacles=st.lists(st.tuples(vec, vel, st.floats(1, 30)), min_size=0, max_size=6))
+def test_a_feasible_decision_leaves_every_cone_and_keeps_the_speed_limits(
+        position, velocity, target, obstacles) -> None:
+    p, v, t = (np.array(x, dtype=float) for x in (position, velocity, target))
+    spheres = Spheres(np.array([o[0] for o in obstacles], dtype=float).reshape(-1, 3),
+                      np.array([o[1] for o in obstacles], dtype=float).reshape(-1, 3),
+                      np.array([o[2] for o in obstacles], dtype=float))
+    d = PLANNER.decide(p, v, t, spheres)
+    assert np.all(np.abs(d.accel_ned_mps2) <= np.array(PARAMS.accel_max_mps2) + 1e-12)
+    if not d.feasible:
+        assert d.candidates_feasible == 0
+        return
+    v_next = v + d.accel_ned_mps2 * PARAMS.decision_dt_s
+    assert PARAMS.v_min_mps - 1e-9 <= np.linalg.norm(v_next) <= PARAMS.v_max_mps + 1e-9
+    seen = PLANNER.relevant(p, spheres)
+    rel = v_next[None, :] - seen.velocity_ned_mps
+    assert not in_cone(rel[None], seen.centre_ned_m - p, seen.radius_m).any()
+
+
+def test_free_space_heads_for_the_target_and_is_deterministic() -> None:
+    planner = Planner(AvoidanceParams(accel_max_mps2=(3.0, 3.0, 3.0)))
+    d1 = planner.decide(np.zeros(3), np.zeros(3), np.array([100.0, 0, 0]), Spheres.empty())
+    d2 = planner.decide(np.zeros(3), np.zeros(3), np.array([100.0, 0, 0]), Spheres.empty())
+    np.testing.assert_array_equal(d1.accel_ned_mps2, [3.0, 0.0, 0.0])
+    np.testing.assert_array_equal(d1.accel_ned_mps2, d2.accel_ned_mps2)
+
+
+def test_stopping_target_point_brakes_before_the_target() -> None:
+    planner = Planner(AvoidanceParams(accel_max_mps2=(3.0, 3.0, 3.0)))
+    # 15 m/s, 30 m short of the target: braking distance 225/6 = 37.5 m > 30 m, so brake now.
+    d = planner.decide(np.zeros(3), np.array([15.0, 0, 0]), np.array([30.0, 0, 0]), Spheres.empty())
+    assert d.accel_ned_mps2[0] < 0
+    paper = Planner(AvoidanceParams(accel_max_mps2=(3.0, 3.0, 3.0), target_point="paper"))
+    d = paper.decide(np.zeros(3), np.array([15.0, 0, 0]), np.array([30.0, 0, 0]), Spheres.empty())
+    assert d.accel_ned_mps2[0] > 0  # the paper's rule still accelerates: it will overshoot
+
+
+def test_tie_break_prefers_the_smallest_acceleration() -> None:
+    # At the target and at rest every candidate that stays has equal cost only for zero.
+    planner = Planner(AvoidanceParams())
+    d = planner.decide(np.zeros(3), np.zeros(3), np.zeros(3), Spheres.empty())
+    np.testing.assert_array_equal(d.accel_ned_mps2, 0.0)
+
+
+def test_no_feasible_acceleration_gives_the_least_bad_flagged() -> None:
+    planner = Planner(AvoidanceParams(accel_max_mps2=(1.0, 1.0, 1.0), radius_margin_m=0.0))
+    wall = Spheres(np.array([[30.0, 0, 0]]), np.zeros((1, 3)), np.array([20.0]))
+    d = planner.decide(np.zeros(3), np.array([15.0, 0, 0]), np.array([100.0, 0, 0]), wall)
+    assert not d.feasible and d.candidates_feasible == 0
+    # Least bad: the latest collision, i.e. braking hard while turning away.
+    assert d.accel_ned_mps2[0] == -1.0
+    rel = np.array([15.0, 0, 0]) + planner.accels * 0.1
+    from companion.avoidance import time_to_collision
+    ttc = time_to_collision(rel, wall.centre_ned_m, wall.radius_m)[:, 0]
+    assert d.time_to_collision_s == ttc.max()
+
+
+def test_speed_limits_bound_the_next_velocity() -> None:
+    planner = Planner(AvoidanceParams(v_max_mps=10.0))
+    d = planner.decide(np.zeros(3), np.array([10.0, 0, 0]), np.array([1000.0, 0, 0]), Spheres.empty())
+    assert np.linalg.norm(np.array([10.0, 0, 0]) + d.accel_ned_mps2 * 0.1) <= 10.0 + 1e-9

@@ -1,0 +1,189 @@
+"""Companion configuration: one fleet file (TOML) lists the formation and every setting; each
+``[[vehicles]]`` entry may override any table for that vehicle alone.
+
+Why one file: every member must agree on the member order (sorted vehicle ids) and on the
+fleet's key expressions, so they come from the same place. Parsing is strict (msgspec, unknown
+keys rejected) and every value is checked before anything flies; errors name the file and the
+key path, e.g. ``fleet.toml (vehicle 2): Expected `float`, got `str` - at `$.mission.takeoff_alt_m```.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Literal
+
+import msgspec
+
+from .scenario import Limits, Triple
+
+#: PX4 SITL's API link of instance i sends to this port + i.
+MAVLINK_BASE_PORT = 14540
+
+
+class ConfigError(ValueError):
+    """A config that cannot be flown; the message names the file, the vehicle and the key."""
+
+
+class _Strict(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+    pass
+
+
+class FleetInfo(_Strict):
+    name: str
+    #: Geodetic origin of the shared local NED frame: latitude, longitude (deg), altitude AMSL (m).
+    #: Each PX4 reports positions in its own local frame (anchored where it booted); the daemon
+    #: maps them into this one frame through the vehicle's home position. Default: PX4 SITL home.
+    origin: Triple = (47.397742, 8.545594, 488.0)
+
+
+class ZenohSettings(_Strict):
+    mode: Literal["peer", "client"] = "peer"
+    #: Endpoints to connect to, e.g. ``["tcp/127.0.0.1:7447"]`` (a router or other peers).
+    connect: list[str] = []
+    #: Endpoints to listen on (peer mode), e.g. ``["tcp/127.0.0.1:0"]``.
+    listen: list[str] = []
+    #: Multicast scouting is off by default: explicit endpoints open in milliseconds.
+    multicast_scouting: bool = False
+
+
+class Control(_Strict):
+    rate_hz: float = 20.0
+    #: Snapshot time lags "now" by this much so every member's state of that time has arrived
+    #: (>= the bus latency). Members whose state is older than the snapshot are extrapolated.
+    snapshot_lag_s: float = 0.1
+    #: A neighbour or obstacle state older than this is forgotten.
+    staleness_s: float = 1.5
+    #: How long each member's published states are kept for snapshots.
+    history_s: float = 2.0
+    #: No own telemetry for longer than this: stop streaming setpoints (PX4 fails over).
+    telemetry_timeout_s: float = 0.5
+
+
+class Mission(_Strict):
+    takeoff_alt_m: float = 5.0
+    on_arrival: Literal["hold", "land"] = "hold"
+    arrival_radius_m: float = 2.0
+    strategy: Literal["keep", "split", "independent"] = "keep"
+    #: False: fly straight at the target with no avoidance (demonstrates a collision).
+    avoidance: bool = True
+    #: Hover at ``start`` reporting "ready" until the fleet's mission go; False: go at once.
+    wait_for_go: bool = True
+    #: Give up waiting for the vehicle's health / takeoff after this long.
+    setup_timeout_s: float = 60.0
+
+
+class Overrides(_Strict):
+    """What a ``[[vehicles]]`` entry may set besides its id (each table merges key by key)."""
+
+    id: int
+    target: Triple
+    #: Where the vehicle hovers, ready, before the go (fleet frame); default: above its home.
+    start: Triple | None = None
+    mavlink_url: str | None = None
+    zenoh: dict[str, Any] = {}
+    control: dict[str, Any] = {}
+    mission: dict[str, Any] = {}
+    limits: dict[str, Any] = {}
+
+
+class FleetFile(_Strict):
+    fleet: FleetInfo
+    vehicles: list[Overrides]
+    zenoh: dict[str, Any] = {}
+    control: dict[str, Any] = {}
+    mission: dict[str, Any] = {}
+    limits: dict[str, Any] = {}
+
+
+class CompanionConfig(_Strict):
+    """Everything one daemon needs, after the vehicle's overrides are applied."""
+
+    fleet: FleetInfo
+    vehicle_id: int
+    #: The formation, in member order (sorted ids).
+    members: list[int]
+    target: Triple
+    start: Triple | None
+    mavlink_url: str
+    zenoh: ZenohSettings
+    control: Control
+    mission: Mission
+    limits: Limits
+
+    @property
+    def index(self) -> int:
+        return self.members.index(self.vehicle_id)
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.control.rate_hz
+
+
+def default_mavlink_url(vehicle_id: int) -> str:
+    return f"udpin://0.0.0.0:{MAVLINK_BASE_PORT + vehicle_id}"
+
+
+def load_config(path: str | Path, vehicle_id: int) -> CompanionConfig:
+    """Read the fleet file, apply vehicle ``vehicle_id``'s overrides, check every value."""
+    path = Path(path)
+    where = f"{path} (vehicle {vehicle_id})"
+    try:
+        fleet = msgspec.toml.decode(path.read_bytes(), type=FleetFile)
+    except FileNotFoundError as exc:
+        raise ConfigError(f"{path}: no such config file") from exc
+    except (msgspec.ValidationError, msgspec.DecodeError) as exc:
+        raise ConfigError(f"{path}: {exc}") from exc
+    ids = sorted(v.id for v in fleet.vehicles)
+    if len(set(ids)) != len(ids):
+        raise ConfigError(f"{path}: vehicle ids must be unique - at `$.vehicles`")
+    entry = next((v for v in fleet.vehicles if v.id == vehicle_id), None)
+    if entry is None:
+        raise ConfigError(f"{path}: vehicle {vehicle_id} is not in the fleet {ids} - at `$.vehicles`")
+    merged = {
+        "fleet": msgspec.to_builtins(fleet.fleet),
+        "vehicle_id": vehicle_id,
+        "members": ids,
+        "target": entry.target,
+        "start": entry.start,
+        "mavlink_url": entry.mavlink_url or default_mavlink_url(vehicle_id),
+        **{table: {**getattr(fleet, table), **getattr(entry, table)}
+           for table in ("zenoh", "control", "mission", "limits")},
+    }
+    try:
+        config = msgspec.convert(merged, CompanionConfig)
+    except msgspec.ValidationError as exc:
+        raise ConfigError(f"{where}: {exc}") from exc
+    problems = check(config)
+    if problems:
+        raise ConfigError(f"{where}: " + "; ".join(problems))
+    return config
+
+
+def check(c: CompanionConfig) -> list[str]:
+    """Every value problem, each naming its key (empty when the config can fly)."""
+    problems = []
+    positive = {"$.control.rate_hz": c.control.rate_hz,
+                "$.control.staleness_s": c.control.staleness_s,
+                "$.control.history_s": c.control.history_s,
+                "$.control.telemetry_timeout_s": c.control.telemetry_timeout_s,
+                "$.mission.takeoff_alt_m": c.mission.takeoff_alt_m,
+                "$.mission.arrival_radius_m": c.mission.arrival_radius_m,
+                "$.mission.setup_timeout_s": c.mission.setup_timeout_s}
+    for key, value in positive.items():
+        if not (math.isfinite(value) and value > 0):
+            problems.append(f"must be a positive number, got {value} - at `{key}`")
+    if not (0.0 <= c.control.snapshot_lag_s < c.control.history_s):
+        problems.append(f"need 0 <= snapshot_lag_s < history_s - at `$.control.snapshot_lag_s`")
+    for key, triple in (("$.target", c.target), ("$.start", c.start), ("$.fleet.origin", c.fleet.origin)):
+        if triple is not None and not all(math.isfinite(x) for x in triple):
+            problems.append(f"every number must be finite - at `{key}`")
+    if "://" not in c.mavlink_url:
+        problems.append(f"expected a URL like udpin://0.0.0.0:14540, got {c.mavlink_url!r} - at `$.mavlink_url`")
+    if c.zenoh.mode == "client" and not c.zenoh.connect:
+        problems.append("client mode needs at least one endpoint - at `$.zenoh.connect`")
+    try:
+        c.limits.to_params(1.0 / c.control.rate_hz if c.control.rate_hz > 0 else 0.05)
+    except ValueError as exc:
+        problems.append(f"{exc} - at `$.limits`")
+    return problems

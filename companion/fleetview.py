@@ -1,0 +1,154 @@
+"""What one daemon knows of its fleet: a short history of every vehicle's published states and
+of the obstacle tracks, and the snapshots the cross-process consensus decides on.
+
+The consensus needs no negotiation round: every member keeps the same history (the same
+messages, as published), so for one snapshot time ``T`` every member builds the same
+:class:`FormationState` and :func:`companion.avoidance.decide_formation` gives every member the
+same common acceleration. ``T`` is the tick's time minus a lag, floored to the control period,
+so all members' ticks in one slot pick the same ``T``.
+
+Member classes at ``T``, by the age of a member's newest state with ``t_meas <= T``:
+
+- ``age <= usable_age_s`` (3 control periods): in the snapshot;
+- ``usable_age_s < age <= staleness_s``: *missing* (late, dropped, just died): this tick every
+  member avoids on its own (individual avoidance, the others as extrapolated neighbours);
+- ``age > staleness_s`` or never heard: *forgotten*, the formation goes on without it.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from .avoidance import FormationState, Spheres
+from .schema import ObstacleTrack, VehicleState
+
+#: A state from further in the future than this (clock skew, forged) is refused.
+FUTURE_TOLERANCE_S = 0.05
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    time_s: float
+    #: Member ids in the snapshot, in member order; ``state`` rows follow it.
+    ids: list[int]
+    state: FormationState
+    #: Members that should be there but have no usable state for ``time_s``.
+    missing: list[int]
+
+
+class _History:
+    """States of one object sorted by measurement time, pruned to ``keep_s``."""
+
+    def __init__(self) -> None:
+        self.times: deque[float] = deque()
+        self.items: deque[VehicleState | ObstacleTrack] = deque()
+
+    def add(self, t_s: float, item: VehicleState | ObstacleTrack, keep_s: float) -> bool:
+        if self.times and t_s <= self.times[-1]:
+            if t_s in self.times:
+                return False  # a duplicate (our own state echoed by the bus)
+            i = bisect.bisect(list(self.times), t_s)
+            self.times.insert(i, t_s)
+            self.items.insert(i, item)
+        else:
+            self.times.append(t_s)
+            self.items.append(item)
+        while self.times and self.times[0] < self.times[-1] - keep_s:
+            self.times.popleft()
+            self.items.popleft()
+        return True
+
+    def at(self, t_s: float) -> VehicleState | ObstacleTrack | None:
+        """The newest item measured at or before ``t_s``."""
+        i = bisect.bisect_right(self.times, t_s)
+        return self.items[i - 1] if i else None
+
+
+class FleetView:
+    def __init__(self, members: list[int], own_id: int, period_s: float, snapshot_lag_s: float,
+                 staleness_s: float, history_s: float) -> None:
+        self.members = sorted(members)
+        self.own_id = own_id
+        self.period_s = period_s
+        self.snapshot_lag_s = snapshot_lag_s
+        self.staleness_s = staleness_s
+        self.history_s = max(history_s, staleness_s + snapshot_lag_s)
+        self.usable_age_s = 3.0 * period_s
+        self.vehicles: dict[int, _History] = {}
+        self.obstacles: dict[str, _History] = {}
+        self.refused = 0
+
+    def add_state(self, state: VehicleState, now_s: float) -> bool:
+        if state.t_meas_s > now_s + FUTURE_TOLERANCE_S:
+            self.refused += 1
+            return False
+        if state.id in self.members and state.index != self.members.index(state.id):
+            self.refused += 1  # a member that disagrees on the member order
+            return False
+        return self.vehicles.setdefault(state.id, _History()).add(state.t_meas_s, state,
+                                                                   self.history_s)
+
+    def add_obstacle(self, track: ObstacleTrack, now_s: float) -> bool:
+        if track.t_meas_s > now_s + FUTURE_TOLERANCE_S or track.radius_m <= 0:
+            self.refused += 1
+            return False
+        return self.obstacles.setdefault(track.id, _History()).add(track.t_meas_s, track,
+                                                                   self.history_s)
+
+    def forget(self, vehicle: int) -> None:
+        """Drop a vehicle at once (its liveliness token vanished and it is not a member)."""
+        self.vehicles.pop(vehicle, None)
+
+    def snapshot_time(self, now_s: float) -> float:
+        return math.floor((now_s - self.snapshot_lag_s) / self.period_s) * self.period_s
+
+    def snapshot(self, time_s: float) -> Snapshot:
+        ids, rows, missing = [], [], []
+        for vid in self.members:
+            history = self.vehicles.get(vid)
+            state = history.at(time_s) if history else None
+            age = time_s - state.t_meas_s if state else math.inf
+            if age <= self.usable_age_s:
+                ids.append(vid)
+                rows.append((state, age))
+            elif age <= self.staleness_s:
+                missing.append(vid)
+        state = FormationState(
+            np.array([s.position_ned_m for s, _ in rows], dtype=float).reshape(-1, 3),
+            np.array([s.velocity_ned_mps for s, _ in rows], dtype=float).reshape(-1, 3),
+            np.array([s.target_ned_m for s, _ in rows], dtype=float).reshape(-1, 3),
+            np.array([a for _, a in rows], dtype=float),
+            np.array([s.accel_ned_mps2 for s, _ in rows], dtype=float).reshape(-1, 3))
+        return Snapshot(time_s, ids, state, missing)
+
+    def neighbours(self, now_s: float) -> Spheres:
+        """Every other vehicle's newest state within the staleness bound, aged (radius 0)."""
+        latest = [(h.items[-1], now_s - h.times[-1]) for vid, h in self.vehicles.items()
+                  if vid != self.own_id and h.times]
+        return _spheres([(s.position_ned_m, s.velocity_ned_mps, 0.0, age)
+                         for s, age in latest if age <= self.staleness_s])
+
+    def obstacles_at(self, time_s: float) -> Spheres:
+        """Every obstacle's newest track measured by ``time_s``, aged to ``time_s``."""
+        rows = []
+        for history in self.obstacles.values():
+            track = history.at(time_s)
+            if track is not None and time_s - track.t_meas_s <= self.staleness_s:
+                rows.append((track.centre_ned_m, track.velocity_ned_mps, track.radius_m,
+                             time_s - track.t_meas_s))
+        return _spheres(rows)
+
+
+def _spheres(rows: list[tuple[tuple[float, float, float], tuple[float, float, float], float,
+                              float]]) -> Spheres:
+    if not rows:
+        return Spheres.empty()
+    return Spheres(np.array([r[0] for r in rows], dtype=float),
+                   np.array([r[1] for r in rows], dtype=float),
+                   np.array([r[2] for r in rows], dtype=float),
+                   np.array([r[3] for r in rows], dtype=float))

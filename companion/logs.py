@@ -1,0 +1,50 @@
+"""Structured logs: one JSON object per line on stderr, ``event`` says what, fields say why.
+
+Why JSON lines: the runner and tests grep them, and a fleet's logs merge and filter cleanly.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+import time
+from typing import Any
+
+
+class _JsonFormatter(logging.Formatter):
+    def format(self, record: logging.LogRecord) -> str:
+        fields = getattr(record, "fields", {})
+        return json.dumps({"t": round(record.created, 3), "level": record.levelname.lower(),
+                           "src": record.name, "event": record.getMessage(), **fields},
+                          default=str)
+
+
+def setup(name: str, level: int = logging.INFO) -> logging.Logger:
+    """Log JSON lines to stderr for this process; returns the process's logger."""
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(_JsonFormatter())
+    root = logging.getLogger()
+    root.handlers[:] = [handler]
+    root.setLevel(level)
+    return logging.getLogger(name)
+
+
+def event(logger: logging.Logger, name: str, level: int = logging.INFO, **fields: Any) -> None:
+    logger.log(level, name, extra={"fields": fields})
+
+
+class RateLimited:
+    """Counts occurrences of an event and logs it at most once per ``interval_s``."""
+
+    def __init__(self, logger: logging.Logger, name: str, interval_s: float = 5.0) -> None:
+        self.logger, self.name, self.interval_s = logger, name, interval_s
+        self.count = 0
+        self._last_log_s = -float("inf")
+
+    def hit(self, **fields: Any) -> None:
+        self.count += 1
+        now = time.monotonic()
+        if now - self._last_log_s >= self.interval_s:
+            self._last_log_s = now
+            event(self.logger, self.name, logging.WARNING, count=self.count, **fields)

@@ -1,0 +1,128 @@
+"""Fleet bus payloads: a versioned, typed schema encoded as MessagePack (msgspec).
+
+Why msgspec/msgpack: typed decoding (a wrong type is rejected, not guessed), ~0.3 µs per
+~20-field message against ~7 µs for stdlib JSON, so 100 neighbours × 20 Hz costs well under a
+millisecond per second of CPU. Structs are encoded as arrays (``array_like``): compact, and the
+field order below is the wire format. Any change of meaning bumps :data:`SCHEMA_VERSION`;
+receivers drop messages of another version (and count them).
+
+All vectors are local NED of the fleet frame (metres, m/s, m/s²); times are wall-clock seconds
+(``time.time()``), which members must share: one machine here, GPS- or PTP-disciplined clocks
+in a real fleet.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import msgspec
+
+SCHEMA_VERSION = 1
+
+Vec3 = tuple[float, float, float]
+#: What a daemon is doing (``status`` of a state).
+Status = Literal["starting", "takeoff", "positioning", "ready", "flying", "arrived", "landing",
+                 "failsafe", "stopped"]
+
+
+class _Payload(msgspec.Struct, array_like=True, frozen=True, forbid_unknown_fields=True):
+    #: Schema version; first field of every payload.
+    v: int
+
+
+class VehicleState(_Payload, tag="state"):
+    """``fleet/<fleet>/vehicles/<id>/state``: published every control tick."""
+
+    id: int
+    #: Measurement time of position/velocity (wall clock, s).
+    t_meas_s: float
+    position_ned_m: Vec3
+    velocity_ned_mps: Vec3
+    #: Acceleration commanded for the tick after the measurement (the consensus extrapolates with it).
+    accel_ned_mps2: Vec3
+    target_ned_m: Vec3
+    #: Index in the fleet's member order (sorted ids).
+    index: int
+    mode: str
+    armed: bool
+    group: int
+    status: Status
+
+
+class DecisionMsg(_Payload, tag="decision"):
+    """``fleet/<fleet>/vehicles/<id>/decision``: what the tick chose, and why."""
+
+    id: int
+    t_s: float
+    accel_ned_mps2: Vec3
+    feasible: bool
+    group: int
+    part: int
+    candidates_feasible: int
+    formation_broken: bool
+    #: ``formation``: the consensus snapshot; ``individual``: alone (a member was missing, or
+    #: positioning before the go); ``none``: avoidance switched off.
+    basis: Literal["formation", "individual", "none"]
+    #: Members missing from the snapshot (fallback reason).
+    missing: tuple[int, ...]
+    time_to_collision_s: float
+    #: The core's compute time and the tick's latency (own state in -> setpoint out), seconds.
+    compute_s: float
+    latency_s: float
+
+
+class ObstacleTrack(_Payload, tag="obstacle"):
+    """``fleet/<fleet>/obstacles/<id>``: a tracked obstacle sphere."""
+
+    id: str
+    t_meas_s: float
+    centre_ned_m: Vec3
+    velocity_ned_mps: Vec3
+    radius_m: float
+    source: str
+
+
+class MissionGo(_Payload, tag="mission"):
+    """``fleet/<fleet>/mission``: the scenario clock's epoch; scenario t=0 is ``t0_s``."""
+
+    t0_s: float
+
+
+Payload = VehicleState | DecisionMsg | ObstacleTrack | MissionGo
+
+_encoder = msgspec.msgpack.Encoder()
+_decoder = msgspec.msgpack.Decoder(Payload)
+
+
+class BadPayload(ValueError):
+    """A message that must be ignored: undecodable, wrong version, or not finite."""
+
+
+def encode(payload: Payload) -> bytes:
+    return _encoder.encode(payload)
+
+
+def decode(data: bytes) -> Payload:
+    """Typed decode; raises :class:`BadPayload` for garbage, other versions, NaN or inf."""
+    try:
+        payload = _decoder.decode(data)
+    except (msgspec.DecodeError, msgspec.ValidationError) as exc:
+        raise BadPayload(str(exc)) from exc
+    if payload.v != SCHEMA_VERSION:
+        raise BadPayload(f"schema version {payload.v}, expected {SCHEMA_VERSION}")
+    if not _finite(payload):
+        raise BadPayload(f"non-finite number in a {type(payload).__name__}")
+    return payload
+
+
+def _finite(payload: Payload) -> bool:
+    for name in payload.__struct_fields__:
+        value = getattr(payload, name)
+        if name == "time_to_collision_s":  # inf is its "no collision predicted"
+            continue
+        if isinstance(value, float) and not math.isfinite(value):
+            return False
+        if isinstance(value, tuple) and not all(math.isfinite(x) for x in value):
+            return False
+    return True

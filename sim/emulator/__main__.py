@@ -1,0 +1,7 @@
+"""`python -m sim.emulator --count N ...`."""
+
+import sys
+
+from .cli import main
+
+sys.exit(main())

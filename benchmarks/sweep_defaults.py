@@ -14,6 +14,7 @@ from companion.scenario import load_scenario
 from sim.metrics import summarize
 from sim.offline import run_offline
 
+#: Changes to [limits]; a "comm_delay_s" entry changes [scenario] instead.
 VARIANTS: dict[str, dict[str, object]] = {
     "paper (no switches)": dict(horizon_s=None, radius_margin_m=0.0, radius_growth_mps=0.0,
                                 extrapolate=False, target_point="paper"),
@@ -24,6 +25,10 @@ VARIANTS: dict[str, dict[str, object]] = {
     "horizon 10 s": dict(horizon_s=10.0),
     "horizon 5 s": dict(horizon_s=5.0),
     "paper target point": dict(target_point="paper"),
+    "delay 0.5 s": dict(comm_delay_s=0.5),
+    "delay 0.5 s, no extrap.": dict(comm_delay_s=0.5, extrapolate=False),
+    "delay 1 s": dict(comm_delay_s=1.0),
+    "delay 1 s, no extrap.": dict(comm_delay_s=1.0, extrapolate=False),
 }
 
 
@@ -32,7 +37,12 @@ def main() -> None:
     for name in ("paper_keeping", "paper_splitting"):
         base = load_scenario(f"config/scenarios/{name}.toml")
         for label, change in VARIANTS.items():
-            s = msgspec.structs.replace(base, limits=msgspec.structs.replace(base.limits, **change))
+            change = dict(change)
+            info = base.scenario
+            if "comm_delay_s" in change:
+                info = msgspec.structs.replace(info, comm_delay_s=change.pop("comm_delay_s"))
+            s = msgspec.structs.replace(base, scenario=info,
+                                        limits=msgspec.structs.replace(base.limits, **change))
             r = run_offline(s)
             summ = summarize(r.track, name, s.limits.d_safe_m, s.scenario.arrival_radius_m)
             flat = [d for row in r.decisions for d in row]

@@ -29,6 +29,9 @@ from .schema import ObstacleTrack, VehicleState
 
 #: A state from further in the future than this (clock skew, forged) is refused.
 FUTURE_TOLERANCE_S = 0.05
+#: Statuses of a member that flies the formation's common acceleration; a member in another
+#: status (positioning, failsafe, landing, ...) is only avoided, as a sphere of ``d_safe``.
+FORMATION_STATUSES = frozenset({"flying", "arrived"})
 
 
 @dataclass(frozen=True)
@@ -39,6 +42,8 @@ class Snapshot:
     state: FormationState
     #: Members that should be there but have no usable state for ``time_s``.
     missing: list[int]
+    #: Vehicles seen at ``time_s`` that do not fly the formation (centre, velocity, age).
+    others: Spheres
 
 
 class _History:
@@ -108,23 +113,29 @@ class FleetView:
         return math.floor((now_s - self.snapshot_lag_s) / self.period_s) * self.period_s
 
     def snapshot(self, time_s: float) -> Snapshot:
-        ids, rows, missing = [], [], []
-        for vid in self.members:
-            history = self.vehicles.get(vid)
-            state = history.at(time_s) if history else None
+        """Every member's state as of ``time_s``: the same in every process that got the same
+        messages. Non-members and members not flying the formation come back as ``others``."""
+        ids, rows, missing, others = [], [], [], []
+        for vid, history in self.vehicles.items():
+            state = history.at(time_s)
             age = time_s - state.t_meas_s if state else math.inf
-            if age <= self.usable_age_s:
-                ids.append(vid)
+            if vid in self.members and age <= self.usable_age_s and state.status in FORMATION_STATUSES:
                 rows.append((state, age))
-            elif age <= self.staleness_s:
+            elif vid in self.members and age <= self.usable_age_s:
+                others.append((state.position_ned_m, state.velocity_ned_mps, 0.0, age))
+            elif vid in self.members and age <= self.staleness_s:
                 missing.append(vid)
+            elif age <= self.staleness_s:
+                others.append((state.position_ned_m, state.velocity_ned_mps, 0.0, age))
+        rows.sort(key=lambda row: row[0].index)
+        ids = [s.id for s, _ in rows]
         state = FormationState(
             np.array([s.position_ned_m for s, _ in rows], dtype=float).reshape(-1, 3),
             np.array([s.velocity_ned_mps for s, _ in rows], dtype=float).reshape(-1, 3),
             np.array([s.target_ned_m for s, _ in rows], dtype=float).reshape(-1, 3),
             np.array([a for _, a in rows], dtype=float),
             np.array([s.accel_ned_mps2 for s, _ in rows], dtype=float).reshape(-1, 3))
-        return Snapshot(time_s, ids, state, missing)
+        return Snapshot(time_s, ids, state, sorted(missing), _spheres(others))
 
     def neighbours(self, now_s: float) -> Spheres:
         """Every other vehicle's newest state within the staleness bound, aged (radius 0)."""

@@ -1,0 +1,341 @@
+"""The per-airframe companion daemon: one asyncio process per vehicle.
+
+Phases: connect -> health -> take off -> offboard -> *positioning* (fly to ``start``, alone)
+-> *ready* (hover there) -> mission go on the bus -> *flying* (the formation consensus, see
+:mod:`companion.fleetview`) -> *arrived* (hold the slot, still avoiding) or *landing*.
+
+Every tick (wall-clock slots, so all members tick in the same slot): newest own telemetry in,
+decision, acceleration setpoint out, own state and decision published. Safety rules:
+
+- no own telemetry for ``telemetry_timeout_s``: stop streaming setpoints (PX4's offboard-loss
+  failsafe or Hold takes over), status ``failsafe``; resume when telemetry returns;
+- no feasible acceleration: the core's least-bad choice, published with ``feasible=false``;
+- a member missing from the snapshot: individual avoidance this tick, never no avoidance;
+- offboard refused or lost: retried with doubling backoff, each attempt logged.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import signal
+import time
+
+import numpy as np
+
+from .avoidance import Decision, Planner, Spheres, confirm, decide_formation
+from .bus import Bus
+from .config import CompanionConfig
+from .fleetview import FleetView
+from .link import FrameMap, LinkError, VehicleLink
+from .logs import RateLimited, event
+from .schema import (SCHEMA_VERSION, DecisionMsg, MissionGo, ObstacleTrack, Payload, Status,
+                     VehicleState)
+
+log = logging.getLogger("companion.daemon")
+#: Offboard retry backoff bounds, seconds.
+RETRY_FIRST_S, RETRY_MAX_S = 0.5, 8.0
+#: A mode other than OFFBOARD for this long while we stream means offboard was lost.
+OFFBOARD_LOST_S = 1.5
+#: Positioning is done when this near the start and this slow.
+READY_SPEED_MPS = 1.0
+
+
+class Daemon:
+    def __init__(self, config: CompanionConfig) -> None:
+        self.cfg = config
+        self.planner = Planner(config.limits.to_params(config.period_s))
+        c = config.control
+        self.view = FleetView(config.members, config.vehicle_id, config.period_s,
+                              c.snapshot_lag_s, c.staleness_s, c.history_s)
+        self.phase: Status = "starting"
+        self.t0_s: float | None = None
+        self.frame: FrameMap | None = None
+        self.link: VehicleLink | None = None
+        self.bus: Bus | None = None
+        self.streaming = False
+        self.telemetry_lost = False
+        self._basis = ""
+        self._not_offboard_since_s: float | None = None
+        self._retry_at_s = 0.0
+        self._retry_backoff_s = RETRY_FIRST_S
+        self._retry_task: asyncio.Task[None] | None = None
+        self.overruns = RateLimited(log, "tick_overrun")
+        self.ticks = 0
+
+    # ---- bus input (runs on the loop, never blocks) -------------------------------------
+    def _on_state(self, key: str, payload: Payload) -> None:
+        if isinstance(payload, VehicleState) and key == self.bus.keys.state(payload.id):
+            self.view.add_state(payload, time.time())
+        else:
+            self.bus.bad.hit(key=key, why="payload does not match its key")
+
+    def _on_obstacle(self, key: str, payload: Payload) -> None:
+        if isinstance(payload, ObstacleTrack) and key == self.bus.keys.obstacle(payload.id):
+            self.view.add_obstacle(payload, time.time())
+        else:
+            self.bus.bad.hit(key=key, why="payload does not match its key")
+
+    def _on_mission(self, key: str, payload: Payload) -> None:
+        if isinstance(payload, MissionGo) and payload.t0_s != self.t0_s:
+            self.t0_s = payload.t0_s
+            event(log, "mission_go_received", t0_s=payload.t0_s)
+
+    def _on_alive(self, vehicle: str, alive: bool) -> None:
+        event(log, "neighbour_joined" if alive else "neighbour_left", vehicle=vehicle,
+              why=None if alive else "liveliness token gone; avoided by its last state until stale")
+
+    def _set_phase(self, phase: Status, why: str) -> None:
+        if phase != self.phase:
+            event(log, "phase", frm=self.phase, to=phase, why=why)
+            self.phase = phase
+
+    # ---- lifecycle -----------------------------------------------------------------------
+    async def run(self, stop: asyncio.Event) -> int:
+        cfg = self.cfg
+        loop = asyncio.get_running_loop()
+        self.bus = Bus.open(cfg.zenoh, cfg.fleet.name, loop)
+        keys = self.bus.keys
+        self.bus.declare_alive(cfg.vehicle_id)
+        self.bus.subscribe(keys.state("*"), self._on_state)
+        self.bus.subscribe(keys.obstacle("*"), self._on_obstacle)
+        self.bus.subscribe(keys.mission, self._on_mission)
+        self.bus.subscribe_alive(self._on_alive)
+        event(log, "started", vehicle=cfg.vehicle_id, fleet=cfg.fleet.name, members=cfg.members,
+              mavlink=cfg.mavlink_url, rate_hz=cfg.control.rate_hz)
+        setup = asyncio.create_task(self._setup())
+        stopper = asyncio.create_task(stop.wait())
+        try:
+            await asyncio.wait({setup, stopper}, return_when=asyncio.FIRST_COMPLETED)
+            if not setup.done():
+                setup.cancel()
+                event(log, "stopped_during_setup", why="signal")
+                return 0
+            setup.result()
+            await self._control(stop)
+            return 0
+        except LinkError as exc:
+            event(log, "setup_failed", logging.ERROR, why=str(exc))
+            return 1
+        finally:
+            stopper.cancel()
+            await self._shutdown()
+
+    async def _setup(self) -> None:
+        cfg = self.cfg
+        timeout_s = cfg.mission.setup_timeout_s
+        self._set_phase("starting", "connecting to the vehicle")
+        self.link = await VehicleLink.connect(cfg.mavlink_url, timeout_s)
+        await self.link.wait_healthy(timeout_s)
+        self.frame = await self.link.frame_map(cfg.fleet.origin, timeout_s)
+        event(log, "frame", offset_ned_m=self.frame.offset_ned_m.round(3).tolist(),
+              why="vehicle local frame -> fleet frame from one global/local fix")
+        self._set_phase("takeoff", f"climbing to {cfg.mission.takeoff_alt_m} m")
+        await self.link.take_off(cfg.mission.takeoff_alt_m, timeout_s)
+        await self.link.start_offboard()
+        self.streaming = True
+        going = self.t0_s is not None or not cfg.mission.wait_for_go
+        self._set_phase("flying" if going else "positioning",
+                        "mission already under way" if going else "flying to the start point")
+
+    async def _shutdown(self) -> None:
+        if self.link is not None:
+            if self.streaming:
+                event(log, "offboard_stop", why="shutting down; PX4 goes to Hold")
+                await self.link.stop_offboard()
+                self.streaming = False
+            self._set_phase("stopped", "daemon exiting")
+            self._publish_state(time.time(), np.zeros(3), 0)
+            await self.link.close()
+        if self.bus is not None:
+            self.bus.close()
+
+    # ---- the control loop ------------------------------------------------------------------
+    async def _control(self, stop: asyncio.Event) -> None:
+        period = self.cfg.period_s
+        while not stop.is_set():
+            now = time.time()
+            slot = math.floor(now / period) * period + 0.5 * period  # mid-slot: robust to jitter
+            if slot <= now:
+                slot += period
+            try:
+                await asyncio.wait_for(stop.wait(), slot - now)
+                break
+            except asyncio.TimeoutError:
+                pass
+            late_s = time.time() - slot
+            if late_s > period:
+                self.overruns.hit(late_s=round(late_s, 3))
+            await self._tick()
+
+    def _own_fleet_state(self) -> tuple[float, np.ndarray, np.ndarray] | None:
+        own = self.link.own
+        if own is None:
+            return None
+        return own.t_s, own.position_ned_m + self.frame.offset_ned_m, own.velocity_ned_mps
+
+    async def _tick(self) -> None:
+        tick_start = time.time()
+        self.ticks += 1
+        own = self._own_fleet_state()
+        if own is None or tick_start - own[0] > self.cfg.control.telemetry_timeout_s:
+            await self._telemetry_lost(own)
+            return
+        if self.telemetry_lost:
+            self.telemetry_lost = False
+            event(log, "telemetry_back", why="own telemetry fresh again; resuming offboard")
+        t_meas, pos, vel = own
+        self._advance_phase(tick_start, pos, vel)
+        if self.phase == "landing":
+            self._publish_state(t_meas, np.zeros(3), 0)
+            return
+        self._keep_offboard(tick_start)
+        compute_start = time.perf_counter()
+        decision, basis, missing = self._decide(tick_start, pos, vel)
+        compute_s = time.perf_counter() - compute_start
+        if self.streaming:
+            await self.link.set_acceleration(decision.accel_ned_mps2)
+        sent = time.time()
+        self._publish_state(t_meas, decision.accel_ned_mps2, decision.group, pos, vel)
+        self.bus.put(self.bus.keys.decision(self.cfg.vehicle_id), DecisionMsg(
+            SCHEMA_VERSION, self.cfg.vehicle_id, sent, _vec(decision.accel_ned_mps2),
+            decision.feasible, decision.group, int(decision.part), decision.candidates_feasible,
+            decision.formation_broken, basis, tuple(missing), decision.time_to_collision_s,
+            compute_s, sent - t_meas))
+        if not decision.feasible:
+            event(log, "infeasible", logging.WARNING, why="no sampled acceleration is feasible; "
+                  "flying the least-bad one", ttc_s=decision.time_to_collision_s)
+
+    async def _telemetry_lost(self, own: tuple[float, np.ndarray, np.ndarray] | None) -> None:
+        if not self.telemetry_lost:
+            self.telemetry_lost = True
+            age = None if own is None else round(time.time() - own[0], 3)
+            event(log, "telemetry_lost", logging.ERROR, age_s=age,
+                  why="no own telemetry; stop streaming setpoints so PX4 fails over")
+        if self.streaming:
+            self.streaming = False
+            await self.link.stop_offboard()
+
+    def _advance_phase(self, now: float, pos: np.ndarray, vel: np.ndarray) -> None:
+        cfg = self.cfg
+        if self.phase in ("positioning", "ready") and self.t0_s is not None and now >= self.t0_s:
+            self._set_phase("flying", "mission go")
+        elif self.phase == "positioning" and cfg.start is not None:
+            if (np.linalg.norm(pos - cfg.start) <= cfg.mission.arrival_radius_m
+                    and np.linalg.norm(vel) <= READY_SPEED_MPS):
+                self._set_phase("ready", "at the start point; waiting for the mission go")
+        elif self.phase == "positioning":
+            self._set_phase("ready", "no start point; waiting for the mission go here")
+        elif self.phase == "flying" and np.linalg.norm(pos - cfg.target) <= cfg.mission.arrival_radius_m:
+            if cfg.mission.on_arrival == "land":
+                self._set_phase("landing", "target reached; on_arrival = land")
+                asyncio.create_task(self._land())
+            else:
+                self._set_phase("arrived", "target reached; holding the slot, still avoiding")
+
+    async def _land(self) -> None:
+        self.streaming = False
+        await self.link.stop_offboard()
+        await self.link.land()
+
+    def _keep_offboard(self, now: float) -> None:
+        """Notice offboard refused or lost and retry it with doubling backoff."""
+        mode_ok = self.link.mode == "OFFBOARD"
+        if self.streaming and not mode_ok:
+            self._not_offboard_since_s = self._not_offboard_since_s or now
+            if now - self._not_offboard_since_s > OFFBOARD_LOST_S:
+                event(log, "offboard_lost", logging.WARNING, mode=self.link.mode,
+                      why="vehicle left offboard while we streamed")
+                self.streaming = False
+        elif mode_ok:
+            self._not_offboard_since_s = None
+            self._retry_backoff_s = RETRY_FIRST_S
+        if self.streaming or now < self._retry_at_s or (self._retry_task and not self._retry_task.done()):
+            return
+        self._retry_at_s = now + self._retry_backoff_s
+        self._retry_backoff_s = min(2.0 * self._retry_backoff_s, RETRY_MAX_S)
+        self._retry_task = asyncio.create_task(self._restart_offboard())
+
+    async def _restart_offboard(self) -> None:
+        try:
+            await self.link.start_offboard(attempts=1)
+            self.streaming = True
+            self._not_offboard_since_s = None
+        except LinkError as exc:
+            event(log, "offboard_retry_failed", logging.WARNING, why=str(exc),
+                  next_retry_s=round(self._retry_at_s - time.time(), 2))
+
+    def _decide(self, now: float, pos: np.ndarray, vel: np.ndarray) -> tuple[Decision, str, list[int]]:
+        """The core's decision for this tick, the basis it was taken on, and missing members."""
+        cfg, view = self.cfg, self.view
+        target = np.asarray(self._target(), dtype=float)
+        if not cfg.mission.avoidance:
+            return self.planner.decide(pos, vel, target, Spheres.empty()), "none", []
+        d_safe = cfg.limits.d_safe_m
+        if self.phase in ("flying", "arrived"):
+            snap = view.snapshot(view.snapshot_time(now))
+            if not snap.missing and cfg.vehicle_id in snap.ids:
+                others = _as_obstacles(snap.others, d_safe)
+                plan = decide_formation(self.planner, snap.state,
+                                        Spheres.concat(view.obstacles_at(snap.time_s), others),
+                                        cfg.mission.strategy)
+                i = snap.ids.index(cfg.vehicle_id)
+                fresh = Spheres.concat(view.obstacles_at(now), others)
+                self._note_basis("formation", snap.missing)
+                return confirm(self.planner, plan[i], snap.state, i, pos, vel, fresh), "formation", []
+            missing = snap.missing or [cfg.vehicle_id]
+        else:
+            missing = []
+        self._note_basis("individual", missing)
+        return (self.planner.decide(pos, vel, target, view.obstacles_at(now), view.neighbours(now)),
+                "individual", missing)
+
+    def _note_basis(self, basis: str, missing: list[int]) -> None:
+        key = f"{basis}:{missing}"
+        if key != self._basis:
+            why = ("every member's state is in the snapshot" if basis == "formation" else
+                   f"members {missing} missing from the snapshot: individual avoidance"
+                   if missing else f"phase {self.phase}: flying alone")
+            event(log, "decision_basis", basis=basis, missing=missing, why=why)
+            self._basis = key
+
+    def _target(self) -> tuple[float, float, float]:
+        if self.phase in ("positioning", "ready") and self.cfg.start is not None:
+            return self.cfg.start
+        if self.phase in ("positioning", "ready") and self.link.own is not None:
+            return _vec(self.link.own.position_ned_m + self.frame.offset_ned_m)
+        return self.cfg.target
+
+    def _publish_state(self, t_meas: float, accel: np.ndarray, group: int,
+                       pos: np.ndarray | None = None, vel: np.ndarray | None = None) -> None:
+        if pos is None:
+            own = self._own_fleet_state()
+            if own is None:
+                return
+            t_meas, pos, vel = own
+        status: Status = "failsafe" if self.telemetry_lost else self.phase
+        state = VehicleState(SCHEMA_VERSION, self.cfg.vehicle_id, t_meas, _vec(pos), _vec(vel),
+                             _vec(accel), self._target(), self.cfg.index, self.link.mode,
+                             self.link.armed, group, status)
+        self.view.add_state(state, time.time())
+        self.bus.put(self.bus.keys.state(self.cfg.vehicle_id), state)
+
+
+def _vec(x: np.ndarray) -> tuple[float, float, float]:
+    return float(x[0]), float(x[1]), float(x[2])
+
+
+def _as_obstacles(others: Spheres, d_safe_m: float) -> Spheres:
+    """Vehicles outside the formation are avoided as spheres of ``d_safe``."""
+    return Spheres(others.centre_ned_m, others.velocity_ned_mps,
+                   np.full(len(others), d_safe_m), others.age_s)
+
+
+async def run(config: CompanionConfig) -> int:
+    """Run the daemon until SIGINT/SIGTERM; 0 on a clean stop, 1 if setup failed."""
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    return await Daemon(config).run(stop)

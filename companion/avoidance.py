@@ -187,22 +187,25 @@ def extrapolate(spheres: Spheres, params: AvoidanceParams) -> Spheres:
                    np.zeros(len(spheres)))
 
 
-def in_cone(rel_velocity: Vec, offset: Vec, radius: Vec) -> NDArray[np.bool_]:
-    """Eq. 2.6 for K relative velocities against N spheres at once: (K, N) booleans.
+def in_cone(velocity: Vec, offset: Vec, radius: Vec,
+            sphere_velocity: Vec | None = None) -> NDArray[np.bool_]:
+    """Eq. 2.6 for K velocities against N spheres at once: (K, N) booleans.
 
-    ``rel_velocity``: (K, N, 3) or (K, 3) (the same for every sphere); ``offset``: (N, 3) from the
-    vehicle to each centre; ``radius``: (N,).
+    ``velocity``: (K, 3) candidate velocities; ``offset``: (N, 3) from the vehicle to each
+    centre; ``radius``: (N,); ``sphere_velocity``: (N, 3), zero when omitted (then ``velocity``
+    is the relative velocity itself).
     """
-    closing, speed_sq, clearance_sq = _cone_terms(rel_velocity, offset, radius)
+    closing, speed_sq, clearance_sq = _cone_terms(velocity, offset, radius, sphere_velocity)
     return (closing > 0.0) & (closing * closing > speed_sq * clearance_sq)
 
 
-def time_to_collision(rel_velocity: Vec, offset: Vec, radius: Vec) -> Vec:
-    """Seconds until each relative velocity reaches each sphere's surface: (K, N), inf if never.
+def time_to_collision(velocity: Vec, offset: Vec, radius: Vec,
+                      sphere_velocity: Vec | None = None) -> Vec:
+    """Seconds until each velocity reaches each sphere's surface: (K, N), inf if never.
 
-    Zero when already inside and still closing.
+    Zero when already inside and still closing. Arguments as for :func:`in_cone`.
     """
-    closing, speed_sq, clearance_sq = _cone_terms(rel_velocity, offset, radius)
+    closing, speed_sq, clearance_sq = _cone_terms(velocity, offset, radius, sphere_velocity)
     disc = closing * closing - speed_sq * clearance_sq
     hits = (closing > 0.0) & (disc > 0.0)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -210,13 +213,15 @@ def time_to_collision(rel_velocity: Vec, offset: Vec, radius: Vec) -> Vec:
     return np.where(hits, np.maximum(t, 0.0), np.inf)
 
 
-def _cone_terms(rel_velocity: Vec, offset: Vec, radius: Vec) -> tuple[Vec, Vec, Vec]:
-    if rel_velocity.ndim == 2:
-        rel_velocity = rel_velocity[:, None, :]
-    closing = np.einsum("knj,nj->kn", rel_velocity, offset)
-    speed_sq = np.einsum("knj,knj->kn", rel_velocity, rel_velocity)
+def _cone_terms(velocity: Vec, offset: Vec, radius: Vec,
+                sphere_velocity: Vec | None) -> tuple[Vec, Vec, Vec]:
+    """(v - v_o)·l, |v - v_o|² and |l|² - r², expanded into matrix products: no (K, N, 3)."""
+    sv = np.zeros_like(offset) if sphere_velocity is None else sphere_velocity
+    closing = velocity @ offset.T - np.einsum("nj,nj->n", sv, offset)
+    speed_sq = (np.einsum("kj,kj->k", velocity, velocity)[:, None] - 2.0 * (velocity @ sv.T)
+                + np.einsum("nj,nj->n", sv, sv))
     clearance_sq = np.einsum("nj,nj->n", offset, offset) - radius * radius
-    return closing, speed_sq, clearance_sq
+    return closing, np.maximum(speed_sq, 0.0), clearance_sq
 
 
 def acceleration_grid(params: AvoidanceParams) -> Vec:
@@ -271,9 +276,8 @@ class Planner:
         feasible = (speed >= p.v_min_mps - 1e-9) & (speed <= p.v_max_mps + 1e-9)
         ttc = np.full(len(accels), np.inf)
         if len(spheres):
-            rel = v_next[:, None, :] - spheres.velocity_ned_mps[None, :, :]
-            offset = spheres.centre_ned_m - position
-            t = time_to_collision(rel, offset, spheres.radius_m)
+            t = time_to_collision(v_next, spheres.centre_ned_m - position, spheres.radius_m,
+                                  spheres.velocity_ned_mps)
             if p.horizon_s is not None:
                 t = np.where(t <= p.horizon_s, t, np.inf)
             ttc = t.min(axis=1)

@@ -40,8 +40,9 @@ def test_moving_obstacle_uses_the_relative_velocity() -> None:
     # relative velocity is (10, 10, 0), which misses a sphere still centred ahead... and the one
     # pointed 45 degrees to the east hits it: the absolute velocity does not decide.
     obstacle = Spheres(np.array([[100.0, 100.0, 0.0]]), np.array([[0.0, -10.0, 0.0]]), R)
-    rel_north = np.array([[10.0, 0.0, 0.0]]) - obstacle.velocity_ned_mps
-    assert in_cone(rel_north, obstacle.centre_ned_m, R)[0, 0]
+    north = np.array([[10.0, 0.0, 0.0]])
+    assert in_cone(north - obstacle.velocity_ned_mps, obstacle.centre_ned_m, R)[0, 0]
+    assert in_cone(north, obstacle.centre_ned_m, R, obstacle.velocity_ned_mps)[0, 0]
     still = Spheres(obstacle.centre_ned_m, np.zeros((1, 3)), R)
     assert not in_cone(np.array([[10.0, 0.0, 0.0]]), still.centre_ned_m, R)[0, 0]
     feasible, _, _ = planner.evaluate(np.zeros(3), np.array([10.0, 0.0, 0.0]), np.array([500.0, 0, 0]),

@@ -20,8 +20,8 @@ def formation(velocity: list[float], shift: float = 600.0) -> FormationState:
 def outside_all_cones(members: FormationState, d: Decision, i: int, obstacles: Spheres) -> bool:
     v_next = members.velocity_ned_mps[i] + d.accel_ned_mps2 * PARAMS.decision_dt_s
     seen = PLANNER.relevant(members.position_ned_m[i], obstacles)
-    rel = v_next[None] - seen.velocity_ned_mps
-    return not in_cone(rel[None], seen.centre_ned_m - members.position_ned_m[i], seen.radius_m).any()
+    return not in_cone(v_next[None], seen.centre_ned_m - members.position_ned_m[i], seen.radius_m,
+                       seen.velocity_ned_mps).any()
 
 
 def test_keeping_in_free_space_flies_one_common_acceleration() -> None:
@@ -135,11 +135,10 @@ def test_two_members_head_on_inside_d_th_avoid_each_other() -> None:
         assert d.feasible
         v_next = vel[i] + d.accel_ned_mps2 * 0.1
         other = vel[1 - i]
-        assert not in_cone((v_next - other)[None, None], (pos[1 - i] - pos[i])[None],
-                           np.array([1.0]))[0, 0]
+        assert not in_cone((v_next - other)[None], (pos[1 - i] - pos[i])[None], np.array([1.0]))[0, 0]
     # Without the other as an obstacle each would fly straight at the other.
     alone = planner.decide(pos[0], vel[0], np.array([20.0, 0, 0]), Spheres.empty())
-    assert in_cone((vel[0] + alone.accel_ned_mps2 * 0.1 - vel[1])[None, None], (pos[1] - pos[0])[None],
+    assert in_cone((vel[0] + alone.accel_ned_mps2 * 0.1 - vel[1])[None], (pos[1] - pos[0])[None],
                    np.array([1.0]))[0, 0]
 
 

@@ -33,8 +33,10 @@ def test_a_feasible_decision_leaves_every_cone_and_keeps_the_speed_limits(
     v_next = v + d.accel_ned_mps2 * PARAMS.decision_dt_s
     assert PARAMS.v_min_mps - 1e-9 <= np.linalg.norm(v_next) <= PARAMS.v_max_mps + 1e-9
     seen = PLANNER.relevant(p, spheres)
-    rel = v_next[None, :] - seen.velocity_ned_mps
-    assert not in_cone(rel[None], seen.centre_ned_m - p, seen.radius_m).any()
+    assert not in_cone(v_next[None], seen.centre_ned_m - p, seen.radius_m, seen.velocity_ned_mps).any()
+    for n in range(len(seen)):  # and one sphere at a time, on the relative velocity itself
+        rel = (v_next - seen.velocity_ned_mps[n])[None]
+        assert not in_cone(rel, seen.centre_ned_m[n:n + 1] - p, seen.radius_m[n:n + 1]).any()
 
 
 def test_free_space_heads_for_the_target_and_is_deterministic() -> None:

@@ -1,7 +1,8 @@
 """``fleet-sim``: the simulation side's one command.
 
 ``fleet-sim offline SCENARIO --out DIR`` flies a scenario in the offline numerical simulator and
-writes ``summary.json``, ``trajectory.csv`` and the figures.
+writes ``summary.json``, ``trajectory.csv`` and the figures. ``fleet-sim vehicles --count N``
+runs N PX4-SITL-style emulated vehicles.
 """
 
 from __future__ import annotations
@@ -12,6 +13,8 @@ import sys
 from pathlib import Path
 
 from companion.scenario import ScenarioError, load_scenario
+
+from .emulator import cli as emulator_cli
 
 
 def _offline(args: argparse.Namespace) -> int:
@@ -43,6 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
     offline.add_argument("--no-avoidance", action="store_true",
                          help="fly straight at the targets (shows the scenario really collides)")
     offline.set_defaults(func=_offline)
+    vehicles = sub.add_parser("vehicles", help="run N PX4-SITL-style emulated vehicles (MAVLink)")
+    emulator_cli.build_arg_parser(vehicles)
+    vehicles.set_defaults(func=emulator_cli.main_from_args)
     return parser
 
 

@@ -1,0 +1,83 @@
+"""Bad input never stops the emulator: it counts what it drops and keeps answering."""
+
+from __future__ import annotations
+
+import asyncio
+import random
+import socket
+
+import pytest
+from pymavlink.dialects.v20 import common as m
+
+from sim.emulator import Fleet
+
+from .conftest import Client
+
+pytestmark = pytest.mark.timeout(30)
+
+
+def _frame(mav: m.MAVLink, msg: m.MAVLink_message, force_mavlink1: bool = False) -> bytes:
+    return bytes(msg.pack(mav, force_mavlink1=force_mavlink1))
+
+
+async def test_garbage_is_counted_and_vehicle_still_answers(client: Client, fleet1: Fleet) -> None:
+    v = fleet1.vehicles[0]
+    link = v.api_link
+    rng = random.Random(1)
+    other = m.MAVLink(None, 245, 190)
+    good_cmd = other.command_long_encode(1, 1, m.MAV_CMD_DO_SET_MODE, 0, 1, 4, 3, 0, 0, 0, 0)
+    good = _frame(other, good_cmd)
+    bad_crc = bytearray(good)
+    bad_crc[-1] ^= 0xFF
+    unknown = bytearray(_frame(other, other.heartbeat_encode(6, 8, 0, 0, 0)))
+    unknown[7:10] = (60000).to_bytes(3, "little")  # a message id nobody defines
+    for_other = _frame(other, other.command_long_encode(9, 1, m.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+    v1 = _frame(other, other.command_long_encode(1, 1, m.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0),
+                force_mavlink1=True)
+    attacks = [
+        bytes(rng.getrandbits(8) for _ in range(300)),
+        bytes(bad_crc),
+        good[: len(good) // 2],  # truncated
+        bytes(unknown),
+        for_other,
+        v1,
+        b"\xfd\xff" + bytes(20),  # header claiming 255 bytes
+        bytes(20000),  # oversize
+    ]
+    target = ("127.0.0.1", v.config.api_bind_port)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        # A flood, in bursts the socket buffer can hold (the test shares the emulator's loop).
+        for _ in range(200):
+            for a in attacks:
+                s.sendto(a, target)
+            for _ in range(2):
+                s.sendto(bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 600))), target)
+            await asyncio.sleep(0.002)
+    ack = await client.command(m.MAV_CMD_DO_SET_SERVO, 1, 1500, timeout_s=3.0)
+    assert ack is not None and ack.result == m.MAV_RESULT_UNSUPPORTED
+    d = link.drops
+    assert d.bad_crc >= 200 and d.truncated >= 200 and d.unknown_id >= 200
+    assert d.other_system >= 200 and d.mavlink1 >= 200 and d.oversize >= 200 and d.handler_error == 0
+    assert not v.armed  # neither the MAVLink1 nor the other-system arm command was obeyed
+    assert fleet1.overruns < 50
+    hb = await client.arecv("HEARTBEAT", 2.0)
+    assert hb is not None
+
+
+async def test_invalid_setpoints_are_ignored_like_px4(client: Client, fleet1: Fleet) -> None:
+    v = fleet1.vehicles[0]
+    # Nothing set, FORCE with acceleration, unsupported frame: none is proof of life.
+    client.mav.set_position_target_local_ned_send(0, 1, 1, m.MAV_FRAME_LOCAL_NED, 0x1FF, *([0.0] * 11))
+    client.mav.set_position_target_local_ned_send(0, 1, 1, m.MAV_FRAME_LOCAL_NED, 3135 | 512, *([0.0] * 11))
+    client.mav.set_position_target_local_ned_send(0, 1, 1, m.MAV_FRAME_LOCAL_OFFSET_NED, 2503, *([0.0] * 11))
+    ack = await client.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert ack.result == m.MAV_RESULT_ACCEPTED
+    ack = await client.command(m.MAV_CMD_DO_SET_MODE, 1, 6)
+    assert ack.result == m.MAV_RESULT_TEMPORARILY_REJECTED
+    assert any("invalid" in t for t in client.texts) and any("force" in t for t in client.texts)
+    # Position x without y is PX4-invalid: accepted as proof of life, tracked as "brake".
+    client.mav.set_position_target_local_ned_send(0, 1, 1, m.MAV_FRAME_LOCAL_NED, 0b110111111110, 5.0,
+                                                  *([0.0] * 10))
+    ack = await client.command(m.MAV_CMD_DO_SET_MODE, 1, 6)
+    assert ack.result == m.MAV_RESULT_ACCEPTED
+    assert v.active_setpoint is not None or v.mode.name == "OFFBOARD"

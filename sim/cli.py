@@ -37,6 +37,21 @@ def _offline(args: argparse.Namespace) -> int:
     return 0 if summary["collisions"] == 0 and summary["all_arrived"] else 1
 
 
+def _run(args: argparse.Namespace) -> int:
+    from .runner import RunOptions, run_live
+
+    scenario = load_scenario(args.scenario)
+    options = RunOptions(obstacle_rate_hz=args.obstacle_rate_hz,
+                         obstacle_delay_s=args.obstacle_delay_s,
+                         avoidance=False if args.no_avoidance else None, show=args.show)
+    summary = run_live(scenario, Path(args.out), options)
+    brief = {k: summary[k] for k in ("scenario", "collisions", "min_obstacle_clearance_m",
+                                     "min_separation_m", "all_arrived")}
+    print(json.dumps({**brief, "latency_ms": summary["live"]["latency_ms"]}))
+    print(f"wrote {args.out}/summary.json, live.json, trajectory.csv, figures and logs/")
+    return 0 if summary["collisions"] == 0 and summary["all_arrived"] else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fleet-sim", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -46,6 +61,17 @@ def build_parser() -> argparse.ArgumentParser:
     offline.add_argument("--no-avoidance", action="store_true",
                          help="fly straight at the targets (shows the scenario really collides)")
     offline.set_defaults(func=_offline)
+    run = sub.add_parser("run", help="fly a scenario live: emulator, companions, Zenoh")
+    run.add_argument("scenario", help="scenario TOML file (see config/scenarios/)")
+    run.add_argument("--out", required=True, help="output directory")
+    run.add_argument("--no-avoidance", action="store_true",
+                     help="companions fly straight at the targets")
+    run.add_argument("--obstacle-rate-hz", type=float, default=20.0,
+                     help="obstacle track publish rate (default 20)")
+    run.add_argument("--obstacle-delay-s", type=float, default=None,
+                     help="added obstacle track delay (default: the scenario's comm_delay_s)")
+    run.add_argument("--show", action="store_true", help="print the fleet once a second")
+    run.set_defaults(func=_run)
     vehicles = sub.add_parser("vehicles", help="run N PX4-SITL-style emulated vehicles (MAVLink)")
     emulator_cli.build_arg_parser(vehicles)
     vehicles.set_defaults(func=emulator_cli.main_from_args)

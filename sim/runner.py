@@ -1,0 +1,357 @@
+"""``fleet-sim run``: the full emulated formation flight with real processes.
+
+One emulator process (every vehicle, placed on the ground below its scenario start), one
+``companion run`` process per vehicle, and in this process a Zenoh router, the obstacle
+publisher and a recorder of every state on the bus. When every vehicle hovers at its start
+("ready"), the runner sends the mission go (``fleet/<fleet>/mission``, scenario t=0 = ``t0``,
+repeated at 1 Hz so a restarted companion learns it too). After ``duration_s`` of scenario
+time everything is stopped (also on Ctrl-C: each child runs in its own process group, which
+is signalled and then killed), and the recorded states, resampled onto a 20 Hz grid from
+t0, go through :func:`sim.metrics.write_outputs` exactly as ``fleet-sim offline`` does.
+
+The router session is opened before any child starts only for the port; children are
+started with ``subprocess`` (fork+exec), which is safe after ``zenoh.open``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import msgspec
+import numpy as np
+import zenoh
+
+from companion.bus import Keys, zenoh_config
+from companion.config import ZenohSettings
+from companion.scenario import Scenario
+from companion.schema import (SCHEMA_VERSION, BadPayload, DecisionMsg, MissionGo, VehicleState,
+                              decode, encode)
+
+from .metrics import Track, write_outputs
+
+GRID_DT_S = 0.05
+READY_TIMEOUT_S = 90.0
+STOP_GRACE_S = 8.0
+
+
+@dataclass
+class RunOptions:
+    obstacle_rate_hz: float = 20.0
+    #: Added obstacle-track delay; None: the scenario's comm_delay_s.
+    obstacle_delay_s: float | None = None
+    avoidance: bool | None = None
+    show: bool = False
+    #: (scenario time s, action(runner)) pairs, run once each: fault injection for tests.
+    schedule: list[tuple[float, Callable[[LiveRun], None]]] = field(default_factory=list)
+    #: Extra [control] / [mission] keys for every companion.
+    control: dict[str, Any] = field(default_factory=dict)
+    mission: dict[str, Any] = field(default_factory=dict)
+
+
+def free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def free_udp_base(count: int) -> int:
+    """A port p with p .. p+count-1 free for UDP (probed by binding)."""
+    for _ in range(50):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", 0))
+            base = s.getsockname()[1]
+        if base + count >= 65000:
+            continue
+        try:
+            probes = []
+            for p in range(base, base + count):
+                probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                probes.append(probe)
+                probe.bind(("127.0.0.1", p))
+            return base
+        except OSError:
+            continue
+        finally:
+            for probe in probes:
+                probe.close()
+    raise RuntimeError("no free UDP port range")
+
+
+class LiveRun:
+    """One live flight; use :meth:`run`, which always cleans up."""
+
+    def __init__(self, scenario: Scenario, out_dir: Path, options: RunOptions = RunOptions()) -> None:
+        self.scenario, self.out_dir, self.opt = scenario, out_dir, options
+        self.ids = [v.id for v in scenario.vehicles]
+        # Unique per run so parallel runs never hear each other.
+        self.keys = Keys(f"{scenario.name}-{os.getpid()}-{int(time.time() * 1000) % 100000}")
+        self.log_dir = out_dir / "logs"
+        self.router_port = free_tcp_port()
+        self.api_remote_base = free_udp_base(len(self.ids))
+        self.api_bind_base = free_udp_base(len(self.ids))
+        self.fleet_file = out_dir / "fleet.toml"
+        self.children: dict[str, subprocess.Popen[bytes]] = {}
+        self.states: list[VehicleState] = []
+        self.decisions: list[DecisionMsg] = []
+        self.latest: dict[int, VehicleState] = {}
+        self.bad_payloads = 0
+        self.t0_s: float | None = None
+        self._lock = threading.Lock()
+
+    # ---- files -------------------------------------------------------------------------
+    def write_files(self) -> None:
+        s = self.scenario
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.log_dir.mkdir(exist_ok=True)
+        starts = [[v.start[0], v.start[1], 0.0] for v in s.vehicles]  # on the ground below
+        (self.out_dir / "emulator_starts.json").write_text(json.dumps({"starts_ned": starts}))
+        lowest_start_alt_m = min(-v.start[2] for v in s.vehicles)
+        avoidance = s.scenario.avoidance if self.opt.avoidance is None else self.opt.avoidance
+        fleet = {
+            "fleet": {"name": self.keys.fleet},
+            "zenoh": {"mode": "peer", "connect": [f"tcp/127.0.0.1:{self.router_port}"]},
+            "control": {"rate_hz": 1.0 / s.scenario.dt_s, **self.opt.control},
+            "mission": {"takeoff_alt_m": float(np.clip(lowest_start_alt_m / 2, 2.5, 10.0)),
+                        "arrival_radius_m": s.scenario.arrival_radius_m,
+                        "strategy": s.scenario.strategy, "avoidance": avoidance,
+                        **self.opt.mission},
+            "limits": {k: v for k, v in msgspec.to_builtins(s.limits).items() if v is not None},
+            "vehicles": [{"id": v.id, "start": list(v.start), "target": list(v.target),
+                          "mavlink_url": f"udpin://127.0.0.1:{self.api_remote_base + i}"}
+                         for i, v in enumerate(s.vehicles)],
+        }
+        self.fleet_file.write_text(_toml(fleet))
+
+    # ---- processes ---------------------------------------------------------------------------
+    def _spawn(self, name: str, argv: list[str]) -> None:
+        log = open(self.log_dir / f"{name}.log", "ab")
+        self.children[name] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT,
+                                               stdin=subprocess.DEVNULL, start_new_session=True)
+        log.close()
+
+    def start_emulator(self) -> None:
+        self._spawn("emulator", [sys.executable, "-m", "sim.emulator",
+                                 "--scenario", str(self.out_dir / "emulator_starts.json"),
+                                 "--count", str(len(self.ids)), "--no-gcs",
+                                 "--api-bind-base", str(self.api_bind_base),
+                                 "--api-remote-base", str(self.api_remote_base),
+                                 "--log-level", "WARNING"])
+
+    def start_companion(self, vehicle: int) -> None:
+        self._spawn(f"companion_{vehicle}", [sys.executable, "-m", "companion.cli", "run",
+                                             "--config", str(self.fleet_file),
+                                             "--vehicle", str(vehicle)])
+
+    def kill_companion(self, vehicle: int) -> None:
+        """SIGKILL, as a crash: no offboard stop, so the vehicle's PX4 must fail over."""
+        child = self.children.pop(f"companion_{vehicle}")
+        os.killpg(child.pid, signal.SIGKILL)
+        child.wait()
+
+    def stop_all(self) -> dict[str, int | None]:
+        """SIGTERM every child's group (companions first), wait, then SIGKILL what is left."""
+        order = sorted(self.children, key=lambda n: n == "emulator")
+        codes: dict[str, int | None] = {}
+        for group in ([n for n in order if n != "emulator"], [n for n in order if n == "emulator"]):
+            for name in group:
+                _signal(self.children[name], signal.SIGTERM)
+            deadline = time.time() + STOP_GRACE_S
+            for name in group:
+                child = self.children[name]
+                try:
+                    codes[name] = child.wait(max(0.1, deadline - time.time()))
+                except subprocess.TimeoutExpired:
+                    _signal(child, signal.SIGKILL)
+                    codes[name] = child.wait()
+                    codes[name] = None
+        self.children.clear()
+        return codes
+
+    # ---- bus -------------------------------------------------------------------------------
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        """Zenoh thread: decode (microseconds) and append; never blocks."""
+        try:
+            payload = decode(sample.payload.to_bytes())
+        except BadPayload:
+            self.bad_payloads += 1
+            return
+        with self._lock:
+            if isinstance(payload, VehicleState):
+                self.states.append(payload)
+                self.latest[payload.id] = payload
+            elif isinstance(payload, DecisionMsg):
+                self.decisions.append(payload)
+
+    def _all_ready(self) -> bool:
+        with self._lock:
+            return all(self.latest.get(i) is not None and self.latest[i].status == "ready"
+                       for i in self.ids)
+
+    # ---- the flight ------------------------------------------------------------------------
+    def run(self) -> dict[str, Any]:
+        from .obstacles import ObstaclePublisher
+
+        self.write_files()
+        settings = ZenohSettings(listen=[f"tcp/127.0.0.1:{self.router_port}"])
+        session = zenoh.open(zenoh_config(settings, mode="router"))
+        subscriber = session.declare_subscriber(f"fleet/{self.keys.fleet}/vehicles/*/*",
+                                                self._on_sample)
+        delay = self.scenario.scenario.comm_delay_s if self.opt.obstacle_delay_s is None \
+            else self.opt.obstacle_delay_s
+        obstacles = ObstaclePublisher(session, self.keys, self.scenario, self.opt.obstacle_rate_hz,
+                                      delay)
+        summary: dict[str, Any] = {}
+        try:
+            self.start_emulator()
+            time.sleep(0.5)
+            for vid in self.ids:
+                self.start_companion(vid)
+            obstacles.start()
+            self._wait_ready()
+            self.t0_s = time.time() + 1.0
+            obstacles.t0_s = self.t0_s
+            self._fly(session)
+        finally:
+            codes = self.stop_all()
+            obstacles.stop()
+            subscriber.undeclare()
+            session.close()
+        if self.t0_s is not None:
+            summary = self.write_outputs(codes)
+        return summary
+
+    def _wait_ready(self) -> None:
+        deadline = time.time() + READY_TIMEOUT_S
+        while not self._all_ready():
+            dead = [n for n, c in self.children.items() if c.poll() is not None]
+            if dead:
+                raise RuntimeError(f"{dead} exited before the go; see {self.log_dir}")
+            if time.time() > deadline:
+                with self._lock:
+                    status = {i: s.status for i, s in self.latest.items()}
+                raise RuntimeError(f"not every vehicle ready within {READY_TIMEOUT_S} s: {status}")
+            time.sleep(0.2)
+
+    def _fly(self, session: zenoh.Session) -> None:
+        schedule = sorted(self.opt.schedule, key=lambda item: item[0])
+        end_s = self.t0_s + self.scenario.scenario.duration_s
+        next_go_s = next_show_s = 0.0
+        while (now := time.time()) < end_s:
+            if now >= next_go_s:
+                session.put(self.keys.mission, encode(MissionGo(SCHEMA_VERSION, self.t0_s)))
+                next_go_s = now + 1.0
+            while schedule and now - self.t0_s >= schedule[0][0]:
+                schedule.pop(0)[1](self)
+            if self.opt.show and now >= next_show_s:
+                self._show(now)
+                next_show_s = now + 1.0
+            time.sleep(0.05)
+
+    def _show(self, now: float) -> None:
+        with self._lock:
+            latest = dict(self.latest)
+        cells = []
+        for vid, target in zip(self.ids, (v.target for v in self.scenario.vehicles)):
+            s = latest.get(vid)
+            if s is None:
+                cells.append(f"{vid}:-")
+                continue
+            dist = float(np.linalg.norm(np.subtract(s.position_ned_m, target)))
+            cells.append(f"{vid}:{s.status[:6]} n={s.position_ned_m[0]:6.1f} "
+                         f"e={s.position_ned_m[1]:5.1f} to_go={dist:5.1f}")
+        print(f"t={now - self.t0_s:5.1f}s  " + " | ".join(cells), flush=True)
+
+    # ---- outputs -----------------------------------------------------------------------------
+    def track(self) -> Track:
+        """The recorded states resampled (linear) onto the grid t = 0, 0.05, ... from t0."""
+        s = self.scenario
+        t = np.arange(0.0, s.scenario.duration_s + GRID_DT_S / 2, GRID_DT_S)
+        m = len(self.ids)
+        pos = np.full((len(t), m, 3), np.nan)
+        vel = np.full((len(t), m, 3), np.nan)
+        for k, vid in enumerate(self.ids):
+            rows = sorted({x.t_meas_s: x for x in self.states if x.id == vid}.values(),
+                          key=lambda x: x.t_meas_s)
+            if len(rows) < 2:
+                continue
+            ts = np.array([x.t_meas_s for x in rows]) - self.t0_s
+            p = np.array([x.position_ned_m for x in rows])
+            v = np.array([x.velocity_ned_mps for x in rows])
+            seen = (t >= ts[0]) & (t <= ts[-1])
+            for axis in range(3):
+                pos[seen, k, axis] = np.interp(t[seen], ts, p[:, axis])
+                vel[seen, k, axis] = np.interp(t[seen], ts, v[:, axis])
+        obstacles = [s.obstacles_at(x) for x in t]
+        n = len(s.obstacles)
+        return Track(t, self.ids, pos, vel, np.array([v.target for v in s.vehicles], dtype=float),
+                     [o.id for o in s.obstacles],
+                     np.stack([o.centre_ned_m for o in obstacles]) if n else np.zeros((len(t), 0, 3)),
+                     np.stack([o.velocity_ned_mps for o in obstacles]) if n else np.zeros((len(t), 0, 3)),
+                     np.array([o.radius_m for o in s.obstacles]))
+
+    def live_stats(self, exit_codes: dict[str, int | None]) -> dict[str, Any]:
+        flying = [d for d in self.decisions if d.t_s >= self.t0_s]
+        latency_ms = np.array([d.latency_s for d in flying]) * 1e3
+        compute_ms = np.array([d.compute_s for d in flying]) * 1e3
+        expected = len(self.ids) * self.scenario.scenario.duration_s / self.scenario.scenario.dt_s
+
+        def pct(x: np.ndarray, q: float) -> float | None:
+            return round(float(np.percentile(x, q)), 3) if x.size else None
+
+        return {
+            "decisions": len(flying),
+            "decisions_expected": int(expected),
+            "latency_ms": {"median": pct(latency_ms, 50), "p99": pct(latency_ms, 99)},
+            "compute_ms": {"median": pct(compute_ms, 50), "p99": pct(compute_ms, 99)},
+            "basis": {b: sum(d.basis == b for d in flying) for b in ("formation", "individual", "none")},
+            "infeasible": sum(not d.feasible for d in flying),
+            "bad_payloads": self.bad_payloads,
+            "exit_codes": exit_codes,
+        }
+
+    def write_outputs(self, exit_codes: dict[str, int | None]) -> dict[str, Any]:
+        s = self.scenario
+        summary = write_outputs(self.track(), self.out_dir, s.name, s.limits.d_safe_m,
+                                s.scenario.arrival_radius_m)
+        live = self.live_stats(exit_codes)
+        (self.out_dir / "live.json").write_text(json.dumps(live, indent=2) + "\n")
+        return {**summary, "live": live}
+
+
+def _toml(doc: dict[str, Any]) -> str:
+    """Tables of scalars and lists, and arrays of such tables: all a fleet file needs.
+
+    (msgspec's TOML encoder needs tomli_w, which is not a dependency.) JSON scalars and arrays
+    of numbers/strings are valid TOML values.
+    """
+    lines: list[str] = []
+    for name, table in doc.items():
+        rows = table if isinstance(table, list) else [table]
+        for row in rows:
+            lines.append(f"[[{name}]]" if isinstance(table, list) else f"[{name}]")
+            lines += [f"{k} = {json.dumps(v)}" for k, v in row.items()]
+            lines.append("")
+    return "\n".join(lines)
+
+
+def _signal(child: subprocess.Popen[bytes], sig: int) -> None:
+    try:
+        os.killpg(child.pid, sig)
+    except ProcessLookupError:
+        pass
+
+
+def run_live(scenario: Scenario, out_dir: Path, options: RunOptions = RunOptions()) -> dict[str, Any]:
+    """Fly ``scenario`` live; returns the summary (plus ``live`` stats)."""
+    return LiveRun(scenario, out_dir, options).run()

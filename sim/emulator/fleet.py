@@ -18,7 +18,7 @@ import logging
 import threading
 import time
 from dataclasses import dataclass
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 from .disturbances import NoiseConfig, WindConfig
 from .geo import PX4_SITL_HOME, GeoPoint
@@ -157,9 +157,9 @@ class Fleet:
                 self._guarded(v.service_links, t)
             await asyncio.sleep(max(0.0, next_s - time.monotonic()))
 
-    def _guarded(self, fn: "object", arg: float) -> None:
+    def _guarded(self, fn: Callable[[float], None], arg: float) -> None:
         try:
-            fn(arg)  # type: ignore[operator]
+            fn(arg)
         except Exception:  # one broken vehicle must not stop the fleet
             log.exception("emulator step failed")
 

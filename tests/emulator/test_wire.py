@@ -7,6 +7,7 @@ import struct
 import time
 
 import pytest
+from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as m
 
 from sim.emulator import Fleet
@@ -162,3 +163,18 @@ async def test_several_vehicles_have_own_ids_and_ports() -> None:
         finally:
             for c in clients:
                 c.close()
+
+
+def test_fleet_runs_in_a_background_thread() -> None:
+    ports = free_ports(2)
+    fleet = Fleet(2, ports)
+    fleet.start_in_thread()
+    try:
+        conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{ports.api_remote + 1}", dialect="common")
+        hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=3.0)
+        assert hb is not None and hb.get_srcSystem() == 2
+        conn.close()
+        assert fleet.steps > 0
+    finally:
+        fleet.stop_thread()
+    assert fleet.vehicles[0].api_link.local_port is None  # sockets closed

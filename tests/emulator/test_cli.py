@@ -1,0 +1,57 @@
+"""The command-line front end: arguments, scenario starts, a clean SIGTERM exit."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from sim.emulator.cli import build_arg_parser
+from sim.emulator.scenario import load_starts
+
+from .conftest import free_udp_block
+
+pytestmark = pytest.mark.timeout(30)
+
+
+def test_scenario_starts_from_toml_and_json(tmp_path: Path) -> None:
+    toml = tmp_path / "s.toml"
+    toml.write_text('[[vehicles]]\nstart_ned = [0, 0, 0]\n[[vehicles]]\nstart_ned = [5, -3]\n')
+    assert load_starts(toml) == [(0.0, 0.0, 0.0), (5.0, -3.0, 0.0)]
+    js = tmp_path / "s.json"
+    js.write_text('{"starts_ned": [[1, 2, 0]]}')
+    assert load_starts(js) == [(1.0, 2.0, 0.0)]
+    bad = tmp_path / "bad.toml"
+    bad.write_text("name = 'x'\n")
+    with pytest.raises(ValueError):
+        load_starts(bad)
+
+
+def test_arguments_default_to_px4_sitl_layout() -> None:
+    parser = argparse.ArgumentParser()
+    build_arg_parser(parser)
+    args = parser.parse_args(["--count", "3", "--home", "1.5,2.5,100"])
+    assert (args.count, args.api_bind_base, args.api_remote_base, args.gcs_bind_base) == (3, 14580, 14540, 18570)
+    assert args.home.lat_deg == 1.5 and args.home.alt_m == 100.0
+
+
+def test_runs_until_sigterm_and_exits_cleanly() -> None:
+    api, remote = free_udp_block(2), free_udp_block(2)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sim.emulator", "--count", "2", "--api-bind-base", str(api),
+         "--api-remote-base", str(remote), "--no-gcs", "--log-level", "WARNING"],
+        stdout=subprocess.PIPE, text=True)
+    try:
+        lines = [proc.stdout.readline() for _ in range(2)]  # type: ignore[union-attr]
+        assert f"udpin://0.0.0.0:{remote}" in lines[0] and f"udpin://0.0.0.0:{remote + 1}" in lines[1]
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=5) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()

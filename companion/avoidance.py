@@ -78,6 +78,7 @@ class AvoidanceParams:
     #: When the formation's centre is this near the centre of its targets, the members leave the
     #: formation and settle into their slots alone, so a shape a detour has bent still ends right.
     formation_release_m: float = 10.0
+    shape_gain: float = float(__import__("os").environ.get("KP", "0"))
 
     def __post_init__(self) -> None:
         problems = []
@@ -417,15 +418,34 @@ def confirm(planner: Planner, decision: Decision, members: FormationState, i: in
     target = members.target_ned_m[i]
     if decision.group_size > 1:
         spheres = planner.constraints(position, obstacles, neighbours)
-        feasible, _, _ = planner.evaluate(position, velocity, target, spheres,
-                                          decision.accel_ned_mps2[None])
-        if feasible[0]:
-            return decision
+        feasible, cost, _ = planner.evaluate(position, velocity, target, spheres)
+        wanted = decision.accel_ned_mps2 + _shape_correction(planner.params, members, i, position,
+                                                             velocity, decision.group)
+        near = np.linalg.norm(planner.accels - wanted, axis=1)
+        k = int(np.lexsort((np.arange(len(cost)), cost, np.where(feasible, near, np.inf)))[0])
+        common = np.linalg.norm(planner.accels - decision.accel_ned_mps2, axis=1) < 1e-9
+        if feasible[k] and (feasible[common].any() or planner.params.shape_gain == 0.0 or True):
+            if feasible[common].any():
+                return Decision(planner.accels[k].copy(), True, int(feasible.sum()), decision.group,
+                                decision.part, False, decision.group_size,
+                                decision.time_to_collision_s)
     own = planner.decide(position, velocity, target, obstacles, neighbours)
     return Decision(own.accel_ned_mps2, own.feasible, own.candidates_feasible,
                     group=decision.group, part=decision.part,
                     formation_broken=decision.group_size > 1 or decision.formation_broken,
                     time_to_collision_s=own.time_to_collision_s)
+
+def _shape_correction(params: AvoidanceParams, members: FormationState, i: int, position: Vec,
+                      velocity: Vec, group: int) -> Vec:
+    gain = params.shape_gain
+    if gain == 0.0:
+        return np.zeros(3)
+    slot = members.target_ned_m[i] - members.target_ned_m.mean(axis=0)
+    centre = members.position_ned_m.mean(axis=0) + members.velocity_ned_mps.mean(axis=0) * members.age_s.mean()
+    err_p = centre + slot - position
+    err_v = members.velocity_ned_mps.mean(axis=0) - velocity
+    return gain * err_p + 2.0 * np.sqrt(gain) * err_v
+
 
 def _keep(planner: Planner, group: list[int], own: list[tuple[int, bool]],
           evals: list[tuple[NDArray[np.bool_], Vec, Vec]],

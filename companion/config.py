@@ -54,6 +54,8 @@ class Control(_Strict):
     snapshot_lag_s: float = 0.1
     #: A neighbour or obstacle state older than this is forgotten.
     staleness_s: float = 1.5
+    #: A silent vehicle is still avoided (braking to a stop, growing radius) until this age.
+    forget_s: float = 10.0
     #: How long each member's published states are kept for snapshots.
     history_s: float = 2.0
     #: No own telemetry for longer than this: stop streaming setpoints (PX4 fails over).
@@ -166,6 +168,7 @@ def check(c: CompanionConfig) -> list[str]:
     positive = {"$.control.rate_hz": c.control.rate_hz,
                 "$.control.staleness_s": c.control.staleness_s,
                 "$.control.history_s": c.control.history_s,
+                "$.control.forget_s": c.control.forget_s,
                 "$.control.telemetry_timeout_s": c.control.telemetry_timeout_s,
                 "$.mission.takeoff_alt_m": c.mission.takeoff_alt_m,
                 "$.mission.arrival_radius_m": c.mission.arrival_radius_m,

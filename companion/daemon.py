@@ -48,7 +48,8 @@ class Daemon:
         self.planner = Planner(config.limits.to_params(config.period_s))
         c = config.control
         self.view = FleetView(config.members, config.vehicle_id, config.period_s,
-                              c.snapshot_lag_s, c.staleness_s, c.history_s)
+                              c.snapshot_lag_s, c.staleness_s, c.history_s, c.forget_s,
+                              config.limits.accel_max)
         self.phase: Status = "starting"
         self.t0_s: float | None = None
         self.frame: FrameMap | None = None

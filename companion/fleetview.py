@@ -12,7 +12,11 @@ Member classes at ``T``, by the age of a member's newest state with ``t_meas <= 
 - ``age <= usable_age_s`` (3 control periods): in the snapshot;
 - ``usable_age_s < age <= staleness_s``: *missing* (late, dropped, just died): this tick every
   member avoids on its own (individual avoidance, the others as extrapolated neighbours);
-- ``age > staleness_s`` or never heard: *forgotten*, the formation goes on without it.
+- ``age > staleness_s``: the formation goes on without it, but it is still avoided until
+  ``forget_s``: a silent vehicle's PX4 fails over to Hold, so it is predicted braking to a stop
+  (stop point per axis at ``brake_mps2``, velocity 0) with a radius growing with its age (capped
+  at ``SILENT_GROWTH_CAP_S``), not dead-reckoned on at its last velocity;
+- never heard, or older than ``forget_s``: forgotten.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ import bisect
 import math
 from collections import deque
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -32,6 +37,8 @@ FUTURE_TOLERANCE_S = 0.05
 #: Statuses of a member that flies the formation's common acceleration; a member in another
 #: status (positioning, failsafe, landing, ...) is only avoided, as a sphere of ``d_safe``.
 FORMATION_STATUSES = frozenset({"flying", "arrived"})
+#: A silent vehicle's radius stops growing after this age (it is braked and hovering by then).
+SILENT_GROWTH_CAP_S = 3.0
 
 
 @dataclass(frozen=True)
@@ -76,7 +83,8 @@ class _History:
 
 class FleetView:
     def __init__(self, members: list[int], own_id: int, period_s: float, snapshot_lag_s: float,
-                 staleness_s: float, history_s: float) -> None:
+                 staleness_s: float, history_s: float, forget_s: float = 10.0,
+                 brake_mps2: tuple[float, float, float] = (3.0, 3.0, 3.0)) -> None:
         self.members = sorted(members)
         self.own_id = own_id
         self.period_s = period_s
@@ -84,6 +92,8 @@ class FleetView:
         self.staleness_s = staleness_s
         self.history_s = max(history_s, staleness_s + snapshot_lag_s)
         self.usable_age_s = 3.0 * period_s
+        self.forget_s = max(forget_s, staleness_s)
+        self.brake_mps2 = np.asarray(brake_mps2, dtype=float)
         self.vehicles: dict[int, _History] = {}
         self.obstacles: dict[str, _History] = {}
         self.refused = 0
@@ -121,12 +131,12 @@ class FleetView:
             age = time_s - state.t_meas_s if state else math.inf
             if vid in self.members and age <= self.usable_age_s and state.status in FORMATION_STATUSES:
                 rows.append((state, age))
-            elif vid in self.members and age <= self.usable_age_s:
+            elif age <= self.usable_age_s:
                 others.append((state.position_ned_m, state.velocity_ned_mps, 0.0, age))
-            elif vid in self.members and age <= self.staleness_s:
-                missing.append(vid)
-            elif age <= self.staleness_s:
-                others.append((state.position_ned_m, state.velocity_ned_mps, 0.0, age))
+            elif age <= self.forget_s:
+                if vid in self.members and age <= self.staleness_s:
+                    missing.append(vid)
+                others.append(self._silent(state, age))
         rows.sort(key=lambda row: row[0].index)
         ids = [s.id for s, _ in rows]
         state = FormationState(
@@ -138,11 +148,17 @@ class FleetView:
         return Snapshot(time_s, ids, state, sorted(missing), _spheres(others))
 
     def neighbours(self, now_s: float) -> Spheres:
-        """Every other vehicle's newest state within the staleness bound, aged (radius 0)."""
+        """Every other vehicle's newest state, aged (radius 0); silent ones braking to a stop."""
         latest = [(h.items[-1], now_s - h.times[-1]) for vid, h in self.vehicles.items()
                   if vid != self.own_id and h.times]
         return _spheres([(s.position_ned_m, s.velocity_ned_mps, 0.0, age)
-                         for s, age in latest if age <= self.staleness_s])
+                         if age <= self.usable_age_s else self._silent(s, age)
+                         for s, age in latest if age <= self.forget_s])
+
+    def _silent(self, state: VehicleState, age_s: float) -> tuple[Any, Any, float, float]:
+        v = np.asarray(state.velocity_ned_mps)
+        stop = np.asarray(state.position_ned_m) + v * np.abs(v) / (2.0 * self.brake_mps2)
+        return tuple(stop), (0.0, 0.0, 0.0), 0.0, min(age_s, SILENT_GROWTH_CAP_S)
 
     def obstacles_at(self, time_s: float) -> Spheres:
         """Every obstacle's newest track measured by ``time_s``, aged to ``time_s``."""

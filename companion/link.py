@@ -68,7 +68,8 @@ class VehicleLink:
         self.offboard = OffboardAsync(system)
         self.own: OwnState | None = None
         self.armed = False
-        self.in_air = False
+        #: None until the first in-air report: a restarted daemon must not take off again.
+        self.in_air: bool | None = None
         self.mode = "UNKNOWN"
         self._tasks: list[asyncio.Task[None]] = []
 
@@ -127,14 +128,16 @@ class VehicleLink:
 
     async def take_off(self, altitude_m: float, timeout_s: float) -> None:
         """Arm and climb to ``altitude_m`` above home (PX4 AUTO.TAKEOFF), unless already flying."""
-        if self.armed and self.in_air:
-            event(log, "takeoff_skipped", why="already armed and in the air (rejoining)")
+        deadline = time.monotonic() + timeout_s
+        while self.in_air is None and time.monotonic() < deadline:
+            await asyncio.sleep(0.05)
+        if self.in_air:
+            event(log, "takeoff_skipped", why="already in the air (rejoining)")
             return
         await self.action.set_takeoff_altitude(altitude_m)
         await self.action.arm()
         start_d_m = self.own.position_ned_m[2] if self.own is not None else 0.0
         await self.action.takeoff()
-        deadline = time.monotonic() + timeout_s
         while self.own is None or start_d_m - self.own.position_ned_m[2] < 0.9 * altitude_m:
             if time.monotonic() > deadline:
                 raise LinkError(f"did not reach {altitude_m} m within {timeout_s:.0f} s")

@@ -43,6 +43,7 @@ from .metrics import Track, write_outputs
 GRID_DT_S = 0.05
 READY_TIMEOUT_S = 90.0
 STOP_GRACE_S = 8.0
+GAP_S = 0.5
 
 
 @dataclass
@@ -57,6 +58,10 @@ class RunOptions:
     #: Extra [control] / [mission] keys for every companion.
     control: dict[str, Any] = field(default_factory=dict)
     mission: dict[str, Any] = field(default_factory=dict)
+    #: Keep flying (and recording) this long after the scenario's duration_s.
+    extra_time_s: float = 0.0
+    #: PX4 parameter overrides for every emulated vehicle (e.g. COM_OBL_RC_ACT).
+    emulator_params: dict[str, float] = field(default_factory=dict)
 
 
 def free_tcp_port() -> int:
@@ -107,7 +112,12 @@ class LiveRun:
         self.latest: dict[int, VehicleState] = {}
         self.bad_payloads = 0
         self.t0_s: float | None = None
+        self.session: zenoh.Session | None = None
         self._lock = threading.Lock()
+
+    @property
+    def duration_s(self) -> float:
+        return self.scenario.scenario.duration_s + self.opt.extra_time_s
 
     # ---- files -------------------------------------------------------------------------
     def write_files(self) -> None:
@@ -146,7 +156,8 @@ class LiveRun:
                                  "--count", str(len(self.ids)), "--no-gcs",
                                  "--api-bind-base", str(self.api_bind_base),
                                  "--api-remote-base", str(self.api_remote_base),
-                                 "--log-level", "WARNING"])
+                                 "--log-level", "WARNING",
+                                 *(f"--param={k}={v}" for k, v in self.opt.emulator_params.items())])
 
     def start_companion(self, vehicle: int) -> None:
         self._spawn(f"companion_{vehicle}", [sys.executable, "-m", "companion.cli", "run",
@@ -204,7 +215,7 @@ class LiveRun:
 
         self.write_files()
         settings = ZenohSettings(listen=[f"tcp/127.0.0.1:{self.router_port}"])
-        session = zenoh.open(zenoh_config(settings, mode="router"))
+        session = self.session = zenoh.open(zenoh_config(settings, mode="router"))
         subscriber = session.declare_subscriber(f"fleet/{self.keys.fleet}/vehicles/*/*",
                                                 self._on_sample)
         delay = self.scenario.scenario.comm_delay_s if self.opt.obstacle_delay_s is None \
@@ -245,7 +256,7 @@ class LiveRun:
 
     def _fly(self, session: zenoh.Session) -> None:
         schedule = sorted(self.opt.schedule, key=lambda item: item[0])
-        end_s = self.t0_s + self.scenario.scenario.duration_s
+        end_s = self.t0_s + self.duration_s
         next_go_s = next_show_s = 0.0
         while (now := time.time()) < end_s:
             if now >= next_go_s:
@@ -276,7 +287,7 @@ class LiveRun:
     def track(self) -> Track:
         """The recorded states resampled (linear) onto the grid t = 0, 0.05, ... from t0."""
         s = self.scenario
-        t = np.arange(0.0, s.scenario.duration_s + GRID_DT_S / 2, GRID_DT_S)
+        t = np.arange(0.0, self.duration_s + GRID_DT_S / 2, GRID_DT_S)
         m = len(self.ids)
         pos = np.full((len(t), m, 3), np.nan)
         vel = np.full((len(t), m, 3), np.nan)
@@ -288,7 +299,12 @@ class LiveRun:
             ts = np.array([x.t_meas_s for x in rows]) - self.t0_s
             p = np.array([x.position_ned_m for x in rows])
             v = np.array([x.velocity_ned_mps for x in rows])
-            seen = (t >= ts[0]) & (t <= ts[-1])
+            # Unobserved (a gap longer than GAP_S: companion dead) stays NaN, not interpolated.
+            after = np.searchsorted(ts, t)
+            gap = np.full(len(t), np.inf)
+            inside = (after > 0) & (after < len(ts))
+            gap[inside] = ts[after[inside]] - ts[after[inside] - 1]
+            seen = ((t >= ts[0]) & (t <= ts[-1]) & (gap <= GAP_S)) | np.isin(t, ts)
             for axis in range(3):
                 pos[seen, k, axis] = np.interp(t[seen], ts, p[:, axis])
                 vel[seen, k, axis] = np.interp(t[seen], ts, v[:, axis])
@@ -304,7 +320,7 @@ class LiveRun:
         flying = [d for d in self.decisions if d.t_s >= self.t0_s]
         latency_ms = np.array([d.latency_s for d in flying]) * 1e3
         compute_ms = np.array([d.compute_s for d in flying]) * 1e3
-        expected = len(self.ids) * self.scenario.scenario.duration_s / self.scenario.scenario.dt_s
+        expected = len(self.ids) * self.duration_s / self.scenario.scenario.dt_s
 
         def pct(x: np.ndarray, q: float) -> float | None:
             return round(float(np.percentile(x, q)), 3) if x.size else None

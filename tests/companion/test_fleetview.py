@@ -1,0 +1,96 @@
+"""The snapshot consensus: identical views give identical decisions; late, dropped or dead
+members make the tick fall back to individual avoidance; stale ones are forgotten."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from companion.avoidance import AvoidanceParams, Planner, decide_formation
+from companion.fleetview import FleetView
+from companion.schema import SCHEMA_VERSION, VehicleState
+
+PERIOD_S = 0.05
+
+
+def _state(vid: int, t: float, north: float = 0.0, status: str = "flying") -> VehicleState:
+    return VehicleState(SCHEMA_VERSION, vid, t, (north + t, 10.0 * vid, -10.0), (1.0, 0.0, 0.0),
+                        (0.0, 0.0, 0.0), (100.0, 10.0 * vid, -10.0), vid, "OFFBOARD", True, 0, status)
+
+
+def _view(own: int) -> FleetView:
+    return FleetView([0, 1, 2], own, PERIOD_S, snapshot_lag_s=0.1, staleness_s=1.0, history_s=2.0)
+
+
+def _feed(view: FleetView, vid: int, times: np.ndarray) -> None:
+    for t in times:
+        view.add_state(_state(vid, float(t)), now_s=float(t) + 0.001)
+
+
+def test_members_in_any_arrival_order_decide_the_same():
+    times = 1000.0 + np.arange(0, 1.0, PERIOD_S) + 0.013
+    a, b = _view(0), _view(2)
+    for vid in (0, 1, 2):
+        _feed(a, vid, times)
+    for vid in (2, 0, 1):  # other order, plus duplicates (own echo)
+        _feed(b, vid, times[::-1])
+        _feed(b, vid, times[-3:])
+    now = float(times[-1]) + 0.02
+    ta, tb = a.snapshot_time(now), b.snapshot_time(now + 0.01)  # same slot, jittered ticks
+    assert ta == tb
+    sa, sb = a.snapshot(ta), b.snapshot(tb)
+    assert sa.ids == sb.ids == [0, 1, 2] and not sa.missing
+    np.testing.assert_array_equal(sa.state.position_ned_m, sb.state.position_ned_m)
+    np.testing.assert_array_equal(sa.state.age_s, sb.state.age_s)
+    assert np.all(sa.state.age_s <= 3 * PERIOD_S)
+    planner = Planner(AvoidanceParams(decision_dt_s=PERIOD_S))
+    da = decide_formation(planner, sa.state, a.obstacles_at(ta), "keep")
+    db = decide_formation(planner, sb.state, b.obstacles_at(tb), "keep")
+    for x, y in zip(da, db):
+        np.testing.assert_array_equal(x.accel_ned_mps2, y.accel_ned_mps2)
+
+
+def test_late_or_dropped_member_is_missing_then_forgotten():
+    view = _view(0)
+    times = 1000.0 + np.arange(0, 1.0, PERIOD_S)
+    _feed(view, 0, times)
+    _feed(view, 1, times)
+    _feed(view, 2, times[:10])  # member 2 stops at t=1000.45 (dropped / dead)
+    late = view.snapshot(view.snapshot_time(float(times[-1])))
+    assert late.ids == [0, 1] and late.missing == [2]
+    neighbours = view.neighbours(float(times[-1]))
+    assert len(neighbours) == 2 and neighbours.age_s.max() >= 0.49  # still avoided, aged
+    _feed(view, 0, times + 1.0)
+    _feed(view, 1, times + 1.0)
+    gone = view.snapshot(view.snapshot_time(float(times[-1]) + 1.0))
+    assert gone.ids == [0, 1] and gone.missing == []  # forgotten: formation goes on
+    assert len(view.neighbours(float(times[-1]) + 1.0)) == 2  # still avoided, braked to a stop
+    assert len(view.neighbours(float(times[-1]) + 20.0)) == 0  # forgotten
+
+
+def test_delayed_messages_arriving_late_still_fill_the_snapshot():
+    view = _view(0)
+    times = 1000.0 + np.arange(0, 1.0, PERIOD_S)
+    _feed(view, 0, times)
+    _feed(view, 2, times)
+    for t in times:  # member 1's messages each arrive 80 ms late (< snapshot lag)
+        view.add_state(_state(1, float(t)), now_s=float(t) + 0.08)
+    snap = view.snapshot(view.snapshot_time(float(times[-1]) + 0.09))
+    assert snap.ids == [0, 1, 2] and not snap.missing
+
+
+def test_non_flying_members_and_strangers_are_only_avoided():
+    view = _view(0)
+    view.add_state(_state(0, 1000.0), 1000.0)
+    view.add_state(_state(1, 1000.0, status="failsafe"), 1000.0)
+    view.add_state(_state(7, 1000.0), 1000.0)  # not a member
+    snap = view.snapshot(1000.0)
+    assert snap.ids == [0] and len(snap.others) == 2 and snap.missing == []  # 2: never heard
+
+
+def test_future_and_misindexed_states_are_refused():
+    view = _view(0)
+    assert not view.add_state(_state(1, 2000.0), now_s=1000.0)
+    bad_index = VehicleState(SCHEMA_VERSION, 1, 1000.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                             (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 2, "", True, 0, "flying")
+    assert not view.add_state(bad_index, now_s=1000.0)
+    assert view.refused == 2

@@ -35,7 +35,9 @@ The algorithm, in the order the paper gives it:
 Beyond the paper, each a switch in :class:`AvoidanceParams`: a time horizon on the cone
 (``horizon_s``), radius inflation for sensing error and for the age of an observation
 (``radius_margin_m``, ``radius_growth_mps``), extrapolation of observations by their age
-(:func:`extrapolate`), and a braking-aware target point (``target_point="stopping"``).
+(:func:`extrapolate`), a braking-aware target point (``target_point="stopping"``), a pull back
+to the formation's slots (``shape_gain``) and the formation's release near its goal
+(``formation_release_m``).
 """
 
 from __future__ import annotations
@@ -78,7 +80,10 @@ class AvoidanceParams:
     #: When the formation's centre is this near the centre of its targets, the members leave the
     #: formation and settle into their slots alone, so a shape a detour has bent still ends right.
     formation_release_m: float = 10.0
-    shape_gain: float = float(__import__("os").environ.get("KP", "0"))
+    #: Beyond the paper: 1/s² gain pulling each member back to its slot while the whole
+    #: formation keeps one acceleration (0: the paper's pure common acceleration, which keeps
+    #: every shape error a detour made; measured in benchmarks/sweep_defaults.py).
+    shape_gain: float = 2.0
 
     def __post_init__(self) -> None:
         problems = []
@@ -94,8 +99,8 @@ class AvoidanceParams:
             problems.append("decision_dt_s and detection_range_m must be positive")
         if self.horizon_s is not None and self.horizon_s <= 0.0:
             problems.append("horizon_s must be positive or None")
-        if self.radius_margin_m < 0.0 or self.radius_growth_mps < 0.0:
-            problems.append("radius_margin_m and radius_growth_mps must be >= 0")
+        if min(self.radius_margin_m, self.radius_growth_mps, self.shape_gain) < 0.0:
+            problems.append("radius_margin_m, radius_growth_mps and shape_gain must be >= 0")
         if self.target_point not in ("paper", "stopping"):
             problems.append(f"target_point must be 'paper' or 'stopping', got {self.target_point!r}")
         values = (self.v_min_mps, self.v_max_mps, self.decision_dt_s, self.detection_range_m,
@@ -410,8 +415,10 @@ def confirm(planner: Planner, decision: Decision, members: FormationState, i: in
 
     The snapshot the formation decided on is a little old. A member flying alone decides again
     on its fresh state. A member of a group keeps the common acceleration while it is feasible
-    for it now; if not, it avoids on its own (``formation_broken``) rather than follow the
-    formation into a cone.
+    for it now, nudged toward its slot (``shape_gain``) by the feasible candidate nearest to
+    the common acceleration plus the correction; if the common acceleration is not feasible
+    now, it avoids on its own (``formation_broken``) rather than follow the formation into a
+    cone.
     """
     pos, vel = _extrapolated(planner, members)
     neighbours = _neighbours(planner, members, pos, vel, i)
@@ -419,32 +426,35 @@ def confirm(planner: Planner, decision: Decision, members: FormationState, i: in
     if decision.group_size > 1:
         spheres = planner.constraints(position, obstacles, neighbours)
         feasible, cost, _ = planner.evaluate(position, velocity, target, spheres)
-        wanted = decision.accel_ned_mps2 + _shape_correction(planner.params, members, i, position,
-                                                             velocity, decision.group)
-        near = np.linalg.norm(planner.accels - wanted, axis=1)
-        k = int(np.lexsort((np.arange(len(cost)), cost, np.where(feasible, near, np.inf)))[0])
-        common = np.linalg.norm(planner.accels - decision.accel_ned_mps2, axis=1) < 1e-9
-        if feasible[k] and (feasible[common].any() or planner.params.shape_gain == 0.0 or True):
-            if feasible[common].any():
-                return Decision(planner.accels[k].copy(), True, int(feasible.sum()), decision.group,
-                                decision.part, False, decision.group_size,
-                                decision.time_to_collision_s)
+        common = np.all(planner.accels == decision.accel_ned_mps2, axis=1)
+        if feasible[common].any():
+            wanted = decision.accel_ned_mps2
+            if decision.group_size == len(pos):  # the slots are the whole formation's
+                wanted = wanted + _slot_correction(planner.params.shape_gain, members, pos, vel, i,
+                                                   position, velocity)
+            near = np.where(feasible, np.linalg.norm(planner.accels - wanted, axis=1), np.inf)
+            k = int(np.lexsort((np.arange(len(cost)), cost, near))[0])
+            return Decision(planner.accels[k].copy(), True, int(feasible.sum()), decision.group,
+                            decision.part, False, decision.group_size,
+                            decision.time_to_collision_s)
     own = planner.decide(position, velocity, target, obstacles, neighbours)
     return Decision(own.accel_ned_mps2, own.feasible, own.candidates_feasible,
                     group=decision.group, part=decision.part,
                     formation_broken=decision.group_size > 1 or decision.formation_broken,
                     time_to_collision_s=own.time_to_collision_s)
 
-def _shape_correction(params: AvoidanceParams, members: FormationState, i: int, position: Vec,
-                      velocity: Vec, group: int) -> Vec:
-    gain = params.shape_gain
+
+def _slot_correction(gain: float, members: FormationState, pos: Vec, vel: Vec, i: int,
+                     position: Vec, velocity: Vec) -> Vec:
+    """Critically damped pull toward member ``i``'s slot relative to the formation's centre.
+
+    A common acceleration keeps every shape error the formation has; this restores the shape.
+    """
     if gain == 0.0:
         return np.zeros(3)
     slot = members.target_ned_m[i] - members.target_ned_m.mean(axis=0)
-    centre = members.position_ned_m.mean(axis=0) + members.velocity_ned_mps.mean(axis=0) * members.age_s.mean()
-    err_p = centre + slot - position
-    err_v = members.velocity_ned_mps.mean(axis=0) - velocity
-    return gain * err_p + 2.0 * np.sqrt(gain) * err_v
+    return (gain * (pos.mean(axis=0) + slot - position)
+            + 2.0 * np.sqrt(gain) * (vel.mean(axis=0) - velocity))
 
 
 def _keep(planner: Planner, group: list[int], own: list[tuple[int, bool]],

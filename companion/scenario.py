@@ -58,6 +58,7 @@ class Limits(_Strict):
     target_point: Literal["paper", "stopping"] = "stopping"
     extrapolate: bool = True
     formation_release_m: float = 10.0
+    shape_gain: float = 2.0
 
     def to_params(self, decision_dt_s: float) -> AvoidanceParams:
         return AvoidanceParams(
@@ -67,7 +68,7 @@ class Limits(_Strict):
             d_th_m=self.d_th_m, decision_dt_s=decision_dt_s, horizon_s=self.horizon_s,
             radius_margin_m=self.radius_margin_m, radius_growth_mps=self.radius_growth_mps,
             target_point=self.target_point, extrapolate=self.extrapolate,
-            formation_release_m=self.formation_release_m)
+            formation_release_m=self.formation_release_m, shape_gain=self.shape_gain)
 
 
 class VehicleSpec(_Strict):

@@ -147,7 +147,12 @@ def test_confirm_keeps_the_common_acceleration_while_it_is_safe_and_breaks_when_
     decisions = decide_formation(PLANNER, members, Spheres.empty(), "keep")
     kept = confirm(PLANNER, decisions[1], members, 1, CROSS[1], members.velocity_ned_mps[1],
                    Spheres.empty())
-    assert kept == decisions[1]
+    # In its slot, with the formation's velocity: no correction, the common acceleration itself.
+    np.testing.assert_array_equal(kept.accel_ned_mps2, decisions[1].accel_ned_mps2)
+    assert not kept.formation_broken and kept.group_size == 5
+    off_slot = confirm(PLANNER, decisions[1], members, 1, CROSS[1] + [0.0, 0.0, 2.0],
+                       members.velocity_ned_mps[1], Spheres.empty())
+    assert off_slot.accel_ned_mps2[2] < decisions[1].accel_ned_mps2[2]  # 2 m low: climbs back
     # Fresh news: an obstacle right ahead of UAV2 that the snapshot did not have.
     surprise = Spheres(np.array([[310.0, 0.0, 0.0]]), np.zeros((1, 3)), np.array([4.0]))
     broken = confirm(PLANNER, decisions[1], members, 1, CROSS[1], members.velocity_ned_mps[1],

@@ -52,11 +52,16 @@ def test_keeping_avoids_both_obstacles_and_arrives(keeping) -> None:
 
 def test_keeping_keeps_the_shape(keeping) -> None:
     _, r, summary = keeping
-    # Common acceleration: the cross (10 m arms) stays within a few metres of its shape.
-    assert summary["min_separation_m"] > 5.0
+    # Common acceleration plus the slot pull: the cross (10 m arms) keeps its shape within a few
+    # metres all the way (measured max 2.0 m; 17 m with shape_gain = 0).
+    t = r.track
+    slots = t.target_ned_m - t.target_ned_m.mean(axis=0)
+    rel = t.vehicle_ned_m - t.vehicle_ned_m.mean(axis=1, keepdims=True)
+    assert np.linalg.norm(rel - slots, axis=-1).max() < 4.0
+    assert summary["min_separation_m"] > 6.0
     flat = [d for row in r.decisions for d in row]
-    # Measured 11 %: a member whose fresh state rejects the common choice flies alone that tick.
-    assert np.mean([d.formation_broken for d in flat]) < 0.15
+    # Measured 17 %: a member whose fresh state rejects the common choice flies alone that tick.
+    assert np.mean([d.formation_broken for d in flat]) < 0.25
 
 
 def test_splitting_avoids_splits_into_four_parts_and_rejoins(splitting) -> None:

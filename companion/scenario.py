@@ -24,7 +24,7 @@ class ScenarioError(ValueError):
     """A scenario or config file that cannot be used; the message names the file and key."""
 
 
-class _Strict(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+class _Strict(msgspec.Struct, forbid_unknown_fields=True, frozen=True, omit_defaults=True):
     pass
 
 
@@ -105,6 +105,11 @@ class Scenario(_Strict):
         start = np.array([o.start for o in self.obstacles], dtype=float)
         vel = np.array([o.velocity for o in self.obstacles], dtype=float)
         return Spheres(start + vel * t_s, vel, np.array([o.radius_m for o in self.obstacles]))
+
+
+def save_scenario(scenario: Scenario, path: str | Path) -> None:
+    """Write ``scenario`` as TOML that :func:`load_scenario` reads back unchanged."""
+    Path(path).write_bytes(msgspec.toml.encode(scenario))
 
 
 def load_scenario(path: str | Path) -> Scenario:

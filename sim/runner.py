@@ -34,7 +34,7 @@ import zenoh
 
 from companion.bus import Keys, zenoh_config
 from companion.config import ZenohSettings
-from companion.scenario import Scenario
+from companion.scenario import Scenario, save_scenario
 from companion.schema import (SCHEMA_VERSION, BadPayload, DecisionMsg, MissionGo, VehicleState,
                               decode, encode)
 
@@ -106,6 +106,7 @@ class LiveRun:
         self.api_remote_base = free_udp_base(len(self.ids))
         self.api_bind_base = free_udp_base(len(self.ids))
         self.fleet_file = out_dir / "fleet.toml"
+        self.scenario_path = out_dir / "scenario.toml"
         self.children: dict[str, subprocess.Popen[bytes]] = {}
         self.states: list[VehicleState] = []
         self.decisions: list[DecisionMsg] = []
@@ -124,8 +125,7 @@ class LiveRun:
         s = self.scenario
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.log_dir.mkdir(exist_ok=True)
-        starts = [[v.start[0], v.start[1], 0.0] for v in s.vehicles]  # on the ground below
-        (self.out_dir / "emulator_starts.json").write_text(json.dumps({"starts_ned": starts}))
+        save_scenario(s, self.scenario_path)  # what was flown; the emulator places vehicles by it
         lowest_start_alt_m = min(-v.start[2] for v in s.vehicles)
         avoidance = s.scenario.avoidance if self.opt.avoidance is None else self.opt.avoidance
         fleet = {
@@ -138,10 +138,10 @@ class LiveRun:
                         **self.opt.mission},
             "limits": {k: v for k, v in msgspec.to_builtins(s.limits).items() if v is not None},
             "vehicles": [{"id": v.id, "start": list(v.start), "target": list(v.target),
-                          "mavlink_url": f"udpin://127.0.0.1:{self.api_remote_base + i}"}
-                         for i, v in enumerate(s.vehicles)],
+                          "mavlink_url": f"udpin://127.0.0.1:{self.api_remote_base + v.id}"}
+                         for v in s.vehicles],
         }
-        self.fleet_file.write_text(_toml(fleet))
+        self.fleet_file.write_bytes(msgspec.toml.encode(fleet))
 
     # ---- processes ---------------------------------------------------------------------------
     def _spawn(self, name: str, argv: list[str]) -> None:
@@ -152,8 +152,7 @@ class LiveRun:
 
     def start_emulator(self) -> None:
         self._spawn("emulator", [sys.executable, "-m", "sim.emulator",
-                                 "--scenario", str(self.out_dir / "emulator_starts.json"),
-                                 "--count", str(len(self.ids)), "--no-gcs",
+                                 "--scenario", str(self.scenario_path), "--no-gcs",
                                  "--api-bind-base", str(self.api_bind_base),
                                  "--api-remote-base", str(self.api_remote_base),
                                  "--log-level", "WARNING",
@@ -343,22 +342,6 @@ class LiveRun:
         live = self.live_stats(exit_codes)
         (self.out_dir / "live.json").write_text(json.dumps(live, indent=2) + "\n")
         return {**summary, "live": live}
-
-
-def _toml(doc: dict[str, Any]) -> str:
-    """Tables of scalars and lists, and arrays of such tables: all a fleet file needs.
-
-    (msgspec's TOML encoder needs tomli_w, which is not a dependency.) JSON scalars and arrays
-    of numbers/strings are valid TOML values.
-    """
-    lines: list[str] = []
-    for name, table in doc.items():
-        rows = table if isinstance(table, list) else [table]
-        for row in rows:
-            lines.append(f"[[{name}]]" if isinstance(table, list) else f"[{name}]")
-            lines += [f"{k} = {json.dumps(v)}" for k, v in row.items()]
-            lines.append("")
-    return "\n".join(lines)
 
 
 def _signal(child: subprocess.Popen[bytes], sig: int) -> None:

@@ -29,8 +29,10 @@ def build_arg_parser(parser: argparse.ArgumentParser) -> None:
     """Add the emulator's options to parser."""
     d = PortBases()
     h = PX4_SITL_HOME
-    parser.add_argument("--count", type=int, default=1, help="number of vehicles (default 1)")
-    parser.add_argument("--scenario", help="scenario file (TOML/JSON) whose starts place the vehicles")
+    parser.add_argument("--count", type=int, default=None,
+                        help="number of vehicles (default: the scenario's, else 1)")
+    parser.add_argument("--scenario", help="scenario file: vehicle i stands below its start "
+                        "(the count defaults to the scenario's)")
     parser.add_argument("--home", type=_home, default=h,
                         help=f"world origin LAT,LON,ALT (default PX4 SITL home {h.lat_deg},{h.lon_deg},{h.alt_m})")
     parser.add_argument("--api-bind-base", type=int, default=d.api_bind, help="API link bind port base (14580)")
@@ -70,9 +72,7 @@ def main_from_args(args: argparse.Namespace) -> int:
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         starts = load_starts(args.scenario) if args.scenario else None
-        count = args.count if args.count else len(starts or [])
-        if starts is not None and args.count == 1 and len(starts) > 1:
-            count = len(starts)
+        count = args.count or len(starts or []) or 1
         ports = PortBases(args.api_bind_base, args.api_remote_base, None if args.no_gcs else args.gcs_bind_base,
                           args.gcs_remote_port)
         fleet = Fleet(count, ports, starts, home=args.home, params=_params(args.param), seed=args.seed)

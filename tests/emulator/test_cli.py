@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from sim.emulator.cli import build_arg_parser
+from companion.scenario import ScenarioError
 from sim.emulator.scenario import load_starts
 
 from .conftest import free_udp_block
@@ -19,16 +20,15 @@ from .conftest import free_udp_block
 pytestmark = pytest.mark.timeout(30)
 
 
-def test_scenario_starts_from_toml_and_json(tmp_path: Path) -> None:
+def test_scenario_places_instance_i_below_the_start_of_vehicle_i(tmp_path: Path) -> None:
     toml = tmp_path / "s.toml"
-    toml.write_text('[[vehicles]]\nstart_ned = [0, 0, 0]\n[[vehicles]]\nstart_ned = [5, -3]\n')
+    toml.write_text('[scenario]\nname = "t"\nduration_s = 1.0\n'
+                    '[[vehicles]]\nid = 1\nstart = [5.0, -3.0, -20.0]\ntarget = [9.0, 0.0, -20.0]\n'
+                    '[[vehicles]]\nid = 0\nstart = [0.0, 0.0, -20.0]\ntarget = [9.0, 0.0, -20.0]\n')
     assert load_starts(toml) == [(0.0, 0.0, 0.0), (5.0, -3.0, 0.0)]
-    js = tmp_path / "s.json"
-    js.write_text('{"starts_ned": [[1, 2, 0]]}')
-    assert load_starts(js) == [(1.0, 2.0, 0.0)]
     bad = tmp_path / "bad.toml"
     bad.write_text("name = 'x'\n")
-    with pytest.raises(ValueError):
+    with pytest.raises(ScenarioError, match="bad.toml"):
         load_starts(bad)
 
 

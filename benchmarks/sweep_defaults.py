@@ -2,7 +2,9 @@
 
 Run: .venv/bin/python benchmarks/sweep_defaults.py
 Prints one row per (scenario, variant): collisions, min clearance, min separation, arrivals,
-mean path length, and how often the formation broke or a decision was infeasible.
+mean path length, the largest shape error (a member's distance from its slot relative to the
+formation's centre), and how many member decisions broke formation or were infeasible
+(out of steps x members = 5000).
 """
 
 from __future__ import annotations
@@ -17,10 +19,12 @@ from sim.offline import run_offline
 #: Changes to [limits]; a "comm_delay_s" entry changes [scenario] instead.
 VARIANTS: dict[str, dict[str, object]] = {
     "paper (no switches)": dict(horizon_s=None, radius_margin_m=0.0, radius_growth_mps=0.0,
-                                extrapolate=False, target_point="paper"),
+                                extrapolate=False, target_point="paper", shape_gain=0.0),
     "defaults": {},
     "no margin": dict(radius_margin_m=0.0),
     "margin 2 m": dict(radius_margin_m=2.0),
+    "no slot pull": dict(shape_gain=0.0),
+    "slot pull 1/s^2": dict(shape_gain=1.0),
     "no extrapolation": dict(extrapolate=False),
     "horizon 10 s": dict(horizon_s=10.0),
     "horizon 5 s": dict(horizon_s=5.0),
@@ -33,7 +37,7 @@ VARIANTS: dict[str, dict[str, object]] = {
 
 
 def main() -> None:
-    print(f"{'scenario':16} {'variant':22} coll clear_m  sep_m arrived path_m broken infeas")
+    print(f"{'scenario':16} {'variant':24} coll clear_m  sep_m arrived path_m shape_m broken infeas")
     for name in ("paper_keeping", "paper_splitting"):
         base = load_scenario(f"config/scenarios/{name}.toml")
         for label, change in VARIANTS.items():
@@ -47,9 +51,14 @@ def main() -> None:
             summ = summarize(r.track, name, s.limits.d_safe_m, s.scenario.arrival_radius_m)
             flat = [d for row in r.decisions for d in row]
             path = np.mean([v["path_length_m"] for v in summ["vehicles"].values()])
+            t = r.track
+            slots = t.target_ned_m - t.target_ned_m.mean(axis=0)
+            rel = t.vehicle_ned_m - t.vehicle_ned_m.mean(axis=1, keepdims=True)
+            shape = np.linalg.norm(rel - slots, axis=-1).max()
             arrived = sum(v["arrived"] for v in summ["vehicles"].values())
-            print(f"{name:16} {label:22} {summ['collisions']:4d} {summ['min_obstacle_clearance_m']:7.2f}"
+            print(f"{name:16} {label:24} {summ['collisions']:4d} {summ['min_obstacle_clearance_m']:7.2f}"
                   f" {summ['min_separation_m']:6.2f} {arrived:4d}/{len(summ['vehicles'])} {path:7.1f}"
+                  f" {shape:7.1f}"
                   f" {sum(d.formation_broken for d in flat):6d} {sum(not d.feasible for d in flat):6d}",
                   flush=True)
 

@@ -25,7 +25,7 @@ log = logging.getLogger("companion.bus")
 
 @dataclass(frozen=True)
 class Keys:
-    """The fleet's key expressions: a public interface (see companion/README.md)."""
+    """The fleet's key expressions: a public interface (documented in README.md, "The fleet bus")."""
 
     fleet: str
 

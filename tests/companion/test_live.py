@@ -31,7 +31,7 @@ def test_live_flight_is_collision_free_arrives_and_agrees_with_offline(tmp_path)
     assert stats["basis"]["formation"] >= 0.9 * stats["decisions"]  # the consensus held
     offline = summarize(run_offline(scenario).track, scenario.name, scenario.limits.d_safe_m,
                         scenario.scenario.arrival_radius_m)
-    # Tolerances (companion/README.md): the emulator's vehicle follows the acceleration
+    # Tolerances (README.md, "Live vs offline"): the emulator's vehicle follows the acceleration
     # setpoint with a lag and the live run starts from a hover near, not at, the start.
     for vid, off in offline["vehicles"].items():
         assert abs(live["vehicles"][vid]["arrival_time_s"] - off["arrival_time_s"]) < 3.0

@@ -1,0 +1,49 @@
+"""Benchmark: how many vehicles this machine flies at 20 Hz (real processes, emulated PX4s).
+
+Run: .venv/bin/python benchmarks/bench_fleet.py [N ...]   (default 5 8 10 12 15)
+
+For each N, a line-abreast formation (6 m apart) flies 60 m north at 10 m altitude through one
+crossing obstacle under ``fleet-sim run`` (one emulator process, N companion processes, the
+obstacle publisher, a Zenoh router). Printed per N: decisions taken / expected at 20 Hz, tick
+latency (own telemetry received -> setpoint sent) median and p99, core compute p99, collisions.
+A fleet "fits" while it takes >= 99 % of its ticks and its p99 latency stays under one period.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+from companion.scenario import (Limits, ObstacleSpec, Scenario, ScenarioInfo, VehicleSpec)
+from sim.runner import run_live
+
+
+def line_abreast(n: int) -> Scenario:
+    east = [6.0 * (i - (n - 1) / 2) for i in range(n)]
+    return Scenario(
+        scenario=ScenarioInfo(name=f"bench_{n}", duration_s=20.0, dt_s=0.05, comm_delay_s=0.1,
+                              strategy="keep"),
+        limits=Limits(v_max=6.0, detection_range_m=100.0),
+        vehicles=[VehicleSpec(id=i, start=(0.0, e, -10.0), target=(60.0, e, -10.0))
+                  for i, e in enumerate(east)],
+        obstacles=[ObstacleSpec(id="crossing", radius_m=4.0, start=(30.0, 40.0, -10.0),
+                                velocity=(0.0, -4.0, 0.0))])
+
+
+def main(counts: list[int]) -> None:
+    print(" N  ticks taken  latency median  latency p99  compute p99  collisions  arrived  load before")
+    for n in counts:
+        load = os.getloadavg()[0]  # something else running would make the numbers worse
+        with tempfile.TemporaryDirectory() as out:
+            result = run_live(line_abreast(n), Path(out))
+        live = result["live"]
+        taken = live["decisions"] / live["decisions_expected"]
+        print(f"{n:2d}  {taken:10.1%}  {live['latency_ms']['median']:11.1f} ms"
+              f"  {live['latency_ms']['p99']:8.1f} ms  {live['compute_ms']['p99']:8.1f} ms"
+              f"  {result['collisions']:10d}  {result['all_arrived']!s:7}  {load:5.2f}", flush=True)
+
+
+if __name__ == "__main__":
+    main([int(a) for a in sys.argv[1:]] or [5, 8, 10, 12, 15])

@@ -2,6 +2,7 @@
 
 ``companion run --config FLEET.toml --vehicle ID`` flies vehicle ID of the fleet file;
 ``companion check --config FLEET.toml [--vehicle ID]`` only validates the config.
+``companion monitor --fleet NAME`` watches a fleet (table, ``--once --json``, ``--record``, ``--web``).
 Exit codes: 0 clean stop, 1 the vehicle could not be set up, 2 a bad config (nothing flew).
 """
 
@@ -13,6 +14,7 @@ import sys
 
 from .config import ConfigError, load_config
 from .logs import event, setup
+from .monitor import cli as monitor_cli
 
 
 def _load(args: argparse.Namespace, vehicle: int) -> int:
@@ -57,6 +59,9 @@ def build_parser() -> argparse.ArgumentParser:
     check.add_argument("--config", required=True)
     check.add_argument("--vehicle", type=int)
     check.set_defaults(func=_check)
+    monitor = sub.add_parser("monitor", help="watch a fleet: live table, page, recording")
+    monitor_cli.add_arguments(monitor)
+    monitor.set_defaults(func=monitor_cli.main_from_args)
     return parser
 
 

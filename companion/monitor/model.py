@@ -1,0 +1,275 @@
+"""The fleet as the monitor sees it: bus samples in, one JSON-able snapshot out.
+
+Pure bookkeeping, no Zenoh and no clock of its own: every input carries its receive time and
+:meth:`FleetModel.snapshot` is asked "as of now", so tests drive it deterministically and the
+table, the page and ``--json`` all show the same numbers. Ages are receive-time ages (a replay
+of old samples is as fresh as it is received); geometry compares measurement times only.
+
+Why alarms are judged here and not by the views: "alarming" must mean the same thing in the
+terminal, the browser and a script reading ``--json``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter, deque
+from dataclasses import dataclass, field
+from typing import Any
+
+from companion.schema import (BadPayload, DecisionMsg, MissionGo, ObstacleTrack, Payload,
+                              VehicleState, decode)
+
+#: Receive times kept per vehicle for its message rate.
+RATE_WINDOW_S = 2.0
+#: Trail points: at most one per TRAIL_EVERY_S, TRAIL_POINTS kept (a minute).
+TRAIL_EVERY_S = 0.5
+TRAIL_POINTS = 120
+#: Neighbours/obstacles are moved to the vehicle's measurement time by their velocity, for at
+#: most this long (beyond it a constant-velocity guess is worse than the last position).
+MAX_EXTRAPOLATION_S = 1.0
+#: Distinct keys with errors kept apart; more are pooled (a flood of random keys stays bounded).
+MAX_ERROR_KEYS = 100
+OTHER_KEYS = "(other keys)"
+
+
+@dataclass
+class VehicleEntry:
+    id: int
+    state: VehicleState | None = None
+    decision: DecisionMsg | None = None
+    last_recv_s: float = -math.inf
+    #: None: no liveliness token seen yet; False: its token vanished (the process left).
+    alive: bool | None = None
+    messages: int = 0
+    recv_s: deque[float] = field(default_factory=deque)
+    trail: deque[tuple[float, float, float]] = field(default_factory=lambda: deque(maxlen=TRAIL_POINTS))
+    trail_t_s: float = -math.inf
+
+
+@dataclass
+class ObstacleEntry:
+    track: ObstacleTrack
+    recv_s: float
+
+
+def parse_key(fleet: str, key: str) -> tuple[str, str] | None:
+    """``(kind, id)`` of a fleet key: state/decision with a vehicle id, obstacle, mission."""
+    prefix = f"fleet/{fleet}/"
+    if not key.startswith(prefix):
+        return None
+    parts = key[len(prefix):].split("/")
+    if len(parts) == 3 and parts[0] == "vehicles" and parts[2] in ("state", "decision"):
+        return parts[2], parts[1]
+    if len(parts) == 2 and parts[0] == "obstacles":
+        return "obstacle", parts[1]
+    if parts == ["mission"]:
+        return "mission", ""
+    return None
+
+
+def _reason(exc: BadPayload) -> str:
+    """A short, low-cardinality reason (the full text stays in ``last_error``)."""
+    text = str(exc)
+    if text.startswith("schema version"):
+        return "other schema version"
+    if text.startswith("non-finite"):
+        return "non-finite number"
+    return "undecodable"
+
+
+_EXPECTED: dict[str, type[Payload]] = {"state": VehicleState, "decision": DecisionMsg,
+                                       "obstacle": ObstacleTrack, "mission": MissionGo}
+
+
+class FleetModel:
+    """Latest state of every vehicle and obstacle of one fleet, and the errors seen."""
+
+    def __init__(self, fleet: str, d_safe_m: float = 1.0, stale_after_s: float = 1.5,
+                 forget_s: float = 10.0) -> None:
+        self.fleet = fleet
+        self.d_safe_m, self.stale_after_s, self.forget_s = d_safe_m, stale_after_s, forget_s
+        self.vehicles: dict[int, VehicleEntry] = {}
+        self.obstacles: dict[str, ObstacleEntry] = {}
+        self.t0_s: float | None = None
+        self.messages = 0
+        self.errors: Counter[tuple[str, str]] = Counter()
+        self.last_error: str | None = None
+
+    # ---- input ---------------------------------------------------------------------------
+    def error(self, key: str, reason: str, detail: str = "") -> None:
+        keys = {k for k, _ in self.errors}
+        if key not in keys and len(keys) >= MAX_ERROR_KEYS:
+            key = OTHER_KEYS
+        self.errors[(key, reason)] += 1
+        self.last_error = f"{key}: {detail or reason}"[:200]
+
+    def on_sample(self, key: str, data: bytes, recv_s: float) -> None:
+        """One raw sample from ``fleet/<fleet>/**``; anything wrong is counted, never raised."""
+        self.messages += 1
+        where = parse_key(self.fleet, key)
+        if where is None:
+            self.error(key, "unknown key")
+            return
+        try:
+            payload = decode(data)
+        except BadPayload as exc:
+            self.error(key, _reason(exc), str(exc))
+            return
+        kind, ident = where
+        if not isinstance(payload, _EXPECTED[kind]):
+            self.error(key, "wrong payload for key", type(payload).__name__)
+            return
+        if isinstance(payload, MissionGo):
+            self.t0_s = payload.t0_s
+        elif isinstance(payload, ObstacleTrack):
+            if payload.id != ident:
+                self.error(key, "id does not match key", payload.id)
+                return
+            self.obstacles[ident] = ObstacleEntry(payload, recv_s)
+        else:
+            if str(payload.id) != ident:
+                self.error(key, "id does not match key", str(payload.id))
+                return
+            self._on_vehicle(payload, recv_s)
+
+    def _on_vehicle(self, payload: VehicleState | DecisionMsg, recv_s: float) -> None:
+        entry = self.vehicles.setdefault(payload.id, VehicleEntry(payload.id))
+        entry.messages += 1
+        entry.last_recv_s = max(entry.last_recv_s, recv_s)
+        entry.recv_s.append(recv_s)
+        while entry.recv_s and entry.recv_s[0] < recv_s - RATE_WINDOW_S:
+            entry.recv_s.popleft()
+        if isinstance(payload, DecisionMsg):
+            entry.decision = payload
+            return
+        entry.state = payload
+        if payload.t_meas_s >= entry.trail_t_s + TRAIL_EVERY_S:
+            entry.trail.append(payload.position_ned_m)
+            entry.trail_t_s = payload.t_meas_s
+
+    def on_alive(self, vehicle: str, alive: bool) -> None:
+        """A liveliness token ``fleet/<fleet>/alive/<vehicle>`` appeared or vanished."""
+        try:
+            vid = int(vehicle)
+        except ValueError:
+            self.error(f"fleet/{self.fleet}/alive/{vehicle}", "bad vehicle id")
+            return
+        self.vehicles.setdefault(vid, VehicleEntry(vid)).alive = alive
+
+    # ---- output --------------------------------------------------------------------------
+    def health(self, entry: VehicleEntry, now_s: float) -> str:
+        """``gone`` (token vanished, or silent past forget_s without one), ``stale``,
+        ``no token`` (data without presence), ``waiting`` (token, no data yet) or ``ok``."""
+        age_s = now_s - entry.last_recv_s
+        if entry.alive is False or (entry.alive is None and age_s > self.forget_s):
+            return "gone"
+        if entry.state is None and entry.decision is None:
+            return "waiting"
+        if age_s > self.stale_after_s:
+            return "stale"
+        return "no token" if entry.alive is None else "ok"
+
+    def snapshot(self, now_s: float, trails: bool = False) -> dict[str, Any]:
+        """Everything a view shows, as JSON-able builtins (the ``--json`` document)."""
+        vehicles = [self._vehicle_row(self.vehicles[vid], now_s, trails)
+                    for vid in sorted(self.vehicles)]
+        by_key: dict[str, dict[str, int]] = {}
+        for (key, reason), count in sorted(self.errors.items()):
+            by_key.setdefault(key, {})[reason] = count
+        return {
+            "fleet": self.fleet,
+            "time_s": now_s,
+            "mission": None if self.t0_s is None else {"t0_s": self.t0_s,
+                                                       "time_s": self._mission_time_s()},
+            "limits": {"d_safe_m": self.d_safe_m, "stale_after_s": self.stale_after_s},
+            "vehicles": vehicles,
+            "obstacles": [{"id": oid, "centre_ned_m": _rv(o.track.centre_ned_m),
+                           "velocity_ned_mps": _rv(o.track.velocity_ned_mps),
+                           "radius_m": o.track.radius_m, "age_s": _r(now_s - o.recv_s)}
+                          for oid, o in sorted(self.obstacles.items())],
+            "messages": self.messages,
+            "alarms": sum(bool(v["alarms"]) for v in vehicles),
+            "errors": {"total": sum(self.errors.values()), "by_key": by_key,
+                       "last": self.last_error},
+        }
+
+    def _mission_time_s(self) -> float | None:
+        """Scenario time of the newest state heard: right live and in a replay at any speed."""
+        newest = [v.state.t_meas_s for v in self.vehicles.values() if v.state is not None]
+        return _r(max(newest) - self.t0_s) if newest and self.t0_s is not None else None
+
+    def _vehicle_row(self, entry: VehicleEntry, now_s: float, trails: bool) -> dict[str, Any]:
+        health = self.health(entry, now_s)
+        s, d = entry.state, entry.decision
+        row: dict[str, Any] = {
+            "id": entry.id, "status": s.status if s else None, "mode": s.mode if s else None,
+            "armed": s.armed if s else None,
+            "position_ned_m": _rv(s.position_ned_m) if s else None,
+            "speed_mps": _r(math.hypot(*s.velocity_ned_mps)) if s else None,
+            "target_ned_m": _rv(s.target_ned_m) if s else None,
+            "distance_to_target_m": _r(math.dist(s.position_ned_m, s.target_ned_m)) if s else None,
+            "nearest_obstacle": self._nearest_obstacle(s, now_s) if s else None,
+            "nearest_neighbour": self._nearest_neighbour(s, now_s) if s else None,
+            "decision": None if d is None else {
+                "feasible": d.feasible, "group": d.group, "part": d.part, "basis": d.basis,
+                "missing": list(d.missing), "compute_ms": _r(d.compute_s * 1e3),
+                "latency_ms": _r(d.latency_s * 1e3),
+                "time_to_collision_s": _r(d.time_to_collision_s)},
+            "age_s": _r(now_s - entry.last_recv_s) if entry.messages else None,
+            "link": {"health": health, "alive": entry.alive, "messages": entry.messages,
+                     "rate_hz": _r(sum(t > now_s - RATE_WINDOW_S for t in entry.recv_s)
+                                   / RATE_WINDOW_S)},
+        }
+        alarms = [health] if health in ("stale", "gone") else []
+        if d is not None and not d.feasible:
+            alarms.append("infeasible")
+        if s is not None and s.status == "failsafe":
+            alarms.append("failsafe")
+        for what in ("nearest_obstacle", "nearest_neighbour"):
+            near = row[what]
+            if near is not None and near["clearance_m"] < 0.0:
+                alarms.append(f"{what.split('_')[1]} clearance")
+        row["alarms"] = alarms
+        if trails:
+            row["trail_ned_m"] = [_rv(p) for p in entry.trail]
+        return row
+
+    def _nearest_obstacle(self, s: VehicleState, now_s: float) -> dict[str, Any] | None:
+        """Closest obstacle surface; clearance = distance to the centre - radius (the limit)."""
+        best: dict[str, Any] | None = None
+        for oid, o in self.obstacles.items():
+            if now_s - o.recv_s > self.forget_s:
+                continue
+            dist = math.dist(s.position_ned_m, _moved(o.track.centre_ned_m, o.track.velocity_ned_mps,
+                                                  s.t_meas_s - o.track.t_meas_s))
+            if best is None or dist - o.track.radius_m < best["clearance_m"]:
+                best = {"id": oid, "distance_m": _r(dist),
+                        "clearance_m": _r(dist - o.track.radius_m)}
+        return best
+
+    def _nearest_neighbour(self, s: VehicleState, now_s: float) -> dict[str, Any] | None:
+        """Closest other vehicle heard within forget_s; clearance = distance - d_safe."""
+        best: dict[str, Any] | None = None
+        for vid, other in self.vehicles.items():
+            o = other.state
+            if vid == s.id or o is None or now_s - other.last_recv_s > self.forget_s:
+                continue
+            dist = math.dist(s.position_ned_m, _moved(o.position_ned_m, o.velocity_ned_mps,
+                                                  s.t_meas_s - o.t_meas_s))
+            if best is None or dist < best["distance_m"]:
+                best = {"id": vid, "distance_m": _r(dist), "clearance_m": _r(dist - self.d_safe_m)}
+        return best
+
+
+def _moved(p: tuple[float, ...], v: tuple[float, ...], dt_s: float) -> tuple[float, ...]:
+    dt_s = max(-MAX_EXTRAPOLATION_S, min(MAX_EXTRAPOLATION_S, dt_s))
+    return tuple(a + b * dt_s for a, b in zip(p, v))
+
+
+def _r(x: float, digits: int = 3) -> float | None:
+    """Rounded for display; None for inf/NaN (JSON has neither)."""
+    return round(x, digits) if math.isfinite(x) else None
+
+
+def _rv(v: tuple[float, ...]) -> list[float]:
+    return [round(x, 3) for x in v]

@@ -1,0 +1,180 @@
+"""Flight recordings: every sample of a fleet's bus into an MCAP file, and back.
+
+One channel per key expression (topic = the key), messages as JSON objects with a JSON
+schema per payload type (``codec``), so Foxglove and the ``mcap`` tools open a recording
+as it is. ``log_time`` is the receive time, ``publish_time`` the measurement time where the
+payload has one. Liveliness tokens appearing/vanishing are recorded on their key
+(``fleet/<fleet>/alive/<id>``, ``Liveliness``); samples the schema rejects on
+``monitor/bad_samples`` (``BadSample``, bytes kept), so nothing heard is lost.
+
+Why a writer thread: Zenoh callbacks must not block, and encoding plus file I/O is tens of
+microseconds. Callbacks only stamp and enqueue. The thread closes a chunk at least every
+``flush_every_s``, so a SIGKILL loses at most that much plus the index; :func:`read_recording`
+then reads the file linearly up to the last whole chunk. ``close()`` (Ctrl-C, SIGTERM) writes
+everything received and the index.
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO
+
+import zenoh
+from mcap.exceptions import McapError
+from mcap.records import Channel, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import Writer
+
+from companion.schema import BadPayload, decode
+
+from . import codec
+
+BAD_TOPIC = "monitor/bad_samples"
+_STOP = object()
+
+
+def _publish_ns(payload: object, recv_ns: int) -> int:
+    """Measurement time of the payload (ns) where it has a sane one, else the receive time."""
+    t_s = getattr(payload, "t_meas_s", getattr(payload, "t_s", None))
+    if isinstance(t_s, float) and math.isfinite(t_s) and 0.0 <= t_s < 2**62 / 1e9:
+        return int(t_s * 1e9)
+    return recv_ns
+
+
+class Recorder:
+    """Records ``fleet/<fleet>/**`` and the fleet's liveliness into ``path`` until closed."""
+
+    def __init__(self, path: Path, fleet: str, metadata: dict[str, str] | None = None,
+                 flush_every_s: float = 1.0) -> None:
+        self.path, self.fleet, self.flush_every_s = Path(path), fleet, flush_every_s
+        self.messages = 0
+        self._queue: queue.SimpleQueue[object] = queue.SimpleQueue()
+        self._entities: list[zenoh.Subscriber] = []
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file: IO[bytes] = self.path.open("wb")
+        self._writer = Writer(self._file)
+        self._writer.start(profile="", library="formation-companion monitor")
+        if metadata:
+            self._writer.add_metadata("flight", metadata)
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[tuple[str, str], int] = {}
+        self._thread = threading.Thread(target=self._run, name="mcap-recorder", daemon=True)
+        self._thread.start()
+
+    def attach(self, session: zenoh.Session) -> Recorder:
+        """Start hearing the fleet on ``session`` (liveliness with history: who is already up)."""
+        def on_sample(sample: zenoh.Sample) -> None:
+            self._queue.put((time.time_ns(), str(sample.key_expr), sample.payload.to_bytes(), None))
+
+        def on_alive(sample: zenoh.Sample) -> None:
+            self._queue.put((time.time_ns(), str(sample.key_expr), b"",
+                             sample.kind == zenoh.SampleKind.PUT))
+
+        self._entities += [
+            session.declare_subscriber(f"fleet/{self.fleet}/**", on_sample),
+            session.liveliness().declare_subscriber(f"fleet/{self.fleet}/alive/*", on_alive,
+                                                    history=True)]
+        return self
+
+    def close(self) -> None:
+        """Stop hearing, write out everything already received, and finish the file."""
+        for entity in self._entities:
+            entity.undeclare()
+        self._entities.clear()
+        if self._thread.is_alive():
+            self._queue.put(_STOP)
+            self._thread.join()
+
+    # ---- writer thread -------------------------------------------------------------------
+    def _run(self) -> None:
+        next_flush_s = time.monotonic() + self.flush_every_s
+        try:
+            while True:
+                try:
+                    item = self._queue.get(timeout=max(0.0, next_flush_s - time.monotonic()))
+                except queue.Empty:
+                    item = None
+                if item is _STOP:
+                    break
+                if item is not None:
+                    self._write(*item)  # type: ignore[misc]
+                if time.monotonic() >= next_flush_s:
+                    self._writer.flush()
+                    next_flush_s = time.monotonic() + self.flush_every_s
+        finally:
+            self._writer.finish()
+            self._file.close()
+
+    def _write(self, recv_ns: int, key: str, data: bytes, alive: bool | None) -> None:
+        record: object
+        if alive is not None:
+            record, topic = codec.Liveliness(alive), key
+        else:
+            try:
+                record, topic = decode(data), key
+            except BadPayload as exc:
+                record = codec.BadSample(key, str(exc)[:200], len(data), data.hex())
+                topic = BAD_TOPIC
+        name = type(record).__name__
+        channel = self._channels.get((topic, name))
+        if channel is None:
+            schema = self._schemas.get(name)
+            if schema is None:
+                schema = self._schemas[name] = self._writer.register_schema(
+                    name, "jsonschema", codec.json_schema(name))
+            channel = self._channels[(topic, name)] = self._writer.register_channel(
+                topic, "json", schema)
+        self._writer.add_message(channel, log_time=recv_ns, data=codec.to_json(record),  # type: ignore[arg-type]
+                                 publish_time=_publish_ns(record, recv_ns))
+        self.messages += 1
+
+
+@dataclass(frozen=True)
+class Recorded:
+    """One recorded message: receive time, topic (the key) and the typed record."""
+
+    recv_s: float
+    topic: str
+    record: object
+
+
+@dataclass(frozen=True)
+class Recording:
+    messages: list[Recorded]  # in receive order
+    metadata: dict[str, dict[str, str]]
+    #: False: the file ends early (the recorder was killed); what is here is every whole chunk.
+    complete: bool
+
+
+def read_recording(path: Path) -> Recording:
+    """Read a recording linearly, tolerating a missing end (a killed recorder)."""
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, str]] = {}
+    messages: list[Recorded] = []
+    metadata: dict[str, dict[str, str]] = {}
+    complete = False
+    with Path(path).open("rb") as f:
+        try:
+            for rec in StreamReader(f).records:
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec.name
+                elif isinstance(rec, Channel):
+                    channels[rec.id] = (rec.topic, schemas[rec.schema_id])
+                elif isinstance(rec, Message):
+                    topic, name = channels[rec.channel_id]
+                    if name in codec.RECORD_TYPES:
+                        messages.append(Recorded(rec.log_time / 1e9, topic,
+                                                 codec.from_json(name, rec.data)))
+                elif isinstance(rec, Metadata):
+                    metadata[rec.name] = dict(rec.metadata)
+                elif isinstance(rec, Footer):
+                    complete = True
+        except McapError:  # truncated: keep every whole record before the cut
+            pass
+    messages.sort(key=lambda m: m.recv_s)
+    return Recording(messages, metadata, complete)

@@ -1,0 +1,145 @@
+"""The fleet model alone (no bus): alarms, health, garbage counting, the snapshot's fields."""
+
+from __future__ import annotations
+
+import json
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from companion.monitor import codec
+from companion.monitor.model import FleetModel
+from companion.schema import (SCHEMA_VERSION, DecisionMsg, MissionGo, ObstacleTrack, VehicleState,
+                              encode)
+
+F = "m"
+T = 1000.0
+
+
+def state(vid: int, pos: tuple[float, float, float], t: float = T, status: str = "flying") -> bytes:
+    return encode(VehicleState(SCHEMA_VERSION, vid, t, pos, (1.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                               (100.0, 0.0, -10.0), vid, "OFFBOARD", True, 0, status))
+
+
+def decision(vid: int, feasible: bool = True, t: float = T) -> bytes:
+    return encode(DecisionMsg(SCHEMA_VERSION, vid, t, (0.0, 0.0, 0.0), feasible, 1, 2, 5, False,
+                              "formation", (), float("inf"), 0.002, 0.003))
+
+
+def obstacle(pos: tuple[float, float, float], radius_m: float = 5.0, t: float = T) -> bytes:
+    return encode(ObstacleTrack(SCHEMA_VERSION, "rock", t, pos, (0.0, 0.0, 0.0), radius_m, "test"))
+
+
+def rows(model: FleetModel, now: float) -> dict[int, dict]:
+    return {v["id"]: v for v in model.snapshot(now)["vehicles"]}
+
+
+def test_healthy_vehicle_row_has_every_field_and_no_alarm():
+    m = FleetModel(F, d_safe_m=1.0)
+    m.on_alive("0", True)
+    m.on_alive("1", True)
+    m.on_sample(f"fleet/{F}/vehicles/0/state", state(0, (0.0, 0.0, -10.0)), T)
+    m.on_sample(f"fleet/{F}/vehicles/0/decision", decision(0), T)
+    m.on_sample(f"fleet/{F}/vehicles/1/state", state(1, (10.0, 0.0, -10.0)), T)
+    m.on_sample(f"fleet/{F}/obstacles/rock", obstacle((0.0, 20.0, -10.0)), T)
+    m.on_sample(f"fleet/{F}/mission", encode(MissionGo(SCHEMA_VERSION, T - 5.0)), T)
+    snap = m.snapshot(T + 0.1)
+    json.dumps(snap, allow_nan=False)  # strict JSON: no inf/NaN anywhere
+    v = rows(m, T + 0.1)[0]
+    assert v["alarms"] == [] and v["link"]["health"] == "ok"
+    assert v["nearest_neighbour"] == {"id": 1, "distance_m": 10.0, "clearance_m": 9.0}
+    assert v["nearest_obstacle"] == {"id": "rock", "distance_m": 20.0, "clearance_m": 15.0}
+    assert v["distance_to_target_m"] == 100.0 and v["speed_mps"] == 1.0
+    assert v["decision"]["feasible"] and (v["decision"]["group"], v["decision"]["part"]) == (1, 2)
+    assert v["decision"]["compute_ms"] == 2.0 and v["decision"]["time_to_collision_s"] is None
+    assert v["age_s"] == 0.1 and v["mode"] == "OFFBOARD" and v["armed"] is True
+    assert snap["mission"]["time_s"] == 5.0
+
+
+def test_clearances_under_their_limits_and_infeasible_decisions_alarm():
+    m = FleetModel(F, d_safe_m=1.0)
+    m.on_sample(f"fleet/{F}/vehicles/0/state", state(0, (0.0, 0.0, -10.0)), T)
+    m.on_sample(f"fleet/{F}/vehicles/1/state", state(1, (0.5, 0.0, -10.0)), T)
+    m.on_sample(f"fleet/{F}/vehicles/1/decision", decision(1, feasible=False), T)
+    m.on_sample(f"fleet/{F}/obstacles/rock", obstacle((0.0, 4.0, -10.0), radius_m=5.0), T)
+    r = rows(m, T)
+    assert r[0]["nearest_neighbour"]["clearance_m"] == -0.5
+    assert {"neighbour clearance", "obstacle clearance"} <= set(r[0]["alarms"])
+    assert "infeasible" in r[1]["alarms"]
+    assert m.snapshot(T)["alarms"] == 2
+
+
+def test_neighbours_are_compared_at_the_same_measurement_time():
+    """Vehicle 1's older state is moved forward by its velocity (1 m/s north) before comparing."""
+    m = FleetModel(F)
+    m.on_sample(f"fleet/{F}/vehicles/0/state", state(0, (10.5, 0.0, -10.0), t=T), T)
+    m.on_sample(f"fleet/{F}/vehicles/1/state", state(1, (0.0, 0.0, -10.0), t=T - 0.5), T)
+    assert rows(m, T)[0]["nearest_neighbour"]["distance_m"] == 10.0
+
+
+def test_silent_vehicle_turns_stale_and_a_vanished_token_is_gone_but_still_listed():
+    m = FleetModel(F, stale_after_s=1.5, forget_s=10.0)
+    m.on_alive("0", True)
+    m.on_sample(f"fleet/{F}/vehicles/0/state", state(0, (0.0, 0.0, -10.0)), T)
+    assert rows(m, T + 1.0)[0]["link"]["health"] == "ok"
+    assert rows(m, T + 2.0)[0]["link"]["health"] == "stale"
+    assert "stale" in rows(m, T + 2.0)[0]["alarms"]
+    m.on_alive("0", False)
+    row = rows(m, T + 2.0)[0]
+    assert row["link"]["health"] == "gone" and "gone" in row["alarms"]
+    assert row["position_ned_m"] == [0.0, 0.0, -10.0]  # last known, not dropped
+    m.on_alive("0", True)  # back
+    m.on_sample(f"fleet/{F}/vehicles/0/state", state(0, (1.0, 0.0, -10.0)), T + 3.0)
+    assert rows(m, T + 3.0)[0]["link"]["health"] == "ok"
+
+
+def test_a_token_before_any_data_is_waiting_and_data_without_a_token_is_flagged():
+    m = FleetModel(F)
+    m.on_alive("7", True)
+    m.on_sample(f"fleet/{F}/vehicles/8/state", state(8, (0.0, 0.0, -10.0)), T)
+    r = rows(m, T)
+    assert r[7]["link"]["health"] == "waiting" and r[7]["position_ned_m"] is None
+    assert r[8]["link"]["health"] == "no token"
+    assert rows(m, T + 11.0)[8]["link"]["health"] == "gone"  # silent past forget_s
+
+
+def test_garbage_is_counted_per_key_and_reason():
+    m = FleetModel(F)
+    k = f"fleet/{F}/vehicles/1/state"
+    m.on_sample(k, b"\x00\xffjunk", T)
+    m.on_sample(k, b"", T)
+    m.on_sample(k, state(2, (0.0, 0.0, 0.0)), T)  # id 2 on vehicle 1's key
+    m.on_sample(k, decision(1), T)  # a decision on a state key
+    m.on_sample(f"fleet/{F}/obstacles/rock", obstacle((float("nan"), 0.0, 0.0)), T)
+    wrong_version = encode(MissionGo(SCHEMA_VERSION + 1, T))
+    m.on_sample(f"fleet/{F}/mission", wrong_version, T)
+    m.on_sample(f"fleet/{F}/whatever", b"x", T)
+    m.on_alive("not-a-number", True)
+    errors = m.snapshot(T)["errors"]
+    assert errors["total"] == 8
+    assert errors["by_key"][k] == {"undecodable": 2, "id does not match key": 1,
+                                   "wrong payload for key": 1}
+    assert errors["by_key"][f"fleet/{F}/obstacles/rock"] == {"non-finite number": 1}
+    assert errors["by_key"][f"fleet/{F}/mission"] == {"other schema version": 1}
+    assert errors["by_key"][f"fleet/{F}/whatever"] == {"unknown key": 1}
+    assert m.snapshot(T)["vehicles"] == [] and m.t0_s is None
+
+
+@settings(max_examples=200, deadline=None)
+@given(key=st.sampled_from(["state", "decision", "obstacle", "mission", "other"]),
+       data=st.binary(max_size=64))
+def test_random_bytes_never_raise(key, data):
+    m = FleetModel(F)
+    path = {"state": "vehicles/1/state", "decision": "vehicles/1/decision",
+            "obstacle": "obstacles/x", "mission": "mission", "other": "x/y/z"}[key]
+    m.on_sample(f"fleet/{F}/{path}", data, T)
+    json.dumps(m.snapshot(T), allow_nan=False)
+
+
+def test_recording_codec_round_trips_payloads_including_infinite_time_to_collision():
+    d = DecisionMsg(SCHEMA_VERSION, 3, T, (0.1, 0.2, 0.3), False, 1, 0, 0, True, "individual",
+                    (1, 4), float("inf"), 0.001, 0.002)
+    assert codec.from_json("DecisionMsg", codec.to_json(d)) == d
+    schema = json.loads(codec.json_schema("VehicleState"))
+    assert schema["type"] == "object" and "position_ned_m" in schema["properties"]
+    assert "$ref" not in json.dumps(schema)

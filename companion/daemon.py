@@ -21,6 +21,7 @@ import logging
 import math
 import signal
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -193,7 +194,7 @@ class Daemon:
             return
         self._keep_offboard(tick_start)
         compute_start = time.perf_counter()
-        decision, basis, missing = self._decide(tick_start, pos, vel)
+        decision, basis, missing = self._decide(tick_start, t_meas, pos, vel)
         compute_s = time.perf_counter() - compute_start
         if self.streaming:
             await self.link.set_acceleration(decision.accel_ned_mps2)
@@ -267,7 +268,8 @@ class Daemon:
             event(log, "offboard_retry_failed", logging.WARNING, why=str(exc),
                   next_retry_s=round(self._retry_at_s - time.time(), 2))
 
-    def _decide(self, now: float, pos: np.ndarray, vel: np.ndarray) -> tuple[Decision, str, list[int]]:
+    def _decide(self, now: float, t_meas: float, pos: np.ndarray,
+                vel: np.ndarray) -> tuple[Decision, str, list[int]]:
         """The core's decision for this tick, the basis it was taken on, and missing members."""
         cfg, view = self.cfg, self.view
         target = np.asarray(self._target(), dtype=float)
@@ -284,7 +286,10 @@ class Daemon:
                 i = snap.ids.index(cfg.vehicle_id)
                 fresh = Spheres.concat(view.obstacles_at(now), others)
                 self._note_basis("formation", snap.missing)
-                return confirm(self.planner, plan[i], snap.state, i, pos, vel, fresh), "formation", []
+                # The snapshot is as of T; the own state it is checked against is as of t_meas.
+                at_own_time = replace(snap.state, age_s=snap.state.age_s + (t_meas - snap.time_s))
+                return (confirm(self.planner, plan[i], at_own_time, i, pos, vel, fresh),
+                        "formation", [])
             missing = snap.missing or [cfg.vehicle_id]
         else:
             missing = []

@@ -31,15 +31,15 @@ def test_live_flight_is_collision_free_arrives_and_agrees_with_offline(tmp_path)
     assert stats["basis"]["formation"] >= 0.9 * stats["decisions"]  # the consensus held
     offline = summarize(run_offline(scenario).track, scenario.name, scenario.limits.d_safe_m,
                         scenario.scenario.arrival_radius_m)
-    # Tolerances (README.md, "Live vs offline"): the emulator's vehicle follows the acceleration
-    # setpoint with a lag and the live run starts from a hover near, not at, the start.
+    # Tolerances (README.md, "Live vs offline"), measured live vs offline: arrival 0.5-0.6 s later,
+    # paths 5 % longer (the emulated PX4 follows acceleration with a lag and drag, and the live
+    # run starts from a hover near, not at, the start), clearance within 0.03 m, separation
+    # 6.1-6.8 m vs 9.7 m (lag bends the live cross more).
     for vid, off in offline["vehicles"].items():
-        assert abs(live["vehicles"][vid]["arrival_time_s"] - off["arrival_time_s"]) < 3.0
-        assert abs(live["vehicles"][vid]["path_length_m"] - off["path_length_m"]) < 0.1 * off["path_length_m"]
-    assert live["min_obstacle_clearance_m"] > 0.0
-    # The live formation bends more than the offline one (confirm fallbacks on fresh, noisy
-    # state; measured 4.6 m live vs 9.7 m offline): only require no near miss.
-    assert live["min_separation_m"] > 2.0 * scenario.limits.d_safe_m
+        assert abs(live["vehicles"][vid]["arrival_time_s"] - off["arrival_time_s"]) < 1.5
+        assert abs(live["vehicles"][vid]["path_length_m"] - off["path_length_m"]) < 0.08 * off["path_length_m"]
+    assert abs(live["min_obstacle_clearance_m"] - offline["min_obstacle_clearance_m"]) < 0.5
+    assert live["min_separation_m"] > 0.5 * offline["min_separation_m"]
     assert (tmp_path / "summary.json").exists() and (tmp_path / "trajectory.csv").exists()
 
 

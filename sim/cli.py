@@ -2,7 +2,9 @@
 
 ``fleet-sim offline SCENARIO --out DIR`` flies a scenario in the offline numerical simulator and
 writes ``summary.json``, ``trajectory.csv`` and the figures. ``fleet-sim vehicles --count N``
-runs N PX4-SITL-style emulated vehicles.
+runs N PX4-SITL-style emulated vehicles. ``fleet-sim report FLIGHT.mcap --out DIR`` judges a
+recording (``companion monitor --record``, or a run's ``flight.mcap``) the same way;
+``fleet-sim replay FLIGHT.mcap`` puts it back on the bus.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import json
 import sys
 from pathlib import Path
 
+from companion.monitor import replay as replay_cli
 from companion.scenario import ScenarioError, load_scenario
 
 from .emulator import cli as emulator_cli
@@ -52,6 +55,22 @@ def _run(args: argparse.Namespace) -> int:
     return 0 if summary["collisions"] == 0 and summary["all_arrived"] else 1
 
 
+def _report(args: argparse.Namespace) -> int:
+    from companion.monitor.report import ReportError, report
+
+    try:
+        summary = report(Path(args.recording), Path(args.out), args.name, args.d_safe_m,
+                         args.arrival_radius_m, args.duration_s)
+    except (ReportError, OSError) as exc:
+        print(f"fleet-sim report: {args.recording}: {exc}", file=sys.stderr)
+        return 2
+    brief = {k: summary[k] for k in ("scenario", "collisions", "min_obstacle_clearance_m",
+                                     "min_separation_m", "all_arrived")}
+    print(json.dumps(brief))
+    print(f"wrote {args.out}/summary.json, trajectory.csv and figures")
+    return 0 if summary["collisions"] == 0 and summary["all_arrived"] else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fleet-sim", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -72,6 +91,19 @@ def build_parser() -> argparse.ArgumentParser:
                      help="added obstacle track delay (default: the scenario's comm_delay_s)")
     run.add_argument("--show", action="store_true", help="print the fleet once a second")
     run.set_defaults(func=_run)
+    rep = sub.add_parser("report", help="summary.json and figures of a flight recording (MCAP)")
+    rep.add_argument("recording", help="MCAP file from companion monitor --record or fleet-sim run")
+    rep.add_argument("--out", required=True, help="output directory")
+    rep.add_argument("--name", help="scenario name in the summary (default: the recording's)")
+    rep.add_argument("--d-safe-m", type=float, help="vehicle separation limit (default: the "
+                     "recording's, else the [limits] default)")
+    rep.add_argument("--arrival-radius-m", type=float, help="default: the recording's, else 2")
+    rep.add_argument("--duration-s", type=float,
+                     help="scenario time to judge (default: the recording's, else to the last state)")
+    rep.set_defaults(func=_report)
+    replay = sub.add_parser("replay", help="republish a flight recording on the bus")
+    replay_cli.add_arguments(replay)
+    replay.set_defaults(func=replay_cli.main_from_args)
     vehicles = sub.add_parser("vehicles", help="run N PX4-SITL-style emulated vehicles (MAVLink)")
     emulator_cli.build_arg_parser(vehicles)
     vehicles.set_defaults(func=emulator_cli.main_from_args)

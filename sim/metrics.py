@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -33,6 +34,45 @@ class Track:
     obstacle_ned_m: Arr  # (T, N, 3)
     obstacle_vel_ned_mps: Arr  # (T, N, 3)
     obstacle_radius_m: Arr  # (N,)
+
+
+#: The common grid of live runs and reports: 20 Hz from the mission go (t = 0).
+GRID_DT_S = 0.05
+#: Samples further apart than this leave the time between them unobserved (NaN), not
+#: interpolated: e.g. a vehicle whose companion was dead.
+GAP_S = 0.5
+
+#: One object's samples: (measurement time s, position NED m, velocity NED m/s).
+Sample = tuple[float, Sequence[float], Sequence[float]]
+
+
+def time_grid(duration_s: float) -> Arr:
+    """t = 0, GRID_DT_S, ... up to ``duration_s`` (scenario time, from the mission go)."""
+    return np.arange(0.0, duration_s + GRID_DT_S / 2, GRID_DT_S)
+
+
+def resample(t_s: Arr, t0_s: float, objects: Sequence[Sequence[Sample]]) -> tuple[Arr, Arr]:
+    """Each object's samples resampled (linear) onto ``t_s`` (scenario time, wall = t0 + t):
+    positions and velocities (T, K, 3), NaN before the first sample, after the last and in gaps
+    longer than GAP_S. Duplicate measurement times count once (the last one heard)."""
+    pos = np.full((len(t_s), len(objects), 3), np.nan)
+    vel = np.full((len(t_s), len(objects), 3), np.nan)
+    for k, samples in enumerate(objects):
+        rows = sorted({t: (t, p, v) for t, p, v in samples}.values(), key=lambda x: x[0])
+        if len(rows) < 2:
+            continue
+        ts = np.array([x[0] for x in rows]) - t0_s
+        p = np.array([x[1] for x in rows], dtype=float)
+        v = np.array([x[2] for x in rows], dtype=float)
+        after = np.searchsorted(ts, t_s)
+        gap = np.full(len(t_s), np.inf)
+        inside = (after > 0) & (after < len(ts))
+        gap[inside] = ts[after[inside]] - ts[after[inside] - 1]
+        seen = ((t_s >= ts[0]) & (t_s <= ts[-1]) & (gap <= GAP_S)) | np.isin(t_s, ts)
+        for axis in range(3):
+            pos[seen, k, axis] = np.interp(t_s[seen], ts, p[:, axis])
+            vel[seen, k, axis] = np.interp(t_s[seen], ts, v[:, axis])
+    return pos, vel
 
 
 def segment_min_distance(rel_ned_m: Arr) -> Arr:

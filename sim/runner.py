@@ -7,7 +7,9 @@ publisher and a recorder of every state on the bus. When every vehicle hovers at
 repeated at 1 Hz so a restarted companion learns it too). After ``duration_s`` of scenario
 time everything is stopped (also on Ctrl-C: each child runs in its own process group, which
 is signalled and then killed), and the recorded states, resampled onto a 20 Hz grid from
-t0, go through :func:`sim.metrics.write_outputs` exactly as ``fleet-sim offline`` does.
+t0, go through :func:`sim.metrics.write_outputs` exactly as ``fleet-sim offline`` does. The
+whole bus is also recorded, by the monitor's recorder, into ``flight.mcap`` (with the scenario's
+name, limits and duration as metadata), so ``fleet-sim report`` of it gives the same summary.
 
 The router session is opened before any child starts only for the port; children are
 started with ``subprocess`` (fork+exec), which is safe after ``zenoh.open``.
@@ -38,12 +40,10 @@ from companion.scenario import Scenario, save_scenario
 from companion.schema import (SCHEMA_VERSION, BadPayload, DecisionMsg, MissionGo, VehicleState,
                               decode, encode)
 
-from .metrics import Track, write_outputs
+from .metrics import Track, resample, time_grid, write_outputs
 
-GRID_DT_S = 0.05
 READY_TIMEOUT_S = 90.0
 STOP_GRACE_S = 8.0
-GAP_S = 0.5
 
 
 @dataclass
@@ -210,6 +210,8 @@ class LiveRun:
 
     # ---- the flight ------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
+        from companion.monitor.record import Recorder
+
         from .obstacles import ObstaclePublisher
 
         self.write_files()
@@ -217,6 +219,8 @@ class LiveRun:
         session = self.session = zenoh.open(zenoh_config(settings, mode="router"))
         subscriber = session.declare_subscriber(f"fleet/{self.keys.fleet}/vehicles/*/*",
                                                 self._on_sample)
+        recorder = Recorder(self.out_dir / "flight.mcap", self.keys.fleet,
+                            self.flight_metadata()).attach(session)
         delay = self.scenario.scenario.comm_delay_s if self.opt.obstacle_delay_s is None \
             else self.opt.obstacle_delay_s
         obstacles = ObstaclePublisher(session, self.keys, self.scenario, self.opt.obstacle_rate_hz,
@@ -236,6 +240,7 @@ class LiveRun:
             codes = self.stop_all()
             obstacles.stop()
             subscriber.undeclare()
+            recorder.close()
             session.close()
         if self.t0_s is not None:
             summary = self.write_outputs(codes)
@@ -286,27 +291,10 @@ class LiveRun:
     def track(self) -> Track:
         """The recorded states resampled (linear) onto the grid t = 0, 0.05, ... from t0."""
         s = self.scenario
-        t = np.arange(0.0, self.duration_s + GRID_DT_S / 2, GRID_DT_S)
-        m = len(self.ids)
-        pos = np.full((len(t), m, 3), np.nan)
-        vel = np.full((len(t), m, 3), np.nan)
-        for k, vid in enumerate(self.ids):
-            rows = sorted({x.t_meas_s: x for x in self.states if x.id == vid}.values(),
-                          key=lambda x: x.t_meas_s)
-            if len(rows) < 2:
-                continue
-            ts = np.array([x.t_meas_s for x in rows]) - self.t0_s
-            p = np.array([x.position_ned_m for x in rows])
-            v = np.array([x.velocity_ned_mps for x in rows])
-            # Unobserved (a gap longer than GAP_S: companion dead) stays NaN, not interpolated.
-            after = np.searchsorted(ts, t)
-            gap = np.full(len(t), np.inf)
-            inside = (after > 0) & (after < len(ts))
-            gap[inside] = ts[after[inside]] - ts[after[inside] - 1]
-            seen = ((t >= ts[0]) & (t <= ts[-1]) & (gap <= GAP_S)) | np.isin(t, ts)
-            for axis in range(3):
-                pos[seen, k, axis] = np.interp(t[seen], ts, p[:, axis])
-                vel[seen, k, axis] = np.interp(t[seen], ts, v[:, axis])
+        t = time_grid(self.duration_s)
+        pos, vel = resample(t, self.t0_s, [[(x.t_meas_s, x.position_ned_m, x.velocity_ned_mps)
+                                            for x in self.states if x.id == vid]
+                                           for vid in self.ids])
         obstacles = [s.obstacles_at(x) for x in t]
         n = len(s.obstacles)
         return Track(t, self.ids, pos, vel, np.array([v.target for v in s.vehicles], dtype=float),
@@ -314,6 +302,13 @@ class LiveRun:
                      np.stack([o.centre_ned_m for o in obstacles]) if n else np.zeros((len(t), 0, 3)),
                      np.stack([o.velocity_ned_mps for o in obstacles]) if n else np.zeros((len(t), 0, 3)),
                      np.array([o.radius_m for o in s.obstacles]))
+
+    def flight_metadata(self) -> dict[str, str]:
+        """What ``fleet-sim report`` needs beyond the bus to judge the recording as this run."""
+        s = self.scenario
+        return {"scenario": s.name, "d_safe_m": repr(s.limits.d_safe_m),
+                "arrival_radius_m": repr(s.scenario.arrival_radius_m),
+                "duration_s": repr(self.duration_s)}
 
     def live_stats(self, exit_codes: dict[str, int | None]) -> dict[str, Any]:
         flying = [d for d in self.decisions if d.t_s >= self.t0_s]

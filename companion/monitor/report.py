@@ -1,0 +1,79 @@
+"""A recording judged by the simulators' yardstick: MCAP -> :class:`sim.metrics.Track` ->
+``summary.json``, ``trajectory.csv`` and figures (:func:`sim.metrics.write_outputs`).
+
+The track is built as ``fleet-sim run`` builds its own (:func:`sim.metrics.resample`, the same
+grid from the mission go ``t0`` and the same gap rule), from the recorded vehicle states and
+obstacle tracks, both by measurement time. What the bus does not carry comes from the
+recording's ``flight`` metadata (``fleet-sim run`` writes it) or from the caller: the scenario
+name, ``d_safe_m``, the arrival radius and the duration (default: up to the last state).
+
+Targets are the ones the vehicles published after the go (before it, a vehicle's target is its
+start). Obstacles are the tracks as the fleet heard them, not the scenario's truth: for a real
+flight there is nothing else.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from companion.scenario import Limits
+from companion.schema import MissionGo, ObstacleTrack, VehicleState
+from sim.metrics import GRID_DT_S, Track, resample, time_grid, write_outputs
+
+from .record import Recording, read_recording
+
+DEFAULT_ARRIVAL_RADIUS_M = 2.0
+
+
+class ReportError(ValueError):
+    """A recording that cannot be judged (no mission go, no vehicle)."""
+
+
+def recording_track(rec: Recording, duration_s: float | None = None) -> Track:
+    states = [m.record for m in rec.messages if isinstance(m.record, VehicleState)]
+    tracks = [m.record for m in rec.messages if isinstance(m.record, ObstacleTrack)]
+    go = next((m.record for m in rec.messages if isinstance(m.record, MissionGo)), None)
+    if go is None:
+        raise ReportError("no MissionGo in the recording: scenario t=0 is unknown")
+    if not states:
+        raise ReportError("no vehicle state in the recording")
+    t0_s = go.t0_s
+    if duration_s is None:
+        last_s = max(s.t_meas_s for s in states) - t0_s
+        duration_s = math.floor(last_s / GRID_DT_S + 1e-9) * GRID_DT_S
+    t = time_grid(duration_s)
+    ids = sorted({s.id for s in states})
+    pos, vel = resample(t, t0_s, [[(s.t_meas_s, s.position_ned_m, s.velocity_ned_mps)
+                                   for s in states if s.id == vid] for vid in ids])
+    targets = []
+    for vid in ids:
+        own = [s for s in states if s.id == vid]
+        flown = [s for s in own if s.t_meas_s >= t0_s] or own
+        targets.append(max(flown, key=lambda s: s.t_meas_s).target_ned_m)
+    obstacle_ids = sorted({o.id for o in tracks})
+    centre, obstacle_vel = resample(t, t0_s, [[(o.t_meas_s, o.centre_ned_m, o.velocity_ned_mps)
+                                               for o in tracks if o.id == oid]
+                                              for oid in obstacle_ids])
+    radius = [max((o for o in tracks if o.id == oid), key=lambda o: o.t_meas_s).radius_m
+              for oid in obstacle_ids]
+    return Track(t, ids, pos, vel, np.array(targets, dtype=float), obstacle_ids,
+                 centre, obstacle_vel, np.array(radius, dtype=float))
+
+
+def report(path: Path, out_dir: Path, scenario: str | None = None, d_safe_m: float | None = None,
+           arrival_radius_m: float | None = None, duration_s: float | None = None) -> dict[str, Any]:
+    """Write the report of recording ``path`` into ``out_dir``; returns the summary."""
+    rec = read_recording(path)
+    meta = rec.metadata.get("flight", {})
+
+    def pick(given: float | None, key: str, default: float | None) -> float | None:
+        return given if given is not None else float(meta[key]) if key in meta else default
+
+    track = recording_track(rec, pick(duration_s, "duration_s", None))
+    return write_outputs(track, Path(out_dir), scenario or meta.get("scenario", Path(path).stem),
+                         pick(d_safe_m, "d_safe_m", Limits().d_safe_m),
+                         pick(arrival_radius_m, "arrival_radius_m", DEFAULT_ARRIVAL_RADIUS_M))

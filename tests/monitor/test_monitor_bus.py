@@ -1,0 +1,206 @@
+"""The monitor on a real Zenoh bus (loopback, free ports, multicast off) against fake fleets:
+discovery of vehicles already flying, stale/gone, garbage, recording (clean stop and SIGKILL),
+replay. The fake fleets are separate processes so they can be frozen and killed."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+from mcap.reader import make_reader
+
+from companion.bus import zenoh_config
+from companion.config import ZenohSettings
+from companion.monitor.discovery import BusSource
+from companion.monitor.model import FleetModel
+from companion.monitor.record import Recorder, read_recording
+from companion.schema import SCHEMA_VERSION, VehicleState, encode
+from sim.runner import free_tcp_port
+
+from .conftest import Processes, monitor_once_json
+
+pytestmark = pytest.mark.timeout(60)
+
+ROW_FIELDS = {"id", "status", "mode", "armed", "position_ned_m", "speed_mps", "target_ned_m",
+              "distance_to_target_m", "nearest_obstacle", "nearest_neighbour", "decision",
+              "age_s", "link", "alarms"}
+
+
+async def until(predicate, timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        await asyncio.sleep(0.05)
+
+
+def health(model: FleetModel, vid: int) -> str:
+    return model.health(model.vehicles[vid], time.time()) if vid in model.vehicles else "absent"
+
+
+def test_a_late_monitor_in_client_mode_lists_every_vehicle_with_every_field(procs, fleet, router):
+    procs.fake_fleet(fleet, "--mode", "client", "--connect", router, "--vehicles", "3")
+    time.sleep(1.0)  # the fleet is flying before the monitor starts
+    snap = monitor_once_json(fleet, "--mode", "client", "--connect", router)
+    rows = {v["id"]: v for v in snap["vehicles"]}
+    assert sorted(rows) == [0, 1, 2, 3]
+    for v in rows.values():
+        assert set(v) == ROW_FIELDS
+        assert v["link"]["health"] == "ok" and v["link"]["alive"] is True
+        assert v["link"]["rate_hz"] > 10 and v["age_s"] < 0.5
+        assert v["nearest_obstacle"]["id"] == "crosser" and v["nearest_neighbour"] is not None
+        assert set(v["decision"]) >= {"feasible", "group", "part", "compute_ms"}
+        assert v["position_ned_m"] and v["mode"] == "OFFBOARD" and v["armed"] is True
+    assert rows[2]["alarms"] == ["infeasible"] and not rows[1]["alarms"]
+    assert snap["mission"]["time_s"] > 1.0 and snap["obstacles"][0]["radius_m"] == 6.0
+    assert snap["errors"]["total"] == 0
+
+
+def test_peer_mode_on_one_machine(procs, fleet):
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    procs.fake_fleet(fleet, "--mode", "peer", "--listen", endpoint, "--vehicles", "5,6")
+    snap = monitor_once_json(fleet, "--mode", "peer", "--connect", endpoint)
+    assert [v["id"] for v in snap["vehicles"]] == [5, 6]
+    assert all(v["link"]["health"] == "ok" for v in snap["vehicles"])
+
+
+async def test_a_frozen_vehicle_turns_stale_then_gone_when_killed_and_stays_listed(
+        procs: Processes, fleet: str, router: str):
+    frozen = procs.fake_fleet(fleet, "--mode", "client", "--connect", router, "--vehicles", "3")
+    killed = procs.fake_fleet(fleet, "--mode", "client", "--connect", router, "--vehicles", "4")
+    model = FleetModel(fleet, stale_after_s=0.5)
+    source = BusSource(model, ZenohSettings(mode="client", connect=[router]),
+                       asyncio.get_running_loop())
+    try:
+        await until(lambda: all(health(model, v) == "ok" for v in range(5)), 5.0, "all ok")
+        frozen.send_signal(signal.SIGSTOP)  # data stops, the token stays (lease 10 s)
+        await until(lambda: health(model, 3) == "stale", 2.0, "vehicle 3 stale")
+        assert model.vehicles[3].alive is True
+        frozen.kill()  # its session dies with it: the token vanishes at once
+        t_kill = time.monotonic()
+        await until(lambda: health(model, 3) == "gone", 2.0, "vehicle 3 gone")
+        killed.kill()
+        await until(lambda: health(model, 4) == "gone", 2.0, "vehicle 4 gone")
+        assert time.monotonic() - t_kill < 2.5
+        snap = model.snapshot(time.time())
+        rows = {v["id"]: v for v in snap["vehicles"]}
+        assert sorted(rows) == [0, 1, 2, 3, 4]  # gone, not dropped
+        assert "gone" in rows[3]["alarms"] and rows[3]["position_ned_m"] is not None
+        assert health(model, 0) == "ok"
+    finally:
+        source.close()
+
+
+def test_garbage_on_the_bus_is_counted_and_shown_never_a_crash(procs, fleet, router):
+    monitor = subprocess.Popen(
+        [sys.executable, "-m", "companion.cli", "monitor", "--fleet", fleet, "--mode", "client",
+         "--connect", router, "--once", "--json", "--wait-s", "2.5"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    procs.children.append(monitor)
+    session = zenoh.open(zenoh_config(ZenohSettings(mode="client", connect=[router])))
+    try:
+        time.sleep(1.2)
+        bad_state = encode(VehicleState(SCHEMA_VERSION, 9, time.time(), (float("nan"), 0.0, 0.0),
+                                        (0.0,) * 3, (0.0,) * 3, (0.0,) * 3, 9, "X", False, 0, "flying"))
+        for _ in range(3):
+            session.put(f"fleet/{fleet}/vehicles/1/state", b"\x00\xff garbage")
+        session.put(f"fleet/{fleet}/vehicles/9/state", bad_state)
+        session.put(f"fleet/{fleet}/vehicles/1/decision", encode(VehicleState(
+            SCHEMA_VERSION, 1, time.time(), (0.0,) * 3, (0.0,) * 3, (0.0,) * 3, (0.0,) * 3, 1, "X",
+            False, 0, "flying")))
+        session.put(f"fleet/{fleet}/mission", b"")
+        out, err = monitor.communicate(timeout=20)
+    finally:
+        session.close()
+    assert monitor.returncode == 0, err
+    snap = json.loads(out)
+    errors = snap["errors"]
+    assert errors["total"] == 6
+    assert errors["by_key"][f"fleet/{fleet}/vehicles/1/state"] == {"undecodable": 3}
+    assert errors["by_key"][f"fleet/{fleet}/vehicles/9/state"] == {"non-finite number": 1}
+    assert errors["by_key"][f"fleet/{fleet}/vehicles/1/decision"] == {"wrong payload for key": 1}
+    assert errors["by_key"][f"fleet/{fleet}/mission"] == {"undecodable": 1}
+    assert sorted(v["id"] for v in snap["vehicles"]) == [0, 1, 2]  # the fleet is still shown
+
+
+def _record(fleet: str, router: str, path: Path, procs: Processes) -> subprocess.Popen[str]:
+    return procs.spawn([sys.executable, "-m", "companion.cli", "monitor", "--fleet", fleet,
+                        "--mode", "client", "--connect", router, "--no-table",
+                        "--record", str(path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
+def test_record_stops_cleanly_on_ctrl_c_into_an_mcap_with_json_schemas(procs, fleet, router, tmp_path):
+    path = tmp_path / "flight.mcap"
+    recorder = _record(fleet, router, path, procs)
+    time.sleep(2.5)
+    recorder.send_signal(signal.SIGINT)
+    _, err = recorder.communicate(timeout=10)
+    assert recorder.returncode == 0, err
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()  # only a cleanly finished file has one
+        assert summary is not None and summary.statistics.message_count > 200
+        assert {s.name: s.encoding for s in summary.schemas.values()} == {
+            "VehicleState": "jsonschema", "DecisionMsg": "jsonschema",
+            "ObstacleTrack": "jsonschema", "MissionGo": "jsonschema", "Liveliness": "jsonschema"}
+        topics = {c.topic for c in summary.channels.values()}
+        assert all(c.message_encoding == "json" for c in summary.channels.values())
+        assert topics == {f"fleet/{fleet}/{k}" for k in (
+            "vehicles/0/state", "vehicles/1/state", "vehicles/2/state", "vehicles/0/decision",
+            "vehicles/1/decision", "vehicles/2/decision", "obstacles/crosser", "mission",
+            "alive/0", "alive/1", "alive/2")}
+        for schema, channel, message in reader.iter_messages(topics=[f"fleet/{fleet}/vehicles/0/state"]):
+            state = json.loads(message.data)
+            assert message.publish_time == int(state["t_meas_s"] * 1e9)  # measurement time
+            assert 0 <= message.log_time - message.publish_time < 0.5e9  # receive time, after it
+    assert read_recording(path).complete
+
+
+def test_a_killed_recorder_leaves_every_whole_chunk_readable(procs, fleet, router, tmp_path):
+    """SIGKILL: no index, no footer; the recorder closes a chunk every second, so everything
+    received until at most ~1 s before the kill is still there."""
+    path = tmp_path / "killed.mcap"
+    recorder = _record(fleet, router, path, procs)
+    time.sleep(3.5)
+    recorder.kill()
+    recorder.wait()
+    rec = read_recording(path)
+    assert not rec.complete
+    states = [m for m in rec.messages if isinstance(m.record, VehicleState)]
+    span_s = states[-1].recv_s - states[0].recv_s
+    assert span_s >= 1.5, span_s  # >= 3.5 s minus startup (~1 s) minus the open chunk (<= 1 s)
+
+
+async def test_replay_puts_a_recording_back_on_the_bus_with_its_vehicles_coming_and_going(
+        procs: Processes, fleet: str, router: str, tmp_path: Path):
+    path = tmp_path / "flight.mcap"
+    session = zenoh.open(zenoh_config(ZenohSettings(mode="client", connect=[router])))
+    recorder = Recorder(path, fleet).attach(session)
+    time.sleep(2.0)
+    recorder.close()
+    session.close()
+    replayed = f"{fleet}r"
+    model = FleetModel(replayed)
+    source = BusSource(model, ZenohSettings(mode="client", connect=[router]),
+                       asyncio.get_running_loop())
+    try:
+        replay = procs.spawn([sys.executable, "-m", "sim.cli", "replay", str(path), "--fleet",
+                              replayed, "--mode", "client", "--connect", router, "--speed", "2",
+                              "--wait-s", "0.5"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        await until(lambda: [health(model, v) for v in range(3)] == ["ok"] * 3
+                    and model.t0_s is not None and "crosser" in model.obstacles, 5.0, "replayed")
+        await until(lambda: replay.poll() is not None, 10.0, "replay end")
+        assert replay.returncode == 0, replay.stderr.read()
+        await until(lambda: all(health(model, v) == "gone" for v in range(3)), 2.0, "gone")
+        heard = sum(v.messages for v in model.vehicles.values())
+        recorded = sum(isinstance(m.record, VehicleState) or type(m.record).__name__ == "DecisionMsg"
+                       for m in read_recording(path).messages)
+        assert heard == recorded
+    finally:
+        source.close()

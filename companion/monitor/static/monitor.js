@@ -6,7 +6,7 @@ const POLL_MS = 250;
 let updates = 0;
 
 function fmt(x, digits = 1) { return x === null || x === undefined ? "-" : x.toFixed(digits); }
-function near(n) { return n ? `${n.id}: ${fmt(n.distance_m)}/${n.clearance_m >= 0 ? "+" : ""}${fmt(n.clearance_m)}` : "-"; }
+function near(n) { return n ? `${n.id} ${fmt(n.distance_m)}/${n.clearance_m >= 0 ? "+" : ""}${fmt(n.clearance_m)}` : "-"; }
 
 function colour(v) {
   if (v.link.health === "gone") return "#999";
@@ -70,7 +70,7 @@ function row(v) {
   return [v.id, v.status || "-", v.mode || "-", v.armed === null ? "-" : v.armed ? "yes" : "no",
     p ? p.map((x) => fmt(x)).join(" ") : "-", fmt(v.speed_mps), fmt(v.distance_to_target_m),
     near(v.nearest_obstacle), near(v.nearest_neighbour),
-    d ? `${d.feasible ? "ok" : "INFEASIBLE"} g${d.group}/p${d.part} ${d.basis}` : "-",
+    d ? `${d.feasible ? "ok" : "INFEASIBLE"} ${d.group}/${d.part}` : "-",
     d ? fmt(d.compute_ms, 2) : "-", fmt(v.age_s), `${v.link.health} ${fmt(v.link.rate_hz, 0)} Hz`,
     v.alarms.join(", ")];
 }

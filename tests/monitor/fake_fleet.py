@@ -4,7 +4,8 @@ a real Zenoh session, no emulator and no avoidance.
 Run as a process (``python tests/monitor/fake_fleet.py --fleet F --vehicles 0,1 ...``) so a test
 can kill it (its tokens vanish at once) or freeze it (SIGSTOP: its data stops, its tokens stay
 until the lease). Vehicles fly north at 5 m/s in a row 10 m apart from the time the process
-starts (also the mission go); ``--obstacle`` adds one crossing east to west. Prints ``ready``
+starts (also the mission go); ``--obstacle`` adds one crossing east to west (through
+vehicle 0 at t = 9 s; 1 and 2 never come within its radius). Prints ``ready``
 once its tokens are declared. SIGTERM/SIGINT: clean exit.
 """
 

@@ -143,3 +143,23 @@ def test_recording_codec_round_trips_payloads_including_infinite_time_to_collisi
     schema = json.loads(codec.json_schema("VehicleState"))
     assert schema["type"] == "object" and "position_ned_m" in schema["properties"]
     assert "$ref" not in json.dumps(schema)
+
+
+def test_table_shows_alarms_gone_vehicles_and_garbage():
+    from rich.console import Console
+
+    from companion.monitor.table import render
+
+    m = FleetModel(F)
+    m.on_alive("0", True)
+    m.on_alive("1", True)
+    m.on_sample(f"fleet/{F}/vehicles/0/state", state(0, (0.0, 0.0, -10.0)), T)
+    m.on_sample(f"fleet/{F}/vehicles/0/decision", decision(0, feasible=False), T)
+    m.on_sample(f"fleet/{F}/vehicles/1/state", state(1, (20.0, 0.0, -10.0)), T)
+    m.on_alive("1", False)
+    m.on_sample(f"fleet/{F}/vehicles/0/state", b"junk", T)
+    console = Console(record=True, width=220)
+    console.print(render(m.snapshot(T)))
+    text = console.export_text()
+    assert "INFEASIBLE" in text and "gone" in text and "1 alarming" not in text
+    assert "2 alarming" in text and "1 bad samples" in text and "undecodable x1" in text

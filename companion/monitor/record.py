@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import queue
+import struct
 import threading
 import time
 from dataclasses import dataclass
@@ -25,7 +26,7 @@ from pathlib import Path
 from typing import IO
 
 import zenoh
-from mcap.exceptions import McapError
+from mcap.exceptions import EndOfFile
 from mcap.records import Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import Writer
@@ -174,7 +175,7 @@ def read_recording(path: Path) -> Recording:
                     metadata[rec.name] = dict(rec.metadata)
                 elif isinstance(rec, Footer):
                     complete = True
-        except McapError:  # truncated: keep every whole record before the cut
+        except (EndOfFile, struct.error):  # truncated: keep every whole record before the cut
             pass
     messages.sort(key=lambda m: m.recv_s)
     return Recording(messages, metadata, complete)

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from mcap.exceptions import McapError
 
 from companion.scenario import Limits
 from companion.schema import MissionGo, ObstacleTrack, VehicleState
@@ -67,7 +68,10 @@ def recording_track(rec: Recording, duration_s: float | None = None) -> Track:
 def report(path: Path, out_dir: Path, scenario: str | None = None, d_safe_m: float | None = None,
            arrival_radius_m: float | None = None, duration_s: float | None = None) -> dict[str, Any]:
     """Write the report of recording ``path`` into ``out_dir``; returns the summary."""
-    rec = read_recording(path)
+    try:
+        rec = read_recording(path)
+    except McapError as exc:
+        raise ReportError(f"not a readable MCAP file ({exc})") from exc
     meta = rec.metadata.get("flight", {})
 
     def pick(given: float | None, key: str, default: float | None) -> float | None:

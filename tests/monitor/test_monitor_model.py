@@ -163,3 +163,17 @@ def test_table_shows_alarms_gone_vehicles_and_garbage():
     text = console.export_text()
     assert "INFEASIBLE" in text and "gone" in text and "1 alarming" not in text
     assert "2 alarming" in text and "1 bad samples" in text and "undecodable x1" in text
+
+
+def test_report_refuses_what_it_cannot_judge(tmp_path, capsys):
+    from companion.monitor.record import Recorder
+    from sim.cli import main
+
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not an mcap file at all")
+    assert main(["report", str(junk), "--out", str(tmp_path / "a")]) == 2
+    assert "not a readable MCAP file" in capsys.readouterr().err
+    empty = tmp_path / "empty.mcap"
+    Recorder(empty, F).close()  # a valid recording that heard nothing
+    assert main(["report", str(empty), "--out", str(tmp_path / "b")]) == 2
+    assert "no MissionGo" in capsys.readouterr().err

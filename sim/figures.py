@@ -67,7 +67,9 @@ def plot_trajectories(track: Track, path: Path, title: str) -> None:
         top.plot(tgt[1], tgt[0], "x", color=line.get_color())
     for o, oid in enumerate(track.obstacle_ids):
         path_o = track.obstacle_ned_m[:, o, :]
-        k = int(np.nanargmin(np.nanmin(np.linalg.norm(veh - path_o[:, None, :], axis=-1), axis=1)))
+        # Closest approach over the observed samples (rows where no vehicle was seen are NaN).
+        closest = np.fmin.reduce(np.linalg.norm(veh - path_o[:, None, :], axis=-1), axis=1)
+        k = 0 if np.isnan(closest).all() else int(np.nanargmin(closest))
         c, r = path_o[k], track.obstacle_radius_m[o]
         ax3.plot(path_o[:, 1], path_o[:, 0], -path_o[:, 2], "k--", lw=0.8)
         u, v = np.mgrid[0:2 * np.pi:24j, 0:np.pi:12j]

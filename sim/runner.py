@@ -20,7 +20,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -41,6 +40,7 @@ from companion.schema import (SCHEMA_VERSION, BadPayload, DecisionMsg, MissionGo
                               decode, encode)
 
 from .metrics import Track, resample, time_grid, write_outputs
+from .ports import free_tcp_port, free_udp_block
 
 READY_TIMEOUT_S = 90.0
 STOP_GRACE_S = 8.0
@@ -64,35 +64,6 @@ class RunOptions:
     emulator_params: dict[str, float] = field(default_factory=dict)
 
 
-def free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def free_udp_base(count: int) -> int:
-    """A port p with p .. p+count-1 free for UDP (probed by binding)."""
-    for _ in range(50):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            s.bind(("127.0.0.1", 0))
-            base = s.getsockname()[1]
-        if base + count >= 65000:
-            continue
-        try:
-            probes = []
-            for p in range(base, base + count):
-                probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                probes.append(probe)
-                probe.bind(("127.0.0.1", p))
-            return base
-        except OSError:
-            continue
-        finally:
-            for probe in probes:
-                probe.close()
-    raise RuntimeError("no free UDP port range")
-
-
 class LiveRun:
     """One live flight; use :meth:`run`, which always cleans up."""
 
@@ -103,8 +74,8 @@ class LiveRun:
         self.keys = Keys(f"{scenario.name}-{os.getpid()}-{int(time.time() * 1000) % 100000}")
         self.log_dir = out_dir / "logs"
         self.router_port = free_tcp_port()
-        self.api_remote_base = free_udp_base(len(self.ids))
-        self.api_bind_base = free_udp_base(len(self.ids))
+        self.api_remote_base = free_udp_block(len(self.ids))
+        self.api_bind_base = free_udp_block(len(self.ids))
         self.fleet_file = out_dir / "fleet.toml"
         self.scenario_path = out_dir / "scenario.toml"
         self.children: dict[str, subprocess.Popen[bytes]] = {}

@@ -8,7 +8,7 @@ import math
 from companion.bus import Bus
 from companion.config import ZenohSettings
 from companion.schema import SCHEMA_VERSION, VehicleState, encode
-from sim.runner import free_tcp_port
+from sim.ports import free_tcp_port
 
 
 def _state(x: float) -> VehicleState:

@@ -15,7 +15,7 @@ from sim.emulator.cli import build_arg_parser
 from companion.scenario import ScenarioError
 from sim.emulator.scenario import load_starts
 
-from .conftest import free_udp_block
+from sim.ports import free_udp_block
 
 pytestmark = pytest.mark.timeout(30)
 

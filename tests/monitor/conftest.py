@@ -16,7 +16,7 @@ from typing import Any
 
 import pytest
 
-from sim.runner import free_tcp_port
+from sim.ports import free_tcp_port
 
 HERE = Path(__file__).resolve().parent
 

@@ -22,7 +22,7 @@ from companion.monitor.discovery import BusSource
 from companion.monitor.model import FleetModel
 from companion.monitor.record import Recorder, read_recording
 from companion.schema import SCHEMA_VERSION, VehicleState, encode
-from sim.runner import free_tcp_port
+from sim.ports import free_tcp_port
 
 from .conftest import Processes, monitor_once_json
 

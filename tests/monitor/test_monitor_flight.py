@@ -25,7 +25,8 @@ from companion.bus import zenoh_config
 from companion.config import ZenohSettings
 from companion.monitor.report import report
 from companion.scenario import load_scenario
-from sim.runner import free_tcp_port, run_live
+from sim.ports import free_tcp_port
+from sim.runner import run_live
 
 ROOT = Path(__file__).resolve().parents[2]
 SHORT = ROOT / "config" / "scenarios" / "short_keeping.toml"

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from sim.runner import free_tcp_port
+from sim.ports import free_tcp_port
 
 from .conftest import Processes
 

@@ -42,7 +42,7 @@ to the formation's slots (``shape_gain``) and the formation's release near its g
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import IntEnum
 from typing import Literal
 
@@ -123,14 +123,16 @@ class Spheres:
     centre_ned_m: Vec
     velocity_ned_mps: Vec
     radius_m: Vec
-    age_s: Vec = field(default_factory=lambda: np.zeros(0))
+    #: ``None``: observed just now (all zero).
+    age_s: Vec = None  # type: ignore[assignment]
 
     def __post_init__(self) -> None:
         n = len(self.radius_m)
-        if self.age_s.shape != (n,):
+        if self.age_s is None:
             object.__setattr__(self, "age_s", np.zeros(n))
-        if self.centre_ned_m.shape != (n, 3) or self.velocity_ned_mps.shape != (n, 3):
-            raise ValueError(f"Spheres: need centre and velocity of shape ({n}, 3)")
+        if (self.centre_ned_m.shape != (n, 3) or self.velocity_ned_mps.shape != (n, 3)
+                or self.age_s.shape != (n,)):
+            raise ValueError(f"Spheres: need centre and velocity of shape ({n}, 3) and age ({n},)")
 
     @classmethod
     def empty(cls) -> Spheres:
@@ -294,24 +296,24 @@ class Planner:
         cost = np.linalg.norm(p_next - target, axis=1)
         return feasible, cost, ttc
 
-    def choose(self, feasible: NDArray[np.bool_], cost: Vec, ttc: Vec,
-               speed_excess: Vec) -> tuple[int, bool]:
-        """Index of the chosen candidate and whether it is feasible (deterministic)."""
-        order_keys: tuple[Vec, ...]
+    def choose(self, velocity: Vec, feasible: NDArray[np.bool_], cost: Vec,
+               ttc: Vec) -> tuple[int, bool]:
+        """Index of the chosen candidate of A_u and whether it is feasible (deterministic)."""
+        index = np.arange(len(cost))
         if feasible.any():
-            masked = np.where(feasible, cost, np.inf)
-            order_keys = (np.arange(len(cost)), self._accel_norm[: len(cost)], masked)
-            return int(np.lexsort(order_keys)[0]), True
+            return int(np.lexsort((index, self._accel_norm, np.where(feasible, cost, np.inf)))[0]), True
         # Least bad: latest collision first, then least speed-limit violation, then target.
-        order_keys = (np.arange(len(cost)), cost, speed_excess, -np.minimum(ttc, 1e9))
-        return int(np.lexsort(order_keys)[0]), False
+        p = self.params
+        speed = np.linalg.norm(velocity + self.accels * p.decision_dt_s, axis=1)
+        excess = np.maximum(speed - p.v_max_mps, 0.0) + np.maximum(p.v_min_mps - speed, 0.0)
+        return int(np.lexsort((index, cost, excess, -np.minimum(ttc, 1e9)))[0]), False
 
     def decide(self, position: Vec, velocity: Vec, target: Vec, obstacles: Spheres,
                neighbours: Spheres | None = None) -> Decision:
         """The single-vehicle selection of §2.2 (with §2.4 when neighbours are given)."""
         spheres = self.constraints(position, obstacles, neighbours)
         feasible, cost, ttc = self.evaluate(position, velocity, target, spheres)
-        index, ok = self.choose(feasible, cost, ttc, self._speed_excess(velocity, self.accels))
+        index, ok = self.choose(velocity, feasible, cost, ttc)
         return Decision(self.accels[index].copy(), ok, int(feasible.sum()),
                         time_to_collision_s=float(ttc[index]))
 
@@ -322,11 +324,6 @@ class Planner:
         if neighbours is not None and len(neighbours):
             spheres = Spheres.concat(spheres, self.neighbours_as_obstacles(position, neighbours))
         return spheres
-
-    def _speed_excess(self, velocity: Vec, accels: Vec) -> Vec:
-        speed = np.linalg.norm(velocity + accels * self.params.decision_dt_s, axis=1)
-        return np.maximum(speed - self.params.v_max_mps, 0.0) + np.maximum(
-            self.params.v_min_mps - speed, 0.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -375,8 +372,7 @@ def decide_formation(planner: Planner, members: FormationState, obstacles: Spher
                    for i in range(m)]
     evals = [planner.evaluate(pos[i], vel[i], members.target_ned_m[i], constraints[i])
              for i in range(m)]
-    own = [planner.choose(f, c, t, planner._speed_excess(vel[i], planner.accels))
-           for i, (f, c, t) in enumerate(evals)]
+    own = [planner.choose(vel[i], f, c, t) for i, (f, c, t) in enumerate(evals)]
     own_decisions = [Decision(planner.accels[k].copy(), ok, int(evals[i][0].sum()), group=i,
                               time_to_collision_s=float(evals[i][2][k]))
                      for i, (k, ok) in enumerate(own)]

@@ -49,7 +49,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="companion", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="companion", description="The flight companion: fly one vehicle of a formation, check a fleet file, watch a fleet.")
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="fly one vehicle of a fleet")
     run.add_argument("--config", required=True, help="fleet file (TOML, see config/fleet/)")

@@ -72,7 +72,7 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="fleet-sim", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="fleet-sim", description="Simulation side: offline simulator, live emulated flights, PX4-style vehicles, recordings.")
     sub = parser.add_subparsers(dest="command", required=True)
     offline = sub.add_parser("offline", help="fly a scenario in the offline numerical simulator")
     offline.add_argument("scenario", help="scenario TOML file (see config/scenarios/)")

@@ -21,7 +21,9 @@ import logging
 import math
 import signal
 import time
+from collections.abc import Callable
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 
@@ -64,20 +66,25 @@ class Daemon:
         self._retry_backoff_s = RETRY_FIRST_S
         self._retry_task: asyncio.Task[None] | None = None
         self.overruns = RateLimited(log, "tick_overrun")
-        self.ticks = 0
 
     # ---- bus input (runs on the loop, never blocks) -------------------------------------
     def _on_state(self, key: str, payload: Payload) -> None:
         if isinstance(payload, VehicleState) and key == self.bus.keys.state(payload.id):
-            self.view.add_state(payload, time.time())
+            self._count_refused(key, self.view.add_state, payload)
         else:
             self.bus.bad.hit(key=key, why="payload does not match its key")
 
     def _on_obstacle(self, key: str, payload: Payload) -> None:
         if isinstance(payload, ObstacleTrack) and key == self.bus.keys.obstacle(payload.id):
-            self.view.add_obstacle(payload, time.time())
+            self._count_refused(key, self.view.add_obstacle, payload)
         else:
             self.bus.bad.hit(key=key, why="payload does not match its key")
+
+    def _count_refused(self, key: str, add: Callable[[Any, float], bool], payload: Payload) -> None:
+        refused = self.view.refused
+        add(payload, time.time())
+        if self.view.refused > refused:
+            self.bus.bad.hit(key=key, why="refused: from the future, wrong member index or radius")
 
     def _on_mission(self, key: str, payload: Payload) -> None:
         if isinstance(payload, MissionGo) and payload.t0_s != self.t0_s:
@@ -179,7 +186,6 @@ class Daemon:
 
     async def _tick(self) -> None:
         tick_start = time.time()
-        self.ticks += 1
         own = self._own_fleet_state()
         if own is None or tick_start - own[0] > self.cfg.control.telemetry_timeout_s:
             await self._telemetry_lost(own)

@@ -115,10 +115,6 @@ class FleetView:
         return self.obstacles.setdefault(track.id, _History()).add(track.t_meas_s, track,
                                                                    self.history_s)
 
-    def forget(self, vehicle: int) -> None:
-        """Drop a vehicle at once (its liveliness token vanished and it is not a member)."""
-        self.vehicles.pop(vehicle, None)
-
     def snapshot_time(self, now_s: float) -> float:
         return math.floor((now_s - self.snapshot_lag_s) / self.period_s) * self.period_s
 

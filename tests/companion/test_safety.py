@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import time
 from pathlib import Path
 
@@ -21,6 +22,7 @@ class FakeLink:
         self.own: OwnState | None = None
         self.sent: list[np.ndarray] = []
         self.stops = 0
+        self.starts = 0
         self.mode = "OFFBOARD"
         self.armed = True
 
@@ -30,8 +32,8 @@ class FakeLink:
     async def stop_offboard(self) -> None:
         self.stops += 1
 
-    async def start_offboard(self) -> None:
-        pass
+    async def start_offboard(self, attempts: int = 1) -> None:
+        self.starts += 1
 
 
 class FakeBus:
@@ -68,6 +70,10 @@ async def test_no_own_telemetry_stops_streaming_then_resumes() -> None:
     fresh(link)
     await d._tick()
     assert not d.telemetry_lost
+    await asyncio.sleep(0)  # the offboard restart task runs
+    assert link.starts == 1 and d.streaming
+    await d._tick()
+    assert len(link.sent) == 1  # streaming the decision again
 
 
 async def test_every_tick_streams_the_decision_and_publishes_state_and_decision() -> None:

@@ -111,17 +111,21 @@ async def test_parameters(client: Client) -> None:
     assert pv.param_value == pytest.approx(7.5)
 
 
-async def _rate_hz(client: Client, msg_type: str, window_s: float = 1.0) -> float:
+async def _rate_hz(client: Client, msg_type: str, window_s: float = 2.0) -> float:
+    """Rate from the arrival times over the window: counting messages in a window would be off
+    by one message either way depending on phase (a 5 Hz stream reads 4 or 6 in 1 s)."""
     client.flush()
-    start, n = time.monotonic(), 0
+    start, arrivals = time.monotonic(), []
     while time.monotonic() - start < window_s:
         if await client.arecv(msg_type, 0.2) is not None:
-            n += 1
-    return n / window_s
+            arrivals.append(time.monotonic())
+    if len(arrivals) < 2:
+        return len(arrivals) / window_s  # one stray message still counts as "not off"
+    return (len(arrivals) - 1) / (arrivals[-1] - arrivals[0])
 
 
 async def test_message_interval_and_request(client: Client) -> None:
-    assert 5.0 <= await _rate_hz(client, "SYS_STATUS") <= 7.0
+    assert 4.5 <= await _rate_hz(client, "SYS_STATUS") <= 5.5  # PX4's onboard default, 5 Hz
     ack = await client.command(m.MAV_CMD_SET_MESSAGE_INTERVAL, m.MAVLINK_MSG_ID_SYS_STATUS, 50_000)
     assert ack.result == m.MAV_RESULT_ACCEPTED
     assert 17.0 <= await _rate_hz(client, "SYS_STATUS") <= 23.0

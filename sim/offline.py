@@ -64,10 +64,8 @@ def run_offline(scenario: Scenario) -> OfflineResult:
         accel[k] = np.clip(np.array([d.accel_ned_mps2 for d in row]), -a_box, a_box)
         vel[k + 1] = vel[k] + accel[k] * dt
         pos[k + 1] = pos[k] + 0.5 * (vel[k] + vel[k + 1]) * dt
-    obstacle_ned = np.stack([o.centre_ned_m for o in obstacles]) if scenario.obstacles else \
-        np.zeros((steps + 1, 0, 3))
-    obstacle_vel = np.stack([o.velocity_ned_mps for o in obstacles]) if scenario.obstacles else \
-        np.zeros((steps + 1, 0, 3))
     track = Track(times, ids, pos, vel, target, [o.id for o in scenario.obstacles],
-                  obstacle_ned, obstacle_vel, np.array([o.radius_m for o in scenario.obstacles]))
+                  np.stack([o.centre_ned_m for o in obstacles]),
+                  np.stack([o.velocity_ned_mps for o in obstacles]),
+                  np.array([o.radius_m for o in scenario.obstacles], dtype=float))
     return OfflineResult(track, decisions)

@@ -100,11 +100,15 @@ class Scenario(_Strict):
 
     def obstacles_at(self, t_s: float) -> Spheres:
         """True obstacle state at time ``t_s`` (constant velocity from their starts)."""
-        if not self.obstacles:
-            return Spheres.empty()
-        start = np.array([o.start for o in self.obstacles], dtype=float)
-        vel = np.array([o.velocity for o in self.obstacles], dtype=float)
-        return Spheres(start + vel * t_s, vel, np.array([o.radius_m for o in self.obstacles]))
+        centre, vel = self.obstacle_paths(np.array([t_s]))
+        return Spheres(centre[0], vel[0], np.array([o.radius_m for o in self.obstacles], dtype=float))
+
+    def obstacle_paths(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """True obstacle centres and velocities at the times ``t_s``: two (T, N, 3) arrays."""
+        start = np.array([o.start for o in self.obstacles], dtype=float).reshape(-1, 3)
+        vel = np.array([o.velocity for o in self.obstacles], dtype=float).reshape(-1, 3)
+        return (start[None] + vel[None] * t_s[:, None, None],
+                np.broadcast_to(vel, (len(t_s), *vel.shape)).copy())
 
 
 def save_scenario(scenario: Scenario, path: str | Path) -> None:

@@ -42,16 +42,15 @@ def run_offline(scenario: Scenario) -> OfflineResult:
     pos[0] = [v.start for v in scenario.vehicles]
     vel[0] = [v.velocity for v in scenario.vehicles]
     times = np.arange(steps + 1) * dt
-    obstacles = [scenario.obstacles_at(t) for t in times]
     a_box = np.array(scenario.limits.accel_max)
     decisions: list[list[Decision]] = []
     accel = np.zeros((steps + 1, m, 3))  # accel[k]: applied over step k
     for k in range(steps):
         seen = max(k - delay_steps, 0)
         age = (k - seen) * dt
-        delayed = obstacles[seen]
-        delayed = Spheres(delayed.centre_ned_m, delayed.velocity_ned_mps, delayed.radius_m,
-                          np.full(len(delayed), age))
+        seen_now = scenario.obstacles_at(times[seen])
+        delayed = Spheres(seen_now.centre_ned_m, seen_now.velocity_ned_mps, seen_now.radius_m,
+                          np.full(len(seen_now), age))
         if info.avoidance:
             snapshot = FormationState(pos[seen], vel[seen], target, np.full(m, age), accel[seen])
             plan = decide_formation(planner, snapshot, delayed, info.strategy)
@@ -65,7 +64,6 @@ def run_offline(scenario: Scenario) -> OfflineResult:
         vel[k + 1] = vel[k] + accel[k] * dt
         pos[k + 1] = pos[k] + 0.5 * (vel[k] + vel[k + 1]) * dt
     track = Track(times, ids, pos, vel, target, [o.id for o in scenario.obstacles],
-                  np.stack([o.centre_ned_m for o in obstacles]),
-                  np.stack([o.velocity_ned_mps for o in obstacles]),
+                  *scenario.obstacle_paths(times),
                   np.array([o.radius_m for o in scenario.obstacles], dtype=float))
     return OfflineResult(track, decisions)

@@ -266,13 +266,9 @@ class LiveRun:
         pos, vel = resample(t, self.t0_s, [[(x.t_meas_s, x.position_ned_m, x.velocity_ned_mps)
                                             for x in self.states if x.id == vid]
                                            for vid in self.ids])
-        obstacles = [s.obstacles_at(x) for x in t]
-        n = len(s.obstacles)
         return Track(t, self.ids, pos, vel, np.array([v.target for v in s.vehicles], dtype=float),
-                     [o.id for o in s.obstacles],
-                     np.stack([o.centre_ned_m for o in obstacles]) if n else np.zeros((len(t), 0, 3)),
-                     np.stack([o.velocity_ned_mps for o in obstacles]) if n else np.zeros((len(t), 0, 3)),
-                     np.array([o.radius_m for o in s.obstacles]))
+                     [o.id for o in s.obstacles], *s.obstacle_paths(t),
+                     np.array([o.radius_m for o in s.obstacles], dtype=float))
 
     def flight_metadata(self) -> dict[str, str]:
         """What ``fleet-sim report`` needs beyond the bus to judge the recording as this run."""

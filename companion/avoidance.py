@@ -42,7 +42,7 @@ to the formation's slots (``shape_gain``) and the formation's release near its g
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import IntEnum
 from typing import Literal
 
@@ -52,10 +52,20 @@ from numpy.typing import NDArray
 Vec = NDArray[np.float64]
 Strategy = Literal["keep", "split", "independent"]
 
+#: A cooperative vehicle's cone is widened to this many radii on the side it should not pass.
+WRONG_SIDE_RADII = 2.0
+#: Pairs of candidates x spheres tested at once: bounds the temporaries to ~1 MB (no page faults).
+_CHUNK_ELEMENTS = 1 << 17
+_UP_NED = np.array([0.0, 0.0, -1.0])
+
 
 @dataclass(frozen=True, slots=True)
 class AvoidanceParams:
-    """Limits and switches of the algorithm; one object per vehicle (they may differ)."""
+    """Limits and switches of the algorithm; one object per vehicle (they may differ).
+
+    This is the one declaration of the defaults: the scenario's and the companion's ``[limits]``
+    tables take theirs from here.
+    """
 
     v_min_mps: float = 0.0
     v_max_mps: float = 20.0
@@ -68,9 +78,9 @@ class AvoidanceParams:
     #: Collisions predicted later than this are ignored (``None``: the paper's infinite cone).
     horizon_s: float | None = None
     #: Added to every radius: sensing error and the vehicle's own size.
-    radius_margin_m: float = 0.0
+    radius_margin_m: float = 1.0
     #: Added to a radius per second of observation age: how far an unseen object may stray.
-    radius_growth_mps: float = 0.0
+    radius_growth_mps: float = 1.0
     #: ``"paper"``: distance of the next position to the target (Eq. 2.9). ``"stopping"``: of the
     #: point where the vehicle would stop, braking at full deceleration on each axis from the
     #: next state, which arrives without overshooting the target.
@@ -84,6 +94,11 @@ class AvoidanceParams:
     #: formation keeps one acceleration (0: the paper's pure common acceleration, which keeps
     #: every shape error a detour made; measured in benchmarks/sweep_defaults.py).
     shape_gain: float = 2.0
+    #: Altitude (up from d = 0 of the local frame, the ground the vehicles start from) that no
+    #: candidate's stopping path may go below; ``None``: no floor.
+    min_altitude_m: float | None = 2.0
+    #: Altitude no candidate's stopping path may go above; ``None``: no ceiling.
+    max_altitude_m: float | None = None
 
     def __post_init__(self) -> None:
         problems = []
@@ -103,9 +118,13 @@ class AvoidanceParams:
             problems.append("radius_margin_m, radius_growth_mps and shape_gain must be >= 0")
         if self.target_point not in ("paper", "stopping"):
             problems.append(f"target_point must be 'paper' or 'stopping', got {self.target_point!r}")
+        floor, ceiling = self.min_altitude_m, self.max_altitude_m
+        if floor is not None and ceiling is not None and not floor < ceiling:
+            problems.append(f"need min_altitude_m ({floor}) < max_altitude_m ({ceiling})")
         values = (self.v_min_mps, self.v_max_mps, self.decision_dt_s, self.detection_range_m,
                   self.d_safe_m, self.d_th_m, self.radius_margin_m, self.radius_growth_mps,
-                  *self.accel_max_mps2)
+                  self.formation_release_m, *self.accel_max_mps2,
+                  *(x for x in (self.horizon_s, floor, ceiling) if x is not None))
         if not all(np.isfinite(values)):
             problems.append("every limit must be a finite number")
         if problems:
@@ -114,10 +133,12 @@ class AvoidanceParams:
 
 @dataclass(frozen=True, slots=True)
 class Spheres:
-    """Spherical objects to avoid, in local NED: obstacles, or neighbours as obstacles.
+    """Spherical objects to avoid, in local NED: obstacles, or vehicles as obstacles.
 
     ``age_s`` is how old each observation is when the decision is made; :func:`extrapolate`
-    uses it. Arrays are float64: centre (N, 3), velocity (N, 3), radius (N,), age (N,).
+    uses it. ``cooperative`` marks other vehicles that avoid too: their cone is reciprocal
+    (see :meth:`Planner.evaluate`). Arrays are float64: centre (N, 3), velocity (N, 3), radius
+    (N,), age (N,); cooperative is bool (N,).
     """
 
     centre_ned_m: Vec
@@ -125,32 +146,48 @@ class Spheres:
     radius_m: Vec
     #: ``None``: observed just now (all zero).
     age_s: Vec = None  # type: ignore[assignment]
+    #: ``None``: none of them avoids (all False).
+    cooperative: NDArray[np.bool_] = None  # type: ignore[assignment]
 
     def __post_init__(self) -> None:
         n = len(self.radius_m)
         if self.age_s is None:
             object.__setattr__(self, "age_s", np.zeros(n))
+        if self.cooperative is None:
+            object.__setattr__(self, "cooperative", np.zeros(n, dtype=bool))
         if (self.centre_ned_m.shape != (n, 3) or self.velocity_ned_mps.shape != (n, 3)
-                or self.age_s.shape != (n,)):
-            raise ValueError(f"Spheres: need centre and velocity of shape ({n}, 3) and age ({n},)")
+                or self.age_s.shape != (n,) or self.cooperative.shape != (n,)):
+            raise ValueError(f"Spheres: need centre and velocity of shape ({n}, 3), "
+                             f"age and cooperative ({n},)")
 
     @classmethod
     def empty(cls) -> Spheres:
         return cls(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
+
+    @classmethod
+    def vehicles(cls, centre_ned_m: Vec, velocity_ned_mps: Vec, age_s: Vec,
+                 d_safe_m: float) -> Spheres:
+        """Vehicles outside one's formation: cooperative spheres of radius ``d_safe_m``."""
+        n = len(centre_ned_m)
+        return cls(np.asarray(centre_ned_m, dtype=float).reshape(n, 3),
+                   np.asarray(velocity_ned_mps, dtype=float).reshape(n, 3),
+                   np.full(n, float(d_safe_m)), np.asarray(age_s, dtype=float).reshape(n),
+                   np.ones(n, dtype=bool))
 
     def __len__(self) -> int:
         return len(self.radius_m)
 
     def select(self, mask: NDArray[np.bool_]) -> Spheres:
         return Spheres(self.centre_ned_m[mask], self.velocity_ned_mps[mask], self.radius_m[mask],
-                       self.age_s[mask])
+                       self.age_s[mask], self.cooperative[mask])
 
     @staticmethod
     def concat(*parts: Spheres) -> Spheres:
         return Spheres(np.concatenate([p.centre_ned_m for p in parts]).reshape(-1, 3),
                        np.concatenate([p.velocity_ned_mps for p in parts]).reshape(-1, 3),
                        np.concatenate([p.radius_m for p in parts]),
-                       np.concatenate([p.age_s for p in parts]))
+                       np.concatenate([p.age_s for p in parts]),
+                       np.concatenate([p.cooperative for p in parts]))
 
 
 class Part(IntEnum):
@@ -192,7 +229,7 @@ def extrapolate(spheres: Spheres, params: AvoidanceParams) -> Spheres:
     shift = spheres.velocity_ned_mps * spheres.age_s[:, None] if params.extrapolate else 0.0
     return Spheres(spheres.centre_ned_m + shift, spheres.velocity_ned_mps,
                    spheres.radius_m + params.radius_growth_mps * spheres.age_s,
-                   np.zeros(len(spheres)))
+                   np.zeros(len(spheres)), spheres.cooperative)
 
 
 def in_cone(velocity: Vec, offset: Vec, radius: Vec,
@@ -214,6 +251,10 @@ def time_to_collision(velocity: Vec, offset: Vec, radius: Vec,
     Zero when already inside and still closing. Arguments as for :func:`in_cone`.
     """
     closing, speed_sq, clearance_sq = _cone_terms(velocity, offset, radius, sphere_velocity)
+    return _ttc(closing, speed_sq, clearance_sq)
+
+
+def _ttc(closing: Vec, speed_sq: Vec, clearance_sq: Vec) -> Vec:
     disc = closing * closing - speed_sq * clearance_sq
     hits = (closing > 0.0) & (disc > 0.0)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -233,11 +274,77 @@ def _cone_terms(velocity: Vec, offset: Vec, radius: Vec,
 
 
 def acceleration_grid(params: AvoidanceParams) -> Vec:
-    """A_u: the acceleration box sampled per axis, plus zero; (K, 3), zero first."""
-    axes = [np.linspace(-a, a, params.accel_samples_per_axis) for a in params.accel_max_mps2]
+    """A_u: the acceleration box sampled per axis, plus zero; (K, 3).
+
+    The box's samples in C order (north slowest), then zero if the samples do not hold it (an
+    even count per axis). That order lets the planner compute every per-axis term once per axis
+    and combine them by broadcasting (see :class:`Planner`).
+    """
+    axes = _axes(params)
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    grid = grid[np.any(np.abs(grid) > 1e-12, axis=1)]
-    return np.vstack([np.zeros((1, 3)), grid])
+    if params.accel_samples_per_axis % 2 == 0:
+        grid = np.vstack([grid, np.zeros((1, 3))])
+    return grid
+
+
+def _axes(params: AvoidanceParams) -> list[Vec]:
+    axes = [np.linspace(-a, a, params.accel_samples_per_axis) for a in params.accel_max_mps2]
+    if params.accel_samples_per_axis % 2:  # exactly zero in the middle, not 1e-17
+        for axis in axes:
+            axis[params.accel_samples_per_axis // 2] = 0.0
+    return axes
+
+
+def _outer_sum(x: Vec, y: Vec, z: Vec, extra: Vec | None) -> Vec:
+    """(R, n) per-axis terms -> (R, K) sums over the grid's (i, j, k), in the grid's order."""
+    r, n = x.shape
+    s = (x[:, :, None, None] + y[:, None, :, None] + z[:, None, None, :]).reshape(r, n * n * n)
+    return s if extra is None else np.concatenate([s, extra[:, None]], axis=1)
+
+
+@dataclass(frozen=True, slots=True)
+class _Pairs:
+    """The (vehicle, sphere) pairs that can constrain a candidate, sorted by vehicle.
+
+    ``offset``: centre minus position; ``rel``: the vehicle's velocity minus the cone's apex
+    (the sphere's velocity, or for a cooperative one the mean of both velocities, where the
+    relative velocity when both do their half is twice ``rel``).
+    """
+
+    vehicle: NDArray[np.intp]
+    offset: Vec
+    rel: Vec
+    radius: Vec
+    cooperative: NDArray[np.bool_]
+
+    def __len__(self) -> int:
+        return len(self.vehicle)
+
+    def take(self, index: NDArray[np.intp]) -> _Pairs:
+        return _Pairs(self.vehicle[index], self.offset[index], self.rel[index], self.radius[index],
+                      self.cooperative[index])
+
+
+@dataclass(frozen=True, slots=True)
+class Evaluation:
+    """Every candidate of V vehicles, from one batch: (V, K) arrays, row v for vehicle v.
+
+    Times to collision are not computed here: only the least-bad choice (no candidate feasible)
+    and the chosen candidate's report need them, so :meth:`Planner.time_to_collision` computes
+    them for the rows and candidates asked for.
+    """
+
+    #: Outside every cone, inside the speed limits, above the floor and below the ceiling.
+    feasible: NDArray[np.bool_]
+    #: Feasible and passing every cooperative vehicle on the agreed side.
+    preferred: NDArray[np.bool_]
+    #: Distance of the (stopping or next) point to the target.
+    cost: Vec
+    position: Vec  # (V, 3)
+    velocity: Vec  # (V, 3)
+    pairs: _Pairs
+    #: Row v's pairs are ``pairs[starts[v]:starts[v + 1]]``.
+    starts: NDArray[np.intp]
 
 
 class Planner:
@@ -245,6 +352,11 @@ class Planner:
 
     Stateless between calls: the same inputs give the same :class:`Decision` in every process,
     which is what lets the members of a formation agree without a negotiation round.
+
+    Speed: A_u is a tensor product of three axes, so every per-axis term (next velocity, the
+    stopping point, a cone's ``a·l``) is computed on 3 x n samples and summed by broadcasting;
+    spheres that no candidate's velocity can reach this step are dropped before the grid is
+    tested (:meth:`_prune`, lossless); pairs are tested in chunks of ~1 MB.
     """
 
     def __init__(self, params: AvoidanceParams) -> None:
@@ -252,6 +364,16 @@ class Planner:
         self.accels = acceleration_grid(params)
         self._accel_norm = np.linalg.norm(self.accels, axis=1)
         self._brake_mps2 = np.asarray(params.accel_max_mps2, dtype=float)
+        self._axes_dt = [a * params.decision_dt_s for a in _axes(params)]
+        self._ax_dt = np.stack(self._axes_dt)  # (3, n)
+        self._half_inv_brake = 0.5 / self._brake_mps2
+        self._altitude_limited = params.min_altitude_m is not None or params.max_altitude_m is not None
+        self._extra_zero = params.accel_samples_per_axis % 2 == 0
+        #: Largest change of velocity one step can make: the box's corner.
+        self._reach_mps = float(np.linalg.norm(self._brake_mps2) * params.decision_dt_s)
+        self.zero_index = int(np.flatnonzero(self._accel_norm == 0.0)[0])
+
+    # -- which spheres count -------------------------------------------------------------------
 
     def relevant(self, position: Vec, obstacles: Spheres) -> Spheres:
         """The obstacles this vehicle can see: surface within ``detection_range_m``, inflated."""
@@ -259,7 +381,7 @@ class Planner:
         surface_m = np.linalg.norm(obstacles.centre_ned_m - position, axis=1) - obstacles.radius_m
         seen = obstacles.select(surface_m <= self.params.detection_range_m)
         return Spheres(seen.centre_ned_m, seen.velocity_ned_mps,
-                       seen.radius_m + self.params.radius_margin_m, seen.age_s)
+                       seen.radius_m + self.params.radius_margin_m, seen.age_s, seen.cooperative)
 
     def neighbours_as_obstacles(self, position: Vec, neighbours: Spheres) -> Spheres:
         """§2.4: neighbours nearer than ``d_th`` become spheres of radius ``d_safe``."""
@@ -270,60 +392,367 @@ class Planner:
                        np.full(len(close), self.params.d_safe_m) + self.params.radius_margin_m
                        + (close.radius_m if len(close) else 0.0), close.age_s)
 
-    def evaluate(self, position: Vec, velocity: Vec, target: Vec, spheres: Spheres,
-                 accels: Vec | None = None) -> tuple[NDArray[np.bool_], Vec, Vec]:
-        """Feasibility, target cost and smallest time to collision of each candidate.
-
-        ``spheres`` are already relevant (see :meth:`relevant`). Returns three (K,) arrays.
-        """
-        p = self.params
-        accels = self.accels if accels is None else accels
-        dt = p.decision_dt_s
-        v_next = velocity + accels * dt
-        speed = np.linalg.norm(v_next, axis=1)
-        feasible = (speed >= p.v_min_mps - 1e-9) & (speed <= p.v_max_mps + 1e-9)
-        ttc = np.full(len(accels), np.inf)
-        if len(spheres):
-            t = time_to_collision(v_next, spheres.centre_ned_m - position, spheres.radius_m,
-                                  spheres.velocity_ned_mps)
-            if p.horizon_s is not None:
-                t = np.where(t <= p.horizon_s, t, np.inf)
-            ttc = t.min(axis=1)
-            feasible &= ~np.isfinite(ttc)
-        p_next = position + 0.5 * (velocity + v_next) * dt
-        if p.target_point == "stopping":  # braking per axis, as the acceleration box is
-            p_next = p_next + v_next * np.abs(v_next) / (2.0 * self._brake_mps2)
-        cost = np.linalg.norm(p_next - target, axis=1)
-        return feasible, cost, ttc
-
-    def choose(self, velocity: Vec, feasible: NDArray[np.bool_], cost: Vec,
-               ttc: Vec) -> tuple[int, bool]:
-        """Index of the chosen candidate of A_u and whether it is feasible (deterministic)."""
-        index = np.arange(len(cost))
-        if feasible.any():
-            return int(np.lexsort((index, self._accel_norm, np.where(feasible, cost, np.inf)))[0]), True
-        # Least bad: latest collision first, then least speed-limit violation, then target.
-        p = self.params
-        speed = np.linalg.norm(velocity + self.accels * p.decision_dt_s, axis=1)
-        excess = np.maximum(speed - p.v_max_mps, 0.0) + np.maximum(p.v_min_mps - speed, 0.0)
-        return int(np.lexsort((index, cost, excess, -np.minimum(ttc, 1e9)))[0]), False
-
-    def decide(self, position: Vec, velocity: Vec, target: Vec, obstacles: Spheres,
-               neighbours: Spheres | None = None) -> Decision:
-        """The single-vehicle selection of §2.2 (with §2.4 when neighbours are given)."""
-        spheres = self.constraints(position, obstacles, neighbours)
-        feasible, cost, ttc = self.evaluate(position, velocity, target, spheres)
-        index, ok = self.choose(velocity, feasible, cost, ttc)
-        return Decision(self.accels[index].copy(), ok, int(feasible.sum()),
-                        time_to_collision_s=float(ttc[index]))
-
     def constraints(self, position: Vec, obstacles: Spheres,
                     neighbours: Spheres | None = None) -> Spheres:
-        """Every sphere this vehicle must stay out of: seen obstacles and near neighbours."""
+        """Every sphere this vehicle must stay out of: seen obstacles and other vehicles (both
+        at ``detection_range_m``, other vehicles cooperative) and near formation neighbours."""
         spheres = self.relevant(position, obstacles)
         if neighbours is not None and len(neighbours):
             spheres = Spheres.concat(spheres, self.neighbours_as_obstacles(position, neighbours))
         return spheres
+
+    def scene(self, position: Vec, formation: NDArray[np.intp], seen: Spheres,
+              seen_formation: NDArray[np.intp], self_index: NDArray[np.intp],
+              obstacles: Spheres) -> tuple[Spheres, NDArray[np.bool_]]:
+        """The constraints of V vehicles at once: one sphere list and a (V, S) visibility mask.
+
+        ``seen`` are the vehicles as the deciders see them (W rows, ``seen_formation`` their
+        formations); row v of the mask keeps the obstacles in range, the members of v's own
+        formation nearer than ``d_th`` (§2.4, plain cones) and every vehicle of another
+        formation in range (cooperative cones); ``self_index[v]`` is v's own row in ``seen``
+        (-1: none). Same result, row by row, as :meth:`constraints`.
+        """
+        p = self.params
+        obs = self.relevant_all(obstacles)
+        seen = extrapolate(seen, p)
+        w = len(seen)
+        radius = seen.radius_m + p.d_safe_m + p.radius_margin_m
+        spheres = Spheres(
+            np.concatenate([obs.centre_ned_m, seen.centre_ned_m, seen.centre_ned_m]).reshape(-1, 3),
+            np.concatenate([obs.velocity_ned_mps, seen.velocity_ned_mps,
+                            seen.velocity_ned_mps]).reshape(-1, 3),
+            np.concatenate([obs.radius_m, radius, radius]), None,
+            np.concatenate([obs.cooperative, np.zeros(w, bool), np.ones(w, bool)]))
+        pos = np.asarray(position, dtype=float).reshape(-1, 3)
+        dist = _distances(pos, spheres.centre_ned_m)
+        in_range = dist - spheres.radius_m <= p.detection_range_m
+        same = formation[:, None] == seen_formation[None, :]
+        not_self = np.arange(w)[None, :] != np.asarray(self_index)[:, None]
+        visible = np.concatenate([in_range[:, :len(obs)],
+                                  same & not_self & (dist[:, len(obs):len(obs) + w] < p.d_th_m),
+                                  ~same & not_self & in_range[:, len(obs) + w:]], axis=1)
+        return spheres, visible
+
+    def relevant_all(self, obstacles: Spheres) -> Spheres:
+        """Obstacles extrapolated and inflated, for every position (range is tested per pair)."""
+        obstacles = extrapolate(obstacles, self.params)
+        return Spheres(obstacles.centre_ned_m, obstacles.velocity_ned_mps,
+                       obstacles.radius_m + self.params.radius_margin_m, None, obstacles.cooperative)
+
+    # -- the candidates ------------------------------------------------------------------------
+
+    def evaluate(self, position: Vec, velocity: Vec, target: Vec, spheres: Spheres,
+                 visible: NDArray[np.bool_] | None = None, prune: bool = True) -> Evaluation:
+        """Feasibility, side preference and target cost of every candidate of V vehicles.
+
+        ``position``, ``velocity``, ``target``: (V, 3) or (3,); ``spheres`` already relevant
+        (:meth:`constraints` or :meth:`scene`); ``visible`` (V, S): which spheres count for
+        which vehicle (``None``: all for all).
+
+        A cooperative sphere is another vehicle that avoids too. Its cone is reciprocal (RVO):
+        the apex is at the mean of the two velocities, so each vehicle takes half of the
+        avoidance and two vehicles closing on each other do not both dodge fully and then both
+        come back (the oscillation of plain velocity obstacles). Symmetric encounters have no
+        preferred side, and two vehicles could each choose the same side and stay on a collision
+        course: so the candidates that pass another vehicle on the left (counter to the
+        right-hand rule, seen in the horizontal plane) within ``WRONG_SIDE_RADII`` radii are
+        feasible but not *preferred*, and :meth:`choose` takes a preferred one when there is
+        one. The rule is symmetric in the pair (both see the same sign), so both keep right.
+        """
+        p = self.params
+        pos = np.asarray(position, dtype=float).reshape(-1, 3)
+        vel = np.asarray(velocity, dtype=float).reshape(-1, 3)
+        tgt = np.asarray(target, dtype=float).reshape(-1, 3)
+        feasible, cost = self._own(pos, vel, tgt)
+        pairs, starts = self._pairs(pos, vel, spheres, visible, prune)
+        preferred = feasible.copy()
+        if len(pairs):
+            blocked, wrong = self._cones(pairs, starts)
+            feasible &= ~blocked
+            preferred &= ~blocked & ~wrong
+        return Evaluation(feasible, preferred, cost, pos, vel, pairs, starts)
+
+    def _own(self, pos: Vec, vel: Vec, tgt: Vec) -> tuple[NDArray[np.bool_], Vec]:
+        """Speed and altitude limits, and the target cost, of every candidate: two (V, K).
+
+        Per axis on the n samples (V, 3, n), then summed over the grid by broadcasting.
+        """
+        p = self.params
+        dt = p.decision_dt_s
+        v_next = vel[:, :, None] + self._ax_dt[None]  # (V, 3, n)
+        d = (pos - tgt + 0.5 * dt * vel)[:, :, None] + (0.5 * dt) * v_next
+        if p.target_point == "stopping":  # braking per axis, as the box is
+            d += v_next * np.abs(v_next) * self._half_inv_brake[None, :, None]
+        d *= d
+        v_next *= v_next
+        v = len(pos)
+        cost = np.sqrt(d[:, 0, :, None, None] + d[:, 1, None, :, None] + d[:, 2, None, None, :])
+        speed_sq = v_next[:, 0, :, None, None] + v_next[:, 1, None, :, None] + v_next[:, 2, None, None, :]
+        ok = speed_sq <= (p.v_max_mps + 1e-9) ** 2
+        if p.v_min_mps > 1e-9:
+            ok &= speed_sq >= (p.v_min_mps - 1e-9) ** 2
+        if self._altitude_limited:
+            ok &= (self._vertical_violation(pos, vel)[:, :p.accel_samples_per_axis] == 0.0)[:, None, None, :]
+        ok, cost = ok.reshape(v, -1), cost.reshape(v, -1)
+        if not self._extra_zero:
+            return ok, cost
+        # The zero candidate of an even grid: the vehicle's own velocity.
+        d0 = pos + vel * dt - tgt
+        if p.target_point == "stopping":
+            d0 = d0 + vel * np.abs(vel) * self._half_inv_brake
+        s0 = np.einsum("vj,vj->v", vel, vel)
+        ok0 = (s0 <= (p.v_max_mps + 1e-9) ** 2) & (s0 >= max(p.v_min_mps - 1e-9, 0.0) ** 2)
+        if self._altitude_limited:
+            ok0 &= self._vertical_violation(pos, vel)[:, -1] == 0.0
+        return (np.concatenate([ok, ok0[:, None]], axis=1),
+                np.concatenate([cost, np.sqrt(np.einsum("vj,vj->v", d0, d0))[:, None]], axis=1))
+
+    def _vertical_violation(self, pos: Vec, vel: Vec) -> Vec:
+        """Metres by which each vertical sample's stopping path goes below the floor or above
+        the ceiling, beyond where the vehicle already is (so one below the floor may climb):
+        (V, n), plus the zero of an even grid last.
+
+        The stopping path is the next position (trapezoid rule) and then braking vertically at
+        full deceleration: its lowest (highest) point must stay above (below) the limit.
+        """
+        p = self.params
+        dt, brake = p.decision_dt_s, self._brake_mps2[2]
+        vz = vel[:, 2, None] + self._ax_dt[2][None, :]
+        if self._extra_zero:
+            vz = np.concatenate([vz, vel[:, 2, None]], axis=1)
+        dz = pos[:, 2, None] + 0.5 * (vel[:, 2, None] + vz) * dt
+        bad = np.zeros_like(vz)
+        if p.min_altitude_m is not None:
+            lowest = dz + np.maximum(vz, 0.0) ** 2 / (2.0 * brake)
+            bad += np.maximum(lowest - np.maximum(-p.min_altitude_m, pos[:, 2, None]), 0.0)
+        if p.max_altitude_m is not None:
+            highest = dz - np.minimum(vz, 0.0) ** 2 / (2.0 * brake)
+            bad += np.maximum(np.minimum(-p.max_altitude_m, pos[:, 2, None]) - highest, 0.0)
+        return bad
+
+    def _altitude_violation(self, row_pos: Vec, row_vel: Vec) -> Vec:
+        """:meth:`_vertical_violation` of one vehicle on the whole grid: (K,)."""
+        bad = self._vertical_violation(row_pos[None], row_vel[None])[0]
+        n = self.params.accel_samples_per_axis
+        tensor = np.broadcast_to(bad[None, None, :n], (n, n, n)).reshape(-1)
+        return np.concatenate([tensor, bad[n:]])
+
+    def _pairs(self, pos: Vec, vel: Vec, spheres: Spheres, visible: NDArray[np.bool_] | None,
+               prune: bool) -> tuple[_Pairs, NDArray[np.intp]]:
+        v_count, s_count = len(pos), len(spheres)
+        if visible is None:
+            vehicle, sphere = np.divmod(np.arange(v_count * s_count), s_count)
+        else:
+            vehicle, sphere = np.nonzero(visible)
+        coop = spheres.cooperative[sphere]
+        apex = spheres.velocity_ned_mps[sphere]
+        rel = vel[vehicle] - apex
+        rel[coop] *= 0.5  # v - (v + v_o)/2
+        pairs = _Pairs(vehicle, spheres.centre_ned_m[sphere] - pos[vehicle], rel,
+                       spheres.radius_m[sphere], coop)
+        if prune and len(pairs):
+            pairs = pairs.take(np.flatnonzero(self._reachable(pairs)))
+        starts = np.searchsorted(pairs.vehicle, np.arange(v_count + 1))
+        return pairs, starts
+
+    def _reachable(self, pairs: _Pairs) -> NDArray[np.bool_]:
+        """Lossless pruning: False for a pair no candidate's velocity can bring into its cone.
+
+        Every candidate's relative velocity lies in the ball of radius ``reach`` (the box's
+        corner times Δt) around ``rel``; the ball meets the cone (half-angle β, widened for
+        the side rule of cooperative spheres, whose vertical deviation is not counted, so
+        ``rel`` without it) only if the angle between ``rel`` and the line of sight is under β
+        plus the ball's angular radius. Inside the sphere, or with the apex
+        inside the ball, the pair is kept. With a horizon, a sphere farther than the fastest
+        candidate flies in ``horizon_s`` is dropped too.
+        """
+        reach = self._reach_mps * (1.0 + 1e-9) + 1e-12
+        l_sq = np.einsum("pj,pj->p", pairs.offset, pairs.offset)
+        rel = pairs.rel
+        sided = pairs.cooperative & _sided(pairs.offset)
+        if sided.any():  # the side rule credits no vertical deviation: test without it
+            right = np.cross(pairs.offset[sided], _UP_NED)
+            up = np.cross(right, pairs.offset[sided])
+            up /= np.linalg.norm(up, axis=1)[:, None]
+            rel = rel.copy()
+            rel[sided] -= np.einsum("pj,pj->p", rel[sided], up)[:, None] * up
+        c_sq = np.einsum("pj,pj->p", rel, rel)
+        radius = np.where(pairs.cooperative, WRONG_SIDE_RADII * pairs.radius, pairs.radius)
+        r_sq = radius * radius
+        # cos φ > cos(β + δ), times |l||c|: sin β = r/|l|, sin δ = reach/|c|.
+        bound = (np.sqrt(np.maximum(l_sq - r_sq, 0.0) * np.maximum(c_sq - reach * reach, 0.0))
+                 - radius * reach)
+        keep = ((l_sq <= r_sq) | (c_sq <= reach * reach)
+                | (np.einsum("pj,pj->p", rel, pairs.offset) > bound - 1e-9 * (l_sq + c_sq) - 1e-12))
+        if self.params.horizon_s is not None:
+            gap = np.sqrt(l_sq) - pairs.radius
+            keep &= gap <= (np.sqrt(c_sq) + reach) * self.params.horizon_s * 2.0 + 1e-9
+        return keep
+
+    def _cones(self, pairs: _Pairs, starts: NDArray[np.intp]) -> tuple[NDArray[np.bool_],
+                                                                    NDArray[np.bool_]]:
+        """(V, K): candidates inside some cone; and on the wrong side of a cooperative one."""
+        v_count = len(starts) - 1
+        k = len(self.accels)
+        blocked = np.zeros((v_count, k), dtype=bool)
+        wrong = np.zeros((v_count, k), dtype=bool)
+        step = max(1, _CHUNK_ELEMENTS // k)
+        for lo in range(0, len(pairs), step):
+            chunk = pairs.take(np.arange(lo, min(lo + step, len(pairs))))
+            inside, side = self._chunk_cones(chunk)
+            rows, first = np.unique(chunk.vehicle, return_index=True)
+            blocked[rows] |= np.logical_or.reduceat(inside, first, axis=0)
+            if side is not None:
+                wrong[rows] |= np.logical_or.reduceat(side, first, axis=0)
+        return blocked, wrong
+
+    def _terms(self, pairs: _Pairs) -> tuple[Vec, Vec, Vec]:
+        """closing (P, K), |rel|² (P, K) and |l|² - r² (P,) for every candidate of every pair."""
+        l, c = pairs.offset, pairs.rel
+        ax = self._axes_dt
+        extra_c = np.einsum("pj,pj->p", c, l) if self._extra_zero else None
+        closing = _outer_sum(*(c[:, j, None] * l[:, j, None] + ax[j][None, :] * l[:, j, None]
+                               for j in range(3)), extra_c)
+        sq = [(c[:, j, None] + ax[j][None, :]) ** 2 for j in range(3)]
+        speed_sq = _outer_sum(*sq, np.einsum("pj,pj->p", c, c) if self._extra_zero else None)
+        clearance_sq = np.einsum("pj,pj->p", l, l) - pairs.radius ** 2
+        return closing, speed_sq, clearance_sq
+
+    def _chunk_cones(self, pairs: _Pairs) -> tuple[NDArray[np.bool_], NDArray[np.bool_] | None]:
+        closing, speed_sq, clearance_sq = self._terms(pairs)
+        # closing·|closing| > |v|²·max(|l|² - r², 0): in the cone outside the sphere (Eq. 2.6),
+        # and any closing velocity inside it.
+        signed = closing * np.abs(closing)
+        sided = pairs.cooperative & _sided(pairs.offset)
+        wrong = None
+        if sided.any():
+            speed_sq, wrong = self._reciprocal_sides(pairs, sided, signed, speed_sq)
+        inside = signed > speed_sq * np.maximum(clearance_sq, 0.0)[:, None]
+        if self.params.horizon_s is not None:
+            t = _ttc(closing, speed_sq, clearance_sq[:, None])
+            inside &= t * np.where(pairs.cooperative, 0.5, 1.0)[:, None] <= self.params.horizon_s
+        return inside, wrong
+
+    def _reciprocal_sides(self, pairs: _Pairs, sided: NDArray[np.bool_], signed: Vec,
+                          speed_sq: Vec) -> tuple[Vec, NDArray[np.bool_]]:
+        """The side rule of two cooperative vehicles whose line of sight is not vertical.
+
+        Turning by the same yaw, two vehicles in a mirrored encounter swerve to opposite sides
+        and their reciprocal halves add up; climbing, both climb and their halves cancel. So a
+        vertical deviation is credited only away from the other vehicle (up when it is lower,
+        down when it is higher, not at all at the same altitude) and the horizontal one only
+        to the right counts as *preferred* (the right-hand rule; within ``WRONG_SIDE_RADII``
+        radii a left pass is feasible but not preferred). Returns the effective |rel|² and the
+        wrong-side mask.
+        """
+        l = pairs.offset
+        l_sq = np.einsum("pj,pj->p", l, l)
+        right = np.cross(l, _UP_NED)
+        right /= np.sqrt(np.maximum(np.einsum("pj,pj->p", right, right), 1e-300))[:, None]
+        up = np.cross(right, l) / np.sqrt(l_sq)[:, None]  # unit, ⊥ l, upward
+        ax = self._axes_dt
+        turn = [_outer_sum(*((pairs.rel[:, j, None] + ax[j][None, :]) * d[:, j, None]
+                             for j in range(3)),
+                           np.einsum("pj,pj->p", pairs.rel, d) if self._extra_zero else None)
+                for d in (right, up)]
+        level = np.abs(l @ _UP_NED) <= 0.1 * np.sqrt(l_sq)
+        away = np.where(level, 0.0, -np.sign(l @ _UP_NED))  # +1: up is away from the other
+        uncredited = np.where(turn[1] * away[:, None] > 0.0, 0.0, turn[1] * turn[1])
+        effective = np.where(sided[:, None], speed_sq - uncredited, speed_sq)
+        wide_sq = l_sq - (WRONG_SIDE_RADII * pairs.radius) ** 2
+        wrong = ((turn[0] <= 0.0) & (signed > effective * np.maximum(wide_sq, 0.0)[:, None])
+                 & sided[:, None])
+        return np.maximum(effective, 0.0), wrong
+
+    def time_to_collision(self, evaluation: Evaluation, row: int,
+                          candidates: NDArray[np.intp] | None = None) -> Vec:
+        """Smallest time to collision of row ``row``'s candidates (all when ``None``).
+
+        For a cooperative sphere, the time if the other vehicle does its half (half the time
+        of the velocity relative to the reciprocal apex).
+        """
+        k = np.arange(len(self.accels)) if candidates is None else np.asarray(candidates)
+        lo, hi = evaluation.starts[row], evaluation.starts[row + 1]
+        if hi == lo:
+            return np.full(len(k), np.inf)
+        pairs = evaluation.pairs.take(np.arange(lo, hi))
+        a = self.accels[k] * self.params.decision_dt_s  # (k, 3)
+        rel = pairs.rel[:, None, :] + a[None]  # (p, k, 3)
+        closing = np.einsum("pkj,pj->pk", rel, pairs.offset)
+        speed_sq = np.einsum("pkj,pkj->pk", rel, rel)
+        clearance_sq = np.einsum("pj,pj->p", pairs.offset, pairs.offset) - pairs.radius ** 2
+        t = _ttc(closing, speed_sq, clearance_sq[:, None])
+        t = t * np.where(pairs.cooperative, 0.5, 1.0)[:, None]
+        if self.params.horizon_s is not None:
+            t = np.where(t <= self.params.horizon_s, t, np.inf)
+        return t.min(axis=0)
+
+    # -- the choice ----------------------------------------------------------------------------
+
+    def choose(self, evaluation: Evaluation) -> tuple[NDArray[np.intp], NDArray[np.bool_]]:
+        """Chosen candidate of every row and whether it is feasible (deterministic).
+
+        A preferred candidate nearest the target if there is one, else a feasible one nearest
+        the target; ties to the smaller ``|a|``, then the grid index. With none feasible, the
+        least bad (:meth:`least_bad`).
+        """
+        ev = evaluation
+        pool = np.where(ev.preferred.any(axis=1)[:, None], ev.preferred, ev.feasible)
+        masked = np.where(pool, ev.cost, np.inf)
+        best = masked.min(axis=1)
+        ties = np.where(masked == best[:, None], self._accel_norm[None, :], np.inf)
+        index = np.argmin(ties, axis=1)
+        ok = np.isfinite(best)
+        for row in np.flatnonzero(~ok):
+            index[row] = self.least_bad(ev, int(row))
+        return index, ok
+
+    def least_bad(self, evaluation: Evaluation, row: int) -> int:
+        """No feasible candidate: the ground and ceiling first (the least altitude violation),
+        then the latest predicted collision, the least speed-limit violation, the target."""
+        p = self.params
+        pos, vel = evaluation.position[row:row + 1], evaluation.velocity[row:row + 1]
+        speed = np.linalg.norm(vel[0] + self.accels * p.decision_dt_s, axis=1)
+        excess = np.maximum(speed - p.v_max_mps, 0.0) + np.maximum(p.v_min_mps - speed, 0.0)
+        altitude = (self._altitude_violation(pos[0], vel[0]) if self._altitude_limited
+                    else np.zeros(len(speed)))
+        ttc = self.time_to_collision(evaluation, row)
+        index = np.arange(len(speed))
+        return int(np.lexsort((index, evaluation.cost[row], excess, -np.minimum(ttc, 1e9),
+                               altitude))[0])
+
+    def decision(self, evaluation: Evaluation, row: int, index: int, ok: bool,
+                 **fields: object) -> Decision:
+        """The :class:`Decision` for candidate ``index`` of row ``row``."""
+        if ok and self.params.horizon_s is None:
+            ttc = float("inf")  # feasible without a horizon: outside every cone
+        else:
+            ttc = float(self.time_to_collision(evaluation, row, np.array([index]))[0])
+        return Decision(self.accels[index].copy(), bool(ok), int(evaluation.feasible[row].sum()),
+                        time_to_collision_s=ttc, **fields)  # type: ignore[arg-type]
+
+    def decide(self, position: Vec, velocity: Vec, target: Vec, obstacles: Spheres,
+               neighbours: Spheres | None = None) -> Decision:
+        """The single-vehicle selection of §2.2 (with §2.4 when neighbours are given)."""
+        ev = self.evaluate(position, velocity, target, self.constraints(position, obstacles,
+                                                                         neighbours))
+        index, ok = self.choose(ev)
+        return self.decision(ev, 0, int(index[0]), bool(ok[0]))
+
+
+def _sided(offset: Vec) -> NDArray[np.bool_]:
+    """Line of sight more than ~6 degrees from vertical: left and right are defined."""
+    horizontal_sq = offset[:, 0] ** 2 + offset[:, 1] ** 2
+    return horizontal_sq > 0.01 * np.einsum("pj,pj->p", offset, offset)
+
+
+def _distances(points: Vec, centres: Vec) -> Vec:
+    """(V, S) distances, through the Gram matrix for many pairs (range tests only)."""
+    if len(points) * len(centres) <= 4096:
+        return np.linalg.norm(centres[None, :, :] - points[:, None, :], axis=-1)
+    sq = (np.einsum("vj,vj->v", points, points)[:, None] + np.einsum("sj,sj->s", centres, centres)[None]
+          - 2.0 * points @ centres.T)
+    return np.sqrt(np.maximum(sq, 0.0))
 
 
 @dataclass(frozen=True, slots=True)
@@ -350,11 +779,14 @@ def _extrapolated(planner: Planner, members: FormationState) -> tuple[Vec, Vec]:
     return pos + vel * age + 0.5 * accel * age * age, vel + accel * age
 
 
-def _neighbours(planner: Planner, members: FormationState, pos: Vec, vel: Vec, i: int) -> Spheres:
-    """Member ``i``'s neighbours, already extrapolated (age 0); their age still grows the radius."""
-    others = np.arange(len(pos)) != i
-    return Spheres(pos[others], vel[others], planner.params.radius_growth_mps * members.age_s[others],
-                   np.zeros(int(others.sum())))
+def formation_labels(count: int, strategy: Strategy) -> NDArray[np.intp]:
+    """One formation for all members; with ``independent`` each member is its own."""
+    return np.arange(count) if strategy == "independent" else np.zeros(count, dtype=np.intp)
+
+
+def members_as_seen(planner: Planner, members: FormationState, pos: Vec, vel: Vec) -> Spheres:
+    """The members, already extrapolated (age 0); their age still grows the radius."""
+    return Spheres(pos, vel, planner.params.radius_growth_mps * members.age_s, np.zeros(len(pos)))
 
 
 def decide_formation(planner: Planner, members: FormationState, obstacles: Spheres,
@@ -364,18 +796,29 @@ def decide_formation(planner: Planner, members: FormationState, obstacles: Spher
     Every process of a formation calls this on the same snapshot (every member's state at one
     common time, in one member order) and so reaches the same common acceleration without a
     negotiation round. Each member then checks the result against its own fresh state with
-    :func:`confirm`.
+    :func:`confirm`. ``obstacles`` may hold other vehicles (``cooperative``).
     """
-    m = len(members.position_ned_m)
     pos, vel = _extrapolated(planner, members)
-    constraints = [planner.constraints(pos[i], obstacles, _neighbours(planner, members, pos, vel, i))
-                   for i in range(m)]
-    evals = [planner.evaluate(pos[i], vel[i], members.target_ned_m[i], constraints[i])
-             for i in range(m)]
-    own = [planner.choose(vel[i], f, c, t) for i, (f, c, t) in enumerate(evals)]
-    own_decisions = [Decision(planner.accels[k].copy(), ok, int(evals[i][0].sum()), group=i,
-                              time_to_collision_s=float(evals[i][2][k]))
-                     for i, (k, ok) in enumerate(own)]
+    labels = formation_labels(len(pos), strategy)
+    spheres, visible = planner.scene(pos, labels, members_as_seen(planner, members, pos, vel),
+                                     labels, np.arange(len(pos)), obstacles)
+    ev = planner.evaluate(pos, vel, members.target_ned_m, spheres, visible)
+    index, ok = planner.choose(ev)
+    return plan_formation(planner, ev, np.arange(len(pos)), (index, ok), members, pos, vel,
+                          obstacles, strategy)
+
+
+def plan_formation(planner: Planner, ev: Evaluation, rows: NDArray[np.intp],
+                   choice: tuple[NDArray[np.intp], NDArray[np.bool_]], members: FormationState,
+                   pos: Vec, vel: Vec, obstacles: Spheres, strategy: Strategy) -> list[Decision]:
+    """:func:`decide_formation` from an evaluation already made: member i is row ``rows[i]``
+    of ``ev`` (so a simulator can evaluate every vehicle of every formation in one batch);
+    ``choice`` is :meth:`Planner.choose` of ``ev``; ``pos``, ``vel`` the members' extrapolated
+    states."""
+    m = len(rows)
+    own = [(int(choice[0][r]), bool(choice[1][r])) for r in rows]
+    own_decisions = [planner.decision(ev, int(r), k, ok, group=i)
+                     for i, (r, (k, ok)) in enumerate(zip(rows, own))]
     if strategy == "independent" or m == 1:
         return own_decisions
 
@@ -390,23 +833,20 @@ def decide_formation(planner: Planner, members: FormationState, obstacles: Spher
         if engaged is None:
             groups = [[i] for i in range(m)]
         else:
-            v_next = np.array([vel[i] + own_decisions[i].accel_ned_mps2 * planner.params.decision_dt_s
-                               for i in range(m)])
+            v_next = vel + np.array([d.accel_ned_mps2 for d in own_decisions]) * planner.params.decision_dt_s
             parts = [split_part(pos[i], v_next[i], pos.mean(axis=0), *engaged) for i in range(m)]
             groups = [[i for i in range(m) if parts[i] == part] for part in Part if part != Part.NONE]
-    groups = [g for g in groups if g]
-    out: list[Decision] = [own_decisions[0]] * m
-    for group in groups:
-        for i, d in zip(group, _keep(planner, group, own, evals, own_decisions)):
-            out[i] = Decision(d.accel_ned_mps2, d.feasible, d.candidates_feasible, group=min(group),
-                              part=parts[i], formation_broken=d.formation_broken,
-                              group_size=1 if d.formation_broken else len(group),
-                              time_to_collision_s=d.time_to_collision_s)
-    return out
+    decided: dict[int, Decision] = {}
+    for group in (g for g in groups if g):
+        for i, d in zip(group, _keep(planner, ev, rows, group, own, own_decisions)):
+            decided[i] = replace(d, group=min(group), part=parts[i],
+                                 group_size=1 if d.formation_broken else len(group))
+    return [decided[i] for i in range(m)]
 
 
 def confirm(planner: Planner, decision: Decision, members: FormationState, i: int,
-            position: Vec, velocity: Vec, obstacles: Spheres) -> Decision:
+            position: Vec, velocity: Vec, obstacles: Spheres,
+            strategy: Strategy = "keep") -> Decision:
     """Member ``i``'s own decision from the formation's, with its fresh state.
 
     The snapshot the formation decided on is a little old. A member flying alone decides again
@@ -417,27 +857,35 @@ def confirm(planner: Planner, decision: Decision, members: FormationState, i: in
     cone.
     """
     pos, vel = _extrapolated(planner, members)
-    neighbours = _neighbours(planner, members, pos, vel, i)
-    target = members.target_ned_m[i]
+    labels = formation_labels(len(pos), strategy)
+    spheres, visible = planner.scene(np.asarray(position, dtype=float)[None], labels[i:i + 1],
+                                     members_as_seen(planner, members, pos, vel), labels,
+                                     np.array([i]), obstacles)
+    ev = planner.evaluate(position, velocity, members.target_ned_m[i], spheres, visible)
+    index, ok = planner.choose(ev)
+    return confirm_evaluated(planner, decision, ev, 0, (int(index[0]), bool(ok[0])), members,
+                             pos, vel, i)
+
+
+def confirm_evaluated(planner: Planner, decision: Decision, ev: Evaluation, row: int,
+                      own: tuple[int, bool], members: FormationState, pos: Vec, vel: Vec,
+                      i: int) -> Decision:
+    """:func:`confirm` from an evaluation of the member's fresh state already made (row
+    ``row`` of ``ev``, its own choice ``own``); ``pos``, ``vel``: the snapshot extrapolated."""
     if decision.group_size > 1:
-        spheres = planner.constraints(position, obstacles, neighbours)
-        feasible, cost, _ = planner.evaluate(position, velocity, target, spheres)
+        feasible, cost = ev.feasible[row], ev.cost[row]
         common = np.all(planner.accels == decision.accel_ned_mps2, axis=1)
         if feasible[common].any():
             wanted = decision.accel_ned_mps2
             if decision.group_size == len(pos):  # the slots are the whole formation's
                 wanted = wanted + _slot_correction(planner.params.shape_gain, members, pos, vel, i,
-                                                   position, velocity)
+                                                   ev.position[row], ev.velocity[row])
             near = np.where(feasible, np.linalg.norm(planner.accels - wanted, axis=1), np.inf)
             k = int(np.lexsort((np.arange(len(cost)), cost, near))[0])
-            return Decision(planner.accels[k].copy(), True, int(feasible.sum()), decision.group,
-                            decision.part, False, decision.group_size,
-                            decision.time_to_collision_s)
-    own = planner.decide(position, velocity, target, obstacles, neighbours)
-    return Decision(own.accel_ned_mps2, own.feasible, own.candidates_feasible,
-                    group=decision.group, part=decision.part,
-                    formation_broken=decision.group_size > 1 or decision.formation_broken,
-                    time_to_collision_s=own.time_to_collision_s)
+            return planner.decision(ev, row, k, True, group=decision.group, part=decision.part,
+                                    group_size=decision.group_size)
+    return planner.decision(ev, row, own[0], own[1], group=decision.group, part=decision.part,
+                            formation_broken=decision.group_size > 1 or decision.formation_broken)
 
 
 def _slot_correction(gain: float, members: FormationState, pos: Vec, vel: Vec, i: int,
@@ -453,14 +901,13 @@ def _slot_correction(gain: float, members: FormationState, pos: Vec, vel: Vec, i
             + 2.0 * np.sqrt(gain) * (vel.mean(axis=0) - velocity))
 
 
-def _keep(planner: Planner, group: list[int], own: list[tuple[int, bool]],
-          evals: list[tuple[NDArray[np.bool_], Vec, Vec]],
-          own_decisions: list[Decision]) -> list[Decision]:
+def _keep(planner: Planner, ev: Evaluation, rows: NDArray[np.intp], group: list[int],
+          own: list[tuple[int, bool]], own_decisions: list[Decision]) -> list[Decision]:
     """Formation keeping inside one group: one common acceleration for all its members."""
     if len(group) == 1:
         return [own_decisions[group[0]]]
-    everyone = np.logical_and.reduce([evals[i][0] for i in group])
-    total_cost = np.sum([evals[i][1] for i in group], axis=0)
+    everyone = np.logical_and.reduce(ev.feasible[rows[group]], axis=0)
+    total_cost = ev.cost[rows[group]].sum(axis=0)
     # The paper's rule: the common acceleration is one of the members' own best ones.
     proposals = sorted({own[i][0] for i in group if own[i][1]})
     accepted = [k for k in proposals if everyone[k]]
@@ -469,15 +916,12 @@ def _keep(planner: Planner, group: list[int], own: list[tuple[int, bool]],
     elif everyone.any():  # fallback: the best of the whole grid that every member accepts
         k = int(np.lexsort((np.arange(len(total_cost)), np.where(everyone, total_cost, np.inf)))[0])
     else:  # no common acceleration: each member avoids on its own
-        return [Decision(own_decisions[i].accel_ned_mps2, own_decisions[i].feasible,
-                         own_decisions[i].candidates_feasible, formation_broken=True,
-                         time_to_collision_s=own_decisions[i].time_to_collision_s) for i in group]
-    return [Decision(planner.accels[k].copy(), True, int(evals[i][0].sum()),
-                     time_to_collision_s=float(evals[i][2][k])) for i in group]
+        return [replace(own_decisions[i], group=0, formation_broken=True) for i in group]
+    return [planner.decision(ev, int(rows[i]), k, True) for i in group]
 
 
 def engaged_obstacle(positions: Vec, velocities: Vec,
-                     obstacles: Spheres) -> tuple[Vec, Vec, float] | None:
+                     obstacles: Spheres) -> tuple[Vec, Vec] | None:
     """The obstacle the formation must split around, or None.
 
     An obstacle is engaged while it still closes on the formation's centroid and the centroid's
@@ -499,11 +943,11 @@ def engaged_obstacle(positions: Vec, velocities: Vec,
     if not engaged.any():
         return None
     n = int(np.argmin(np.where(engaged, t_cpa, np.inf)))
-    return obstacles.centre_ned_m[n], obstacles.velocity_ned_mps[n], float(obstacles.radius_m[n])
+    return obstacles.centre_ned_m[n], obstacles.velocity_ned_mps[n]
 
 
 def split_part(position: Vec, next_velocity: Vec, formation_centre: Vec, obstacle_centre: Vec,
-               obstacle_velocity: Vec, radius_m: float) -> Part:
+               obstacle_velocity: Vec) -> Part:
     """Table 1 (missing from the paper's text), reconstructed: which part a member passes through.
 
     The paper cuts the obstacle by the xy and yz planes fixed on it (Fig. 3) and measures, in each

@@ -45,9 +45,9 @@ def test_moving_obstacle_uses_the_relative_velocity() -> None:
     assert in_cone(north, obstacle.centre_ned_m, R, obstacle.velocity_ned_mps)[0, 0]
     still = Spheres(obstacle.centre_ned_m, np.zeros((1, 3)), R)
     assert not in_cone(np.array([[10.0, 0.0, 0.0]]), still.centre_ned_m, R)[0, 0]
-    feasible, _, _ = planner.evaluate(np.zeros(3), np.array([10.0, 0.0, 0.0]), np.array([500.0, 0, 0]),
-                                      planner.relevant(np.zeros(3), obstacle), np.zeros((1, 3)))
-    assert not feasible[0]
+    ev = planner.evaluate(np.zeros(3), np.array([10.0, 0.0, 0.0]), np.array([500.0, 0, 0]),
+                          planner.relevant(np.zeros(3), obstacle))
+    assert not ev.feasible[0, planner.zero_index]
 
 
 def test_inside_the_sphere_only_receding_is_allowed() -> None:
@@ -80,7 +80,7 @@ def test_detection_range_counts_the_surface(surface_m: float, seen: bool) -> Non
 
 
 def test_obstacle_out_of_range_does_not_constrain_the_choice() -> None:
-    planner = Planner(AvoidanceParams(detection_range_m=50.0))
+    planner = Planner(AvoidanceParams(detection_range_m=50.0, min_altitude_m=None))
     far = Spheres(np.array([[200.0, 0, 0]]), np.zeros((1, 3)), R)
     d = planner.decide(np.zeros(3), np.array([10.0, 0, 0]), np.array([400.0, 0, 0]), far)
     assert d.feasible and d.candidates_feasible == len(planner.accels)
@@ -90,9 +90,9 @@ def test_horizon_ignores_late_collisions() -> None:
     slow = np.array([[1.0, 0.0, 0.0]])  # reaches the sphere in 90 s
     for horizon_s, blocked in ((None, True), (100.0, True), (30.0, False)):
         planner = Planner(AvoidanceParams(horizon_s=horizon_s, radius_margin_m=0.0))
-        feasible, _, _ = planner.evaluate(np.zeros(3), slow[0], np.array([500.0, 0, 0]),
-                                          Spheres(AHEAD, np.zeros((1, 3)), R), np.zeros((1, 3)))
-        assert feasible[0] == (not blocked)
+        ev = planner.evaluate(np.zeros(3), slow[0], np.array([500.0, 0, 0]),
+                              Spheres(AHEAD, np.zeros((1, 3)), R))
+        assert ev.feasible[0, planner.zero_index] == (not blocked)
 
 
 def test_extrapolation_and_radius_growth_by_age() -> None:
@@ -107,15 +107,19 @@ def test_extrapolation_and_radius_growth_by_age() -> None:
 
 def test_acceleration_grid() -> None:
     grid = acceleration_grid(AvoidanceParams(accel_max_mps2=(3.0, 2.0, 1.0), accel_samples_per_axis=4))
-    assert len(grid) == 4 ** 3 + 1  # an even grid has no zero: it is added
-    np.testing.assert_array_equal(grid[0], 0.0)
+    assert len(grid) == 4 ** 3 + 1  # an even grid has no zero: it is added, last
+    np.testing.assert_array_equal(grid[-1], 0.0)
+    assert (np.linalg.norm(grid, axis=1) == 0.0).sum() == 1
     assert np.abs(grid).max(axis=0).tolist() == [3.0, 2.0, 1.0]
-    assert len(acceleration_grid(AvoidanceParams(accel_samples_per_axis=5))) == 125
+    odd = acceleration_grid(AvoidanceParams(accel_samples_per_axis=5))
+    assert len(odd) == 125 and (np.linalg.norm(odd, axis=1) == 0.0).sum() == 1
 
 
 @pytest.mark.parametrize("change", [dict(v_min_mps=5.0, v_max_mps=1.0), dict(d_safe_m=5.0, d_th_m=4.0),
                                     dict(accel_max_mps2=(1.0, 0.0, 1.0)), dict(decision_dt_s=0.0),
-                                    dict(v_max_mps=float("nan")), dict(horizon_s=-1.0)])
+                                    dict(v_max_mps=float("nan")), dict(horizon_s=-1.0),
+                                    dict(min_altitude_m=float("inf")),
+                                    dict(min_altitude_m=50.0, max_altitude_m=10.0)])
 def test_invalid_parameters_say_what_is_wrong(change: dict) -> None:
     with pytest.raises(ValueError, match="invalid avoidance parameters"):
         AvoidanceParams(**change)

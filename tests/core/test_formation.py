@@ -83,7 +83,7 @@ def test_each_part_is_reached_by_the_member_passing_there(corner: int, part: Par
     pos, vel = _x_formation()
     obstacle = np.array([60.0, 0.0, 0.0])
     outward = np.array([0.0, np.sign(pos[corner, 1]), np.sign(pos[corner, 2])])
-    got = split_part(pos[corner], vel[corner] + outward, pos.mean(axis=0), obstacle, np.zeros(3), 10.0)
+    got = split_part(pos[corner], vel[corner] + outward, pos.mean(axis=0), obstacle, np.zeros(3))
     assert got == part
 
 
@@ -91,7 +91,7 @@ def test_part_follows_the_velocity_not_the_position() -> None:
     pos, vel = _x_formation()
     # Upper-left member (I) steering down-right goes through part III.
     got = split_part(pos[4], vel[4] + [0.0, 1.0, 1.0], pos.mean(axis=0), np.array([60.0, 0, 0]),
-                     np.zeros(3), 10.0)
+                     np.zeros(3))
     assert got == Part.III
 
 
@@ -130,12 +130,18 @@ def test_two_members_head_on_inside_d_th_avoid_each_other() -> None:
     vel = np.array([[2.0, 0, 0], [-2.0, 0, 0]])
     members = FormationState(pos, vel, np.array([[20.0, 0, 0], [-20.0, 0, 0]]), np.zeros(2))
     planner = Planner(AvoidanceParams(d_safe_m=1.0, d_th_m=4.0, radius_margin_m=0.0,
-                                      accel_max_mps2=(10.0, 10.0, 10.0)))
-    for d, i in zip(decide_formation(planner, members, Spheres.empty(), "independent"), (0, 1)):
+                                      accel_max_mps2=(10.0, 10.0, 10.0), min_altitude_m=None))
+    # One formation (released this near its goal): §2.4, each member avoids the other fully.
+    for d, i in zip(decide_formation(planner, members, Spheres.empty(), "keep"), (0, 1)):
         assert d.feasible
         v_next = vel[i] + d.accel_ned_mps2 * 0.1
         other = vel[1 - i]
         assert not in_cone((v_next - other)[None], (pos[1 - i] - pos[i])[None], np.array([1.0]))[0, 0]
+    # Independent: two formations, reciprocal cones; each does half, both together miss.
+    both = decide_formation(planner, members, Spheres.empty(), "independent")
+    v_next = vel + np.array([d.accel_ned_mps2 for d in both]) * 0.1
+    assert all(d.feasible for d in both)
+    assert not in_cone((v_next[0] - v_next[1])[None], (pos[1] - pos[0])[None], np.array([1.0]))[0, 0]
     # Without the other as an obstacle each would fly straight at the other.
     alone = planner.decide(pos[0], vel[0], np.array([20.0, 0, 0]), Spheres.empty())
     assert in_cone((vel[0] + alone.accel_ned_mps2 * 0.1 - vel[1])[None], (pos[1] - pos[0])[None],

@@ -540,20 +540,26 @@ class Planner:
     def _pairs(self, pos: Vec, vel: Vec, spheres: Spheres, visible: NDArray[np.bool_] | None,
                prune: bool) -> tuple[_Pairs, NDArray[np.intp]]:
         v_count, s_count = len(pos), len(spheres)
-        if visible is None:
-            vehicle, sphere = np.divmod(np.arange(v_count * s_count), s_count)
+        if visible is None and v_count == 1:  # one vehicle, every sphere: no gathering
+            vehicle = np.zeros(s_count, dtype=np.intp)
+            coop, radius = spheres.cooperative, spheres.radius_m
+            offset, rel = spheres.centre_ned_m - pos, vel - spheres.velocity_ned_mps
         else:
-            vehicle, sphere = np.nonzero(visible)
-        coop = spheres.cooperative[sphere]
-        apex = spheres.velocity_ned_mps[sphere]
-        rel = vel[vehicle] - apex
-        rel[coop] *= 0.5  # v - (v + v_o)/2
-        pairs = _Pairs(vehicle, spheres.centre_ned_m[sphere] - pos[vehicle], rel,
-                       spheres.radius_m[sphere], coop)
+            if visible is None:
+                vehicle, sphere = np.divmod(np.arange(v_count * s_count), s_count)
+            else:
+                vehicle, sphere = np.nonzero(visible)
+            coop, radius = spheres.cooperative[sphere], spheres.radius_m[sphere]
+            offset = spheres.centre_ned_m[sphere] - pos[vehicle]
+            rel = vel[vehicle] - spheres.velocity_ned_mps[sphere]
+        if coop.any():
+            rel[coop] *= 0.5  # v - (v + v_o)/2
+        pairs = _Pairs(vehicle, offset, rel, radius, coop)
         if prune and len(pairs):
             pairs = pairs.take(np.flatnonzero(self._reachable(pairs)))
-        starts = np.searchsorted(pairs.vehicle, np.arange(v_count + 1))
-        return pairs, starts
+        if v_count == 1:
+            return pairs, np.array([0, len(pairs)])
+        return pairs, np.searchsorted(pairs.vehicle, np.arange(v_count + 1))
 
     def _reachable(self, pairs: _Pairs) -> NDArray[np.bool_]:
         """Lossless pruning: False for a pair no candidate's velocity can bring into its cone.
@@ -569,15 +575,16 @@ class Planner:
         reach = self._reach_mps * (1.0 + 1e-9) + 1e-12
         l_sq = np.einsum("pj,pj->p", pairs.offset, pairs.offset)
         rel = pairs.rel
-        sided = pairs.cooperative & _sided(pairs.offset)
-        if sided.any():  # the side rule credits no vertical deviation: test without it
+        sided = pairs.cooperative & _sided(pairs.offset) if pairs.cooperative.any() else None
+        if sided is not None and sided.any():  # the side rule credits no vertical deviation: test without it
             right = np.cross(pairs.offset[sided], _UP_NED)
             up = np.cross(right, pairs.offset[sided])
             up /= np.linalg.norm(up, axis=1)[:, None]
             rel = rel.copy()
             rel[sided] -= np.einsum("pj,pj->p", rel[sided], up)[:, None] * up
         c_sq = np.einsum("pj,pj->p", rel, rel)
-        radius = np.where(pairs.cooperative, WRONG_SIDE_RADII * pairs.radius, pairs.radius)
+        radius = (np.where(pairs.cooperative, WRONG_SIDE_RADII * pairs.radius, pairs.radius)
+                  if sided is not None else pairs.radius)
         r_sq = radius * radius
         # cos φ > cos(β + δ), times |l||c|: sin β = r/|l|, sin δ = reach/|c|.
         bound = (np.sqrt(np.maximum(l_sq - r_sq, 0.0) * np.maximum(c_sq - reach * reach, 0.0))
@@ -601,36 +608,49 @@ class Planner:
             chunk = pairs.take(np.arange(lo, min(lo + step, len(pairs))))
             inside, side = self._chunk_cones(chunk)
             rows, first = np.unique(chunk.vehicle, return_index=True)
-            blocked[rows] |= np.logical_or.reduceat(inside, first, axis=0)
+            blocked[rows] |= _segment_any(inside, first)
             if side is not None:
-                wrong[rows] |= np.logical_or.reduceat(side, first, axis=0)
+                wrong[rows] |= _segment_any(side, first)
         return blocked, wrong
 
-    def _terms(self, pairs: _Pairs) -> tuple[Vec, Vec, Vec]:
-        """closing (P, K), |rel|² (P, K) and |l|² - r² (P,) for every candidate of every pair."""
+    def _axis_terms(self, pairs: _Pairs) -> tuple[Vec, Vec]:
+        """Per-axis terms (P, 3, n) of ``rel·l`` and ``|rel|²`` over the axis samples."""
         l, c = pairs.offset, pairs.rel
-        ax = self._axes_dt
-        extra_c = np.einsum("pj,pj->p", c, l) if self._extra_zero else None
-        closing = _outer_sum(*(c[:, j, None] * l[:, j, None] + ax[j][None, :] * l[:, j, None]
-                               for j in range(3)), extra_c)
-        sq = [(c[:, j, None] + ax[j][None, :]) ** 2 for j in range(3)]
-        speed_sq = _outer_sum(*sq, np.einsum("pj,pj->p", c, c) if self._extra_zero else None)
-        clearance_sq = np.einsum("pj,pj->p", l, l) - pairs.radius ** 2
-        return closing, speed_sq, clearance_sq
+        ax = self._ax_dt[None]
+        return (c * l)[:, :, None] + ax * l[:, :, None], (c[:, :, None] + ax) ** 2
+
+    def _grid_sum(self, terms: Vec, zero: Vec) -> Vec:
+        """(P, 3, n) per-axis terms summed over the grid: (P, K), ``zero`` the even grid's zero."""
+        p, _, n = terms.shape
+        total = (terms[:, 0, :, None, None] + terms[:, 1, None, :, None]
+                 + terms[:, 2, None, None, :]).reshape(p, n * n * n)
+        return np.concatenate([total, zero[:, None]], axis=1) if self._extra_zero else total
 
     def _chunk_cones(self, pairs: _Pairs) -> tuple[NDArray[np.bool_], NDArray[np.bool_] | None]:
-        closing, speed_sq, clearance_sq = self._terms(pairs)
         # closing·|closing| > |v|²·max(|l|² - r², 0): in the cone outside the sphere (Eq. 2.6),
-        # and any closing velocity inside it.
-        signed = closing * np.abs(closing)
-        sided = pairs.cooperative & _sided(pairs.offset)
+        # and any closing velocity inside it. Five passes over (P, K) without cooperative pairs.
+        cl, sq = self._axis_terms(pairs)
+        l, c = pairs.offset, pairs.rel
+        c_l = np.einsum("pj,pj->p", c, l)
+        c_sq = np.einsum("pj,pj->p", c, c)
+        closing = self._grid_sum(cl, c_l)
+        signed = np.abs(closing)
+        signed *= closing
+        clearance_sq = np.einsum("pj,pj->p", l, l) - pairs.radius ** 2
+        clear = np.maximum(clearance_sq, 0.0)
+        sided = pairs.cooperative & _sided(l)
         wrong = None
-        if sided.any():
-            speed_sq, wrong = self._reciprocal_sides(pairs, sided, signed, speed_sq)
-        inside = signed > speed_sq * np.maximum(clearance_sq, 0.0)[:, None]
-        if self.params.horizon_s is not None:
-            t = _ttc(closing, speed_sq, clearance_sq[:, None])
-            inside &= t * np.where(pairs.cooperative, 0.5, 1.0)[:, None] <= self.params.horizon_s
+        if sided.any() or self.params.horizon_s is not None:
+            speed_sq = self._grid_sum(sq, c_sq)
+            if sided.any():
+                speed_sq, wrong = self._reciprocal_sides(pairs, sided, signed, speed_sq)
+            inside = signed > speed_sq * clear[:, None]
+            if self.params.horizon_s is not None:
+                t = _ttc(closing, speed_sq, clearance_sq[:, None])
+                inside &= (t * np.where(pairs.cooperative, 0.5, 1.0)[:, None]
+                           <= self.params.horizon_s)
+        else:
+            inside = signed > self._grid_sum(sq * clear[:, None, None], c_sq * clear)
         return inside, wrong
 
     def _reciprocal_sides(self, pairs: _Pairs, sided: NDArray[np.bool_], signed: Vec,
@@ -744,6 +764,17 @@ def _sided(offset: Vec) -> NDArray[np.bool_]:
     """Line of sight more than ~6 degrees from vertical: left and right are defined."""
     horizontal_sq = offset[:, 0] ** 2 + offset[:, 1] ** 2
     return horizontal_sq > 0.01 * np.einsum("pj,pj->p", offset, offset)
+
+
+def _segment_any(x: NDArray[np.bool_], first: NDArray[np.intp]) -> NDArray[np.bool_]:
+    """Row-wise OR over consecutive segments starting at ``first``: (len(first), K).
+
+    On packed bits: numpy's bool ``reduceat`` is ~20x slower than a plain ``any``.
+    """
+    if len(first) == 1:
+        return x.any(axis=0)[None]
+    packed = np.bitwise_or.reduceat(np.packbits(x, axis=1), first, axis=0)
+    return np.unpackbits(packed, axis=1, count=x.shape[1]).view(bool)
 
 
 def _distances(points: Vec, centres: Vec) -> Vec:

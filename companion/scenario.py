@@ -42,23 +42,32 @@ class ScenarioInfo(_Strict):
     description: str = ""
 
 
-class Limits(_Strict):
-    """The ``[limits]`` table: the paper's limits, plus our switches (all optional)."""
+_DEFAULT = AvoidanceParams()
 
-    v_min: float = 0.0
-    v_max: float = 20.0
-    accel_max: Triple = (3.0, 3.0, 3.0)
-    accel_samples_per_axis: int = 11
-    detection_range_m: float = 500.0
-    d_safe_m: float = 1.0
-    d_th_m: float = 4.0
-    horizon_s: float | None = None
-    radius_margin_m: float = 1.0
-    radius_growth_mps: float = 1.0
-    target_point: Literal["paper", "stopping"] = "stopping"
-    extrapolate: bool = True
-    formation_release_m: float = 10.0
-    shape_gain: float = 2.0
+
+class Limits(_Strict):
+    """The ``[limits]`` table: the paper's limits, plus our switches (all optional).
+
+    The defaults are :class:`AvoidanceParams`' (one declaration of them).
+    """
+
+    v_min: float = _DEFAULT.v_min_mps
+    v_max: float = _DEFAULT.v_max_mps
+    accel_max: Triple = _DEFAULT.accel_max_mps2
+    accel_samples_per_axis: int = _DEFAULT.accel_samples_per_axis
+    detection_range_m: float = _DEFAULT.detection_range_m
+    d_safe_m: float = _DEFAULT.d_safe_m
+    d_th_m: float = _DEFAULT.d_th_m
+    horizon_s: float | None = _DEFAULT.horizon_s
+    radius_margin_m: float = _DEFAULT.radius_margin_m
+    radius_growth_mps: float = _DEFAULT.radius_growth_mps
+    target_point: Literal["paper", "stopping"] = _DEFAULT.target_point
+    extrapolate: bool = _DEFAULT.extrapolate
+    formation_release_m: float = _DEFAULT.formation_release_m
+    shape_gain: float = _DEFAULT.shape_gain
+    #: Ours: the floor and ceiling of every candidate's stopping path, metres up from d = 0.
+    min_altitude_m: float | None = _DEFAULT.min_altitude_m
+    max_altitude_m: float | None = _DEFAULT.max_altitude_m
 
     def to_params(self, decision_dt_s: float) -> AvoidanceParams:
         return AvoidanceParams(
@@ -68,7 +77,8 @@ class Limits(_Strict):
             d_th_m=self.d_th_m, decision_dt_s=decision_dt_s, horizon_s=self.horizon_s,
             radius_margin_m=self.radius_margin_m, radius_growth_mps=self.radius_growth_mps,
             target_point=self.target_point, extrapolate=self.extrapolate,
-            formation_release_m=self.formation_release_m, shape_gain=self.shape_gain)
+            formation_release_m=self.formation_release_m, shape_gain=self.shape_gain,
+            min_altitude_m=self.min_altitude_m, max_altitude_m=self.max_altitude_m)
 
 
 class VehicleSpec(_Strict):
@@ -76,6 +86,8 @@ class VehicleSpec(_Strict):
     start: Triple
     target: Triple
     velocity: Triple = (0.0, 0.0, 0.0)
+    #: Ours: the formation this vehicle flies in (default: all unnamed vehicles are one).
+    formation: str | None = None
 
 
 class ObstacleSpec(_Strict):
@@ -97,6 +109,15 @@ class Scenario(_Strict):
 
     def params(self) -> AvoidanceParams:
         return self.limits.to_params(self.scenario.dt_s)
+
+    def formation_labels(self) -> np.ndarray:
+        """Each vehicle's formation as an integer, in vehicle order: the ``formation`` names
+        (unnamed vehicles are one formation); with ``strategy = "independent"`` every vehicle
+        is its own."""
+        if self.scenario.strategy == "independent":
+            return np.arange(len(self.vehicles))
+        names = sorted({v.formation or "" for v in self.vehicles})
+        return np.array([names.index(v.formation or "") for v in self.vehicles], dtype=np.intp)
 
     def obstacles_at(self, t_s: float) -> Spheres:
         """True obstacle state at time ``t_s`` (constant velocity from their starts)."""
@@ -157,6 +178,13 @@ def _check(s: Scenario) -> list[str]:
             numbers = [x for f in item.__struct_fields__ for x in _numbers(getattr(item, f))]
             if not all(math.isfinite(x) for x in numbers):
                 problems.append(f"$.{kind}[{i}]: every number must be finite")
+    lim = s.limits
+    for key in ("min_altitude_m", "max_altitude_m"):
+        value = getattr(lim, key)
+        if value is not None and not (math.isfinite(value) and -1e4 <= value <= 1e5):
+            problems.append(f"$.limits.{key}: must be a finite altitude in metres, got {value}")
+    if any(v.formation is not None and not v.formation.strip() for v in s.vehicles):
+        problems.append("$.vehicles: formation must be a non-empty name (or left out)")
     if any(o.radius_m <= 0 for o in s.obstacles):
         problems.append("$.obstacles: radius_m must be > 0")
     return problems

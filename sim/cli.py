@@ -32,11 +32,13 @@ def _offline(args: argparse.Namespace) -> int:
             scenario, scenario=msgspec.structs.replace(scenario.scenario, avoidance=False))
     result = run_offline(scenario)
     summary = write_outputs(result.track, Path(args.out), scenario.name,
-                            scenario.limits.d_safe_m, scenario.scenario.arrival_radius_m)
+                            scenario.limits.d_safe_m, scenario.scenario.arrival_radius_m,
+                            result.timing, figures=not args.no_figures)
     brief = {k: summary[k] for k in ("scenario", "collisions", "min_obstacle_clearance_m",
-                                     "min_separation_m", "all_arrived")}
+                                     "min_separation_m", "all_arrived", "timing")}
     print(json.dumps(brief))
-    print(f"wrote {args.out}/summary.json, trajectory.csv and figures")
+    print(f"wrote {args.out}/summary.json, trajectory.csv"
+          + ("" if args.no_figures else " and figures"))
     return 0 if summary["collisions"] == 0 and summary["all_arrived"] else 1
 
 
@@ -79,6 +81,8 @@ def build_parser() -> argparse.ArgumentParser:
     offline.add_argument("--out", required=True, help="output directory")
     offline.add_argument("--no-avoidance", action="store_true",
                          help="fly straight at the targets (shows the scenario really collides)")
+    offline.add_argument("--no-figures", action="store_true",
+                         help="write summary.json and trajectory.csv only (faster for big fleets)")
     offline.set_defaults(func=_offline)
     run = sub.add_parser("run", help="fly a scenario live: emulator, companions, Zenoh")
     run.add_argument("scenario", help="scenario TOML file (see config/scenarios/)")

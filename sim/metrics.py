@@ -22,6 +22,24 @@ Arr = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
+class Timing:
+    """What a flight cost: ``summary.json``'s ``timing``.
+
+    ``steps``: decision steps (offline: simulator steps; live: decisions the companions took);
+    ``decide_s``: wall time spent deciding, all vehicles together; ``wall_s``: wall time of the
+    whole flight (offline: the simulation; live: from the go to the end).
+    """
+
+    steps: int
+    decide_s: float
+    wall_s: float
+
+    def as_dict(self) -> dict[str, float | int]:
+        return {"steps": self.steps, "decide_s": round(self.decide_s, 6),
+                "wall_s": round(self.wall_s, 6)}
+
+
+@dataclass(frozen=True)
 class Track:
     """Positions on a common time grid, local NED. NaN where a vehicle was not observed."""
 
@@ -107,8 +125,11 @@ def _nanmin(x: Arr) -> float | None:
     return None if x.size == 0 or np.all(np.isnan(x)) else float(np.nanmin(x))
 
 
-def summarize(track: Track, scenario: str, d_safe_m: float, arrival_radius_m: float) -> dict[str, Any]:
-    """The ``summary.json`` object; its keys are a contract other tools rely on."""
+def summarize(track: Track, scenario: str, d_safe_m: float, arrival_radius_m: float,
+              timing: Timing | None = None) -> dict[str, Any]:
+    """The ``summary.json`` object; its keys are a contract other tools rely on.
+
+    ``timing`` is null when unknown (a recording judged afterwards)."""
     t = track.t_s
     veh = track.vehicle_ned_m
     m, n = len(track.vehicle_ids), len(track.obstacle_ids)
@@ -143,6 +164,7 @@ def summarize(track: Track, scenario: str, d_safe_m: float, arrival_radius_m: fl
         "min_separation_m": _nanmin(pair_dist) if m > 1 else None,
         "all_arrived": all(v["arrived"] for v in vehicles.values()),
         "vehicles": vehicles,
+        "timing": timing.as_dict() if timing is not None else None,
     }
 
 
@@ -169,13 +191,16 @@ def write_trajectory_csv(track: Track, path: Path) -> None:
 
 
 def write_outputs(track: Track, out_dir: Path, scenario: str, d_safe_m: float,
-                  arrival_radius_m: float) -> dict[str, Any]:
-    """Write summary.json, trajectory.csv and the figures to ``out_dir``; return the summary."""
-    from .figures import plot_all  # matplotlib is slow to import; only here
-
+                  arrival_radius_m: float, timing: Timing | None = None,
+                  figures: bool = True) -> dict[str, Any]:
+    """Write summary.json, trajectory.csv and (unless ``figures`` is false) the figures to
+    ``out_dir``; return the summary."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    summary = summarize(track, scenario, d_safe_m, arrival_radius_m)
+    summary = summarize(track, scenario, d_safe_m, arrival_radius_m, timing)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     write_trajectory_csv(track, out_dir / "trajectory.csv")
-    plot_all(track, out_dir, scenario, d_safe_m)
+    if figures:
+        from .figures import plot_all  # matplotlib is slow to import; only here
+
+        plot_all(track, out_dir, scenario, d_safe_m)
     return summary

@@ -39,7 +39,7 @@ from companion.scenario import Scenario, save_scenario
 from companion.schema import (SCHEMA_VERSION, BadPayload, DecisionMsg, MissionGo, VehicleState,
                               decode, encode)
 
-from .metrics import Track, resample, time_grid, write_outputs
+from .metrics import Timing, Track, resample, time_grid, write_outputs
 from .ports import free_tcp_port, free_udp_block
 
 READY_TIMEOUT_S = 90.0
@@ -299,8 +299,11 @@ class LiveRun:
 
     def write_outputs(self, exit_codes: dict[str, int | None]) -> dict[str, Any]:
         s = self.scenario
+        flying = [d for d in self.decisions if d.t_s >= self.t0_s]
+        timing = Timing(len(flying), float(sum(d.compute_s for d in flying)),
+                        max(time.time() - self.t0_s, 0.0))
         summary = write_outputs(self.track(), self.out_dir, s.name, s.limits.d_safe_m,
-                                s.scenario.arrival_radius_m)
+                                s.scenario.arrival_radius_m, timing)
         live = self.live_stats(exit_codes)
         (self.out_dir / "live.json").write_text(json.dumps(live, indent=2) + "\n")
         return {**summary, "live": live}

@@ -8,7 +8,7 @@ import numpy as np
 from sim.metrics import Track, summarize, write_outputs
 
 KEYS = {"scenario", "duration_s", "collisions", "min_obstacle_clearance_m", "min_separation_m",
-        "all_arrived", "vehicles"}
+        "all_arrived", "vehicles", "timing"}
 VEHICLE_KEYS = {"arrived", "arrival_time_s", "path_length_m", "min_obstacle_distance_m",
                 "min_neighbour_distance_m"}
 
@@ -56,3 +56,15 @@ def test_summary_has_exactly_the_contract_keys(tmp_path: Path) -> None:
         assert (tmp_path / name).stat().st_size > 0
     header = (tmp_path / "trajectory.csv").read_text().splitlines()[0]
     assert header == "t_s,kind,id,n_m,e_m,d_m,vn_mps,ve_mps,vd_mps,radius_m"
+
+
+def test_timing_is_written_and_figures_can_be_skipped(tmp_path: Path) -> None:
+    from sim.metrics import Timing
+
+    veh = np.array([[0.0, 0, 0], [1.0, 0, 0], [2.0, 0, 0]])
+    s = write_outputs(track(veh, np.full((3, 3), 50.0)), tmp_path, "x", 1.0, 0.5,
+                      Timing(2, 0.25, 1.5), figures=False)
+    assert json.loads((tmp_path / "summary.json").read_text())["timing"] == {
+        "steps": 2, "decide_s": 0.25, "wall_s": 1.5}
+    assert s["timing"]["steps"] == 2
+    assert not (tmp_path / "trajectories.png").exists()

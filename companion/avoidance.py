@@ -94,6 +94,11 @@ class AvoidanceParams:
     #: formation keeps one acceleration (0: the paper's pure common acceleration, which keeps
     #: every shape error a detour made; measured in benchmarks/sweep_defaults.py).
     shape_gain: float = 2.0
+    #: A cooperative vehicle's (whole) cone counts only when some candidate could reach it
+    #: within this time (``None``: always, like an obstacle's). Why: in a crowd every pair is
+    #: on a collision course sometime (a sphere swap meets at the centre); what matters now is
+    #: the next few seconds, as ORCA's time horizon says. Pruning only: no cone is cut.
+    vehicle_horizon_s: float | None = 5.0
     #: Altitude (up from d = 0 of the local frame, the ground the vehicles start from) that no
     #: candidate's stopping path may go below; ``None``: no floor.
     min_altitude_m: float | None = 2.0
@@ -114,6 +119,8 @@ class AvoidanceParams:
             problems.append("decision_dt_s and detection_range_m must be positive")
         if self.horizon_s is not None and self.horizon_s <= 0.0:
             problems.append("horizon_s must be positive or None")
+        if self.vehicle_horizon_s is not None and self.vehicle_horizon_s <= 0.0:
+            problems.append("vehicle_horizon_s must be positive or None")
         if min(self.radius_margin_m, self.radius_growth_mps, self.shape_gain) < 0.0:
             problems.append("radius_margin_m, radius_growth_mps and shape_gain must be >= 0")
         if self.target_point not in ("paper", "stopping"):
@@ -124,7 +131,8 @@ class AvoidanceParams:
         values = (self.v_min_mps, self.v_max_mps, self.decision_dt_s, self.detection_range_m,
                   self.d_safe_m, self.d_th_m, self.radius_margin_m, self.radius_growth_mps,
                   self.formation_release_m, *self.accel_max_mps2,
-                  *(x for x in (self.horizon_s, floor, ceiling) if x is not None))
+                  *(x for x in (self.horizon_s, self.vehicle_horizon_s, floor, ceiling)
+                    if x is not None))
         if not all(np.isfinite(values)):
             problems.append("every limit must be a finite number")
         if problems:
@@ -295,13 +303,6 @@ def _axes(params: AvoidanceParams) -> list[Vec]:
     return axes
 
 
-def _outer_sum(x: Vec, y: Vec, z: Vec, extra: Vec | None) -> Vec:
-    """(R, n) per-axis terms -> (R, K) sums over the grid's (i, j, k), in the grid's order."""
-    r, n = x.shape
-    s = (x[:, :, None, None] + y[:, None, :, None] + z[:, None, None, :]).reshape(r, n * n * n)
-    return s if extra is None else np.concatenate([s, extra[:, None]], axis=1)
-
-
 @dataclass(frozen=True, slots=True)
 class _Pairs:
     """The (vehicle, sphere) pairs that can constrain a candidate, sorted by vehicle.
@@ -366,6 +367,9 @@ class Planner:
         self._brake_mps2 = np.asarray(params.accel_max_mps2, dtype=float)
         self._axes_dt = [a * params.decision_dt_s for a in _axes(params)]
         self._ax_dt = np.stack(self._axes_dt)  # (3, n)
+        a_dt = self.accels * params.decision_dt_s
+        self._basis = np.vstack([a_dt.T, np.ones(len(a_dt)),
+                                 np.einsum("kj,kj->k", a_dt, a_dt)]).astype(np.float32)  # (5, K)
         self._half_inv_brake = 0.5 / self._brake_mps2
         self._altitude_limited = params.min_altitude_m is not None or params.max_altitude_m is not None
         self._extra_zero = params.accel_samples_per_axis % 2 == 0
@@ -569,8 +573,8 @@ class Planner:
         the side rule of cooperative spheres, whose vertical deviation is not counted, so
         ``rel`` without it) only if the angle between ``rel`` and the line of sight is under β
         plus the ball's angular radius. Inside the sphere, or with the apex
-        inside the ball, the pair is kept. With a horizon, a sphere farther than the fastest
-        candidate flies in ``horizon_s`` is dropped too.
+        inside the ball, the pair is kept. With a horizon, a sphere no candidate reaches within
+        ``horizon_s`` (a cooperative vehicle: ``vehicle_horizon_s``) is dropped too.
         """
         reach = self._reach_mps * (1.0 + 1e-9) + 1e-12
         l_sq = np.einsum("pj,pj->p", pairs.offset, pairs.offset)
@@ -591,9 +595,17 @@ class Planner:
                  - radius * reach)
         keep = ((l_sq <= r_sq) | (c_sq <= reach * reach)
                 | (np.einsum("pj,pj->p", rel, pairs.offset) > bound - 1e-9 * (l_sq + c_sq) - 1e-12))
-        if self.params.horizon_s is not None:
+        # Earliest contact of any candidate: gap / (|rel| + reach), half that for a cooperative
+        # pair (whose relative velocity is twice ``rel``).
+        p = self.params
+        if p.horizon_s is not None or (p.vehicle_horizon_s is not None and pairs.cooperative.any()):
             gap = np.sqrt(l_sq) - pairs.radius
-            keep &= gap <= (np.sqrt(c_sq) + reach) * self.params.horizon_s * 2.0 + 1e-9
+            speed = (np.sqrt(np.einsum("pj,pj->p", pairs.rel, pairs.rel)) + reach) * np.where(
+                pairs.cooperative, 2.0, 1.0)
+            if p.horizon_s is not None:
+                keep &= gap <= speed * p.horizon_s + 1e-9
+            if p.vehicle_horizon_s is not None:
+                keep &= ~pairs.cooperative | (gap <= speed * p.vehicle_horizon_s + 1e-9)
         return keep
 
     def _cones(self, pairs: _Pairs, starts: NDArray[np.intp]) -> tuple[NDArray[np.bool_],
@@ -613,76 +625,104 @@ class Planner:
                 wrong[rows] |= _segment_any(side, first)
         return blocked, wrong
 
-    def _axis_terms(self, pairs: _Pairs) -> tuple[Vec, Vec]:
-        """Per-axis terms (P, 3, n) of ``rel·l`` and ``|rel|²`` over the axis samples."""
-        l, c = pairs.offset, pairs.rel
-        ax = self._ax_dt[None]
-        return (c * l)[:, :, None] + ax * l[:, :, None], (c[:, :, None] + ax) ** 2
+    def _along(self, pairs: _Pairs, *directions: Vec) -> list[Vec]:
+        """``(rel + a·Δt)·d`` for every candidate of every pair, per direction: (P, K) float32.
 
-    def _grid_sum(self, terms: Vec, zero: Vec) -> Vec:
-        """(P, 3, n) per-axis terms summed over the grid: (P, K), ``zero`` the even grid's zero."""
-        p, _, n = terms.shape
-        total = (terms[:, 0, :, None, None] + terms[:, 1, None, :, None]
-                 + terms[:, 2, None, None, :]).reshape(p, n * n * n)
-        return np.concatenate([total, zero[:, None]], axis=1) if self._extra_zero else total
+        One matrix product with the basis ``[a·Δt, 1, |a·Δt|²]`` (5, K). float32: these only
+        decide on which side of a cone's surface a candidate lies, which a 1e-7 relative error
+        moves by micrometres (the radius margin is a metre)."""
+        p = len(pairs)
+        coeff = np.zeros((len(directions) * p, 5))
+        for i, d in enumerate(directions):
+            coeff[i * p:(i + 1) * p, :3] = d
+            coeff[i * p:(i + 1) * p, 3] = np.einsum("pj,pj->p", pairs.rel, d)
+        out = coeff.astype(np.float32) @ self._basis
+        return [out[i * p:(i + 1) * p] for i in range(len(directions))]
 
     def _chunk_cones(self, pairs: _Pairs) -> tuple[NDArray[np.bool_], NDArray[np.bool_] | None]:
-        # closing·|closing| > |v|²·max(|l|² - r², 0): in the cone outside the sphere (Eq. 2.6),
-        # and any closing velocity inside it. Five passes over (P, K) without cooperative pairs.
-        cl, sq = self._axis_terms(pairs)
-        l, c = pairs.offset, pairs.rel
-        c_l = np.einsum("pj,pj->p", c, l)
-        c_sq = np.einsum("pj,pj->p", c, c)
-        closing = self._grid_sum(cl, c_l)
-        signed = np.abs(closing)
-        signed *= closing
-        clearance_sq = np.einsum("pj,pj->p", l, l) - pairs.radius ** 2
-        clear = np.maximum(clearance_sq, 0.0)
-        sided = pairs.cooperative & _sided(l)
-        wrong = None
-        if sided.any() or self.params.horizon_s is not None:
-            speed_sq = self._grid_sum(sq, c_sq)
-            if sided.any():
-                speed_sq, wrong = self._reciprocal_sides(pairs, sided, signed, speed_sq)
-            inside = signed > speed_sq * clear[:, None]
-            if self.params.horizon_s is not None:
-                t = _ttc(closing, speed_sq, clearance_sq[:, None])
-                inside &= (t * np.where(pairs.cooperative, 0.5, 1.0)[:, None]
-                           <= self.params.horizon_s)
-        else:
-            inside = signed > self._grid_sum(sq * clear[:, None, None], c_sq * clear)
+        """(P, K): in the pair's cone; and (cooperative pairs) on the wrong side, or None."""
+        if self.params.horizon_s is not None:
+            return self._cones_with_horizon(pairs), None
+        l = pairs.offset
+        l_sq = np.einsum("pj,pj->p", l, l)
+        clear_sq = np.maximum(l_sq - pairs.radius ** 2, 0.0)
+        sided = pairs.cooperative & _sided(l) & (l_sq > (WRONG_SIDE_RADII * pairs.radius) ** 2)
+        if not sided.any():
+            return self._plain_cones(pairs, l_sq, clear_sq), None
+        inside = np.empty((len(pairs), len(self.accels)), dtype=bool)
+        wrong = np.zeros_like(inside)
+        plain = ~sided
+        if plain.any():
+            inside[plain] = self._plain_cones(pairs.take(np.flatnonzero(plain)), l_sq[plain],
+                                              clear_sq[plain])
+        inside[sided], wrong[sided] = self._sided_cones(pairs.take(np.flatnonzero(sided)),
+                                                        l_sq[sided], clear_sq[sided])
         return inside, wrong
 
-    def _reciprocal_sides(self, pairs: _Pairs, sided: NDArray[np.bool_], signed: Vec,
-                          speed_sq: Vec) -> tuple[Vec, NDArray[np.bool_]]:
-        """The side rule of two cooperative vehicles whose line of sight is not vertical.
+    def _plain_cones(self, pairs: _Pairs, l_sq: Vec, clear_sq: Vec) -> NDArray[np.bool_]:
+        """Eq. 2.6 as ``(w·l)|w·l| > |w|²·max(|l|² - r², 0)``, which also holds inside the
+        sphere (any closing velocity): two rows of one matrix product, three passes."""
+        c = pairs.rel
+        coeff = np.empty((2 * len(pairs), 5))
+        n = len(pairs)
+        coeff[:n, :3] = pairs.offset
+        coeff[:n, 3] = np.einsum("pj,pj->p", c, pairs.offset)
+        coeff[:n, 4] = 0.0
+        coeff[n:, :3] = 2.0 * clear_sq[:, None] * c
+        coeff[n:, 3] = clear_sq * np.einsum("pj,pj->p", c, c)
+        coeff[n:, 4] = clear_sq
+        both = coeff.astype(np.float32) @ self._basis
+        closing, rhs = both[:n], both[n:]
+        signed = np.abs(closing)
+        signed *= closing
+        return signed > rhs
+
+    def _sided_cones(self, pairs: _Pairs, l_sq: Vec,
+                     clear_sq: Vec) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+        """The reciprocal cone and side rule of two cooperative vehicles (line of sight not
+        vertical, farther than ``WRONG_SIDE_RADII`` radii).
 
         Turning by the same yaw, two vehicles in a mirrored encounter swerve to opposite sides
         and their reciprocal halves add up; climbing, both climb and their halves cancel. So a
         vertical deviation is credited only away from the other vehicle (up when it is lower,
-        down when it is higher, not at all at the same altitude) and the horizontal one only
-        to the right counts as *preferred* (the right-hand rule; within ``WRONG_SIDE_RADII``
-        radii a left pass is feasible but not preferred). Returns the effective |rel|² and the
-        wrong-side mask.
+        down when it is higher, not at all at the same altitude) and only a horizontal one to
+        the right counts as *preferred* (the right-hand rule; within ``WRONG_SIDE_RADII`` radii
+        a left pass is feasible but not preferred). In the basis (l̂, right, up) of the line of
+        sight the cone is ``w_l·tan β > |(w_right, credited w_up)|``.
         """
         l = pairs.offset
-        l_sq = np.einsum("pj,pj->p", l, l)
+        length = np.sqrt(l_sq)
         right = np.cross(l, _UP_NED)
-        right /= np.sqrt(np.maximum(np.einsum("pj,pj->p", right, right), 1e-300))[:, None]
-        up = np.cross(right, l) / np.sqrt(l_sq)[:, None]  # unit, ⊥ l, upward
-        ax = self._axes_dt
-        turn = [_outer_sum(*((pairs.rel[:, j, None] + ax[j][None, :]) * d[:, j, None]
-                             for j in range(3)),
-                           np.einsum("pj,pj->p", pairs.rel, d) if self._extra_zero else None)
-                for d in (right, up)]
-        level = np.abs(l @ _UP_NED) <= 0.1 * np.sqrt(l_sq)
+        right /= np.linalg.norm(right, axis=1)[:, None]
+        up = np.cross(right, l) / length[:, None]
+        level = np.abs(l @ _UP_NED) <= 0.1 * length
         away = np.where(level, 0.0, -np.sign(l @ _UP_NED))  # +1: up is away from the other
-        uncredited = np.where(turn[1] * away[:, None] > 0.0, 0.0, turn[1] * turn[1])
-        effective = np.where(sided[:, None], speed_sq - uncredited, speed_sq)
+        tan_b = pairs.radius / np.sqrt(clear_sq)
+        along, w_right, w_up = self._along(pairs, l * (tan_b / length)[:, None], right,
+                                           up * away[:, None])  # w_l·tan β, w_right, w_away
+        signed = np.abs(along)
+        signed *= along
+        perp = w_right * w_right
+        if not level.all():
+            np.maximum(w_up, 0.0, out=w_up)
+            w_up *= w_up
+            perp += w_up
+        inside = signed > perp
         wide_sq = l_sq - (WRONG_SIDE_RADII * pairs.radius) ** 2
-        wrong = ((turn[0] <= 0.0) & (signed > effective * np.maximum(wide_sq, 0.0)[:, None])
-                 & sided[:, None])
-        return np.maximum(effective, 0.0), wrong
+        widen = ((WRONG_SIDE_RADII ** 2) * clear_sq / wide_sq).astype(np.float32)  # tan² ratio
+        signed *= widen[:, None]
+        wrong = (w_right <= 0.0) & (signed > perp)
+        return inside, wrong
+
+    def _cones_with_horizon(self, pairs: _Pairs) -> NDArray[np.bool_]:
+        """The plain (and reciprocal) cones cut at ``horizon_s``, in float64, no side rule."""
+        l, c = pairs.offset, pairs.rel
+        w = c[:, None, :] + (self.accels * self.params.decision_dt_s)[None]  # (P, K, 3)
+        closing = np.einsum("pkj,pj->pk", w, l)
+        speed_sq = np.einsum("pkj,pkj->pk", w, w)
+        clearance_sq = np.einsum("pj,pj->p", l, l) - pairs.radius ** 2
+        t = _ttc(closing, speed_sq, clearance_sq[:, None])
+        return t * np.where(pairs.cooperative, 0.5, 1.0)[:, None] <= self.params.horizon_s
 
     def time_to_collision(self, evaluation: Evaluation, row: int,
                           candidates: NDArray[np.intp] | None = None) -> Vec:

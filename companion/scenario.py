@@ -65,6 +65,8 @@ class Limits(_Strict):
     extrapolate: bool = _DEFAULT.extrapolate
     formation_release_m: float = _DEFAULT.formation_release_m
     shape_gain: float = _DEFAULT.shape_gain
+    #: Ours: other vehicles' cones count from when they could be reached within this time.
+    vehicle_horizon_s: float | None = _DEFAULT.vehicle_horizon_s
     #: Ours: the floor and ceiling of every candidate's stopping path, metres up from d = 0.
     min_altitude_m: float | None = _DEFAULT.min_altitude_m
     max_altitude_m: float | None = _DEFAULT.max_altitude_m
@@ -78,7 +80,8 @@ class Limits(_Strict):
             radius_margin_m=self.radius_margin_m, radius_growth_mps=self.radius_growth_mps,
             target_point=self.target_point, extrapolate=self.extrapolate,
             formation_release_m=self.formation_release_m, shape_gain=self.shape_gain,
-            min_altitude_m=self.min_altitude_m, max_altitude_m=self.max_altitude_m)
+            vehicle_horizon_s=self.vehicle_horizon_s, min_altitude_m=self.min_altitude_m,
+            max_altitude_m=self.max_altitude_m)
 
 
 class VehicleSpec(_Strict):
@@ -183,6 +186,10 @@ def _check(s: Scenario) -> list[str]:
         value = getattr(lim, key)
         if value is not None and not (math.isfinite(value) and -1e4 <= value <= 1e5):
             problems.append(f"$.limits.{key}: must be a finite altitude in metres, got {value}")
+    if lim.vehicle_horizon_s is not None and not (math.isfinite(lim.vehicle_horizon_s)
+                                                  and 0.0 < lim.vehicle_horizon_s <= 3600.0):
+        problems.append("$.limits.vehicle_horizon_s: must be in (0, 3600] seconds, got "
+                        f"{lim.vehicle_horizon_s}")
     if any(v.formation is not None and not v.formation.strip() for v in s.vehicles):
         problems.append("$.vehicles: formation must be a non-empty name (or left out)")
     if any(o.radius_m <= 0 for o in s.obstacles):

@@ -1,4 +1,4 @@
-"""Simulation side: offline simulator, PX4-SITL-style emulator, live runner, metrics."""
+"""Simulation side: PX4-SITL-style MAVLink emulator, offline numerical simulator, scenario runner."""
 
 import os
 

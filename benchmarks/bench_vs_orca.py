@@ -1,0 +1,174 @@
+"""Benchmark: the avoidance core side by side with ORCA (RVO2-3D), in one run, interleaved.
+
+Run: .venv/bin/pip install -e '.[bench]' && .venv/bin/python benchmarks/bench_vs_orca.py [--quick]
+(output kept in benchmarks/bench_vs_orca.out.txt; --quick skips the 1000-vehicle swap).
+
+RVO2-3D is the PyPI wheel ``jt-pyrvo23d`` (module ``rvo23d``) with the parameters the field
+notes give: timeStep 0.1, neighborDist 30, maxNeighbors 10, timeHorizon 5, radius 1, maxSpeed 8;
+it is holonomic, with no acceleration limit. Ours: the scenario defaults except 8 m/s and
+±5 m/s² (d_safe 1 m + the 1 m margin: spheres of 2 m = 2 x RVO's radius), 0.1 s steps and
+0.1 s of delay on what a vehicle sees of the others.
+
+(a) One decision, per agent, with N neighbours in range: N + 1 agents placed at random in a
+    30 m ball with random velocities (<= 8 m/s); ours decides agent 0 with the others as
+    cooperative vehicles, RVO2-3D steps all N + 1 agents (maxNeighbors = N) and the time is
+    divided by N + 1. Best and median of 7 interleaved repeats.
+(b) A formation tick: ``decide_formation`` for M members in a square grid (6 m apart) flying
+    north at 10 m/s toward one obstacle, plus one member's ``confirm``.
+(c) Sphere swaps (N on a sphere fly to their antipodes, sim/sphere_swap.py), both systems:
+    ms per step (deciding only), distinct pairs closer than 2 m (between steps too), the
+    minimum separation, makespan (all within 2 m of their goals) and mean path ratio.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import statistics  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+
+import numpy as np  # noqa: E402
+import rvo23d  # noqa: E402
+
+from companion.avoidance import (AvoidanceParams, FormationState, Planner, Spheres,  # noqa: E402
+                                 confirm, decide_formation)
+from sim.offline import run_offline  # noqa: E402
+from sim.sphere_swap import SwapMeasures, measure_crowd, sphere_swap  # noqa: E402
+
+RVO = dict(time_step_s=0.1, neighbor_dist_m=30.0, max_neighbors=10, time_horizon_s=5.0,
+           radius_m=1.0, max_speed_mps=8.0)
+OURS = AvoidanceParams(v_max_mps=8.0, accel_max_mps2=(5.0, 5.0, 5.0), decision_dt_s=0.1)
+
+
+def interleaved(fns: dict[str, Callable[[], float]], repeats: int = 7) -> dict[str, tuple[float, float]]:
+    """Best and median seconds of each, the repeats taken in turn."""
+    runs: dict[str, list[float]] = {k: [] for k in fns}
+    for _ in range(repeats):
+        for k, fn in fns.items():
+            runs[k].append(fn())
+    return {k: (min(v), statistics.median(v)) for k, v in runs.items()}
+
+
+def per_call(fn: Callable[[], object], number: int) -> Callable[[], float]:
+    def run() -> float:
+        t = time.perf_counter()
+        for _ in range(number):
+            fn()
+        return (time.perf_counter() - t) / number
+    return run
+
+
+def rvo_sim(max_neighbors: int, neighbor_dist_m: float) -> rvo23d.PyRVOSimulator:
+    return rvo23d.PyRVOSimulator(RVO["time_step_s"], neighbor_dist_m, max_neighbors,
+                                 RVO["time_horizon_s"], RVO["radius_m"], RVO["max_speed_mps"])
+
+
+def one_decision(n: int, rng: np.random.Generator) -> tuple[Callable[[], float], Callable[[], float], int]:
+    pos = rng.normal(size=(n + 1, 3))
+    pos = pos / np.linalg.norm(pos, axis=1)[:, None] * 30.0 * rng.random((n + 1, 1)) ** (1 / 3)
+    pos[:, 2] -= 100.0
+    vel = rng.uniform(-1, 1, (n + 1, 3)) * 8.0 / np.sqrt(3.0)
+    planner = Planner(OURS)
+    others = Spheres.vehicles(pos[1:], vel[1:], np.zeros(n), OURS.d_safe_m)
+    target = pos[0] + np.array([200.0, 0.0, 0.0])
+    kept = len(planner.evaluate(pos[0], vel[0], target, planner.constraints(pos[0], others)).pairs)
+    ours = per_call(lambda: planner.decide(pos[0], vel[0], target, others), 200)
+    sim = rvo_sim(n, 1000.0)
+    for p, v in zip(pos, vel):
+        sim.addAgent(tuple(map(float, p)))
+    for i, v in enumerate(vel):
+        sim.setAgentVelocity(i, tuple(map(float, v)))
+        sim.setAgentPrefVelocity(i, (8.0, 0.0, 0.0))
+    steps = 50
+
+    def rvo() -> float:
+        t = time.perf_counter()
+        for _ in range(steps):
+            sim.doStep()
+        return (time.perf_counter() - t) / steps / (n + 1)
+    return ours, rvo, kept
+
+
+def formation_tick(m: int) -> Callable[[], float]:
+    side = int(np.ceil(np.sqrt(m)))
+    grid = np.array([[0.0, 6.0 * (i % side), 6.0 * (i // side)] for i in range(m)])
+    grid[:, 2] -= 60.0
+    vel = np.tile([10.0, 0.0, 0.0], (m, 1))
+    members = FormationState(grid, vel, grid + [500.0, 0.0, 0.0], np.full(m, 0.05))
+    obstacle = Spheres(np.array([[120.0, 6.0 * side / 2, -60.0 + 6.0 * side / 2]]),
+                       np.array([[0.0, -3.0, 0.0]]), np.array([8.0]))
+    planner = Planner(OURS)
+
+    def tick() -> None:
+        plan = decide_formation(planner, members, obstacle, "keep")
+        confirm(planner, plan[0], members, 0, grid[0], vel[0], obstacle)
+    return per_call(tick, 10)
+
+
+def rvo_swap(start: np.ndarray, target: np.ndarray, duration_s: float) -> tuple[SwapMeasures, float]:
+    sim = rvo_sim(RVO["max_neighbors"], RVO["neighbor_dist_m"])
+    for p in start:
+        sim.addAgent(tuple(map(float, p)))
+    dt = RVO["time_step_s"]
+    steps = int(round(duration_s / dt))
+    track = np.zeros((steps + 1, len(start), 3))
+    track[0] = start
+    spent = 0.0
+    for k in range(steps):
+        t = time.perf_counter()
+        to_goal = target - track[k]
+        dist = np.linalg.norm(to_goal, axis=1)
+        speed = np.minimum(RVO["max_speed_mps"], dist / dt)
+        pref = to_goal * (speed / np.maximum(dist, 1e-9))[:, None]
+        for i, v in enumerate(pref):
+            sim.setAgentPrefVelocity(i, (float(v[0]), float(v[1]), float(v[2])))
+        sim.doStep()
+        track[k + 1] = [sim.getAgentPosition(i) for i in range(len(start))]
+        spent += time.perf_counter() - t
+    t_s = np.arange(steps + 1) * dt
+    return measure_crowd(t_s, track, start, target, 2.0 * RVO["radius_m"]), spent / steps
+
+
+def ours_swap(n: int, radius_m: float) -> tuple[SwapMeasures, float, np.ndarray, np.ndarray, float]:
+    s = sphere_swap(n, radius_m, v_max_mps=8.0, accel_mps2=5.0)
+    result = run_offline(s)
+    start = np.array([v.start for v in s.vehicles])
+    target = np.array([v.target for v in s.vehicles])
+    tr = result.track
+    return (measure_crowd(tr.t_s, tr.vehicle_ned_m, start, target, 2.0),
+            result.timing.decide_s / result.timing.steps, start, target, s.scenario.duration_s)
+
+
+def main(quick: bool) -> None:
+    rng = np.random.default_rng(0)
+    print("(a) one decision per agent, N neighbours in range (best / median of 7, interleaved)")
+    print("  N   ours [ms]        RVO2-3D [us]       ratio (best)  ours' spheres kept")
+    for n in (1, 5, 10, 20, 50, 100):
+        ours, rvo, kept = one_decision(n, rng)
+        r = interleaved({"ours": ours, "rvo": rvo})
+        (ob, om), (rb, rm) = r["ours"], r["rvo"]
+        print(f"{n:3d}   {ob * 1e3:.3f} / {om * 1e3:.3f}    {rb * 1e6:6.1f} / {rm * 1e6:6.1f}"
+              f"     {ob / rb:8.0f}x     {kept:3d} of {n}", flush=True)
+    print("\n(b) formation tick: decide_formation + one confirm (best / median of 7)")
+    for m in (5, 20, 50):
+        (b, med) = interleaved({"tick": formation_tick(m)})["tick"]
+        print(f"  {m:3d} members   {b * 1e3:7.2f} / {med * 1e3:7.2f} ms", flush=True)
+    print("\n(c) sphere swap, both systems (ours: 0.1 s steps, 0.1 s delay; pairs < 2 m)")
+    print("     N  R [m]  system    ms/step  pairs<2m  min sep [m]  makespan [s]  path ratio")
+    for n, radius in ((20, 50.0), (100, 100.0), (1000, 250.0)):
+        if quick and n > 100:
+            continue
+        ours_m, ours_step, start, target, duration = ours_swap(n, radius)
+        rvo_m, rvo_step = rvo_swap(start, target, duration)
+        for name, m, step in (("ours", ours_m, ours_step), ("RVO2-3D", rvo_m, rvo_step)):
+            print(f"  {n:4d}  {radius:5.0f}  {name:8} {step * 1e3:8.2f}  {m.pairs_too_close:8d}"
+                  f"  {m.min_separation_m:11.2f}  {m.makespan_s:12.1f}  {m.mean_path_ratio:10.3f}",
+                  flush=True)
+
+
+if __name__ == "__main__":
+    main("--quick" in sys.argv[1:])

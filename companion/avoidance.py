@@ -491,12 +491,19 @@ class Planner:
         v_next *= v_next
         v = len(pos)
         cost = np.sqrt(d[:, 0, :, None, None] + d[:, 1, None, :, None] + d[:, 2, None, None, :])
-        speed_sq = v_next[:, 0, :, None, None] + v_next[:, 1, None, :, None] + v_next[:, 2, None, None, :]
-        ok = speed_sq <= (p.v_max_mps + 1e-9) ** 2
-        if p.v_min_mps > 1e-9:
-            ok &= speed_sq >= (p.v_min_mps - 1e-9) ** 2
-        if self._altitude_limited:
-            ok &= (self._vertical_violation(pos, vel)[:, :p.accel_samples_per_axis] == 0.0)[:, None, None, :]
+        n = p.accel_samples_per_axis
+        ok = np.ones((v, n, n, n), dtype=bool)
+        speed = np.sqrt(np.einsum("vj,vj->v", vel, vel))
+        # Skipped (exactly) when no candidate can reach a limit: |v'| is within |v| ± reach.
+        if np.any(speed + self._reach_mps >= p.v_max_mps) or (
+                p.v_min_mps > 1e-9 and np.any(speed - self._reach_mps <= p.v_min_mps)):
+            speed_sq = (v_next[:, 0, :, None, None] + v_next[:, 1, None, :, None]
+                        + v_next[:, 2, None, None, :])
+            ok &= speed_sq <= (p.v_max_mps + 1e-9) ** 2
+            if p.v_min_mps > 1e-9:
+                ok &= speed_sq >= (p.v_min_mps - 1e-9) ** 2
+        if self._altitude_limited and self._near_altitude_limit(pos, vel):
+            ok &= (self._vertical_violation(pos, vel)[:, :n] == 0.0)[:, None, None, :]
         ok, cost = ok.reshape(v, -1), cost.reshape(v, -1)
         if not self._extra_zero:
             return ok, cost
@@ -510,6 +517,19 @@ class Planner:
             ok0 &= self._vertical_violation(pos, vel)[:, -1] == 0.0
         return (np.concatenate([ok, ok0[:, None]], axis=1),
                 np.concatenate([cost, np.sqrt(np.einsum("vj,vj->v", d0, d0))[:, None]], axis=1))
+
+    def _near_altitude_limit(self, pos: Vec, vel: Vec) -> bool:
+        """Whether some candidate's stopping path might reach the floor or the ceiling: the
+        next vertical speed is within ±reach of now, so its braking distance is bounded."""
+        p = self.params
+        fastest = np.abs(vel[:, 2]) + self._reach_mps
+        bound = fastest * p.decision_dt_s + fastest * fastest / (2.0 * self._brake_mps2[2])
+        near = np.zeros(len(pos), dtype=bool)
+        if p.min_altitude_m is not None:
+            near |= pos[:, 2] + bound >= -p.min_altitude_m
+        if p.max_altitude_m is not None:
+            near |= pos[:, 2] - bound <= -p.max_altitude_m
+        return bool(near.any())
 
     def _vertical_violation(self, pos: Vec, vel: Vec) -> Vec:
         """Metres by which each vertical sample's stopping path goes below the floor or above
@@ -559,6 +579,9 @@ class Planner:
         if coop.any():
             rel[coop] *= 0.5  # v - (v + v_o)/2
         pairs = _Pairs(vehicle, offset, rel, radius, coop)
+        horizon = self.params.vehicle_horizon_s
+        if horizon is not None and coop.any():  # the rule of vehicle_horizon_s, not pruning
+            pairs = pairs.take(np.flatnonzero(~coop | (self._earliest_contact_s(pairs) <= horizon)))
         if prune and len(pairs):
             pairs = pairs.take(np.flatnonzero(self._reachable(pairs)))
         if v_count == 1:
@@ -573,8 +596,8 @@ class Planner:
         the side rule of cooperative spheres, whose vertical deviation is not counted, so
         ``rel`` without it) only if the angle between ``rel`` and the line of sight is under β
         plus the ball's angular radius. Inside the sphere, or with the apex
-        inside the ball, the pair is kept. With a horizon, a sphere no candidate reaches within
-        ``horizon_s`` (a cooperative vehicle: ``vehicle_horizon_s``) is dropped too.
+        inside the ball, the pair is kept. With ``horizon_s``, a sphere no candidate reaches
+        within it is dropped too.
         """
         reach = self._reach_mps * (1.0 + 1e-9) + 1e-12
         l_sq = np.einsum("pj,pj->p", pairs.offset, pairs.offset)
@@ -595,18 +618,16 @@ class Planner:
                  - radius * reach)
         keep = ((l_sq <= r_sq) | (c_sq <= reach * reach)
                 | (np.einsum("pj,pj->p", rel, pairs.offset) > bound - 1e-9 * (l_sq + c_sq) - 1e-12))
-        # Earliest contact of any candidate: gap / (|rel| + reach), half that for a cooperative
-        # pair (whose relative velocity is twice ``rel``).
-        p = self.params
-        if p.horizon_s is not None or (p.vehicle_horizon_s is not None and pairs.cooperative.any()):
-            gap = np.sqrt(l_sq) - pairs.radius
-            speed = (np.sqrt(np.einsum("pj,pj->p", pairs.rel, pairs.rel)) + reach) * np.where(
-                pairs.cooperative, 2.0, 1.0)
-            if p.horizon_s is not None:
-                keep &= gap <= speed * p.horizon_s + 1e-9
-            if p.vehicle_horizon_s is not None:
-                keep &= ~pairs.cooperative | (gap <= speed * p.vehicle_horizon_s + 1e-9)
+        if self.params.horizon_s is not None:
+            keep &= self._earliest_contact_s(pairs) <= self.params.horizon_s
         return keep
+
+    def _earliest_contact_s(self, pairs: _Pairs) -> Vec:
+        """A lower bound on any candidate's time to reach each pair's sphere: gap / (|rel| +
+        reach), half that for a cooperative pair (whose relative velocity is twice ``rel``)."""
+        gap = np.sqrt(np.einsum("pj,pj->p", pairs.offset, pairs.offset)) - pairs.radius
+        speed = np.sqrt(np.einsum("pj,pj->p", pairs.rel, pairs.rel)) + self._reach_mps
+        return gap / np.where(pairs.cooperative, 2.0 * speed, speed) - 1e-9
 
     def _cones(self, pairs: _Pairs, starts: NDArray[np.intp]) -> tuple[NDArray[np.bool_],
                                                                     NDArray[np.bool_]]:

@@ -294,8 +294,8 @@ class Daemon:
                 self._note_basis("formation", snap.missing)
                 # The snapshot is as of T; the own state it is checked against is as of t_meas.
                 at_own_time = replace(snap.state, age_s=snap.state.age_s + (t_meas - snap.time_s))
-                return (confirm(self.planner, plan[i], at_own_time, i, pos, vel, fresh),
-                        "formation", [])
+                return (confirm(self.planner, plan[i], at_own_time, i, pos, vel, fresh,
+                                cfg.mission.strategy), "formation", [])
             missing = snap.missing or [cfg.vehicle_id]
         else:
             missing = []
@@ -339,9 +339,8 @@ def _vec(x: np.ndarray) -> tuple[float, float, float]:
 
 
 def _as_obstacles(others: Spheres, d_safe_m: float) -> Spheres:
-    """Vehicles outside the formation are avoided as spheres of ``d_safe``."""
-    return Spheres(others.centre_ned_m, others.velocity_ned_mps,
-                   np.full(len(others), d_safe_m), others.age_s)
+    """Vehicles outside the formation are avoided as cooperative spheres of ``d_safe``."""
+    return Spheres.vehicles(others.centre_ned_m, others.velocity_ned_mps, others.age_s, d_safe_m)
 
 
 async def run(config: CompanionConfig) -> int:

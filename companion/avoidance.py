@@ -606,7 +606,7 @@ class Planner:
         if sided is not None and sided.any():  # the side rule credits no vertical deviation: test without it
             right = np.cross(pairs.offset[sided], _UP_NED)
             up = np.cross(right, pairs.offset[sided])
-            up /= np.linalg.norm(up, axis=1)[:, None]
+            up /= np.maximum(np.linalg.norm(up, axis=1), 1e-300)[:, None]
             rel = rel.copy()
             rel[sided] -= np.einsum("pj,pj->p", rel[sided], up)[:, None] * up
         c_sq = np.einsum("pj,pj->p", rel, rel)

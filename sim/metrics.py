@@ -125,6 +125,35 @@ def _nanmin(x: Arr) -> float | None:
     return None if x.size == 0 or np.all(np.isnan(x)) else float(np.nanmin(x))
 
 
+#: Pair distances are computed this many (step x pair) values at a time: a 1000-vehicle
+#: track has 500,000 pairs, whose (T, pairs) matrix would not fit in memory at once.
+_PAIR_CHUNK = 2_000_000
+
+
+def _pairs(veh: Arr, d_safe_m: float) -> tuple[int, Arr]:
+    """Collision events between vehicles and each vehicle's smallest distance to another (inf:
+    never observed together), over every pair, in chunks of pairs."""
+    m = veh.shape[1]
+    nearest = np.full(m, np.inf)
+    events = 0
+    if m < 2:
+        return 0, nearest
+    i_all, j_all = np.triu_indices(m, 1)
+    step = max(1, _PAIR_CHUNK // max(len(veh), 1))
+    for lo in range(0, len(i_all), step):
+        i, j = i_all[lo:lo + step], j_all[lo:lo + step]
+        d = np.nan_to_num(_per_step(veh[:, i, :] - veh[:, j, :]), nan=np.inf)
+        events += _events(d < d_safe_m)
+        closest = d.min(axis=0)
+        np.minimum.at(nearest, i, closest)
+        np.minimum.at(nearest, j, closest)
+    return events, nearest
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
+
+
 def summarize(track: Track, scenario: str, d_safe_m: float, arrival_radius_m: float,
               timing: Timing | None = None) -> dict[str, Any]:
     """The ``summary.json`` object; its keys are a contract other tools rely on.
@@ -135,13 +164,8 @@ def summarize(track: Track, scenario: str, d_safe_m: float, arrival_radius_m: fl
     m, n = len(track.vehicle_ids), len(track.obstacle_ids)
     obstacle_dist = _per_step(veh[:, :, None, :] - track.obstacle_ned_m[:, None, :, :])  # (T,M,N)
     collisions = _events(obstacle_dist < track.obstacle_radius_m)
-    pair_dist = np.full((len(t), m, m), np.nan)
-    if m > 1:
-        i, j = np.triu_indices(m, 1)
-        d = _per_step(veh[:, i, :] - veh[:, j, :])
-        pair_dist[:, i, j] = d
-        pair_dist[:, j, i] = d
-        collisions += _events(np.nan_to_num(d, nan=np.inf) < d_safe_m)
+    pair_events, nearest = _pairs(veh, d_safe_m)
+    collisions += pair_events
     to_target = np.linalg.norm(veh - track.target_ned_m[None], axis=-1)  # (T, M)
     steps = np.linalg.norm(np.diff(veh, axis=0), axis=-1)
     vehicles: dict[str, Any] = {}
@@ -153,7 +177,7 @@ def summarize(track: Track, scenario: str, d_safe_m: float, arrival_radius_m: fl
             "path_length_m": float(np.nansum(steps[:, k])),
             "min_obstacle_distance_m": {oid: _nanmin(obstacle_dist[:, k, o])
                                         for o, oid in enumerate(track.obstacle_ids)},
-            "min_neighbour_distance_m": _nanmin(pair_dist[:, k, :]) if m > 1 else None,
+            "min_neighbour_distance_m": _finite(nearest[k]) if m > 1 else None,
         }
     clearance = obstacle_dist - track.obstacle_radius_m
     return {
@@ -161,7 +185,7 @@ def summarize(track: Track, scenario: str, d_safe_m: float, arrival_radius_m: fl
         "duration_s": float(t[-1] - t[0]) if len(t) else 0.0,
         "collisions": collisions,
         "min_obstacle_clearance_m": _nanmin(clearance) if n else None,
-        "min_separation_m": _nanmin(pair_dist) if m > 1 else None,
+        "min_separation_m": _finite(nearest.min()) if m > 1 else None,
         "all_arrived": all(v["arrived"] for v in vehicles.values()),
         "vehicles": vehicles,
         "timing": timing.as_dict() if timing is not None else None,

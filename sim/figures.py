@@ -3,7 +3,9 @@
 ``obstacle_distance.png``: each vehicle's distance to each obstacle centre, radius drawn;
 ``trajectories.png``: 3-D paths with the obstacles drawn at their closest approach, plus a top
 and a side view; ``separation.png``: every inter-vehicle distance with d_safe drawn.
-Altitude is plotted as up (= -down) so the pictures read naturally.
+Altitude is plotted as up (= -down) so the pictures read naturally. With more than
+``LEGEND_MAX`` vehicles the figures name no vehicle and ``separation.png`` draws the smallest
+inter-vehicle distance at each time instead of every pair (a 100-vehicle legend is unreadable).
 """
 
 from __future__ import annotations
@@ -18,6 +20,12 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .metrics import Track  # noqa: E402
+
+__all__ = ["LEGEND_MAX", "plot_all", "plot_obstacle_distance", "plot_separation",
+           "plot_trajectories"]
+
+#: Vehicles up to which each is named in the legends and every pair is drawn.
+LEGEND_MAX = 10
 
 
 def plot_all(track: Track, out_dir: Path, title: str, d_safe_m: float) -> None:
@@ -36,8 +44,9 @@ def plot_obstacle_distance(track: Track, path: Path, title: str) -> None:
     for o, oid in enumerate(track.obstacle_ids):
         ax = axes[o, 0]
         dist = np.linalg.norm(track.vehicle_ned_m - track.obstacle_ned_m[:, None, o, :], axis=-1)
+        few = len(track.vehicle_ids) <= LEGEND_MAX
         for i, vid in enumerate(track.vehicle_ids):
-            ax.plot(track.t_s, dist[:, i], label=_label(vid))
+            ax.plot(track.t_s, dist[:, i], label=_label(vid) if few else None, lw=1 if few else 0.5)
         ax.axhline(track.obstacle_radius_m[o], color="red", ls="--",
                    label=f"radius {track.obstacle_radius_m[o]:g} m")
         low = np.nanmin(dist)
@@ -58,10 +67,12 @@ def plot_trajectories(track: Track, path: Path, title: str) -> None:
     top = fig.add_subplot(1, 3, 2)
     side = fig.add_subplot(1, 3, 3)
     veh = track.vehicle_ned_m
+    few = len(track.vehicle_ids) <= LEGEND_MAX
     for i, vid in enumerate(track.vehicle_ids):
         n_m, e_m, up_m = veh[:, i, 0], veh[:, i, 1], -veh[:, i, 2]
-        (line,) = ax3.plot(e_m, n_m, up_m, label=_label(vid))
-        top.plot(e_m, n_m, color=line.get_color(), label=_label(vid))
+        (line,) = ax3.plot(e_m, n_m, up_m, lw=1 if few else 0.5)
+        top.plot(e_m, n_m, color=line.get_color(), label=_label(vid) if few else None,
+                 lw=1 if few else 0.5)
         side.plot(n_m, up_m, color=line.get_color())
         tgt = track.target_ned_m[i]
         top.plot(tgt[1], tgt[0], "x", color=line.get_color())
@@ -87,7 +98,8 @@ def plot_trajectories(track: Track, path: Path, title: str) -> None:
     top.set_xlabel("east [m]")
     top.set_ylabel("north [m]")
     top.set_title("top view, axes not to scale (obstacles at closest approach)", fontsize=9)
-    top.legend(fontsize=7)
+    if few:
+        top.legend(fontsize=7)
     side.set_xlabel("north [m]")
     side.set_ylabel("up [m]")
     side.set_title("side view, axes not to scale", fontsize=9)
@@ -101,9 +113,14 @@ def plot_trajectories(track: Track, path: Path, title: str) -> None:
 def plot_separation(track: Track, path: Path, title: str, d_safe_m: float) -> None:
     fig, ax = plt.subplots(figsize=(8, 3.6))
     veh = track.vehicle_ned_m
-    for i, j in combinations(range(len(track.vehicle_ids)), 2):
-        ax.plot(track.t_s, np.linalg.norm(veh[:, i] - veh[:, j], axis=-1), lw=1,
-                label=f"{_label(track.vehicle_ids[i])}-{_label(track.vehicle_ids[j])}")
+    m = len(track.vehicle_ids)
+    if m <= LEGEND_MAX:
+        for i, j in combinations(range(m), 2):
+            ax.plot(track.t_s, np.linalg.norm(veh[:, i] - veh[:, j], axis=-1), lw=1,
+                    label=f"{_label(track.vehicle_ids[i])}-{_label(track.vehicle_ids[j])}")
+    elif m > 1:
+        ax.plot(track.t_s, [_smallest_distance(p) for p in veh], lw=1,
+                label=f"smallest of {m * (m - 1) // 2} pairs")
     ax.axhline(d_safe_m, color="red", ls="--", label=f"d_safe {d_safe_m:g} m")
     ax.set_ylim(bottom=0)
     ax.set_xlabel("time [s]")
@@ -114,3 +131,14 @@ def plot_separation(track: Track, path: Path, title: str, d_safe_m: float) -> No
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def _smallest_distance(positions: np.ndarray) -> float:
+    """Smallest distance between any two of (M, 3) positions (NaN rows: unobserved)."""
+    p = positions[~np.isnan(positions).any(axis=1)]
+    if len(p) < 2:
+        return float("nan")
+    sq = np.einsum("ij,ij->i", p, p)
+    d2 = sq[:, None] + sq[None, :] - 2.0 * p @ p.T
+    np.fill_diagonal(d2, np.inf)
+    return float(np.sqrt(max(d2.min(), 0.0)))

@@ -14,10 +14,21 @@ import json
 import sys
 from pathlib import Path
 
-from companion.monitor import replay as replay_cli
 from companion.scenario import ScenarioError, load_scenario
 
+from . import replay as replay_cli
 from .emulator import cli as emulator_cli
+
+
+def _print_wrote(out: str, with_figures: str, without_figures: str) -> None:
+    """What was written; says so when the figures were skipped for want of matplotlib."""
+    from .metrics import FIGURES_NEED, figures_available
+
+    if figures_available():
+        print(f"wrote {out}/{with_figures}")
+    else:
+        print(f"wrote {out}/{without_figures}")
+        print(f"fleet-sim: no figures: {FIGURES_NEED}", file=sys.stderr)
 
 
 def _offline(args: argparse.Namespace) -> int:
@@ -36,7 +47,8 @@ def _offline(args: argparse.Namespace) -> int:
     brief = {k: summary[k] for k in ("scenario", "collisions", "min_obstacle_clearance_m",
                                      "min_separation_m", "all_arrived")}
     print(json.dumps(brief))
-    print(f"wrote {args.out}/summary.json, trajectory.csv and figures")
+    _print_wrote(args.out, "summary.json, trajectory.csv and figures",
+                 "summary.json and trajectory.csv")
     return 0 if summary["collisions"] == 0 and summary["all_arrived"] else 1
 
 
@@ -51,12 +63,13 @@ def _run(args: argparse.Namespace) -> int:
     brief = {k: summary[k] for k in ("scenario", "collisions", "min_obstacle_clearance_m",
                                      "min_separation_m", "all_arrived")}
     print(json.dumps({**brief, "latency_ms": summary["live"]["latency_ms"]}))
-    print(f"wrote {args.out}/summary.json, live.json, trajectory.csv, figures and logs/")
+    _print_wrote(args.out, "summary.json, live.json, trajectory.csv, figures and logs/",
+                 "summary.json, live.json, trajectory.csv and logs/")
     return 0 if summary["collisions"] == 0 and summary["all_arrived"] else 1
 
 
 def _report(args: argparse.Namespace) -> int:
-    from companion.monitor.report import ReportError, report
+    from .report import ReportError, report
 
     try:
         summary = report(Path(args.recording), Path(args.out), args.name, args.d_safe_m,
@@ -67,7 +80,8 @@ def _report(args: argparse.Namespace) -> int:
     brief = {k: summary[k] for k in ("scenario", "collisions", "min_obstacle_clearance_m",
                                      "min_separation_m", "all_arrived")}
     print(json.dumps(brief))
-    print(f"wrote {args.out}/summary.json, trajectory.csv and figures")
+    _print_wrote(args.out, "summary.json, trajectory.csv and figures",
+                 "summary.json and trajectory.csv")
     return 0 if summary["collisions"] == 0 and summary["all_arrived"] else 1
 
 

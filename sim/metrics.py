@@ -9,6 +9,7 @@ between two samples cannot hide.
 from __future__ import annotations
 
 import csv
+import importlib.util
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -168,14 +169,25 @@ def write_trajectory_csv(track: Track, path: Path) -> None:
                             f"{track.obstacle_radius_m[o]:.3f}"])
 
 
+#: What to tell the user when the figures are skipped (the flight daemon does not need matplotlib).
+FIGURES_NEED = "figures need matplotlib: pip install 'formation-companion[plot]'"
+
+
+def figures_available() -> bool:
+    """Whether matplotlib (the ``plot`` extra) is installed, so the figures can be drawn."""
+    return importlib.util.find_spec("matplotlib") is not None
+
+
 def write_outputs(track: Track, out_dir: Path, scenario: str, d_safe_m: float,
                   arrival_radius_m: float) -> dict[str, Any]:
-    """Write summary.json, trajectory.csv and the figures to ``out_dir``; return the summary."""
-    from .figures import plot_all  # matplotlib is slow to import; only here
-
+    """Write summary.json, trajectory.csv and (with matplotlib) the figures to ``out_dir``;
+    return the summary."""
     out_dir.mkdir(parents=True, exist_ok=True)
     summary = summarize(track, scenario, d_safe_m, arrival_radius_m)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     write_trajectory_csv(track, out_dir / "trajectory.csv")
-    plot_all(track, out_dir, scenario, d_safe_m)
+    if figures_available():
+        from .figures import plot_all  # matplotlib is slow to import and optional; only here
+
+        plot_all(track, out_dir, scenario, d_safe_m)
     return summary

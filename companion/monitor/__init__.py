@@ -2,7 +2,7 @@
 
 It listens to one fleet's bus (``fleet/<fleet>/**`` plus liveliness tokens) like any other
 member, but never publishes: a live table (``table``), a browser page (``web``), an MCAP
-recording (``record``), and, from a recording, a replay onto the bus (``replay``) or the
-simulators' ``summary.json`` and figures (``report``). ``model`` turns bus samples into the
-fleet state all views share.
+recording (``record``, ``codec``). ``model`` turns bus samples into the fleet state all views
+share. A recording's replay onto the bus and its report are ``fleet-sim`` commands
+(:mod:`sim.replay`, :mod:`sim.report`): the monitor imports nothing from ``sim``.
 """

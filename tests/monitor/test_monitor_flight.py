@@ -23,7 +23,7 @@ import zenoh
 
 from companion.bus import zenoh_config
 from companion.config import ZenohSettings
-from companion.monitor.report import report
+from sim.report import report
 from companion.scenario import load_scenario
 from sim.ports import free_tcp_port
 from sim.runner import run_live

@@ -21,11 +21,11 @@ from typing import Any
 import numpy as np
 from mcap.exceptions import McapError
 
+from companion.monitor.record import Recording, read_recording
 from companion.scenario import Limits
 from companion.schema import MissionGo, ObstacleTrack, VehicleState
-from sim.metrics import GRID_DT_S, Track, resample, time_grid, write_outputs
 
-from .record import Recording, read_recording
+from .metrics import GRID_DT_S, Track, resample, time_grid, write_outputs
 
 DEFAULT_ARRIVAL_RADIUS_M = 2.0
 

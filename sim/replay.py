@@ -20,11 +20,10 @@ import zenoh
 
 from companion.bus import zenoh_config
 from companion.config import ConfigError
+from companion.monitor.cli import add_bus_arguments, bus_settings, fleet_defaults
+from companion.monitor.codec import PAYLOAD_TYPES, BadSample, Liveliness
+from companion.monitor.record import Recording, read_recording
 from companion.schema import encode
-
-from .cli import add_bus_arguments, bus_settings, fleet_defaults
-from .codec import PAYLOAD_TYPES, BadSample, Liveliness
-from .record import Recording, read_recording
 
 
 def _rename(key: str, fleet: str | None) -> str:

@@ -22,7 +22,7 @@ from .emulator import cli as emulator_cli
 
 def _print_wrote(out: str, with_figures: str, without_figures: str) -> None:
     """What was written; says so when the figures were skipped for want of matplotlib."""
-    from .metrics import FIGURES_NEED, figures_available
+    from .outputs import FIGURES_NEED, figures_available
 
     if figures_available():
         print(f"wrote {out}/{with_figures}")
@@ -32,7 +32,7 @@ def _print_wrote(out: str, with_figures: str, without_figures: str) -> None:
 
 
 def _offline(args: argparse.Namespace) -> int:
-    from .metrics import write_outputs
+    from .outputs import write_outputs
     from .offline import run_offline
 
     scenario = load_scenario(args.scenario)

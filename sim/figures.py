@@ -1,4 +1,4 @@
-"""The paper's figures for any :class:`~sim.metrics.Track` (Figs. 7-12 in kind).
+"""The paper's figures for any :class:`~sim.track.Track` (Figs. 7-12 in kind).
 
 ``obstacle_distance.png``: each vehicle's distance to each obstacle centre, radius drawn;
 ``trajectories.png``: 3-D paths with the obstacles drawn at their closest approach, plus a top
@@ -17,7 +17,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .metrics import Track  # noqa: E402
+from .track import Track  # noqa: E402
 
 
 def plot_all(track: Track, out_dir: Path, title: str, d_safe_m: float) -> None:

@@ -1,5 +1,6 @@
 """One yardstick for every flight: the offline simulator, the live run and a recording's report
-all reduce to a :class:`Track` on a common time grid and are judged by :func:`summarize`.
+all reduce to a :class:`~sim.track.Track` on a common time grid and are judged by
+:func:`summarize`.
 
 Distances are checked at every step and between steps: over one step each relative position is
 taken to move on a straight segment, and the segment's closest point counts, so a fast crossing
@@ -8,72 +9,14 @@ between two samples cannot hide.
 
 from __future__ import annotations
 
-import csv
-import importlib.util
-import json
-from collections.abc import Sequence
-from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-Arr = NDArray[np.float64]
+from .track import Arr, Track
 
-
-@dataclass(frozen=True)
-class Track:
-    """Positions on a common time grid, local NED. NaN where a vehicle was not observed."""
-
-    t_s: Arr  # (T,)
-    vehicle_ids: list[int]
-    vehicle_ned_m: Arr  # (T, M, 3)
-    vehicle_vel_ned_mps: Arr  # (T, M, 3)
-    target_ned_m: Arr  # (M, 3)
-    obstacle_ids: list[str]
-    obstacle_ned_m: Arr  # (T, N, 3)
-    obstacle_vel_ned_mps: Arr  # (T, N, 3)
-    obstacle_radius_m: Arr  # (N,)
-
-
-#: The common grid of live runs and reports: 20 Hz from the mission go (t = 0).
-GRID_DT_S = 0.05
-#: Samples further apart than this leave the time between them unobserved (NaN), not
-#: interpolated: e.g. a vehicle whose companion was dead.
-GAP_S = 0.5
-
-#: One object's samples: (measurement time s, position NED m, velocity NED m/s).
-Sample = tuple[float, Sequence[float], Sequence[float]]
-
-
-def time_grid(duration_s: float) -> Arr:
-    """t = 0, GRID_DT_S, ... up to ``duration_s`` (scenario time, from the mission go)."""
-    return np.arange(0.0, duration_s + GRID_DT_S / 2, GRID_DT_S)
-
-
-def resample(t_s: Arr, t0_s: float, objects: Sequence[Sequence[Sample]]) -> tuple[Arr, Arr]:
-    """Each object's samples resampled (linear) onto ``t_s`` (scenario time, wall = t0 + t):
-    positions and velocities (T, K, 3), NaN before the first sample, after the last and in gaps
-    longer than GAP_S. Duplicate measurement times count once (the last one heard)."""
-    pos = np.full((len(t_s), len(objects), 3), np.nan)
-    vel = np.full((len(t_s), len(objects), 3), np.nan)
-    for k, samples in enumerate(objects):
-        rows = sorted({t: (t, p, v) for t, p, v in samples}.values(), key=lambda x: x[0])
-        if len(rows) < 2:
-            continue
-        ts = np.array([x[0] for x in rows]) - t0_s
-        p = np.array([x[1] for x in rows], dtype=float)
-        v = np.array([x[2] for x in rows], dtype=float)
-        after = np.searchsorted(ts, t_s)
-        gap = np.full(len(t_s), np.inf)
-        inside = (after > 0) & (after < len(ts))
-        gap[inside] = ts[after[inside]] - ts[after[inside] - 1]
-        seen = ((t_s >= ts[0]) & (t_s <= ts[-1]) & (gap <= GAP_S)) | np.isin(t_s, ts)
-        for axis in range(3):
-            pos[seen, k, axis] = np.interp(t_s[seen], ts, p[:, axis])
-            vel[seen, k, axis] = np.interp(t_s[seen], ts, v[:, axis])
-    return pos, vel
+__all__ = ["segment_min_distance", "summarize"]
 
 
 def segment_min_distance(rel_ned_m: Arr) -> Arr:
@@ -145,49 +88,3 @@ def summarize(track: Track, scenario: str, d_safe_m: float, arrival_radius_m: fl
         "all_arrived": all(v["arrived"] for v in vehicles.values()),
         "vehicles": vehicles,
     }
-
-
-TRAJECTORY_COLUMNS = ("t_s", "kind", "id", "n_m", "e_m", "d_m", "vn_mps", "ve_mps", "vd_mps",
-                      "radius_m")
-
-
-def write_trajectory_csv(track: Track, path: Path) -> None:
-    """``trajectory.csv``: one row per object per step (columns in the README)."""
-    with path.open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(TRAJECTORY_COLUMNS)
-        for k, t in enumerate(track.t_s):
-            for i, vid in enumerate(track.vehicle_ids):
-                if not np.isnan(track.vehicle_ned_m[k, i, 0]):
-                    w.writerow([f"{t:.3f}", "vehicle", vid,
-                                *(f"{x:.3f}" for x in track.vehicle_ned_m[k, i]),
-                                *(f"{x:.3f}" for x in track.vehicle_vel_ned_mps[k, i]), ""])
-            for o, oid in enumerate(track.obstacle_ids):
-                w.writerow([f"{t:.3f}", "obstacle", oid,
-                            *(f"{x:.3f}" for x in track.obstacle_ned_m[k, o]),
-                            *(f"{x:.3f}" for x in track.obstacle_vel_ned_mps[k, o]),
-                            f"{track.obstacle_radius_m[o]:.3f}"])
-
-
-#: What to tell the user when the figures are skipped (the flight daemon does not need matplotlib).
-FIGURES_NEED = "figures need matplotlib: pip install 'formation-companion[plot]'"
-
-
-def figures_available() -> bool:
-    """Whether matplotlib (the ``plot`` extra) is installed, so the figures can be drawn."""
-    return importlib.util.find_spec("matplotlib") is not None
-
-
-def write_outputs(track: Track, out_dir: Path, scenario: str, d_safe_m: float,
-                  arrival_radius_m: float) -> dict[str, Any]:
-    """Write summary.json, trajectory.csv and (with matplotlib) the figures to ``out_dir``;
-    return the summary."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    summary = summarize(track, scenario, d_safe_m, arrival_radius_m)
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    write_trajectory_csv(track, out_dir / "trajectory.csv")
-    if figures_available():
-        from .figures import plot_all  # matplotlib is slow to import and optional; only here
-
-        plot_all(track, out_dir, scenario, d_safe_m)
-    return summary

@@ -17,7 +17,7 @@ from companion.avoidance import (Decision, FormationState, Planner, Spheres, con
                                  decide_formation)
 from companion.scenario import Scenario
 
-from .metrics import Track
+from .track import Track, scenario_obstacles
 
 
 @dataclass(frozen=True)
@@ -63,7 +63,5 @@ def run_offline(scenario: Scenario) -> OfflineResult:
         accel[k] = np.clip(np.array([d.accel_ned_mps2 for d in row]), -a_box, a_box)
         vel[k + 1] = vel[k] + accel[k] * dt
         pos[k + 1] = pos[k] + 0.5 * (vel[k] + vel[k + 1]) * dt
-    track = Track(times, ids, pos, vel, target, [o.id for o in scenario.obstacles],
-                  *scenario.obstacle_paths(times),
-                  np.array([o.radius_m for o in scenario.obstacles], dtype=float))
+    track = Track(times, ids, pos, vel, target, *scenario_obstacles(scenario, times))
     return OfflineResult(track, decisions)

@@ -1,7 +1,7 @@
-"""A recording judged by the simulators' yardstick: MCAP -> :class:`sim.metrics.Track` ->
-``summary.json``, ``trajectory.csv`` and figures (:func:`sim.metrics.write_outputs`).
+"""A recording judged by the simulators' yardstick: MCAP -> :class:`sim.track.Track` ->
+``summary.json``, ``trajectory.csv`` and figures (:func:`sim.outputs.write_outputs`).
 
-The track is built as ``fleet-sim run`` builds its own (:func:`sim.metrics.resample`, the same
+The track is built as ``fleet-sim run`` builds its own (:func:`sim.track.track_from_states`, the same
 grid from the mission go ``t0`` and the same gap rule), from the recorded vehicle states and
 obstacle tracks, both by measurement time. What the bus does not carry comes from the
 recording's ``flight`` metadata (``fleet-sim run`` writes it) or from the caller: the scenario
@@ -18,14 +18,14 @@ import math
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from mcap.exceptions import McapError
 
 from companion.monitor.record import Recording, read_recording
 from companion.scenario import Limits
 from companion.schema import MissionGo, ObstacleTrack, VehicleState
 
-from .metrics import GRID_DT_S, Track, resample, time_grid, write_outputs
+from .outputs import write_outputs
+from .track import GRID_DT_S, Track, time_grid, track_from_states, tracked_obstacles
 
 DEFAULT_ARRIVAL_RADIUS_M = 2.0
 
@@ -47,22 +47,7 @@ def recording_track(rec: Recording, duration_s: float | None = None) -> Track:
         last_s = max(s.t_meas_s for s in states) - t0_s
         duration_s = math.floor(last_s / GRID_DT_S + 1e-9) * GRID_DT_S
     t = time_grid(duration_s)
-    ids = sorted({s.id for s in states})
-    pos, vel = resample(t, t0_s, [[(s.t_meas_s, s.position_ned_m, s.velocity_ned_mps)
-                                   for s in states if s.id == vid] for vid in ids])
-    targets = []
-    for vid in ids:
-        own = [s for s in states if s.id == vid]
-        flown = [s for s in own if s.t_meas_s >= t0_s] or own
-        targets.append(max(flown, key=lambda s: s.t_meas_s).target_ned_m)
-    obstacle_ids = sorted({o.id for o in tracks})
-    centre, obstacle_vel = resample(t, t0_s, [[(o.t_meas_s, o.centre_ned_m, o.velocity_ned_mps)
-                                               for o in tracks if o.id == oid]
-                                              for oid in obstacle_ids])
-    radius = [max((o for o in tracks if o.id == oid), key=lambda o: o.t_meas_s).radius_m
-              for oid in obstacle_ids]
-    return Track(t, ids, pos, vel, np.array(targets, dtype=float), obstacle_ids,
-                 centre, obstacle_vel, np.array(radius, dtype=float))
+    return track_from_states(t, t0_s, states, tracked_obstacles(t, t0_s, tracks))
 
 
 def report(path: Path, out_dir: Path, scenario: str | None = None, d_safe_m: float | None = None,

@@ -7,7 +7,7 @@ publisher and a recorder of every state on the bus. When every vehicle hovers at
 repeated at 1 Hz so a restarted companion learns it too). After ``duration_s`` of scenario
 time everything is stopped (also on Ctrl-C: each child runs in its own process group, which
 is signalled and then killed), and the recorded states, resampled onto a 20 Hz grid from
-t0, go through :func:`sim.metrics.write_outputs` exactly as ``fleet-sim offline`` does. The
+t0, go through :func:`sim.outputs.write_outputs` exactly as ``fleet-sim offline`` does. The
 whole bus is also recorded, by the monitor's recorder, into ``flight.mcap`` (with the scenario's
 name, limits and duration as metadata), so ``fleet-sim report`` of it gives the same summary.
 
@@ -39,8 +39,9 @@ from companion.scenario import Scenario, save_scenario
 from companion.schema import (SCHEMA_VERSION, BadPayload, DecisionMsg, MissionGo, VehicleState,
                               decode, encode)
 
-from .metrics import Track, resample, time_grid, write_outputs
+from .outputs import write_outputs
 from .ports import free_tcp_port, free_udp_block
+from .track import Track, scenario_obstacles, time_grid, track_from_states
 
 READY_TIMEOUT_S = 90.0
 STOP_GRACE_S = 8.0
@@ -263,12 +264,8 @@ class LiveRun:
         """The recorded states resampled (linear) onto the grid t = 0, 0.05, ... from t0."""
         s = self.scenario
         t = time_grid(self.duration_s)
-        pos, vel = resample(t, self.t0_s, [[(x.t_meas_s, x.position_ned_m, x.velocity_ned_mps)
-                                            for x in self.states if x.id == vid]
-                                           for vid in self.ids])
-        return Track(t, self.ids, pos, vel, np.array([v.target for v in s.vehicles], dtype=float),
-                     [o.id for o in s.obstacles], *s.obstacle_paths(t),
-                     np.array([o.radius_m for o in s.obstacles], dtype=float))
+        return track_from_states(t, self.t0_s, self.states, scenario_obstacles(s, t), self.ids,
+                                 [v.target for v in s.vehicles])
 
     def flight_metadata(self) -> dict[str, str]:
         """What ``fleet-sim report`` needs beyond the bus to judge the recording as this run."""

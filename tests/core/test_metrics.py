@@ -5,7 +5,9 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.metrics import Track, summarize, write_outputs
+from sim.metrics import summarize
+from sim.outputs import write_outputs
+from sim.track import Track
 
 KEYS = {"scenario", "duration_s", "collisions", "min_obstacle_clearance_m", "min_separation_m",
         "all_arrived", "vehicles"}

@@ -3,7 +3,7 @@ recording ``flight.mcap`` reports the same summary as the live ``summary.json``,
 recording of that recording replayed on a bus (at 8x) by ``companion monitor --record``.
 
 Tolerance: the vehicle tracks are built from the very same samples by the same code
-(:func:`sim.metrics.resample`), so everything about vehicles must be equal. Obstacles differ in
+(:func:`sim.track.resample`), so everything about vehicles must be equal. Obstacles differ in
 source: the live summary uses the scenario's true obstacle, the report the recorded tracks;
 they are stamped with their measurement time and move in straight lines, so resampling them is
 exact up to float rounding (measured 2e-15 m): 1e-6 m.

@@ -1,9 +1,9 @@
-"""The Zenoh fleet bus: key expressions, one session, callbacks bridged into asyncio.
+"""The Zenoh fleet bus: one session, callbacks bridged into asyncio (key layout: :mod:`.keys`).
 
 Zenoh Python has no async API and runs callbacks on its own threads; a slow callback stalls
-the whole session. So a callback here only copies the payload bytes and hands them to the
-asyncio loop with ``call_soon_threadsafe``; decoding, validation and counting of bad input
-happen on the loop, where nothing can block the network.
+the whole session. So a callback here (:class:`LoopBridge`, the one bridge) only copies the
+payload bytes and hands them to the asyncio loop with ``call_soon_threadsafe``; decoding,
+validation and counting of bad input happen on the loop, where nothing can block the network.
 """
 
 from __future__ import annotations
@@ -11,39 +11,23 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import threading
 from collections.abc import Callable
-from dataclasses import dataclass
+from typing import Any
 
 import zenoh
 
 from .config import ZenohSettings
+from .keys import Keys
 from .logs import RateLimited
 from .schema import BadPayload, Payload, decode, encode
 
+__all__ = ["MAX_PENDING", "Bus", "Keys", "LoopBridge", "key_and_bytes", "zenoh_config"]
+
 log = logging.getLogger("companion.bus")
-
-
-@dataclass(frozen=True)
-class Keys:
-    """The fleet's key expressions: a public interface (documented in README.md, "The fleet bus")."""
-
-    fleet: str
-
-    def state(self, vehicle: int | str) -> str:
-        return f"fleet/{self.fleet}/vehicles/{vehicle}/state"
-
-    def decision(self, vehicle: int | str) -> str:
-        return f"fleet/{self.fleet}/vehicles/{vehicle}/decision"
-
-    def obstacle(self, obstacle: str) -> str:
-        return f"fleet/{self.fleet}/obstacles/{obstacle}"
-
-    def alive(self, vehicle: int | str) -> str:
-        return f"fleet/{self.fleet}/alive/{vehicle}"
-
-    @property
-    def mission(self) -> str:
-        return f"fleet/{self.fleet}/mission"
+#: Samples handed to the loop and not yet run; beyond it (a stalled loop) new ones are dropped
+#: and counted, so a flood cannot grow the loop's queue without bound.
+MAX_PENDING = 10_000
 
 
 def zenoh_config(settings: ZenohSettings, mode: str | None = None) -> zenoh.Config:
@@ -57,6 +41,49 @@ def zenoh_config(settings: ZenohSettings, mode: str | None = None) -> zenoh.Conf
     return config
 
 
+class LoopBridge:
+    """Zenoh callbacks that hand what they copy from a sample to a function on the asyncio loop.
+
+    The callback runs on a Zenoh thread and does only ``extract(sample)`` (copy the key and the
+    bytes) and ``call_soon_threadsafe``; at most ``max_pending`` handovers wait on the loop."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop, max_pending: int = MAX_PENDING) -> None:
+        self.loop, self.max_pending = loop, max_pending
+        self.dropped = RateLimited(log, "bus_backlog_dropped")
+        self._pending = 0
+        self._unlogged_drops = 0
+        self._lock = threading.Lock()
+
+    def callback(self, target: Callable[..., None],
+                 extract: Callable[[zenoh.Sample], tuple[Any, ...]]) -> Callable[[zenoh.Sample], None]:
+        """A Zenoh callback calling ``target(*extract(sample))`` on the loop."""
+        def on_sample(sample: zenoh.Sample) -> None:  # Zenoh thread: copy and hand over only
+            with self._lock:
+                if self._pending >= self.max_pending:
+                    self._unlogged_drops += 1
+                    return
+                self._pending += 1
+            try:
+                self.loop.call_soon_threadsafe(self._deliver, target, extract(sample))
+            except RuntimeError:  # loop closed while shutting down
+                pass
+
+        return on_sample
+
+    def _deliver(self, target: Callable[..., None], args: tuple[Any, ...]) -> None:
+        with self._lock:
+            self._pending -= 1
+            drops, self._unlogged_drops = self._unlogged_drops, 0
+        if drops:
+            self.dropped.hit(drops, why=f"the loop fell {self.max_pending} samples behind")
+        target(*args)
+
+
+def key_and_bytes(sample: zenoh.Sample) -> tuple[str, bytes]:
+    """What a bus callback copies from a sample: its key and its payload bytes."""
+    return str(sample.key_expr), sample.payload.to_bytes()
+
+
 class Bus:
     """One Zenoh session for a process, with typed publish and loop-side delivery."""
 
@@ -65,6 +92,7 @@ class Bus:
         self.keys = keys
         self.loop = loop
         self.bad = RateLimited(log, "bad_payload_ignored")
+        self.bridge = LoopBridge(loop)
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._entities: list[object] = []  # keeps subscribers and tokens declared
 
@@ -93,30 +121,21 @@ class Bus:
                 return
             on_payload(key, payload)
 
-        def callback(sample: zenoh.Sample) -> None:  # Zenoh thread: copy and hand over only
-            try:
-                self.loop.call_soon_threadsafe(dispatch, str(sample.key_expr),
-                                               sample.payload.to_bytes())
-            except RuntimeError:  # loop closed while shutting down
-                pass
-
-        self._entities.append(self.session.declare_subscriber(key_expr, callback))
+        self._entities.append(self.session.declare_subscriber(
+            key_expr, self.bridge.callback(dispatch, key_and_bytes)))
 
     def declare_alive(self, vehicle: int) -> None:
         self._entities.append(self.session.liveliness().declare_token(self.keys.alive(vehicle)))
 
     def subscribe_alive(self, on_change: Callable[[str, bool], None]) -> None:
         """``on_change(vehicle_id, alive)`` on the loop for every token appearing or vanishing."""
-        def callback(sample: zenoh.Sample) -> None:
-            alive = sample.kind == zenoh.SampleKind.PUT
-            vehicle = str(sample.key_expr).rsplit("/", 1)[-1]
-            try:
-                self.loop.call_soon_threadsafe(on_change, vehicle, alive)
-            except RuntimeError:
-                pass
+        def vehicle_and_alive(sample: zenoh.Sample) -> tuple[str, bool]:
+            where = self.keys.parse(str(sample.key_expr))
+            return (where[1] if where else str(sample.key_expr),
+                    sample.kind == zenoh.SampleKind.PUT)
 
         self._entities.append(self.session.liveliness().declare_subscriber(
-            self.keys.alive("*"), callback, history=True))
+            self.keys.alive_all, self.bridge.callback(on_change, vehicle_and_alive), history=True))
 
     def close(self) -> None:
         self._entities.clear()

@@ -42,8 +42,9 @@ class RateLimited:
         self.count = 0
         self._last_log_s = -float("inf")
 
-    def hit(self, **fields: Any) -> None:
-        self.count += 1
+    def hit(self, n: int = 1, **fields: Any) -> None:
+        """``n`` more occurrences (default one)."""
+        self.count += n
         now = time.monotonic()
         if now - self._last_log_s >= self.interval_s:
             self._last_log_s = now

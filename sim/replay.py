@@ -19,6 +19,7 @@ from pathlib import Path
 import zenoh
 
 from companion.bus import zenoh_config
+from companion.keys import Keys
 from companion.config import ConfigError
 from companion.monitor.cli import add_bus_arguments, bus_settings, fleet_defaults
 from companion.monitor.codec import PAYLOAD_TYPES, BadSample, Liveliness
@@ -26,16 +27,10 @@ from companion.monitor.record import Recording, read_recording
 from companion.schema import encode
 
 
-def _rename(key: str, fleet: str | None) -> str:
-    parts = key.split("/", 2)
-    if fleet is None or len(parts) < 3 or parts[0] != "fleet":
-        return key
-    return f"fleet/{fleet}/{parts[2]}"
-
-
 def replay(rec: Recording, session: zenoh.Session, speed: float = 1.0,
            fleet: str | None = None) -> int:
     """Publish ``rec`` on ``session``; returns the number of messages sent."""
+    rename = Keys(fleet).rename if fleet is not None else str
     tokens: dict[str, zenoh.LivelinessToken] = {}
     sent = 0
     start_s = time.monotonic()
@@ -46,15 +41,15 @@ def replay(rec: Recording, session: zenoh.Session, speed: float = 1.0,
                 time.sleep(max(0.0, start_s + (m.recv_s - first_s) / speed - time.monotonic()))
             record = m.record
             if isinstance(record, Liveliness):
-                key = _rename(m.topic, fleet)
+                key = rename(m.topic)
                 if record.alive and key not in tokens:
                     tokens[key] = session.liveliness().declare_token(key)
                 elif not record.alive and key in tokens:
                     tokens.pop(key).undeclare()
             elif isinstance(record, BadSample):
-                session.put(_rename(record.key, fleet), bytes.fromhex(record.data_hex))
+                session.put(rename(record.key), bytes.fromhex(record.data_hex))
             elif isinstance(record, tuple(PAYLOAD_TYPES.values())):
-                session.put(_rename(m.topic, fleet), encode(record))
+                session.put(rename(m.topic), encode(record))
             sent += 1
     finally:
         for token in tokens.values():

@@ -189,8 +189,7 @@ class LiveRun:
         self.write_files()
         settings = ZenohSettings(listen=[f"tcp/127.0.0.1:{self.router_port}"])
         session = self.session = zenoh.open(zenoh_config(settings, mode="router"))
-        subscriber = session.declare_subscriber(f"fleet/{self.keys.fleet}/vehicles/*/*",
-                                                self._on_sample)
+        subscriber = session.declare_subscriber(self.keys.vehicles, self._on_sample)
         recorder = Recorder(self.out_dir / "flight.mcap", self.keys.fleet,
                             self.flight_metadata()).attach(session)
         delay = self.scenario.scenario.comm_delay_s if self.opt.obstacle_delay_s is None \

@@ -5,8 +5,9 @@ late sees every vehicle already flying at once, and a process that dies is seen 
 once (its token vanishes with its session). Samples under ``fleet/<fleet>/**`` go in raw: the
 model decodes and counts garbage itself, per key and reason.
 
-The session is opened by :class:`companion.bus.Bus` (one way to open Zenoh), and as there,
-Zenoh callbacks only stamp the receive time and hand the bytes to the asyncio loop.
+The session is opened by :class:`companion.bus.Bus` (one way to open Zenoh), and its bridge
+(:class:`companion.bus.LoopBridge`) hands the bytes, stamped with the receive time, to the
+asyncio loop.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import time
 
 import zenoh
 
-from companion.bus import Bus
+from companion.bus import Bus, key_and_bytes
 from companion.config import ZenohSettings
 
 from .model import FleetModel
@@ -27,23 +28,21 @@ class BusSource:
 
     def __init__(self, model: FleetModel, settings: ZenohSettings,
                  loop: asyncio.AbstractEventLoop) -> None:
-        self.model, self.loop = model, loop
+        self.model = model
         self.bus = Bus.open(settings, model.fleet, loop)
         self.bus.subscribe_alive(model.on_alive)
-        self._subscriber = self.bus.session.declare_subscriber(f"fleet/{model.fleet}/**",
-                                                               self._on_sample)
+        self._subscriber = self.bus.session.declare_subscriber(
+            self.bus.keys.everything, self.bus.bridge.callback(model.on_sample, _stamped))
 
     @property
     def session(self) -> zenoh.Session:
         return self.bus.session
 
-    def _on_sample(self, sample: zenoh.Sample) -> None:  # Zenoh thread: stamp, copy, hand over
-        try:
-            self.loop.call_soon_threadsafe(self.model.on_sample, str(sample.key_expr),
-                                           sample.payload.to_bytes(), time.time())
-        except RuntimeError:  # loop closed while shutting down
-            pass
-
     def close(self) -> None:
         self._subscriber.undeclare()
         self.bus.close()
+
+
+def _stamped(sample: zenoh.Sample) -> tuple[str, bytes, float]:
+    """Key, bytes and receive time (Zenoh thread)."""
+    return (*key_and_bytes(sample), time.time())

@@ -16,6 +16,7 @@ from collections import Counter, deque
 from dataclasses import dataclass, field
 from typing import Any
 
+from companion.keys import Keys
 from companion.schema import (BadPayload, DecisionMsg, MissionGo, ObstacleTrack, Payload,
                               VehicleState, decode)
 
@@ -52,21 +53,6 @@ class ObstacleEntry:
     recv_s: float
 
 
-def parse_key(fleet: str, key: str) -> tuple[str, str] | None:
-    """``(kind, id)`` of a fleet key: state/decision with a vehicle id, obstacle, mission."""
-    prefix = f"fleet/{fleet}/"
-    if not key.startswith(prefix):
-        return None
-    parts = key[len(prefix):].split("/")
-    if len(parts) == 3 and parts[0] == "vehicles" and parts[2] in ("state", "decision"):
-        return parts[2], parts[1]
-    if len(parts) == 2 and parts[0] == "obstacles":
-        return "obstacle", parts[1]
-    if parts == ["mission"]:
-        return "mission", ""
-    return None
-
-
 def _reason(exc: BadPayload) -> str:
     """A short, low-cardinality reason (the full text stays in ``last_error``)."""
     text = str(exc)
@@ -87,6 +73,7 @@ class FleetModel:
     def __init__(self, fleet: str, d_safe_m: float = 1.0, stale_after_s: float = 1.5,
                  forget_s: float = 10.0) -> None:
         self.fleet = fleet
+        self.keys = Keys(fleet)
         self.d_safe_m, self.stale_after_s, self.forget_s = d_safe_m, stale_after_s, forget_s
         self.vehicles: dict[int, VehicleEntry] = {}
         self.obstacles: dict[str, ObstacleEntry] = {}
@@ -106,8 +93,8 @@ class FleetModel:
     def on_sample(self, key: str, data: bytes, recv_s: float) -> None:
         """One raw sample from ``fleet/<fleet>/**``; anything wrong is counted, never raised."""
         self.messages += 1
-        where = parse_key(self.fleet, key)
-        if where is None:
+        where = self.keys.parse(key)
+        if where is None or where[0] not in _EXPECTED:  # liveliness tokens are no samples
             self.error(key, "unknown key")
             return
         try:
@@ -152,7 +139,7 @@ class FleetModel:
         try:
             vid = int(vehicle)
         except ValueError:
-            self.error(f"fleet/{self.fleet}/alive/{vehicle}", "bad vehicle id")
+            self.error(self.keys.alive(vehicle), "bad vehicle id")
             return
         self.vehicles.setdefault(vid, VehicleEntry(vid)).alive = alive
 

@@ -31,6 +31,7 @@ from mcap.records import Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import Writer
 
+from companion.keys import Keys
 from companion.schema import BadPayload, decode
 
 from . import codec
@@ -76,10 +77,10 @@ class Recorder:
             self._queue.put((time.time_ns(), str(sample.key_expr), b"",
                              sample.kind == zenoh.SampleKind.PUT))
 
+        keys = Keys(self.fleet)
         self._entities += [
-            session.declare_subscriber(f"fleet/{self.fleet}/**", on_sample),
-            session.liveliness().declare_subscriber(f"fleet/{self.fleet}/alive/*", on_alive,
-                                                    history=True)]
+            session.declare_subscriber(keys.everything, on_sample),
+            session.liveliness().declare_subscriber(keys.alive_all, on_alive, history=True)]
         return self
 
     def close(self) -> None:

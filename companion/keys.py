@@ -1,0 +1,84 @@
+"""The fleet bus's key layout, in one place: built, parsed, subscribed to and renamed here only.
+
+A public interface (documented in README.md, "The fleet bus"): every key of a fleet lives under
+``fleet/<fleet>/``: ``vehicles/<id>/state``, ``vehicles/<id>/decision``, ``obstacles/<id>``,
+``mission`` and the liveliness tokens ``alive/<id>``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+__all__ = ["KeyKind", "Keys"]
+
+#: What a fleet key carries; the id is a vehicle's (state, decision, alive), an obstacle's, or
+#: empty (mission).
+KeyKind = Literal["state", "decision", "obstacle", "mission", "alive"]
+_ROOT = "fleet"
+
+
+@dataclass(frozen=True)
+class Keys:
+    """The key expressions of one fleet."""
+
+    fleet: str
+
+    @property
+    def prefix(self) -> str:
+        return f"{_ROOT}/{self.fleet}/"
+
+    def state(self, vehicle: int | str) -> str:
+        return f"{self.prefix}vehicles/{vehicle}/state"
+
+    def decision(self, vehicle: int | str) -> str:
+        return f"{self.prefix}vehicles/{vehicle}/decision"
+
+    def obstacle(self, obstacle: str) -> str:
+        return f"{self.prefix}obstacles/{obstacle}"
+
+    def alive(self, vehicle: int | str) -> str:
+        return f"{self.prefix}alive/{vehicle}"
+
+    @property
+    def mission(self) -> str:
+        return f"{self.prefix}mission"
+
+    # ---- wildcard subscriptions ------------------------------------------------------------
+    @property
+    def everything(self) -> str:
+        """Every sample of the fleet (liveliness tokens are not samples: see :attr:`alive_all`)."""
+        return f"{self.prefix}**"
+
+    @property
+    def vehicles(self) -> str:
+        """Every vehicle's state and decision."""
+        return f"{self.prefix}vehicles/*/*"
+
+    @property
+    def alive_all(self) -> str:
+        return self.alive("*")
+
+    # ---- parsing -----------------------------------------------------------------------------
+    def parse(self, key: str) -> tuple[KeyKind, str] | None:
+        """``(kind, id)`` of one of this fleet's keys; None for any other key."""
+        if not key.startswith(self.prefix):
+            return None
+        parts = key[len(self.prefix):].split("/")
+        if len(parts) == 3 and parts[0] == "vehicles" and parts[2] in ("state", "decision"):
+            return parts[2], parts[1]  # type: ignore[return-value]
+        if len(parts) == 2 and parts[0] == "obstacles":
+            return "obstacle", parts[1]
+        if len(parts) == 2 and parts[0] == "alive":
+            return "alive", parts[1]
+        if parts == ["mission"]:
+            return "mission", ""
+        return None
+
+    def rename(self, key: str) -> str:
+        """A key of any fleet moved under this fleet (a replay under another name); keys outside
+        ``fleet/`` are left as they are."""
+        parts = key.split("/", 2)
+        if len(parts) < 3 or parts[0] != _ROOT:
+            return key
+        return f"{self.prefix}{parts[2]}"

@@ -16,6 +16,7 @@ from typing import Any, Literal
 import msgspec
 
 from .scenario import Limits, Triple
+from .structs import Strict as _Strict  # the one strict base of every schema
 
 #: PX4 SITL's API link of instance i sends to this port + i.
 MAVLINK_BASE_PORT = 14540
@@ -23,10 +24,6 @@ MAVLINK_BASE_PORT = 14540
 
 class ConfigError(ValueError):
     """A config that cannot be flown; the message names the file, the vehicle and the key."""
-
-
-class _Strict(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
-    pass
 
 
 class FleetInfo(_Strict):

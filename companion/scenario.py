@@ -16,16 +16,13 @@ import msgspec
 import numpy as np
 
 from .avoidance import AvoidanceParams, Spheres, Strategy
+from .structs import Strict as _Strict  # the one strict base of every schema
 
 Triple = tuple[float, float, float]
 
 
 class ScenarioError(ValueError):
     """A scenario or config file that cannot be used; the message names the file and key."""
-
-
-class _Strict(msgspec.Struct, forbid_unknown_fields=True, frozen=True, omit_defaults=True):
-    pass
 
 
 class ScenarioInfo(_Strict):

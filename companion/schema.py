@@ -18,9 +18,9 @@ from typing import Literal
 
 import msgspec
 
-SCHEMA_VERSION = 1
+from .structs import Vec3
 
-Vec3 = tuple[float, float, float]
+SCHEMA_VERSION = 1
 #: What a daemon is doing (``status`` of a state).
 Status = Literal["starting", "takeoff", "positioning", "ready", "flying", "arrived", "landing",
                  "failsafe", "stopped"]

@@ -13,7 +13,7 @@ import math
 import random
 from dataclasses import dataclass
 
-Vec3 = tuple[float, float, float]
+from companion.structs import Vec3
 
 
 @dataclass(frozen=True)

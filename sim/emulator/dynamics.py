@@ -16,6 +16,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from companion.structs import Vec3
+
 from .params import Params
 
 GRAVITY_M_S2 = 9.80665
@@ -23,7 +25,6 @@ NAN = float("nan")
 ACC_LAG_S = 0.08  # attitude/thrust response time constant
 LANDED_ACC_EPS_M_S2 = 0.05
 
-Vec3 = tuple[float, float, float]
 NAN3: Vec3 = (NAN, NAN, NAN)
 
 

@@ -20,6 +20,8 @@ import time
 from dataclasses import dataclass
 from typing import Callable, Mapping, Sequence
 
+from companion.structs import Vec3
+
 from .disturbances import NoiseConfig, WindConfig
 from .geo import PX4_SITL_HOME, GeoPoint
 from .vehicle import Vehicle, VehicleConfig
@@ -27,7 +29,6 @@ from .vehicle import Vehicle, VehicleConfig
 log = logging.getLogger("sim.emulator")
 
 MAX_CATCHUP_STEPS = 25
-Vec3 = tuple[float, float, float]
 
 
 @dataclass(frozen=True)

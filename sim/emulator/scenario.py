@@ -10,8 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from companion.scenario import load_scenario
-
-Vec3 = tuple[float, float, float]
+from companion.structs import Vec3
 
 
 def load_starts(path: str | Path) -> list[Vec3]:

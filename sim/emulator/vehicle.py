@@ -15,6 +15,8 @@ from typing import Callable, Mapping
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from companion.structs import Vec3
+
 from . import dynamics
 from .battery import Battery
 from .disturbances import NoiseConfig, SensorNoise, Wind, WindConfig
@@ -43,8 +45,6 @@ _ACC_BITS = (64, 128, 256)
 _FORCE_BIT = 512
 _YAW_BIT = 1024
 _YAW_RATE_BIT = 2048
-
-Vec3 = tuple[float, float, float]
 
 
 @dataclass(frozen=True)

@@ -21,16 +21,14 @@ import logging
 import math
 import signal
 import time
-from collections.abc import Callable
 from dataclasses import replace
-from typing import Any
 
 import numpy as np
 
 from .avoidance import Decision, Planner, Spheres, confirm, decide_formation
 from .bus import Bus
 from .config import CompanionConfig
-from .fleetview import FleetView
+from .fleetview import Added, FleetView
 from .link import FrameMap, LinkError, VehicleLink
 from .logs import RateLimited, event
 from .schema import (SCHEMA_VERSION, DecisionMsg, MissionGo, ObstacleTrack, Payload, Status,
@@ -65,26 +63,26 @@ class Daemon:
         self._retry_at_s = 0.0
         self._retry_backoff_s = RETRY_FIRST_S
         self._retry_task: asyncio.Task[None] | None = None
+        self._land_task: asyncio.Task[None] | None = None
         self.overruns = RateLimited(log, "tick_overrun")
+        self.infeasible = RateLimited(log, "infeasible")
 
     # ---- bus input (runs on the loop, never blocks) -------------------------------------
     def _on_state(self, key: str, payload: Payload) -> None:
         if isinstance(payload, VehicleState) and key == self.bus.keys.state(payload.id):
-            self._count_refused(key, self.view.add_state, payload)
+            self._count_refused(key, self.view.add_state(payload, time.time()))
         else:
             self.bus.bad.hit(key=key, why="payload does not match its key")
 
     def _on_obstacle(self, key: str, payload: Payload) -> None:
         if isinstance(payload, ObstacleTrack) and key == self.bus.keys.obstacle(payload.id):
-            self._count_refused(key, self.view.add_obstacle, payload)
+            self._count_refused(key, self.view.add_obstacle(payload, time.time()))
         else:
             self.bus.bad.hit(key=key, why="payload does not match its key")
 
-    def _count_refused(self, key: str, add: Callable[[Any, float], bool], payload: Payload) -> None:
-        refused = self.view.refused
-        add(payload, time.time())
-        if self.view.refused > refused:
-            self.bus.bad.hit(key=key, why="refused: from the future, wrong member index or radius")
+    def _count_refused(self, key: str, added: Added) -> None:
+        if added.refused:
+            self.bus.bad.hit(key=key, why=f"refused: {added.value}")
 
     def _on_mission(self, key: str, payload: Payload) -> None:
         if isinstance(payload, MissionGo) and payload.t0_s != self.t0_s:
@@ -92,6 +90,8 @@ class Daemon:
             event(log, "mission_go_received", t0_s=payload.t0_s)
 
     def _on_alive(self, vehicle: str, alive: bool) -> None:
+        if vehicle == str(self.cfg.vehicle_id):
+            return  # our own token
         event(log, "neighbour_joined" if alive else "neighbour_left", vehicle=vehicle,
               why=None if alive else "liveliness token gone; avoided by its last state until stale")
 
@@ -149,6 +149,11 @@ class Daemon:
                         "mission already under way" if going else "flying to the start point")
 
     async def _shutdown(self) -> None:
+        if self._land_task is not None and not self._land_task.done():
+            self._land_task.cancel()
+            event(log, "land_cancelled", logging.WARNING, why="shutting down while landing")
+        if self._land_task is not None:
+            await asyncio.gather(self._land_task, return_exceptions=True)
         if self.link is not None:
             if self.streaming:
                 event(log, "offboard_stop", why="shutting down; PX4 goes to Hold")
@@ -212,8 +217,8 @@ class Daemon:
             decision.formation_broken, basis, tuple(missing), decision.time_to_collision_s,
             compute_s, sent - t_meas))
         if not decision.feasible:
-            event(log, "infeasible", logging.WARNING, why="no sampled acceleration is feasible; "
-                  "flying the least-bad one", ttc_s=decision.time_to_collision_s)
+            self.infeasible.hit(why="no sampled acceleration is feasible; flying the least-bad one",
+                                ttc_s=decision.time_to_collision_s)
 
     async def _telemetry_lost(self, own: tuple[float, np.ndarray, np.ndarray] | None) -> None:
         if not self.telemetry_lost:
@@ -238,14 +243,18 @@ class Daemon:
         elif self.phase == "flying" and np.linalg.norm(pos - cfg.target) <= cfg.mission.arrival_radius_m:
             if cfg.mission.on_arrival == "land":
                 self._set_phase("landing", "target reached; on_arrival = land")
-                asyncio.create_task(self._land())
+                self._land_task = asyncio.create_task(self._land())
             else:
                 self._set_phase("arrived", "target reached; holding the slot, still avoiding")
 
     async def _land(self) -> None:
         self.streaming = False
-        await self.link.stop_offboard()
-        await self.link.land()
+        try:
+            await self.link.stop_offboard()
+            await self.link.land()
+        except Exception as exc:  # noqa: BLE001  (MAVSDK's errors): said, and shutdown goes on
+            event(log, "land_failed", logging.ERROR, why=f"{type(exc).__name__}: {exc}",
+                  next="PX4 stays in Hold or its offboard-loss failsafe")
 
     def _keep_offboard(self, now: float) -> None:
         """Notice offboard refused or lost and retry it with doubling backoff."""

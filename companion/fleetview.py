@@ -22,6 +22,7 @@ Member classes at ``T``, by the age of a member's newest state with ``t_meas <= 
 from __future__ import annotations
 
 import bisect
+import enum
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -39,6 +40,25 @@ FUTURE_TOLERANCE_S = 0.05
 FORMATION_STATUSES = frozenset({"flying", "arrived"})
 #: A silent vehicle's radius stops growing after this age (it is braked and hovering by then).
 SILENT_GROWTH_CAP_S = 3.0
+
+
+class Added(enum.Enum):
+    """What became of a state or track offered to the view; true only when it was added."""
+
+    ADDED = "added"
+    #: Already held (our own state echoed by the bus): harmless, not counted.
+    DUPLICATE = "duplicate"
+    #: Refused, counted in ``FleetView.refused``: bad input.
+    FROM_FUTURE = "measured in the future (clock skew or forged)"
+    WRONG_INDEX = "member disagrees on the member order"
+    BAD_RADIUS = "radius not positive"
+
+    def __bool__(self) -> bool:
+        return self is Added.ADDED
+
+    @property
+    def refused(self) -> bool:
+        return self not in (Added.ADDED, Added.DUPLICATE)
 
 
 @dataclass(frozen=True)
@@ -98,22 +118,25 @@ class FleetView:
         self.obstacles: dict[str, _History] = {}
         self.refused = 0
 
-    def add_state(self, state: VehicleState, now_s: float) -> bool:
+    def add_state(self, state: VehicleState, now_s: float) -> Added:
         if state.t_meas_s > now_s + FUTURE_TOLERANCE_S:
-            self.refused += 1
-            return False
+            return self._refuse(Added.FROM_FUTURE)
         if state.id in self.members and state.index != self.members.index(state.id):
-            self.refused += 1  # a member that disagrees on the member order
-            return False
-        return self.vehicles.setdefault(state.id, _History()).add(state.t_meas_s, state,
-                                                                   self.history_s)
+            return self._refuse(Added.WRONG_INDEX)
+        return _added(self.vehicles.setdefault(state.id, _History()).add(
+            state.t_meas_s, state, self.history_s))
 
-    def add_obstacle(self, track: ObstacleTrack, now_s: float) -> bool:
-        if track.t_meas_s > now_s + FUTURE_TOLERANCE_S or track.radius_m <= 0:
-            self.refused += 1
-            return False
-        return self.obstacles.setdefault(track.id, _History()).add(track.t_meas_s, track,
-                                                                   self.history_s)
+    def add_obstacle(self, track: ObstacleTrack, now_s: float) -> Added:
+        if track.t_meas_s > now_s + FUTURE_TOLERANCE_S:
+            return self._refuse(Added.FROM_FUTURE)
+        if track.radius_m <= 0:
+            return self._refuse(Added.BAD_RADIUS)
+        return _added(self.obstacles.setdefault(track.id, _History()).add(
+            track.t_meas_s, track, self.history_s))
+
+    def _refuse(self, why: Added) -> Added:
+        self.refused += 1
+        return why
 
     def snapshot_time(self, now_s: float) -> float:
         return math.floor((now_s - self.snapshot_lag_s) / self.period_s) * self.period_s
@@ -165,6 +188,10 @@ class FleetView:
                 rows.append((track.centre_ned_m, track.velocity_ned_mps, track.radius_m,
                              time_s - track.t_meas_s))
         return _spheres(rows)
+
+
+def _added(new: bool) -> Added:
+    return Added.ADDED if new else Added.DUPLICATE
 
 
 def _spheres(rows: list[tuple[tuple[float, float, float], tuple[float, float, float], float,

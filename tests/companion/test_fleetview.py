@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 
 from companion.avoidance import AvoidanceParams, Planner, decide_formation
-from companion.fleetview import FleetView
-from companion.schema import SCHEMA_VERSION, VehicleState
+from companion.fleetview import Added, FleetView
+from companion.schema import SCHEMA_VERSION, ObstacleTrack, VehicleState
 
 PERIOD_S = 0.05
 
@@ -94,3 +94,14 @@ def test_future_and_misindexed_states_are_refused():
                              (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 2, "", True, 0, "flying")
     assert not view.add_state(bad_index, now_s=1000.0)
     assert view.refused == 2
+
+
+def test_add_says_why_and_counts_only_refusals():
+    view = _view(0)
+    assert view.add_state(_state(1, 1000.0), now_s=1000.0) is Added.ADDED
+    assert view.add_state(_state(1, 1000.0), now_s=1000.0) is Added.DUPLICATE  # an echo
+    assert view.add_state(_state(1, 2000.0), now_s=1000.0) is Added.FROM_FUTURE
+    track = ObstacleTrack(SCHEMA_VERSION, "o", 1000.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, "t")
+    assert view.add_obstacle(track, now_s=1000.0) is Added.BAD_RADIUS
+    assert view.refused == 2
+    assert [r.refused for r in Added] == [False, False, True, True, True]

@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from msgspec.structs import replace
 
 from companion.bus import Keys
 from companion.config import load_config
@@ -101,3 +102,69 @@ async def test_no_feasible_acceleration_flies_the_least_bad_one_flagged() -> Non
     assert not decision.feasible and decision.candidates_feasible == 0
     assert len(link.sent) == 1  # still commands something: the latest collision, braking
     assert link.sent[0][0] < 0.0
+
+
+class FakeBad:
+    def __init__(self) -> None:
+        self.whys: list[str] = []
+
+    def hit(self, **fields: object) -> None:
+        self.whys.append(str(fields["why"]))
+
+
+async def test_refused_input_is_counted_by_reason_and_echoes_are_not() -> None:
+    d, link, bus = daemon()
+    bus.bad = FakeBad()  # type: ignore[attr-defined]
+    now = time.time()
+    own = VehicleState(SCHEMA_VERSION, 0, now, (0.0, 0.0, -10.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                       (0.0, 0.0, 0.0), 0, "OFFBOARD", True, 0, "flying")
+    d._on_state(bus.keys.state(0), own)
+    d._on_state(bus.keys.state(0), own)  # the bus echoing our own state: a duplicate
+    d._on_state(bus.keys.state(1), replace(own, id=1, index=1, t_meas_s=now + 60.0))
+    d._on_obstacle(bus.keys.obstacle("o"), ObstacleTrack(SCHEMA_VERSION, "o", now, (0.0, 0.0, 0.0),
+                                                         (0.0, 0.0, 0.0), -1.0, "test"))
+    assert bus.bad.whys == ["refused: measured in the future (clock skew or forged)",  # type: ignore[attr-defined]
+                            "refused: radius not positive"]
+    assert d.view.refused == 2
+
+
+async def test_infeasible_ticks_are_counted_and_logged_rate_limited(caplog) -> None:
+    d, link, bus = daemon()
+    fresh(link, (8.0, 0.0, 0.0))
+    now = time.time()
+    for k, (e, dn) in enumerate([(e, dn) for e in (-6.0, 0.0, 6.0) for dn in (-6.0, 0.0, 6.0)]):
+        d.view.add_obstacle(ObstacleTrack(SCHEMA_VERSION, f"w{k}", now, (12.0, e, -10.0 + dn),
+                                          (-2.0, 0.0, 0.0), 4.0, "test"), now)
+    with caplog.at_level("WARNING", logger="companion.daemon"):
+        for _ in range(3):
+            fresh(link, (8.0, 0.0, 0.0))
+            await d._tick()
+    assert d.infeasible.count == 3
+    assert [r.getMessage() for r in caplog.records].count("infeasible") == 1
+
+
+async def test_own_liveliness_token_is_no_neighbour(caplog) -> None:
+    d, link, bus = daemon()
+    with caplog.at_level("INFO", logger="companion.daemon"):
+        d._on_alive(str(d.cfg.vehicle_id), True)
+        d._on_alive("3", True)
+    joined = [r for r in caplog.records if r.getMessage() == "neighbour_joined"]
+    assert [r.fields["vehicle"] for r in joined] == ["3"]  # type: ignore[attr-defined]
+
+
+async def test_a_landing_still_under_way_at_shutdown_is_cancelled_and_awaited() -> None:
+    d, link, bus = daemon()
+    landing = asyncio.Event()
+
+    async def land() -> None:
+        landing.set()
+        await asyncio.sleep(60.0)
+
+    link.land = land  # type: ignore[attr-defined]
+    d.cfg = replace(d.cfg, mission=replace(d.cfg.mission, on_arrival="land"))
+    d._advance_phase(time.time(), np.asarray(d.cfg.target, dtype=float), np.zeros(3))
+    await asyncio.wait_for(landing.wait(), 1.0)
+    assert d.phase == "landing" and d._land_task is not None
+    d.link, d.bus = None, None  # only the landing task is left to shut down
+    await asyncio.wait_for(d._shutdown(), 1.0)
+    assert d._land_task.cancelled()

@@ -55,6 +55,14 @@ def daemon() -> tuple[Daemon, FakeLink, FakeBus]:
     return d, link, bus
 
 
+def obstacle_wall(d: Daemon) -> None:
+    """A wall of obstacles right ahead, closing: nothing in A_u leaves every cone in one tick."""
+    now = time.time()
+    for k, (e, dn) in enumerate([(e, dn) for e in (-6.0, 0.0, 6.0) for dn in (-6.0, 0.0, 6.0)]):
+        d.view.add_obstacle(ObstacleTrack(SCHEMA_VERSION, f"w{k}", now, (12.0, e, -10.0 + dn),
+                                          (-2.0, 0.0, 0.0), 4.0, "test"), now)
+
+
 def fresh(link: FakeLink, velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
     link.own = OwnState(time.time(), np.array([0.0, 0.0, -10.0]), np.array(velocity))
 
@@ -92,11 +100,7 @@ async def test_every_tick_streams_the_decision_and_publishes_state_and_decision(
 async def test_no_feasible_acceleration_flies_the_least_bad_one_flagged() -> None:
     d, link, bus = daemon()
     fresh(link, (8.0, 0.0, 0.0))
-    now = time.time()
-    # A wall of obstacles right ahead, closing: nothing in A_u leaves every cone in one tick.
-    for k, (e, dn) in enumerate([(e, dn) for e in (-6.0, 0.0, 6.0) for dn in (-6.0, 0.0, 6.0)]):
-        d.view.add_obstacle(ObstacleTrack(SCHEMA_VERSION, f"w{k}", now, (12.0, e, -10.0 + dn),
-                                          (-2.0, 0.0, 0.0), 4.0, "test"), now)
+    obstacle_wall(d)
     await d._tick()
     decision = next(p for _, p in bus.put_log if isinstance(p, DecisionMsg))
     assert not decision.feasible and decision.candidates_feasible == 0
@@ -130,11 +134,7 @@ async def test_refused_input_is_counted_by_reason_and_echoes_are_not() -> None:
 
 async def test_infeasible_ticks_are_counted_and_logged_rate_limited(caplog) -> None:
     d, link, bus = daemon()
-    fresh(link, (8.0, 0.0, 0.0))
-    now = time.time()
-    for k, (e, dn) in enumerate([(e, dn) for e in (-6.0, 0.0, 6.0) for dn in (-6.0, 0.0, 6.0)]):
-        d.view.add_obstacle(ObstacleTrack(SCHEMA_VERSION, f"w{k}", now, (12.0, e, -10.0 + dn),
-                                          (-2.0, 0.0, 0.0), 4.0, "test"), now)
+    obstacle_wall(d)
     with caplog.at_level("WARNING", logger="companion.daemon"):
         for _ in range(3):
             fresh(link, (8.0, 0.0, 0.0))

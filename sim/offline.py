@@ -22,7 +22,8 @@ from companion.avoidance import (Decision, FormationState, Planner, Spheres, con
                                  plan_formation)
 from companion.scenario import Scenario
 
-from .metrics import Timing, Track
+from .metrics import Timing
+from .track import Track, scenario_obstacles
 
 __all__ = ["OfflineResult", "run_offline"]
 
@@ -77,9 +78,7 @@ def run_offline(scenario: Scenario) -> OfflineResult:
         accel[k] = np.clip(np.array([d.accel_ned_mps2 for d in row]), -a_box, a_box)
         vel[k + 1] = vel[k] + accel[k] * dt
         pos[k + 1] = pos[k] + 0.5 * (vel[k] + vel[k + 1]) * dt
-    track = Track(times, ids, pos, vel, target, [o.id for o in scenario.obstacles],
-                  *scenario.obstacle_paths(times),
-                  np.array([o.radius_m for o in scenario.obstacles], dtype=float))
+    track = Track(times, ids, pos, vel, target, *scenario_obstacles(scenario, times))
     return OfflineResult(track, decisions,
                          Timing(steps, decide_s, time.perf_counter() - wall_start))
 

@@ -405,7 +405,7 @@ class Planner:
             spheres = Spheres.concat(spheres, self.neighbours_as_obstacles(position, neighbours))
         return spheres
 
-    def scene(self, position: Vec, formation: NDArray[np.intp], seen: Spheres,
+    def scene(self, position: Vec, velocity: Vec, formation: NDArray[np.intp], seen: Spheres,
               seen_formation: NDArray[np.intp], self_index: NDArray[np.intp],
               obstacles: Spheres) -> tuple[Spheres, NDArray[np.bool_]]:
         """The constraints of V vehicles at once: one sphere list and a (V, S) visibility mask.
@@ -428,14 +428,23 @@ class Planner:
             np.concatenate([obs.radius_m, radius, radius]), None,
             np.concatenate([obs.cooperative, np.zeros(w, bool), np.ones(w, bool)]))
         pos = np.asarray(position, dtype=float).reshape(-1, 3)
-        dist = _distances(pos, spheres.centre_ned_m)
-        in_range = dist - spheres.radius_m <= p.detection_range_m
+        # Squared distances (V, N) and (V, W), each vehicle seen once for both of its copies.
+        obs_sq = _distances_sq(pos, obs.centre_ned_m)
+        seen_sq = _distances_sq(pos, seen.centre_ned_m)
+        obs_visible = obs_sq <= (p.detection_range_m + obs.radius_m[None, :]) ** 2
         same = formation[:, None] == seen_formation[None, :]
         not_self = np.arange(w)[None, :] != np.asarray(self_index)[:, None]
-        visible = np.concatenate([in_range[:, :len(obs)],
-                                  same & not_self & (dist[:, len(obs):len(obs) + w] < p.d_th_m),
-                                  ~same & not_self & in_range[:, len(obs) + w:]], axis=1)
-        return spheres, visible
+        reach_m = np.broadcast_to(p.detection_range_m, (len(pos), w))
+        if p.vehicle_horizon_s is not None and w:
+            # The rule of vehicle_horizon_s (see _earliest_contact_s) on whole matrices first,
+            # a little wide, so that only the vehicles near in time are gathered into pairs.
+            rel_speed = np.sqrt(_distances_sq(np.asarray(velocity, dtype=float).reshape(-1, 3),
+                                              seen.velocity_ned_mps))
+            reach_m = np.minimum(reach_m, (rel_speed + 2.0 * self._reach_mps)
+                                 * p.vehicle_horizon_s * (1.0 + 1e-6) + 1e-3)
+        others = ~same & not_self & (seen_sq <= (reach_m + radius[None, :]) ** 2)
+        near = same & not_self & (seen_sq < p.d_th_m ** 2)
+        return spheres, np.concatenate([obs_visible, near, others], axis=1)
 
     def relevant_all(self, obstacles: Spheres) -> Spheres:
         """Obstacles extrapolated and inflated, for every position (range is tested per pair)."""
@@ -838,13 +847,14 @@ def _segment_any(x: NDArray[np.bool_], first: NDArray[np.intp]) -> NDArray[np.bo
     return np.unpackbits(packed, axis=1, count=x.shape[1]).view(bool)
 
 
-def _distances(points: Vec, centres: Vec) -> Vec:
-    """(V, S) distances, through the Gram matrix for many pairs (range tests only)."""
+def _distances_sq(points: Vec, centres: Vec) -> Vec:
+    """(V, S) squared distances, through the Gram matrix for many pairs (range tests only)."""
     if len(points) * len(centres) <= 4096:
-        return np.linalg.norm(centres[None, :, :] - points[:, None, :], axis=-1)
+        d = centres[None, :, :] - points[:, None, :]
+        return np.einsum("vsj,vsj->vs", d, d)
     sq = (np.einsum("vj,vj->v", points, points)[:, None] + np.einsum("sj,sj->s", centres, centres)[None]
           - 2.0 * points @ centres.T)
-    return np.sqrt(np.maximum(sq, 0.0))
+    return np.maximum(sq, 0.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -892,7 +902,7 @@ def decide_formation(planner: Planner, members: FormationState, obstacles: Spher
     """
     pos, vel = _extrapolated(planner, members)
     labels = formation_labels(len(pos), strategy)
-    spheres, visible = planner.scene(pos, labels, members_as_seen(planner, members, pos, vel),
+    spheres, visible = planner.scene(pos, vel, labels, members_as_seen(planner, members, pos, vel),
                                      labels, np.arange(len(pos)), obstacles)
     ev = planner.evaluate(pos, vel, members.target_ned_m, spheres, visible)
     index, ok = planner.choose(ev)
@@ -950,7 +960,7 @@ def confirm(planner: Planner, decision: Decision, members: FormationState, i: in
     """
     pos, vel = _extrapolated(planner, members)
     labels = formation_labels(len(pos), strategy)
-    spheres, visible = planner.scene(np.asarray(position, dtype=float)[None], labels[i:i + 1],
+    spheres, visible = planner.scene(np.asarray(position, dtype=float)[None], velocity, labels[i:i + 1],
                                      members_as_seen(planner, members, pos, vel), labels,
                                      np.array([i]), obstacles)
     ev = planner.evaluate(position, velocity, members.target_ned_m[i], spheres, visible)

@@ -98,14 +98,14 @@ def _decide_step(planner: Planner, snapshot: FormationState, own_pos: np.ndarray
     seen = Spheres(seen_pos, seen_vel, planner.params.radius_growth_mps * snapshot.age_s,
                    np.zeros(m))
     own_rows = np.arange(m)
-    spheres, visible = planner.scene(own_pos, labels, seen, labels, own_rows, obstacles)
+    spheres, visible = planner.scene(own_pos, own_vel, labels, seen, labels, own_rows, obstacles)
     fresh = planner.evaluate(own_pos, own_vel, snapshot.target_ned_m, spheres, visible)
     fresh_choice = planner.choose(fresh)
     groups = [f for f in formations if len(f) > 1 and strategy != "independent"]
     snap_eval, snap_choice = fresh, fresh_choice
     if groups and np.any(snapshot.age_s > 0.0):
         members = np.concatenate(groups)
-        spheres, visible = planner.scene(seen_pos[members], labels[members], seen, labels,
+        spheres, visible = planner.scene(seen_pos[members], seen_vel[members], labels[members], seen, labels,
                                          members, obstacles)
         sub = planner.evaluate(seen_pos[members], seen_vel[members], snapshot.target_ned_m[members],
                                spheres, visible)

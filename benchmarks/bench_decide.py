@@ -1,7 +1,9 @@
 """Benchmark: time of one decision at the default sampling (11 per axis: 1331 accelerations).
 
 Run: make bench   (or .venv/bin/python benchmarks/bench_decide.py)
-Obstacles are spread at random within the detection range, so all of them count.
+Obstacles are spread at random within the detection range, so all of them count. The limits are
+the documented defaults (``AvoidanceParams()``: 1 m margin, 2 m floor); the vehicles fly at
+100 m, well above the floor.
 """
 
 from __future__ import annotations
@@ -13,8 +15,12 @@ import numpy as np
 from companion.avoidance import AvoidanceParams, FormationState, Planner, Spheres, decide_formation
 
 
+ALTITUDE = np.array([0.0, 0.0, -100.0])
+
+
 def obstacles(n: int, rng: np.random.Generator) -> Spheres:
-    return Spheres(rng.uniform(-300, 300, (n, 3)), rng.uniform(-5, 5, (n, 3)), rng.uniform(2, 15, n))
+    return Spheres(ALTITUDE + rng.uniform(-300, 300, (n, 3)), rng.uniform(-5, 5, (n, 3)),
+                   rng.uniform(2, 15, n))
 
 
 def best_of(fn, repeat: int = 7, number: int = 50) -> float:
@@ -24,11 +30,11 @@ def best_of(fn, repeat: int = 7, number: int = 50) -> float:
 def main() -> None:
     rng = np.random.default_rng(0)
     planner = Planner(AvoidanceParams())
-    p, v, t = np.zeros(3), np.array([10.0, 2.0, 0.0]), np.array([600.0, 0, 0])
+    p, v, t = ALTITUDE.copy(), np.array([10.0, 2.0, 0.0]), ALTITUDE + [600.0, 0, 0]
     print(f"candidates per decision: {len(planner.accels)}")
     print("obstacles  single decide [ms]  formation of 5, keep [ms]")
-    cross = np.array([[0.0, 0, 0], [10, 0, 0], [0, 10, 0], [-10, 0, 0], [0, -10, 0]])
-    members = FormationState(cross, np.tile(v, (5, 1)), cross + t, np.zeros(5))
+    cross = ALTITUDE + np.array([[0.0, 0, 0], [10, 0, 0], [0, 10, 0], [-10, 0, 0], [0, -10, 0]])
+    members = FormationState(cross, np.tile(v, (5, 1)), cross + [600.0, 0, 0], np.zeros(5))
     for n in (1, 10, 100):
         obs = obstacles(n, rng)
         single = best_of(lambda: planner.decide(p, v, t, obs))

@@ -14,7 +14,7 @@ it is holonomic, with no acceleration limit. Ours: the scenario defaults except 
     cooperative vehicles, RVO2-3D steps all N + 1 agents (maxNeighbors = N) and the time is
     divided by N + 1. Best and median of 7 interleaved repeats.
 (b) A formation tick: ``decide_formation`` for M members in a square grid (6 m apart) flying
-    north at 10 m/s toward one obstacle, plus one member's ``confirm``.
+    north at 6 m/s toward one obstacle, plus one member's ``confirm``.
 (c) Sphere swaps (N on a sphere fly to their antipodes, sim/sphere_swap.py), both systems:
     ms per step (deciding only), distinct pairs closer than 2 m (between steps too), the
     minimum separation, makespan (all within 2 m of their goals) and mean path ratio.
@@ -97,7 +97,7 @@ def formation_tick(m: int) -> Callable[[], float]:
     side = int(np.ceil(np.sqrt(m)))
     grid = np.array([[0.0, 6.0 * (i % side), 6.0 * (i // side)] for i in range(m)])
     grid[:, 2] -= 60.0
-    vel = np.tile([10.0, 0.0, 0.0], (m, 1))
+    vel = np.tile([6.0, 0.0, 0.0], (m, 1))
     members = FormationState(grid, vel, grid + [500.0, 0.0, 0.0], np.full(m, 0.05))
     obstacle = Spheres(np.array([[120.0, 6.0 * side / 2, -60.0 + 6.0 * side / 2]]),
                        np.array([[0.0, -3.0, 0.0]]), np.array([8.0]))

@@ -9,36 +9,17 @@ from companion.avoidance import AvoidanceParams
 from companion.scenario import Limits, ScenarioError, load_scenario
 from sim.cli import main
 
-TWO_FORMATIONS = """
-[scenario]
-name = "t"
-duration_s = 10.0
-[[vehicles]]
-id = 0
-start = [0.0, 0.0, -10.0]
-target = [10.0, 0.0, -10.0]
-formation = "north"
-[[vehicles]]
-id = 1
-start = [0.0, 5.0, -10.0]
-target = [10.0, 5.0, -10.0]
-formation = "north"
-[[vehicles]]
-id = 2
-start = [20.0, 0.0, -10.0]
-target = [20.0, 10.0, -10.0]
-formation = "east"
-[[vehicles]]
-id = 3
-start = [30.0, 0.0, -10.0]
-target = [40.0, 0.0, -10.0]
-"""
+#: (id, start north, start east, goal north, goal east, formation); vehicle 3 has none.
+VEHICLES = [(0, 0, 0, 10, 0, "north"), (1, 0, 5, 10, 5, "north"), (2, 20, 0, 20, 10, "east"),
+            (3, 30, 0, 40, 0, None)]
+TWO_FORMATIONS = '[scenario]\nname = "t"\nduration_s = 10.0\n' + "".join(
+    f"[[vehicles]]\nid = {i}\nstart = [{sn:.1f}, {se:.1f}, -10.0]\ntarget = [{gn:.1f}, {ge:.1f}, -10.0]\n"
+    + (f'formation = "{f}"\n' if f else "") for i, sn, se, gn, ge, f in VEHICLES)
 
 
 def write(tmp_path: Path, text: str) -> Path:
-    p = tmp_path / "s.toml"
-    p.write_text(text)
-    return p
+    (tmp_path / "s.toml").write_text(text)
+    return tmp_path / "s.toml"
 
 
 def test_formation_names_group_the_vehicles_and_unnamed_ones_fly_together(tmp_path: Path) -> None:

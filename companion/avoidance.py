@@ -54,8 +54,8 @@ Strategy = Literal["keep", "split", "independent"]
 
 #: A cooperative vehicle's cone is widened to this many radii on the side it should not pass.
 WRONG_SIDE_RADII = 2.0
-#: Pairs of candidates x spheres tested at once: bounds the temporaries to ~1 MB (no page faults).
-_CHUNK_ELEMENTS = 1 << 17
+#: Candidates x spheres tested at once: bounds the temporaries to ~2-6 MB, reused by the allocator.
+_CHUNK_ELEMENTS = 1 << 19
 _UP_NED = np.array([0.0, 0.0, -1.0])
 
 

@@ -19,8 +19,9 @@ The algorithm, in the order the paper gives it:
    the target. Ties break on the smaller ``|a|``, then on the grid index, so the result is
    deterministic.
 4. **No feasible acceleration.** Never an exception: the least-bad acceleration is the one that
-   maximises the smallest time to collision over all cones (speed-limit violations and target
-   distance break ties), and the decision says ``feasible=False``.
+   least violates the altitude limits and then maximises the smallest time to collision over
+   all cones (speed-limit violations and target distance break ties), and the decision says
+   ``feasible=False``.
 5. **Formation keeping (§2.3).** Every member computes its best acceleration; the formation flies
    the one of those that keeps *every* member feasible (least total target distance wins).
    Fallback when none does: the best acceleration of the whole grid that every member accepts;
@@ -31,6 +32,12 @@ The algorithm, in the order the paper gives it:
    for the reconstruction of the missing Table 1.
 7. **Avoidance inside the formation (§2.4).** A neighbour nearer than ``d_th`` is one more
    sphere of radius ``d_safe`` moving with the neighbour's velocity.
+
+8. **Other vehicles (ours).** Vehicles outside one's formation are ``cooperative`` spheres:
+   reciprocal cones (apex at the mean of the two velocities) with a side rule, counted from
+   when they could be reached within ``vehicle_horizon_s`` (see :meth:`Planner.evaluate`).
+9. **Ground and ceiling (ours).** No candidate's stopping path may cross ``min_altitude_m``
+   or ``max_altitude_m``.
 
 Beyond the paper, each a switch in :class:`AvoidanceParams`: a time horizon on the cone
 (``horizon_s``), radius inflation for sensing error and for the age of an observation
@@ -48,6 +55,12 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
+
+__all__ = ["WRONG_SIDE_RADII", "AvoidanceParams", "Decision", "Evaluation", "FormationState",
+           "Part", "Planner", "Spheres", "Strategy", "acceleration_grid", "confirm",
+           "confirm_evaluated", "decide_formation", "engaged_obstacle", "extrapolate",
+           "formation_labels", "in_cone", "members_as_seen", "plan_formation", "split_part",
+           "time_to_collision"]
 
 Vec = NDArray[np.float64]
 Strategy = Literal["keep", "split", "independent"]

@@ -1,0 +1,77 @@
+"""The recording's JSON schemas: Foxglove's parser accepts every one, and they are true
+(every record the codec writes validates against its schema, with ``jsonschema``)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import jsonschema
+import msgspec
+import pytest
+
+from companion.monitor import codec
+from companion.schema import DecisionMsg, MissionGo, ObstacleTrack, VehicleState
+
+from .foxglove_rules import foxglove_problems
+
+STATE = VehicleState(1, 3, 1.7e9, (1.0, 2.0, -3.0), (0.5, 0.0, 0.0), (0.0, 0.1, 0.0),
+                     (60.0, 0.0, -10.0), 2, "OFFBOARD", True, 0, "flying")
+DECISION = DecisionMsg(1, 3, 1.7e9, (0.0, 0.1, 0.0), True, 0, 1, 7, False, "individual", (4,),
+                       2.5, 0.004, 0.02)
+RECORDS = {"VehicleState": STATE, "DecisionMsg": DECISION,
+           "ObstacleTrack": ObstacleTrack(1, "crosser", 1.7e9, (10.0, 5.0, -8.0),
+                                          (0.0, -3.0, 0.0), 6.0, "truth"),
+           "MissionGo": MissionGo(1, 1.7e9), "Liveliness": codec.Liveliness(True),
+           "BadSample": codec.BadSample("fleet/f/vehicles/1/state", "undecodable", 2, "c1c2")}
+
+
+@pytest.mark.parametrize("name", sorted(codec.RECORD_TYPES))
+def test_foxglove_parses_every_record_schema(name):
+    schema = json.loads(codec.json_schema(name))
+    assert foxglove_problems(schema) == []
+    assert schema["title"] == name and set(schema["properties"]) >= set(schema["required"])
+
+
+def test_the_rules_reject_what_foxglove_rejects():
+    """The checker is not a rubber stamp: the schemas msgspec generates for the payloads as
+    objects (what recordings carried before) fail it exactly where Foxglove failed."""
+    problems = []
+    for cls in (VehicleState, DecisionMsg, ObstacleTrack):
+        as_object = msgspec.defstruct(cls.__name__, [
+            (f.name, f.type | None if f.name == "time_to_collision_s" else f.type)
+            for f in msgspec.structs.fields(cls)])
+        problems += foxglove_problems(msgspec.json.schema(as_object)["$defs"][cls.__name__])
+    assert any(p.endswith(".position_ned_m: unsupported array item type None") for p in problems)
+    assert any(p.endswith(".status: unsupported field type None") for p in problems)  # enum
+    assert any(p.endswith(".time_to_collision_s: unsupported field type None") for p in problems)
+    assert foxglove_problems({"type": "object", "properties": {"x": {"type": ["number", "null"]}}})
+    assert foxglove_problems({"type": "object", "properties": {"x": {"type": "null"}}})
+
+
+@pytest.mark.parametrize("name", sorted(RECORDS))
+def test_every_record_validates_against_its_schema_and_reads_back(name):
+    record = RECORDS[name]
+    data = codec.to_json(record)
+    jsonschema.validate(json.loads(data), json.loads(codec.json_schema(name)))
+    assert codec.from_json(name, data) == record
+
+
+def test_no_collision_predicted_is_left_out_and_reads_back_as_inf():
+    endless = msgspec.structs.replace(DECISION, time_to_collision_s=math.inf)
+    obj = json.loads(codec.to_json(endless))
+    assert "time_to_collision_s" not in obj and obj["compute_s"] == 0.004
+    jsonschema.validate(obj, json.loads(codec.json_schema("DecisionMsg")))
+    assert codec.from_json("DecisionMsg", codec.to_json(endless)).time_to_collision_s == math.inf
+    # recordings made before wrote null there
+    old = dict(obj, time_to_collision_s=None)
+    assert codec.from_json("DecisionMsg", json.dumps(old).encode()) == endless
+
+
+def test_a_wrong_vector_length_or_status_fails_validation():
+    schema = json.loads(codec.json_schema("VehicleState"))
+    obj = json.loads(codec.to_json(STATE))
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(dict(obj, position_ned_m=[1.0, 2.0]), schema)
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(dict(obj, status="dancing"), schema)

@@ -169,6 +169,14 @@ class FleetModel:
             return "stale"
         return "no token" if entry.alive is None else "ok"
 
+    def obstacle_health(self, entry: ObstacleEntry, now_s: float) -> str:
+        """``live``, ``stale`` (its track silent for stale_after_s) or ``ended`` (silent past
+        forget_s: the tracker dropped it or the flight is over; no longer a nearest obstacle)."""
+        age_s = now_s - entry.recv_s
+        if age_s > self.forget_s:
+            return "ended"
+        return "stale" if age_s > self.stale_after_s else "live"
+
     def snapshot(self, now_s: float, trails: bool = False) -> dict[str, Any]:
         """Everything a view shows, as JSON-able builtins (the ``--json`` document)."""
         vehicles = [self._vehicle_row(self.vehicles[vid], now_s, trails)
@@ -185,7 +193,8 @@ class FleetModel:
             "vehicles": vehicles,
             "obstacles": [{"id": oid, "centre_ned_m": _rv(o.track.centre_ned_m),
                            "velocity_ned_mps": _rv(o.track.velocity_ned_mps),
-                           "radius_m": o.track.radius_m, "age_s": _r(now_s - o.recv_s)}
+                           "radius_m": o.track.radius_m, "age_s": _r(now_s - o.recv_s),
+                           "health": self.obstacle_health(o, now_s)}
                           for oid, o in sorted(self.obstacles.items())],
             "messages": self.messages,
             "alarms": sum(bool(v["alarms"]) for v in vehicles),
@@ -201,9 +210,13 @@ class FleetModel:
     def _vehicle_row(self, entry: VehicleEntry, now_s: float, trails: bool) -> dict[str, Any]:
         health = self.health(entry, now_s)
         s, d = entry.state, entry.decision
+        # A gone vehicle's process left: its last mode and arming are history, not its state.
+        gone = health == "gone"
         row: dict[str, Any] = {
-            "id": entry.id, "status": s.status if s else None, "mode": s.mode if s else None,
-            "armed": s.armed if s else None,
+            "id": entry.id, "status": "gone" if gone else s.status if s else None,
+            "last_status": s.status if s else None,
+            "mode": s.mode if s and not gone else None,
+            "armed": s.armed if s and not gone else None,
             "position_ned_m": _rv(s.position_ned_m) if s else None,
             "speed_mps": _r(math.hypot(*s.velocity_ned_mps)) if s else None,
             "target_ned_m": _rv(s.target_ned_m) if s else None,
@@ -238,7 +251,7 @@ class FleetModel:
         """Closest obstacle surface; clearance = distance to the centre - radius (the limit)."""
         best: dict[str, Any] | None = None
         for oid, o in self.obstacles.items():
-            if now_s - o.recv_s > self.forget_s:
+            if self.obstacle_health(o, now_s) == "ended":
                 continue
             dist = math.dist(s.position_ned_m, _moved(o.track.centre_ned_m, o.track.velocity_ned_mps,
                                                   s.t_meas_s - o.track.t_meas_s))

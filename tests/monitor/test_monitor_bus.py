@@ -28,7 +28,7 @@ from .conftest import Processes, monitor_once_json
 
 pytestmark = pytest.mark.timeout(60)
 
-ROW_FIELDS = {"id", "status", "mode", "armed", "position_ned_m", "speed_mps", "target_ned_m",
+ROW_FIELDS = {"id", "status", "last_status", "mode", "armed", "position_ned_m", "speed_mps", "target_ned_m",
               "distance_to_target_m", "nearest_obstacle", "nearest_neighbour", "decision",
               "age_s", "link", "alarms"}
 

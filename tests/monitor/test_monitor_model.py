@@ -88,9 +88,23 @@ def test_silent_vehicle_turns_stale_and_a_vanished_token_is_gone_but_still_liste
     row = rows(m, T + 2.0)[0]
     assert row["link"]["health"] == "gone" and "gone" in row["alarms"]
     assert row["position_ned_m"] == [0.0, 0.0, -10.0]  # last known, not dropped
+    # its process left: not flying/OFFBOARD/armed any more, the last report kept apart
+    assert (row["status"], row["mode"], row["armed"], row["last_status"]) == (
+        "gone", None, None, "flying")
     m.on_alive("0", True)  # back
     m.on_sample(f"fleet/{F}/vehicles/0/state", state(0, (1.0, 0.0, -10.0)), T + 3.0)
-    assert rows(m, T + 3.0)[0]["link"]["health"] == "ok"
+    back = rows(m, T + 3.0)[0]
+    assert back["link"]["health"] == "ok" and (back["status"], back["mode"]) == ("flying", "OFFBOARD")
+
+
+def test_an_obstacle_whose_track_stops_turns_stale_then_ended_and_is_no_longer_nearest():
+    m = FleetModel(F, stale_after_s=1.5, forget_s=10.0)
+    m.on_sample(f"fleet/{F}/vehicles/0/state", state(0, (0.0, 0.0, -10.0)), T)
+    m.on_sample(f"fleet/{F}/obstacles/rock", obstacle((0.0, 20.0, -10.0)), T)
+    health = {t: m.snapshot(T + t)["obstacles"][0]["health"] for t in (1.0, 2.0, 10.5)}
+    assert health == {1.0: "live", 2.0: "stale", 10.5: "ended"}
+    assert rows(m, T + 2.0)[0]["nearest_obstacle"]["id"] == "rock"  # stale: still avoided
+    assert rows(m, T + 10.5)[0]["nearest_obstacle"] is None
 
 
 def test_a_token_before_any_data_is_waiting_and_data_without_a_token_is_flagged():

@@ -1,73 +1,79 @@
 // Fleet monitor page: polls /api/snapshot (the same JSON as `companion monitor --once --json`
-// plus trails) and draws a top and a side view, and the same table and alarms as the terminal.
+// plus trails), draws the top and side views (plot.js), the legend, and the same table and
+// alarms as the terminal. Vehicles are coloured by a chosen field: status by default, or any
+// field the snapshot carries per vehicle (group today; a formation id once states carry one).
 "use strict";
 
 const POLL_MS = 250;
+const STATUS_COLOURS = {
+  starting: "#9e9e9e", takeoff: "#8e24aa", positioning: "#f9a825", ready: "#00897b",
+  flying: "#1565c0", arrived: "#2e7d32", landing: "#6d4c41", failsafe: "#d50000",
+  stopped: "#455a64", gone: "#888888",
+};
+const PALETTE = ["#1565c0", "#2e7d32", "#8e24aa", "#f9a825", "#00897b", "#6d4c41", "#c2185b", "#455a64"];
+// What a vehicle can be coloured by: a name and the value it takes (undefined: not carried).
+const COLOUR_BY = {
+  status: (v) => v.status,
+  group: (v) => (v.decision ? v.decision.group : undefined),
+  formation: (v) => v.formation,
+};
+let colourBy = "status";
 let updates = 0;
+let last = null;
 
 function fmt(x, digits = 1) { return x === null || x === undefined ? "-" : x.toFixed(digits); }
 function near(n) { return n ? `${n.id} ${fmt(n.distance_m)}/${n.clearance_m >= 0 ? "+" : ""}${fmt(n.clearance_m)}` : "-"; }
 
-function colour(v) {
-  if (v.link.health === "gone") return "#999";
-  return v.alarms.length ? "#d00" : "#1565c0";
+function colourOf(v) {
+  if (v.link.health === "gone") return STATUS_COLOURS.gone;
+  const value = COLOUR_BY[colourBy](v);
+  if (value === undefined || value === null) return "#9e9e9e";
+  if (colourBy === "status") return STATUS_COLOURS[value] || "#9e9e9e";
+  const n = typeof value === "number" ? value : [...String(value)].reduce((a, ch) => a * 31 + ch.charCodeAt(0), 7);
+  return PALETTE[Math.abs(n) % PALETTE.length];
 }
 
-// A view maps two world axes onto a canvas with one scale (true proportions, true radii).
-function fit(points, canvas) {
-  let [x0, x1, y0, y1] = [Infinity, -Infinity, Infinity, -Infinity];
-  for (const [x, y, r] of points) {
-    x0 = Math.min(x0, x - r); x1 = Math.max(x1, x + r);
-    y0 = Math.min(y0, y - r); y1 = Math.max(y1, y + r);
-  }
-  if (!isFinite(x0)) { [x0, x1, y0, y1] = [-10, 10, -10, 10]; }
-  const pad = 0.08 * Math.max(x1 - x0, y1 - y0, 10);
-  x0 -= pad; x1 += pad; y0 -= pad; y1 += pad;
-  const s = Math.min(canvas.width / (x1 - x0), canvas.height / (y1 - y0));
-  const cx = (x0 + x1) / 2, cy = (y0 + y1) / 2;
-  return { s, px: (x) => canvas.width / 2 + (x - cx) * s, py: (y) => canvas.height / 2 - (y - cy) * s };
+function item(kind, colour, text) {
+  const li = document.createElement("li");
+  const c = document.createElement("canvas");
+  glyph(c, kind, colour);
+  const span = document.createElement("span");
+  span.textContent = text;
+  li.dataset.legend = text;
+  li.append(c, span);
+  return li;
 }
 
-// axes(p) -> [horizontal, vertical] world coordinates of an NED point.
-function draw(canvas, snap, axes) {
-  const ctx = canvas.getContext("2d");
-  ctx.clearRect(0, 0, canvas.width, canvas.height);
-  const pts = [];
+// The legend lists what this snapshot shows: one entry per colour in use, then the symbols.
+function legend(snap) {
+  const values = new Map();
   for (const v of snap.vehicles) {
-    if (v.position_ned_m) pts.push([...axes(v.position_ned_m), 1]);
-    if (v.target_ned_m) pts.push([...axes(v.target_ned_m), 1]);
-    for (const p of v.trail_ned_m || []) pts.push([...axes(p), 0]);
+    if (v.link.health === "gone") continue;
+    const value = COLOUR_BY[colourBy](v);
+    if (value !== undefined && value !== null) values.set(String(value), colourOf(v));
   }
-  for (const o of snap.obstacles) pts.push([...axes(o.centre_ned_m), o.radius_m]);
-  const m = fit(pts, canvas);
-  ctx.lineWidth = 1;
-  for (const o of snap.obstacles) {
-    const [x, y] = axes(o.centre_ned_m);
-    ctx.beginPath(); ctx.arc(m.px(x), m.py(y), o.radius_m * m.s, 0, 2 * Math.PI);
-    ctx.fillStyle = "rgba(230,120,0,0.25)"; ctx.fill(); ctx.strokeStyle = "#e67800"; ctx.stroke();
-    ctx.fillStyle = "#a50"; ctx.fillText(o.id, m.px(x) + 3, m.py(y) - 3);
-  }
-  for (const v of snap.vehicles) {
-    if (!v.position_ned_m) continue;
-    const c = colour(v);
-    const trail = v.trail_ned_m || [];
-    ctx.strokeStyle = c; ctx.globalAlpha = 0.4; ctx.beginPath();
-    trail.forEach((p, i) => { const [x, y] = axes(p); i ? ctx.lineTo(m.px(x), m.py(y)) : ctx.moveTo(m.px(x), m.py(y)); });
-    ctx.stroke(); ctx.globalAlpha = 1;
-    const [tx, ty] = axes(v.target_ned_m);
-    ctx.strokeStyle = "#2a2"; ctx.beginPath();
-    ctx.moveTo(m.px(tx) - 4, m.py(ty) - 4); ctx.lineTo(m.px(tx) + 4, m.py(ty) + 4);
-    ctx.moveTo(m.px(tx) + 4, m.py(ty) - 4); ctx.lineTo(m.px(tx) - 4, m.py(ty) + 4); ctx.stroke();
-    const [x, y] = axes(v.position_ned_m);
-    ctx.fillStyle = c; ctx.beginPath(); ctx.arc(m.px(x), m.py(y), 5, 0, 2 * Math.PI); ctx.fill();
-    ctx.fillText(String(v.id), m.px(x) + 6, m.py(y) - 6);
-  }
-  ctx.fillStyle = "#555"; ctx.fillText(`10 m = ${(10 * m.s).toFixed(0)} px`, 6, canvas.height - 6);
+  const entries = [...values].sort().map(([value, c]) => item("vehicle", c, colourBy === "status" ? value : `${colourBy} ${value}`));
+  entries.push(item("alarm", "#d00", "alarm (see the table)"), item("stale", "#555", "stale: silent"),
+    item("gone", "#888", "gone: process left"), item("target", "#555", "target (its colour)"),
+    item("trail", "#555", "trail, last minute"), item("obstacle", "", "obstacle, true radius, arrow: next 2 s"),
+    item("obstacle stale", "", "obstacle track stale"), item("obstacle ended", "", "obstacle track ended"));
+  document.getElementById("legend").replaceChildren(...entries);
+}
+
+function colourChoices(snap) {
+  const select = document.getElementById("colour-by");
+  const have = Object.keys(COLOUR_BY).filter((k) => snap.vehicles.some((v) => COLOUR_BY[k](v) !== undefined && COLOUR_BY[k](v) !== null));
+  const now = [...select.options].map((o) => o.value);
+  if (have.join() === now.join()) return;
+  select.replaceChildren(...have.map((k) => { const o = document.createElement("option"); o.value = o.textContent = k; return o; }));
+  if (!have.includes(colourBy)) colourBy = "status";
+  select.value = colourBy;
 }
 
 function row(v) {
   const d = v.decision, p = v.position_ned_m;
-  return [v.id, v.status || "-", v.mode || "-", v.armed === null ? "-" : v.armed ? "yes" : "no",
+  const status = v.link.health === "gone" && v.last_status ? `gone (was ${v.last_status})` : v.status || "-";
+  return [v.id, status, v.mode || "-", v.armed === null ? "-" : v.armed ? "yes" : "no",
     p ? p.map((x) => fmt(x)).join(" ") : "-", fmt(v.speed_mps), fmt(v.distance_to_target_m),
     near(v.nearest_obstacle), near(v.nearest_neighbour),
     d ? `${d.feasible ? "ok" : "INFEASIBLE"} ${d.group}/${d.part}` : "-",
@@ -75,29 +81,56 @@ function row(v) {
     v.alarms.join(", ")];
 }
 
+function cells(tr, values) {
+  for (const value of values) { const td = document.createElement("td"); td.textContent = value; tr.append(td); }
+  return tr;
+}
+
 function show(snap) {
+  last = snap;
   document.getElementById("fleet").textContent = snap.fleet;
-  const t = snap.mission && snap.mission.time_s !== null ? `t = ${fmt(snap.mission.time_s)} s` : "no mission go yet";
-  document.getElementById("clock").textContent = t;
+  const clock = document.getElementById("clock");
+  clock.className = "";
+  clock.textContent = snap.mission && snap.mission.time_s !== null ? `t = ${fmt(snap.mission.time_s)} s` : "no mission go yet";
   document.getElementById("counts").textContent =
     `${snap.vehicles.length} vehicles, ${snap.alarms} alarming, ${snap.messages} messages`;
+  const gone = snap.vehicles.filter((v) => v.link.health === "gone").length;
+  const flight = document.getElementById("flight");
+  const over = snap.vehicles.length > 0 && gone === snap.vehicles.length;
+  flight.className = over ? "over" : "";
+  flight.textContent = over ? "flight over: every vehicle is gone" : gone ? `${gone} gone` : "";
   const e = snap.errors;
   document.getElementById("errors").textContent = e.total ? `${e.total} bad samples (${Object.keys(e.by_key).join(", ")})` : "";
-  const body = document.querySelector("#vehicles tbody");
-  body.replaceChildren(...snap.vehicles.map((v) => {
+  colourChoices(snap);
+  document.querySelector("#vehicles tbody").replaceChildren(...snap.vehicles.map((v) => {
     const tr = document.createElement("tr");
     tr.dataset.vehicle = v.id;
     tr.className = v.link.health === "gone" ? "gone" : v.alarms.length ? "alarm" : "";
-    for (const cell of row(v)) { const td = document.createElement("td"); td.textContent = cell; tr.append(td); }
-    return tr;
+    return cells(tr, row(v));
   }));
-  draw(document.getElementById("top"), snap, (p) => [p[1], p[0]]);
-  draw(document.getElementById("side"), snap, (p) => [p[0], -p[2]]);
+  document.querySelector("#obstacles tbody").replaceChildren(...snap.obstacles.map((o) => {
+    const tr = document.createElement("tr");
+    tr.dataset.obstacle = o.id;
+    tr.className = o.health === "live" ? "" : o.health;
+    return cells(tr, [o.id, o.health, o.centre_ned_m.map((x) => fmt(x)).join(" "),
+      fmt(Math.hypot(...o.velocity_ned_mps)), fmt(o.radius_m), fmt(o.age_s)]);
+  }));
+  document.getElementById("obstacles").hidden = snap.obstacles.length === 0;
+  legend(snap);
+  redraw();
   updates += 1;
   const u = document.getElementById("updates");
   u.textContent = u.dataset.updates = String(updates);
   document.getElementById("updated").textContent = new Date(snap.time_s * 1000).toISOString();
 }
+
+const views = [
+  new Plot(document.getElementById("top"), (p) => [p[1], p[0]], "east", "north"),
+  new Plot(document.getElementById("side"), (p) => [p[0], -p[2]], "north", "altitude"),
+];
+function redraw() { if (last) for (const view of views) view.draw(last, colourOf); }
+new ResizeObserver(redraw).observe(document.querySelector("main"));
+document.getElementById("colour-by").addEventListener("change", (ev) => { colourBy = ev.target.value; if (last) { legend(last); redraw(); } });
 
 async function poll() {
   try {
@@ -105,7 +138,9 @@ async function poll() {
     const snap = await r.json();
     if (snap.vehicles) show(snap);
   } catch (err) {
-    document.getElementById("clock").textContent = `monitor unreachable (${err})`;
+    const clock = document.getElementById("clock");
+    clock.className = "down";
+    clock.textContent = `monitor unreachable (${err.message || err}): showing the last snapshot`;
   }
   setTimeout(poll, POLL_MS);
 }

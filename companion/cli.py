@@ -12,7 +12,7 @@ import argparse
 import asyncio
 import sys
 
-from .config import ConfigError, load_config
+from .config import ConfigError, Mission, load_config
 from .logs import event, setup
 from .monitor import cli as monitor_cli
 
@@ -23,16 +23,11 @@ def _load(args: argparse.Namespace, vehicle: int) -> int:
 
 
 def _check(args: argparse.Namespace) -> int:
-    import msgspec
-
-    from .config import FleetFile
+    from .config import read_fleet_file
 
     if args.vehicle is not None:
         return _load(args, args.vehicle)
-    try:
-        fleet = msgspec.toml.decode(open(args.config, "rb").read(), type=FleetFile)
-    except (OSError, msgspec.ValidationError, msgspec.DecodeError) as exc:
-        raise ConfigError(f"{args.config}: {exc}") from exc
+    fleet = read_fleet_file(args.config)
     for entry in fleet.vehicles:
         _load(args, entry.id)
     print(f"{args.config}: ok ({len(fleet.vehicles)} vehicles)")
@@ -48,18 +43,39 @@ def _run(args: argparse.Namespace) -> int:
     return asyncio.run(run(config))
 
 
+_RUN_EPILOG = f"""\
+setup: connects to the vehicle's PX4 (MAVLink), waits for its health and a position fix,
+takes off to mission.takeoff_alt_m and starts offboard; each step waits at most
+mission.setup_timeout_s (default {Mission().setup_timeout_s:g} s). With mission.wait_for_go (default) it then hovers at
+its start, status "ready", until the fleet's mission go, and flies.
+
+exit codes:
+  0  stopped by SIGINT/SIGTERM (offboard stopped: PX4 holds)
+  1  the vehicle could not be set up within mission.setup_timeout_s (see the log's why)
+  2  bad config or arguments: nothing flew
+"""
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="companion", description="The flight companion: fly one vehicle of a formation, check a fleet file, watch a fleet.")
     sub = parser.add_subparsers(dest="command", required=True)
-    run = sub.add_parser("run", help="fly one vehicle of a fleet")
+    run = sub.add_parser("run", help="fly one vehicle of a fleet",
+                         description="Fly vehicle ID of a fleet file: one companion per PX4.",
+                         epilog=_RUN_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     run.add_argument("--config", required=True, help="fleet file (TOML, see config/fleet/)")
     run.add_argument("--vehicle", required=True, type=int, help="vehicle id in the fleet file")
     run.set_defaults(func=_run)
-    check = sub.add_parser("check", help="validate a fleet file without flying")
-    check.add_argument("--config", required=True)
-    check.add_argument("--vehicle", type=int)
+    check = sub.add_parser("check", help="validate a fleet file without flying",
+                           description="Validate a fleet file as `companion run` would, for every "
+                                       "vehicle (or one), without connecting to anything. "
+                                       "Exit 0: valid; 2: the first problem, naming the key.")
+    check.add_argument("--config", required=True, help="fleet file (TOML, see config/fleet/)")
+    check.add_argument("--vehicle", type=int,
+                       help="check only this vehicle's merged config (default: every vehicle)")
     check.set_defaults(func=_check)
-    monitor = sub.add_parser("monitor", help="watch a fleet: live table, page, recording")
+    monitor = sub.add_parser("monitor", help="watch a fleet: live table, page, recording",
+                             description="Watch a fleet from any machine that reaches its bus "
+                                         "(it only listens). Exit 2: bad arguments or setup.")
     monitor_cli.add_arguments(monitor)
     monitor.set_defaults(func=monitor_cli.main_from_args)
     return parser

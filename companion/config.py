@@ -126,16 +126,26 @@ def default_mavlink_url(vehicle_id: int) -> str:
     return f"udpin://0.0.0.0:{MAVLINK_BASE_PORT + vehicle_id}"
 
 
+def read_fleet_file(path: str | Path) -> FleetFile:
+    """The fleet file as written (no overrides applied); ConfigError saying what is wrong."""
+    path = Path(path)
+    try:
+        return msgspec.toml.decode(path.read_bytes(), type=FleetFile)
+    except FileNotFoundError as exc:
+        raise ConfigError(f"{path}: no such config file") from exc
+    except IsADirectoryError as exc:
+        raise ConfigError(f"{path}: is a directory, not a fleet file (TOML)") from exc
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read it ({exc.strerror})") from exc
+    except (msgspec.ValidationError, msgspec.DecodeError) as exc:
+        raise ConfigError(f"{path}: {exc}") from exc
+
+
 def load_config(path: str | Path, vehicle_id: int) -> CompanionConfig:
     """Read the fleet file, apply vehicle ``vehicle_id``'s overrides, check every value."""
     path = Path(path)
     where = f"{path} (vehicle {vehicle_id})"
-    try:
-        fleet = msgspec.toml.decode(path.read_bytes(), type=FleetFile)
-    except FileNotFoundError as exc:
-        raise ConfigError(f"{path}: no such config file") from exc
-    except (msgspec.ValidationError, msgspec.DecodeError) as exc:
-        raise ConfigError(f"{path}: {exc}") from exc
+    fleet = read_fleet_file(path)
     ids = sorted(v.id for v in fleet.vehicles)
     if len(set(ids)) != len(ids):
         raise ConfigError(f"{path}: vehicle ids must be unique - at `$.vehicles`")

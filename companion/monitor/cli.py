@@ -11,13 +11,22 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import math
 import signal
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
-from companion.config import ConfigError, FleetFile, ZenohSettings, load_config
+from companion.config import ConfigError, ZenohSettings, load_config, read_fleet_file
+
+from .discovery import BusSource
+from .model import FleetModel
+from .record import Recorder
+from .web import WebView, parse_address
+
+__all__ = ["add_arguments", "add_bus_arguments", "bus_settings", "fleet_defaults",
+           "main_from_args"]
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
@@ -39,19 +48,33 @@ def fleet_defaults(args: argparse.Namespace) -> dict[str, Any]:
     """The fleet file's view of the bus and limits (empty without ``--config``)."""
     if not args.config:
         return {}
-    import msgspec
-
-    try:
-        fleet = msgspec.toml.decode(Path(args.config).read_bytes(), type=FleetFile)
-    except (OSError, msgspec.ValidationError, msgspec.DecodeError) as exc:
-        raise ConfigError(f"{args.config}: {exc}") from exc
+    fleet = read_fleet_file(args.config)
+    if not fleet.vehicles:
+        raise ConfigError(f"{args.config}: no [[vehicles]]: not a fleet file to watch")
     config = load_config(args.config, min(v.id for v in fleet.vehicles))
     return {"fleet": config.fleet.name, "zenoh": config.zenoh, "d_safe_m": config.limits.d_safe_m,
             "stale_after_s": config.control.staleness_s, "forget_s": config.control.forget_s}
 
 
+_IP_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
+
+
+def _check_endpoint(endpoint: str) -> None:
+    """``proto/address``, with a port for the IP protocols (Zenoh would only log a bad one)."""
+    proto, _, address = endpoint.partition("/")
+    port = address.split("#", 1)[0].split("?", 1)[0].rpartition(":")[2]
+    if not proto or not address or (proto in _IP_PROTOCOLS and not (
+            port.isdigit() and int(port) <= 65535)):
+        raise ConfigError(f"bad Zenoh endpoint {endpoint!r}: expected PROTO/HOST:PORT, "
+                          "e.g. tcp/127.0.0.1:7447")
+
+
 def bus_settings(args: argparse.Namespace, defaults: dict[str, Any]) -> tuple[str | None, ZenohSettings]:
-    """Fleet name and Zenoh settings: flags over the fleet file over the defaults."""
+    """Fleet name and Zenoh settings: flags over the fleet file over the defaults.
+
+    Refuses (ConfigError) settings that can reach no one: client mode without an endpoint,
+    or a peer that neither connects, listens nor scouts (it would hear nothing, and what it
+    publishes would reach no one, while looking as if it worked)."""
     import msgspec
 
     base: ZenohSettings = defaults.get("zenoh", ZenohSettings())
@@ -59,8 +82,14 @@ def bus_settings(args: argparse.Namespace, defaults: dict[str, Any]) -> tuple[st
                                  ("listen", args.listen),
                                  ("multicast_scouting", args.multicast_scouting)) if v is not None}
     settings = msgspec.structs.replace(base, **changes)
+    for endpoint in (*settings.connect, *settings.listen):
+        _check_endpoint(endpoint)
     if settings.mode == "client" and not settings.connect:
-        raise ConfigError("client mode needs --connect ENDPOINT")
+        raise ConfigError("client mode needs --connect ENDPOINT (the Zenoh router)")
+    if not (settings.connect or settings.listen or settings.multicast_scouting):
+        raise ConfigError("no way to reach the fleet: give --connect ENDPOINT (a router or a "
+                          "peer), --listen ENDPOINT (for peers to connect to), "
+                          "--multicast-scouting, or --config FLEET.toml with a [zenoh] table")
     return args.fleet or defaults.get("fleet"), settings
 
 
@@ -82,26 +111,88 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="a vehicle this silent is stale (default: control.staleness_s, 1.5)")
 
 
+def _positive(name: str, value: float | None, allow_zero: bool = False) -> None:
+    if value is not None and not (math.isfinite(value) and (value >= 0 if allow_zero else value > 0)):
+        raise ConfigError(f"{name} must be a finite number {'>= 0' if allow_zero else '> 0'}, "
+                          f"got {value}")
+
+
 def main_from_args(args: argparse.Namespace) -> int:
+    """Check every argument, then open the page, the recording and the bus, in that order:
+    a bad address, an unwritable file or an unreachable router is exit 2 with the reason, and
+    whatever was already open is closed again (no session or thread left running)."""
     defaults = fleet_defaults(args)
     fleet, settings = bus_settings(args, defaults)
     if not fleet:
         raise ConfigError("which fleet? --fleet NAME or --config FLEET.toml")
     if args.json and not args.once:
         raise ConfigError("--json needs --once (a live view is the table or --web)")
-    return asyncio.run(_monitor(args, fleet, settings, defaults))
+    _positive("--refresh-hz", args.refresh_hz)
+    _positive("--wait-s", args.wait_s, allow_zero=True)
+    _positive("--d-safe-m", args.d_safe_m)
+    _positive("--stale-after-s", args.stale_after_s)
+    if args.once and (args.web or args.record):
+        raise ConfigError("--once prints one snapshot and exits: no --web or --record with it")
+    if args.record and Path(args.record).is_dir():
+        raise ConfigError(f"--record {args.record}: is a directory; give a file name (FILE.mcap)")
+    try:
+        address = parse_address(args.web) if args.web else None
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from exc
+    return asyncio.run(_monitor(args, fleet, settings, defaults, address))
+
+
+class _Opened:
+    """What the monitor opened, closed in the safe order: the recorder's subscribers before
+    the session they live on, then the page, then the session."""
+
+    def __init__(self) -> None:
+        self.web: WebView | None = None
+        self.recorder: Recorder | None = None
+        self.source: BusSource | None = None
+
+    def close(self) -> None:
+        if self.recorder is not None:
+            self.recorder.close()
+        if self.web is not None:
+            self.web.close()
+        if self.source is not None:
+            self.source.close()
+
+
+def _open(args: argparse.Namespace, fleet: str, settings: ZenohSettings,
+          address: tuple[str, int] | None, model: FleetModel,
+          loop: asyncio.AbstractEventLoop) -> _Opened:
+    import zenoh
+
+    opened = _Opened()
+    step = ""
+    try:
+        if address is not None:
+            step = f"serve the page on {args.web}"
+            opened.web = WebView(*address)
+        if args.record:
+            step = f"record into {args.record}"
+            opened.recorder = Recorder(Path(args.record), fleet)
+        step = f"join the fleet's bus ({settings.mode}, connect {settings.connect or '-'})"
+        opened.source = BusSource(model, settings, loop)
+        if opened.recorder is not None:
+            opened.recorder.attach(opened.source.session)
+    except (OSError, zenoh.ZError) as exc:
+        opened.close()
+        if opened.recorder is not None:  # it heard nothing: no empty file left behind
+            opened.recorder.path.unlink(missing_ok=True)
+        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        raise ConfigError(f"cannot {step}: {reason}") from exc
+    return opened
 
 
 async def _monitor(args: argparse.Namespace, fleet: str, settings: ZenohSettings,
-                   defaults: dict[str, Any]) -> int:
+                   defaults: dict[str, Any], address: tuple[str, int] | None) -> int:
     from rich.console import Console
     from rich.live import Live
 
-    from .discovery import BusSource
-    from .model import FleetModel
-    from .record import Recorder
     from .table import render
-    from .web import WebView, parse_address
 
     loop = asyncio.get_running_loop()
     model = FleetModel(
@@ -110,9 +201,8 @@ async def _monitor(args: argparse.Namespace, fleet: str, settings: ZenohSettings
         stale_after_s=args.stale_after_s if args.stale_after_s is not None
         else defaults.get("stale_after_s", 1.5),
         forget_s=defaults.get("forget_s", 10.0))
-    source = BusSource(model, settings, loop)
-    recorder = Recorder(Path(args.record), fleet).attach(source.session) if args.record else None
-    web = WebView(*parse_address(args.web)) if args.web else None
+    opened = _open(args, fleet, settings, address, model, loop)
+    web, recorder = opened.web, opened.recorder
     stop = asyncio.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
@@ -150,9 +240,6 @@ async def _monitor(args: argparse.Namespace, fleet: str, settings: ZenohSettings
                 live.stop()
         return 0
     finally:
+        opened.close()
         if recorder is not None:
-            recorder.close()
             print(f"recorded {recorder.messages} messages into {args.record}", file=sys.stderr)
-        if web is not None:
-            web.close()
-        source.close()

@@ -44,7 +44,9 @@ def build_arg_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                         help="override a PX4 parameter on every vehicle (repeatable)")
     parser.add_argument("--seed", type=int, default=0, help="seed for wind and sensor noise")
-    parser.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
+    parser.add_argument("--log-level", default="INFO", type=str.upper,
+                        choices=("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL"),
+                        help="logging level (default INFO)")
 
 
 def _params(pairs: list[str]) -> dict[str, float]:
@@ -68,7 +70,7 @@ async def _serve(fleet: Fleet) -> None:
 
 def main_from_args(args: argparse.Namespace) -> int:
     """Run until Ctrl-C or SIGTERM; 0 on a clean stop, 2 on bad arguments or busy ports."""
-    logging.basicConfig(level=getattr(logging, str(args.log_level).upper(), logging.INFO),
+    logging.basicConfig(level=getattr(logging, args.log_level),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         starts = load_starts(args.scenario) if args.scenario else None

@@ -1,0 +1,97 @@
+"""First use of the command lines: every bad argument or setup failure is a clear message and
+exit 2, before anything is opened or with everything opened closed again (the process exits
+by itself: a hang fails the subprocess timeout). No fleet is needed; nothing listens."""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from companion.cli import main as companion_main
+from sim.ports import free_tcp_port
+
+pytestmark = pytest.mark.timeout(60)
+
+
+def companion(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "companion.cli", *args], capture_output=True,
+                          text=True, timeout=20)
+
+
+def test_a_bare_port_for_web_is_refused_before_anything_opens():
+    proc = companion("monitor", "--fleet", "x", "--connect", "tcp/127.0.0.1:9", "--web", "8080")
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert "--web expects HOST:PORT (e.g. 127.0.0.1:8080), got '8080'" in proc.stderr
+
+
+def test_a_taken_web_port_closes_everything_and_leaves_no_recording(tmp_path: Path):
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        record = tmp_path / "r.mcap"
+        proc = companion("monitor", "--fleet", "x", "--listen", f"tcp/127.0.0.1:{free_tcp_port()}",
+                         "--web", f"127.0.0.1:{port}", "--record", str(record), "--no-table")
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert f"cannot serve the page on 127.0.0.1:{port}: Address already in use" in proc.stderr
+    assert not record.exists()
+
+
+def test_an_unreachable_router_is_exit_2_and_the_recording_is_removed(tmp_path: Path):
+    record = tmp_path / "r.mcap"
+    proc = companion("monitor", "--fleet", "x", "--mode", "client", "--connect",
+                     f"tcp/127.0.0.1:{free_tcp_port()}", "--record", str(record), "--no-table")
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert "cannot join the fleet's bus (client" in proc.stderr and not record.exists()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--fleet", "x", "--once"], "no way to reach the fleet: give --connect ENDPOINT"),
+    (["--fleet", "x", "--connect", "tcp/localhost"], "bad Zenoh endpoint 'tcp/localhost'"),
+    (["--fleet", "x", "--mode", "client"], "client mode needs --connect ENDPOINT"),
+    (["--connect", "tcp/127.0.0.1:9"], "which fleet?"),
+    (["--fleet", "x", "--connect", "tcp/127.0.0.1:9", "--refresh-hz", "nan"],
+     "--refresh-hz must be a finite number > 0, got nan"),
+    (["--fleet", "x", "--connect", "tcp/127.0.0.1:9", "--once", "--web", "127.0.0.1:0"],
+     "no --web or --record with it"),
+    (["--config", "missing.toml"], "missing.toml: no such config file"),
+])
+def test_monitor_arguments_that_cannot_work_are_refused(args, message, capsys):
+    assert companion_main(["monitor", *args]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Errno" not in err
+
+
+def test_check_names_a_missing_file_and_documents_its_options(capsys, tmp_path: Path):
+    assert companion_main(["check", "--config", str(tmp_path / "missing.toml")]) == 2
+    err = capsys.readouterr().err
+    assert err.strip() == f"companion: {tmp_path / 'missing.toml'}: no such config file"
+    assert companion_main(["check", "--config", str(tmp_path)]) == 2
+    assert "is a directory" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        companion_main(["check", "--help"])
+    text = capsys.readouterr().out
+    assert "--config CONFIG    fleet file" in text and "--vehicle VEHICLE  check only" in text
+
+
+def test_run_help_names_the_exit_codes_and_the_setup_wait(capsys):
+    with pytest.raises(SystemExit):
+        companion_main(["run", "--help"])
+    text = capsys.readouterr().out
+    assert "mission.setup_timeout_s (default 60 s)" in text
+    for code in ("0  stopped by SIGINT/SIGTERM", "1  the vehicle could not be set up",
+                 "2  bad config or arguments"):
+        assert code in text
+
+
+def test_an_unknown_log_level_is_refused(capsys):
+    from sim.cli import main as sim_main
+
+    with pytest.raises(SystemExit) as exit_:
+        sim_main(["vehicles", "--log-level", "bogus"])
+    assert exit_.value.code == 2
+    assert "invalid choice: 'BOGUS'" in capsys.readouterr().err

@@ -70,8 +70,10 @@ class LiveRun:
     def __init__(self, scenario: Scenario, out_dir: Path, options: RunOptions = RunOptions()) -> None:
         self.scenario, self.out_dir, self.opt = scenario, out_dir, options
         self.ids = [v.id for v in scenario.vehicles]
-        # Unique per run so parallel runs never hear each other.
-        self.keys = Keys(f"{scenario.name}-{os.getpid()}-{int(time.time() * 1000) % 100000}")
+        # The fleet is named after the scenario, the same every run, so a recording's topics
+        # (and a saved Foxglove layout) fit every flight of it. Parallel runs never hear each
+        # other through their ports: each has its own router on a free port, multicast off.
+        self.keys = Keys(scenario.name)
         self.log_dir = out_dir / "logs"
         self.router_port = free_tcp_port()
         self.api_remote_base = free_udp_block(len(self.ids))

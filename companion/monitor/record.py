@@ -29,7 +29,7 @@ import zenoh
 from mcap.exceptions import EndOfFile
 from mcap.records import Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
-from mcap.writer import Writer
+from mcap.writer import IndexType, Writer
 
 from companion.schema import BadPayload, decode
 
@@ -57,15 +57,31 @@ class Recorder:
         self._queue: queue.SimpleQueue[object] = queue.SimpleQueue()
         self._entities: list[zenoh.Subscriber] = []
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file: IO[bytes] = self.path.open("wb")
-        self._writer = Writer(self._file)
-        self._writer.start(profile="", library="formation-companion monitor")
-        if metadata:
-            self._writer.add_metadata("flight", metadata)
+        self._file: IO[bytes] = self.path.open("wb")  # here: a bad path fails the caller now
+        self._metadata = metadata
+        self._writer: Writer | None = None  # started by the first message, or at close
         self._schemas: dict[str, int] = {}
         self._channels: dict[tuple[str, str], int] = {}
+        #: Messages written per channel: the MCAP sequence number (from 1, per channel).
+        self._sequence: dict[int, int] = {}
         self._thread = threading.Thread(target=self._run, name="mcap-recorder", daemon=True)
         self._thread.start()
+
+    def _start(self, empty: bool) -> Writer:
+        """The MCAP writer, with only the summary groups the file will have: an empty group
+        is a summary offset pointing at nothing (``pymcap-cli doctor``:
+        SUMMARY_OFFSET_WITHOUT_GROUP). No attachments ever; schemas, channels and chunks only
+        when a message came; metadata only when given."""
+        indexes = IndexType.NONE if empty else IndexType.CHUNK | IndexType.MESSAGE
+        if self._metadata:
+            indexes |= IndexType.METADATA
+        writer = Writer(self._file, index_types=indexes, repeat_schemas=not empty,
+                        repeat_channels=not empty)
+        writer.start(profile="", library="formation-companion monitor")
+        if self._metadata:
+            writer.add_metadata("flight", self._metadata)
+        self._writer = writer
+        return writer
 
     def attach(self, session: zenoh.Session) -> Recorder:
         """Start hearing the fleet on ``session`` (liveliness with history: who is already up)."""
@@ -105,10 +121,11 @@ class Recorder:
                 if item is not None:
                     self._write(*item)  # type: ignore[misc]
                 if time.monotonic() >= next_flush_s:
-                    self._writer.flush()
+                    if self._writer is not None:
+                        self._writer.flush()
                     next_flush_s = time.monotonic() + self.flush_every_s
         finally:
-            self._writer.finish()
+            (self._writer or self._start(empty=True)).finish()
             self._file.close()
 
     def _write(self, recv_ns: int, key: str, data: bytes, alive: bool | None) -> None:
@@ -122,16 +139,18 @@ class Recorder:
                 record = codec.BadSample(key, str(exc)[:200], len(data), data.hex())
                 topic = BAD_TOPIC
         name = type(record).__name__
+        writer = self._writer or self._start(empty=False)
         channel = self._channels.get((topic, name))
         if channel is None:
             schema = self._schemas.get(name)
             if schema is None:
-                schema = self._schemas[name] = self._writer.register_schema(
+                schema = self._schemas[name] = writer.register_schema(
                     name, "jsonschema", codec.json_schema(name))
-            channel = self._channels[(topic, name)] = self._writer.register_channel(
+            channel = self._channels[(topic, name)] = writer.register_channel(
                 topic, "json", schema)
-        self._writer.add_message(channel, log_time=recv_ns, data=codec.to_json(record),  # type: ignore[arg-type]
-                                 publish_time=_publish_ns(record, recv_ns))
+        sequence = self._sequence[channel] = self._sequence.get(channel, 0) + 1
+        writer.add_message(channel, log_time=recv_ns, data=codec.to_json(record),  # type: ignore[arg-type]
+                                 publish_time=_publish_ns(record, recv_ns), sequence=sequence)
         self.messages += 1
 
 

@@ -25,6 +25,7 @@ from companion.schema import SCHEMA_VERSION, VehicleState, encode
 from sim.ports import free_tcp_port
 
 from .conftest import Processes, monitor_once_json
+from .mcap_check import check_recording
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -160,6 +161,8 @@ def test_record_stops_cleanly_on_ctrl_c_into_an_mcap_with_json_schemas(procs, fl
             assert message.publish_time == int(state["t_meas_s"] * 1e9)  # measurement time
             assert 0 <= message.log_time - message.publish_time < 0.5e9  # receive time, after it
     assert read_recording(path).complete
+    seen = check_recording(path)  # independent readers, Foxglove's schema rules
+    assert seen["messages"] == summary.statistics.message_count and set(seen["topics"]) == topics
 
 
 def test_a_killed_recorder_leaves_every_whole_chunk_readable(procs, fleet, router, tmp_path):

@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import IO
 
 import zenoh
-from mcap.exceptions import EndOfFile
+from mcap.exceptions import EndOfFile, McapError
 from mcap.records import Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import IndexType, Writer
@@ -86,17 +86,24 @@ class Recorder:
     def attach(self, session: zenoh.Session) -> Recorder:
         """Start hearing the fleet on ``session`` (liveliness with history: who is already up)."""
         def on_sample(sample: zenoh.Sample) -> None:
-            self._queue.put((time.time_ns(), str(sample.key_expr), sample.payload.to_bytes(), None))
+            self.record_sample(str(sample.key_expr), sample.payload.to_bytes())
 
         def on_alive(sample: zenoh.Sample) -> None:
-            self._queue.put((time.time_ns(), str(sample.key_expr), b"",
-                             sample.kind == zenoh.SampleKind.PUT))
+            self.record_alive(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
 
         self._entities += [
             session.declare_subscriber(f"fleet/{self.fleet}/**", on_sample),
             session.liveliness().declare_subscriber(f"fleet/{self.fleet}/alive/*", on_alive,
                                                     history=True)]
         return self
+
+    def record_sample(self, key: str, data: bytes, recv_ns: int | None = None) -> None:
+        """Record one sample of ``key`` (any thread; only stamps and enqueues)."""
+        self._queue.put((time.time_ns() if recv_ns is None else recv_ns, key, data, None))
+
+    def record_alive(self, key: str, alive: bool, recv_ns: int | None = None) -> None:
+        """Record a liveliness token of ``key`` appearing (True) or vanishing (False)."""
+        self._queue.put((time.time_ns() if recv_ns is None else recv_ns, key, b"", alive))
 
     def close(self) -> None:
         """Stop hearing, write out everything already received, and finish the file."""
@@ -171,14 +178,33 @@ class Recording:
     complete: bool
 
 
+class RecordingError(ValueError):
+    """A file that is no readable recording; the message says why (without the path)."""
+
+
+_MAGIC = b"\x89MCAP0\r\n"
+
+
 def read_recording(path: Path) -> Recording:
-    """Read a recording linearly, tolerating a missing end (a killed recorder)."""
+    """Read a recording linearly, tolerating a missing end (a killed recorder).
+
+    Raises :class:`RecordingError` for a missing or unreadable file and for one that is not
+    MCAP, so every command can say which and exit 2."""
     schemas: dict[int, str] = {}
     channels: dict[int, tuple[str, str]] = {}
     messages: list[Recorded] = []
     metadata: dict[str, dict[str, str]] = {}
     complete = False
-    with Path(path).open("rb") as f:
+    try:
+        f = Path(path).open("rb")
+    except FileNotFoundError as exc:
+        raise RecordingError("no such file") from exc
+    except OSError as exc:
+        raise RecordingError(f"cannot read it ({exc.strerror})") from exc
+    with f:
+        if f.read(len(_MAGIC)) != _MAGIC:
+            raise RecordingError("not a readable MCAP file (it does not start with MCAP's magic)")
+        f.seek(0)
         try:
             for rec in StreamReader(f).records:
                 if isinstance(rec, Schema):
@@ -196,5 +222,7 @@ def read_recording(path: Path) -> Recording:
                     complete = True
         except (EndOfFile, struct.error):  # truncated: keep every whole record before the cut
             pass
+        except McapError as exc:
+            raise RecordingError(f"not a readable MCAP file ({exc})") from exc
     messages.sort(key=lambda m: m.recv_s)
     return Recording(messages, metadata, complete)

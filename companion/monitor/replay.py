@@ -24,7 +24,7 @@ from companion.schema import encode
 
 from .cli import add_bus_arguments, bus_settings, fleet_defaults
 from .codec import PAYLOAD_TYPES, BadSample, Liveliness
-from .record import Recording, read_recording
+from .record import Recording, RecordingError, read_recording
 
 
 def _rename(key: str, fleet: str | None) -> str:
@@ -73,13 +73,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main_from_args(args: argparse.Namespace) -> int:
+    """Check the arguments and read the whole recording before joining the bus: a missing or
+    broken file, or settings that reach no one, are exit 2 with the reason."""
+    import math
+
     try:
         fleet, settings = bus_settings(args, fleet_defaults(args))
+        if not (math.isfinite(args.speed) and args.speed >= 0):
+            raise ConfigError(f"--speed must be a finite number >= 0, got {args.speed}")
+        if not (math.isfinite(args.wait_s) and args.wait_s >= 0):
+            raise ConfigError(f"--wait-s must be a finite number >= 0, got {args.wait_s}")
+        rec = read_recording(Path(args.recording))
+        if not rec.messages:
+            raise RecordingError("it holds no messages: nothing to replay")
+    except RecordingError as exc:
+        print(f"fleet-sim replay: {args.recording}: {exc}", file=sys.stderr)
+        return 2
     except ConfigError as exc:
         print(f"fleet-sim replay: {exc}", file=sys.stderr)
         return 2
-    rec = read_recording(Path(args.recording))
-    session = zenoh.open(zenoh_config(settings))
+    try:
+        session = zenoh.open(zenoh_config(settings))
+    except zenoh.ZError as exc:
+        print(f"fleet-sim replay: cannot join the bus ({settings.mode}, connect "
+              f"{settings.connect or '-'}): {exc}", file=sys.stderr)
+        return 2
     try:
         time.sleep(args.wait_s)
         sent = replay(rec, session, args.speed, fleet)

@@ -19,13 +19,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mcap.exceptions import McapError
 
 from companion.scenario import Limits
 from companion.schema import MissionGo, ObstacleTrack, VehicleState
 from sim.metrics import GRID_DT_S, Track, resample, time_grid, write_outputs
 
-from .record import Recording, read_recording
+from .record import Recording, RecordingError, read_recording
 
 DEFAULT_ARRIVAL_RADIUS_M = 2.0
 
@@ -70,8 +69,8 @@ def report(path: Path, out_dir: Path, scenario: str | None = None, d_safe_m: flo
     """Write the report of recording ``path`` into ``out_dir``; returns the summary."""
     try:
         rec = read_recording(path)
-    except McapError as exc:
-        raise ReportError(f"not a readable MCAP file ({exc})") from exc
+    except RecordingError as exc:
+        raise ReportError(str(exc)) from exc
     meta = rec.metadata.get("flight", {})
 
     def pick(given: float | None, key: str, default: float | None) -> float | None:

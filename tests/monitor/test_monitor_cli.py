@@ -95,3 +95,43 @@ def test_an_unknown_log_level_is_refused(capsys):
         sim_main(["vehicles", "--log-level", "bogus"])
     assert exit_.value.code == 2
     assert "invalid choice: 'BOGUS'" in capsys.readouterr().err
+
+
+def test_replay_refuses_a_missing_broken_or_empty_recording_and_an_unreachable_bus(
+        tmp_path: Path, capsys):
+    from companion.monitor.record import Recorder
+    from sim.cli import main as sim_main
+
+    bus = ["--connect", "tcp/127.0.0.1:9"]
+    assert sim_main(["replay", str(tmp_path / "missing.mcap"), *bus]) == 2
+    assert capsys.readouterr().err.strip().endswith("missing.mcap: no such file")
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not an mcap file at all")
+    assert sim_main(["replay", str(junk), *bus]) == 2
+    assert "junk.mcap: not a readable MCAP file" in capsys.readouterr().err
+    empty = tmp_path / "empty.mcap"
+    Recorder(empty, "f").close()
+    assert sim_main(["replay", str(empty), *bus]) == 2
+    assert "nothing to replay" in capsys.readouterr().err
+    assert sim_main(["replay", str(empty)]) == 2  # no endpoint: would replay to no one
+    assert "no way to reach the fleet" in capsys.readouterr().err
+    assert sim_main(["replay", str(empty), *bus, "--speed", "-1"]) == 2
+    assert "--speed must be a finite number >= 0" in capsys.readouterr().err
+    # a report says the same about the same files
+    assert sim_main(["report", str(tmp_path / "missing.mcap"), "--out", str(tmp_path / "r")]) == 2
+    assert capsys.readouterr().err.strip().endswith("missing.mcap: no such file")
+
+
+def test_replay_to_an_unreachable_router_is_exit_2(tmp_path: Path):
+    from companion.monitor.record import Recorder
+    from companion.schema import SCHEMA_VERSION, MissionGo, encode
+
+    path = tmp_path / "one.mcap"
+    recorder = Recorder(path, "f")
+    recorder.record_sample("fleet/f/mission", encode(MissionGo(SCHEMA_VERSION, 1.0)))
+    recorder.close()
+    proc = subprocess.run([sys.executable, "-m", "sim.cli", "replay", str(path), "--mode",
+                           "client", "--connect", f"tcp/127.0.0.1:{free_tcp_port()}"],
+                          capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert "cannot join the bus (client" in proc.stderr

@@ -75,3 +75,35 @@ def test_a_wrong_vector_length_or_status_fails_validation():
         jsonschema.validate(dict(obj, position_ned_m=[1.0, 2.0]), schema)
     with pytest.raises(jsonschema.ValidationError):
         jsonschema.validate(dict(obj, status="dancing"), schema)
+
+
+def test_a_recording_of_every_record_type_reads_in_every_reader(tmp_path):
+    """Every schema the recorder writes (all six record types, garbage included) passes
+    Foxglove's rules as read back from the file by the TypeScript reader, every message
+    validates, and pymcap-cli doctor finds no error or warning."""
+    from companion.monitor.record import BAD_TOPIC, Recorder, read_recording
+    from companion.schema import encode
+
+    from .mcap_check import check_recording
+
+    path = tmp_path / "all.mcap"
+    recorder = Recorder(path, "f", metadata={"scenario": "s"})
+    t_ns = int(1.7e9 * 1e9) + 10**8  # received 0.1 s after the payloads' measurement time
+    recorder.record_alive("fleet/f/alive/3", True, t_ns)
+    for i in range(3):
+        recorder.record_sample("fleet/f/vehicles/3/state", encode(STATE), t_ns + i)
+        recorder.record_sample("fleet/f/vehicles/3/decision", encode(
+            msgspec.structs.replace(DECISION, time_to_collision_s=math.inf if i else 2.5)), t_ns + i)
+    recorder.record_sample("fleet/f/obstacles/crosser", encode(RECORDS["ObstacleTrack"]), t_ns)
+    recorder.record_sample("fleet/f/mission", encode(RECORDS["MissionGo"]), t_ns)
+    recorder.record_sample("fleet/f/vehicles/3/state", b"\x00garbage", t_ns)
+    recorder.record_alive("fleet/f/alive/3", False, t_ns + 5)
+    recorder.close()
+    seen = check_recording(path)
+    assert seen["messages"] == 11 and seen["topics"] == {
+        "fleet/f/alive/3": 2, "fleet/f/vehicles/3/state": 3, "fleet/f/vehicles/3/decision": 3,
+        "fleet/f/obstacles/crosser": 1, "fleet/f/mission": 1, BAD_TOPIC: 1}
+    rec = read_recording(path)
+    assert {type(m.record).__name__ for m in rec.messages} == set(codec.RECORD_TYPES)
+    assert [m.record.time_to_collision_s for m in rec.messages
+            if isinstance(m.record, DecisionMsg)] == [2.5, math.inf, math.inf]

@@ -30,8 +30,11 @@ def _row(v: dict[str, Any]) -> list[str]:
     d = v["decision"]
     link = v["link"]
     pos = v["position_ned_m"]
+    status = v["status"] or "-"
+    if status == "gone" and v["last_status"]:
+        status = f"gone (was {v['last_status']})"
     return [
-        str(v["id"]), v["status"] or "-", v["mode"] or "-",
+        str(v["id"]), status, v["mode"] or "-",
         "-" if v["armed"] is None else ("yes" if v["armed"] else "no"),
         "-" if pos is None else " ".join(f"{x:.1f}" for x in pos),
         _num(v["speed_mps"]), _num(v["distance_to_target_m"]),

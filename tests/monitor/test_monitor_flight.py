@@ -1,6 +1,7 @@
 """One real short live flight (config/scenarios/short_keeping.toml, ~40 s wall): the runner's
-recording ``flight.mcap`` reports the same summary as the live ``summary.json``, and so does a
-recording of that recording replayed on a bus (at 8x) by ``companion monitor --record``.
+recording ``flight.mcap`` reads soundly in independent readers (``mcap_check``), carries the
+scenario's name in its topics, and reports the same summary as the live ``summary.json``; so
+does a recording of that recording replayed on a bus (at 8x) by ``companion monitor --record``.
 
 Tolerance: the vehicle tracks are built from the very same samples by the same code
 (:func:`sim.metrics.resample`), so everything about vehicles must be equal. Obstacles differ in
@@ -28,6 +29,8 @@ from companion.scenario import load_scenario
 from sim.ports import free_tcp_port
 from sim.runner import run_live
 
+from .mcap_check import check_recording
+
 ROOT = Path(__file__).resolve().parents[2]
 SHORT = ROOT / "config" / "scenarios" / "short_keeping.toml"
 OBSTACLE_TOLERANCE_M = 1e-6
@@ -54,6 +57,12 @@ def test_a_recorded_flight_and_its_replay_report_the_same_as_the_live_summary(pr
     live = run_live(load_scenario(SHORT), live_dir)
     live.pop("live")
     assert live == json.loads((live_dir / "summary.json").read_text())
+
+    # Sound for independent readers and Foxglove, and topics named after the scenario (the
+    # same every run, so a saved Foxglove layout fits the next flight).
+    seen = check_recording(live_dir / "flight.mcap")
+    assert all(t.startswith("fleet/short_keeping/") for t in seen["topics"]), seen["topics"]
+    assert {f"fleet/short_keeping/vehicles/{v}/state" for v in range(5)} <= set(seen["topics"])
 
     assert_same(live, report(live_dir / "flight.mcap", tmp_path / "report"))
     assert (tmp_path / "report" / "trajectories.png").exists()

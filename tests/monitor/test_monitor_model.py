@@ -175,7 +175,9 @@ def test_table_shows_alarms_gone_vehicles_and_garbage():
     console = Console(record=True, width=220)
     console.print(render(m.snapshot(T)))
     text = console.export_text()
-    assert "INFEASIBLE" in text and "gone" in text and "1 alarming" not in text
+    assert "INFEASIBLE" in text and "gone (was flying)" in text and "1 alarming" not in text
+    gone_row = next(line for line in text.splitlines() if "gone (was flying)" in line)
+    assert "OFFBOARD" not in gone_row and "yes" not in gone_row  # history, not its state
     assert "2 alarming" in text and "1 bad samples" in text and "undecodable x1" in text
 
 

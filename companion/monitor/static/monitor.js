@@ -126,7 +126,7 @@ function show(snap) {
 
 const views = [
   new Plot(document.getElementById("top"), (p) => [p[1], p[0]], "east", "north"),
-  new Plot(document.getElementById("side"), (p) => [p[0], -p[2]], "north", "altitude"),
+  new Plot(document.getElementById("side"), (p) => [p[0], -p[2]], "north", "altitude", false),
 ];
 function redraw() { if (last) for (const view of views) view.draw(last, colourOf); }
 new ResizeObserver(redraw).observe(document.querySelector("main"));

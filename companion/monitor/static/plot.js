@@ -1,6 +1,8 @@
-// Fleet monitor page, drawing: one Plot per canvas maps two world axes (metres) onto the canvas
-// with one scale (true proportions, true obstacle radii), draws a metre grid with labelled
-// axes, then obstacles, trails, targets and vehicles, and places labels so they never overlap.
+// Fleet monitor page, drawing: one Plot per canvas maps two world axes (metres) onto the canvas,
+// draws a metre grid with labelled axes, then obstacles (at their true radius), trails, targets
+// and vehicles, and places labels so they never overlap. The top view keeps one scale (true
+// proportions); the side view stretches altitude (a formation's few metres of height would
+// otherwise be a flat line), and says so in its grid note.
 // The glyphs are shared with the legend (glyph()), so the legend shows exactly what is drawn.
 "use strict";
 
@@ -35,8 +37,8 @@ const GLYPHS = {
   "obstacle ended": (ctx) => obstacleShape(ctx, 0, 0, 6, "ended"),
 };
 
-function obstacleShape(ctx, x, y, r, health) {
-  ctx.beginPath(); ctx.arc(x, y, r, 0, 2 * Math.PI);
+function obstacleShape(ctx, x, y, rx, health, ry = rx) {
+  ctx.beginPath(); ctx.ellipse(x, y, rx, ry, 0, 0, 2 * Math.PI);
   ctx.lineWidth = 1.5;
   if (health === "live") {
     ctx.fillStyle = "rgba(230,120,0,0.22)"; ctx.fill(); ctx.strokeStyle = "#e67800"; ctx.stroke();
@@ -55,9 +57,10 @@ function glyph(canvas, kind, colour) {
 }
 
 class Plot {
-  // axes(p) -> [horizontal, vertical] world coordinates (m) of an NED point.
-  constructor(canvas, axes, hName, vName) {
-    Object.assign(this, { canvas, axes, hName, vName });
+  // axes(p) -> [horizontal, vertical] world coordinates (m) of an NED point; equal: one scale
+  // for both axes, else the vertical one fits the data (at least minSpanV metres).
+  constructor(canvas, axes, hName, vName, equal = true, minSpanV = 20) {
+    Object.assign(this, { canvas, axes, hName, vName, equal, minSpanV });
   }
 
   // Match the canvas's pixels to its box (it fills its share of the window, resized or not).
@@ -79,37 +82,42 @@ class Plot {
       y0 = Math.min(y0, y - r); y1 = Math.max(y1, y + r);
     }
     if (!isFinite(x0)) [x0, x1, y0, y1] = [-10, 10, -10, 10];
-    const pad = 0.06 * Math.max(x1 - x0, y1 - y0, 10);
-    x0 -= pad; x1 += pad; y0 -= pad; y1 += pad;
     const pw = this.w - MARGIN.left - MARGIN.right, ph = this.h - MARGIN.top - MARGIN.bottom;
-    const s = Math.max(1e-6, Math.min(pw / (x1 - x0), ph / (y1 - y0)));
     const cx = (x0 + x1) / 2, cy = (y0 + y1) / 2;
+    let sx, sy;
+    if (this.equal) {
+      const pad = 0.06 * Math.max(x1 - x0, y1 - y0, 10);
+      sx = sy = Math.max(1e-6, Math.min(pw / (x1 - x0 + 2 * pad), ph / (y1 - y0 + 2 * pad)));
+    } else {
+      sx = Math.max(1e-6, pw / (1.12 * Math.max(x1 - x0, 10)));
+      sy = Math.max(1e-6, ph / (1.12 * Math.max(y1 - y0, this.minSpanV)));
+    }
     const ox = MARGIN.left + pw / 2, oy = MARGIN.top + ph / 2;
-    this.s = s;
-    this.px = (x) => ox + (x - cx) * s;
-    this.py = (y) => oy - (y - cy) * s;
-    this.world = { x0: cx - pw / 2 / s, x1: cx + pw / 2 / s, y0: cy - ph / 2 / s, y1: cy + ph / 2 / s };
+    Object.assign(this, { sx, sy });
+    this.px = (x) => ox + (x - cx) * sx;
+    this.py = (y) => oy - (y - cy) * sy;
+    this.world = { x0: cx - pw / 2 / sx, x1: cx + pw / 2 / sx, y0: cy - ph / 2 / sy, y1: cy + ph / 2 / sy };
   }
 
   grid(ctx) {
     const { x0, x1, y0, y1 } = this.world;
-    const step = niceStep(Math.max(x1 - x0, y1 - y0), Math.max(x1 - x0, y1 - y0) === x1 - x0
-      ? (this.w - MARGIN.left - MARGIN.right) / 70 : (this.h - MARGIN.top - MARGIN.bottom) / 55);
+    const stepX = niceStep(x1 - x0, (this.w - MARGIN.left - MARGIN.right) / 70);
+    const stepY = this.equal ? stepX : niceStep(y1 - y0, (this.h - MARGIN.top - MARGIN.bottom) / 45);
     const left = MARGIN.left, right = this.w - MARGIN.right, top = MARGIN.top, bottom = this.h - MARGIN.bottom;
     ctx.font = FONT; ctx.lineWidth = 1; ctx.fillStyle = "#666";
     ctx.textAlign = "center"; ctx.textBaseline = "top";
-    for (let x = Math.ceil(x0 / step) * step; x <= x1; x += step) {
+    for (let x = Math.ceil(x0 / stepX) * stepX; x <= x1; x += stepX) {
       const X = Math.round(this.px(x)) + 0.5;
-      ctx.strokeStyle = Math.abs(x) < step / 2 ? "#bbb" : "#eee";
+      ctx.strokeStyle = Math.abs(x) < stepX / 2 ? "#bbb" : "#eee";
       ctx.beginPath(); ctx.moveTo(X, top); ctx.lineTo(X, bottom); ctx.stroke();
-      ctx.fillText(fmtTick(x, step), X, bottom + 3);
+      ctx.fillText(fmtTick(x, stepX), X, bottom + 3);
     }
     ctx.textAlign = "right"; ctx.textBaseline = "middle";
-    for (let y = Math.ceil(y0 / step) * step; y <= y1; y += step) {
+    for (let y = Math.ceil(y0 / stepY) * stepY; y <= y1; y += stepY) {
       const Y = Math.round(this.py(y)) + 0.5;
-      ctx.strokeStyle = Math.abs(y) < step / 2 ? "#bbb" : "#eee";
+      ctx.strokeStyle = Math.abs(y) < stepY / 2 ? "#bbb" : "#eee";
       ctx.beginPath(); ctx.moveTo(left, Y); ctx.lineTo(right, Y); ctx.stroke();
-      ctx.fillText(fmtTick(y, step), left - 4, Y);
+      ctx.fillText(fmtTick(y, stepY), left - 4, Y);
     }
     ctx.strokeStyle = "#999"; ctx.strokeRect(left + 0.5, top + 0.5, right - left, bottom - top);
     ctx.fillStyle = "#333"; ctx.textAlign = "right"; ctx.textBaseline = "bottom";
@@ -118,7 +126,7 @@ class Plot {
     ctx.textAlign = "right"; ctx.textBaseline = "middle"; ctx.fillText(`${this.vName} (m) \u2192`, 0, 0);
     ctx.restore();
     ctx.fillStyle = "#666"; ctx.textAlign = "left"; ctx.textBaseline = "bottom";
-    ctx.fillText(`grid ${step} m`, left, this.h - 2);
+    ctx.fillText(this.equal ? `grid ${stepX} m` : `grid ${stepX} m \u00d7 ${stepY} m (${this.vName} stretched ${fmtRatio(this.sy / this.sx)}\u00d7)`, left, this.h - 2);
   }
 
   // snap: the monitor's snapshot; colourOf(v): a vehicle's colour.
@@ -137,13 +145,13 @@ class Plot {
     const labels = new Labels(this), later = [];  // obstacle labels: after the vehicles' spots
     for (const o of snap.obstacles) {
       const [x, y] = this.axes(o.centre_ned_m), X = this.px(x), Y = this.py(y);
-      obstacleShape(ctx, X, Y, o.radius_m * this.s, o.health);
+      obstacleShape(ctx, X, Y, o.radius_m * this.sx, o.health, o.radius_m * this.sy);
       if (o.health === "live") {  // where it will be in 2 s
         const [vx, vy] = this.axes(o.velocity_ned_mps);
-        arrow(ctx, X, Y, X + vx * 2 * this.s, Y - vy * 2 * this.s, "#e67800");
+        arrow(ctx, X, Y, X + vx * 2 * this.sx, Y - vy * 2 * this.sy, "#e67800");
       }
       const note = o.health === "live" ? "" : o.health === "stale" ? ` stale ${fmtAge(o.age_s)}` : " ended";
-      later.push([`${o.id}${note}`, X, Y, o.health === "ended" ? "#999" : "#a50", Math.min(o.radius_m * this.s, 40)]);
+      later.push([`${o.id}${note}`, X, Y, o.health === "ended" ? "#999" : "#a50", Math.min(o.radius_m * Math.max(this.sx, this.sy), 40)]);
     }
     for (const v of snap.vehicles) {
       if (!v.position_ned_m) continue;
@@ -182,6 +190,7 @@ class Plot {
 }
 
 function fmtTick(x, step) { return (Math.abs(x) < step / 2 ? 0 : x).toFixed(step < 1 ? 1 : 0); }
+function fmtRatio(r) { return r >= 10 ? r.toFixed(0) : r.toFixed(1); }
 function fmtAge(s) { return s === null ? "" : s < 60 ? `${s.toFixed(0)} s` : `${(s / 60).toFixed(0)} min`; }
 
 function arrow(ctx, x0, y0, x1, y1, c) {

@@ -31,6 +31,7 @@ from mcap.records import Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import IndexType, Writer
 
+from companion.keys import Keys
 from companion.schema import BadPayload, decode
 
 from . import codec
@@ -91,10 +92,10 @@ class Recorder:
         def on_alive(sample: zenoh.Sample) -> None:
             self.record_alive(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
 
+        keys = Keys(self.fleet)
         self._entities += [
-            session.declare_subscriber(f"fleet/{self.fleet}/**", on_sample),
-            session.liveliness().declare_subscriber(f"fleet/{self.fleet}/alive/*", on_alive,
-                                                    history=True)]
+            session.declare_subscriber(keys.everything, on_sample),
+            session.liveliness().declare_subscriber(keys.alive_all, on_alive, history=True)]
         return self
 
     def record_sample(self, key: str, data: bytes, recv_ns: int | None = None) -> None:

@@ -4,7 +4,7 @@ scenario's name in its topics, and reports the same summary as the live ``summar
 does a recording of that recording replayed on a bus (at 8x) by ``companion monitor --record``.
 
 Tolerance: the vehicle tracks are built from the very same samples by the same code
-(:func:`sim.metrics.resample`), so everything about vehicles must be equal. Obstacles differ in
+(:func:`sim.track.resample`), so everything about vehicles must be equal. Obstacles differ in
 source: the live summary uses the scenario's true obstacle, the report the recorded tracks;
 they are stamped with their measurement time and move in straight lines, so resampling them is
 exact up to float rounding (measured 2e-15 m): 1e-6 m.
@@ -24,7 +24,7 @@ import zenoh
 
 from companion.bus import zenoh_config
 from companion.config import ZenohSettings
-from companion.monitor.report import report
+from sim.report import report
 from companion.scenario import load_scenario
 from sim.ports import free_tcp_port
 from sim.runner import run_live

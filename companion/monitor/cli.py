@@ -16,14 +16,17 @@ import signal
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from companion.config import ConfigError, ZenohSettings, load_config, read_fleet_file
 
-from .discovery import BusSource
-from .model import FleetModel
-from .record import Recorder
-from .web import WebView, parse_address
+from .web import parse_address
+
+if TYPE_CHECKING:  # imported when used: `companion run` need not load the monitor's parts
+    from .discovery import BusSource
+    from .model import FleetModel
+    from .record import Recorder
+    from .web import WebView
 
 __all__ = ["add_arguments", "add_bus_arguments", "bus_settings", "fleet_defaults",
            "main_from_args"]
@@ -165,6 +168,10 @@ def _open(args: argparse.Namespace, fleet: str, settings: ZenohSettings,
           loop: asyncio.AbstractEventLoop) -> _Opened:
     import zenoh
 
+    from .discovery import BusSource
+    from .record import Recorder
+    from .web import WebView
+
     opened = _Opened()
     step = ""
     try:
@@ -192,6 +199,7 @@ async def _monitor(args: argparse.Namespace, fleet: str, settings: ZenohSettings
     from rich.console import Console
     from rich.live import Live
 
+    from .model import FleetModel
     from .table import render
 
     loop = asyncio.get_running_loop()

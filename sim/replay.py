@@ -93,11 +93,20 @@ def main_from_args(args: argparse.Namespace) -> int:
         return 2
     try:
         time.sleep(args.wait_s)
+        # Zenoh publishes to no one without complaint: say so (a monitor may still join).
+        first = rec.messages[0].topic
+        probe = session.declare_publisher(Keys(fleet).rename(first) if fleet else first)
+        if not probe.matching_status.matching:
+            print(f"fleet-sim replay: warning: nothing subscribes to {probe.key_expr} after "
+                  f"{args.wait_s:g} s: no monitor hears this replay yet (same router? same "
+                  "fleet name?)", file=sys.stderr, flush=True)
         sent = replay(rec, session, args.speed, fleet)
+        heard = probe.matching_status.matching
     except KeyboardInterrupt:
         return 130
     finally:
         session.close()
     print(f"replayed {sent} messages from {args.recording}"
-          + ("" if rec.complete else " (recording ends early: recorder was killed)"))
+          + ("" if rec.complete else " (recording ends early: recorder was killed)")
+          + ("" if heard else " - no subscriber was there at the end"))
     return 0

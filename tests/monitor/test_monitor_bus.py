@@ -200,6 +200,7 @@ async def test_replay_puts_a_recording_back_on_the_bus_with_its_vehicles_coming_
                     and model.t0_s is not None and "crosser" in model.obstacles, 5.0, "replayed")
         await until(lambda: replay.poll() is not None, 10.0, "replay end")
         assert replay.returncode == 0, replay.stderr.read()
+        assert "nothing subscribes" not in replay.stderr.read()  # the monitor was there
         await until(lambda: all(health(model, v) == "gone" for v in range(3)), 2.0, "gone")
         heard = sum(v.messages for v in model.vehicles.values())
         recorded = sum(isinstance(m.record, VehicleState) or type(m.record).__name__ == "DecisionMsg"

@@ -135,3 +135,20 @@ def test_replay_to_an_unreachable_router_is_exit_2(tmp_path: Path):
                           capture_output=True, text=True, timeout=30)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert "cannot join the bus (client" in proc.stderr
+
+
+def test_a_replay_nobody_hears_says_so(tmp_path: Path):
+    from companion.monitor.record import Recorder
+    from companion.schema import SCHEMA_VERSION, MissionGo, encode
+
+    path = tmp_path / "one.mcap"
+    recorder = Recorder(path, "f")
+    recorder.record_sample("fleet/f/mission", encode(MissionGo(SCHEMA_VERSION, 1.0)))
+    recorder.close()
+    proc = subprocess.run([sys.executable, "-m", "sim.cli", "replay", str(path), "--fleet", "g",
+                           "--listen", f"tcp/127.0.0.1:{free_tcp_port()}", "--wait-s", "0.2"],
+                          capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 0, proc.stderr
+    assert "warning: nothing subscribes to fleet/g/mission after 0.2 s" in proc.stderr
+    assert proc.stdout.strip().endswith("replayed 1 messages from " + str(path)
+                                        + " - no subscriber was there at the end")

@@ -77,8 +77,8 @@ def main_from_args(args: argparse.Namespace) -> int:
         if not (math.isfinite(args.wait_s) and args.wait_s >= 0):
             raise ConfigError(f"--wait-s must be a finite number >= 0, got {args.wait_s}")
         rec = read_recording(Path(args.recording))
-        if not rec.messages:
-            raise RecordingError("it holds no messages: nothing to replay")
+        if all(isinstance(m.record, Liveliness) for m in rec.messages):
+            raise RecordingError("it holds no bus messages: nothing to replay")
     except RecordingError as exc:
         print(f"fleet-sim replay: {args.recording}: {exc}", file=sys.stderr)
         return 2
@@ -92,10 +92,11 @@ def main_from_args(args: argparse.Namespace) -> int:
               f"{settings.connect or '-'}): {exc}", file=sys.stderr)
         return 2
     try:
-        time.sleep(args.wait_s)
-        # Zenoh publishes to no one without complaint: say so (a monitor may still join).
-        first = rec.messages[0].topic
+        # Zenoh publishes to no one without complaint: say so (a monitor may still join). The
+        # probe is a data key, declared before the wait so the router can tell it who listens.
+        first = next(m.topic for m in rec.messages if not isinstance(m.record, Liveliness))
         probe = session.declare_publisher(Keys(fleet).rename(first) if fleet else first)
+        time.sleep(args.wait_s)
         if not probe.matching_status.matching:
             print(f"fleet-sim replay: warning: nothing subscribes to {probe.key_expr} after "
                   f"{args.wait_s:g} s: no monitor hears this replay yet (same router? same "

@@ -12,6 +12,7 @@ name.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
@@ -23,7 +24,7 @@ from companion.keys import Keys
 from companion.config import ConfigError
 from companion.monitor.cli import add_bus_arguments, bus_settings, fleet_defaults
 from companion.monitor.codec import PAYLOAD_TYPES, BadSample, Liveliness
-from companion.monitor.record import Recording, read_recording
+from companion.monitor.record import Recording, RecordingError, read_recording
 from companion.schema import encode
 
 
@@ -67,20 +68,46 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main_from_args(args: argparse.Namespace) -> int:
+    """Check the arguments and read the whole recording before joining the bus: a missing or
+    broken file, or settings that reach no one, are exit 2 with the reason."""
     try:
         fleet, settings = bus_settings(args, fleet_defaults(args))
+        if not (math.isfinite(args.speed) and args.speed >= 0):
+            raise ConfigError(f"--speed must be a finite number >= 0, got {args.speed}")
+        if not (math.isfinite(args.wait_s) and args.wait_s >= 0):
+            raise ConfigError(f"--wait-s must be a finite number >= 0, got {args.wait_s}")
+        rec = read_recording(Path(args.recording))
+        if all(isinstance(m.record, Liveliness) for m in rec.messages):
+            raise RecordingError("it holds no bus messages: nothing to replay")
+    except RecordingError as exc:
+        print(f"fleet-sim replay: {args.recording}: {exc}", file=sys.stderr)
+        return 2
     except ConfigError as exc:
         print(f"fleet-sim replay: {exc}", file=sys.stderr)
         return 2
-    rec = read_recording(Path(args.recording))
-    session = zenoh.open(zenoh_config(settings))
     try:
+        session = zenoh.open(zenoh_config(settings))
+    except zenoh.ZError as exc:
+        print(f"fleet-sim replay: cannot join the bus ({settings.mode}, connect "
+              f"{settings.connect or '-'}): {exc}", file=sys.stderr)
+        return 2
+    try:
+        # Zenoh publishes to no one without complaint: say so (a monitor may still join). The
+        # probe is a data key, declared before the wait so the router can tell it who listens.
+        first = next(m.topic for m in rec.messages if not isinstance(m.record, Liveliness))
+        probe = session.declare_publisher(Keys(fleet).rename(first) if fleet else first)
         time.sleep(args.wait_s)
+        if not probe.matching_status.matching:
+            print(f"fleet-sim replay: warning: nothing subscribes to {probe.key_expr} after "
+                  f"{args.wait_s:g} s: no monitor hears this replay yet (same router? same "
+                  "fleet name?)", file=sys.stderr, flush=True)
         sent = replay(rec, session, args.speed, fleet)
+        heard = probe.matching_status.matching
     except KeyboardInterrupt:
         return 130
     finally:
         session.close()
     print(f"replayed {sent} messages from {args.recording}"
-          + ("" if rec.complete else " (recording ends early: recorder was killed)"))
+          + ("" if rec.complete else " (recording ends early: recorder was killed)")
+          + ("" if heard else " - no subscriber was there at the end"))
     return 0

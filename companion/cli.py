@@ -12,6 +12,7 @@ import argparse
 import asyncio
 import sys
 
+from . import package_version
 from .config import ConfigError, load_config
 from .logs import event, setup
 from .monitor import cli as monitor_cli
@@ -50,6 +51,7 @@ def _run(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="companion", description="The flight companion: fly one vehicle of a formation, check a fleet file, watch a fleet.")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="fly one vehicle of a fleet")
     run.add_argument("--config", required=True, help="fleet file (TOML, see config/fleet/)")

@@ -15,6 +15,7 @@ from typing import Any, Literal
 
 import msgspec
 
+from .catalog import bundled_names, resolve
 from .scenario import Limits, Triple
 from .structs import Strict as _Strict  # the one strict base of every schema
 
@@ -125,12 +126,13 @@ def default_mavlink_url(vehicle_id: int) -> str:
 
 def load_config(path: str | Path, vehicle_id: int) -> CompanionConfig:
     """Read the fleet file, apply vehicle ``vehicle_id``'s overrides, check every value."""
-    path = Path(path)
+    path = resolve(path, "fleet")
     where = f"{path} (vehicle {vehicle_id})"
     try:
         fleet = msgspec.toml.decode(path.read_bytes(), type=FleetFile)
     except FileNotFoundError as exc:
-        raise ConfigError(f"{path}: no such config file") from exc
+        raise ConfigError(f"{path}: no such config file, and no bundled fleet file of that name "
+                          f"(bundled: {', '.join(bundled_names('fleet'))})") from exc
     except (msgspec.ValidationError, msgspec.DecodeError) as exc:
         raise ConfigError(f"{path}: {exc}") from exc
     ids = sorted(v.id for v in fleet.vehicles)

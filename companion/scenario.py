@@ -16,6 +16,7 @@ import msgspec
 import numpy as np
 
 from .avoidance import AvoidanceParams, Spheres, Strategy
+from .catalog import bundled_names, resolve
 from .structs import Strict as _Strict  # the one strict base of every schema
 
 Triple = tuple[float, float, float]
@@ -114,12 +115,14 @@ def save_scenario(scenario: Scenario, path: str | Path) -> None:
 
 
 def load_scenario(path: str | Path) -> Scenario:
-    """Read and check a scenario file; raises :class:`ScenarioError` saying what to fix."""
-    path = Path(path)
+    """Read and check a scenario file (or a bundled one by name, see :mod:`companion.catalog`);
+    raises :class:`ScenarioError` saying what to fix."""
+    path = resolve(path, "scenarios")
     try:
         scenario = msgspec.toml.decode(path.read_bytes(), type=Scenario)
     except FileNotFoundError as exc:
-        raise ScenarioError(f"{path}: no such scenario file") from exc
+        raise ScenarioError(f"{path}: no such scenario file, and no bundled scenario of that "
+                            f"name (bundled: {', '.join(bundled_names('scenarios'))})") from exc
     except (msgspec.ValidationError, msgspec.DecodeError) as exc:
         raise ScenarioError(f"{path}: {exc}") from exc
     problems = _check(scenario)

@@ -14,6 +14,8 @@ import json
 import sys
 from pathlib import Path
 
+from companion import package_version
+from companion.catalog import bundled_names
 from companion.scenario import ScenarioError, load_scenario
 
 from . import replay as replay_cli
@@ -85,17 +87,30 @@ def _report(args: argparse.Namespace) -> int:
     return 0 if summary["collisions"] == 0 and summary["all_arrived"] else 1
 
 
+def _scenarios(args: argparse.Namespace) -> int:
+    for name in bundled_names("scenarios"):
+        s = load_scenario(name)
+        about = " ".join(s.scenario.description.split()) if s.scenario.description else ""
+        print(f"{name:<18} {len(s.vehicles):>3} vehicles {s.scenario.duration_s:>6.0f} s  {about}")
+    print("fleet files: " + ", ".join(bundled_names("fleet")))
+    print("use a name wherever a scenario (or, for companion, a fleet file) is asked for")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fleet-sim", description="Simulation side: offline simulator, live emulated flights, PX4-style vehicles, recordings.")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
+    listing = sub.add_parser("scenarios", help="list the bundled scenarios and fleet files")
+    listing.set_defaults(func=_scenarios)
     offline = sub.add_parser("offline", help="fly a scenario in the offline numerical simulator")
-    offline.add_argument("scenario", help="scenario TOML file (see config/scenarios/)")
+    offline.add_argument("scenario", help="scenario TOML file, or a bundled scenario's name (fleet-sim scenarios)")
     offline.add_argument("--out", required=True, help="output directory")
     offline.add_argument("--no-avoidance", action="store_true",
                          help="fly straight at the targets (shows the scenario really collides)")
     offline.set_defaults(func=_offline)
     run = sub.add_parser("run", help="fly a scenario live: emulator, companions, Zenoh")
-    run.add_argument("scenario", help="scenario TOML file (see config/scenarios/)")
+    run.add_argument("scenario", help="scenario TOML file, or a bundled scenario's name (fleet-sim scenarios)")
     run.add_argument("--out", required=True, help="output directory")
     run.add_argument("--no-avoidance", action="store_true",
                      help="companions fly straight at the targets")

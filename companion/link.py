@@ -15,6 +15,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from mavsdk import LogLevel, log_subscribe
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkError
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import AccelerationNed, OffboardAsync
@@ -23,7 +24,18 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from .logs import event
 
 log = logging.getLogger("companion.link")
+mavsdk_log = logging.getLogger("mavsdk")
 EARTH_RADIUS_M = 6371000.0
+_MAVSDK_LEVELS = {LogLevel.DEBUG: logging.DEBUG, LogLevel.INFO: logging.INFO,
+                  LogLevel.WARN: logging.WARNING, LogLevel.ERROR: logging.ERROR}
+
+
+def _mavsdk_line(level: LogLevel, message: str, file: str | None, line: int) -> bool:
+    """MAVSDK's own log lines as our JSON events (its default prints coloured text on stderr,
+    which would break "every stderr line is JSON"); True suppresses its default print."""
+    event(mavsdk_log, "mavsdk", _MAVSDK_LEVELS.get(level, logging.INFO), message=message,
+          where=f"{file}:{line}" if file else None)
+    return True
 
 
 class LinkError(RuntimeError):
@@ -75,6 +87,7 @@ class VehicleLink:
 
     @classmethod
     async def connect(cls, url: str, timeout_s: float) -> VehicleLink:
+        log_subscribe(_mavsdk_line)
         sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
         await sdk.add_any_connection(url)
         system = await sdk.first_autopilot(timeout_s=timeout_s)

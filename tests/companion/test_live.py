@@ -41,6 +41,11 @@ def test_live_flight_is_collision_free_arrives_and_agrees_with_offline(tmp_path)
     assert abs(live["min_obstacle_clearance_m"] - offline["min_obstacle_clearance_m"]) < 0.5
     assert live["min_separation_m"] > 0.5 * offline["min_separation_m"]
     assert (tmp_path / "summary.json").exists() and (tmp_path / "trajectory.csv").exists()
+    # Every line a companion wrote to stderr is a JSON object, MAVSDK's own lines included.
+    lines = [line for i in range(len(scenario.vehicles))
+             for line in (tmp_path / "logs" / f"companion_{i}.log").read_text().splitlines()]
+    assert lines and all(json.loads(line)["event"] for line in lines)
+    assert any(json.loads(line)["src"] == "mavsdk" for line in lines)
 
 
 def test_live_flight_without_avoidance_collides(tmp_path):

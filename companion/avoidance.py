@@ -359,6 +359,8 @@ class Evaluation:
     pairs: _Pairs
     #: Row v's pairs are ``pairs[starts[v]:starts[v + 1]]``.
     starts: NDArray[np.intp]
+    #: Feasible candidates per row (V,): counted once, every decision reports its row's.
+    feasible_count: NDArray[np.intp]
 
 
 class Planner:
@@ -496,7 +498,8 @@ class Planner:
             blocked, wrong = self._cones(pairs, starts)
             feasible &= ~blocked
             preferred &= ~blocked & ~wrong
-        return Evaluation(feasible, preferred, cost, pos, vel, pairs, starts)
+        return Evaluation(feasible, preferred, cost, pos, vel, pairs, starts,
+                          np.count_nonzero(feasible, axis=1))
 
     def _own(self, pos: Vec, vel: Vec, tgt: Vec) -> tuple[NDArray[np.bool_], Vec]:
         """Speed and altitude limits, and the target cost, of every candidate: two (V, K).
@@ -779,11 +782,24 @@ class Planner:
         if hi == lo:
             return np.full(len(k), np.inf)
         pairs = evaluation.pairs.take(np.arange(lo, hi))
-        a = self.accels[k] * self.params.decision_dt_s  # (k, 3)
-        rel = pairs.rel[:, None, :] + a[None]  # (p, k, 3)
-        closing = np.einsum("pkj,pj->pk", rel, pairs.offset)
-        speed_sq = np.einsum("pkj,pkj->pk", rel, rel)
-        clearance_sq = np.einsum("pj,pj->p", pairs.offset, pairs.offset) - pairs.radius ** 2
+        l, c = pairs.offset, pairs.rel
+        # (c + a·Δt)·l and |c + a·Δt|² from per-axis terms, summed as (x + z) + y: the order of
+        # numpy's einsum over three, so the times are bit for bit those of the (p, k, 3) form.
+        if candidates is None and not self._extra_zero:
+            # The whole tensor grid: each axis's terms on its n samples (p, n), summed by
+            # broadcasting over the grid (north slowest, as acceleration_grid orders it).
+            w = [c[:, j, None] + self._ax_dt[j][None] for j in range(3)]
+            x, y, z = (lambda t: t[:, :, None, None], lambda t: t[:, None, :, None],
+                       lambda t: t[:, None, None, :])
+            closing = ((x(w[0] * l[:, 0, None]) + z(w[2] * l[:, 2, None]))
+                       + y(w[1] * l[:, 1, None])).reshape(hi - lo, -1)
+            speed_sq = ((x(w[0] * w[0]) + z(w[2] * w[2])) + y(w[1] * w[1])).reshape(hi - lo, -1)
+        else:
+            a = self.accels[k] * self.params.decision_dt_s  # (k, 3)
+            w = [c[:, j, None] + a[None, :, j] for j in range(3)]  # (p, k) per axis
+            closing = (w[0] * l[:, 0, None] + w[2] * l[:, 2, None]) + w[1] * l[:, 1, None]
+            speed_sq = (w[0] * w[0] + w[2] * w[2]) + w[1] * w[1]
+        clearance_sq = np.einsum("pj,pj->p", l, l) - pairs.radius ** 2
         t = _ttc(closing, speed_sq, clearance_sq[:, None])
         t = t * np.where(pairs.cooperative, 0.5, 1.0)[:, None]
         if self.params.horizon_s is not None:
@@ -831,7 +847,7 @@ class Planner:
             ttc = float("inf")  # feasible without a horizon: outside every cone
         else:
             ttc = float(self.time_to_collision(evaluation, row, np.array([index]))[0])
-        return Decision(self.accels[index].copy(), bool(ok), int(evaluation.feasible[row].sum()),
+        return Decision(self.accels[index].copy(), bool(ok), int(evaluation.feasible_count[row]),
                         time_to_collision_s=ttc, **fields)  # type: ignore[arg-type]
 
     def decide(self, position: Vec, velocity: Vec, target: Vec, obstacles: Spheres,

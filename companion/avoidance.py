@@ -629,8 +629,8 @@ class Planner:
         rel = pairs.rel
         sided = pairs.cooperative & _sided(pairs.offset) if pairs.cooperative.any() else None
         if sided is not None and sided.any():  # the side rule credits no vertical deviation: test without it
-            right = np.cross(pairs.offset[sided], _UP_NED)
-            up = np.cross(right, pairs.offset[sided])
+            right = _cross(pairs.offset[sided], _UP_NED)
+            up = _cross(right, pairs.offset[sided])
             up /= np.maximum(np.linalg.norm(up, axis=1), 1e-300)[:, None]
             rel = rel.copy()
             rel[sided] -= np.einsum("pj,pj->p", rel[sided], up)[:, None] * up
@@ -738,9 +738,9 @@ class Planner:
         """
         l = pairs.offset
         length = np.sqrt(l_sq)
-        right = np.cross(l, _UP_NED)
+        right = _cross(l, _UP_NED)
         right /= np.linalg.norm(right, axis=1)[:, None]
-        up = np.cross(right, l) / length[:, None]
+        up = _cross(right, l) / length[:, None]
         level = np.abs(l @ _UP_NED) <= 0.1 * length
         away = np.where(level, 0.0, -np.sign(l @ _UP_NED))  # +1: up is away from the other
         tan_b = pairs.radius / np.sqrt(clear_sq)
@@ -863,6 +863,16 @@ def _sided(offset: Vec) -> NDArray[np.bool_]:
     """Line of sight more than ~6 degrees from vertical: left and right are defined."""
     horizontal_sq = offset[:, 0] ** 2 + offset[:, 1] ** 2
     return horizontal_sq > 0.01 * np.einsum("pj,pj->p", offset, offset)
+
+
+def _cross(a: Vec, b: Vec) -> Vec:
+    """``np.cross`` of (P, 3) rows with (P, 3) or (3,): its products and differences, in its
+    order (so the same bits), without its axis handling, which costs ~30 µs a call."""
+    out = np.empty(a.shape)
+    out[:, 0] = a[:, 1] * b[..., 2] - a[:, 2] * b[..., 1]
+    out[:, 1] = a[:, 2] * b[..., 0] - a[:, 0] * b[..., 2]
+    out[:, 2] = a[:, 0] * b[..., 1] - a[:, 1] * b[..., 0]
+    return out
 
 
 def _segment_any(x: NDArray[np.bool_], first: NDArray[np.intp]) -> NDArray[np.bool_]:

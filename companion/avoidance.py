@@ -499,7 +499,8 @@ class Planner:
             feasible &= ~blocked
             preferred &= ~blocked & ~wrong
         return Evaluation(feasible, preferred, cost, pos, vel, pairs, starts,
-                          np.count_nonzero(feasible, axis=1))
+                          np.count_nonzero(feasible, axis=1) if len(pos) > 1
+                          else np.array([np.count_nonzero(feasible)]))
 
     def _own(self, pos: Vec, vel: Vec, tgt: Vec) -> tuple[NDArray[np.bool_], Vec]:
         """Speed and altitude limits, and the target cost, of every candidate: two (V, K).
@@ -822,8 +823,9 @@ class Planner:
         ties = np.where(masked == best[:, None], self._accel_norm[None, :], np.inf)
         index = np.argmin(ties, axis=1)
         ok = np.isfinite(best)
-        for row in np.flatnonzero(~ok):
-            index[row] = self.least_bad(ev, int(row))
+        if not ok.all():
+            for row in np.flatnonzero(~ok):
+                index[row] = self.least_bad(ev, int(row))
         return index, ok
 
     def least_bad(self, evaluation: Evaluation, row: int) -> int:

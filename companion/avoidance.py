@@ -819,10 +819,11 @@ class Planner:
         ev = evaluation
         pool = np.where(ev.preferred.any(axis=1)[:, None], ev.preferred, ev.feasible)
         masked = np.where(pool, ev.cost, np.inf)
-        best = masked.min(axis=1)
-        ties = np.where(masked == best[:, None], self._accel_norm[None, :], np.inf)
-        index = np.argmin(ties, axis=1)
-        ok = np.isfinite(best)
+        index = np.argmin(masked, axis=1)  # the first nearest; ties (rare) decided below
+        best = np.take_along_axis(masked, index[:, None], axis=1)
+        ok = np.isfinite(best[:, 0])
+        for row in np.flatnonzero((np.count_nonzero(masked == best, axis=1) > 1) & ok):
+            index[row] = np.argmin(np.where(masked[row] == best[row], self._accel_norm, np.inf))
         if not ok.all():
             for row in np.flatnonzero(~ok):
                 index[row] = self.least_bad(ev, int(row))

@@ -747,9 +747,11 @@ class Planner:
         tan_b = pairs.radius / np.sqrt(clear_sq)
         along, w_right, w_up = self._along(pairs, l * (tan_b / length)[:, None], right,
                                            up * away[:, None])  # w_l·tan β, w_right, w_away
+        # In place where a (P, K) temporary is no longer needed: fresh megabytes fault in pages.
+        wrong = w_right <= 0.0
         signed = np.abs(along)
         signed *= along
-        perp = w_right * w_right
+        perp = np.multiply(w_right, w_right, out=w_right)
         if not level.all():
             np.maximum(w_up, 0.0, out=w_up)
             w_up *= w_up
@@ -758,7 +760,7 @@ class Planner:
         wide_sq = l_sq - (WRONG_SIDE_RADII * pairs.radius) ** 2
         widen = ((WRONG_SIDE_RADII ** 2) * clear_sq / wide_sq).astype(np.float32)  # tan² ratio
         signed *= widen[:, None]
-        wrong = (w_right <= 0.0) & (signed > perp)
+        wrong &= signed > perp
         return inside, wrong
 
     def _cones_with_horizon(self, pairs: _Pairs) -> NDArray[np.bool_]:

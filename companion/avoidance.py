@@ -516,23 +516,18 @@ class Planner:
         d *= d
         v_next *= v_next
         v = len(pos)
-        # (x + y) + z over the grid, summed and rooted in place: no fresh (V, K) temporaries.
+        cost = np.sqrt(d[:, 0, :, None, None] + d[:, 1, None, :, None] + d[:, 2, None, None, :])
         n = p.accel_samples_per_axis
-        cost = np.add(d[:, 0, :, None, None], d[:, 1, None, :, None], out=np.empty((v, n, n, n)))
-        cost += d[:, 2, None, None, :]
-        np.sqrt(cost, out=cost)
+        ok = np.ones((v, n, n, n), dtype=bool)
         speed = np.sqrt(np.einsum("vj,vj->v", vel, vel))
         # Skipped (exactly) when no candidate can reach a limit: |v'| is within |v| ± reach.
         if np.any(speed + self._reach_mps >= p.v_max_mps) or (
                 p.v_min_mps > 1e-9 and np.any(speed - self._reach_mps <= p.v_min_mps)):
-            speed_sq = np.add(v_next[:, 0, :, None, None], v_next[:, 1, None, :, None],
-                              out=np.empty_like(cost))
-            speed_sq += v_next[:, 2, None, None, :]
-            ok = speed_sq <= (p.v_max_mps + 1e-9) ** 2
+            speed_sq = (v_next[:, 0, :, None, None] + v_next[:, 1, None, :, None]
+                        + v_next[:, 2, None, None, :])
+            ok &= speed_sq <= (p.v_max_mps + 1e-9) ** 2
             if p.v_min_mps > 1e-9:
                 ok &= speed_sq >= (p.v_min_mps - 1e-9) ** 2
-        else:
-            ok = np.ones((v, n, n, n), dtype=bool)
         if self._altitude_limited and self._near_altitude_limit(pos, vel):
             ok &= (self._vertical_violation(pos, vel)[:, :n] == 0.0)[:, None, None, :]
         ok, cost = ok.reshape(v, -1), cost.reshape(v, -1)

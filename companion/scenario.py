@@ -85,11 +85,24 @@ class ObstacleSpec(_Strict):
     velocity: Triple = (0.0, 0.0, 0.0)
 
 
+class Environment(_Strict):
+    """The ``[environment]`` table: wind, gusts and sensor noise of the PX4 emulator
+    (``fleet-sim vehicles --scenario``), seeded by ``scenario.seed``; the offline simulator
+    does not model them."""
+
+    wind_ned_mps: Triple = (0.0, 0.0, 0.0)
+    gust_std_mps: float = 0.0
+    gust_time_constant_s: float = 2.0
+    position_noise_std_m: float = 0.0
+    velocity_noise_std_mps: float = 0.0
+
+
 class Scenario(_Strict):
     scenario: ScenarioInfo
     limits: Limits = Limits()
     vehicles: list[VehicleSpec] = []
     obstacles: list[ObstacleSpec] = []
+    environment: Environment = Environment()
 
     @property
     def name(self) -> str:
@@ -159,6 +172,13 @@ def _check(s: Scenario) -> list[str]:
                 problems.append(f"$.{kind}[{i}]: every number must be finite")
     if any(o.radius_m <= 0 for o in s.obstacles):
         problems.append("$.obstacles: radius_m must be > 0")
+    env = s.environment
+    env_numbers = [x for f in env.__struct_fields__ for x in _numbers(getattr(env, f))]
+    if not all(math.isfinite(x) for x in env_numbers):
+        problems.append("$.environment: every number must be finite")
+    elif min(env.gust_std_mps, env.position_noise_std_m, env.velocity_noise_std_mps) < 0 \
+            or env.gust_time_constant_s <= 0:
+        problems.append("$.environment: gust and noise strengths must be >= 0 and gust_time_constant_s > 0")
     return problems
 
 

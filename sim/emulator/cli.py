@@ -2,6 +2,8 @@
 
 The `fleet-sim` entry point (sim/cli.py) owns the top-level parser; it calls
 build_arg_parser() on its `vehicles` sub-parser and main_from_args() to run.
+Faults are injected on a schedule (`--fault T_S@VEHICLE:KIND[=ARGS]`) or, with
+`--control-stdin`, one `VEHICLE:KIND[=ARGS]` per line on standard input.
 """
 
 from __future__ import annotations
@@ -9,20 +11,59 @@ from __future__ import annotations
 import argparse
 import asyncio
 import logging
+import math
 import signal
 import sys
 
+from companion.scenario import ScenarioError
+
+from .disturbances import NoiseConfig, WindConfig
+from .faults import Faults
+from .faultspec import FaultSpec, parse_fault, parse_timed_fault
 from .fleet import Fleet, PortBases
 from .geo import PX4_SITL_HOME, GeoPoint
-from .scenario import load_starts
+from .params import Params
+from .scenario import load_setup
+
+__all__ = ["build_arg_parser", "main", "main_from_args"]
+
+log = logging.getLogger("sim.emulator.cli")
+
+
+def _numbers(text: str, count: int, what: str) -> list[float]:
+    try:
+        values = [float(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {what}") from None
+    if len(values) != count or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"expected {what} ({count} finite numbers)")
+    return values
 
 
 def _home(text: str) -> GeoPoint:
-    try:
-        lat, lon, alt = (float(x) for x in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError("expected LAT,LON,ALT") from None
+    lat, lon, alt = _numbers(text, 3, "LAT,LON,ALT")
     return GeoPoint(lat, lon, alt)
+
+
+def _non_negative(text: str) -> float:
+    (value,) = _numbers(text, 1, "a number >= 0")
+    if value < 0:
+        raise argparse.ArgumentTypeError("expected a number >= 0")
+    return value
+
+
+def _positive(text: str) -> float:
+    value = _non_negative(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError("expected a number > 0")
+    return value
+
+
+def _timed_fault(text: str) -> FaultSpec:
+    try:
+        return parse_timed_fault(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def build_arg_parser(parser: argparse.ArgumentParser) -> None:
@@ -30,9 +71,10 @@ def build_arg_parser(parser: argparse.ArgumentParser) -> None:
     d = PortBases()
     h = PX4_SITL_HOME
     parser.add_argument("--count", type=int, default=None,
-                        help="number of vehicles (default: the scenario's, else 1)")
-    parser.add_argument("--scenario", help="scenario file: vehicle i stands below its start "
-                        "(the count defaults to the scenario's)")
+                        help="number of vehicles (default: the scenario's, else 1); without a scenario "
+                             "vehicle i stands 3*i m north of the first, as in PX4's multi-vehicle SITL")
+    parser.add_argument("--scenario", help="scenario TOML file: vehicle i stands below its start; its seed and "
+                        "[environment] (wind, gusts, noise) apply unless overridden below")
     parser.add_argument("--home", type=_home, default=h,
                         help=f"world origin LAT,LON,ALT (default PX4 SITL home {h.lat_deg},{h.lon_deg},{h.alt_m})")
     parser.add_argument("--api-bind-base", type=int, default=d.api_bind, help="API link bind port base (14580)")
@@ -43,19 +85,88 @@ def build_arg_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-gcs", action="store_true", help="do not open the GCS links")
     parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                         help="override a PX4 parameter on every vehicle (repeatable)")
-    parser.add_argument("--seed", type=int, default=0, help="seed for wind and sensor noise")
+    parser.add_argument("--wind", type=lambda t: _numbers(t, 3, "N,E,D in m/s"), default=None, metavar="N,E,D",
+                        help="mean wind, where the air moves to, local NED m/s (default: calm)")
+    parser.add_argument("--gusts", type=_non_negative, default=None, metavar="STD_M_S",
+                        help="gust strength, standard deviation per axis in m/s (default 0)")
+    parser.add_argument("--gust-time-constant", type=_positive, default=None, metavar="S",
+                        help="gust correlation time in s (default 2)")
+    parser.add_argument("--noise", type=lambda t: _numbers(t, 2, "POS_STD_M,VEL_STD_M_S"), default=None,
+                        metavar="POS_STD_M,VEL_STD_M_S", help="sensor noise on reported position and velocity")
+    parser.add_argument("--seed", type=int, default=None,
+                        help="seed for gusts and noise (default: the scenario's seed, else 0); vehicle i uses seed+i")
+    parser.add_argument("--fault", type=_timed_fault, action="append", default=[], metavar="T_S@VEHICLE:KIND[=ARGS]",
+                        help="inject a fault T_S after start (repeatable): link_loss=S, gps_loss[=on|off], "
+                             "battery=PCT, low_battery[=low|critical|emergency], wind=N,E,D[,GUST[,TAU]], "
+                             "param=NAME,VALUE, reboot; VEHICLE is a number or 'all'")
+    parser.add_argument("--control-stdin", action="store_true",
+                        help="read VEHICLE:KIND[=ARGS] fault lines from standard input while running")
     parser.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
 
 
 def _params(pairs: list[str]) -> dict[str, float]:
     out = {}
     for pair in pairs:
-        name, _, value = pair.partition("=")
-        out[name.strip()] = float(value)
+        name, sep, value = pair.partition("=")
+        try:
+            out[name.strip()] = float(value)
+        except ValueError:
+            raise ValueError(f"--param {pair!r}: expected NAME=VALUE with a number") from None
+        if not sep:
+            raise ValueError(f"--param {pair!r}: expected NAME=VALUE")
     return out
 
 
-async def _serve(fleet: Fleet) -> None:
+class _DryRun:
+    """A FaultTarget that only has default parameters: checks a fault's arguments up front."""
+
+    params = Params()
+
+    def __getattr__(self, name: str) -> object:
+        return lambda *args: None
+
+
+def _check_fault(spec: FaultSpec, count: int, source: str) -> None:
+    if spec.vehicle is not None and not 0 <= spec.vehicle < count:
+        raise ValueError(f"{source}: vehicle {spec.vehicle} does not exist (0..{count - 1})")
+    try:
+        spec.apply(Faults(_DryRun()))  # type: ignore[arg-type]
+    except ValueError as exc:
+        raise ValueError(f"{source}: {exc}") from None
+
+
+def _inject(fleet: Fleet, spec: FaultSpec) -> None:
+    targets = fleet.vehicles if spec.vehicle is None else [fleet.vehicles[spec.vehicle]]
+    for v in targets:
+        spec.apply(v.faults)
+    log.info("fault %s on %s", spec.kind, "all vehicles" if spec.vehicle is None else f"vehicle {spec.vehicle}")
+
+
+async def _scheduled(fleet: Fleet, faults: list[FaultSpec]) -> None:
+    for spec in sorted(faults, key=lambda s: s.at_s):
+        await asyncio.sleep(max(0.0, spec.at_s - fleet.clock()))
+        _inject(fleet, spec)
+
+
+def _stdin_line(fleet: Fleet) -> None:
+    """One control line; a bad one is reported and ignored, never fatal."""
+    line = sys.stdin.readline()
+    if not line:
+        asyncio.get_running_loop().remove_reader(sys.stdin.fileno())
+        return
+    if not line.strip():
+        return
+    try:
+        spec = parse_fault(line)
+        _check_fault(spec, len(fleet.vehicles), "stdin")
+    except ValueError as exc:
+        print(f"fleet-sim vehicles: ignored {line.strip()!r}: {exc}", file=sys.stderr, flush=True)
+        return
+    _inject(fleet, spec)
+    print(f"ok {line.strip()}", flush=True)
+
+
+async def _serve(fleet: Fleet, faults: list[FaultSpec], control_stdin: bool) -> None:
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -63,7 +174,11 @@ async def _serve(fleet: Fleet) -> None:
     async with fleet:
         for line in fleet.describe():
             print(line, flush=True)
+        schedule = loop.create_task(_scheduled(fleet, faults))
+        if control_stdin:
+            loop.add_reader(sys.stdin.fileno(), _stdin_line, fleet)
         await stop.wait()
+        schedule.cancel()
 
 
 def main_from_args(args: argparse.Namespace) -> int:
@@ -71,16 +186,31 @@ def main_from_args(args: argparse.Namespace) -> int:
     logging.basicConfig(level=getattr(logging, str(args.log_level).upper(), logging.INFO),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
-        starts = load_starts(args.scenario) if args.scenario else None
+        setup = load_setup(args.scenario) if args.scenario else None
+        starts = setup.starts_ned_m if setup else None
         count = args.count or len(starts or []) or 1
+        if count < 1:
+            raise ValueError("--count must be at least 1")
+        wind = setup.wind if setup else None
+        if args.wind is not None or args.gusts is not None or args.gust_time_constant is not None:
+            base = wind or WindConfig()
+            wind = WindConfig(mean_ned_m_s=tuple(args.wind) if args.wind is not None else base.mean_ned_m_s,  # type: ignore[arg-type]
+                              gust_std_m_s=args.gusts if args.gusts is not None else base.gust_std_m_s,
+                              gust_time_constant_s=(args.gust_time_constant if args.gust_time_constant is not None
+                                                    else base.gust_time_constant_s))
+        noise = NoiseConfig(*args.noise) if args.noise is not None else (setup.noise if setup else None)
+        seed = args.seed if args.seed is not None else (setup.seed if setup else 0)
         ports = PortBases(args.api_bind_base, args.api_remote_base, None if args.no_gcs else args.gcs_bind_base,
                           args.gcs_remote_port)
-        fleet = Fleet(count, ports, starts, home=args.home, params=_params(args.param), seed=args.seed)
-    except (OSError, ValueError, KeyError) as exc:
+        for spec in args.fault:
+            _check_fault(spec, count, "--fault")
+        fleet = Fleet(count, ports, starts, home=args.home, params=_params(args.param), wind=wind, noise=noise,
+                      seed=seed)
+    except (OSError, ValueError, KeyError, ScenarioError) as exc:
         print(f"fleet-sim vehicles: {exc}", file=sys.stderr)
         return 2
     try:
-        asyncio.run(_serve(fleet))
+        asyncio.run(_serve(fleet, args.fault, args.control_stdin))
     except OSError as exc:
         print(f"fleet-sim vehicles: cannot bind: {exc}", file=sys.stderr)
         return 2

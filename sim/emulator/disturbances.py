@@ -13,11 +13,16 @@ import math
 import random
 from dataclasses import dataclass
 
+__all__ = ["NoiseConfig", "SensorNoise", "Wind", "WindConfig"]
+
 Vec3 = tuple[float, float, float]
 
 
 @dataclass(frozen=True)
 class WindConfig:
+    """mean_ned_m_s is where the air moves to (local NED); gusts are per axis, the vertical
+    one at 0.3 of the horizontal strength."""
+
     mean_ned_m_s: Vec3 = (0.0, 0.0, 0.0)
     gust_std_m_s: float = 0.0
     gust_time_constant_s: float = 2.0
@@ -29,6 +34,14 @@ class Wind:
         self._cfg = config
         self._rng = random.Random(seed)
         self._gust = [0.0, 0.0, 0.0]
+
+    @property
+    def config(self) -> WindConfig:
+        return self._cfg
+
+    def reconfigure(self, config: WindConfig) -> None:
+        """New wind from now on; the gust state and the seeded random stream carry on."""
+        self._cfg = config
 
     def acceleration(self, vel_ned_m_s: list[float], dt_s: float) -> Vec3:
         cfg = self._cfg

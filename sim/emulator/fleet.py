@@ -24,9 +24,12 @@ from .disturbances import NoiseConfig, WindConfig
 from .geo import PX4_SITL_HOME, GeoPoint
 from .vehicle import Vehicle, VehicleConfig
 
+__all__ = ["SITL_SPACING_M", "Fleet", "PortBases", "start_fleet"]
+
 log = logging.getLogger("sim.emulator")
 
 MAX_CATCHUP_STEPS = 25
+SITL_SPACING_M = 3.0  # sitl_multiple_run.sh spawns instance N at y = 3 N (Gazebo's y is north)
 Vec3 = tuple[float, float, float]
 
 
@@ -42,7 +45,8 @@ class PortBases:
 
 
 class Fleet:
-    """Runs N Vehicles; vehicle i has sysid i+1 and ports base+i."""
+    """Runs N Vehicles; vehicle i has sysid i+1 and ports base+i.  Without starts, vehicle i
+    stands 3 m north of vehicle i-1, as PX4's multi-vehicle SITL script spawns them."""
 
     def __init__(
         self,
@@ -70,7 +74,8 @@ class Fleet:
         self._thread_loop: asyncio.AbstractEventLoop | None = None
         self.vehicles: list[Vehicle] = []
         for i in range(count):
-            start = tuple(float(x) for x in starts_ned_m[i]) if starts_ned_m is not None else (0.0, 0.0, 0.0)
+            start = (tuple(float(x) for x in starts_ned_m[i]) if starts_ned_m is not None
+                     else (SITL_SPACING_M * i, 0.0, 0.0))
             config = VehicleConfig(
                 instance=i,
                 api_bind_port=ports.api_bind + i,

@@ -8,7 +8,8 @@ sends it a valid message.  Replies to a request also go to the requester so a
 second client on another port still gets its acks.
 
 Bad input is counted by kind and logged at a limited rate; it never raises
-out of the datagram callback.
+out of the datagram callback.  A link can be silenced for a while (injected link loss, or
+the vehicle rebooting): it then drops everything both ways and counts what it dropped.
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ from dataclasses import dataclass, fields
 from typing import Callable
 
 from pymavlink.dialects.v20 import common as mavlink2
+
+__all__ = ["NORMAL_RATES_HZ", "ONBOARD_RATES_HZ", "Addr", "DropCounters", "Link"]
 
 Addr = tuple[str, int]
 MessageHandler = Callable[["mavlink2.MAVLink_message", "Link", Addr], None]
@@ -116,6 +119,10 @@ class Link(asyncio.DatagramProtocol):
         self.drops = DropCounters()
         self.received = 0
         self.sent = 0
+        self.lost_in = 0  # arrived while the link was silenced (not bad input: not in drops)
+        self.lost_out = 0  # not sent because the link was silenced
+        self._remote = remote
+        self._down_until_s = 0.0
         self._default_rates_hz = dict(default_rates_hz)
         self._streams: dict[int, _Stream] = {}
         self._handler = handler
@@ -125,8 +132,25 @@ class Link(asyncio.DatagramProtocol):
         self._mav.robust_parsing = True
         self._next_drop_log_s = 0.0
         self._logged_drops = 0
-        for msg_id, rate_hz in default_rates_hz.items():
-            self._streams[msg_id] = _Stream(msg_id, 1.0 / rate_hz, 0.0)
+        self._reset_streams()
+
+    def _reset_streams(self) -> None:
+        self._streams = {msg_id: _Stream(msg_id, 1.0 / rate_hz, 0.0)
+                         for msg_id, rate_hz in self._default_rates_hz.items()}
+
+    def reset(self) -> None:
+        """What a PX4 reboot does to a mavlink instance: default streams, no partner, seq 0."""
+        self._reset_streams()
+        self.partner, self.partner_locked = self._remote, False
+        self._mav.seq = 0
+
+    def silence(self, duration_s: float) -> None:
+        """Drop all traffic, both ways, for duration_s from now (wall clock, as UDP is)."""
+        self._down_until_s = max(self._down_until_s, time.monotonic() + duration_s)
+
+    @property
+    def is_down(self) -> bool:
+        return time.monotonic() < self._down_until_s
 
     # ---- lifecycle -------------------------------------------------------
     async def open(self, bind_host: str, bind_port: int) -> None:
@@ -156,6 +180,9 @@ class Link(asyncio.DatagramProtocol):
         """Send to the partner, and also to also_to when that is someone else."""
         if self._transport is None:
             return
+        if self.is_down:
+            self.lost_out += 1
+            return
         buf = msg.pack(self._mav)
         self._mav.seq = (self._mav.seq + 1) % 256
         self._transport.sendto(buf, self.partner)
@@ -165,7 +192,7 @@ class Link(asyncio.DatagramProtocol):
 
     def service(self, now_s: float, build: MessageBuilder) -> None:
         """Send every stream that is due at now_s."""
-        if self._transport is None:
+        if self._transport is None or self.is_down:
             return
         for s in self._streams.values():
             if now_s >= s.next_due_s:
@@ -191,6 +218,9 @@ class Link(asyncio.DatagramProtocol):
 
     # ---- receiving -------------------------------------------------------
     def datagram_received(self, data: bytes, addr: Addr) -> None:  # type: ignore[override]
+        if self.is_down:
+            self.lost_in += 1
+            return
         if len(data) > MAX_DATAGRAM_BYTES:
             self.drops.oversize += 1
             self._log_drops()

@@ -10,6 +10,11 @@ from __future__ import annotations
 
 from enum import Enum, IntEnum
 
+__all__ = [
+    "AutoSubMode", "FlightMode", "MainMode", "ModeRequest", "decode_custom_mode", "encode_custom_mode",
+    "heartbeat_base_mode", "mode_from_custom", "parse_set_mode",
+]
+
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 MAV_MODE_FLAG_AUTO_ENABLED = 4
 MAV_MODE_FLAG_GUIDED_ENABLED = 8
@@ -72,7 +77,8 @@ class FlightMode(Enum):
 
     @property
     def needs_manual_control(self) -> bool:
-        """Modes flown with sticks; the emulator has no RC, so they cannot run armed."""
+        """Modes flown with sticks, POSCTL included (PX4's mode_requirements.cpp sets
+        mode_req_manual_control for it); the emulator has no RC, so they cannot run armed."""
         return self in _STICK_MODES
 
     @property
@@ -86,7 +92,7 @@ class FlightMode(Enum):
 
 
 _STICK_MODES = frozenset(
-    {FlightMode.MANUAL, FlightMode.ALTCTL, FlightMode.ACRO, FlightMode.STABILIZED}
+    {FlightMode.MANUAL, FlightMode.ALTCTL, FlightMode.POSCTL, FlightMode.ACRO, FlightMode.STABILIZED}
 )
 _BY_MAIN_SUB = {(m.main_mode, m.sub_mode): m for m in FlightMode}
 
@@ -139,7 +145,7 @@ def heartbeat_base_mode(mode: FlightMode, armed: bool) -> int:
     flags = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     if armed:
         flags |= MAV_MODE_FLAG_SAFETY_ARMED
-    if mode in _STICK_MODES or mode is FlightMode.POSCTL:
+    if mode in _STICK_MODES:
         flags |= MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
     if mode is not FlightMode.ACRO and mode is not FlightMode.MANUAL:
         flags |= MAV_MODE_FLAG_STABILIZE_ENABLED

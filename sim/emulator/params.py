@@ -1,12 +1,17 @@
-"""PX4 parameters the emulator honours, with PX4's names, types and defaults.
+"""PX4 parameters the emulator honours, with PX4's names, types, defaults and ranges.
 
 Clients read and write these over the MAVLink parameter protocol (MAVSDK's
 ``set_takeoff_altitude`` is a PARAM_SET of MIS_TAKEOFF_ALT), and the dynamics
 and commander read them on every step, so a write changes behaviour at once.
+That is why a value outside the range PX4's parameter metadata gives (@min /
+@max), or not finite, is refused here: PX4 itself stores whatever PARAM_SET
+carries (only QGroundControl enforces the metadata), and a NaN takeoff altitude
+or a 1e38 enum would otherwise break the vehicle for the rest of the run.
 """
 
 from __future__ import annotations
 
+import math
 import struct
 from dataclasses import dataclass
 from enum import IntEnum
@@ -25,44 +30,62 @@ class ParamSpec:
     name: str
     type: ParamType
     default: float
+    min: float
+    max: float
+
+    def refusal(self, value: float) -> str | None:
+        """Why value cannot be stored, None if it can."""
+        if not math.isfinite(value):
+            return f"{self.name}: {value} is not a finite number"
+        if not self.min <= value <= self.max:
+            return f"{self.name}: {value:g} is outside [{self.min:g}, {self.max:g}]"
+        if self.type is ParamType.INT32 and value != round(value):
+            return f"{self.name}: {value:g} is not an integer"
+        return None
 
 
 _I, _F = ParamType.INT32, ParamType.REAL32
 
-# Defaults from PX4's module.yaml / *_params.c files (v1.14/v1.15).
+# Defaults and @min/@max from PX4's module.yaml / *_params.c files (v1.14/v1.15). Where PX4
+# gives no @max (MIS_TAKEOFF_ALT, NAV_ACC_RAD...) the bound is a sane one of ours.
 PX4_PARAMS: tuple[ParamSpec, ...] = (
-    ParamSpec("COM_DISARM_LAND", _F, 2.0),
-    ParamSpec("COM_DISARM_PRFLT", _F, 10.0),
-    ParamSpec("COM_FAIL_ACT_T", _F, 5.0),
-    ParamSpec("COM_OBL_RC_ACT", _I, 0),
-    ParamSpec("COM_OF_LOSS_T", _F, 1.0),
-    ParamSpec("MAV_SYS_ID", _I, 1),
-    ParamSpec("MC_YAW_P", _F, 2.8),
-    ParamSpec("MIS_TAKEOFF_ALT", _F, 2.5),
-    ParamSpec("MPC_ACC_DOWN_MAX", _F, 3.0),
-    ParamSpec("MPC_ACC_HOR", _F, 3.0),
-    ParamSpec("MPC_ACC_UP_MAX", _F, 4.0),
-    ParamSpec("MPC_LAND_SPEED", _F, 0.7),
-    ParamSpec("MPC_THR_HOVER", _F, 0.5),
-    ParamSpec("MPC_THR_MAX", _F, 1.0),
-    ParamSpec("MPC_THR_MIN", _F, 0.12),
-    ParamSpec("MPC_TILTMAX_AIR", _F, 45.0),
-    ParamSpec("MPC_TKO_SPEED", _F, 1.5),
-    ParamSpec("MPC_XY_CRUISE", _F, 5.0),
-    ParamSpec("MPC_XY_P", _F, 0.95),
-    ParamSpec("MPC_XY_VEL_D_ACC", _F, 0.2),
-    ParamSpec("MPC_XY_VEL_I_ACC", _F, 0.4),
-    ParamSpec("MPC_XY_VEL_MAX", _F, 12.0),
-    ParamSpec("MPC_XY_VEL_P_ACC", _F, 1.8),
-    ParamSpec("MPC_YAWRAUTO_MAX", _F, 45.0),
-    ParamSpec("MPC_Z_P", _F, 1.0),
-    ParamSpec("MPC_Z_VEL_I_ACC", _F, 2.0),
-    ParamSpec("MPC_Z_VEL_MAX_DN", _F, 1.5),
-    ParamSpec("MPC_Z_VEL_MAX_UP", _F, 3.0),
-    ParamSpec("MPC_Z_VEL_P_ACC", _F, 4.0),
-    ParamSpec("NAV_ACC_RAD", _F, 10.0),
-    ParamSpec("NAV_MC_ALT_RAD", _F, 0.8),
-    ParamSpec("RTL_RETURN_ALT", _F, 30.0),
+    ParamSpec("BAT_CRIT_THR", _F, 0.07, 0.05, 0.25),
+    ParamSpec("BAT_EMERGEN_THR", _F, 0.05, 0.03, 0.1),
+    ParamSpec("BAT_LOW_THR", _F, 0.15, 0.12, 0.5),
+    ParamSpec("COM_DISARM_LAND", _F, 2.0, -1.0, 20.0),
+    ParamSpec("COM_DISARM_PRFLT", _F, 10.0, -1.0, 20.0),
+    ParamSpec("COM_FAIL_ACT_T", _F, 5.0, 0.0, 25.0),
+    ParamSpec("COM_LOW_BAT_ACT", _I, 0, 0, 3),
+    ParamSpec("COM_OBL_RC_ACT", _I, 0, 0, 7),
+    ParamSpec("COM_OF_LOSS_T", _F, 1.0, 0.0, 60.0),
+    ParamSpec("EKF2_NOAID_TOUT", _I, 5_000_000, 500_000, 10_000_000),
+    ParamSpec("MAV_SYS_ID", _I, 1, 1, 250),
+    ParamSpec("MC_YAW_P", _F, 2.8, 0.0, 5.0),
+    ParamSpec("MIS_TAKEOFF_ALT", _F, 2.5, 0.0, 80.0),
+    ParamSpec("MPC_ACC_DOWN_MAX", _F, 3.0, 2.0, 15.0),
+    ParamSpec("MPC_ACC_HOR", _F, 3.0, 2.0, 15.0),
+    ParamSpec("MPC_ACC_UP_MAX", _F, 4.0, 1.0, 15.0),
+    ParamSpec("MPC_LAND_SPEED", _F, 0.7, 0.6, 4.0),
+    ParamSpec("MPC_THR_HOVER", _F, 0.5, 0.1, 0.8),
+    ParamSpec("MPC_THR_MAX", _F, 1.0, 0.0, 1.0),
+    ParamSpec("MPC_THR_MIN", _F, 0.12, 0.05, 1.0),
+    ParamSpec("MPC_TILTMAX_AIR", _F, 45.0, 20.0, 89.0),
+    ParamSpec("MPC_TKO_SPEED", _F, 1.5, 1.0, 5.0),
+    ParamSpec("MPC_XY_CRUISE", _F, 5.0, 3.0, 20.0),
+    ParamSpec("MPC_XY_P", _F, 0.95, 0.0, 2.0),
+    ParamSpec("MPC_XY_VEL_D_ACC", _F, 0.2, 0.1, 2.0),
+    ParamSpec("MPC_XY_VEL_I_ACC", _F, 0.4, 0.0, 60.0),
+    ParamSpec("MPC_XY_VEL_MAX", _F, 12.0, 0.0, 20.0),
+    ParamSpec("MPC_XY_VEL_P_ACC", _F, 1.8, 1.2, 5.0),
+    ParamSpec("MPC_YAWRAUTO_MAX", _F, 45.0, 0.0, 360.0),
+    ParamSpec("MPC_Z_P", _F, 1.0, 0.0, 1.5),
+    ParamSpec("MPC_Z_VEL_I_ACC", _F, 2.0, 0.2, 3.0),
+    ParamSpec("MPC_Z_VEL_MAX_DN", _F, 1.5, 0.5, 4.0),
+    ParamSpec("MPC_Z_VEL_MAX_UP", _F, 3.0, 0.5, 8.0),
+    ParamSpec("MPC_Z_VEL_P_ACC", _F, 4.0, 2.0, 15.0),
+    ParamSpec("NAV_ACC_RAD", _F, 10.0, 0.05, 200.0),
+    ParamSpec("NAV_MC_ALT_RAD", _F, 0.8, 0.05, 200.0),
+    ParamSpec("RTL_RETURN_ALT", _F, 30.0, 0.0, 150.0),
 )
 
 
@@ -89,8 +112,12 @@ class Params:
         self._index = {name: i for i, name in enumerate(self._specs)}
         self._values = {s.name: float(s.default) for s in self._specs.values()}
         for name, value in (overrides or {}).items():
-            if not self.set(name, value):
+            if name not in self._specs:
                 raise KeyError(f"unknown PX4 parameter {name!r}")
+            reason = self._specs[name].refusal(float(value))
+            if reason:
+                raise ValueError(f"parameter {reason}")
+            self._values[name] = float(value)
 
     def __getitem__(self, name: str) -> float:
         return self._values[name]
@@ -114,10 +141,13 @@ class Params:
         names = list(self._specs)
         return names[index] if 0 <= index < len(names) else None
 
-    def set(self, name: str, value: float) -> bool:
-        """Store value (rounded for INT32 params); False if PX4 has no such parameter here."""
+    def set(self, name: str, value: float) -> str | None:
+        """Store value; the reason it was refused (unknown name, not finite, out of range,
+        not an integer for INT32) or None.  A refused value leaves the old one in place."""
         spec = self._specs.get(name)
         if spec is None:
-            return False
-        self._values[name] = float(round(value)) if spec.type is ParamType.INT32 else float(value)
-        return True
+            return f"unknown parameter {name!r}"
+        reason = spec.refusal(value)
+        if reason is None:
+            self._values[name] = float(value)
+        return reason

@@ -13,7 +13,7 @@ import pytest
 
 from sim.emulator.cli import build_arg_parser
 from companion.scenario import ScenarioError
-from sim.emulator.scenario import load_starts
+from sim.emulator.scenario import load_setup
 
 from sim.ports import free_udp_block
 
@@ -25,11 +25,11 @@ def test_scenario_places_instance_i_below_the_start_of_vehicle_i(tmp_path: Path)
     toml.write_text('[scenario]\nname = "t"\nduration_s = 1.0\n'
                     '[[vehicles]]\nid = 1\nstart = [5.0, -3.0, -20.0]\ntarget = [9.0, 0.0, -20.0]\n'
                     '[[vehicles]]\nid = 0\nstart = [0.0, 0.0, -20.0]\ntarget = [9.0, 0.0, -20.0]\n')
-    assert load_starts(toml) == [(0.0, 0.0, 0.0), (5.0, -3.0, 0.0)]
+    assert load_setup(toml).starts_ned_m == [(0.0, 0.0, 0.0), (5.0, -3.0, 0.0)]
     bad = tmp_path / "bad.toml"
     bad.write_text("name = 'x'\n")
     with pytest.raises(ScenarioError, match="bad.toml"):
-        load_starts(bad)
+        load_setup(bad)
 
 
 def test_arguments_default_to_px4_sitl_layout() -> None:

@@ -1,0 +1,112 @@
+"""Fault injection on one emulated vehicle: ``vehicle.faults``.
+
+The faults are the ones a test of a PX4 companion needs, each producing what PX4 would show
+and do (see README.md, "Fault injection"): a link that goes silent for a while, GPS loss,
+a low battery, wind and gusts, a parameter change, a reboot.  Calls are thread-safe: they
+only queue a change, which the vehicle applies at its next physics step (within one step,
+4 ms at the default 250 Hz), so a test can drive faults from any thread while the fleet runs
+in its own.  Bad arguments raise ValueError at once, naming what is wrong.
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+from typing import Callable, Protocol
+
+from .disturbances import WindConfig
+from .failsafe import BATTERY_WARNING_CRITICAL, BATTERY_WARNING_EMERGENCY, BATTERY_WARNING_LOW
+from .params import Params
+
+__all__ = ["FaultTarget", "Faults"]
+
+Vec3 = tuple[float, float, float]
+_LEVELS = {"low": BATTERY_WARNING_LOW, "critical": BATTERY_WARNING_CRITICAL,
+           "emergency": BATTERY_WARNING_EMERGENCY}
+_THRESHOLD = {"low": "BAT_LOW_THR", "critical": "BAT_CRIT_THR", "emergency": "BAT_EMERGEN_THR"}
+
+
+class FaultTarget(Protocol):
+    """What a vehicle offers the fault injector (applied on the vehicle's own clock)."""
+
+    params: Params
+
+    def apply_link_loss(self, duration_s: float) -> None: ...
+    def apply_gps(self, ok: bool) -> None: ...
+    def apply_battery(self, remaining: float) -> None: ...
+    def apply_wind(self, config: WindConfig) -> None: ...
+    def apply_param(self, name: str, value: float) -> None: ...
+    def apply_reboot(self) -> bool: ...
+
+
+def _finite(name: str, value: float, low: float, high: float) -> float:
+    value = float(value)
+    if not math.isfinite(value) or not low <= value <= high:
+        raise ValueError(f"{name} must be a finite number in [{low:g}, {high:g}], got {value!r}")
+    return value
+
+
+class Faults:
+    """The fault-injection handle of one vehicle."""
+
+    def __init__(self, target: FaultTarget) -> None:
+        self._target = target
+        self._pending: queue.SimpleQueue[Callable[[], object]] = queue.SimpleQueue()
+
+    def apply_pending(self) -> None:
+        """Run the queued changes; the vehicle calls this at the start of each physics step."""
+        while True:
+            try:
+                change = self._pending.get_nowait()
+            except queue.Empty:
+                return
+            change()
+
+    def link_loss(self, duration_s: float) -> None:
+        """Every link of the vehicle drops everything, both ways, for duration_s."""
+        duration_s = _finite("duration_s", duration_s, 0.0, 3600.0)
+        self._pending.put(lambda: self._target.apply_link_loss(duration_s))
+
+    def gps_loss(self, on: bool = True) -> None:
+        """on=True: the receiver loses its fix; on=False: the fix comes back."""
+        ok = not bool(on)
+        self._pending.put(lambda: self._target.apply_gps(ok))
+
+    def battery(self, remaining_pct: float) -> None:
+        """Set the remaining charge (it keeps draining from there).  A higher value than now is
+        a fresh battery: PX4's latched warning level starts again."""
+        remaining = _finite("remaining_pct", remaining_pct, 0.0, 100.0) / 100.0
+        self._pending.put(lambda: self._target.apply_battery(remaining))
+
+    def low_battery(self, level: str = "low") -> None:
+        """Drop the charge just below PX4's threshold for level: "low" (BAT_LOW_THR),
+        "critical" (BAT_CRIT_THR) or "emergency" (BAT_EMERGEN_THR)."""
+        if level not in _LEVELS:
+            raise ValueError(f"level must be one of {sorted(_LEVELS)}, got {level!r}")
+        remaining = max(self._target.params[_THRESHOLD[level]] - 0.005, 0.0)
+        self._pending.put(lambda: self._target.apply_battery(remaining))
+
+    def wind(self, velocity_ned_m_s: Vec3 = (0.0, 0.0, 0.0), gust_std_m_s: float = 0.0,
+             gust_time_constant_s: float = 2.0) -> None:
+        """Mean wind (where the air moves to, local NED) plus Ornstein-Uhlenbeck gusts."""
+        if len(velocity_ned_m_s) != 3:
+            raise ValueError("velocity_ned_m_s must have 3 components (north, east, down)")
+        mean = tuple(_finite("velocity_ned_m_s", x, -50.0, 50.0) for x in velocity_ned_m_s)
+        config = WindConfig(mean_ned_m_s=mean,  # type: ignore[arg-type]
+                            gust_std_m_s=_finite("gust_std_m_s", gust_std_m_s, 0.0, 20.0),
+                            gust_time_constant_s=_finite("gust_time_constant_s", gust_time_constant_s, 0.05, 600.0))
+        self._pending.put(lambda: self._target.apply_wind(config))
+
+    def set_param(self, name: str, value: float) -> None:
+        """Change a parameter as if a GCS had (PX4 then sends the new PARAM_VALUE on every link)."""
+        if name not in self._target.params:
+            raise ValueError(f"unknown PX4 parameter {name!r}")
+        reason = self._target.params.spec(name).refusal(float(value))
+        if reason:
+            raise ValueError(reason)
+        self._pending.put(lambda: self._target.apply_param(name, float(value)))
+
+    def reboot(self) -> None:
+        """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN(1) as PX4 handles it: ignored while armed (PX4
+        answers the command DENIED), else 0.4 s later the vehicle goes silent and boots afresh."""
+        self._pending.put(self._target.apply_reboot)

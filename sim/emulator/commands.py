@@ -42,5 +42,5 @@ def bad_params(command: int, params: Sequence[float]) -> str | None:
         if math.isnan(value) and (command, index) in _NAN_ALLOWED:
             continue
         if not math.isfinite(value) or not low <= value <= high:
-            return f"command {command}: param{index + 1} {value} out of range"
+            return f"cmd {command}: param{index + 1} {value:.3g} not usable"  # fits STATUSTEXT's 50
     return None

@@ -52,6 +52,9 @@ _MISSION_MSGS = {M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST, M.MAVLINK_MSG_ID_MISSION
                  M.MAVLINK_MSG_ID_MISSION_REQUEST}
 _PARAM_MSGS = {M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST, M.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
                M.MAVLINK_MSG_ID_PARAM_SET}
+_REQUESTED_BY = {M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                 M.MAV_CMD_GET_HOME_POSITION: M.MAVLINK_MSG_ID_HOME_POSITION,
+                 M.MAV_CMD_REQUEST_PROTOCOL_VERSION: telemetry.MSG_ID_PROTOCOL_VERSION}
 _RELATIVE_FRAMES = {M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
 
 Vec3 = tuple[float, float, float]
@@ -580,11 +583,8 @@ class Vehicle:
             return ACCEPTED
         if cmd in (M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
                    M.MAV_CMD_GET_HOME_POSITION, M.MAV_CMD_REQUEST_PROTOCOL_VERSION):
-            wanted = {M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
-                      M.MAV_CMD_GET_HOME_POSITION: M.MAVLINK_MSG_ID_HOME_POSITION,
-                      M.MAV_CMD_REQUEST_PROTOCOL_VERSION: telemetry.MSG_ID_PROTOCOL_VERSION,
-                      }.get(cmd, int(p[0] + 0.5))
-            reply = self.telemetry.build(wanted)
+            wanted = _REQUESTED_BY.get(cmd)
+            reply = self.telemetry.build(int(p[0] + 0.5) if wanted is None else wanted)
             if reply is not None:
                 link.send(reply, also_to=addr)
             return ACCEPTED if reply is not None else DENIED

@@ -1,4 +1,5 @@
-"""Shared helpers: free UDP ports, a running fleet, a pymavlink client."""
+"""Shared helpers: free UDP ports, a running fleet, a pymavlink client, a MAVSDK drone, and a
+hand-stepped vehicle for physics tests."""
 
 from __future__ import annotations
 
@@ -13,6 +14,12 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
+from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
+from mavsdk.asyncio.plugins.offboard import OffboardAsync  # noqa: E402
+from mavsdk.asyncio.plugins.param import ParamAsync  # noqa: E402
+from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync  # noqa: E402
 
 from sim.emulator import Fleet, PortBases  # noqa: E402
 from sim.ports import free_udp_block  # noqa: E402
@@ -104,3 +111,85 @@ async def client(fleet1: Fleet) -> AsyncIterator[Client]:
     await c.connected()
     yield c
     c.close()
+
+
+class Bench:
+    """One Vehicle stepped by hand on a simulated clock: no sockets, no wall time.
+
+    Commands go through the vehicle's MAVLink handler as a client's would (the replies are
+    dropped: the links are never opened), so physics tests run in a fraction of real time."""
+
+    DT_S = 0.004
+
+    def __init__(self, **config: object) -> None:
+        from sim.emulator.vehicle import Vehicle, VehicleConfig
+
+        self.t_s = 0.0
+        self.v = Vehicle(VehicleConfig(0, 0, ("127.0.0.1", 9), **config), clock=lambda: self.t_s)  # type: ignore[arg-type]
+        self._mav = mavlink2.MAVLink(None, 245, 190)
+
+    def cmd(self, command: int, *params: float) -> None:
+        p = list(params) + [0.0] * (7 - len(params))
+        self.v.handle(self._mav.command_long_encode(1, 1, command, 0, *p), self.v.api_link, ("127.0.0.1", 9))
+
+    def run(self, seconds: float, every: Callable[[], None] | None = None) -> None:
+        for _ in range(int(round(seconds / self.DT_S))):
+            self.t_s += self.DT_S
+            self.v.step(self.DT_S)
+            if every is not None:
+                every()
+
+    def hover(self) -> None:
+        """Arm and take off to MIS_TAKEOFF_ALT, then settle in Hold."""
+        nan = float("nan")
+        self.cmd(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        self.cmd(mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, nan, nan, nan, nan)
+        self.run(6.0)
+        assert self.v.mode.name == "AUTO_LOITER" and abs(self.v.body.pos_ned_m[2] + 2.5) < 0.2
+
+
+class Drone:
+    """The MAVSDK plugins the tests use, on one autopilot."""
+
+    def __init__(self, system: object) -> None:
+        self.system = system
+        self.telemetry = TelemetryAsync(system)
+        self.action = ActionAsync(system)
+        self.offboard = OffboardAsync(system)
+        self.param = ParamAsync(system)
+
+
+async def connect(sdk: Mavsdk, port: int) -> Drone:
+    await sdk.add_any_connection(f"udpin://0.0.0.0:{port}")
+    system = await sdk.first_autopilot(timeout_s=10.0)
+    assert system is not None, "MAVSDK found no autopilot"
+    return Drone(system)
+
+
+async def wait_for(predicate: "object", timeout_s: float, period_s: float = 0.1) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if await predicate():  # type: ignore[operator]
+            return True
+        await asyncio.sleep(period_s)
+    return False
+
+
+@pytest.fixture
+async def flying() -> AsyncIterator[tuple[Fleet, Drone]]:
+    """One vehicle connected, healthy, armed and hovering at MIS_TAKEOFF_ALT (2.5 m)."""
+    ports = free_ports(1)
+    async with Fleet(1, ports) as fleet:
+        async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as sdk:
+            drone = await connect(sdk, ports.api_remote)
+            assert await wait_for(drone.telemetry.health_all_ok, 10.0), await drone.telemetry.health()
+            await drone.action.arm()
+            assert await wait_for(drone.telemetry.armed, 2.0)  # armed shows with the next 1 Hz HEARTBEAT
+            await drone.action.takeoff()
+
+            async def hovering() -> bool:
+                pv = await drone.telemetry.position_velocity_ned()
+                return (await drone.telemetry.flight_mode() == FlightMode.HOLD
+                        and abs(pv.position.down_m + 2.5) < 0.3 and await drone.telemetry.in_air())
+            assert await wait_for(hovering, 12.0)
+            yield fleet, drone

@@ -5,65 +5,17 @@ from __future__ import annotations
 import asyncio
 import math
 import time
-from typing import AsyncIterator
 
 import pytest
 from pymavlink import mavutil
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
-from mavsdk.asyncio.plugins.action import ActionAsync
-from mavsdk.asyncio.plugins.offboard import AccelerationNed, OffboardAsync, VelocityNedYaw
-from mavsdk.asyncio.plugins.param import ParamAsync
-from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
+from mavsdk.asyncio.plugins.offboard import AccelerationNed, VelocityNedYaw
+from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState
 
 from sim.emulator import Fleet
 
-from .conftest import free_ports
+from .conftest import Drone, wait_for
 
 pytestmark = pytest.mark.timeout(60)
-
-
-class Drone:
-    def __init__(self, system: object) -> None:
-        self.telemetry = TelemetryAsync(system)
-        self.action = ActionAsync(system)
-        self.offboard = OffboardAsync(system)
-        self.param = ParamAsync(system)
-
-
-async def connect(sdk: Mavsdk, port: int) -> Drone:
-    await sdk.add_any_connection(f"udpin://0.0.0.0:{port}")
-    system = await sdk.first_autopilot(timeout_s=10.0)
-    assert system is not None, "MAVSDK found no autopilot"
-    return Drone(system)
-
-
-async def wait_for(predicate: "object", timeout_s: float, period_s: float = 0.1) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if await predicate():  # type: ignore[operator]
-            return True
-        await asyncio.sleep(period_s)
-    return False
-
-
-@pytest.fixture
-async def flying() -> AsyncIterator[tuple[Fleet, Drone]]:
-    """One vehicle connected, healthy, armed and hovering at MIS_TAKEOFF_ALT (2.5 m)."""
-    ports = free_ports(1)
-    async with Fleet(1, ports) as fleet:
-        async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as sdk:
-            drone = await connect(sdk, ports.api_remote)
-            assert await wait_for(drone.telemetry.health_all_ok, 10.0), await drone.telemetry.health()
-            await drone.action.arm()
-            assert await wait_for(drone.telemetry.armed, 2.0)  # armed shows with the next 1 Hz HEARTBEAT
-            await drone.action.takeoff()
-
-            async def hovering() -> bool:
-                pv = await drone.telemetry.position_velocity_ned()
-                return (await drone.telemetry.flight_mode() == FlightMode.HOLD
-                        and abs(pv.position.down_m + 2.5) < 0.3 and await drone.telemetry.in_air())
-            assert await wait_for(hovering, 12.0)
-            yield fleet, drone
 
 
 async def test_takeoff_to_mis_takeoff_alt(flying: tuple[Fleet, Drone]) -> None:

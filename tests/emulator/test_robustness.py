@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import math
 import random
 import socket
 
@@ -75,9 +76,42 @@ async def test_invalid_setpoints_are_ignored_like_px4(client: Client, fleet1: Fl
     ack = await client.command(m.MAV_CMD_DO_SET_MODE, 1, 6)
     assert ack.result == m.MAV_RESULT_TEMPORARILY_REJECTED
     assert any("invalid" in t for t in client.texts) and any("force" in t for t in client.texts)
-    # Position x without y is PX4-invalid: accepted as proof of life, tracked as "brake".
+    # Position x without y is PX4-invalid but still proof of life (see the next test).
     client.mav.set_position_target_local_ned_send(0, 1, 1, m.MAV_FRAME_LOCAL_NED, 0b110111111110, 5.0,
                                                   *([0.0] * 10))
     ack = await client.command(m.MAV_CMD_DO_SET_MODE, 1, 6)
-    assert ack.result == m.MAV_RESULT_ACCEPTED
-    assert v.active_setpoint is not None or v.mode.name == "OFFBOARD"
+    assert ack.result == m.MAV_RESULT_ACCEPTED and v.mode.name == "OFFBOARD"
+
+
+async def test_invalid_setpoint_is_proof_of_life_and_flown_as_px4s_failsafe_brake(client: Client,
+                                                                                    fleet1: Fleet) -> None:
+    """x without y is invalid for PositionControl: PX4 keeps OFFBOARD (the setpoint is still
+    proof of life) and flies generateFailsafeSetpoint, a brake to zero velocity."""
+    v = fleet1.vehicles[0]
+    climb_north = (m.MAV_FRAME_LOCAL_NED, 2503, 0, 0, 0, 1.5, 0, -1.0, 0, 0, 0, 0, 0)  # velocity + yaw
+    x_only = (m.MAV_FRAME_LOCAL_NED, 0b110111111110, 50.0, *([0.0] * 10))  # x = 50 m, nothing else
+    current = [climb_north]
+
+    async def stream() -> None:
+        while True:
+            client.mav.set_position_target_local_ned_send(0, 1, 1, *current[0])
+            await asyncio.sleep(0.05)
+    streamer = asyncio.ensure_future(stream())
+    try:
+        await asyncio.sleep(0.2)
+        assert (await client.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1)).result == m.MAV_RESULT_ACCEPTED
+        assert (await client.command(m.MAV_CMD_DO_SET_MODE, 1, 6)).result == m.MAV_RESULT_ACCEPTED
+        await asyncio.sleep(2.5)
+        assert v.body.vel_ned_m_s[0] > 1.2 and v.body.pos_ned_m[2] < -1.0  # flying north and up
+        north_at_switch, down_at_switch = v.body.pos_ned_m[0], v.body.pos_ned_m[2]
+        current[0] = x_only
+        await asyncio.sleep(2.0)
+        assert v.mode.name == "OFFBOARD" and not v.failsafe
+        sp = v.active_setpoint
+        assert sp is not None and sp.pos_ned_m[0] == 50.0 and math.isnan(sp.pos_ned_m[1])
+        assert v.controller.vel_sp_m_s == (0.0, 0.0, 0.0)  # the brake, not a flight to x = 50
+        assert math.hypot(*v.body.vel_ned_m_s) < 0.1
+        assert 0.2 < v.body.pos_ned_m[0] - north_at_switch < 1.5  # stopped within braking distance
+        assert abs(v.body.pos_ned_m[2] - down_at_switch) < 0.6
+    finally:
+        streamer.cancel()

@@ -15,7 +15,9 @@ from typing import Any, Literal
 
 import msgspec
 
+from .catalog import bundled_names, resolve
 from .scenario import Limits, Triple
+from .structs import Strict as _Strict  # the one strict base of every schema
 
 #: PX4 SITL's API link of instance i sends to this port + i.
 MAVLINK_BASE_PORT = 14540
@@ -23,10 +25,6 @@ MAVLINK_BASE_PORT = 14540
 
 class ConfigError(ValueError):
     """A config that cannot be flown; the message names the file, the vehicle and the key."""
-
-
-class _Strict(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
-    pass
 
 
 class FleetInfo(_Strict):
@@ -126,16 +124,28 @@ def default_mavlink_url(vehicle_id: int) -> str:
     return f"udpin://0.0.0.0:{MAVLINK_BASE_PORT + vehicle_id}"
 
 
-def load_config(path: str | Path, vehicle_id: int) -> CompanionConfig:
-    """Read the fleet file, apply vehicle ``vehicle_id``'s overrides, check every value."""
-    path = Path(path)
-    where = f"{path} (vehicle {vehicle_id})"
+def read_fleet_file(path: str | Path) -> FleetFile:
+    """The fleet file as written (no overrides applied), or a bundled one by name (see
+    :mod:`companion.catalog`); ConfigError saying what is wrong."""
+    path = resolve(path, "fleet")
     try:
-        fleet = msgspec.toml.decode(path.read_bytes(), type=FleetFile)
+        return msgspec.toml.decode(path.read_bytes(), type=FleetFile)
     except FileNotFoundError as exc:
-        raise ConfigError(f"{path}: no such config file") from exc
+        raise ConfigError(f"{path}: no such config file, and no bundled fleet file of that name "
+                          f"(bundled: {', '.join(bundled_names('fleet'))})") from exc
+    except IsADirectoryError as exc:
+        raise ConfigError(f"{path}: is a directory, not a fleet file (TOML)") from exc
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read it ({exc.strerror})") from exc
     except (msgspec.ValidationError, msgspec.DecodeError) as exc:
         raise ConfigError(f"{path}: {exc}") from exc
+
+
+def load_config(path: str | Path, vehicle_id: int) -> CompanionConfig:
+    """Read the fleet file, apply vehicle ``vehicle_id``'s overrides, check every value."""
+    path = resolve(path, "fleet")
+    where = f"{path} (vehicle {vehicle_id})"
+    fleet = read_fleet_file(path)
     ids = sorted(v.id for v in fleet.vehicles)
     if len(set(ids)) != len(ids):
         raise ConfigError(f"{path}: vehicle ids must be unique - at `$.vehicles`")

@@ -14,14 +14,27 @@ import json
 import sys
 from pathlib import Path
 
-from companion.monitor import replay as replay_cli
+from companion import package_version
+from companion.catalog import bundled_names
 from companion.scenario import ScenarioError, load_scenario
 
+from . import replay as replay_cli
 from .emulator import cli as emulator_cli
 
 
+def _print_wrote(out: str, with_figures: str, without_figures: str) -> None:
+    """What was written; says so when the figures were skipped for want of matplotlib."""
+    from .outputs import FIGURES_NEED, figures_available
+
+    if figures_available():
+        print(f"wrote {out}/{with_figures}")
+    else:
+        print(f"wrote {out}/{without_figures}")
+        print(f"fleet-sim: no figures: {FIGURES_NEED}", file=sys.stderr)
+
+
 def _offline(args: argparse.Namespace) -> int:
-    from .metrics import write_outputs
+    from .outputs import write_outputs
     from .offline import run_offline
 
     scenario = load_scenario(args.scenario)
@@ -32,11 +45,16 @@ def _offline(args: argparse.Namespace) -> int:
             scenario, scenario=msgspec.structs.replace(scenario.scenario, avoidance=False))
     result = run_offline(scenario)
     summary = write_outputs(result.track, Path(args.out), scenario.name,
-                            scenario.limits.d_safe_m, scenario.scenario.arrival_radius_m)
+                            scenario.limits.d_safe_m, scenario.scenario.arrival_radius_m,
+                            result.timing, figures=not args.no_figures)
     brief = {k: summary[k] for k in ("scenario", "collisions", "min_obstacle_clearance_m",
-                                     "min_separation_m", "all_arrived")}
+                                     "min_separation_m", "all_arrived", "timing")}
     print(json.dumps(brief))
-    print(f"wrote {args.out}/summary.json, trajectory.csv and figures")
+    if args.no_figures:
+        print(f"wrote {args.out}/summary.json and trajectory.csv")
+    else:
+        _print_wrote(args.out, "summary.json, trajectory.csv and figures",
+                     "summary.json and trajectory.csv")
     return 0 if summary["collisions"] == 0 and summary["all_arrived"] else 1
 
 
@@ -51,12 +69,13 @@ def _run(args: argparse.Namespace) -> int:
     brief = {k: summary[k] for k in ("scenario", "collisions", "min_obstacle_clearance_m",
                                      "min_separation_m", "all_arrived")}
     print(json.dumps({**brief, "latency_ms": summary["live"]["latency_ms"]}))
-    print(f"wrote {args.out}/summary.json, live.json, trajectory.csv, figures and logs/")
+    _print_wrote(args.out, "summary.json, live.json, trajectory.csv, figures and logs/",
+                 "summary.json, live.json, trajectory.csv and logs/")
     return 0 if summary["collisions"] == 0 and summary["all_arrived"] else 1
 
 
 def _report(args: argparse.Namespace) -> int:
-    from companion.monitor.report import ReportError, report
+    from .report import ReportError, report
 
     try:
         summary = report(Path(args.recording), Path(args.out), args.name, args.d_safe_m,
@@ -67,21 +86,37 @@ def _report(args: argparse.Namespace) -> int:
     brief = {k: summary[k] for k in ("scenario", "collisions", "min_obstacle_clearance_m",
                                      "min_separation_m", "all_arrived")}
     print(json.dumps(brief))
-    print(f"wrote {args.out}/summary.json, trajectory.csv and figures")
+    _print_wrote(args.out, "summary.json, trajectory.csv and figures",
+                 "summary.json and trajectory.csv")
     return 0 if summary["collisions"] == 0 and summary["all_arrived"] else 1
+
+
+def _scenarios(args: argparse.Namespace) -> int:
+    for name in bundled_names("scenarios"):
+        s = load_scenario(name)
+        about = " ".join(s.scenario.description.split()) if s.scenario.description else ""
+        print(f"{name:<18} {len(s.vehicles):>3} vehicles {s.scenario.duration_s:>6.0f} s  {about}")
+    print("fleet files: " + ", ".join(bundled_names("fleet")))
+    print("use a name wherever a scenario (or, for companion, a fleet file) is asked for")
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fleet-sim", description="Simulation side: offline simulator, live emulated flights, PX4-style vehicles, recordings.")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
+    listing = sub.add_parser("scenarios", help="list the bundled scenarios and fleet files")
+    listing.set_defaults(func=_scenarios)
     offline = sub.add_parser("offline", help="fly a scenario in the offline numerical simulator")
-    offline.add_argument("scenario", help="scenario TOML file (see config/scenarios/)")
+    offline.add_argument("scenario", help="scenario TOML file, or a bundled scenario's name (fleet-sim scenarios)")
     offline.add_argument("--out", required=True, help="output directory")
     offline.add_argument("--no-avoidance", action="store_true",
                          help="fly straight at the targets (shows the scenario really collides)")
+    offline.add_argument("--no-figures", action="store_true",
+                         help="write summary.json and trajectory.csv only (faster for big fleets)")
     offline.set_defaults(func=_offline)
     run = sub.add_parser("run", help="fly a scenario live: emulator, companions, Zenoh")
-    run.add_argument("scenario", help="scenario TOML file (see config/scenarios/)")
+    run.add_argument("scenario", help="scenario TOML file, or a bundled scenario's name (fleet-sim scenarios)")
     run.add_argument("--out", required=True, help="output directory")
     run.add_argument("--no-avoidance", action="store_true",
                      help="companions fly straight at the targets")

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 __all__ = ["NoiseConfig", "SensorNoise", "Wind", "WindConfig"]
 
-Vec3 = tuple[float, float, float]
+from companion.structs import Vec3
 
 
 @dataclass(frozen=True)

@@ -14,13 +14,14 @@ import math
 import queue
 from typing import Callable, Protocol
 
+from companion.structs import Vec3
+
 from .disturbances import WindConfig
 from .failsafe import BATTERY_WARNING_CRITICAL, BATTERY_WARNING_EMERGENCY, BATTERY_WARNING_LOW
 from .params import Params
 
 __all__ = ["FaultTarget", "Faults"]
 
-Vec3 = tuple[float, float, float]
 _LEVELS = {"low": BATTERY_WARNING_LOW, "critical": BATTERY_WARNING_CRITICAL,
            "emergency": BATTERY_WARNING_EMERGENCY}
 _THRESHOLD = {"low": "BAT_LOW_THR", "critical": "BAT_CRIT_THR", "emergency": "BAT_EMERGEN_THR"}

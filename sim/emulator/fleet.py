@@ -20,6 +20,8 @@ import time
 from dataclasses import dataclass
 from typing import Callable, Mapping, Sequence
 
+from companion.structs import Vec3
+
 from .disturbances import NoiseConfig, WindConfig
 from .geo import PX4_SITL_HOME, GeoPoint
 from .vehicle import Vehicle, VehicleConfig
@@ -30,7 +32,6 @@ log = logging.getLogger("sim.emulator")
 
 MAX_CATCHUP_STEPS = 25
 SITL_SPACING_M = 3.0  # sitl_multiple_run.sh spawns instance N at y = 3 N (Gazebo's y is north)
-Vec3 = tuple[float, float, float]
 
 
 @dataclass(frozen=True)

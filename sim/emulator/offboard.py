@@ -12,13 +12,14 @@ import math
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from companion.structs import Vec3
+
 from .dynamics import NAN, Setpoint
 from .geo import LocalProjection
 
 __all__ = ["setpoint_from_global", "setpoint_from_local"]
 
 M = mavlink2
-Vec3 = tuple[float, float, float]
 _POS_BITS = (1, 2, 4)
 _VEL_BITS = (8, 16, 32)
 _ACC_BITS = (64, 128, 256)

@@ -12,12 +12,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from companion.scenario import Environment, load_scenario
+from companion.structs import Vec3
 
 from .disturbances import NoiseConfig, WindConfig
 
 __all__ = ["EmulatorSetup", "load_setup", "wind_and_noise"]
-
-Vec3 = tuple[float, float, float]
 
 
 @dataclass(frozen=True)

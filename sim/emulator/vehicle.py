@@ -18,6 +18,8 @@ from typing import Callable, Mapping
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from companion.structs import Vec3
+
 from . import dynamics, services, telemetry
 from .battery import Battery
 from .commands import bad_params
@@ -56,8 +58,6 @@ _REQUESTED_BY = {M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: M.MAVLINK_MSG_ID_AUTO
                  M.MAV_CMD_GET_HOME_POSITION: M.MAVLINK_MSG_ID_HOME_POSITION,
                  M.MAV_CMD_REQUEST_PROTOCOL_VERSION: telemetry.MSG_ID_PROTOCOL_VERSION}
 _RELATIVE_FRAMES = {M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
-
-Vec3 = tuple[float, float, float]
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,7 @@ name.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
@@ -19,24 +20,18 @@ from pathlib import Path
 import zenoh
 
 from companion.bus import zenoh_config
+from companion.keys import Keys
 from companion.config import ConfigError
+from companion.monitor.cli import add_bus_arguments, bus_settings, fleet_defaults
+from companion.monitor.codec import PAYLOAD_TYPES, BadSample, Liveliness
+from companion.monitor.record import Recording, RecordingError, read_recording
 from companion.schema import encode
-
-from .cli import add_bus_arguments, bus_settings, fleet_defaults
-from .codec import PAYLOAD_TYPES, BadSample, Liveliness
-from .record import Recording, read_recording
-
-
-def _rename(key: str, fleet: str | None) -> str:
-    parts = key.split("/", 2)
-    if fleet is None or len(parts) < 3 or parts[0] != "fleet":
-        return key
-    return f"fleet/{fleet}/{parts[2]}"
 
 
 def replay(rec: Recording, session: zenoh.Session, speed: float = 1.0,
            fleet: str | None = None) -> int:
     """Publish ``rec`` on ``session``; returns the number of messages sent."""
+    rename = Keys(fleet).rename if fleet is not None else str
     tokens: dict[str, zenoh.LivelinessToken] = {}
     sent = 0
     start_s = time.monotonic()
@@ -47,15 +42,15 @@ def replay(rec: Recording, session: zenoh.Session, speed: float = 1.0,
                 time.sleep(max(0.0, start_s + (m.recv_s - first_s) / speed - time.monotonic()))
             record = m.record
             if isinstance(record, Liveliness):
-                key = _rename(m.topic, fleet)
+                key = rename(m.topic)
                 if record.alive and key not in tokens:
                     tokens[key] = session.liveliness().declare_token(key)
                 elif not record.alive and key in tokens:
                     tokens.pop(key).undeclare()
             elif isinstance(record, BadSample):
-                session.put(_rename(record.key, fleet), bytes.fromhex(record.data_hex))
+                session.put(rename(record.key), bytes.fromhex(record.data_hex))
             elif isinstance(record, tuple(PAYLOAD_TYPES.values())):
-                session.put(_rename(m.topic, fleet), encode(record))
+                session.put(rename(m.topic), encode(record))
             sent += 1
     finally:
         for token in tokens.values():
@@ -73,20 +68,46 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main_from_args(args: argparse.Namespace) -> int:
+    """Check the arguments and read the whole recording before joining the bus: a missing or
+    broken file, or settings that reach no one, are exit 2 with the reason."""
     try:
         fleet, settings = bus_settings(args, fleet_defaults(args))
+        if not (math.isfinite(args.speed) and args.speed >= 0):
+            raise ConfigError(f"--speed must be a finite number >= 0, got {args.speed}")
+        if not (math.isfinite(args.wait_s) and args.wait_s >= 0):
+            raise ConfigError(f"--wait-s must be a finite number >= 0, got {args.wait_s}")
+        rec = read_recording(Path(args.recording))
+        if all(isinstance(m.record, Liveliness) for m in rec.messages):
+            raise RecordingError("it holds no bus messages: nothing to replay")
+    except RecordingError as exc:
+        print(f"fleet-sim replay: {args.recording}: {exc}", file=sys.stderr)
+        return 2
     except ConfigError as exc:
         print(f"fleet-sim replay: {exc}", file=sys.stderr)
         return 2
-    rec = read_recording(Path(args.recording))
-    session = zenoh.open(zenoh_config(settings))
     try:
+        session = zenoh.open(zenoh_config(settings))
+    except zenoh.ZError as exc:
+        print(f"fleet-sim replay: cannot join the bus ({settings.mode}, connect "
+              f"{settings.connect or '-'}): {exc}", file=sys.stderr)
+        return 2
+    try:
+        # Zenoh publishes to no one without complaint: say so (a monitor may still join). The
+        # probe is a data key, declared before the wait so the router can tell it who listens.
+        first = next(m.topic for m in rec.messages if not isinstance(m.record, Liveliness))
+        probe = session.declare_publisher(Keys(fleet).rename(first) if fleet else first)
         time.sleep(args.wait_s)
+        if not probe.matching_status.matching:
+            print(f"fleet-sim replay: warning: nothing subscribes to {probe.key_expr} after "
+                  f"{args.wait_s:g} s: no monitor hears this replay yet (same router? same "
+                  "fleet name?)", file=sys.stderr, flush=True)
         sent = replay(rec, session, args.speed, fleet)
+        heard = probe.matching_status.matching
     except KeyboardInterrupt:
         return 130
     finally:
         session.close()
     print(f"replayed {sent} messages from {args.recording}"
-          + ("" if rec.complete else " (recording ends early: recorder was killed)"))
+          + ("" if rec.complete else " (recording ends early: recorder was killed)")
+          + ("" if heard else " - no subscriber was there at the end"))
     return 0

@@ -27,7 +27,7 @@ async def test_gps_loss_health_fix_descend_drift_and_recovery(flying: tuple[Flee
     fleet, drone = flying
     v = fleet.vehicles[0]
     await drone.param.set_param_int("EKF2_NOAID_TOUT", 1_000_000)  # dead-reckon 1 s instead of 5
-    v.faults.wind((0.0, 3.0, 0.0))
+    v.faults.wind((0.0, 5.0, 0.0))
     await asyncio.sleep(1.0)
     t_lost = time.monotonic()
     v.faults.gps_loss()
@@ -41,10 +41,10 @@ async def test_gps_loss_health_fix_descend_drift_and_recovery(flying: tuple[Flee
     assert await wait_for(lambda: _mode_is(drone, FlightMode.LAND), 3.0, period_s=0.05)
     assert 0.9 < time.monotonic() - t_lost < 2.6
     assert v.failsafe and not v.position_valid()
-    # Descend holds no position: the 3 m/s wind carries it east while it sinks.
-    await asyncio.sleep(2.0)
+    # Descend holds no position: the 5 m/s wind carries it east (drag 0.1/s) while it sinks.
+    await asyncio.sleep(1.0)
     pv = await drone.telemetry.position_velocity_ned()
-    assert pv.velocity.east_m_s > 1.0 and pv.velocity.down_m_s == pytest.approx(0.7, abs=0.15)
+    assert 0.3 < pv.velocity.east_m_s < 2.0 and pv.velocity.down_m_s == pytest.approx(0.7, abs=0.15)
     v.faults.gps_loss(False)
 
     async def recovered() -> bool:
@@ -87,11 +87,11 @@ async def test_link_loss_silences_both_ways_and_offboard_falls_back(flying: tupl
     arrivals: list[float] = []
 
     async def record() -> None:
-        async for _ in drone.telemetry.position_velocity_ned():
+        async for _ in drone.telemetry.subscribe_position_velocity_ned():
             arrivals.append(time.monotonic())
     recorder = asyncio.ensure_future(record())
     await asyncio.sleep(0.5)
-    v.faults.link_loss(3.0)
+    v.faults.link_loss(2.5)  # below MAVSDK's 3 s heartbeat timeout, so it keeps streaming
     await asyncio.sleep(2.0)
     assert v.failsafe and v.mode.name == "AUTO_LOITER"  # setpoints stopped arriving: COM_OF_LOSS_T
     assert v.api_link.lost_in > 10 and v.api_link.lost_out > 100
@@ -100,7 +100,7 @@ async def test_link_loss_silences_both_ways_and_offboard_falls_back(flying: tupl
     assert not v.failsafe
     recorder.cancel()
     gaps = [b - a for a, b in zip(arrivals, arrivals[1:])]
-    assert 2.7 < max(gaps) < 3.6  # MAVSDK heard nothing for the 3 s
+    assert 2.2 < max(gaps) < 3.2  # MAVSDK heard nothing for the 2.5 s
 
 
 async def test_reboot_as_px4_handles_it_and_parameters_persist() -> None:

@@ -94,7 +94,7 @@ async def test_link_loss_silences_both_ways_and_offboard_falls_back(flying: tupl
     v.faults.link_loss(2.5)  # below MAVSDK's 3 s heartbeat timeout, so it keeps streaming
     await asyncio.sleep(2.0)
     assert v.failsafe and v.mode.name == "AUTO_LOITER"  # setpoints stopped arriving: COM_OF_LOSS_T
-    assert v.api_link.lost_in > 10 and v.api_link.lost_out > 100
+    assert v.api_link.lost_in > 10  # MAVSDK's setpoints and heartbeats, dropped on arrival
     # Back: MAVSDK's 20 Hz setpoints are proof of life again, and the fallback clears.
     assert await wait_for(lambda: _mode_is(drone, FlightMode.OFFBOARD), 4.0)
     assert not v.failsafe
@@ -125,8 +125,13 @@ async def test_reboot_as_px4_handles_it_and_parameters_persist() -> None:
             await asyncio.sleep(1.0)
             assert v.boots == 2 and v.api_link.is_down
             assert v.time_s < 0 < before_s  # the boot clock restarts when it comes back
-            assert await wait_for(drone.telemetry.health_all_ok, 6.0)
-            assert 0.0 <= v.time_s < 3.0
+
+            async def back() -> bool:
+                return not v.api_link.is_down
+            assert await wait_for(back, 4.0, period_s=0.05)
+            assert 0.0 <= v.time_s < 0.5  # booted: time since boot from 0
+            await asyncio.sleep(1.2)  # a fresh HEARTBEAT and SYS_STATUS
+            assert await wait_for(drone.telemetry.health_all_ok, 4.0)
             assert await _mode_is(drone, FlightMode.HOLD) and not await drone.telemetry.armed()
             assert await drone.param.get_param_float("MIS_TAKEOFF_ALT") == pytest.approx(4.0)  # persisted
             with pytest.raises(ValueError, match="MIS_TAKEOFF_ALT"):

@@ -67,7 +67,8 @@ async def test_protocol_version_and_flight_information(client: Client) -> None:
         assert pv is not None
         frame = bytes(pv.data)  # the whole MAVLink 2 frame: 10 header bytes, then the payload
         assert frame[0] == 0xFD and frame[7:10] == (300).to_bytes(3, "little")
-        version, min_version, max_version = struct.unpack("<HHH", frame[10:16])
+        payload = frame[10:10 + frame[1]].ljust(22, b"\0")  # MAVLink 2 trims trailing zeros
+        version, min_version, max_version = struct.unpack("<HHH", payload[:6])
         assert (version, min_version, max_version) == (200, 100, 200)
     ack = await client.command(m.MAV_CMD_REQUEST_MESSAGE, m.MAVLINK_MSG_ID_FLIGHT_INFORMATION)
     assert ack.result == m.MAV_RESULT_ACCEPTED

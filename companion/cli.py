@@ -12,7 +12,7 @@ import argparse
 import asyncio
 import sys
 
-from .config import ConfigError, load_config
+from .config import ConfigError, load_config, read_fleet_file
 from .logs import event, setup
 from .monitor import cli as monitor_cli
 
@@ -23,16 +23,9 @@ def _load(args: argparse.Namespace, vehicle: int) -> int:
 
 
 def _check(args: argparse.Namespace) -> int:
-    import msgspec
-
-    from .config import FleetFile
-
     if args.vehicle is not None:
         return _load(args, args.vehicle)
-    try:
-        fleet = msgspec.toml.decode(open(args.config, "rb").read(), type=FleetFile)
-    except (OSError, msgspec.ValidationError, msgspec.DecodeError) as exc:
-        raise ConfigError(f"{args.config}: {exc}") from exc
+    fleet = read_fleet_file(args.config)
     for entry in fleet.vehicles:
         _load(args, entry.id)
     print(f"{args.config}: ok ({len(fleet.vehicles)} vehicles)")

@@ -9,13 +9,12 @@ key path, e.g. ``fleet.toml (vehicle 2): Expected `float`, got `str` - at `$.mis
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import msgspec
 
-from .scenario import Limits, Triple
+from .scenario import KeyChunk, Limits, Triple, bound_hint, bounded
 
 #: PX4 SITL's API link of instance i sends to this port + i.
 MAVLINK_BASE_PORT = 14540
@@ -30,55 +29,65 @@ class _Strict(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
 
 
 class FleetInfo(_Strict):
-    name: str
+    #: The fleet's key prefix (``fleet/<name>/...``), so a valid Zenoh key chunk.
+    name: KeyChunk
     #: Geodetic origin of the shared local NED frame: latitude, longitude (deg), altitude AMSL (m).
     #: Each PX4 reports positions in its own local frame (anchored where it booted); the daemon
     #: maps them into this one frame through the vehicle's home position. Default: PX4 SITL home.
     origin: Triple = (47.397742, 8.545594, 488.0)
 
 
+#: A Zenoh locator, ``PROTOCOL/ADDRESS`` (``tcp/127.0.0.1:7447``, ``udp/[::1]:7447``).
+ENDPOINT_PATTERN = r"^[a-z][a-z0-9-]*/\S+$"
+Endpoint = Annotated[str, msgspec.Meta(pattern=ENDPOINT_PATTERN)]
+
+
 class ZenohSettings(_Strict):
     mode: Literal["peer", "client"] = "peer"
     #: Endpoints to connect to, e.g. ``["tcp/127.0.0.1:7447"]`` (a router or other peers).
-    connect: list[str] = []
+    connect: list[Endpoint] = []
     #: Endpoints to listen on (peer mode), e.g. ``["tcp/127.0.0.1:0"]``.
-    listen: list[str] = []
+    listen: list[Endpoint] = []
     #: Multicast scouting is off by default: explicit endpoints open in milliseconds.
     multicast_scouting: bool = False
 
 
 class Control(_Strict):
-    rate_hz: float = 20.0
+    #: Ticks per second; PX4 wants offboard setpoints at >= 2 Hz, its onboard link gives
+    #: position at 30 Hz, so more than 100 Hz only repeats decisions on the same telemetry.
+    rate_hz: bounded(2.0, 100.0) = 20.0
     #: Snapshot time lags "now" by this much so every member's state of that time has arrived
     #: (>= the bus latency). Members whose state is older than the snapshot are extrapolated.
-    snapshot_lag_s: float = 0.1
-    #: A neighbour or obstacle state older than this is forgotten.
-    staleness_s: float = 1.5
-    #: A silent vehicle is still avoided (braking to a stop, growing radius) until this age.
-    forget_s: float = 10.0
-    #: How long each member's published states are kept for snapshots.
-    history_s: float = 2.0
+    snapshot_lag_s: bounded(0.0, 10.0) = 0.1
+    #: A member this silent leaves the formation (it is still avoided until ``forget_s``).
+    staleness_s: bounded(0.0, 600.0, above=True) = 1.5
+    #: A silent vehicle or obstacle is still avoided (growing radius) until this age.
+    forget_s: bounded(0.0, 3600.0, above=True) = 10.0
+    #: How long each member's published states are kept for snapshots (must cover
+    #: ``staleness_s + snapshot_lag_s``).
+    history_s: bounded(0.0, 3600.0, above=True) = 2.0
     #: No own telemetry for longer than this: stop streaming setpoints (PX4 fails over).
-    telemetry_timeout_s: float = 0.5
+    telemetry_timeout_s: bounded(0.0, 60.0, above=True) = 0.5
 
 
 class Mission(_Strict):
-    takeoff_alt_m: float = 5.0
+    takeoff_alt_m: bounded(0.0, 1000.0, above=True) = 5.0
     on_arrival: Literal["hold", "land"] = "hold"
-    arrival_radius_m: float = 2.0
+    arrival_radius_m: bounded(0.0, 1000.0, above=True) = 2.0
     strategy: Literal["keep", "split", "independent"] = "keep"
     #: False: fly straight at the target with no avoidance (demonstrates a collision).
     avoidance: bool = True
     #: Hover at ``start`` reporting "ready" until the fleet's mission go; False: go at once.
     wait_for_go: bool = True
     #: Give up waiting for the vehicle's health / takeoff after this long.
-    setup_timeout_s: float = 60.0
+    setup_timeout_s: bounded(0.0, 3600.0, above=True) = 60.0
 
 
 class Overrides(_Strict):
     """What a ``[[vehicles]]`` entry may set besides its id (each table merges key by key)."""
 
-    id: int
+    #: Vehicle i is MAVLink system id i+1 (1..255).
+    id: Annotated[int, msgspec.Meta(ge=0, le=254)]
     target: Triple
     #: Where the vehicle hovers, ready, before the go (fleet frame); default: above its home.
     start: Triple | None = None
@@ -102,7 +111,7 @@ class CompanionConfig(_Strict):
     """Everything one daemon needs, after the vehicle's overrides are applied."""
 
     fleet: FleetInfo
-    vehicle_id: int
+    vehicle_id: Annotated[int, msgspec.Meta(ge=0, le=254)]
     #: The formation, in member order (sorted ids).
     members: list[int]
     target: Triple
@@ -126,16 +135,28 @@ def default_mavlink_url(vehicle_id: int) -> str:
     return f"udpin://0.0.0.0:{MAVLINK_BASE_PORT + vehicle_id}"
 
 
+def _hint(exc: Exception) -> str:
+    if repr(ENDPOINT_PATTERN)[1:-1] in str(exc):
+        return " (endpoints look like tcp/127.0.0.1:7447)"
+    return bound_hint(exc)
+
+
+def read_fleet_file(path: str | Path) -> FleetFile:
+    """The fleet file as written (before any vehicle's overrides are merged)."""
+    path = Path(path)
+    try:
+        return msgspec.toml.decode(path.read_bytes(), type=FleetFile)
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read the config file ({exc.strerror})") from exc
+    except (msgspec.ValidationError, msgspec.DecodeError) as exc:
+        raise ConfigError(f"{path}: {exc}{_hint(exc)}") from exc
+
+
 def load_config(path: str | Path, vehicle_id: int) -> CompanionConfig:
     """Read the fleet file, apply vehicle ``vehicle_id``'s overrides, check every value."""
     path = Path(path)
     where = f"{path} (vehicle {vehicle_id})"
-    try:
-        fleet = msgspec.toml.decode(path.read_bytes(), type=FleetFile)
-    except FileNotFoundError as exc:
-        raise ConfigError(f"{path}: no such config file") from exc
-    except (msgspec.ValidationError, msgspec.DecodeError) as exc:
-        raise ConfigError(f"{path}: {exc}") from exc
+    fleet = read_fleet_file(path)
     ids = sorted(v.id for v in fleet.vehicles)
     if len(set(ids)) != len(ids):
         raise ConfigError(f"{path}: vehicle ids must be unique - at `$.vehicles`")
@@ -155,7 +176,7 @@ def load_config(path: str | Path, vehicle_id: int) -> CompanionConfig:
     try:
         config = msgspec.convert(merged, CompanionConfig)
     except msgspec.ValidationError as exc:
-        raise ConfigError(f"{where}: {exc}") from exc
+        raise ConfigError(f"{where}: {exc}{_hint(exc)}") from exc
     problems = check(config)
     if problems:
         raise ConfigError(f"{where}: " + "; ".join(problems))
@@ -165,28 +186,28 @@ def load_config(path: str | Path, vehicle_id: int) -> CompanionConfig:
 def check(c: CompanionConfig) -> list[str]:
     """Every value problem, each naming its key (empty when the config can fly)."""
     problems = []
-    positive = {"$.control.rate_hz": c.control.rate_hz,
-                "$.control.staleness_s": c.control.staleness_s,
-                "$.control.history_s": c.control.history_s,
-                "$.control.forget_s": c.control.forget_s,
-                "$.control.telemetry_timeout_s": c.control.telemetry_timeout_s,
-                "$.mission.takeoff_alt_m": c.mission.takeoff_alt_m,
-                "$.mission.arrival_radius_m": c.mission.arrival_radius_m,
-                "$.mission.setup_timeout_s": c.mission.setup_timeout_s}
-    for key, value in positive.items():
-        if not (math.isfinite(value) and value > 0):
-            problems.append(f"must be a positive number, got {value} - at `{key}`")
-    if not (0.0 <= c.control.snapshot_lag_s < c.control.history_s):
-        problems.append(f"need 0 <= snapshot_lag_s < history_s - at `$.control.snapshot_lag_s`")
-    for key, triple in (("$.target", c.target), ("$.start", c.start), ("$.fleet.origin", c.fleet.origin)):
-        if triple is not None and not all(math.isfinite(x) for x in triple):
-            problems.append(f"every number must be finite - at `{key}`")
+    ctl = c.control
+    if ctl.staleness_s > ctl.forget_s:
+        problems.append(f"need staleness_s ({ctl.staleness_s}) <= forget_s ({ctl.forget_s}): a "
+                        f"silent member leaves the formation before it is forgotten "
+                        f"- at `$.control.staleness_s`")
+    if ctl.history_s < ctl.staleness_s + ctl.snapshot_lag_s:
+        problems.append(f"need history_s ({ctl.history_s}) >= staleness_s + snapshot_lag_s "
+                        f"({ctl.staleness_s + ctl.snapshot_lag_s:g}): snapshots look that far "
+                        f"back - at `$.control.history_s`")
+    if ctl.telemetry_timeout_s < 1.0 / ctl.rate_hz:
+        problems.append(f"need telemetry_timeout_s ({ctl.telemetry_timeout_s}) >= one tick "
+                        f"(1/rate_hz = {1.0 / ctl.rate_hz:g} s) - at `$.control.telemetry_timeout_s`")
+    lat, lon, _ = c.fleet.origin
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+        problems.append(f"latitude must be in [-90, 90] and longitude in [-180, 180], got "
+                        f"{lat}, {lon} - at `$.fleet.origin`")
     if "://" not in c.mavlink_url:
         problems.append(f"expected a URL like udpin://0.0.0.0:14540, got {c.mavlink_url!r} - at `$.mavlink_url`")
     if c.zenoh.mode == "client" and not c.zenoh.connect:
         problems.append("client mode needs at least one endpoint - at `$.zenoh.connect`")
     try:
-        c.limits.to_params(1.0 / c.control.rate_hz if c.control.rate_hz > 0 else 0.05)
+        c.limits.to_params(c.period_s)
     except ValueError as exc:
         problems.append(f"{exc} - at `$.limits`")
     return problems

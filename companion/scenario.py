@@ -8,16 +8,34 @@ in the README; positions are local NED metres as PX4 uses them.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import msgspec
 import numpy as np
 
 from .avoidance import AvoidanceParams, Spheres, Strategy
 
-Triple = tuple[float, float, float]
+def bounded(lo: float, hi: float, *, above: bool = False) -> object:
+    """A float in ``[lo, hi]`` (``(lo, hi]`` when ``above``): NaN and inf fail every bound."""
+    return Annotated[float, msgspec.Meta(gt=lo, le=hi) if above else msgspec.Meta(ge=lo, le=hi)]
+
+
+#: Bounds of every number that enters (exit 2 naming the key otherwise). NaN fails them all,
+#: so nothing non-finite reaches the avoidance core, where it would quietly switch it off.
+Coordinate = bounded(-1e7, 1e7)  # local NED m (or lat/lon/alt): finite, within 10,000 km
+Triple = tuple[Coordinate, Coordinate, Coordinate]
+Positive = tuple[bounded(0.0, 100.0, above=True), bounded(0.0, 100.0, above=True),
+                 bounded(0.0, 100.0, above=True)]
+#: A Zenoh key chunk: no ``/``, wildcards (``*``, ``$``), ``?``, ``#`` or spaces, not empty.
+KEY_CHUNK_PATTERN = r"^[A-Za-z0-9_][A-Za-z0-9_.\-]{0,63}$"
+KeyChunk = Annotated[str, msgspec.Meta(pattern=KEY_CHUNK_PATTERN)]
+#: Largest candidate grid per axis: 41³ = 68,921 accelerations (the default 11 gives 1331);
+#: the cone test holds a few (candidates × objects) float arrays, so this bounds its memory.
+MAX_SAMPLES_PER_AXIS = 41
+#: Estimated bytes of the cone test's arrays: candidates × objects × this (see _check).
+BYTES_PER_CANDIDATE_OBJECT = 64
+MAX_CONE_BYTES = 2**30
 
 
 class ScenarioError(ValueError):
@@ -29,13 +47,14 @@ class _Strict(msgspec.Struct, forbid_unknown_fields=True, frozen=True, omit_defa
 
 
 class ScenarioInfo(_Strict):
-    name: str
-    duration_s: float
-    dt_s: float = 0.05
-    comm_delay_s: float = 0.0
+    #: Part of the fleet's key expressions in a live run, so a valid Zenoh key chunk.
+    name: KeyChunk
+    duration_s: bounded(0.0, 3600.0, above=True)
+    dt_s: bounded(0.001, 1.0) = 0.05
+    comm_delay_s: bounded(0.0, 10.0) = 0.0
     strategy: Strategy = "keep"
-    arrival_radius_m: float = 2.0
-    seed: int = 0
+    arrival_radius_m: bounded(0.0, 1000.0, above=True) = 2.0
+    seed: Annotated[int, msgspec.Meta(ge=0, le=2**32 - 1)] = 0
     #: Ours: false flies straight at the targets (used to show that a scenario really collides).
     avoidance: bool = True
     #: Ours: why the scenario looks the way it does.
@@ -45,20 +64,20 @@ class ScenarioInfo(_Strict):
 class Limits(_Strict):
     """The ``[limits]`` table: the paper's limits, plus our switches (all optional)."""
 
-    v_min: float = 0.0
-    v_max: float = 20.0
-    accel_max: Triple = (3.0, 3.0, 3.0)
-    accel_samples_per_axis: int = 11
-    detection_range_m: float = 500.0
-    d_safe_m: float = 1.0
-    d_th_m: float = 4.0
-    horizon_s: float | None = None
-    radius_margin_m: float = 1.0
-    radius_growth_mps: float = 1.0
+    v_min: bounded(0.0, 100.0) = 0.0
+    v_max: bounded(0.0, 100.0, above=True) = 20.0
+    accel_max: Positive = (3.0, 3.0, 3.0)
+    accel_samples_per_axis: Annotated[int, msgspec.Meta(ge=2, le=MAX_SAMPLES_PER_AXIS)] = 11
+    detection_range_m: bounded(0.0, 1e5, above=True) = 500.0
+    d_safe_m: bounded(0.0, 100.0, above=True) = 1.0
+    d_th_m: bounded(0.0, 1000.0, above=True) = 4.0
+    horizon_s: bounded(0.0, 1e5, above=True) | None = None
+    radius_margin_m: bounded(0.0, 100.0) = 1.0
+    radius_growth_mps: bounded(0.0, 100.0) = 1.0
     target_point: Literal["paper", "stopping"] = "stopping"
     extrapolate: bool = True
-    formation_release_m: float = 10.0
-    shape_gain: float = 2.0
+    formation_release_m: bounded(0.0, 1e5) = 10.0
+    shape_gain: bounded(0.0, 100.0) = 2.0
 
     def to_params(self, decision_dt_s: float) -> AvoidanceParams:
         return AvoidanceParams(
@@ -72,15 +91,16 @@ class Limits(_Strict):
 
 
 class VehicleSpec(_Strict):
-    id: int
+    id: Annotated[int, msgspec.Meta(ge=0, le=10**6)]
     start: Triple
     target: Triple
     velocity: Triple = (0.0, 0.0, 0.0)
 
 
 class ObstacleSpec(_Strict):
-    id: str
-    radius_m: float
+    #: Part of the obstacle's key expression (``fleet/<fleet>/obstacles/<id>``).
+    id: KeyChunk
+    radius_m: bounded(0.0, 1e4, above=True)
     start: Triple
     velocity: Triple = (0.0, 0.0, 0.0)
 
@@ -124,20 +144,40 @@ def load_scenario(path: str | Path) -> Scenario:
     except FileNotFoundError as exc:
         raise ScenarioError(f"{path}: no such scenario file") from exc
     except (msgspec.ValidationError, msgspec.DecodeError) as exc:
-        raise ScenarioError(f"{path}: {exc}") from exc
+        raise ScenarioError(f"{path}: {exc}{bound_hint(exc)}") from exc
     problems = _check(scenario)
     if problems:
         raise ScenarioError(f"{path}: " + "; ".join(problems))
     return scenario
 
 
+def bound_hint(exc: Exception) -> str:
+    """What a failed bound means (for NaN the bare message only says ``Expected `float` >
+    0.0``), and what a name may contain."""
+    text = str(exc)
+    if "Expected `float`" in text or "Expected `int`" in text:
+        return " (every number must be finite and within the bounds in the README)"
+    if repr(KEY_CHUNK_PATTERN)[1:-1] in text:
+        return " (names are Zenoh key chunks: 1-64 letters, digits, '_', '.', '-')"
+    return ""
+
+
+def cone_bytes(limits: Limits, objects: int) -> int:
+    """Rough memory of one cone test: every candidate against every object."""
+    return limits.accel_samples_per_axis ** 3 * max(objects, 1) * BYTES_PER_CANDIDATE_OBJECT
+
+
 def _check(s: Scenario) -> list[str]:
     problems = []
     info = s.scenario
-    if not (info.duration_s > 0 and info.dt_s > 0 and info.dt_s <= info.duration_s):
-        problems.append("$.scenario: need 0 < dt_s <= duration_s")
-    if info.comm_delay_s < 0 or info.arrival_radius_m <= 0:
-        problems.append("$.scenario: comm_delay_s must be >= 0 and arrival_radius_m > 0")
+    if info.dt_s > info.duration_s:
+        problems.append("$.scenario.dt_s: need dt_s <= duration_s")
+    objects = len(s.vehicles) + len(s.obstacles)
+    if cone_bytes(s.limits, objects) > MAX_CONE_BYTES:
+        problems.append(f"$.limits.accel_samples_per_axis: {s.limits.accel_samples_per_axis}³ "
+                        f"candidates against {objects} objects need about "
+                        f"{cone_bytes(s.limits, objects) / 2**30:.1f} GiB per decision; use fewer "
+                        f"samples (the default 11 gives 1331 candidates)")
     try:
         s.params()
     except ValueError as exc:
@@ -147,26 +187,7 @@ def _check(s: Scenario) -> list[str]:
     ids = [v.id for v in s.vehicles]
     if len(set(ids)) != len(ids):
         problems.append(f"$.vehicles: ids must be unique, got {ids}")
-    if any(i < 0 for i in ids):
-        problems.append("$.vehicles: ids must be >= 0 (vehicle i flies MAVLink sysid i+1)")
     obstacle_ids = [o.id for o in s.obstacles]
     if len(set(obstacle_ids)) != len(obstacle_ids):
         problems.append(f"$.obstacles: ids must be unique, got {obstacle_ids}")
-    for kind, items in (("vehicles", s.vehicles), ("obstacles", s.obstacles)):
-        for i, item in enumerate(items):
-            numbers = [x for f in item.__struct_fields__ for x in _numbers(getattr(item, f))]
-            if not all(math.isfinite(x) for x in numbers):
-                problems.append(f"$.{kind}[{i}]: every number must be finite")
-    if any(o.radius_m <= 0 for o in s.obstacles):
-        problems.append("$.obstacles: radius_m must be > 0")
     return problems
-
-
-def _numbers(value: object) -> list[float]:
-    if isinstance(value, bool):
-        return []
-    if isinstance(value, (int, float)):
-        return [float(value)]
-    if isinstance(value, tuple):
-        return [float(x) for x in value]
-    return []

@@ -4,7 +4,11 @@
 writes ``summary.json``, ``trajectory.csv`` and the figures. ``fleet-sim vehicles --count N``
 runs N PX4-SITL-style emulated vehicles. ``fleet-sim report FLIGHT.mcap --out DIR`` judges a
 recording (``companion monitor --record``, or a run's ``flight.mcap``) the same way;
-``fleet-sim replay FLIGHT.mcap`` puts it back on the bus.
+``fleet-sim replay FLIGHT.mcap`` puts it back on the bus. ``fleet-sim run`` is made of
+``fleet-sim router`` (the fleet's Zenoh router), the emulator, the companions and
+``fleet-sim mission`` (obstacles, the go, the recording and the summary), each a process;
+they run on their own too (e.g. one container each). Exit codes: 0 no collision and all
+arrived, 1 otherwise, 2 bad input (the key or flag is named).
 """
 
 from __future__ import annotations
@@ -14,9 +18,13 @@ import json
 import sys
 from pathlib import Path
 
+from companion.argtypes import bounded_float
+from companion.config import ConfigError
 from companion.monitor import replay as replay_cli
 from companion.scenario import ScenarioError, load_scenario
 
+from . import mission as mission_cli
+from . import router as router_cli
 from .emulator import cli as emulator_cli
 
 
@@ -50,7 +58,9 @@ def _run(args: argparse.Namespace) -> int:
     summary = run_live(scenario, Path(args.out), options)
     brief = {k: summary[k] for k in ("scenario", "collisions", "min_obstacle_clearance_m",
                                      "min_separation_m", "all_arrived")}
-    print(json.dumps({**brief, "latency_ms": summary["live"]["latency_ms"]}))
+    print(json.dumps({**brief, "latency_ms": summary["live"].get("latency_ms")}))
+    for fault in summary["faults"]:
+        print(f"fault: {fault}", file=sys.stderr)
     print(f"wrote {args.out}/summary.json, live.json, trajectory.csv, figures and logs/")
     return 0 if summary["collisions"] == 0 and summary["all_arrived"] else 1
 
@@ -85,20 +95,27 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", required=True, help="output directory")
     run.add_argument("--no-avoidance", action="store_true",
                      help="companions fly straight at the targets")
-    run.add_argument("--obstacle-rate-hz", type=float, default=20.0,
-                     help="obstacle track publish rate (default 20)")
-    run.add_argument("--obstacle-delay-s", type=float, default=None,
+    run.add_argument("--obstacle-rate-hz", type=bounded_float(0.0, 1000.0, above=True),
+                     default=20.0, help="obstacle track publish rate (default 20)")
+    run.add_argument("--obstacle-delay-s", type=bounded_float(0.0, 10.0), default=None,
                      help="added obstacle track delay (default: the scenario's comm_delay_s)")
     run.add_argument("--show", action="store_true", help="print the fleet once a second")
     run.set_defaults(func=_run)
+    router = sub.add_parser("router", help="a standalone Zenoh router for a fleet's bus")
+    router_cli.add_arguments(router)
+    router.set_defaults(func=router_cli.main_from_args)
+    mission = sub.add_parser("mission", help="mission control of one flight: obstacles, the go, "
+                             "the recording, the summary")
+    mission_cli.add_arguments(mission)
+    mission.set_defaults(func=mission_cli.main_from_args)
     rep = sub.add_parser("report", help="summary.json and figures of a flight recording (MCAP)")
     rep.add_argument("recording", help="MCAP file from companion monitor --record or fleet-sim run")
     rep.add_argument("--out", required=True, help="output directory")
     rep.add_argument("--name", help="scenario name in the summary (default: the recording's)")
-    rep.add_argument("--d-safe-m", type=float, help="vehicle separation limit (default: the "
+    rep.add_argument("--d-safe-m", type=bounded_float(0.0, 100.0, above=True), help="vehicle separation limit (default: the "
                      "recording's, else the [limits] default)")
-    rep.add_argument("--arrival-radius-m", type=float, help="default: the recording's, else 2")
-    rep.add_argument("--duration-s", type=float,
+    rep.add_argument("--arrival-radius-m", type=bounded_float(0.0, 1000.0, above=True), help="default: the recording's, else 2")
+    rep.add_argument("--duration-s", type=bounded_float(0.0, 3600.0, above=True),
                      help="scenario time to judge (default: the recording's, else to the last state)")
     rep.set_defaults(func=_report)
     replay = sub.add_parser("replay", help="republish a flight recording on the bus")
@@ -114,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except ScenarioError as exc:
+    except (ScenarioError, ConfigError) as exc:
         print(f"fleet-sim: {exc}", file=sys.stderr)
         return 2
 

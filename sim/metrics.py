@@ -107,8 +107,20 @@ def _nanmin(x: Arr) -> float | None:
     return None if x.size == 0 or np.all(np.isnan(x)) else float(np.nanmin(x))
 
 
-def summarize(track: Track, scenario: str, d_safe_m: float, arrival_radius_m: float) -> dict[str, Any]:
-    """The ``summary.json`` object; its keys are a contract other tools rely on."""
+def gaps(t_s: Arr, observed: NDArray[np.bool_]) -> list[list[float]]:
+    """The intervals ``[first, last]`` (grid times) where ``observed`` is false."""
+    edges = np.diff(np.concatenate([[0], (~observed).astype(np.int8), [0]]))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+    return [[round(float(t_s[a]), 3), round(float(t_s[b]), 3)] for a, b in zip(starts, ends)]
+
+
+def summarize(track: Track, scenario: str, d_safe_m: float, arrival_radius_m: float,
+              faults: Sequence[str] = (), unready: Sequence[int] = ()) -> dict[str, Any]:
+    """The ``summary.json`` object; its keys are a contract other tools rely on.
+
+    ``faults`` (runner faults, bus outages, a truncated recording, vehicles not ready) and each
+    vehicle's ``gaps_s`` (grid intervals without a state: not judged there) say what the
+    numbers do not cover."""
     t = track.t_s
     veh = track.vehicle_ned_m
     m, n = len(track.vehicle_ids), len(track.obstacle_ids)
@@ -133,6 +145,7 @@ def summarize(track: Track, scenario: str, d_safe_m: float, arrival_radius_m: fl
             "min_obstacle_distance_m": {oid: _nanmin(obstacle_dist[:, k, o])
                                         for o, oid in enumerate(track.obstacle_ids)},
             "min_neighbour_distance_m": _nanmin(pair_dist[:, k, :]) if m > 1 else None,
+            "gaps_s": gaps(t, ~np.isnan(veh[:, k, 0])),
         }
     clearance = obstacle_dist - track.obstacle_radius_m
     return {
@@ -143,7 +156,25 @@ def summarize(track: Track, scenario: str, d_safe_m: float, arrival_radius_m: fl
         "min_separation_m": _nanmin(pair_dist) if m > 1 else None,
         "all_arrived": all(v["arrived"] for v in vehicles.values()),
         "vehicles": vehicles,
+        "faults": list(faults),
+        "unready": list(unready),
     }
+
+
+def unflown_summary(out_dir: Path, scenario: str, vehicle_ids: Sequence[int],
+                    faults: Sequence[str], unready: Sequence[int] = ()) -> dict[str, Any]:
+    """``summary.json`` of a flight that never got its go: the same keys, nothing judged,
+    nobody arrived, and the reason in ``faults``."""
+    summary = {"scenario": scenario, "duration_s": 0.0, "collisions": 0,
+               "min_obstacle_clearance_m": None, "min_separation_m": None, "all_arrived": False,
+               "vehicles": {str(v): {"arrived": False, "arrival_time_s": None,
+                                     "path_length_m": 0.0, "min_obstacle_distance_m": {},
+                                     "min_neighbour_distance_m": None, "gaps_s": []}
+                            for v in vehicle_ids},
+               "faults": list(faults), "unready": list(unready)}
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
 
 
 TRAJECTORY_COLUMNS = ("t_s", "kind", "id", "n_m", "e_m", "d_m", "vn_mps", "ve_mps", "vd_mps",
@@ -169,12 +200,13 @@ def write_trajectory_csv(track: Track, path: Path) -> None:
 
 
 def write_outputs(track: Track, out_dir: Path, scenario: str, d_safe_m: float,
-                  arrival_radius_m: float) -> dict[str, Any]:
+                  arrival_radius_m: float, faults: Sequence[str] = (),
+                  unready: Sequence[int] = ()) -> dict[str, Any]:
     """Write summary.json, trajectory.csv and the figures to ``out_dir``; return the summary."""
     from .figures import plot_all  # matplotlib is slow to import; only here
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    summary = summarize(track, scenario, d_safe_m, arrival_radius_m)
+    summary = summarize(track, scenario, d_safe_m, arrival_radius_m, faults, unready)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     write_trajectory_csv(track, out_dir / "trajectory.csv")
     plot_all(track, out_dir, scenario, d_safe_m)

@@ -1,18 +1,19 @@
-"""``fleet-sim run``: the full emulated formation flight with real processes.
+"""``fleet-sim run``: the full emulated formation flight, every part a process of its own.
 
-One emulator process (every vehicle, placed on the ground below its scenario start), one
-``companion run`` process per vehicle, and in this process a Zenoh router, the obstacle
-publisher and a recorder of every state on the bus. When every vehicle hovers at its start
-("ready"), the runner sends the mission go (``fleet/<fleet>/mission``, scenario t=0 = ``t0``,
-repeated at 1 Hz so a restarted companion learns it too). After ``duration_s`` of scenario
-time everything is stopped (also on Ctrl-C: each child runs in its own process group, which
-is signalled and then killed), and the recorded states, resampled onto a 20 Hz grid from
-t0, go through :func:`sim.metrics.write_outputs` exactly as ``fleet-sim offline`` does. The
-whole bus is also recorded, by the monitor's recorder, into ``flight.mcap`` (with the scenario's
-name, limits and duration as metadata), so ``fleet-sim report`` of it gives the same summary.
+Children, each started through :mod:`sim.tether` (it gets SIGTERM when this process dies, even
+by SIGKILL) and in its own process group: a Zenoh router (``fleet-sim router``), one emulator
+(every vehicle, placed on the ground below its scenario start), one ``companion run`` per
+vehicle, and mission control (``fleet-sim mission``: obstacle tracks, the mission go, the
+recording ``flight.mcap``, ``summary.json`` and ``live.json``). Nothing of the flight lives in
+this process, so killing or restarting any one part leaves the others flying: the companions
+and mission control are peers of the router and rejoin it when it comes back.
 
-The router session is opened before any child starts only for the port; children are
-started with ``subprocess`` (fork+exec), which is safe after ``zenoh.open``.
+This process only watches: it hears the bus as one more peer (states, decisions and the go,
+for the fault schedule of tests and for callers), notices children that die unexpectedly, and
+at the end stops everything (SIGTERM to each group, SIGKILL after a grace) and adds the
+children's exit codes and its own faults to ``live.json`` and ``summary.json``. SIGTERM,
+SIGHUP and SIGINT stop a flight the same way: mission control writes the outputs with the
+reason, the companions stop offboard (PX4 holds), nothing is orphaned.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import FrameType
 from typing import Any
 
 import msgspec
@@ -35,15 +37,27 @@ import zenoh
 
 from companion.bus import Keys, zenoh_config
 from companion.config import ZenohSettings
-from companion.scenario import Scenario, save_scenario
-from companion.schema import (SCHEMA_VERSION, BadPayload, DecisionMsg, MissionGo, VehicleState,
-                              decode, encode)
+from companion.scenario import Scenario, ScenarioError, save_scenario
+from companion.schema import BadPayload, DecisionMsg, MissionGo, VehicleState, decode
 
-from .metrics import Track, resample, time_grid, write_outputs
+from .mission import READY_TIMEOUT_S
 from .ports import free_tcp_port, free_udp_block
+from .router import STOP_SIGNALS
+from .tether import tethered
 
-READY_TIMEOUT_S = 90.0
+__all__ = ["RunOptions", "LiveRun", "run_live", "RunnerStopped"]
+
 STOP_GRACE_S = 8.0
+#: Mission control writes the summary and figures after its SIGTERM: allow it this long.
+MISSION_GRACE_S = 60.0
+#: Mission control has this long after the flight's end (or the ready timeout) to exit.
+MISSION_SLACK_S = 120.0
+ROUTER_START_S = 15.0
+MAX_VEHICLE_ID = 254
+
+
+class RunnerStopped(Exception):
+    """SIGTERM or SIGHUP reached the runner (SIGINT raises KeyboardInterrupt as usual)."""
 
 
 @dataclass
@@ -62,29 +76,35 @@ class RunOptions:
     extra_time_s: float = 0.0
     #: PX4 parameter overrides for every emulated vehicle (e.g. COM_OBL_RC_ACT).
     emulator_params: dict[str, float] = field(default_factory=dict)
+    ready_timeout_s: float = READY_TIMEOUT_S
 
 
 class LiveRun:
     """One live flight; use :meth:`run`, which always cleans up."""
 
     def __init__(self, scenario: Scenario, out_dir: Path, options: RunOptions = RunOptions()) -> None:
-        self.scenario, self.out_dir, self.opt = scenario, out_dir, options
+        self.scenario, self.out_dir, self.opt = scenario, Path(out_dir), options
         self.ids = [v.id for v in scenario.vehicles]
+        if max(self.ids) > MAX_VEHICLE_ID:
+            raise ScenarioError(f"{scenario.name}: a live flight needs vehicle ids <= "
+                                f"{MAX_VEHICLE_ID} (vehicle i is MAVLink sysid i+1) - at `$.vehicles`")
         # Unique per run so parallel runs never hear each other.
         self.keys = Keys(f"{scenario.name}-{os.getpid()}-{int(time.time() * 1000) % 100000}")
-        self.log_dir = out_dir / "logs"
+        self.log_dir = self.out_dir / "logs"
         self.router_port = free_tcp_port()
+        self.router_endpoint = f"tcp/127.0.0.1:{self.router_port}"
         self.api_remote_base = free_udp_block(len(self.ids))
         self.api_bind_base = free_udp_block(len(self.ids))
-        self.fleet_file = out_dir / "fleet.toml"
-        self.scenario_path = out_dir / "scenario.toml"
+        self.fleet_file = self.out_dir / "fleet.toml"
+        self.scenario_path = self.out_dir / "scenario.toml"
         self.children: dict[str, subprocess.Popen[bytes]] = {}
+        #: What the runner heard on the bus (for the fault schedule and for tests).
         self.states: list[VehicleState] = []
         self.decisions: list[DecisionMsg] = []
-        self.latest: dict[int, VehicleState] = {}
-        self.bad_payloads = 0
         self.t0_s: float | None = None
         self.session: zenoh.Session | None = None
+        #: Children that died or misbehaved unexpectedly, and signals that stopped the run.
+        self.faults: list[str] = []
         self._lock = threading.Lock()
 
     @property
@@ -101,7 +121,7 @@ class LiveRun:
         avoidance = s.scenario.avoidance if self.opt.avoidance is None else self.opt.avoidance
         fleet = {
             "fleet": {"name": self.keys.fleet},
-            "zenoh": {"mode": "peer", "connect": [f"tcp/127.0.0.1:{self.router_port}"]},
+            "zenoh": {"mode": "peer", "connect": [self.router_endpoint]},
             "control": {"rate_hz": 1.0 / s.scenario.dt_s, **self.opt.control},
             "mission": {"takeoff_alt_m": float(np.clip(lowest_start_alt_m / 2, 2.5, 10.0)),
                         "arrival_radius_m": s.scenario.arrival_radius_m,
@@ -115,11 +135,31 @@ class LiveRun:
         self.fleet_file.write_bytes(msgspec.toml.encode(fleet))
 
     # ---- processes ---------------------------------------------------------------------------
-    def _spawn(self, name: str, argv: list[str]) -> None:
+    def _spawn(self, name: str, argv: list[str], stdout_to_terminal: bool = False) -> None:
+        """Start ``argv`` tethered to this process, in its own group, logging to logs/NAME.log."""
         log = open(self.log_dir / f"{name}.log", "ab")
-        self.children[name] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT,
-                                               stdin=subprocess.DEVNULL, start_new_session=True)
+        self.children[name] = subprocess.Popen(
+            tethered(argv), stdout=None if stdout_to_terminal else log,
+            stderr=log if stdout_to_terminal else subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            start_new_session=True)
         log.close()
+
+    def start_router(self) -> None:
+        """The fleet's router on ``router_endpoint`` (again, after :meth:`kill_router`)."""
+        log = self.log_dir / "router.log"
+        seen = log.read_bytes().count(b"router_started") if log.exists() else 0
+        self._spawn("router", [sys.executable, "-m", "sim.cli", "router",
+                               "--listen", self.router_endpoint])
+        deadline = time.time() + ROUTER_START_S
+        while log.read_bytes().count(b"router_started") <= seen:
+            if self.children["router"].poll() is not None or time.time() > deadline:
+                raise RuntimeError(f"the Zenoh router did not start on {self.router_endpoint}; "
+                                   f"see {log}")
+            time.sleep(0.05)
+
+    def kill_router(self) -> None:
+        """SIGKILL the router, as a crash: every peer loses the bus at once."""
+        self._kill("router")
 
     def start_emulator(self) -> None:
         self._spawn("emulator", [sys.executable, "-m", "sim.emulator",
@@ -134,175 +174,142 @@ class LiveRun:
                                              "--config", str(self.fleet_file),
                                              "--vehicle", str(vehicle)])
 
+    def start_mission(self) -> None:
+        o = self.opt
+        self._spawn("mission", [
+            sys.executable, "-m", "sim.cli", "mission", str(self.scenario_path),
+            "--connect", self.router_endpoint, "--out", str(self.out_dir),
+            "--fleet", self.keys.fleet, "--obstacle-rate-hz", repr(o.obstacle_rate_hz),
+            "--extra-time-s", repr(o.extra_time_s), "--ready-timeout-s", repr(o.ready_timeout_s),
+            *(["--obstacle-delay-s", repr(o.obstacle_delay_s)] if o.obstacle_delay_s is not None
+              else []),
+            *(["--show"] if o.show else [])], stdout_to_terminal=o.show)
+
     def kill_companion(self, vehicle: int) -> None:
         """SIGKILL, as a crash: no offboard stop, so the vehicle's PX4 must fail over."""
-        child = self.children.pop(f"companion_{vehicle}")
-        os.killpg(child.pid, signal.SIGKILL)
+        self._kill(f"companion_{vehicle}")
+
+    def freeze_companion(self, vehicle: int) -> None:
+        """SIGSTOP, as a hung process: its token stays, its states stop."""
+        _signal(self.children[f"companion_{vehicle}"], signal.SIGSTOP)
+
+    def thaw_companion(self, vehicle: int) -> None:
+        _signal(self.children[f"companion_{vehicle}"], signal.SIGCONT)
+
+    def _kill(self, name: str) -> None:
+        child = self.children.pop(name)
+        _signal(child, signal.SIGKILL)
         child.wait()
 
     def stop_all(self) -> dict[str, int | None]:
-        """SIGTERM every child's group (companions first), wait, then SIGKILL what is left."""
-        order = sorted(self.children, key=lambda n: n == "emulator")
+        """SIGTERM every child's group, wait, SIGKILL what is left: mission control and the
+        companions first (mission control writes its outputs), then the emulator, then the
+        router. A None exit code means it had to be killed."""
         codes: dict[str, int | None] = {}
-        for group in ([n for n in order if n != "emulator"], [n for n in order if n == "emulator"]):
+        for group in ([n for n in self.children if n not in ("emulator", "router")],
+                      ["emulator"], ["router"]):
+            group = [n for n in group if n in self.children]
             for name in group:
+                _signal(self.children[name], signal.SIGCONT)  # a frozen child must hear the TERM
                 _signal(self.children[name], signal.SIGTERM)
-            deadline = time.time() + STOP_GRACE_S
+            deadline = time.time() + max(STOP_GRACE_S, MISSION_GRACE_S * ("mission" in group))
             for name in group:
                 child = self.children[name]
                 try:
                     codes[name] = child.wait(max(0.1, deadline - time.time()))
                 except subprocess.TimeoutExpired:
                     _signal(child, signal.SIGKILL)
-                    codes[name] = child.wait()
+                    child.wait()
                     codes[name] = None
         self.children.clear()
         return codes
 
-    # ---- bus -------------------------------------------------------------------------------
+    # ---- bus (the runner only listens, and tests put garbage through its session) -----------
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        """Zenoh thread: decode (microseconds) and append; never blocks."""
         try:
             payload = decode(sample.payload.to_bytes())
         except BadPayload:
-            self.bad_payloads += 1
             return
         with self._lock:
             if isinstance(payload, VehicleState):
                 self.states.append(payload)
-                self.latest[payload.id] = payload
             elif isinstance(payload, DecisionMsg):
                 self.decisions.append(payload)
-
-    def _all_ready(self) -> bool:
-        with self._lock:
-            return all(self.latest.get(i) is not None and self.latest[i].status == "ready"
-                       for i in self.ids)
+            elif isinstance(payload, MissionGo) and self.t0_s is None:
+                self.t0_s = payload.t0_s
 
     # ---- the flight ------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
-        from companion.monitor.record import Recorder
-
-        from .obstacles import ObstaclePublisher
-
+        """Fly, always clean up, and return the summary plus ``live`` (live.json)."""
         self.write_files()
-        settings = ZenohSettings(listen=[f"tcp/127.0.0.1:{self.router_port}"])
-        session = self.session = zenoh.open(zenoh_config(settings, mode="router"))
-        subscriber = session.declare_subscriber(f"fleet/{self.keys.fleet}/vehicles/*/*",
-                                                self._on_sample)
-        recorder = Recorder(self.out_dir / "flight.mcap", self.keys.fleet,
-                            self.flight_metadata()).attach(session)
-        delay = self.scenario.scenario.comm_delay_s if self.opt.obstacle_delay_s is None \
-            else self.opt.obstacle_delay_s
-        obstacles = ObstaclePublisher(session, self.keys, self.scenario, self.opt.obstacle_rate_hz,
-                                      delay)
-        summary: dict[str, Any] = {}
+        restore = _stop_on_signals()
+        codes: dict[str, int | None] = {}
         try:
+            self.start_router()
+            self.session = zenoh.open(zenoh_config(
+                ZenohSettings(connect=[self.router_endpoint]), mode="peer"))
+            self.session.declare_subscriber(f"fleet/{self.keys.fleet}/**", self._on_sample)
             self.start_emulator()
             time.sleep(0.5)
             for vid in self.ids:
                 self.start_companion(vid)
-            obstacles.start()
-            self._wait_ready()
-            self.t0_s = time.time() + 1.0
-            obstacles.t0_s = self.t0_s
-            self._fly(session)
+            self.start_mission()
+            self._watch()
+        except (RunnerStopped, KeyboardInterrupt) as exc:
+            self.faults.append(f"runner stopped by {exc or 'SIGINT'}"
+                               + (f" at t = {time.time() - self.t0_s:.1f} s" if self.t0_s else
+                                  " before the mission go"))
+        except RuntimeError as exc:  # a part that could not start
+            self.faults.append(f"runner failed: {exc}")
         finally:
-            codes = self.stop_all()
-            obstacles.stop()
-            subscriber.undeclare()
-            recorder.close()
-            session.close()
-        if self.t0_s is not None:
-            summary = self.write_outputs(codes)
-        return summary
+            ignore_signals()  # a second Ctrl-C must not cut the cleanup short
+            try:
+                codes = self.stop_all()
+            finally:
+                if self.session is not None:
+                    self.session.close()
+                restore()
+        return self._merge_outputs(codes)
 
-    def _wait_ready(self) -> None:
-        deadline = time.time() + READY_TIMEOUT_S
-        while not self._all_ready():
-            dead = [n for n, c in self.children.items() if c.poll() is not None]
-            if dead:
-                raise RuntimeError(f"{dead} exited before the go; see {self.log_dir}")
-            if time.time() > deadline:
-                with self._lock:
-                    status = {i: s.status for i, s in self.latest.items()}
-                raise RuntimeError(f"not every vehicle ready within {READY_TIMEOUT_S} s: {status}")
-            time.sleep(0.2)
-
-    def _fly(self, session: zenoh.Session) -> None:
+    def _watch(self) -> None:
+        """Until mission control exits: run the schedule, note children that die unasked."""
         schedule = sorted(self.opt.schedule, key=lambda item: item[0])
-        end_s = self.t0_s + self.duration_s
-        next_go_s = next_show_s = 0.0
-        while (now := time.time()) < end_s:
-            if now >= next_go_s:
-                session.put(self.keys.mission, encode(MissionGo(SCHEMA_VERSION, self.t0_s)))
-                next_go_s = now + 1.0
-            while schedule and now - self.t0_s >= schedule[0][0]:
+        reported: set[int] = set()
+        go_deadline = time.time() + self.opt.ready_timeout_s + MISSION_SLACK_S
+        while self.children["mission"].poll() is None:
+            now = time.time()
+            for name, child in self.children.items():
+                if name != "mission" and child.poll() is not None and id(child) not in reported:
+                    reported.add(id(child))
+                    when = f"t = {now - self.t0_s:.1f} s" if self.t0_s else "before the mission go"
+                    self.faults.append(f"{name} exited with code {child.returncode} at {when}; "
+                                       f"see logs/{name}.log")
+                    if self.t0_s is None:  # the go can never come: end the flight now
+                        _signal(self.children["mission"], signal.SIGTERM)
+            while self.t0_s is not None and schedule and now - self.t0_s >= schedule[0][0]:
                 schedule.pop(0)[1](self)
-            if self.opt.show and now >= next_show_s:
-                self._show(now)
-                next_show_s = now + 1.0
+            end = self.t0_s + self.duration_s + MISSION_SLACK_S if self.t0_s else go_deadline
+            if now > end:
+                self.faults.append("mission control did not finish in time; killed")
+                self._kill("mission")
+                return
             time.sleep(0.05)
 
-    def _show(self, now: float) -> None:
-        with self._lock:
-            latest = dict(self.latest)
-        cells = []
-        for vid, target in zip(self.ids, (v.target for v in self.scenario.vehicles)):
-            s = latest.get(vid)
-            if s is None:
-                cells.append(f"{vid}:-")
-                continue
-            dist = float(np.linalg.norm(np.subtract(s.position_ned_m, target)))
-            cells.append(f"{vid}:{s.status[:6]} n={s.position_ned_m[0]:6.1f} "
-                         f"e={s.position_ned_m[1]:5.1f} to_go={dist:5.1f}")
-        print(f"t={now - self.t0_s:5.1f}s  " + " | ".join(cells), flush=True)
+    def _merge_outputs(self, codes: dict[str, int | None]) -> dict[str, Any]:
+        """Add exit codes and the runner's faults to what mission control wrote."""
+        summary_path, live_path = self.out_dir / "summary.json", self.out_dir / "live.json"
+        if not summary_path.exists():  # mission control never got to write: say why
+            from .metrics import unflown_summary
 
-    # ---- outputs -----------------------------------------------------------------------------
-    def track(self) -> Track:
-        """The recorded states resampled (linear) onto the grid t = 0, 0.05, ... from t0."""
-        s = self.scenario
-        t = time_grid(self.duration_s)
-        pos, vel = resample(t, self.t0_s, [[(x.t_meas_s, x.position_ned_m, x.velocity_ned_mps)
-                                            for x in self.states if x.id == vid]
-                                           for vid in self.ids])
-        return Track(t, self.ids, pos, vel, np.array([v.target for v in s.vehicles], dtype=float),
-                     [o.id for o in s.obstacles], *s.obstacle_paths(t),
-                     np.array([o.radius_m for o in s.obstacles], dtype=float))
-
-    def flight_metadata(self) -> dict[str, str]:
-        """What ``fleet-sim report`` needs beyond the bus to judge the recording as this run."""
-        s = self.scenario
-        return {"scenario": s.name, "d_safe_m": repr(s.limits.d_safe_m),
-                "arrival_radius_m": repr(s.scenario.arrival_radius_m),
-                "duration_s": repr(self.duration_s)}
-
-    def live_stats(self, exit_codes: dict[str, int | None]) -> dict[str, Any]:
-        flying = [d for d in self.decisions if d.t_s >= self.t0_s]
-        latency_ms = np.array([d.latency_s for d in flying]) * 1e3
-        compute_ms = np.array([d.compute_s for d in flying]) * 1e3
-        expected = len(self.ids) * self.duration_s / self.scenario.scenario.dt_s
-
-        def pct(x: np.ndarray, q: float) -> float | None:
-            return round(float(np.percentile(x, q)), 3) if x.size else None
-
-        return {
-            "decisions": len(flying),
-            "decisions_expected": int(expected),
-            "latency_ms": {"median": pct(latency_ms, 50), "p99": pct(latency_ms, 99)},
-            "compute_ms": {"median": pct(compute_ms, 50), "p99": pct(compute_ms, 99)},
-            "basis": {b: sum(d.basis == b for d in flying) for b in ("formation", "individual", "none")},
-            "infeasible": sum(not d.feasible for d in flying),
-            "bad_payloads": self.bad_payloads,
-            "exit_codes": exit_codes,
-        }
-
-    def write_outputs(self, exit_codes: dict[str, int | None]) -> dict[str, Any]:
-        s = self.scenario
-        summary = write_outputs(self.track(), self.out_dir, s.name, s.limits.d_safe_m,
-                                s.scenario.arrival_radius_m)
-        live = self.live_stats(exit_codes)
-        (self.out_dir / "live.json").write_text(json.dumps(live, indent=2) + "\n")
+            self.faults.append("mission control wrote no summary; see logs/mission.log")
+            unflown_summary(self.out_dir, self.scenario.name, self.ids, [])
+        summary = json.loads(summary_path.read_text())
+        live = json.loads(live_path.read_text()) if live_path.exists() else {"faults": []}
+        summary["faults"] = summary.get("faults", []) + self.faults
+        live["faults"] = live.get("faults", []) + self.faults
+        live["exit_codes"] = codes
+        summary_path.write_text(json.dumps(summary, indent=2) + "\n")
+        live_path.write_text(json.dumps(live, indent=2) + "\n")
         return {**summary, "live": live}
 
 
@@ -311,6 +318,39 @@ def _signal(child: subprocess.Popen[bytes], sig: int) -> None:
         os.killpg(child.pid, sig)
     except ProcessLookupError:
         pass
+
+
+def _main_thread() -> bool:
+    return threading.current_thread() is threading.main_thread()
+
+
+def _stop_on_signals() -> Callable[[], None]:
+    """SIGTERM and SIGHUP raise :class:`RunnerStopped` (SIGINT: KeyboardInterrupt), so the
+    flight is stopped by the same ``finally`` as Ctrl-C. Returns the undo. Only the main
+    thread can install handlers; elsewhere nothing changes."""
+    if not _main_thread():
+        return lambda: None
+
+    def raise_stopped(signum: int, frame: FrameType | None) -> None:
+        raise RunnerStopped(signal.Signals(signum).name)
+
+    old = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}
+    for sig in STOP_SIGNALS:
+        if sig != signal.SIGINT:
+            signal.signal(sig, raise_stopped)
+
+    def restore() -> None:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+    return restore
+
+
+def ignore_signals() -> None:
+    """Ignore further stop signals (the cleanup is under way); :func:`_stop_on_signals`'s
+    undo restores them."""
+    if _main_thread():
+        for sig in STOP_SIGNALS:
+            signal.signal(sig, signal.SIG_IGN)
 
 
 def run_live(scenario: Scenario, out_dir: Path, options: RunOptions = RunOptions()) -> dict[str, Any]:

@@ -34,6 +34,15 @@ class BadSample(msgspec.Struct):
     data_hex: str
 
 
+class BusLink(msgspec.Struct):
+    """The recorder's own link to the bus went down (``connected`` false: nothing was heard
+    from here on) or came back; a recording's gaps are between such pairs."""
+
+    connected: bool
+    routers: int
+    peers: int
+
+
 def _mirror(cls: type[msgspec.Struct]) -> type[msgspec.Struct]:
     fields = [(f.name, f.type | None if f.name == _NULL_MEANS_INF else f.type)
               for f in msgspec.structs.fields(cls)]
@@ -45,7 +54,7 @@ PAYLOAD_TYPES: dict[str, type[Payload]] = {
 _MIRRORS = {name: _mirror(cls) for name, cls in PAYLOAD_TYPES.items()}
 #: Every schema a recording may hold, by name: the bus payloads' mirrors and the monitor's own.
 RECORD_TYPES: dict[str, type[msgspec.Struct]] = {**_MIRRORS, "Liveliness": Liveliness,
-                                                 "BadSample": BadSample}
+                                                 "BadSample": BadSample, "BusLink": BusLink}
 _decoders = {name: msgspec.json.Decoder(cls) for name, cls in RECORD_TYPES.items()}
 _encoder = msgspec.json.Encoder()
 
@@ -59,12 +68,12 @@ def json_schema(name: str) -> bytes:
     return _encoder.encode(body)
 
 
-def to_json(payload: Payload | Liveliness | BadSample) -> bytes:
+def to_json(payload: Payload | Liveliness | BadSample | BusLink) -> bytes:
     """One record's JSON object (non-finite ``time_to_collision_s`` becomes null)."""
     return _encoder.encode(msgspec.structs.asdict(payload))
 
 
-def from_json(name: str, data: bytes) -> Payload | Liveliness | BadSample:
+def from_json(name: str, data: bytes) -> Payload | Liveliness | BadSample | BusLink:
     """Typed decode of a recorded message; bus payloads come back as the bus types."""
     record = _decoders[name].decode(data)
     if name not in PAYLOAD_TYPES:

@@ -36,6 +36,8 @@ from companion.schema import BadPayload, decode
 from . import codec
 
 BAD_TOPIC = "monitor/bad_samples"
+#: The recorder's own bus link going down / coming back (``BusLink``): the recording's gaps.
+BUS_TOPIC = "monitor/bus"
 _STOP = object()
 
 
@@ -82,6 +84,10 @@ class Recorder:
                                                     history=True)]
         return self
 
+    def mark_bus(self, connected: bool, routers: int, peers: int) -> None:
+        """Record that this recorder lost (or regained) the bus: nothing heard in between."""
+        self._queue.put((time.time_ns(), BUS_TOPIC, b"", codec.BusLink(connected, routers, peers)))
+
     def close(self) -> None:
         """Stop hearing, write out everything already received, and finish the file."""
         for entity in self._entities:
@@ -111,9 +117,12 @@ class Recorder:
             self._writer.finish()
             self._file.close()
 
-    def _write(self, recv_ns: int, key: str, data: bytes, alive: bool | None) -> None:
+    def _write(self, recv_ns: int, key: str, data: bytes,
+               alive: bool | codec.BusLink | None) -> None:
         record: object
-        if alive is not None:
+        if isinstance(alive, codec.BusLink):
+            record, topic = alive, key
+        elif alive is not None:
             record, topic = codec.Liveliness(alive), key
         else:
             try:

@@ -1,0 +1,307 @@
+"""``fleet-sim mission``: mission control of one flight, a process of its own.
+
+It joins the fleet's bus as a peer (``--connect`` a router), publishes the scenario's obstacle
+tracks, records the whole bus into ``flight.mcap``, waits until every vehicle of the scenario
+hovers at its start ("ready"), sends the mission go (``fleet/<fleet>/mission``, scenario t = 0
+= ``t0``, repeated at 1 Hz so a restarted companion learns it too) and, after ``duration_s``
+of scenario time, judges the recorded states (resampled onto a 20 Hz grid from ``t0``) with
+:func:`sim.metrics.write_outputs`, as ``fleet-sim offline`` does.
+
+``summary.json`` and ``live.json`` are always written, also when the flight fails: with the
+reason (vehicles not ready in time, stopped by a signal, the bus lost) in ``faults``. Losing
+the bus is logged at once (``bus_lost``/``bus_restored``), marked in the recording and named
+in the summary; the session rejoins a restarted router by itself. Exit code 0 when nothing
+collided and every vehicle arrived, 1 otherwise (2 for bad input, from the CLI).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from companion.bus import Keys, zenoh_config
+from companion.buslink import BusLink
+from companion.config import ZenohSettings
+from companion.logs import event, setup
+from companion.scenario import Scenario
+from companion.schema import (SCHEMA_VERSION, BadPayload, DecisionMsg, MissionGo, VehicleState,
+                              decode, encode)
+
+from .metrics import Track, resample, time_grid, unflown_summary, write_outputs
+from .obstacles import ObstaclePublisher
+
+__all__ = ["MissionOptions", "Mission", "READY_TIMEOUT_S"]
+
+READY_TIMEOUT_S = 90.0
+#: How often the bus link is checked and the go repeated, seconds.
+POLL_S, GO_EVERY_S = 0.05, 1.0
+#: Listen this long past the end, so the states of the last grid point have arrived.
+TAIL_S = 0.3
+
+
+@dataclass
+class MissionOptions:
+    obstacle_rate_hz: float = 20.0
+    #: Added obstacle-track delay; None: the scenario's comm_delay_s.
+    obstacle_delay_s: float | None = None
+    #: Keep flying (and recording) this long after the scenario's duration_s.
+    extra_time_s: float = 0.0
+    ready_timeout_s: float = READY_TIMEOUT_S
+    #: Print the fleet once a second on stdout.
+    show: bool = False
+
+
+@dataclass
+class _Heard:
+    states: list[VehicleState] = field(default_factory=list)
+    decisions: list[DecisionMsg] = field(default_factory=list)
+    latest: dict[int, VehicleState] = field(default_factory=dict)
+    bad_payloads: int = 0
+
+
+class Mission:
+    """One flight's mission control; :meth:`run` always writes the outputs."""
+
+    def __init__(self, scenario: Scenario, out_dir: Path, fleet: str, connect: list[str],
+                 options: MissionOptions = MissionOptions()) -> None:
+        self.scenario, self.out_dir, self.opt = scenario, Path(out_dir), options
+        self.keys = Keys(fleet)
+        self.connect = connect
+        self.ids = [v.id for v in scenario.vehicles]
+        self.heard = _Heard()
+        self.t0_s: float | None = None
+        self.faults: list[str] = []
+        self.unready: list[int] = []
+        self.log = setup("fleet-sim.mission")
+        #: Named in the faults when a stop signal ends the flight.
+        self.stopped_by = "a signal"
+        self._lock = threading.Lock()
+
+    @property
+    def duration_s(self) -> float:
+        return self.scenario.scenario.duration_s + self.opt.extra_time_s
+
+    # ---- bus (Zenoh threads: decode in microseconds and append; never block) ---------------
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        try:
+            payload = decode(sample.payload.to_bytes())
+        except BadPayload:
+            self.heard.bad_payloads += 1
+            return
+        with self._lock:
+            if isinstance(payload, VehicleState):
+                self.heard.states.append(payload)
+                self.heard.latest[payload.id] = payload
+            elif isinstance(payload, DecisionMsg):
+                self.heard.decisions.append(payload)
+
+    def _statuses(self) -> dict[int, str]:
+        with self._lock:
+            return {i: s.status if (s := self.heard.latest.get(i)) else "never heard"
+                    for i in self.ids}
+
+    # ---- the flight ------------------------------------------------------------------------
+    def run(self, stop: threading.Event) -> int:
+        from companion.monitor.record import Recorder
+
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        s = self.scenario
+        session = zenoh.open(zenoh_config(ZenohSettings(connect=self.connect), mode="peer"))
+        subscriber = session.declare_subscriber(f"fleet/{self.keys.fleet}/vehicles/*/*",
+                                                self._on_sample)
+        recorder = Recorder(self.out_dir / "flight.mcap", self.keys.fleet,
+                            self.flight_metadata()).attach(session)
+        link = BusLink(session, self.log)
+        delay = s.scenario.comm_delay_s if self.opt.obstacle_delay_s is None \
+            else self.opt.obstacle_delay_s
+        obstacles = ObstaclePublisher(session, self.keys, s, self.opt.obstacle_rate_hz, delay)
+        event(self.log, "mission_started", fleet=self.keys.fleet, connect=self.connect,
+              vehicles=self.ids)
+        obstacles.start()
+        try:
+            if self._wait_ready(stop, link, recorder):
+                self.t0_s = time.time() + 1.0
+                obstacles.t0_s = self.t0_s
+                event(self.log, "mission_go", t0_s=self.t0_s)
+                self._fly(stop, session, link, recorder)
+        finally:
+            obstacles.stop()
+            subscriber.undeclare()
+            recorder.close()
+            session.close()
+        self.faults += [o.describe(self.t0_s) for o in link.outages]
+        summary = self.write_outputs()
+        ok = summary["collisions"] == 0 and summary["all_arrived"]
+        event(self.log, "mission_done", collisions=summary["collisions"],
+              all_arrived=summary["all_arrived"], faults=self.faults)
+        return 0 if ok else 1
+
+    def _watch(self, now: float, link: BusLink, recorder: Any) -> None:
+        change = link.poll(now)
+        if change is not None:
+            recorder.mark_bus(change == "bus_restored", *link.counts())
+
+    def _wait_ready(self, stop: threading.Event, link: BusLink, recorder: Any) -> bool:
+        deadline = time.time() + self.opt.ready_timeout_s
+        next_show_s = 0.0
+        while not stop.wait(POLL_S):
+            now = time.time()
+            self._watch(now, link, recorder)
+            statuses = self._statuses()
+            if all(v == "ready" for v in statuses.values()):
+                return True
+            if self.opt.show and now >= next_show_s:
+                print("waiting for ready: " + " ".join(f"{i}:{v}" for i, v in statuses.items()),
+                      flush=True)
+                next_show_s = now + 1.0
+            if now > deadline:
+                self.unready = [i for i, v in statuses.items() if v != "ready"]
+                self.faults.append(f"not every vehicle ready within {self.opt.ready_timeout_s:g} "
+                                   f"s: " + ", ".join(f"{i} {statuses[i]}" for i in self.unready)
+                                   + "; no mission go was sent")
+                event(self.log, "not_ready", vehicles=self.unready, why=self.faults[-1])
+                return False
+        self.faults.append(f"stopped by {self.stopped_by} before the mission go")
+        return False
+
+    def _fly(self, stop: threading.Event, session: zenoh.Session, link: BusLink,
+             recorder: Any) -> None:
+        end_s = self.t0_s + self.duration_s + TAIL_S
+        next_go_s = next_show_s = 0.0
+        while (now := time.time()) < end_s:
+            if now >= next_go_s:
+                session.put(self.keys.mission, encode(MissionGo(SCHEMA_VERSION, self.t0_s)))
+                next_go_s = now + GO_EVERY_S
+            self._watch(now, link, recorder)
+            if self.opt.show and now >= next_show_s:
+                self._show(now)
+                next_show_s = now + 1.0
+            if stop.wait(POLL_S):
+                self.faults.append(f"stopped by {self.stopped_by} at t = {now - self.t0_s:.1f} s "
+                                   f"of {self.duration_s:g} s")
+                return
+
+    def _show(self, now: float) -> None:
+        with self._lock:
+            latest = dict(self.heard.latest)
+        cells = []
+        for vid, target in zip(self.ids, (v.target for v in self.scenario.vehicles)):
+            s = latest.get(vid)
+            if s is None:
+                cells.append(f"{vid}:-")
+                continue
+            dist = float(np.linalg.norm(np.subtract(s.position_ned_m, target)))
+            cells.append(f"{vid}:{s.status[:6]} n={s.position_ned_m[0]:6.1f} "
+                         f"e={s.position_ned_m[1]:5.1f} to_go={dist:5.1f}")
+        print(f"t={now - self.t0_s:5.1f}s  " + " | ".join(cells), flush=True)
+
+    # ---- outputs -----------------------------------------------------------------------------
+    def track(self) -> Track:
+        """The recorded states resampled (linear) onto the grid t = 0, 0.05, ... from t0."""
+        s = self.scenario
+        t = time_grid(self.duration_s)
+        with self._lock:
+            states = list(self.heard.states)
+        pos, vel = resample(t, self.t0_s, [[(x.t_meas_s, x.position_ned_m, x.velocity_ned_mps)
+                                            for x in states if x.id == vid] for vid in self.ids])
+        return Track(t, self.ids, pos, vel, np.array([v.target for v in s.vehicles], dtype=float),
+                     [o.id for o in s.obstacles], *s.obstacle_paths(t),
+                     np.array([o.radius_m for o in s.obstacles], dtype=float))
+
+    def flight_metadata(self) -> dict[str, str]:
+        """What ``fleet-sim report`` needs beyond the bus to judge the recording as this run."""
+        s = self.scenario
+        return {"scenario": s.name, "d_safe_m": repr(s.limits.d_safe_m),
+                "arrival_radius_m": repr(s.scenario.arrival_radius_m),
+                "duration_s": repr(self.duration_s)}
+
+    def live_stats(self) -> dict[str, Any]:
+        flying = [d for d in self.heard.decisions
+                  if self.t0_s is not None and d.t_s >= self.t0_s]
+        latency_ms = np.array([d.latency_s for d in flying]) * 1e3
+        compute_ms = np.array([d.compute_s for d in flying]) * 1e3
+        expected = len(self.ids) * self.duration_s / self.scenario.scenario.dt_s
+
+        def pct(x: np.ndarray, q: float) -> float | None:
+            return round(float(np.percentile(x, q)), 3) if x.size else None
+
+        return {
+            "decisions": len(flying),
+            "decisions_expected": int(expected) if self.t0_s is not None else 0,
+            "latency_ms": {"median": pct(latency_ms, 50), "p99": pct(latency_ms, 99)},
+            "compute_ms": {"median": pct(compute_ms, 50), "p99": pct(compute_ms, 99)},
+            "basis": {b: sum(d.basis == b for d in flying) for b in ("formation", "individual", "none")},
+            "infeasible": sum(not d.feasible for d in flying),
+            "bad_payloads": self.heard.bad_payloads,
+            "unready": self.unready,
+            "faults": self.faults,
+        }
+
+    def write_outputs(self) -> dict[str, Any]:
+        s = self.scenario
+        if self.t0_s is None:
+            summary = unflown_summary(self.out_dir, s.name, self.ids, self.faults, self.unready)
+        else:
+            summary = write_outputs(self.track(), self.out_dir, s.name, s.limits.d_safe_m,
+                                    s.scenario.arrival_radius_m, self.faults, self.unready)
+        (self.out_dir / "live.json").write_text(json.dumps(self.live_stats(), indent=2) + "\n")
+        return summary
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from companion.argtypes import bounded_float
+
+    parser.add_argument("scenario", help="scenario TOML file (see config/scenarios/)")
+    parser.add_argument("--connect", action="append", required=True, metavar="ENDPOINT",
+                        help="the fleet's router (or a peer), e.g. tcp/127.0.0.1:7447")
+    parser.add_argument("--out", required=True, help="output directory")
+    parser.add_argument("--fleet", help="fleet name (default: the scenario's name)")
+    parser.add_argument("--obstacle-rate-hz", type=bounded_float(0.0, 1000.0, above=True),
+                        default=20.0, help="obstacle track publish rate (default 20)")
+    parser.add_argument("--obstacle-delay-s", type=bounded_float(0.0, 10.0), default=None,
+                        help="added obstacle track delay (default: the scenario's comm_delay_s)")
+    parser.add_argument("--extra-time-s", type=bounded_float(0.0, 3600.0), default=0.0,
+                        help="keep flying this long after the scenario's duration_s")
+    parser.add_argument("--ready-timeout-s", type=bounded_float(0.0, 3600.0, above=True),
+                        default=READY_TIMEOUT_S, help="give up waiting for every vehicle to be "
+                        f"ready after this long (default {READY_TIMEOUT_S:g})")
+    parser.add_argument("--show", action="store_true", help="print the fleet once a second")
+
+
+def main_from_args(args: argparse.Namespace) -> int:
+    import msgspec
+
+    from companion.config import ConfigError, FleetInfo
+    from companion.scenario import load_scenario
+
+    from .router import STOP_SIGNALS, settings
+
+    scenario = load_scenario(args.scenario)
+    fleet = args.fleet or scenario.name
+    try:
+        msgspec.convert({"name": fleet}, FleetInfo)
+    except msgspec.ValidationError as exc:
+        raise ConfigError(f"fleet-sim mission: --fleet {fleet!r}: {exc}; names are Zenoh key "
+                          f"chunks (letters, digits, '_', '.', '-')") from exc
+    connect = settings([], args.connect).connect
+    mission = Mission(scenario, Path(args.out), fleet, connect, MissionOptions(
+        args.obstacle_rate_hz, args.obstacle_delay_s, args.extra_time_s, args.ready_timeout_s,
+        args.show))
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: object) -> None:
+        mission.stopped_by = signal.Signals(signum).name
+        stop.set()
+
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, on_signal)
+    return mission.run(stop)

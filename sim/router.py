@@ -1,0 +1,63 @@
+"""``fleet-sim router``: a standalone Zenoh router for a fleet's bus.
+
+A process of its own so that nothing else dies with it: companions and mission control are
+peers connected to it, they notice its loss at once (``bus_lost``), keep avoiding on what
+they last heard, and rejoin a router restarted on the same endpoint within a second or so.
+Mode router, multicast scouting off, explicit endpoints; runs until SIGTERM, SIGINT or SIGHUP
+and exits 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import threading
+
+import zenoh
+
+from companion.bus import zenoh_config
+from companion.config import ConfigError, ZenohSettings
+from companion.logs import event, setup
+
+__all__ = ["add_arguments", "serve", "main_from_args", "STOP_SIGNALS"]
+
+#: The signals every fleet-sim process treats as "stop cleanly".
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
+
+
+def settings(listen: list[str], connect: list[str]) -> ZenohSettings:
+    """The router's endpoints, checked like a fleet file's ``[zenoh]`` (exit 2 if malformed)."""
+    import msgspec
+
+    try:
+        return msgspec.convert({"listen": listen, "connect": connect}, ZenohSettings)
+    except msgspec.ValidationError as exc:
+        raise ConfigError(f"fleet-sim router: {exc} (endpoints look like tcp/127.0.0.1:7447)"
+                          .replace("$.listen", "--listen").replace("$.connect", "--connect"))
+
+
+def serve(listen: list[str], connect: list[str], stop: threading.Event | None = None) -> int:
+    """Run a router on ``listen`` (chained to ``connect``) until a stop signal or ``stop``."""
+    log = setup("fleet-sim.router")
+    stop = stop or threading.Event()
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, lambda signum, frame: stop.set())
+    session = zenoh.open(zenoh_config(settings(listen, connect), mode="router"))
+    event(log, "router_started", listen=listen, connect=connect, zid=str(session.info.zid()))
+    try:
+        stop.wait()
+    finally:
+        session.close()
+        event(log, "router_stopped", why="signal")
+    return 0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--listen", action="append", required=True, metavar="ENDPOINT",
+                        help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")
+    parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                        help="another router to chain to (repeatable)")
+
+
+def main_from_args(args: argparse.Namespace) -> int:
+    return serve(args.listen, args.connect)

@@ -11,7 +11,13 @@ decision, acceleration setpoint out, own state and decision published. Safety ru
   failsafe or Hold takes over), status ``failsafe``; resume when telemetry returns;
 - no feasible acceleration: the core's least-bad choice, published with ``feasible=false``;
 - a member missing from the snapshot: individual avoidance this tick, never no avoidance;
-- offboard refused or lost: retried with doubling backoff, each attempt logged.
+- offboard refused or lost: retried with doubling backoff, each attempt logged;
+- the bus lost (no router, or no peer): logged at once (``bus_lost``, ``bus_restored``);
+  avoidance goes on with what was last heard (silent vehicles and obstacles are predicted
+  with a growing radius until ``forget_s``);
+- the daemon itself stalled (frozen, starved) longer than ``telemetry_timeout_s``: logged
+  (``stalled``); the queued telemetry it finds is older than what it has used, so it is
+  dropped, and the stale-telemetry rule above applies until fresh samples arrive.
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ import numpy as np
 
 from .avoidance import Decision, Planner, Spheres, confirm, decide_formation
 from .bus import Bus
+from .buslink import BusLink
 from .config import CompanionConfig
 from .fleetview import FleetView
 from .link import FrameMap, LinkError, VehicleLink
@@ -58,6 +65,7 @@ class Daemon:
         self.frame: FrameMap | None = None
         self.link: VehicleLink | None = None
         self.bus: Bus | None = None
+        self.buslink: BusLink | None = None
         self.streaming = False
         self.telemetry_lost = False
         self._basis = ""
@@ -111,6 +119,7 @@ class Daemon:
         self.bus.subscribe(keys.obstacle("*"), self._on_obstacle)
         self.bus.subscribe(keys.mission, self._on_mission)
         self.bus.subscribe_alive(self._on_alive)
+        self.buslink = BusLink(self.bus.session, log)
         event(log, "started", vehicle=cfg.vehicle_id, fleet=cfg.fleet.name, members=cfg.members,
               mavlink=cfg.mavlink_url, rate_hz=cfg.control.rate_hz)
         setup = asyncio.create_task(self._setup())
@@ -174,8 +183,13 @@ class Daemon:
             except asyncio.TimeoutError:
                 pass
             late_s = time.time() - slot
-            if late_s > period:
+            if late_s > self.cfg.control.telemetry_timeout_s:
+                event(log, "stalled", logging.ERROR, late_s=round(late_s, 3),
+                      why="this process did not run (frozen or starved); PX4 has likely "
+                      "failed over; queued telemetry is older than what was used and is dropped")
+            elif late_s > period:
                 self.overruns.hit(late_s=round(late_s, 3))
+            self.buslink.poll()
             await self._tick()
 
     def _own_fleet_state(self) -> tuple[float, np.ndarray, np.ndarray] | None:
@@ -345,9 +359,9 @@ def _as_obstacles(others: Spheres, d_safe_m: float) -> Spheres:
 
 
 async def run(config: CompanionConfig) -> int:
-    """Run the daemon until SIGINT/SIGTERM; 0 on a clean stop, 1 if setup failed."""
+    """Run the daemon until SIGINT/SIGTERM/SIGHUP; 0 on a clean stop, 1 if setup failed."""
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         loop.add_signal_handler(sig, stop.set)
     return await Daemon(config).run(stop)

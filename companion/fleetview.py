@@ -17,6 +17,9 @@ Member classes at ``T``, by the age of a member's newest state with ``t_meas <= 
   (stop point per axis at ``brake_mps2``, velocity 0) with a radius growing with its age (capped
   at ``SILENT_GROWTH_CAP_S``), not dead-reckoned on at its last velocity;
 - never heard, or older than ``forget_s``: forgotten.
+
+Obstacle tracks are avoided until ``forget_s`` too: a silent obstacle is predicted from its
+last track (it keeps moving; no braking) with a radius growing with its age.
 """
 
 from __future__ import annotations
@@ -157,11 +160,16 @@ class FleetView:
         return tuple(stop), (0.0, 0.0, 0.0), 0.0, min(age_s, SILENT_GROWTH_CAP_S)
 
     def obstacles_at(self, time_s: float) -> Spheres:
-        """Every obstacle's newest track measured by ``time_s``, aged to ``time_s``."""
+        """Every obstacle's newest track measured by ``time_s``, aged to ``time_s``.
+
+        A track that falls silent (tracker or bus lost) is kept until ``forget_s``, not
+        dropped at ``staleness_s``: an obstacle does not vanish because we stopped hearing of
+        it. The core predicts it from its last track by its age, with the radius growing by
+        ``radius_growth_mps`` per second of age."""
         rows = []
         for history in self.obstacles.values():
             track = history.at(time_s)
-            if track is not None and time_s - track.t_meas_s <= self.staleness_s:
+            if track is not None and time_s - track.t_meas_s <= self.forget_s:
                 rows.append((track.centre_ned_m, track.velocity_ned_mps, track.radius_m,
                              time_s - track.t_meas_s))
         return _spheres(rows)

@@ -1,14 +1,20 @@
 """The vehicle link: MAVSDK 4.x (``mavsdk.asyncio``) to one PX4 over MAVLink.
 
-Telemetry streams run as tasks that keep only the newest value with its receipt time (the
-control loop wants the freshest state, never a backlog). Positions arrive in the vehicle's own
-local NED frame (anchored where its EKF started); :class:`FrameMap` moves them into the fleet's
-shared frame through the vehicle's global position.
+Telemetry streams run as tasks that keep only the newest value (the control loop wants the
+freshest state, never a backlog). Own position and velocity come from PX4's
+LOCAL_POSITION_NED (MAVSDK's ``mavlink_direct``), stamped with their *measurement* time: the
+message's ``time_boot_ms`` mapped to the fleet clock by :class:`BootClock`. Why not the receipt
+time: a companion that was frozen (SIGSTOP, a stalled host) finds seconds of queued telemetry
+on resume; stamped on receipt, a 3 s old position would look fresh and be published and flown
+on. Samples no newer than the newest already used are dropped and counted. Positions arrive in
+the vehicle's own local NED frame (anchored where its EKF started); :class:`FrameMap` moves
+them into the fleet's shared frame through the vehicle's global position.
 """
 
 from __future__ import annotations
 
 import asyncio
+import json
 import logging
 import math
 import time
@@ -17,10 +23,11 @@ from dataclasses import dataclass
 import numpy as np
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkError
 from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
 from mavsdk.asyncio.plugins.offboard import AccelerationNed, OffboardAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-from .logs import event
+from .logs import RateLimited, event
 
 log = logging.getLogger("companion.link")
 EARTH_RADIUS_M = 6371000.0
@@ -51,9 +58,35 @@ class FrameMap:
         return cls(fleet - local_ned_m)
 
 
+class BootClock:
+    """PX4's boot time -> the fleet's wall clock.
+
+    The offset is the smallest ``receipt - boot time`` seen: the sample that travelled fastest
+    (a queued backlog only ever has larger ones, so it cannot pull the offset). It may rise by
+    ``drift_per_s`` per second of vehicle time, so the two clocks' drift (ppm) is followed. A
+    boot time that jumps back (PX4 rebooted) starts over.
+    """
+
+    def __init__(self, drift_per_s: float = 1e-4) -> None:
+        self.drift_per_s = drift_per_s
+        self.offset_s: float | None = None
+        self._last_boot_s = -math.inf
+
+    def to_wall(self, boot_s: float, receipt_s: float) -> float:
+        delta = receipt_s - boot_s
+        if self.offset_s is None or boot_s < self._last_boot_s - 1.0:
+            self.offset_s = delta
+            self._last_boot_s = boot_s
+        else:
+            elapsed_s = max(0.0, boot_s - self._last_boot_s)
+            self.offset_s = min(self.offset_s + self.drift_per_s * elapsed_s, delta)
+            self._last_boot_s = max(self._last_boot_s, boot_s)
+        return boot_s + self.offset_s
+
+
 @dataclass(frozen=True)
 class OwnState:
-    """Newest own telemetry, local NED of the vehicle, with its receipt time (wall clock)."""
+    """Newest own telemetry, local NED of the vehicle, with its measurement time (fleet clock)."""
 
     t_s: float
     position_ned_m: np.ndarray
@@ -64,6 +97,10 @@ class VehicleLink:
     def __init__(self, sdk: Mavsdk, system: object) -> None:
         self.sdk = sdk
         self.telemetry = TelemetryAsync(system)
+        self.direct = MavlinkDirectAsync(system)
+        self.clock = BootClock()
+        #: Own samples dropped: older than the newest already used, or not finite.
+        self.dropped = RateLimited(log, "telemetry_sample_dropped")
         self.action = ActionAsync(system)
         self.offboard = OffboardAsync(system)
         self.own: OwnState | None = None
@@ -87,10 +124,28 @@ class VehicleLink:
         return link
 
     async def _position(self) -> None:
-        async for pv in self.telemetry.subscribe_position_velocity_ned():
-            p, v = pv.position, pv.velocity
-            self.own = OwnState(time.time(), np.array([p.north_m, p.east_m, p.down_m]),
-                                np.array([v.north_m_s, v.east_m_s, v.down_m_s]))
+        async for message in self.direct.subscribe_message("LOCAL_POSITION_NED"):
+            self.on_local_position(message.fields_json, time.time())
+
+    def on_local_position(self, fields_json: str, receipt_s: float) -> None:
+        """One LOCAL_POSITION_NED: keep it if it is finite and newer than what we have."""
+        try:
+            f = json.loads(fields_json)
+            boot_s = float(f["time_boot_ms"]) / 1e3
+            pos = np.array([f["x"], f["y"], f["z"]], dtype=float)
+            vel = np.array([f["vx"], f["vy"], f["vz"]], dtype=float)
+        except (ValueError, KeyError, TypeError):
+            self.dropped.hit(why="undecodable LOCAL_POSITION_NED")
+            return
+        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
+            self.dropped.hit(why="non-finite position or velocity")
+            return
+        t_meas = self.clock.to_wall(boot_s, receipt_s)
+        if self.own is not None and t_meas <= self.own.t_s:
+            self.dropped.hit(why="older than the newest sample already used",
+                             age_s=round(receipt_s - t_meas, 3))
+            return
+        self.own = OwnState(t_meas, pos, vel)
 
     async def _armed(self) -> None:
         async for armed in self.telemetry.subscribe_armed():
@@ -102,6 +157,11 @@ class VehicleLink:
 
     async def _mode(self) -> None:
         async for mode in self.telemetry.subscribe_flight_mode():
+            if mode.name != self.mode:
+                event(log, "mode_changed", logging.WARNING if self.mode == "OFFBOARD" else
+                      logging.INFO, frm=self.mode, to=mode.name,
+                      why="PX4 left offboard (failsafe, pilot or command)"
+                      if self.mode == "OFFBOARD" else None)
             self.mode = mode.name
 
     async def wait_healthy(self, timeout_s: float) -> None:

@@ -94,3 +94,37 @@ def test_future_and_misindexed_states_are_refused():
                              (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 2, "", True, 0, "flying")
     assert not view.add_state(bad_index, now_s=1000.0)
     assert view.refused == 2
+
+
+def test_a_silent_obstacle_is_still_avoided_until_forget_s_with_its_age():
+    from companion.schema import ObstacleTrack
+
+    view = FleetView([0], 0, PERIOD_S, snapshot_lag_s=0.1, staleness_s=1.0, history_s=2.0,
+                     forget_s=10.0)
+    t = 1000.0
+    view.add_obstacle(ObstacleTrack(SCHEMA_VERSION, "o", t, (50.0, 0.0, -10.0), (0.0, -5.0, 0.0),
+                                    6.0, "test"), t)
+    for age in (0.5, 3.0, 9.9):  # past staleness_s (1 s): kept, aged (the core grows its radius)
+        seen = view.obstacles_at(t + age)
+        assert len(seen) == 1 and abs(seen.age_s[0] - age) < 1e-9 and seen.radius_m[0] == 6.0
+        np.testing.assert_allclose(seen.velocity_ned_mps[0], (0.0, -5.0, 0.0))
+    assert len(view.obstacles_at(t + 10.1)) == 0  # forgotten after forget_s
+
+
+def test_a_silent_obstacle_grows_in_the_core_and_is_still_dodged():
+    """The core, fed the aged silent track, keeps a vehicle out of its predicted sphere."""
+    from companion.schema import ObstacleTrack
+
+    view = FleetView([0], 0, PERIOD_S, snapshot_lag_s=0.1, staleness_s=1.0, history_s=2.0)
+    planner = Planner(AvoidanceParams(v_max_mps=8.0, decision_dt_s=PERIOD_S, radius_margin_m=1.0,
+                                      radius_growth_mps=1.0))
+    t = 1000.0
+    # Heading at 8 m/s north toward where the obstacle, last heard 4 s ago, is predicted now.
+    view.add_obstacle(ObstacleTrack(SCHEMA_VERSION, "o", t, (40.0, 4.0, -10.0), (0.0, -1.0, 0.0),
+                                    4.0, "test"), t)
+    seen = view.obstacles_at(t + 4.0)
+    straight = planner.decide(np.array([0.0, 0.0, -10.0]), np.array([8.0, 0.0, 0.0]),
+                              np.array([100.0, 0.0, -10.0]), seen)
+    blind = planner.decide(np.array([0.0, 0.0, -10.0]), np.array([8.0, 0.0, 0.0]),
+                           np.array([100.0, 0.0, -10.0]), view.obstacles_at(t + 11.0))
+    assert np.linalg.norm(blind.accel_ned_mps2 - straight.accel_ned_mps2) > 0.1

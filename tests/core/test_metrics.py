@@ -8,9 +8,9 @@ import numpy as np
 from sim.metrics import Track, summarize, write_outputs
 
 KEYS = {"scenario", "duration_s", "collisions", "min_obstacle_clearance_m", "min_separation_m",
-        "all_arrived", "vehicles"}
+        "all_arrived", "vehicles", "faults", "unready"}
 VEHICLE_KEYS = {"arrived", "arrival_time_s", "path_length_m", "min_obstacle_distance_m",
-                "min_neighbour_distance_m"}
+                "min_neighbour_distance_m", "gaps_s"}
 
 
 def track(vehicle_path: np.ndarray, obstacle_path: np.ndarray, radius: float = 1.0,
@@ -56,3 +56,21 @@ def test_summary_has_exactly_the_contract_keys(tmp_path: Path) -> None:
         assert (tmp_path / name).stat().st_size > 0
     header = (tmp_path / "trajectory.csv").read_text().splitlines()[0]
     assert header == "t_s,kind,id,n_m,e_m,d_m,vn_mps,ve_mps,vd_mps,radius_m"
+
+
+def test_gaps_in_a_track_are_named_per_vehicle_and_faults_pass_through() -> None:
+    veh = np.array([[x, 0.0, 0.0] for x in range(10)], dtype=float)
+    veh[3:6] = np.nan  # unobserved at t = 3 .. 5 s (the grid here is 1 s)
+    veh[9] = np.nan  # and at the end
+    s = summarize(track(veh, np.full((10, 3), 50.0)), "x", 1.0, 0.5, ["bus lost"], [4])
+    assert s["vehicles"]["0"]["gaps_s"] == [[3.0, 5.0], [9.0, 9.0]]
+    assert s["faults"] == ["bus lost"] and s["unready"] == [4]
+
+
+def test_a_flight_without_go_still_writes_a_summary_with_the_reason(tmp_path: Path) -> None:
+    from sim.metrics import unflown_summary
+
+    s = unflown_summary(tmp_path, "x", [0, 3], ["not every vehicle ready"], [3])
+    assert json.loads((tmp_path / "summary.json").read_text()) == s
+    assert set(s) == KEYS and set(s["vehicles"]["3"]) == VEHICLE_KEYS
+    assert not s["all_arrived"] and s["unready"] == [3] and s["faults"]

@@ -26,6 +26,7 @@ from companion.scenario import ScenarioError, load_scenario
 from . import mission as mission_cli
 from . import router as router_cli
 from .emulator import cli as emulator_cli
+from .progress import progress_bar
 
 
 def _offline(args: argparse.Namespace) -> int:
@@ -38,7 +39,8 @@ def _offline(args: argparse.Namespace) -> int:
 
         scenario = msgspec.structs.replace(
             scenario, scenario=msgspec.structs.replace(scenario.scenario, avoidance=False))
-    result = run_offline(scenario)
+    with progress_bar(scenario) as progress:
+        result = run_offline(scenario, progress)
     summary = write_outputs(result.track, Path(args.out), scenario.name,
                             scenario.limits.d_safe_m, scenario.scenario.arrival_radius_m)
     brief = {k: summary[k] for k in ("scenario", "collisions", "min_obstacle_clearance_m",
@@ -77,6 +79,8 @@ def _report(args: argparse.Namespace) -> int:
     brief = {k: summary[k] for k in ("scenario", "collisions", "min_obstacle_clearance_m",
                                      "min_separation_m", "all_arrived")}
     print(json.dumps(brief))
+    for fault in summary["faults"]:
+        print(f"fleet-sim report: {args.recording}: {fault}", file=sys.stderr)
     print(f"wrote {args.out}/summary.json, trajectory.csv and figures")
     return 0 if summary["collisions"] == 0 and summary["all_arrived"] else 1
 

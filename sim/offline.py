@@ -9,6 +9,7 @@ knows its own state now and sees its neighbours and the obstacles as they were
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,8 +28,10 @@ class OfflineResult:
     decisions: list[list[Decision]]
 
 
-def run_offline(scenario: Scenario) -> OfflineResult:
-    """Fly ``scenario`` and return the track on the step grid."""
+def run_offline(scenario: Scenario,
+                progress: Callable[[int, int], None] | None = None) -> OfflineResult:
+    """Fly ``scenario`` and return the track on the step grid; ``progress(done, steps)`` is
+    called before the first step and after each one."""
     info = scenario.scenario
     planner = Planner(scenario.params())
     dt = info.dt_s
@@ -46,6 +49,8 @@ def run_offline(scenario: Scenario) -> OfflineResult:
     decisions: list[list[Decision]] = []
     accel = np.zeros((steps + 1, m, 3))  # accel[k]: applied over step k
     for k in range(steps):
+        if progress is not None:
+            progress(k, steps)
         seen = max(k - delay_steps, 0)
         age = (k - seen) * dt
         seen_now = scenario.obstacles_at(times[seen])
@@ -63,6 +68,8 @@ def run_offline(scenario: Scenario) -> OfflineResult:
         accel[k] = np.clip(np.array([d.accel_ned_mps2 for d in row]), -a_box, a_box)
         vel[k + 1] = vel[k] + accel[k] * dt
         pos[k + 1] = pos[k] + 0.5 * (vel[k] + vel[k + 1]) * dt
+    if progress is not None:
+        progress(steps, steps)
     track = Track(times, ids, pos, vel, target, [o.id for o in scenario.obstacles],
                   *scenario.obstacle_paths(times),
                   np.array([o.radius_m for o in scenario.obstacles], dtype=float))

@@ -7,6 +7,11 @@ obstacle tracks, both by measurement time. What the bus does not carry comes fro
 recording's ``flight`` metadata (``fleet-sim run`` writes it) or from the caller: the scenario
 name, ``d_safe_m``, the arrival radius and the duration (default: up to the last state).
 
+What the numbers do not cover is in the summary's ``faults``: a truncated recording (no MCAP
+footer: the recorder was killed; judged up to its last whole chunk) and the recorder's own bus
+outages (``BusLink`` records: nothing was heard meanwhile); each vehicle's ``gaps_s`` names
+the times it was not observed.
+
 Targets are the ones the vehicles published after the go (before it, a vehicle's target is its
 start). Obstacles are the tracks as the fleet heard them, not the scenario's truth: for a real
 flight there is nothing else.
@@ -23,6 +28,8 @@ from mcap.exceptions import McapError
 
 from companion.scenario import Limits
 from companion.schema import MissionGo, ObstacleTrack, VehicleState
+
+from .codec import BusLink
 from sim.metrics import GRID_DT_S, Track, resample, time_grid, write_outputs
 
 from .record import Recording, read_recording
@@ -65,6 +72,29 @@ def recording_track(rec: Recording, duration_s: float | None = None) -> Track:
                  centre, obstacle_vel, np.array(radius, dtype=float))
 
 
+def recording_faults(rec: Recording, t0_s: float | None) -> list[str]:
+    """What the recording itself says it is missing: its end, and the recorder's outages."""
+    def at(t_s: float) -> str:
+        return f"t = {t_s - t0_s:.1f} s" if t0_s is not None else f"wall {t_s:.1f}"
+
+    faults = []
+    lost_s: float | None = None
+    for m in rec.messages:
+        if isinstance(m.record, BusLink) and not m.record.connected:
+            lost_s = m.recv_s
+        elif isinstance(m.record, BusLink) and lost_s is not None:
+            faults.append(f"recorder lost the bus at {at(lost_s)} for {m.recv_s - lost_s:.1f} s: "
+                          f"nothing was heard meanwhile (a gap in the recording)")
+            lost_s = None
+    if lost_s is not None:
+        faults.append(f"recorder lost the bus at {at(lost_s)} and never got it back")
+    if not rec.complete:
+        last_s = rec.messages[-1].recv_s if rec.messages else None
+        faults.append("recording truncated (no MCAP footer: the recorder was killed); judged "
+                      "up to its last whole chunk" + (f", at {at(last_s)}" if last_s else ""))
+    return faults
+
+
 def report(path: Path, out_dir: Path, scenario: str | None = None, d_safe_m: float | None = None,
            arrival_radius_m: float | None = None, duration_s: float | None = None) -> dict[str, Any]:
     """Write the report of recording ``path`` into ``out_dir``; returns the summary."""
@@ -78,6 +108,8 @@ def report(path: Path, out_dir: Path, scenario: str | None = None, d_safe_m: flo
         return given if given is not None else float(meta[key]) if key in meta else default
 
     track = recording_track(rec, pick(duration_s, "duration_s", None))
+    go = next((m.record for m in rec.messages if isinstance(m.record, MissionGo)), None)
     return write_outputs(track, Path(out_dir), scenario or meta.get("scenario", Path(path).stem),
                          pick(d_safe_m, "d_safe_m", Limits().d_safe_m),
-                         pick(arrival_radius_m, "arrival_radius_m", DEFAULT_ARRIVAL_RADIUS_M))
+                         pick(arrival_radius_m, "arrival_radius_m", DEFAULT_ARRIVAL_RADIUS_M),
+                         recording_faults(rec, go.t0_s if go else None))

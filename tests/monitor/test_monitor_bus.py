@@ -175,6 +175,12 @@ def test_a_killed_recorder_leaves_every_whole_chunk_readable(procs, fleet, route
     states = [m for m in rec.messages if isinstance(m.record, VehicleState)]
     span_s = states[-1].recv_s - states[0].recv_s
     assert span_s >= 1.5, span_s  # >= 3.5 s minus startup (~1 s) minus the open chunk (<= 1 s)
+    # Its report says so instead of judging the cut-off flight as a whole one.
+    report = subprocess.run([sys.executable, "-m", "sim.cli", "report", str(path), "--out",
+                             str(tmp_path / "report")], capture_output=True, text=True, timeout=60)
+    assert "recording truncated" in report.stderr, report.stderr
+    summary = json.loads((tmp_path / "report" / "summary.json").read_text())
+    assert any("recording truncated" in f for f in summary["faults"])
 
 
 async def test_replay_puts_a_recording_back_on_the_bus_with_its_vehicles_coming_and_going(

@@ -1,0 +1,80 @@
+"""The chaos flight's driver, run inside a network namespace by ``test_chaos.py``:
+``python tests/companion/chaos_flight.py OUT_DIR``.
+
+One live ``short_keeping`` flight (``sim.runner.LiveRun``) with, in sequence (scenario time):
+companion 1 frozen (SIGSTOP) for 3 s, companion 4 killed (SIGKILL) and restarted, the router
+killed and restarted on its port, 5 % of the bus's TCP packets dropped (iptables
+``statistic`` on the namespace's loopback, the router's port only: MAVLink is not touched),
+and garbage published on the bus. Writes ``OUT_DIR/chaos.json``: the schedule as run (wall
+times) and the summary. Everything else is the runner's usual output in ``OUT_DIR``.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from companion.scenario import load_scenario
+from companion.schema import SCHEMA_VERSION, ObstacleTrack, encode
+from sim.runner import LiveRun, RunOptions
+
+ROOT = Path(__file__).resolve().parents[2]
+SHORT = ROOT / "config" / "scenarios" / "short_keeping.toml"
+FROZEN, KILLED = 1, 4
+LOSS = 0.05
+#: (scenario time s, what): the faults, in sequence.
+PLAN = [(2.0, "freeze"), (5.0, "thaw"), (7.0, "kill"), (9.0, "restart"), (12.0, "router_kill"),
+        (14.0, "router_start"), (17.0, "loss_on"), (19.0, "garbage"), (24.0, "loss_off")]
+
+
+def _iptables(action: str, port: int) -> None:
+    for direction in ("--dport", "--sport"):
+        subprocess.run(["iptables", action, "INPUT", "-i", "lo", "-p", "tcp", direction, str(port),
+                        "-m", "statistic", "--mode", "random", "--probability", str(LOSS),
+                        "-j", "DROP"], check=True)
+
+
+def _garbage(run: LiveRun) -> None:
+    nan_track = encode(ObstacleTrack(SCHEMA_VERSION, "crosser", float("nan"), (0.0, 0.0, 0.0),
+                                     (0.0, 0.0, 0.0), 5.0, "chaos"))
+    for key in (run.keys.state(2), run.keys.obstacle("crosser"), run.keys.mission,
+                run.keys.decision(0)):
+        for data in (b"\x00\xff garbage", b"", nan_track, bytes(range(256))):
+            run.session.put(key, data)
+
+
+def main(out_dir: Path) -> int:
+    done: list[tuple[str, float]] = []
+    actions = {
+        "freeze": lambda r: r.freeze_companion(FROZEN),
+        "thaw": lambda r: r.thaw_companion(FROZEN),
+        "kill": lambda r: r.kill_companion(KILLED),
+        "restart": lambda r: r.start_companion(KILLED),
+        "router_kill": lambda r: r.kill_router(),
+        "router_start": lambda r: r.start_router(),
+        "loss_on": lambda r: _iptables("-A", r.router_port),
+        "garbage": _garbage,
+        "loss_off": lambda r: _iptables("-D", r.router_port),
+    }
+
+    def step(name: str):
+        def act(run: LiveRun) -> None:
+            actions[name](run)
+            done.append((name, time.time() - run.t0_s))
+        return act
+
+    # COM_OBL_RC_ACT = 5: a vehicle whose companion is gone holds (PX4 Hold) until it is back.
+    options = RunOptions(extra_time_s=12.0, emulator_params={"COM_OBL_RC_ACT": 5},
+                         schedule=[(t, step(name)) for t, name in PLAN])
+    run = LiveRun(load_scenario(SHORT), out_dir, options)
+    summary = run.run()
+    (out_dir / "chaos.json").write_text(json.dumps(
+        {"done": done, "t0_s": run.t0_s, "summary": summary}, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(Path(sys.argv[1])))

@@ -34,7 +34,7 @@ def _flight_processes(out: Path) -> list[str]:
             cmd = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode()
         except OSError:
             continue
-        if any(m in cmd for m in marks) and "pytest" not in cmd:
+        if any(m in cmd for m in marks) and " -m pytest" not in cmd:
             found.append(f"{proc.name}: {cmd}")
     return found
 
@@ -55,13 +55,19 @@ def _fly_until_go(out: Path) -> subprocess.Popen[bytes]:
 def test_a_stopped_or_killed_runner_leaves_no_orphans_and_a_summary_with_the_reason(tmp_path, sig):
     out = tmp_path / "flight"
     runner = _fly_until_go(out)
-    assert len(_flight_processes(out)) >= 8  # router, emulator, 5 companions, mission (+tethers)
-    runner.send_signal(sig)
-    runner.wait(timeout=90)
-    deadline = time.time() + 60  # after SIGKILL the children get SIGTERM from the kernel
-    while _flight_processes(out) and time.time() < deadline:
-        time.sleep(0.2)
-    assert not _flight_processes(out), _flight_processes(out)
+    try:
+        # router, emulator, 5 companions, mission control, the runner itself
+        assert len(_flight_processes(out)) == 9, _flight_processes(out)
+        runner.send_signal(sig)
+        runner.wait(timeout=90)
+        deadline = time.time() + 60  # after SIGKILL the children get SIGTERM from the kernel
+        while _flight_processes(out) and time.time() < deadline:
+            time.sleep(0.2)
+        assert not _flight_processes(out), _flight_processes(out)
+    finally:
+        if runner.poll() is None:
+            runner.send_signal(signal.SIGINT)
+            runner.wait(timeout=90)
     summary = json.loads((out / "summary.json").read_text())
     live = json.loads((out / "live.json").read_text())
     assert not summary["all_arrived"]  # cut short: nobody arrived, and it says why

@@ -15,6 +15,7 @@ import msgspec
 import numpy as np
 
 from .avoidance import AvoidanceParams, Spheres, Strategy
+from .structs import Strict as _Strict  # the one strict base of every schema
 
 def bounded(lo: float, hi: float, *, above: bool = False) -> object:
     """A float in ``[lo, hi]`` (``(lo, hi]`` when ``above``): NaN and inf fail every bound."""
@@ -40,10 +41,6 @@ MAX_CONE_BYTES = 2**30
 
 class ScenarioError(ValueError):
     """A scenario or config file that cannot be used; the message names the file and key."""
-
-
-class _Strict(msgspec.Struct, forbid_unknown_fields=True, frozen=True, omit_defaults=True):
-    pass
 
 
 class ScenarioInfo(_Strict):

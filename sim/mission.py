@@ -36,8 +36,9 @@ from companion.scenario import Scenario
 from companion.schema import (SCHEMA_VERSION, BadPayload, DecisionMsg, MissionGo, VehicleState,
                               decode, encode)
 
-from .metrics import Track, resample, time_grid, unflown_summary, write_outputs
 from .obstacles import ObstaclePublisher
+from .outputs import unflown_summary, write_outputs
+from .track import Track, scenario_obstacles, time_grid, track_from_states
 
 __all__ = ["MissionOptions", "Mission", "READY_TIMEOUT_S"]
 
@@ -116,8 +117,7 @@ class Mission:
         self.out_dir.mkdir(parents=True, exist_ok=True)
         s = self.scenario
         session = zenoh.open(zenoh_config(ZenohSettings(connect=self.connect), mode="peer"))
-        subscriber = session.declare_subscriber(f"fleet/{self.keys.fleet}/vehicles/*/*",
-                                                self._on_sample)
+        subscriber = session.declare_subscriber(self.keys.vehicles, self._on_sample)
         recorder = Recorder(self.out_dir / "flight.mcap", self.keys.fleet,
                             self.flight_metadata()).attach(session)
         link = BusLink(session, self.log)
@@ -211,11 +211,8 @@ class Mission:
         t = time_grid(self.duration_s)
         with self._lock:
             states = list(self.heard.states)
-        pos, vel = resample(t, self.t0_s, [[(x.t_meas_s, x.position_ned_m, x.velocity_ned_mps)
-                                            for x in states if x.id == vid] for vid in self.ids])
-        return Track(t, self.ids, pos, vel, np.array([v.target for v in s.vehicles], dtype=float),
-                     [o.id for o in s.obstacles], *s.obstacle_paths(t),
-                     np.array([o.radius_m for o in s.obstacles], dtype=float))
+        return track_from_states(t, self.t0_s, states, scenario_obstacles(s, t), self.ids,
+                                 [v.target for v in s.vehicles])
 
     def flight_metadata(self) -> dict[str, str]:
         """What ``fleet-sim report`` needs beyond the bus to judge the recording as this run."""

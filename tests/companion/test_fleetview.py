@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 
 from companion.avoidance import AvoidanceParams, Planner, decide_formation
-from companion.fleetview import FleetView
-from companion.schema import SCHEMA_VERSION, VehicleState
+from companion.fleetview import Added, FleetView
+from companion.schema import SCHEMA_VERSION, ObstacleTrack, VehicleState
 
 PERIOD_S = 0.05
 
@@ -96,6 +96,17 @@ def test_future_and_misindexed_states_are_refused():
     assert view.refused == 2
 
 
+def test_add_says_why_and_counts_only_refusals():
+    view = _view(0)
+    assert view.add_state(_state(1, 1000.0), now_s=1000.0) is Added.ADDED
+    assert view.add_state(_state(1, 1000.0), now_s=1000.0) is Added.DUPLICATE  # an echo
+    assert view.add_state(_state(1, 2000.0), now_s=1000.0) is Added.FROM_FUTURE
+    track = ObstacleTrack(SCHEMA_VERSION, "o", 1000.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, "t")
+    assert view.add_obstacle(track, now_s=1000.0) is Added.BAD_RADIUS
+    assert view.refused == 2
+    assert [r.refused for r in Added] == [False, False, True, True, True]
+
+
 def test_a_silent_obstacle_is_still_avoided_until_forget_s_with_its_age():
     from companion.schema import ObstacleTrack
 
@@ -128,3 +139,4 @@ def test_a_silent_obstacle_grows_in_the_core_and_is_still_dodged():
     blind = planner.decide(np.array([0.0, 0.0, -10.0]), np.array([8.0, 0.0, 0.0]),
                            np.array([100.0, 0.0, -10.0]), view.obstacles_at(t + 11.0))
     assert np.linalg.norm(blind.accel_ned_mps2 - straight.accel_ned_mps2) > 0.1
+

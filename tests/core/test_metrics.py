@@ -5,7 +5,9 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.metrics import Track, summarize, write_outputs
+from sim.metrics import summarize
+from sim.outputs import write_outputs
+from sim.track import Track
 
 KEYS = {"scenario", "duration_s", "collisions", "min_obstacle_clearance_m", "min_separation_m",
         "all_arrived", "vehicles", "faults", "unready"}
@@ -68,7 +70,7 @@ def test_gaps_in_a_track_are_named_per_vehicle_and_faults_pass_through() -> None
 
 
 def test_a_flight_without_go_still_writes_a_summary_with_the_reason(tmp_path: Path) -> None:
-    from sim.metrics import unflown_summary
+    from sim.outputs import unflown_summary
 
     s = unflown_summary(tmp_path, "x", [0, 3], ["not every vehicle ready"], [3])
     assert json.loads((tmp_path / "summary.json").read_text()) == s

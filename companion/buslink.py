@@ -2,8 +2,9 @@
 ``bus_lost`` the moment the link goes and ``bus_restored`` when it is back.
 
 Connected means: at least one router, once a router has been seen (a fleet behind a router:
-losing the router loses the bus even if a few peers still reach each other directly), else at
-least one peer (a peer mesh without a router). Before the first link the state is "waiting",
+losing the router is losing the bus, even though peers that found each other through it keep
+their direct links and go on hearing each other), else at least one peer (a peer mesh without
+a router). Before the first link the state is "waiting",
 not lost. What to do while lost is the caller's: the daemon keeps avoiding on what it last
 heard (silent neighbours and obstacles are predicted with a growing radius until
 ``forget_s``); mission control marks a gap in its recording and names it in the summary.
@@ -31,10 +32,10 @@ class Outage:
 
     def describe(self, t0_s: float | None) -> str:
         """The outage in scenario time (from the go ``t0_s``), for a summary's faults."""
-        start = f"{self.start_s - t0_s:.1f} s" if t0_s is not None else "before the go"
+        start = f"t = {self.start_s - t0_s:.1f} s" if t0_s is not None else "before the go"
         length = f"for {self.end_s - self.start_s:.1f} s" if self.end_s else "until the end"
-        return (f"bus lost at t = {start} {length}: nothing was heard meanwhile "
-                f"(a gap in the recording)")
+        return (f"bus lost at {start} {length}: only direct peer links (if any) carried "
+                f"samples meanwhile; each vehicle's gaps_s says what was not heard")
 
 
 @dataclass

@@ -9,8 +9,8 @@ name, ``d_safe_m``, the arrival radius and the duration (default: up to the last
 
 What the numbers do not cover is in the summary's ``faults``: a truncated recording (no MCAP
 footer: the recorder was killed; judged up to its last whole chunk) and the recorder's own bus
-outages (``BusLink`` records: nothing was heard meanwhile); each vehicle's ``gaps_s`` names
-the times it was not observed.
+outages (``BusLink`` records: only direct peer links carried samples meanwhile); each
+vehicle's ``gaps_s`` names the times it was not observed.
 
 Targets are the ones the vehicles published after the go (before it, a vehicle's target is its
 start). Obstacles are the tracks as the fleet heard them, not the scenario's truth: for a real
@@ -68,7 +68,7 @@ def recording_faults(rec: Recording, t0_s: float | None) -> list[str]:
             lost_s = m.recv_s
         elif isinstance(m.record, BusLink) and lost_s is not None:
             faults.append(f"recorder lost the bus at {at(lost_s)} for {m.recv_s - lost_s:.1f} s: "
-                          f"nothing was heard meanwhile (a gap in the recording)")
+                          f"only direct peer links (if any) carried samples meanwhile")
             lost_s = None
     if lost_s is not None:
         faults.append(f"recorder lost the bus at {at(lost_s)} and never got it back")

@@ -35,8 +35,8 @@ class BadSample(msgspec.Struct):
 
 
 class BusLink(msgspec.Struct):
-    """The recorder's own link to the bus went down (``connected`` false: nothing was heard
-    from here on) or came back; a recording's gaps are between such pairs."""
+    """The recorder's own link to the bus went down (``connected`` false: no router; only
+    direct peer links, if any, carry samples from here on) or came back."""
 
     connected: bool
     routers: int

@@ -4,7 +4,7 @@
 One live ``short_keeping`` flight (``sim.runner.LiveRun``) with, in sequence (scenario time):
 companion 1 frozen (SIGSTOP) for 3 s, companion 4 killed (SIGKILL) and restarted, the router
 killed and restarted on its port, 5 % of the bus's TCP packets dropped (iptables
-``statistic`` on the namespace's loopback, the router's port only: MAVLink is not touched),
+``statistic`` on the namespace's loopback, TCP only: MAVLink is UDP and not touched),
 and garbage published on the bus. Writes ``OUT_DIR/chaos.json``: the schedule as run (wall
 times) and the summary. Everything else is the runner's usual output in ``OUT_DIR``.
 """
@@ -30,11 +30,11 @@ PLAN = [(2.0, "freeze"), (5.0, "thaw"), (7.0, "kill"), (9.0, "restart"), (12.0, 
         (14.0, "router_start"), (17.0, "loss_on"), (19.0, "garbage"), (24.0, "loss_off")]
 
 
-def _iptables(action: str, port: int) -> None:
-    for direction in ("--dport", "--sport"):
-        subprocess.run(["iptables", action, "INPUT", "-i", "lo", "-p", "tcp", direction, str(port),
-                        "-m", "statistic", "--mode", "random", "--probability", str(LOSS),
-                        "-j", "DROP"], check=True)
+def _iptables(action: str) -> None:
+    """Every TCP packet on the loopback (the Zenoh bus: router and direct peer links; MAVLink
+    is UDP and untouched) is dropped with probability LOSS."""
+    subprocess.run(["iptables", action, "INPUT", "-i", "lo", "-p", "tcp", "-m", "statistic",
+                    "--mode", "random", "--probability", str(LOSS), "-j", "DROP"], check=True)
 
 
 def _garbage(run: LiveRun) -> None:
@@ -55,9 +55,9 @@ def main(out_dir: Path) -> int:
         "restart": lambda r: r.start_companion(KILLED),
         "router_kill": lambda r: r.kill_router(),
         "router_start": lambda r: r.start_router(),
-        "loss_on": lambda r: _iptables("-A", r.router_port),
+        "loss_on": lambda r: _iptables("-A"),
         "garbage": _garbage,
-        "loss_off": lambda r: _iptables("-D", r.router_port),
+        "loss_off": lambda r: _iptables("-D"),
     }
 
     def step(name: str):

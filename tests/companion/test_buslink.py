@@ -39,7 +39,7 @@ def test_router_loss_and_return_are_events_with_their_times(caplog) -> None:
         assert link.poll(8.5) == "bus_restored"
     assert [(o.start_s, o.end_s) for o in link.outages] == [(5.0, 8.5)]
     assert [r.getMessage() for r in caplog.records] == ["bus_lost", "bus_restored"]
-    assert "t = 1.0 s for 3.5 s" in link.outages[0].describe(4.0)
+    assert link.outages[0].describe(4.0).startswith("bus lost at t = 1.0 s for 3.5 s")
 
 
 def test_a_peer_mesh_without_router_is_lost_when_no_peer_is_left() -> None:

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from companion.monitor.record import read_recording
-from companion.monitor.report import report
+from sim.report import report
 from companion.schema import VehicleState
 
 HERE = Path(__file__).resolve().parent

@@ -38,11 +38,12 @@ def settings(listen: list[str], connect: list[str]) -> ZenohSettings:
 
 def serve(listen: list[str], connect: list[str], stop: threading.Event | None = None) -> int:
     """Run a router on ``listen`` (chained to ``connect``) until a stop signal or ``stop``."""
+    checked = settings(listen, connect)  # bad endpoints: exit 2 before anything starts
     log = setup("fleet-sim.router")
     stop = stop or threading.Event()
     for sig in STOP_SIGNALS:
         signal.signal(sig, lambda signum, frame: stop.set())
-    session = zenoh.open(zenoh_config(settings(listen, connect), mode="router"))
+    session = zenoh.open(zenoh_config(checked, mode="router"))
     event(log, "router_started", listen=listen, connect=connect, zid=str(session.info.zid()))
     try:
         stop.wait()

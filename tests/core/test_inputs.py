@@ -4,19 +4,27 @@ key named, before anything flies (the hostile values of issue 9)."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
+from companion import cli as companion_cli
 from companion.argtypes import bounded_float
 from companion.config import ConfigError, load_config
 from companion.scenario import ScenarioError, load_scenario
+from sim import cli as sim_cli
 
 ROOT = Path(__file__).resolve().parents[2]
 SHORT = (ROOT / "config" / "scenarios" / "short_keeping.toml").read_text()
 EXAMPLE = (ROOT / "config" / "fleet" / "example.toml").read_text()
+
+
+def _exit_code(main, argv: list[str]) -> int:
+    """A CLI's exit code in-process (argparse exits with SystemExit)."""
+    try:
+        return main(argv)
+    except SystemExit as exc:
+        return int(exc.code)
 
 
 def _edit(text: str, old: str, new: str) -> str:
@@ -40,15 +48,16 @@ def _edit(text: str, old: str, new: str) -> str:
     ("id = 4", "id = -4", "$.vehicles[4].id"),
     ("start = [45.0, 45.0, -10.0]", "start = [45.0, inf, -10.0]", "$.obstacles[0].start[1]"),
 ])
-def test_bad_scenario_values_exit_2_naming_the_key(tmp_path: Path, old: str, new: str, key: str) -> None:
+def test_bad_scenario_values_exit_2_naming_the_key(tmp_path: Path, capsys, old: str, new: str,
+                                                   key: str) -> None:
     path = tmp_path / "s.toml"
     path.write_text(_edit(SHORT, old, new))
     with pytest.raises(ScenarioError) as err:
         load_scenario(path)
     assert key in str(err.value) and str(path) in str(err.value)
-    proc = subprocess.run([sys.executable, "-m", "sim.cli", "offline", str(path), "--out",
-                           str(tmp_path / "out")], capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 2 and key in proc.stderr and "Traceback" not in proc.stderr
+    capsys.readouterr()
+    assert _exit_code(sim_cli.main, ["offline", str(path), "--out", str(tmp_path / "out")]) == 2
+    assert key in capsys.readouterr().err
 
 
 def test_a_candidate_grid_too_big_for_memory_is_refused(tmp_path: Path) -> None:
@@ -77,15 +86,16 @@ def test_a_candidate_grid_too_big_for_memory_is_refused(tmp_path: Path) -> None:
     ('connect = ["tcp/127.0.0.1:7447"]', 'connect = ["nowhere"]', "$.zenoh.connect[0]"),
     ("origin = [47.397742, 8.545594, 488.0]", "origin = [147.0, 8.5, 488.0]", "$.fleet.origin"),
 ])
-def test_bad_fleet_values_exit_2_naming_the_key(tmp_path: Path, old: str, new: str, key: str) -> None:
+def test_bad_fleet_values_exit_2_naming_the_key(tmp_path: Path, capsys, old: str, new: str,
+                                                key: str) -> None:
     path = tmp_path / "fleet.toml"
     path.write_text(_edit(EXAMPLE, old, new))
     with pytest.raises(ConfigError) as err:
         load_config(path, 1)
     assert key in str(err.value)
-    proc = subprocess.run([sys.executable, "-m", "companion.cli", "check", "--config", str(path)],
-                          capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 2 and key in proc.stderr and "Traceback" not in proc.stderr
+    capsys.readouterr()
+    assert _exit_code(companion_cli.main, ["check", "--config", str(path)]) == 2
+    assert key in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("argv, flag", [
@@ -97,11 +107,10 @@ def test_bad_fleet_values_exit_2_naming_the_key(tmp_path: Path, old: str, new: s
      "--ready-timeout-s"),
     (["router", "--listen", "not an endpoint"], "--listen"),
 ])
-def test_bad_flags_exit_2_naming_the_flag(argv: list[str], flag: str) -> None:
+def test_bad_flags_exit_2_naming_the_flag(capsys, argv: list[str], flag: str) -> None:
     argv = [str(ROOT / "config" / "scenarios" / "short_keeping.toml") if a == "S" else a for a in argv]
-    proc = subprocess.run([sys.executable, "-m", "sim.cli", *argv], capture_output=True, text=True,
-                          timeout=60)
-    assert proc.returncode == 2 and flag in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+    assert _exit_code(sim_cli.main, argv) == 2
+    assert flag in capsys.readouterr().err
 
 
 def test_bounded_float_takes_finite_numbers_in_range_only() -> None:

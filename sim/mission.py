@@ -73,10 +73,10 @@ class Mission:
     """One flight's mission control; :meth:`run` always writes the outputs."""
 
     def __init__(self, scenario: Scenario, out_dir: Path, fleet: str, connect: list[str],
-                 options: MissionOptions = MissionOptions()) -> None:
+                 options: MissionOptions = MissionOptions(), listen: list[str] | None = None) -> None:
         self.scenario, self.out_dir, self.opt = scenario, Path(out_dir), options
         self.keys = Keys(fleet)
-        self.connect = connect
+        self.connect, self.listen = connect, listen or []
         self.ids = [v.id for v in scenario.vehicles]
         self.heard = _Heard()
         self.t0_s: float | None = None
@@ -116,7 +116,8 @@ class Mission:
 
         self.out_dir.mkdir(parents=True, exist_ok=True)
         s = self.scenario
-        session = zenoh.open(zenoh_config(ZenohSettings(connect=self.connect), mode="peer"))
+        session = zenoh.open(zenoh_config(ZenohSettings(connect=self.connect, listen=self.listen),
+                                          mode="peer"))
         subscriber = session.declare_subscriber(self.keys.vehicles, self._on_sample)
         recorder = Recorder(self.out_dir / "flight.mcap", self.keys.fleet,
                             self.flight_metadata()).attach(session)
@@ -260,6 +261,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", help="scenario TOML file (see config/scenarios/)")
     parser.add_argument("--connect", action="append", required=True, metavar="ENDPOINT",
                         help="the fleet's router (or a peer), e.g. tcp/127.0.0.1:7447")
+    parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                        help="also listen here, e.g. tcp/127.0.0.1:0, so peers can link to mission "
+                        "control directly (a router does not forward between peers)")
     parser.add_argument("--out", required=True, help="output directory")
     parser.add_argument("--fleet", help="fleet name (default: the scenario's name)")
     parser.add_argument("--obstacle-rate-hz", type=bounded_float(0.0, 1000.0, above=True),
@@ -289,10 +293,10 @@ def main_from_args(args: argparse.Namespace) -> int:
     except msgspec.ValidationError as exc:
         raise ConfigError(f"fleet-sim mission: --fleet {fleet!r}: {exc}; names are Zenoh key "
                           f"chunks (letters, digits, '_', '.', '-')") from exc
-    connect = settings([], args.connect).connect
-    mission = Mission(scenario, Path(args.out), fleet, connect, MissionOptions(
+    endpoints = settings(args.listen, args.connect)
+    mission = Mission(scenario, Path(args.out), fleet, endpoints.connect, MissionOptions(
         args.obstacle_rate_hz, args.obstacle_delay_s, args.extra_time_s, args.ready_timeout_s,
-        args.show))
+        args.show), endpoints.listen)
     stop = threading.Event()
 
     def on_signal(signum: int, frame: object) -> None:

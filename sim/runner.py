@@ -54,6 +54,9 @@ MISSION_GRACE_S = 60.0
 MISSION_SLACK_S = 120.0
 ROUTER_START_S = 15.0
 MAX_VEHICLE_ID = 254
+#: Every peer of a flight listens on loopback (a free port each), so the router can introduce
+#: them to each other with addresses that work on this machine (and in a network namespace).
+LOOPBACK_ANY = "tcp/127.0.0.1:0"
 
 
 class RunnerStopped(Exception):
@@ -121,7 +124,9 @@ class LiveRun:
         avoidance = s.scenario.avoidance if self.opt.avoidance is None else self.opt.avoidance
         fleet = {
             "fleet": {"name": self.keys.fleet},
-            "zenoh": {"mode": "peer", "connect": [self.router_endpoint]},
+            # Peers link to each other directly (the router only introduces them: in Zenoh's
+            # peer-to-peer mode it does not forward between peers), on loopback locators.
+            "zenoh": {"mode": "peer", "connect": [self.router_endpoint], "listen": [LOOPBACK_ANY]},
             "control": {"rate_hz": 1.0 / s.scenario.dt_s, **self.opt.control},
             "mission": {"takeoff_alt_m": float(np.clip(lowest_start_alt_m / 2, 2.5, 10.0)),
                         "arrival_radius_m": s.scenario.arrival_radius_m,
@@ -178,7 +183,7 @@ class LiveRun:
         o = self.opt
         self._spawn("mission", [
             sys.executable, "-m", "sim.cli", "mission", str(self.scenario_path),
-            "--connect", self.router_endpoint, "--out", str(self.out_dir),
+            "--connect", self.router_endpoint, "--listen", LOOPBACK_ANY, "--out", str(self.out_dir),
             "--fleet", self.keys.fleet, "--obstacle-rate-hz", repr(o.obstacle_rate_hz),
             "--extra-time-s", repr(o.extra_time_s), "--ready-timeout-s", repr(o.ready_timeout_s),
             *(["--obstacle-delay-s", repr(o.obstacle_delay_s)] if o.obstacle_delay_s is not None
@@ -247,7 +252,7 @@ class LiveRun:
         try:
             self.start_router()
             self.session = zenoh.open(zenoh_config(
-                ZenohSettings(connect=[self.router_endpoint]), mode="peer"))
+                ZenohSettings(connect=[self.router_endpoint], listen=[LOOPBACK_ANY]), mode="peer"))
             self.session.declare_subscriber(self.keys.everything, self._on_sample)
             self.start_emulator()
             time.sleep(0.5)

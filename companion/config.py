@@ -139,12 +139,16 @@ def _hint(exc: Exception) -> str:
 
 
 def read_fleet_file(path: str | Path) -> FleetFile:
-    """The fleet file as written (before any vehicle's overrides are merged)."""
+    """The fleet file as written (no overrides applied); ConfigError saying what is wrong."""
     path = Path(path)
     try:
         return msgspec.toml.decode(path.read_bytes(), type=FleetFile)
+    except FileNotFoundError as exc:
+        raise ConfigError(f"{path}: no such config file") from exc
+    except IsADirectoryError as exc:
+        raise ConfigError(f"{path}: is a directory, not a fleet file (TOML)") from exc
     except OSError as exc:
-        raise ConfigError(f"{path}: cannot read the config file ({exc.strerror})") from exc
+        raise ConfigError(f"{path}: cannot read it ({exc.strerror})") from exc
     except (msgspec.ValidationError, msgspec.DecodeError) as exc:
         raise ConfigError(f"{path}: {exc}{_hint(exc)}") from exc
 

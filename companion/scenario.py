@@ -58,23 +58,36 @@ class ScenarioInfo(_Strict):
     description: str = ""
 
 
-class Limits(_Strict):
-    """The ``[limits]`` table: the paper's limits, plus our switches (all optional)."""
+_DEFAULT = AvoidanceParams()
 
-    v_min: bounded(0.0, 100.0) = 0.0
-    v_max: bounded(0.0, 100.0, above=True) = 20.0
-    accel_max: Positive = (3.0, 3.0, 3.0)
-    accel_samples_per_axis: Annotated[int, msgspec.Meta(ge=2, le=MAX_SAMPLES_PER_AXIS)] = 11
-    detection_range_m: bounded(0.0, 1e5, above=True) = 500.0
-    d_safe_m: bounded(0.0, 100.0, above=True) = 1.0
-    d_th_m: bounded(0.0, 1000.0, above=True) = 4.0
-    horizon_s: bounded(0.0, 1e5, above=True) | None = None
-    radius_margin_m: bounded(0.0, 100.0) = 1.0
-    radius_growth_mps: bounded(0.0, 100.0) = 1.0
-    target_point: Literal["paper", "stopping"] = "stopping"
-    extrapolate: bool = True
-    formation_release_m: bounded(0.0, 1e5) = 10.0
-    shape_gain: bounded(0.0, 100.0) = 2.0
+
+class Limits(_Strict):
+    """The ``[limits]`` table: the paper's limits, plus our switches (all optional).
+
+    The defaults are :class:`AvoidanceParams`' (one declaration of them); the bounds are the
+    file's (NaN and inf fail every one of them).
+    """
+
+    v_min: bounded(0.0, 100.0) = _DEFAULT.v_min_mps
+    v_max: bounded(0.0, 100.0, above=True) = _DEFAULT.v_max_mps
+    accel_max: Positive = _DEFAULT.accel_max_mps2
+    accel_samples_per_axis: Annotated[int, msgspec.Meta(ge=2, le=MAX_SAMPLES_PER_AXIS)] = \
+        _DEFAULT.accel_samples_per_axis
+    detection_range_m: bounded(0.0, 1e5, above=True) = _DEFAULT.detection_range_m
+    d_safe_m: bounded(0.0, 100.0, above=True) = _DEFAULT.d_safe_m
+    d_th_m: bounded(0.0, 1000.0, above=True) = _DEFAULT.d_th_m
+    horizon_s: bounded(0.0, 1e5, above=True) | None = _DEFAULT.horizon_s
+    radius_margin_m: bounded(0.0, 100.0) = _DEFAULT.radius_margin_m
+    radius_growth_mps: bounded(0.0, 100.0) = _DEFAULT.radius_growth_mps
+    target_point: Literal["paper", "stopping"] = _DEFAULT.target_point
+    extrapolate: bool = _DEFAULT.extrapolate
+    formation_release_m: bounded(0.0, 1e5) = _DEFAULT.formation_release_m
+    shape_gain: bounded(0.0, 100.0) = _DEFAULT.shape_gain
+    #: Ours: other vehicles' cones count from when they could be reached within this time.
+    vehicle_horizon_s: bounded(0.0, 3600.0, above=True) | None = _DEFAULT.vehicle_horizon_s
+    #: Ours: the floor and ceiling of every candidate's stopping path, metres up from d = 0.
+    min_altitude_m: bounded(-1e4, 1e5) | None = _DEFAULT.min_altitude_m
+    max_altitude_m: bounded(-1e4, 1e5) | None = _DEFAULT.max_altitude_m
 
     def to_params(self, decision_dt_s: float) -> AvoidanceParams:
         return AvoidanceParams(
@@ -84,7 +97,9 @@ class Limits(_Strict):
             d_th_m=self.d_th_m, decision_dt_s=decision_dt_s, horizon_s=self.horizon_s,
             radius_margin_m=self.radius_margin_m, radius_growth_mps=self.radius_growth_mps,
             target_point=self.target_point, extrapolate=self.extrapolate,
-            formation_release_m=self.formation_release_m, shape_gain=self.shape_gain)
+            formation_release_m=self.formation_release_m, shape_gain=self.shape_gain,
+            vehicle_horizon_s=self.vehicle_horizon_s, min_altitude_m=self.min_altitude_m,
+            max_altitude_m=self.max_altitude_m)
 
 
 class VehicleSpec(_Strict):
@@ -92,6 +107,8 @@ class VehicleSpec(_Strict):
     start: Triple
     target: Triple
     velocity: Triple = (0.0, 0.0, 0.0)
+    #: Ours: the formation this vehicle flies in (default: all unnamed vehicles are one).
+    formation: str | None = None
 
 
 class ObstacleSpec(_Strict):
@@ -114,6 +131,15 @@ class Scenario(_Strict):
 
     def params(self) -> AvoidanceParams:
         return self.limits.to_params(self.scenario.dt_s)
+
+    def formation_labels(self) -> np.ndarray:
+        """Each vehicle's formation as an integer, in vehicle order: the ``formation`` names
+        (unnamed vehicles are one formation); with ``strategy = "independent"`` every vehicle
+        is its own."""
+        if self.scenario.strategy == "independent":
+            return np.arange(len(self.vehicles))
+        names = sorted({v.formation or "" for v in self.vehicles})
+        return np.array([names.index(v.formation or "") for v in self.vehicles], dtype=np.intp)
 
     def obstacles_at(self, t_s: float) -> Spheres:
         """True obstacle state at time ``t_s`` (constant velocity from their starts)."""
@@ -187,4 +213,6 @@ def _check(s: Scenario) -> list[str]:
     obstacle_ids = [o.id for o in s.obstacles]
     if len(set(obstacle_ids)) != len(obstacle_ids):
         problems.append(f"$.obstacles: ids must be unique, got {obstacle_ids}")
+    if any(v.formation is not None and not v.formation.strip() for v in s.vehicles):
+        problems.append("$.vehicles: formation must be a non-empty name (or left out)")
     return problems

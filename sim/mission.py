@@ -36,6 +36,7 @@ from companion.scenario import Scenario
 from companion.schema import (SCHEMA_VERSION, BadPayload, DecisionMsg, MissionGo, VehicleState,
                               decode, encode)
 
+from .metrics import Timing
 from .obstacles import ObstaclePublisher
 from .outputs import unflown_summary, write_outputs
 from .track import Track, scenario_obstacles, time_grid, track_from_states
@@ -249,8 +250,12 @@ class Mission:
         if self.t0_s is None:
             summary = unflown_summary(self.out_dir, s.name, self.ids, self.faults, self.unready)
         else:
+            flying = [d for d in self.heard.decisions if d.t_s >= self.t0_s]
+            timing = Timing(len(flying), float(sum(d.compute_s for d in flying)),
+                            max(time.time() - self.t0_s, 0.0))
             summary = write_outputs(self.track(), self.out_dir, s.name, s.limits.d_safe_m,
-                                    s.scenario.arrival_radius_m, self.faults, self.unready)
+                                    s.scenario.arrival_radius_m, timing, faults=self.faults,
+                                    unready=self.unready)
         (self.out_dir / "live.json").write_text(json.dumps(self.live_stats(), indent=2) + "\n")
         return summary
 

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from .metrics import summarize
+from .metrics import Timing, summarize
 from .track import Track
 
 __all__ = ["FIGURES_NEED", "TRAJECTORY_COLUMNS", "figures_available", "unflown_summary",
@@ -53,15 +53,17 @@ def figures_available() -> bool:
 
 
 def write_outputs(track: Track, out_dir: Path, scenario: str, d_safe_m: float,
-                  arrival_radius_m: float, faults: Sequence[str] = (),
+                  arrival_radius_m: float, timing: Timing | None = None,
+                  figures: bool = True, faults: Sequence[str] = (),
                   unready: Sequence[int] = ()) -> dict[str, Any]:
-    """Write summary.json, trajectory.csv and (with matplotlib) the figures to ``out_dir``;
-    return the summary (``faults``, ``unready``: see :func:`sim.metrics.summarize`)."""
+    """Write summary.json, trajectory.csv and (with matplotlib, unless ``figures`` is false)
+    the figures to ``out_dir``; return the summary (``faults``, ``unready``: see
+    :func:`sim.metrics.summarize`)."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    summary = summarize(track, scenario, d_safe_m, arrival_radius_m, faults, unready)
+    summary = summarize(track, scenario, d_safe_m, arrival_radius_m, timing, faults, unready)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     write_trajectory_csv(track, out_dir / "trajectory.csv")
-    if figures_available():
+    if figures and figures_available():
         from .figures import plot_all  # matplotlib is slow to import and optional; only here
 
         plot_all(track, out_dir, scenario, d_safe_m)
@@ -78,7 +80,7 @@ def unflown_summary(out_dir: Path, scenario: str, vehicle_ids: Sequence[int],
                                      "path_length_m": 0.0, "min_obstacle_distance_m": {},
                                      "min_neighbour_distance_m": None, "gaps_s": []}
                             for v in vehicle_ids},
-               "faults": list(faults), "unready": list(unready)}
+               "timing": None, "faults": list(faults), "unready": list(unready)}
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary

@@ -39,6 +39,7 @@ from companion.schema import (SCHEMA_VERSION, BadPayload, DecisionMsg, MissionGo
 from .metrics import Timing
 from .obstacles import ObstaclePublisher
 from .outputs import unflown_summary, write_outputs
+from .tether import parent_gone
 from .track import Track, scenario_obstacles, time_grid, track_from_states
 
 __all__ = ["MissionOptions", "Mission", "READY_TIMEOUT_S"]
@@ -147,7 +148,10 @@ class Mission:
               all_arrived=summary["all_arrived"], faults=self.faults)
         return 0 if ok else 1
 
-    def _watch(self, now: float, link: BusLink, recorder: Any) -> None:
+    def _watch(self, now: float, link: BusLink, recorder: Any, stop: threading.Event) -> None:
+        if parent_gone():  # the runner died and its SIGTERM did not arrive: stop the same way
+            self.stopped_by = "the runner's death"
+            stop.set()
         change = link.poll(now)
         if change is not None:
             recorder.mark_bus(change == "bus_restored", *link.counts())
@@ -157,7 +161,7 @@ class Mission:
         next_show_s = 0.0
         while not stop.wait(POLL_S):
             now = time.time()
-            self._watch(now, link, recorder)
+            self._watch(now, link, recorder, stop)
             statuses = self._statuses()
             if all(v == "ready" for v in statuses.values()):
                 return True
@@ -183,7 +187,7 @@ class Mission:
             if now >= next_go_s:
                 session.put(self.keys.mission, encode(MissionGo(SCHEMA_VERSION, self.t0_s)))
                 next_go_s = now + GO_EVERY_S
-            self._watch(now, link, recorder)
+            self._watch(now, link, recorder, stop)
             if self.opt.show and now >= next_show_s:
                 self._show(now)
                 next_show_s = now + 1.0

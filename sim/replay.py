@@ -19,7 +19,6 @@ from pathlib import Path
 
 import zenoh
 
-from companion.argtypes import bounded_float
 from companion.bus import zenoh_config
 from companion.keys import Keys
 from companion.config import ConfigError
@@ -61,9 +60,9 @@ def replay(rec: Recording, session: zenoh.Session, speed: float = 1.0,
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("recording", help="MCAP file (companion monitor --record, fleet-sim run)")
-    parser.add_argument("--speed", type=bounded_float(0.0, 1000.0), default=1.0,
+    parser.add_argument("--speed", type=float, default=1.0,
                         help="time scale: 1 recorded speed, 10 ten times faster, 0 no waiting")
-    parser.add_argument("--wait-s", type=bounded_float(0.0, 600.0), default=1.0,
+    parser.add_argument("--wait-s", type=float, default=1.0,
                         help="wait this long after connecting so subscribers are matched (default 1)")
     add_bus_arguments(parser)
 

@@ -19,6 +19,8 @@ from companion.bus import zenoh_config
 from companion.config import ConfigError, ZenohSettings
 from companion.logs import event, setup
 
+from .tether import parent_gone
+
 __all__ = ["add_arguments", "serve", "main_from_args", "STOP_SIGNALS"]
 
 #: The signals every fleet-sim process treats as "stop cleanly".
@@ -45,11 +47,15 @@ def serve(listen: list[str], connect: list[str], stop: threading.Event | None = 
         signal.signal(sig, lambda signum, frame: stop.set())
     session = zenoh.open(zenoh_config(checked, mode="router"))
     event(log, "router_started", listen=listen, connect=connect, zid=str(session.info.zid()))
+    why = "signal"
     try:
-        stop.wait()
+        while not stop.wait(0.5):
+            if parent_gone():
+                why = "the runner that started it is gone"
+                break
     finally:
         session.close()
-        event(log, "router_stopped", why="signal")
+        event(log, "router_stopped", why=why)
     return 0
 
 

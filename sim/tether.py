@@ -21,9 +21,18 @@ import os
 import signal
 import sys
 
-__all__ = ["tethered", "main"]
+__all__ = ["tethered", "main", "parent_gone", "TETHER_ENV"]
 
 PR_SET_PDEATHSIG = 1
+#: Set for the command: the pid it is tethered to, for :func:`parent_gone` (a second guard for
+#: processes with a loop of their own: measured once, a router outlived its SIGKILLed runner).
+TETHER_ENV = "FLEET_SIM_TETHER_PID"
+
+
+def parent_gone() -> bool:
+    """True when this process was started tethered and its parent is no longer its parent."""
+    pid = os.environ.get(TETHER_ENV)
+    return pid is not None and os.getppid() != int(pid)
 
 
 def tethered(argv: list[str], parent_pid: int | None = None) -> list[str]:
@@ -44,6 +53,7 @@ def main(args: list[str]) -> int:
         print(f"sim.tether: {exc}; {argv[0]} will outlive its parent", file=sys.stderr)
     if os.getppid() != parent_pid:
         return 0  # the parent is already gone: nothing to run for
+    os.environ[TETHER_ENV] = str(parent_pid)
     os.execvp(argv[0], argv)
     return 127  # not reached
 

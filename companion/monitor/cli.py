@@ -18,7 +18,6 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from companion.argtypes import bounded_float
 from companion.config import ConfigError, ZenohSettings, load_config, read_fleet_file
 
 from .web import parse_address
@@ -101,17 +100,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_bus_arguments(parser)
     parser.add_argument("--once", action="store_true", help="print one snapshot and exit")
     parser.add_argument("--json", action="store_true", help="with --once: the snapshot as JSON")
-    parser.add_argument("--wait-s", type=bounded_float(0.0, 600.0), default=1.0,
+    parser.add_argument("--wait-s", type=float, default=1.0,
                         help="with --once: listen this long before the snapshot (default 1)")
     parser.add_argument("--record", metavar="FILE.mcap", help="record the bus into an MCAP file")
     parser.add_argument("--web", metavar="HOST:PORT", help="also serve the live page here")
     parser.add_argument("--no-table", action="store_true",
                         help="no terminal table (e.g. only --web or --record)")
-    parser.add_argument("--refresh-hz", type=bounded_float(0.0, 100.0, above=True), default=4.0, help="view refresh rate (default 4)")
-    parser.add_argument("--d-safe-m", type=bounded_float(0.0, 100.0, above=True),
+    parser.add_argument("--refresh-hz", type=float, default=4.0, help="view refresh rate (default 4)")
+    parser.add_argument("--d-safe-m", type=float,
                         help="vehicle separation limit for the neighbour clearance (default: "
                              "the fleet file's, else 1)")
-    parser.add_argument("--stale-after-s", type=bounded_float(0.0, 3600.0, above=True),
+    parser.add_argument("--stale-after-s", type=float,
                         help="a vehicle this silent is stale (default: control.staleness_s, 1.5)")
 
 

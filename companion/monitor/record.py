@@ -100,9 +100,11 @@ class Recorder:
             session.liveliness().declare_subscriber(keys.alive_all, on_alive, history=True)]
         return self
 
-    def mark_bus(self, connected: bool, routers: int, peers: int) -> None:
-        """Record that this recorder lost (or regained) the bus: nothing heard in between."""
-        self._queue.put((time.time_ns(), BUS_TOPIC, b"", codec.BusLink(connected, routers, peers)))
+    def mark_bus(self, connected: bool, routers: int, peers: int,
+                 recv_ns: int | None = None) -> None:
+        """Record that this recorder lost (or regained) the bus (``BusLink`` on BUS_TOPIC)."""
+        self._queue.put((time.time_ns() if recv_ns is None else recv_ns, BUS_TOPIC, b"",
+                         codec.BusLink(connected, routers, peers)))
     def record_sample(self, key: str, data: bytes, recv_ns: int | None = None) -> None:
         """Record one sample of ``key`` (any thread; only stamps and enqueues)."""
         self._queue.put((time.time_ns() if recv_ns is None else recv_ns, key, data, None))

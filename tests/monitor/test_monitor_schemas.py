@@ -23,7 +23,8 @@ RECORDS = {"VehicleState": STATE, "DecisionMsg": DECISION,
            "ObstacleTrack": ObstacleTrack(1, "crosser", 1.7e9, (10.0, 5.0, -8.0),
                                           (0.0, -3.0, 0.0), 6.0, "truth"),
            "MissionGo": MissionGo(1, 1.7e9), "Liveliness": codec.Liveliness(True),
-           "BadSample": codec.BadSample("fleet/f/vehicles/1/state", "undecodable", 2, "c1c2")}
+           "BadSample": codec.BadSample("fleet/f/vehicles/1/state", "undecodable", 2, "c1c2"),
+           "BusLink": codec.BusLink(False, 0, 4)}
 
 
 @pytest.mark.parametrize("name", sorted(codec.RECORD_TYPES))
@@ -78,10 +79,10 @@ def test_a_wrong_vector_length_or_status_fails_validation():
 
 
 def test_a_recording_of_every_record_type_reads_in_every_reader(tmp_path):
-    """Every schema the recorder writes (all six record types, garbage included) passes
+    """Every schema the recorder writes (all seven record types, garbage and a bus outage included) passes
     Foxglove's rules as read back from the file by the TypeScript reader, every message
     validates, and pymcap-cli doctor finds no error or warning."""
-    from companion.monitor.record import BAD_TOPIC, Recorder, read_recording
+    from companion.monitor.record import BAD_TOPIC, BUS_TOPIC, Recorder, read_recording
     from companion.schema import encode
 
     from .mcap_check import check_recording
@@ -98,11 +99,12 @@ def test_a_recording_of_every_record_type_reads_in_every_reader(tmp_path):
     recorder.record_sample("fleet/f/mission", encode(RECORDS["MissionGo"]), t_ns)
     recorder.record_sample("fleet/f/vehicles/3/state", b"\x00garbage", t_ns)
     recorder.record_alive("fleet/f/alive/3", False, t_ns + 5)
+    recorder.mark_bus(False, 0, 4, t_ns + 6)
     recorder.close()
     seen = check_recording(path)
-    assert seen["messages"] == 11 and seen["topics"] == {
+    assert seen["messages"] == 12 and seen["topics"] == {
         "fleet/f/alive/3": 2, "fleet/f/vehicles/3/state": 3, "fleet/f/vehicles/3/decision": 3,
-        "fleet/f/obstacles/crosser": 1, "fleet/f/mission": 1, BAD_TOPIC: 1}
+        "fleet/f/obstacles/crosser": 1, "fleet/f/mission": 1, BAD_TOPIC: 1, BUS_TOPIC: 1}
     rec = read_recording(path)
     assert {type(m.record).__name__ for m in rec.messages} == set(codec.RECORD_TYPES)
     assert [m.record.time_to_collision_s for m in rec.messages

@@ -10,6 +10,7 @@ and exits 0.
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import threading
 
@@ -23,6 +24,7 @@ from .tether import parent_gone
 
 __all__ = ["add_arguments", "serve", "main_from_args", "STOP_SIGNALS"]
 
+CLOSE_GRACE_S = 5.0
 #: The signals every fleet-sim process treats as "stop cleanly".
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
 
@@ -54,8 +56,14 @@ def serve(listen: list[str], connect: list[str], stop: threading.Event | None = 
                 why = "the runner that started it is gone"
                 break
     finally:
-        session.close()
-        event(log, "router_stopped", why=why)
+        # A close that hangs (peers dying at the same moment) must not keep the port or the
+        # process: give it CLOSE_GRACE_S, then leave anyway.
+        closer = threading.Thread(target=session.close, daemon=True)
+        closer.start()
+        closer.join(CLOSE_GRACE_S)
+        event(log, "router_stopped", why=why, closed=not closer.is_alive())
+    if closer.is_alive():
+        os._exit(0)
     return 0
 
 

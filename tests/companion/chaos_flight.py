@@ -26,8 +26,11 @@ SHORT = ROOT / "config" / "scenarios" / "short_keeping.toml"
 FROZEN, KILLED = 1, 4
 LOSS = 0.05
 #: (scenario time s, what): the faults, in sequence.
-PLAN = [(2.0, "freeze"), (5.0, "thaw"), (7.0, "kill"), (9.0, "restart"), (12.0, "router_kill"),
-        (14.0, "router_start"), (17.0, "loss_on"), (19.0, "garbage"), (24.0, "loss_off")]
+#: The crosser passes vehicle 4 (the west slot) at about t = 11 s: a vehicle whose companion
+#: is dead holds (PX4 Hold) and cannot dodge, so companion 4 dies only after the crossing (a
+#: run that killed it at 7 s and restarted it at 9 s collided when its rejoin took 1.6 s).
+PLAN = [(2.0, "freeze"), (5.0, "thaw"), (15.0, "kill"), (17.0, "restart"), (19.0, "router_kill"),
+        (21.0, "router_start"), (23.0, "loss_on"), (25.0, "garbage"), (30.0, "loss_off")]
 
 
 def _iptables(action: str) -> None:

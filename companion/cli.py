@@ -13,7 +13,7 @@ import asyncio
 import sys
 
 from . import package_version
-from .config import ConfigError, Mission, load_config
+from .config import ConfigError, Mission, load_config, read_fleet_file
 from .logs import event, setup
 from .monitor import cli as monitor_cli
 
@@ -24,8 +24,6 @@ def _load(args: argparse.Namespace, vehicle: int) -> int:
 
 
 def _check(args: argparse.Namespace) -> int:
-    from .config import read_fleet_file
-
     if args.vehicle is not None:
         return _load(args, args.vehicle)
     fleet = read_fleet_file(args.config)

@@ -8,9 +8,8 @@ in the README; positions are local NED metres as PX4 uses them.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import msgspec
 import numpy as np
@@ -19,7 +18,26 @@ from .avoidance import AvoidanceParams, Spheres, Strategy
 from .catalog import bundled_names, resolve
 from .structs import Strict as _Strict  # the one strict base of every schema
 
-Triple = tuple[float, float, float]
+def bounded(lo: float, hi: float, *, above: bool = False) -> object:
+    """A float in ``[lo, hi]`` (``(lo, hi]`` when ``above``): NaN and inf fail every bound."""
+    return Annotated[float, msgspec.Meta(gt=lo, le=hi) if above else msgspec.Meta(ge=lo, le=hi)]
+
+
+#: Bounds of every number that enters (exit 2 naming the key otherwise). NaN fails them all,
+#: so nothing non-finite reaches the avoidance core, where it would quietly switch it off.
+Coordinate = bounded(-1e7, 1e7)  # local NED m (or lat/lon/alt): finite, within 10,000 km
+Triple = tuple[Coordinate, Coordinate, Coordinate]
+Positive = tuple[bounded(0.0, 100.0, above=True), bounded(0.0, 100.0, above=True),
+                 bounded(0.0, 100.0, above=True)]
+#: A Zenoh key chunk: no ``/``, wildcards (``*``, ``$``), ``?``, ``#`` or spaces, not empty.
+KEY_CHUNK_PATTERN = r"^[A-Za-z0-9_][A-Za-z0-9_.\-]{0,63}$"
+KeyChunk = Annotated[str, msgspec.Meta(pattern=KEY_CHUNK_PATTERN)]
+#: Largest candidate grid per axis: 41³ = 68,921 accelerations (the default 11 gives 1331);
+#: the cone test holds a few (candidates × objects) float arrays, so this bounds its memory.
+MAX_SAMPLES_PER_AXIS = 41
+#: Estimated bytes of the cone test's arrays: candidates × objects × this (see _check).
+BYTES_PER_CANDIDATE_OBJECT = 64
+MAX_CONE_BYTES = 2**30
 
 
 class ScenarioError(ValueError):
@@ -27,13 +45,14 @@ class ScenarioError(ValueError):
 
 
 class ScenarioInfo(_Strict):
-    name: str
-    duration_s: float
-    dt_s: float = 0.05
-    comm_delay_s: float = 0.0
+    #: Part of the fleet's key expressions in a live run, so a valid Zenoh key chunk.
+    name: KeyChunk
+    duration_s: bounded(0.0, 3600.0, above=True)
+    dt_s: bounded(0.001, 1.0) = 0.05
+    comm_delay_s: bounded(0.0, 10.0) = 0.0
     strategy: Strategy = "keep"
-    arrival_radius_m: float = 2.0
-    seed: int = 0
+    arrival_radius_m: bounded(0.0, 1000.0, above=True) = 2.0
+    seed: Annotated[int, msgspec.Meta(ge=0, le=2**32 - 1)] = 0
     #: Ours: false flies straight at the targets (used to show that a scenario really collides).
     avoidance: bool = True
     #: Ours: why the scenario looks the way it does.
@@ -46,28 +65,30 @@ _DEFAULT = AvoidanceParams()
 class Limits(_Strict):
     """The ``[limits]`` table: the paper's limits, plus our switches (all optional).
 
-    The defaults are :class:`AvoidanceParams`' (one declaration of them).
+    The defaults are :class:`AvoidanceParams`' (one declaration of them); the bounds are the
+    file's (NaN and inf fail every one of them).
     """
 
-    v_min: float = _DEFAULT.v_min_mps
-    v_max: float = _DEFAULT.v_max_mps
-    accel_max: Triple = _DEFAULT.accel_max_mps2
-    accel_samples_per_axis: int = _DEFAULT.accel_samples_per_axis
-    detection_range_m: float = _DEFAULT.detection_range_m
-    d_safe_m: float = _DEFAULT.d_safe_m
-    d_th_m: float = _DEFAULT.d_th_m
-    horizon_s: float | None = _DEFAULT.horizon_s
-    radius_margin_m: float = _DEFAULT.radius_margin_m
-    radius_growth_mps: float = _DEFAULT.radius_growth_mps
+    v_min: bounded(0.0, 100.0) = _DEFAULT.v_min_mps
+    v_max: bounded(0.0, 100.0, above=True) = _DEFAULT.v_max_mps
+    accel_max: Positive = _DEFAULT.accel_max_mps2
+    accel_samples_per_axis: Annotated[int, msgspec.Meta(ge=2, le=MAX_SAMPLES_PER_AXIS)] = \
+        _DEFAULT.accel_samples_per_axis
+    detection_range_m: bounded(0.0, 1e5, above=True) = _DEFAULT.detection_range_m
+    d_safe_m: bounded(0.0, 100.0, above=True) = _DEFAULT.d_safe_m
+    d_th_m: bounded(0.0, 1000.0, above=True) = _DEFAULT.d_th_m
+    horizon_s: bounded(0.0, 1e5, above=True) | None = _DEFAULT.horizon_s
+    radius_margin_m: bounded(0.0, 100.0) = _DEFAULT.radius_margin_m
+    radius_growth_mps: bounded(0.0, 100.0) = _DEFAULT.radius_growth_mps
     target_point: Literal["paper", "stopping"] = _DEFAULT.target_point
     extrapolate: bool = _DEFAULT.extrapolate
-    formation_release_m: float = _DEFAULT.formation_release_m
-    shape_gain: float = _DEFAULT.shape_gain
+    formation_release_m: bounded(0.0, 1e5) = _DEFAULT.formation_release_m
+    shape_gain: bounded(0.0, 100.0) = _DEFAULT.shape_gain
     #: Ours: other vehicles' cones count from when they could be reached within this time.
-    vehicle_horizon_s: float | None = _DEFAULT.vehicle_horizon_s
+    vehicle_horizon_s: bounded(0.0, 3600.0, above=True) | None = _DEFAULT.vehicle_horizon_s
     #: Ours: the floor and ceiling of every candidate's stopping path, metres up from d = 0.
-    min_altitude_m: float | None = _DEFAULT.min_altitude_m
-    max_altitude_m: float | None = _DEFAULT.max_altitude_m
+    min_altitude_m: bounded(-1e4, 1e5) | None = _DEFAULT.min_altitude_m
+    max_altitude_m: bounded(-1e4, 1e5) | None = _DEFAULT.max_altitude_m
 
     def to_params(self, decision_dt_s: float) -> AvoidanceParams:
         return AvoidanceParams(
@@ -83,7 +104,7 @@ class Limits(_Strict):
 
 
 class VehicleSpec(_Strict):
-    id: int
+    id: Annotated[int, msgspec.Meta(ge=0, le=10**6)]
     start: Triple
     target: Triple
     velocity: Triple = (0.0, 0.0, 0.0)
@@ -92,10 +113,14 @@ class VehicleSpec(_Strict):
 
 
 class ObstacleSpec(_Strict):
-    id: str
-    radius_m: float
+    #: Part of the obstacle's key expression (``fleet/<fleet>/obstacles/<id>``).
+    id: KeyChunk
+    radius_m: bounded(0.0, 1e4, above=True)
     start: Triple
     velocity: Triple = (0.0, 0.0, 0.0)
+
+
+Speed = bounded(-100.0, 100.0)  # m/s, per axis
 
 
 class Environment(_Strict):
@@ -103,11 +128,11 @@ class Environment(_Strict):
     (``fleet-sim vehicles --scenario``), seeded by ``scenario.seed``; the offline simulator
     does not model them."""
 
-    wind_ned_mps: Triple = (0.0, 0.0, 0.0)
-    gust_std_mps: float = 0.0
-    gust_time_constant_s: float = 2.0
-    position_noise_std_m: float = 0.0
-    velocity_noise_std_mps: float = 0.0
+    wind_ned_mps: tuple[Speed, Speed, Speed] = (0.0, 0.0, 0.0)
+    gust_std_mps: bounded(0.0, 50.0) = 0.0
+    gust_time_constant_s: bounded(0.0, 3600.0, above=True) = 2.0
+    position_noise_std_m: bounded(0.0, 100.0) = 0.0
+    velocity_noise_std_mps: bounded(0.0, 50.0) = 0.0
 
 
 class Scenario(_Strict):
@@ -161,20 +186,40 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ScenarioError(f"{path}: no such scenario file, and no bundled scenario of that "
                             f"name (bundled: {', '.join(bundled_names('scenarios'))})") from exc
     except (msgspec.ValidationError, msgspec.DecodeError) as exc:
-        raise ScenarioError(f"{path}: {exc}") from exc
+        raise ScenarioError(f"{path}: {exc}{bound_hint(exc)}") from exc
     problems = _check(scenario)
     if problems:
         raise ScenarioError(f"{path}: " + "; ".join(problems))
     return scenario
 
 
+def bound_hint(exc: Exception) -> str:
+    """What a failed bound means (for NaN the bare message only says ``Expected `float` >
+    0.0``), and what a name may contain."""
+    text = str(exc)
+    if "Expected `float`" in text or "Expected `int`" in text:
+        return " (every number must be finite and within the bounds in the README)"
+    if repr(KEY_CHUNK_PATTERN)[1:-1] in text:
+        return " (names are Zenoh key chunks: 1-64 letters, digits, '_', '.', '-')"
+    return ""
+
+
+def cone_bytes(limits: Limits, objects: int) -> int:
+    """Rough memory of one cone test: every candidate against every object."""
+    return limits.accel_samples_per_axis ** 3 * max(objects, 1) * BYTES_PER_CANDIDATE_OBJECT
+
+
 def _check(s: Scenario) -> list[str]:
     problems = []
     info = s.scenario
-    if not (info.duration_s > 0 and info.dt_s > 0 and info.dt_s <= info.duration_s):
-        problems.append("$.scenario: need 0 < dt_s <= duration_s")
-    if info.comm_delay_s < 0 or info.arrival_radius_m <= 0:
-        problems.append("$.scenario: comm_delay_s must be >= 0 and arrival_radius_m > 0")
+    if info.dt_s > info.duration_s:
+        problems.append("$.scenario.dt_s: need dt_s <= duration_s")
+    objects = len(s.vehicles) + len(s.obstacles)
+    if cone_bytes(s.limits, objects) > MAX_CONE_BYTES:
+        problems.append(f"$.limits.accel_samples_per_axis: {s.limits.accel_samples_per_axis}³ "
+                        f"candidates against {objects} objects need about "
+                        f"{cone_bytes(s.limits, objects) / 2**30:.1f} GiB per decision; use fewer "
+                        f"samples (the default 11 gives 1331 candidates)")
     try:
         s.params()
     except ValueError as exc:
@@ -184,44 +229,9 @@ def _check(s: Scenario) -> list[str]:
     ids = [v.id for v in s.vehicles]
     if len(set(ids)) != len(ids):
         problems.append(f"$.vehicles: ids must be unique, got {ids}")
-    if any(i < 0 for i in ids):
-        problems.append("$.vehicles: ids must be >= 0 (vehicle i flies MAVLink sysid i+1)")
     obstacle_ids = [o.id for o in s.obstacles]
     if len(set(obstacle_ids)) != len(obstacle_ids):
         problems.append(f"$.obstacles: ids must be unique, got {obstacle_ids}")
-    for kind, items in (("vehicles", s.vehicles), ("obstacles", s.obstacles)):
-        for i, item in enumerate(items):
-            numbers = [x for f in item.__struct_fields__ for x in _numbers(getattr(item, f))]
-            if not all(math.isfinite(x) for x in numbers):
-                problems.append(f"$.{kind}[{i}]: every number must be finite")
-    lim = s.limits
-    for key in ("min_altitude_m", "max_altitude_m"):
-        value = getattr(lim, key)
-        if value is not None and not (math.isfinite(value) and -1e4 <= value <= 1e5):
-            problems.append(f"$.limits.{key}: must be a finite altitude in metres, got {value}")
-    if lim.vehicle_horizon_s is not None and not (math.isfinite(lim.vehicle_horizon_s)
-                                                  and 0.0 < lim.vehicle_horizon_s <= 3600.0):
-        problems.append("$.limits.vehicle_horizon_s: must be in (0, 3600] seconds, got "
-                        f"{lim.vehicle_horizon_s}")
     if any(v.formation is not None and not v.formation.strip() for v in s.vehicles):
         problems.append("$.vehicles: formation must be a non-empty name (or left out)")
-    if any(o.radius_m <= 0 for o in s.obstacles):
-        problems.append("$.obstacles: radius_m must be > 0")
-    env = s.environment
-    env_numbers = [x for f in env.__struct_fields__ for x in _numbers(getattr(env, f))]
-    if not all(math.isfinite(x) for x in env_numbers):
-        problems.append("$.environment: every number must be finite")
-    elif min(env.gust_std_mps, env.position_noise_std_m, env.velocity_noise_std_mps) < 0 \
-            or env.gust_time_constant_s <= 0:
-        problems.append("$.environment: gust and noise strengths must be >= 0 and gust_time_constant_s > 0")
     return problems
-
-
-def _numbers(value: object) -> list[float]:
-    if isinstance(value, bool):
-        return []
-    if isinstance(value, (int, float)):
-        return [float(value)]
-    if isinstance(value, tuple):
-        return [float(x) for x in value]
-    return []

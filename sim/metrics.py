@@ -9,6 +9,7 @@ between two samples cannot hide.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -17,7 +18,7 @@ from numpy.typing import NDArray
 
 from .track import Arr, Track
 
-__all__ = ["Timing", "segment_min_distance", "summarize"]
+__all__ = ["Timing", "gaps", "segment_min_distance", "summarize"]
 
 
 @dataclass(frozen=True)
@@ -70,6 +71,13 @@ def _nanmin(x: Arr) -> float | None:
     return None if x.size == 0 or np.all(np.isnan(x)) else float(np.nanmin(x))
 
 
+def gaps(t_s: Arr, observed: NDArray[np.bool_]) -> list[list[float]]:
+    """The intervals ``[first, last]`` (grid times) where ``observed`` is false."""
+    edges = np.diff(np.concatenate([[0], (~observed).astype(np.int8), [0]]))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+    return [[round(float(t_s[a]), 3), round(float(t_s[b]), 3)] for a, b in zip(starts, ends)]
+
+
 #: Pair distances are computed this many (step x pair) values at a time: a 1000-vehicle
 #: track has 500,000 pairs, whose (T, pairs) matrix would not fit in memory at once.
 _PAIR_CHUNK = 2_000_000
@@ -100,10 +108,14 @@ def _finite(x: float) -> float | None:
 
 
 def summarize(track: Track, scenario: str, d_safe_m: float, arrival_radius_m: float,
-              timing: Timing | None = None) -> dict[str, Any]:
+              timing: Timing | None = None, faults: Sequence[str] = (),
+              unready: Sequence[int] = ()) -> dict[str, Any]:
     """The ``summary.json`` object; its keys are a contract other tools rely on.
 
-    ``timing`` is null when unknown (a recording judged afterwards)."""
+    ``timing`` is null when unknown (a recording judged afterwards). ``faults`` (runner
+    faults, bus outages, a truncated recording, vehicles not ready) and each vehicle's
+    ``gaps_s`` (grid intervals without a state: not judged there) say what the numbers do not
+    cover."""
     t = track.t_s
     veh = track.vehicle_ned_m
     m, n = len(track.vehicle_ids), len(track.obstacle_ids)
@@ -123,6 +135,7 @@ def summarize(track: Track, scenario: str, d_safe_m: float, arrival_radius_m: fl
             "min_obstacle_distance_m": {oid: _nanmin(obstacle_dist[:, k, o])
                                         for o, oid in enumerate(track.obstacle_ids)},
             "min_neighbour_distance_m": _finite(nearest[k]) if m > 1 else None,
+            "gaps_s": gaps(t, ~np.isnan(veh[:, k, 0])),
         }
     clearance = obstacle_dist - track.obstacle_radius_m
     return {
@@ -134,4 +147,6 @@ def summarize(track: Track, scenario: str, d_safe_m: float, arrival_radius_m: fl
         "all_arrived": all(v["arrived"] for v in vehicles.values()),
         "vehicles": vehicles,
         "timing": timing.as_dict() if timing is not None else None,
+        "faults": list(faults),
+        "unready": list(unready),
     }

@@ -14,6 +14,7 @@ and once more on the snapshot for the members of formations when there is a dela
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,8 +37,10 @@ class OfflineResult:
     timing: Timing
 
 
-def run_offline(scenario: Scenario) -> OfflineResult:
-    """Fly ``scenario`` and return the track on the step grid."""
+def run_offline(scenario: Scenario,
+                progress: Callable[[int, int], None] | None = None) -> OfflineResult:
+    """Fly ``scenario`` and return the track on the step grid; ``progress(done, steps)`` is
+    called before the first step and after each one."""
     wall_start = time.perf_counter()
     info = scenario.scenario
     planner = Planner(scenario.params())
@@ -59,6 +62,8 @@ def run_offline(scenario: Scenario) -> OfflineResult:
     accel = np.zeros((steps + 1, m, 3))  # accel[k]: applied over step k
     decide_s = 0.0
     for k in range(steps):
+        if progress is not None:
+            progress(k, steps)
         seen = max(k - delay_steps, 0)
         age = (k - seen) * dt
         seen_now = scenario.obstacles_at(times[seen])
@@ -78,6 +83,8 @@ def run_offline(scenario: Scenario) -> OfflineResult:
         accel[k] = np.clip(np.array([d.accel_ned_mps2 for d in row]), -a_box, a_box)
         vel[k + 1] = vel[k] + accel[k] * dt
         pos[k + 1] = pos[k] + 0.5 * (vel[k] + vel[k + 1]) * dt
+    if progress is not None:
+        progress(steps, steps)
     track = Track(times, ids, pos, vel, target, *scenario_obstacles(scenario, times))
     return OfflineResult(track, decisions,
                          Timing(steps, decide_s, time.perf_counter() - wall_start))

@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import importlib.util
 import json
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -17,8 +18,8 @@ import numpy as np
 from .metrics import Timing, summarize
 from .track import Track
 
-__all__ = ["FIGURES_NEED", "TRAJECTORY_COLUMNS", "figures_available", "write_outputs",
-           "write_trajectory_csv"]
+__all__ = ["FIGURES_NEED", "TRAJECTORY_COLUMNS", "figures_available", "unflown_summary",
+           "write_outputs", "write_trajectory_csv"]
 
 TRAJECTORY_COLUMNS = ("t_s", "kind", "id", "n_m", "e_m", "d_m", "vn_mps", "ve_mps", "vd_mps",
                       "radius_m")
@@ -53,15 +54,33 @@ def figures_available() -> bool:
 
 def write_outputs(track: Track, out_dir: Path, scenario: str, d_safe_m: float,
                   arrival_radius_m: float, timing: Timing | None = None,
-                  figures: bool = True) -> dict[str, Any]:
+                  figures: bool = True, faults: Sequence[str] = (),
+                  unready: Sequence[int] = ()) -> dict[str, Any]:
     """Write summary.json, trajectory.csv and (with matplotlib, unless ``figures`` is false)
-    the figures to ``out_dir``; return the summary."""
+    the figures to ``out_dir``; return the summary (``faults``, ``unready``: see
+    :func:`sim.metrics.summarize`)."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    summary = summarize(track, scenario, d_safe_m, arrival_radius_m, timing)
+    summary = summarize(track, scenario, d_safe_m, arrival_radius_m, timing, faults, unready)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     write_trajectory_csv(track, out_dir / "trajectory.csv")
     if figures and figures_available():
         from .figures import plot_all  # matplotlib is slow to import and optional; only here
 
         plot_all(track, out_dir, scenario, d_safe_m)
+    return summary
+
+
+def unflown_summary(out_dir: Path, scenario: str, vehicle_ids: Sequence[int],
+                    faults: Sequence[str], unready: Sequence[int] = ()) -> dict[str, Any]:
+    """``summary.json`` of a flight that never got its go: the same keys, nothing judged,
+    nobody arrived, and the reason in ``faults``."""
+    summary = {"scenario": scenario, "duration_s": 0.0, "collisions": 0,
+               "min_obstacle_clearance_m": None, "min_separation_m": None, "all_arrived": False,
+               "vehicles": {str(v): {"arrived": False, "arrival_time_s": None,
+                                     "path_length_m": 0.0, "min_obstacle_distance_m": {},
+                                     "min_neighbour_distance_m": None, "gaps_s": []}
+                            for v in vehicle_ids},
+               "timing": None, "faults": list(faults), "unready": list(unready)}
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary

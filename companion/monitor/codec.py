@@ -51,6 +51,15 @@ class BadSample(msgspec.Struct):
     data_hex: str
 
 
+class BusLink(msgspec.Struct):
+    """The recorder's own link to the bus went down (``connected`` false: no router; only
+    direct peer links, if any, carry samples from here on) or came back."""
+
+    connected: bool
+    routers: int
+    peers: int
+
+
 def _reader(cls: type[msgspec.Struct]) -> type[msgspec.Struct]:
     """The type a recorded object decodes as: the bus fields by name, inf when absent/null."""
     fields: list[Any] = [(f.name, f.type) if f.name != _ABSENT_MEANS_INF
@@ -64,7 +73,7 @@ PAYLOAD_TYPES: dict[str, type[Payload]] = {
     cls.__name__: cls for cls in (VehicleState, DecisionMsg, ObstacleTrack, MissionGo)}
 #: Every type a recording may hold, by schema name: the bus payloads and the monitor's own.
 RECORD_TYPES: dict[str, type[msgspec.Struct]] = {**PAYLOAD_TYPES, "Liveliness": Liveliness,
-                                                 "BadSample": BadSample}
+                                                 "BadSample": BadSample, "BusLink": BusLink}
 _decoders = {name: msgspec.json.Decoder(_reader(cls) if name in PAYLOAD_TYPES else cls)
              for name, cls in RECORD_TYPES.items()}
 _encoder = msgspec.json.Encoder()
@@ -114,7 +123,7 @@ def json_schema(name: str) -> bytes:
     return _SCHEMAS[name]
 
 
-def to_json(payload: Payload | Liveliness | BadSample) -> bytes:
+def to_json(payload: Payload | Liveliness | BadSample | BusLink) -> bytes:
     """One record's JSON object (a non-finite ``time_to_collision_s`` is left out)."""
     values = msgspec.structs.asdict(payload)
     if not math.isfinite(values.get(_ABSENT_MEANS_INF, 0.0)):
@@ -122,7 +131,7 @@ def to_json(payload: Payload | Liveliness | BadSample) -> bytes:
     return _encoder.encode(values)
 
 
-def from_json(name: str, data: bytes) -> Payload | Liveliness | BadSample:
+def from_json(name: str, data: bytes) -> Payload | Liveliness | BadSample | BusLink:
     """Typed decode of a recorded message; bus payloads come back as the bus types."""
     record = _decoders[name].decode(data)
     if name not in PAYLOAD_TYPES:

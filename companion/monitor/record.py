@@ -37,6 +37,8 @@ from companion.schema import BadPayload, decode
 from . import codec
 
 BAD_TOPIC = "monitor/bad_samples"
+#: The recorder's own bus link going down / coming back (``BusLink``): the recording's gaps.
+BUS_TOPIC = "monitor/bus"
 _STOP = object()
 
 
@@ -98,6 +100,11 @@ class Recorder:
             session.liveliness().declare_subscriber(keys.alive_all, on_alive, history=True)]
         return self
 
+    def mark_bus(self, connected: bool, routers: int, peers: int,
+                 recv_ns: int | None = None) -> None:
+        """Record that this recorder lost (or regained) the bus (``BusLink`` on BUS_TOPIC)."""
+        self._queue.put((time.time_ns() if recv_ns is None else recv_ns, BUS_TOPIC, b"",
+                         codec.BusLink(connected, routers, peers)))
     def record_sample(self, key: str, data: bytes, recv_ns: int | None = None) -> None:
         """Record one sample of ``key`` (any thread; only stamps and enqueues)."""
         self._queue.put((time.time_ns() if recv_ns is None else recv_ns, key, data, None))
@@ -136,9 +143,12 @@ class Recorder:
             (self._writer or self._start(empty=True)).finish()
             self._file.close()
 
-    def _write(self, recv_ns: int, key: str, data: bytes, alive: bool | None) -> None:
+    def _write(self, recv_ns: int, key: str, data: bytes,
+               alive: bool | codec.BusLink | None) -> None:
         record: object
-        if alive is not None:
+        if isinstance(alive, codec.BusLink):
+            record, topic = alive, key
+        elif alive is not None:
             record, topic = codec.Liveliness(alive), key
         else:
             try:

@@ -1,9 +1,28 @@
-# One image for every role of the fleet: emulator, companion, bus router / mission control.
-FROM python:3.11-slim
+# One image for every role of the fleet: Zenoh router, emulator, companion, mission control.
+#   make image                      (makes the base from Debian packages when nothing can be pulled)
+#   docker build -f docker/Dockerfile --network host -t formation-companion:local .
+#   docker build ... --build-arg BASE=IMAGE     any Debian-like image with python3 >= 3.11 + venv
+ARG BASE=python:3.11-slim
+FROM ${BASE}
+
+# A venv: Debian's own Python refuses a system-wide pip install (PEP 668); python:3.11-slim
+# does not mind either way. PIP_CERT, when the base sets it, is honoured by pip.
+ENV VIRTUAL_ENV=/opt/venv PATH=/opt/venv/bin:$PATH PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1
+RUN python3 -m venv /opt/venv
+
 WORKDIR /app
-COPY pyproject.toml README.md ./
+# Dependencies first, in their own layer: a source change rebuilds only the last two steps.
+COPY pyproject.toml ./
+RUN python -c "import subprocess, sys, tomllib; \
+deps = tomllib.load(open('pyproject.toml', 'rb'))['project']['dependencies']; \
+subprocess.check_call([sys.executable, '-m', 'pip', 'install', '--quiet', *deps])"
+COPY README.md ./
 COPY companion ./companion
 COPY sim ./sim
 COPY config ./config
-RUN pip install --no-cache-dir .
-ENTRYPOINT []
+RUN pip install --quiet --no-deps . && companion --help >/dev/null && fleet-sim --help >/dev/null
+
+# Flight outputs (summary.json, flight.mcap) of `fleet-sim mission`; mount a folder here.
+VOLUME /out
+CMD ["companion", "--help"]

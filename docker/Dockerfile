@@ -21,7 +21,9 @@ COPY README.md ./
 COPY companion ./companion
 COPY sim ./sim
 COPY config ./config
-RUN pip install --quiet --no-deps . && companion --help >/dev/null && fleet-sim --help >/dev/null
+# matplotlib builds its font cache once here, not in every container (mission control plots).
+RUN pip install --quiet --no-deps . && companion --help >/dev/null && fleet-sim --help >/dev/null \
+    && python -c "import matplotlib.font_manager"
 
 # Flight outputs (summary.json, flight.mcap) of `fleet-sim mission`; mount a folder here.
 VOLUME /out

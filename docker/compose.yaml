@@ -65,7 +65,7 @@ services:
       - ${OUT_DIR:-../out/compose}:/out
     command: ["fleet-sim", "mission", "config/scenarios/${SCENARIO:-paper_keeping}.toml",
               "--connect", "tcp/127.0.0.1:7447", "--fleet", "${SCENARIO:-paper_keeping}",
-              "--out", "/out/${SCENARIO:-paper_keeping}"]
+              "--out", "/out/${SCENARIO:-paper_keeping}", "--show"]
 
   monitor:   # only with --profile watch: the monitor's live page on http://127.0.0.1:8080
     <<: *fleet

@@ -9,7 +9,7 @@ $(VENV)/.installed: pyproject.toml
 	$(VENV)/bin/pip install --quiet -e '.[test]'
 	touch $@
 
-.PHONY: demo test offline bench chromium clean
+.PHONY: demo test offline bench chromium containers image fleet clean
 # The full emulated flight of the paper's §3.2 scenario: emulator, 5 companions, obstacles, Zenoh.
 demo: $(VENV)/.installed
 	$(VENV)/bin/fleet-sim run config/scenarios/paper_keeping.toml --out $(OUT)/paper_keeping_live --show
@@ -18,13 +18,32 @@ offline: $(VENV)/.installed
 	$(VENV)/bin/fleet-sim offline config/scenarios/paper_keeping.toml --out $(OUT)/paper_keeping
 	$(VENV)/bin/fleet-sim offline config/scenarios/paper_splitting.toml --out $(OUT)/paper_splitting
 
-test: $(VENV)/.installed chromium
+test: $(VENV)/.installed chromium containers
 	$(PY) -m pytest -q
 
 # The monitor's page is tested in a real headless browser: Debian's chromium.
 chromium:
 	@command -v chromium >/dev/null || (apt-get update -qq && apt-get install -y -qq chromium >/dev/null) \
 	  || { echo "make test needs Debian's chromium for the browser test: sudo apt-get install chromium"; exit 1; }
+
+# The compose fleet is tested in containers: Debian's Docker engine and compose, and debootstrap
+# for a base image where no registry answers (docker/engine.sh starts and stops dockerd).
+containers:
+	@{ command -v dockerd && command -v docker-compose && command -v debootstrap; } >/dev/null \
+	  || (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq docker.io docker-compose debootstrap >/dev/null) \
+	  || { echo "make test flies the compose fleet in containers: sudo apt-get install docker.io docker-compose debootstrap"; exit 1; }
+
+# The one image of docker/compose.yaml (formation-companion:local). BASE=IMAGE picks the base;
+# without a registry it is made from Debian packages. dockerd is started if none runs.
+BASE ?=
+image:
+	FC_BASE=$(BASE) docker/engine.sh run docker/build.sh
+
+# A whole mission in containers (router, emulator, companions, mission control): up until it is
+# judged, then down; outputs in out/compose/$(SCENARIO)/.
+SCENARIO ?= paper_keeping
+fleet:
+	SCENARIO=$(SCENARIO) OUT_DIR=$(abspath $(OUT))/compose docker/engine.sh run docker/fly.sh
 
 bench: $(VENV)/.installed
 	$(PY) benchmarks/bench_decide.py

@@ -30,9 +30,10 @@ answers() {  # does the engine at $1 (a DOCKER_HOST value) answer?
     DOCKER_HOST=$1 timeout 10 docker version --format '{{.Server.Version}}' >/dev/null 2>&1
 }
 
-need_packages() {
+need_packages() {  # $1: also dockerd (to start one)
     local missing=()
-    command -v dockerd >/dev/null || missing+=(docker.io)
+    if [ "${1:-}" = dockerd ]; then command -v dockerd >/dev/null || missing+=(docker.io); fi
+    command -v docker >/dev/null || missing+=(docker.io)
     command -v docker-compose >/dev/null || docker compose version >/dev/null 2>&1 \
         || missing+=(docker-compose)
     [ ${#missing[@]} -eq 0 ] && return 0
@@ -56,16 +57,17 @@ STARTED=0       # set by start() when it started a dockerd
 ENGINE_HOST=    # set by start(): the DOCKER_HOST to use
 
 start() {
-    need_packages
     local host
     if [ -e "$OURS" ] && ! kill -0 "$(cat "$PIDFILE" 2>/dev/null || echo 0)" 2>/dev/null; then
         rm -f "$OURS"   # left by a dockerd of ours that died
     fi
-    if host=$(existing_host); then
+    if command -v docker >/dev/null && host=$(existing_host); then
+        need_packages
         say "using the running engine at $host"
         ENGINE_HOST=$host
         return 0
     fi
+    need_packages dockerd
     [ "$(id -u)" -eq 0 ] || die "no Docker engine answers and only root can start dockerd here \
 (sudo $0 start, or start Docker yourself)"
     mkdir -p "$DIR/data" "$DIR/exec"

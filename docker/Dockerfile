@@ -4,6 +4,7 @@
 #   docker build ... --build-arg BASE=IMAGE     any Debian-like image with python3 >= 3.11 + venv
 ARG BASE=python:3.11-slim
 FROM ${BASE}
+LABEL org.opencontainers.image.title=formation-companion
 
 # A venv: Debian's own Python refuses a system-wide pip install (PEP 668); python:3.11-slim
 # does not mind either way. PIP_CERT, when the base sets it, is honoured by pip.

@@ -10,4 +10,6 @@ base=$(docker/base.sh)
 base_s=$((SECONDS - started_s))
 echo "image: building $IMAGE on $base" >&2
 docker build --network host --build-arg "BASE=$base" -f docker/Dockerfile -t "$IMAGE" . >&2
+# Earlier builds of this image, now untagged: only ours (by label), never anyone else's.
+docker image prune -f --filter label=org.opencontainers.image.title=formation-companion >/dev/null
 echo "image: $IMAGE built (base ${base_s} s, build $((SECONDS - started_s - base_s)) s)" >&2

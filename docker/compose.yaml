@@ -16,6 +16,7 @@
 # their targets until `down`.
 x-fleet: &fleet
   image: ${FC_IMAGE:-formation-companion:local}
+  pull_policy: never      # built here (router's build:), never in a registry
   network_mode: host
   init: true              # tini as PID 1: forwards SIGTERM, reaps, passes the exit code on
   stop_grace_period: 15s
@@ -31,13 +32,18 @@ services:
   router:
     <<: *fleet
     # the only service with build: every service runs this one image
-    build: {context: .., dockerfile: docker/Dockerfile, network: host}
+    build:
+      context: ..
+      dockerfile: docker/Dockerfile
+      network: host
+      args: {BASE: "${BASE:-python:3.11-slim}"}   # e.g. BASE=formation-companion/base:bookworm
     restart: on-failure:3
     command: ["fleet-sim", "router", "--listen", "tcp/127.0.0.1:7447"]
 
   emulator:
     <<: *fleet
     restart: on-failure:3
+    depends_on: [router]    # so the router's build comes first; stopped after the companions
     command: ["fleet-sim", "vehicles", "--scenario", "config/scenarios/${SCENARIO:-paper_keeping}.toml",
               "--no-gcs", "--log-level", "WARNING"]
 

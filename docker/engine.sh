@@ -110,6 +110,10 @@ stop() {
         kill -0 "$pid" 2>/dev/null && { say "dockerd $pid ignores SIGTERM; SIGKILL"; kill -KILL "$pid"; }
         say "stopped dockerd $pid"
     fi
+    # dockerd leaves its default network namespace mounted in the exec root: unmount whatever
+    # is still mounted under our folder (ours alone), so it can be removed.
+    awk -v d="$DIR/" 'index($2, d) == 1 {print $2}' /proc/self/mounts | sort -r \
+        | while read -r mnt; do umount "$mnt" 2>/dev/null || umount -l "$mnt" || true; done
     rm -f "$OURS"
 }
 

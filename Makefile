@@ -28,8 +28,10 @@ chromium:
 
 # The compose fleet is tested in containers: Debian's Docker engine and compose, and debootstrap
 # for a base image where no registry answers (docker/engine.sh starts and stops dockerd).
+# Nothing is installed when an engine already answers (docker/engine.sh status).
 containers:
-	@{ command -v dockerd && command -v docker-compose && command -v debootstrap; } >/dev/null \
+	@docker/engine.sh status >/dev/null 2>&1 \
+	  || { command -v dockerd && command -v docker-compose && command -v debootstrap; } >/dev/null \
 	  || (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq docker.io docker-compose debootstrap >/dev/null) \
 	  || { echo "make test flies the compose fleet in containers: sudo apt-get install docker.io docker-compose debootstrap"; exit 1; }
 

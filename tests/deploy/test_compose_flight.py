@@ -100,8 +100,12 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]
         state["up"] = True
         _run([COMPOSE, "up", "-d", "--no-build"], env, 300, "compose up")
         mission = _container(env, "mission")["Id"]
-        waited = subprocess.run(["docker", "wait", mission], env=env, capture_output=True,
-                                text=True, timeout=MISSION_TIMEOUT_S)
+        try:
+            waited = subprocess.run(["docker", "wait", mission], env=env, capture_output=True,
+                                    text=True, timeout=MISSION_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"mission control did not finish within {MISSION_TIMEOUT_S} s "
+                        f"(the containers' logs: {tmp / 'compose.log'})")
         timings["flight_s"] = time.monotonic() - t
         state["mission_exit"] = int(waited.stdout.strip())
         state["timings"] = timings
@@ -127,7 +131,8 @@ def test_mission_flies_the_scenario(flight: dict[str, Any]) -> None:
     assert sorted(int(i) for i in summary["vehicles"]) == IDS
     assert all(v["arrived"] for v in summary["vehicles"].values())
     assert summary["min_obstacle_clearance_m"] > 0.0
-    assert flight["mission_exit"] == 0, f"mission control exited {flight['mission_exit']}"
+    assert flight["mission_exit"] == 0, \
+        f"mission control exited {flight['mission_exit']} (logs: {flight['tmp'] / 'compose.log'})"
     rec = read_recording(out / "flight.mcap")
     assert rec.complete
     heard = {m.record.id for m in rec.messages if isinstance(m.record, VehicleState)}

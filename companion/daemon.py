@@ -11,7 +11,13 @@ decision, acceleration setpoint out, own state and decision published. Safety ru
   failsafe or Hold takes over), status ``failsafe``; resume when telemetry returns;
 - no feasible acceleration: the core's least-bad choice, published with ``feasible=false``;
 - a member missing from the snapshot: individual avoidance this tick, never no avoidance;
-- offboard refused or lost: retried with doubling backoff, each attempt logged.
+- offboard refused or lost: retried with doubling backoff, each attempt logged;
+- the bus lost (no router, or no peer): logged at once (``bus_lost``, ``bus_restored``);
+  avoidance goes on with what was last heard (silent vehicles and obstacles are predicted
+  with a growing radius until ``forget_s``);
+- the daemon itself stalled (frozen, starved) longer than ``telemetry_timeout_s``: logged
+  (``stalled``); the queued telemetry it finds is older than what it has used, so it is
+  dropped, and the stale-telemetry rule above applies until fresh samples arrive.
 """
 
 from __future__ import annotations
@@ -21,16 +27,15 @@ import logging
 import math
 import signal
 import time
-from collections.abc import Callable
 from dataclasses import replace
-from typing import Any
 
 import numpy as np
 
 from .avoidance import Decision, Planner, Spheres, confirm, decide_formation
 from .bus import Bus
+from .buslink import BusLink
 from .config import CompanionConfig
-from .fleetview import FleetView
+from .fleetview import Added, FleetView
 from .link import FrameMap, LinkError, VehicleLink
 from .logs import RateLimited, event
 from .schema import (SCHEMA_VERSION, DecisionMsg, MissionGo, ObstacleTrack, Payload, Status,
@@ -58,6 +63,7 @@ class Daemon:
         self.frame: FrameMap | None = None
         self.link: VehicleLink | None = None
         self.bus: Bus | None = None
+        self.buslink: BusLink | None = None
         self.streaming = False
         self.telemetry_lost = False
         self._basis = ""
@@ -65,26 +71,26 @@ class Daemon:
         self._retry_at_s = 0.0
         self._retry_backoff_s = RETRY_FIRST_S
         self._retry_task: asyncio.Task[None] | None = None
+        self._land_task: asyncio.Task[None] | None = None
         self.overruns = RateLimited(log, "tick_overrun")
+        self.infeasible = RateLimited(log, "infeasible")
 
     # ---- bus input (runs on the loop, never blocks) -------------------------------------
     def _on_state(self, key: str, payload: Payload) -> None:
         if isinstance(payload, VehicleState) and key == self.bus.keys.state(payload.id):
-            self._count_refused(key, self.view.add_state, payload)
+            self._count_refused(key, self.view.add_state(payload, time.time()))
         else:
             self.bus.bad.hit(key=key, why="payload does not match its key")
 
     def _on_obstacle(self, key: str, payload: Payload) -> None:
         if isinstance(payload, ObstacleTrack) and key == self.bus.keys.obstacle(payload.id):
-            self._count_refused(key, self.view.add_obstacle, payload)
+            self._count_refused(key, self.view.add_obstacle(payload, time.time()))
         else:
             self.bus.bad.hit(key=key, why="payload does not match its key")
 
-    def _count_refused(self, key: str, add: Callable[[Any, float], bool], payload: Payload) -> None:
-        refused = self.view.refused
-        add(payload, time.time())
-        if self.view.refused > refused:
-            self.bus.bad.hit(key=key, why="refused: from the future, wrong member index or radius")
+    def _count_refused(self, key: str, added: Added) -> None:
+        if added.refused:
+            self.bus.bad.hit(key=key, why=f"refused: {added.value}")
 
     def _on_mission(self, key: str, payload: Payload) -> None:
         if isinstance(payload, MissionGo) and payload.t0_s != self.t0_s:
@@ -92,6 +98,8 @@ class Daemon:
             event(log, "mission_go_received", t0_s=payload.t0_s)
 
     def _on_alive(self, vehicle: str, alive: bool) -> None:
+        if vehicle == str(self.cfg.vehicle_id):
+            return  # our own token
         event(log, "neighbour_joined" if alive else "neighbour_left", vehicle=vehicle,
               why=None if alive else "liveliness token gone; avoided by its last state until stale")
 
@@ -111,6 +119,7 @@ class Daemon:
         self.bus.subscribe(keys.obstacle("*"), self._on_obstacle)
         self.bus.subscribe(keys.mission, self._on_mission)
         self.bus.subscribe_alive(self._on_alive)
+        self.buslink = BusLink(self.bus.session, log)
         event(log, "started", vehicle=cfg.vehicle_id, fleet=cfg.fleet.name, members=cfg.members,
               mavlink=cfg.mavlink_url, rate_hz=cfg.control.rate_hz)
         setup = asyncio.create_task(self._setup())
@@ -149,6 +158,11 @@ class Daemon:
                         "mission already under way" if going else "flying to the start point")
 
     async def _shutdown(self) -> None:
+        if self._land_task is not None and not self._land_task.done():
+            self._land_task.cancel()
+            event(log, "land_cancelled", logging.WARNING, why="shutting down while landing")
+        if self._land_task is not None:
+            await asyncio.gather(self._land_task, return_exceptions=True)
         if self.link is not None:
             if self.streaming:
                 event(log, "offboard_stop", why="shutting down; PX4 goes to Hold")
@@ -174,8 +188,13 @@ class Daemon:
             except asyncio.TimeoutError:
                 pass
             late_s = time.time() - slot
-            if late_s > period:
+            if late_s > self.cfg.control.telemetry_timeout_s:
+                event(log, "stalled", logging.ERROR, late_s=round(late_s, 3),
+                      why="this process did not run (frozen or starved); PX4 has likely "
+                      "failed over; queued telemetry is older than what was used and is dropped")
+            elif late_s > period:
                 self.overruns.hit(late_s=round(late_s, 3))
+            self.buslink.poll()
             await self._tick()
 
     def _own_fleet_state(self) -> tuple[float, np.ndarray, np.ndarray] | None:
@@ -212,8 +231,8 @@ class Daemon:
             decision.formation_broken, basis, tuple(missing), decision.time_to_collision_s,
             compute_s, sent - t_meas))
         if not decision.feasible:
-            event(log, "infeasible", logging.WARNING, why="no sampled acceleration is feasible; "
-                  "flying the least-bad one", ttc_s=decision.time_to_collision_s)
+            self.infeasible.hit(why="no sampled acceleration is feasible; flying the least-bad one",
+                                ttc_s=decision.time_to_collision_s)
 
     async def _telemetry_lost(self, own: tuple[float, np.ndarray, np.ndarray] | None) -> None:
         if not self.telemetry_lost:
@@ -238,14 +257,18 @@ class Daemon:
         elif self.phase == "flying" and np.linalg.norm(pos - cfg.target) <= cfg.mission.arrival_radius_m:
             if cfg.mission.on_arrival == "land":
                 self._set_phase("landing", "target reached; on_arrival = land")
-                asyncio.create_task(self._land())
+                self._land_task = asyncio.create_task(self._land())
             else:
                 self._set_phase("arrived", "target reached; holding the slot, still avoiding")
 
     async def _land(self) -> None:
         self.streaming = False
-        await self.link.stop_offboard()
-        await self.link.land()
+        try:
+            await self.link.stop_offboard()
+            await self.link.land()
+        except Exception as exc:  # noqa: BLE001  (MAVSDK's errors): said, and shutdown goes on
+            event(log, "land_failed", logging.ERROR, why=f"{type(exc).__name__}: {exc}",
+                  next="PX4 stays in Hold or its offboard-loss failsafe")
 
     def _keep_offboard(self, now: float) -> None:
         """Notice offboard refused or lost and retry it with doubling backoff."""
@@ -345,9 +368,9 @@ def _as_obstacles(others: Spheres, d_safe_m: float) -> Spheres:
 
 
 async def run(config: CompanionConfig) -> int:
-    """Run the daemon until SIGINT/SIGTERM; 0 on a clean stop, 1 if setup failed."""
+    """Run the daemon until SIGINT/SIGTERM/SIGHUP; 0 on a clean stop, 1 if setup failed."""
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         loop.add_signal_handler(sig, stop.set)
     return await Daemon(config).run(stop)

@@ -248,7 +248,7 @@ class LiveRun:
             self.start_router()
             self.session = zenoh.open(zenoh_config(
                 ZenohSettings(connect=[self.router_endpoint]), mode="peer"))
-            self.session.declare_subscriber(f"fleet/{self.keys.fleet}/**", self._on_sample)
+            self.session.declare_subscriber(self.keys.everything, self._on_sample)
             self.start_emulator()
             time.sleep(0.5)
             for vid in self.ids:
@@ -299,7 +299,7 @@ class LiveRun:
         """Add exit codes and the runner's faults to what mission control wrote."""
         summary_path, live_path = self.out_dir / "summary.json", self.out_dir / "live.json"
         if not summary_path.exists():  # mission control never got to write: say why
-            from .metrics import unflown_summary
+            from .outputs import unflown_summary
 
             self.faults.append("mission control wrote no summary; see logs/mission.log")
             unflown_summary(self.out_dir, self.scenario.name, self.ids, [])

@@ -14,17 +14,20 @@ RUN python3 -m venv /opt/venv
 
 WORKDIR /app
 # Dependencies first, in their own layer: a source change rebuilds only the last two steps.
+# EXTRAS: the optional dependency groups too (plot: mission control's figures).
+ARG EXTRAS=plot
 COPY pyproject.toml ./
 RUN python -c "import subprocess, sys, tomllib; \
-deps = tomllib.load(open('pyproject.toml', 'rb'))['project']['dependencies']; \
-subprocess.check_call([sys.executable, '-m', 'pip', 'install', '--quiet', *deps])"
+project = tomllib.load(open('pyproject.toml', 'rb'))['project']; \
+extras = [d for e in '${EXTRAS}'.split(',') if e for d in project['optional-dependencies'][e]]; \
+subprocess.check_call([sys.executable, '-m', 'pip', 'install', '--quiet', *project['dependencies'], *extras])"
 COPY README.md ./
 COPY companion ./companion
 COPY sim ./sim
 COPY config ./config
-# matplotlib builds its font cache once here, not in every container (mission control plots).
+# matplotlib (if installed) builds its font cache once here, not in every container.
 RUN pip install --quiet --no-deps . && companion --help >/dev/null && fleet-sim --help >/dev/null \
-    && python -c "import matplotlib.font_manager"
+    && python -c "import importlib.util as u; u.find_spec('matplotlib') and __import__('matplotlib.font_manager')"
 
 # Flight outputs (summary.json, flight.mcap) of `fleet-sim mission`; mount a folder here.
 VOLUME /out

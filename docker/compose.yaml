@@ -70,7 +70,8 @@ services:
       - ../config:/app/config:ro
       - ${OUT_DIR:-../out/compose}:/out
     command: ["fleet-sim", "mission", "config/scenarios/${SCENARIO:-paper_keeping}.toml",
-              "--connect", "tcp/127.0.0.1:7447", "--fleet", "${SCENARIO:-paper_keeping}",
+              "--connect", "tcp/127.0.0.1:7447", "--listen", "tcp/127.0.0.1:0",
+              "--fleet", "${SCENARIO:-paper_keeping}",
               "--out", "/out/${SCENARIO:-paper_keeping}", "--show"]
 
   monitor:   # only with --profile watch: the monitor's live page on http://127.0.0.1:8080

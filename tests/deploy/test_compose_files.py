@@ -45,8 +45,10 @@ def test_fleet_file_flies_its_scenario(name: str) -> None:
         assert config.control.rate_hz == pytest.approx(1.0 / scenario.scenario.dt_s)
         # The emulator's SITL instance i sends to 14540 + i on the host network.
         assert config.mavlink_url == f"udpin://127.0.0.1:{14540 + vehicle.id}"
-        # Every process, the monitor too, connects to the router; nobody else listens.
-        assert config.zenoh.connect == [_router_endpoint()] and config.zenoh.listen == []
+        # Every process, the monitor too, connects to the router and listens on loopback (any
+        # port) for the peers the router introduces; only the router has a fixed port.
+        assert config.zenoh.mode == "peer" and config.zenoh.connect == [_router_endpoint()]
+        assert config.zenoh.listen == ["tcp/127.0.0.1:0"]
 
 
 def test_compose_runs_every_vehicle_once() -> None:

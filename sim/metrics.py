@@ -10,6 +10,7 @@ between two samples cannot hide.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -17,7 +18,25 @@ from numpy.typing import NDArray
 
 from .track import Arr, Track
 
-__all__ = ["gaps", "segment_min_distance", "summarize"]
+__all__ = ["Timing", "gaps", "segment_min_distance", "summarize"]
+
+
+@dataclass(frozen=True)
+class Timing:
+    """What a flight cost: ``summary.json``'s ``timing``.
+
+    ``steps``: decision steps (offline: simulator steps; live: decisions the companions took);
+    ``decide_s``: wall time spent deciding, all vehicles together; ``wall_s``: wall time of the
+    whole flight (offline: the simulation; live: from the go to the end).
+    """
+
+    steps: int
+    decide_s: float
+    wall_s: float
+
+    def as_dict(self) -> dict[str, float | int]:
+        return {"steps": self.steps, "decide_s": round(self.decide_s, 6),
+                "wall_s": round(self.wall_s, 6)}
 
 
 def segment_min_distance(rel_ned_m: Arr) -> Arr:
@@ -59,25 +78,51 @@ def gaps(t_s: Arr, observed: NDArray[np.bool_]) -> list[list[float]]:
     return [[round(float(t_s[a]), 3), round(float(t_s[b]), 3)] for a, b in zip(starts, ends)]
 
 
+#: Pair distances are computed this many (step x pair) values at a time: a 1000-vehicle
+#: track has 500,000 pairs, whose (T, pairs) matrix would not fit in memory at once.
+_PAIR_CHUNK = 2_000_000
+
+
+def _pairs(veh: Arr, d_safe_m: float) -> tuple[int, Arr]:
+    """Collision events between vehicles and each vehicle's smallest distance to another (inf:
+    never observed together), over every pair, in chunks of pairs."""
+    m = veh.shape[1]
+    nearest = np.full(m, np.inf)
+    events = 0
+    if m < 2:
+        return 0, nearest
+    i_all, j_all = np.triu_indices(m, 1)
+    step = max(1, _PAIR_CHUNK // max(len(veh), 1))
+    for lo in range(0, len(i_all), step):
+        i, j = i_all[lo:lo + step], j_all[lo:lo + step]
+        d = np.nan_to_num(_per_step(veh[:, i, :] - veh[:, j, :]), nan=np.inf)
+        events += _events(d < d_safe_m)
+        closest = d.min(axis=0)
+        np.minimum.at(nearest, i, closest)
+        np.minimum.at(nearest, j, closest)
+    return events, nearest
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
+
+
 def summarize(track: Track, scenario: str, d_safe_m: float, arrival_radius_m: float,
-              faults: Sequence[str] = (), unready: Sequence[int] = ()) -> dict[str, Any]:
+              timing: Timing | None = None, faults: Sequence[str] = (),
+              unready: Sequence[int] = ()) -> dict[str, Any]:
     """The ``summary.json`` object; its keys are a contract other tools rely on.
 
-    ``faults`` (runner faults, bus outages, a truncated recording, vehicles not ready) and each
-    vehicle's ``gaps_s`` (grid intervals without a state: not judged there) say what the
-    numbers do not cover."""
+    ``timing`` is null when unknown (a recording judged afterwards). ``faults`` (runner
+    faults, bus outages, a truncated recording, vehicles not ready) and each vehicle's
+    ``gaps_s`` (grid intervals without a state: not judged there) say what the numbers do not
+    cover."""
     t = track.t_s
     veh = track.vehicle_ned_m
     m, n = len(track.vehicle_ids), len(track.obstacle_ids)
     obstacle_dist = _per_step(veh[:, :, None, :] - track.obstacle_ned_m[:, None, :, :])  # (T,M,N)
     collisions = _events(obstacle_dist < track.obstacle_radius_m)
-    pair_dist = np.full((len(t), m, m), np.nan)
-    if m > 1:
-        i, j = np.triu_indices(m, 1)
-        d = _per_step(veh[:, i, :] - veh[:, j, :])
-        pair_dist[:, i, j] = d
-        pair_dist[:, j, i] = d
-        collisions += _events(np.nan_to_num(d, nan=np.inf) < d_safe_m)
+    pair_events, nearest = _pairs(veh, d_safe_m)
+    collisions += pair_events
     to_target = np.linalg.norm(veh - track.target_ned_m[None], axis=-1)  # (T, M)
     steps = np.linalg.norm(np.diff(veh, axis=0), axis=-1)
     vehicles: dict[str, Any] = {}
@@ -89,7 +134,7 @@ def summarize(track: Track, scenario: str, d_safe_m: float, arrival_radius_m: fl
             "path_length_m": float(np.nansum(steps[:, k])),
             "min_obstacle_distance_m": {oid: _nanmin(obstacle_dist[:, k, o])
                                         for o, oid in enumerate(track.obstacle_ids)},
-            "min_neighbour_distance_m": _nanmin(pair_dist[:, k, :]) if m > 1 else None,
+            "min_neighbour_distance_m": _finite(nearest[k]) if m > 1 else None,
             "gaps_s": gaps(t, ~np.isnan(veh[:, k, 0])),
         }
     clearance = obstacle_dist - track.obstacle_radius_m
@@ -98,9 +143,10 @@ def summarize(track: Track, scenario: str, d_safe_m: float, arrival_radius_m: fl
         "duration_s": float(t[-1] - t[0]) if len(t) else 0.0,
         "collisions": collisions,
         "min_obstacle_clearance_m": _nanmin(clearance) if n else None,
-        "min_separation_m": _nanmin(pair_dist) if m > 1 else None,
+        "min_separation_m": _finite(nearest.min()) if m > 1 else None,
         "all_arrived": all(v["arrived"] for v in vehicles.values()),
         "vehicles": vehicles,
+        "timing": timing.as_dict() if timing is not None else None,
         "faults": list(faults),
         "unready": list(unready),
     }

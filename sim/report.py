@@ -23,10 +23,9 @@ import math
 from pathlib import Path
 from typing import Any
 
-from mcap.exceptions import McapError
 
 from companion.monitor.codec import BusLink
-from companion.monitor.record import Recording, read_recording
+from companion.monitor.record import Recording, RecordingError, read_recording
 from companion.scenario import Limits
 from companion.schema import MissionGo, ObstacleTrack, VehicleState
 
@@ -84,8 +83,8 @@ def report(path: Path, out_dir: Path, scenario: str | None = None, d_safe_m: flo
     """Write the report of recording ``path`` into ``out_dir``; returns the summary."""
     try:
         rec = read_recording(path)
-    except McapError as exc:
-        raise ReportError(f"not a readable MCAP file ({exc})") from exc
+    except RecordingError as exc:
+        raise ReportError(str(exc)) from exc
     meta = rec.metadata.get("flight", {})
 
     def pick(given: float | None, key: str, default: float | None) -> float | None:
@@ -96,4 +95,4 @@ def report(path: Path, out_dir: Path, scenario: str | None = None, d_safe_m: flo
     return write_outputs(track, Path(out_dir), scenario or meta.get("scenario", Path(path).stem),
                          pick(d_safe_m, "d_safe_m", Limits().d_safe_m),
                          pick(arrival_radius_m, "arrival_radius_m", DEFAULT_ARRIVAL_RADIUS_M),
-                         recording_faults(rec, go.t0_s if go else None))
+                         faults=recording_faults(rec, go.t0_s if go else None))

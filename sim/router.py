@@ -10,6 +10,7 @@ and exits 0.
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import threading
 
@@ -19,8 +20,11 @@ from companion.bus import zenoh_config
 from companion.config import ConfigError, ZenohSettings
 from companion.logs import event, setup
 
+from .tether import parent_gone
+
 __all__ = ["add_arguments", "serve", "main_from_args", "STOP_SIGNALS"]
 
+CLOSE_GRACE_S = 5.0
 #: The signals every fleet-sim process treats as "stop cleanly".
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
 
@@ -45,11 +49,21 @@ def serve(listen: list[str], connect: list[str], stop: threading.Event | None = 
         signal.signal(sig, lambda signum, frame: stop.set())
     session = zenoh.open(zenoh_config(checked, mode="router"))
     event(log, "router_started", listen=listen, connect=connect, zid=str(session.info.zid()))
+    why = "signal"
     try:
-        stop.wait()
+        while not stop.wait(0.5):
+            if parent_gone():
+                why = "the runner that started it is gone"
+                break
     finally:
-        session.close()
-        event(log, "router_stopped", why="signal")
+        # A close that hangs (peers dying at the same moment) must not keep the port or the
+        # process: give it CLOSE_GRACE_S, then leave anyway.
+        closer = threading.Thread(target=session.close, daemon=True)
+        closer.start()
+        closer.join(CLOSE_GRACE_S)
+        event(log, "router_stopped", why=why, closed=not closer.is_alive())
+    if closer.is_alive():
+        os._exit(0)
     return 0
 
 

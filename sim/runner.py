@@ -91,8 +91,10 @@ class LiveRun:
         if max(self.ids) > MAX_VEHICLE_ID:
             raise ScenarioError(f"{scenario.name}: a live flight needs vehicle ids <= "
                                 f"{MAX_VEHICLE_ID} (vehicle i is MAVLink sysid i+1) - at `$.vehicles`")
-        # Unique per run so parallel runs never hear each other.
-        self.keys = Keys(f"{scenario.name}-{os.getpid()}-{int(time.time() * 1000) % 100000}")
+        # The fleet is named after the scenario, the same every run, so a recording's topics
+        # (and a saved Foxglove layout) fit every flight of it. Parallel runs never hear each
+        # other through their ports: each has its own router on a free port, multicast off.
+        self.keys = Keys(scenario.name)
         self.log_dir = self.out_dir / "logs"
         self.router_port = free_tcp_port()
         self.router_endpoint = f"tcp/127.0.0.1:{self.router_port}"

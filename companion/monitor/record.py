@@ -26,10 +26,10 @@ from pathlib import Path
 from typing import IO
 
 import zenoh
-from mcap.exceptions import EndOfFile
+from mcap.exceptions import EndOfFile, McapError
 from mcap.records import Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
-from mcap.writer import Writer
+from mcap.writer import IndexType, Writer
 
 from companion.keys import Keys
 from companion.schema import BadPayload, decode
@@ -60,24 +60,39 @@ class Recorder:
         self._queue: queue.SimpleQueue[object] = queue.SimpleQueue()
         self._entities: list[zenoh.Subscriber] = []
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file: IO[bytes] = self.path.open("wb")
-        self._writer = Writer(self._file)
-        self._writer.start(profile="", library="formation-companion monitor")
-        if metadata:
-            self._writer.add_metadata("flight", metadata)
+        self._file: IO[bytes] = self.path.open("wb")  # here: a bad path fails the caller now
+        self._metadata = metadata
+        self._writer: Writer | None = None  # started by the first message, or at close
         self._schemas: dict[str, int] = {}
         self._channels: dict[tuple[str, str], int] = {}
+        #: Messages written per channel: the MCAP sequence number (from 1, per channel).
+        self._sequence: dict[int, int] = {}
         self._thread = threading.Thread(target=self._run, name="mcap-recorder", daemon=True)
         self._thread.start()
+
+    def _start(self, empty: bool) -> Writer:
+        """The MCAP writer, with only the summary groups the file will have: an empty group
+        is a summary offset pointing at nothing (``pymcap-cli doctor``:
+        SUMMARY_OFFSET_WITHOUT_GROUP). No attachments ever; schemas, channels and chunks only
+        when a message came; metadata only when given."""
+        indexes = IndexType.NONE if empty else IndexType.CHUNK | IndexType.MESSAGE
+        if self._metadata:
+            indexes |= IndexType.METADATA
+        writer = Writer(self._file, index_types=indexes, repeat_schemas=not empty,
+                        repeat_channels=not empty)
+        writer.start(profile="", library="formation-companion monitor")
+        if self._metadata:
+            writer.add_metadata("flight", self._metadata)
+        self._writer = writer
+        return writer
 
     def attach(self, session: zenoh.Session) -> Recorder:
         """Start hearing the fleet on ``session`` (liveliness with history: who is already up)."""
         def on_sample(sample: zenoh.Sample) -> None:
-            self._queue.put((time.time_ns(), str(sample.key_expr), sample.payload.to_bytes(), None))
+            self.record_sample(str(sample.key_expr), sample.payload.to_bytes())
 
         def on_alive(sample: zenoh.Sample) -> None:
-            self._queue.put((time.time_ns(), str(sample.key_expr), b"",
-                             sample.kind == zenoh.SampleKind.PUT))
+            self.record_alive(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
 
         keys = Keys(self.fleet)
         self._entities += [
@@ -85,9 +100,18 @@ class Recorder:
             session.liveliness().declare_subscriber(keys.alive_all, on_alive, history=True)]
         return self
 
-    def mark_bus(self, connected: bool, routers: int, peers: int) -> None:
-        """Record that this recorder lost (or regained) the bus: nothing heard in between."""
-        self._queue.put((time.time_ns(), BUS_TOPIC, b"", codec.BusLink(connected, routers, peers)))
+    def mark_bus(self, connected: bool, routers: int, peers: int,
+                 recv_ns: int | None = None) -> None:
+        """Record that this recorder lost (or regained) the bus (``BusLink`` on BUS_TOPIC)."""
+        self._queue.put((time.time_ns() if recv_ns is None else recv_ns, BUS_TOPIC, b"",
+                         codec.BusLink(connected, routers, peers)))
+    def record_sample(self, key: str, data: bytes, recv_ns: int | None = None) -> None:
+        """Record one sample of ``key`` (any thread; only stamps and enqueues)."""
+        self._queue.put((time.time_ns() if recv_ns is None else recv_ns, key, data, None))
+
+    def record_alive(self, key: str, alive: bool, recv_ns: int | None = None) -> None:
+        """Record a liveliness token of ``key`` appearing (True) or vanishing (False)."""
+        self._queue.put((time.time_ns() if recv_ns is None else recv_ns, key, b"", alive))
 
     def close(self) -> None:
         """Stop hearing, write out everything already received, and finish the file."""
@@ -112,10 +136,11 @@ class Recorder:
                 if item is not None:
                     self._write(*item)  # type: ignore[misc]
                 if time.monotonic() >= next_flush_s:
-                    self._writer.flush()
+                    if self._writer is not None:
+                        self._writer.flush()
                     next_flush_s = time.monotonic() + self.flush_every_s
         finally:
-            self._writer.finish()
+            (self._writer or self._start(empty=True)).finish()
             self._file.close()
 
     def _write(self, recv_ns: int, key: str, data: bytes,
@@ -132,16 +157,18 @@ class Recorder:
                 record = codec.BadSample(key, str(exc)[:200], len(data), data.hex())
                 topic = BAD_TOPIC
         name = type(record).__name__
+        writer = self._writer or self._start(empty=False)
         channel = self._channels.get((topic, name))
         if channel is None:
             schema = self._schemas.get(name)
             if schema is None:
-                schema = self._schemas[name] = self._writer.register_schema(
+                schema = self._schemas[name] = writer.register_schema(
                     name, "jsonschema", codec.json_schema(name))
-            channel = self._channels[(topic, name)] = self._writer.register_channel(
+            channel = self._channels[(topic, name)] = writer.register_channel(
                 topic, "json", schema)
-        self._writer.add_message(channel, log_time=recv_ns, data=codec.to_json(record),  # type: ignore[arg-type]
-                                 publish_time=_publish_ns(record, recv_ns))
+        sequence = self._sequence[channel] = self._sequence.get(channel, 0) + 1
+        writer.add_message(channel, log_time=recv_ns, data=codec.to_json(record),  # type: ignore[arg-type]
+                                 publish_time=_publish_ns(record, recv_ns), sequence=sequence)
         self.messages += 1
 
 
@@ -162,14 +189,33 @@ class Recording:
     complete: bool
 
 
+class RecordingError(ValueError):
+    """A file that is no readable recording; the message says why (without the path)."""
+
+
+_MAGIC = b"\x89MCAP0\r\n"
+
+
 def read_recording(path: Path) -> Recording:
-    """Read a recording linearly, tolerating a missing end (a killed recorder)."""
+    """Read a recording linearly, tolerating a missing end (a killed recorder).
+
+    Raises :class:`RecordingError` for a missing or unreadable file and for one that is not
+    MCAP, so every command can say which and exit 2."""
     schemas: dict[int, str] = {}
     channels: dict[int, tuple[str, str]] = {}
     messages: list[Recorded] = []
     metadata: dict[str, dict[str, str]] = {}
     complete = False
-    with Path(path).open("rb") as f:
+    try:
+        f = Path(path).open("rb")
+    except FileNotFoundError as exc:
+        raise RecordingError("no such file") from exc
+    except OSError as exc:
+        raise RecordingError(f"cannot read it ({exc.strerror})") from exc
+    with f:
+        if f.read(len(_MAGIC)) != _MAGIC:
+            raise RecordingError("not a readable MCAP file (it does not start with MCAP's magic)")
+        f.seek(0)
         try:
             for rec in StreamReader(f).records:
                 if isinstance(rec, Schema):
@@ -187,5 +233,7 @@ def read_recording(path: Path) -> Recording:
                     complete = True
         except (EndOfFile, struct.error):  # truncated: keep every whole record before the cut
             pass
+        except McapError as exc:
+            raise RecordingError(f"not a readable MCAP file ({exc})") from exc
     messages.sort(key=lambda m: m.recv_s)
     return Recording(messages, metadata, complete)

@@ -10,7 +10,7 @@ from sim.outputs import write_outputs
 from sim.track import Track
 
 KEYS = {"scenario", "duration_s", "collisions", "min_obstacle_clearance_m", "min_separation_m",
-        "all_arrived", "vehicles", "faults", "unready"}
+        "all_arrived", "vehicles", "timing", "faults", "unready"}
 VEHICLE_KEYS = {"arrived", "arrival_time_s", "path_length_m", "min_obstacle_distance_m",
                 "min_neighbour_distance_m", "gaps_s"}
 
@@ -64,7 +64,7 @@ def test_gaps_in_a_track_are_named_per_vehicle_and_faults_pass_through() -> None
     veh = np.array([[x, 0.0, 0.0] for x in range(10)], dtype=float)
     veh[3:6] = np.nan  # unobserved at t = 3 .. 5 s (the grid here is 1 s)
     veh[9] = np.nan  # and at the end
-    s = summarize(track(veh, np.full((10, 3), 50.0)), "x", 1.0, 0.5, ["bus lost"], [4])
+    s = summarize(track(veh, np.full((10, 3), 50.0)), "x", 1.0, 0.5, None, ["bus lost"], [4])
     assert s["vehicles"]["0"]["gaps_s"] == [[3.0, 5.0], [9.0, 9.0]]
     assert s["faults"] == ["bus lost"] and s["unready"] == [4]
 
@@ -76,3 +76,15 @@ def test_a_flight_without_go_still_writes_a_summary_with_the_reason(tmp_path: Pa
     assert json.loads((tmp_path / "summary.json").read_text()) == s
     assert set(s) == KEYS and set(s["vehicles"]["3"]) == VEHICLE_KEYS
     assert not s["all_arrived"] and s["unready"] == [3] and s["faults"]
+
+
+def test_timing_is_written_and_figures_can_be_skipped(tmp_path: Path) -> None:
+    from sim.metrics import Timing
+
+    veh = np.array([[0.0, 0, 0], [1.0, 0, 0], [2.0, 0, 0]])
+    s = write_outputs(track(veh, np.full((3, 3), 50.0)), tmp_path, "x", 1.0, 0.5,
+                      Timing(2, 0.25, 1.5), figures=False)
+    assert json.loads((tmp_path / "summary.json").read_text())["timing"] == {
+        "steps": 2, "decide_s": 0.25, "wall_s": 1.5}
+    assert s["timing"]["steps"] == 2
+    assert not (tmp_path / "trajectories.png").exists()

@@ -1,0 +1,103 @@
+"""``python -m sim.testkit.vehicle_server CONFIG_JSON``: an emulated fleet behind a control pipe.
+
+The parent (:class:`sim.testkit.EmulatedFleet`) passes the fleet's settings as one JSON
+argument and then drives the vehicles with line-JSON requests (:mod:`sim.testkit.child`):
+``{"op": "state", "vehicle": i}`` reads the emulator's truth for vehicle i, and the fault
+switches reach the emulator's own per-vehicle API. The vehicles run on this process's event
+loop exactly as under ``fleet-sim vehicles``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import sys
+from typing import Any
+
+from sim.emulator import Fleet, GeoPoint, NoiseConfig, PortBases, Vehicle, WindConfig
+
+from .child import reply_line, serve
+
+__all__ = ["build_fleet", "main"]
+
+
+def build_fleet(config: dict[str, Any]) -> Fleet:
+    """The Fleet the parent asked for (ValueError/TypeError name what is wrong)."""
+    ports = config["ports"]
+    wind = config.get("wind")
+    noise = config.get("noise")
+    home = config.get("home")
+    kwargs: dict[str, Any] = {}
+    if home is not None:
+        kwargs["home"] = GeoPoint(*home)
+    return Fleet(int(config["count"]),
+                 PortBases(ports["api_bind"], ports["api_remote"], ports.get("gcs_bind"),
+                           ports["gcs_remote"]),
+                 config.get("starts_ned_m"),
+                 params=config.get("params") or {},
+                 wind=None if wind is None else WindConfig(**{k: tuple(v) if isinstance(v, list) else v
+                                                              for k, v in wind.items()}),
+                 noise=None if noise is None else NoiseConfig(**noise),
+                 seed=int(config.get("seed", 0)),
+                 **kwargs)
+
+
+def vehicle_state(v: Vehicle) -> dict[str, Any]:
+    """What the emulator knows to be true, for a test to compare with what its code saw."""
+    return {
+        "sysid": v.sysid,
+        "world_position_ned_m": list(v.world_pos_ned_m),
+        "velocity_ned_mps": list(v.body.vel_ned_m_s),
+        "mode": v.mode.name,
+        "armed": v.armed,
+        "failsafe": v.failsafe,
+        "landed": v.landed,
+        "battery_remaining": v.battery.remaining,
+    }
+
+
+class Requests:
+    """Answers the parent's requests against one running Fleet."""
+
+    def __init__(self, fleet: Fleet) -> None:
+        self.fleet = fleet
+
+    def __call__(self, request: dict[str, Any]) -> Any:
+        op = request.get("op")
+        vehicle = self._vehicle(request.get("vehicle"))
+        if op == "state":
+            return vehicle_state(vehicle)
+        raise ValueError(f"unknown op {op!r}")
+
+    def _vehicle(self, index: object) -> Vehicle:
+        if not isinstance(index, int) or not 0 <= index < len(self.fleet.vehicles):
+            raise ValueError(f"no vehicle {index!r}: this fleet has instances 0..{len(self.fleet.vehicles) - 1}")
+        return self.fleet.vehicles[index]
+
+
+async def _run(fleet: Fleet) -> None:
+    async with fleet:
+        await serve({"vehicles": fleet.describe()}, Requests(fleet))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """0 after a clean stop; 2 (with an ``error`` line) for bad settings or busy ports."""
+    args = sys.argv[1:] if argv is None else argv
+    logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        fleet = build_fleet(json.loads(args[0]))
+    except (IndexError, KeyError, TypeError, ValueError) as exc:
+        reply_line({"error": f"bad fleet settings: {type(exc).__name__}: {exc}"})
+        return 2
+    try:
+        asyncio.run(_run(fleet))
+    except OSError as exc:
+        reply_line({"error": f"cannot bind: {exc}", "busy": True})
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -204,3 +204,36 @@ def test_parallel_workers_get_separate_vehicles(pytester: pytest.Pytester) -> No
     _run(pytester, "-n", "2").assert_outcomes(passed=4)
     used = [p for line in recorded_ports() for p in line]
     assert len(used) == 8 and len(set(used)) == 8
+
+
+def test_fleet_flight_flies_a_user_scenario_live(pytester: pytest.Pytester) -> None:
+    """A whole live flight of a scenario the user wrote: two vehicles, one obstacle (~25 s)."""
+    pytester.makefile(".toml", pair='''
+        [scenario]
+        name = "pair"
+        duration_s = 10.0
+        [[vehicles]]
+        id = 0
+        start = [0.0, 0.0, -5.0]
+        target = [20.0, 0.0, -5.0]
+        [[vehicles]]
+        id = 1
+        start = [0.0, 6.0, -5.0]
+        target = [20.0, 6.0, -5.0]
+        [[obstacles]]
+        id = "far"
+        radius_m = 2.0
+        start = [60.0, 60.0, -5.0]
+        velocity = [0.0, -1.0, 0.0]
+    ''')
+    _project(pytester, '''
+        def test_flight(fleet_flight):
+            result = fleet_flight("pair.toml")
+            assert result.ok, result.summary
+            assert result.summary["collisions"] == 0 and result.summary["all_arrived"]
+            assert sorted(result.summary["vehicles"]) == ["0", "1"]
+            assert result.live["decisions"] >= 0.8 * result.live["decisions_expected"]
+            assert set(result.live["exit_codes"].values()) == {0}
+            assert (result.out_dir / "summary.json").exists()
+    ''')
+    _run(pytester, timeout_s=150).assert_outcomes(passed=1)

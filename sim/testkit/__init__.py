@@ -16,8 +16,8 @@ themselves if this process dies). See README.md, "Testing your flight code".
 from .fleet import EmulatedFleet
 from .flight import FlightResult, fly_scenario
 from .handle import VehicleHandle, VehicleTruth
-from .process import ChildError
+from .process import ChildError, RequestRefused
 from .router import ZenohRouter
 
-__all__ = ["ChildError", "EmulatedFleet", "FlightResult", "VehicleHandle", "VehicleTruth",
-           "ZenohRouter", "fly_scenario"]
+__all__ = ["ChildError", "EmulatedFleet", "FlightResult", "RequestRefused", "VehicleHandle",
+           "VehicleTruth", "ZenohRouter", "fly_scenario"]

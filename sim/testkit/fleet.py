@@ -24,7 +24,7 @@ from pathlib import Path
 from types import TracebackType
 
 from sim.emulator import GeoPoint, NoiseConfig, WindConfig
-from sim.emulator.scenario import load_starts
+from sim.emulator.scenario import load_setup
 from sim.ports import free_udp_block
 
 from .handle import Vec3, VehicleHandle
@@ -39,17 +39,20 @@ class EmulatedFleet:
     """N PX4-SITL-style vehicles (sysid i+1) with free ports; ``fleet[i]`` is a VehicleHandle.
 
     count: vehicles (default: the scenario's, else 1). scenario: a scenario TOML file; vehicle
-    i stands on the ground below its start, in the scenario's shared NED frame. params: PX4
-    parameters for every vehicle (``{"COM_OBL_RC_ACT": 5}``). wind, noise: the emulator's
-    wind/gust and sensor-noise settings. gcs: also open each vehicle's GCS link (to
-    ``fleet[i].gcs_port``). log_dir: where the emulator's log goes (default: a temp dir).
+    i stands on the ground below its start, in the scenario's shared NED frame, and the
+    scenario's seed and ``[environment]`` (wind, gusts, noise) apply; without one, vehicle i
+    stands 3 m north of vehicle i-1, as PX4's multi-vehicle SITL spawns them. params: PX4
+    parameters for every vehicle (``{"COM_OBL_RC_ACT": 5}``). wind, noise, seed: override
+    the scenario's. gcs: also open each vehicle's GCS link (to ``fleet[i].gcs_port``).
+    log_dir: where the emulator's log goes (default: a temp dir).
     """
 
     def __init__(self, count: int | None = None, scenario: str | Path | None = None,
                  params: Mapping[str, float] | None = None, wind: WindConfig | None = None,
-                 noise: NoiseConfig | None = None, seed: int = 0, gcs: bool = True,
+                 noise: NoiseConfig | None = None, seed: int | None = None, gcs: bool = True,
                  home: GeoPoint | None = None, log_dir: str | Path | None = None) -> None:
-        starts: list[Vec3] | None = load_starts(scenario) if scenario is not None else None
+        setup = load_setup(scenario) if scenario is not None else None
+        starts: list[Vec3] | None = setup.starts_ned_m if setup is not None else None
         if count is None:
             count = len(starts) if starts else 1
         if not isinstance(count, int) or isinstance(count, bool) or count < 1:
@@ -59,13 +62,17 @@ class EmulatedFleet:
         for name, value in (params or {}).items():
             if not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ValueError(f"params[{name!r}] must be a finite number, got {value!r}")
+        if setup is not None:
+            wind = wind if wind is not None else setup.wind
+            noise = noise if noise is not None else setup.noise
+            seed = seed if seed is not None else setup.seed
         self.count = count
-        self._starts: list[Vec3] = (starts or [(0.0, 0.0, 0.0)] * count)[:count]
         self._settings = {
-            "count": count, "starts_ned_m": self._starts, "params": dict(params or {}),
+            "count": count, "starts_ned_m": None if starts is None else starts[:count],
+            "params": dict(params or {}),
             "wind": None if wind is None else asdict(wind),
             "noise": None if noise is None else asdict(noise),
-            "seed": seed, "home": None if home is None else [home.lat_deg, home.lon_deg, home.alt_m],
+            "seed": seed or 0, "home": None if home is None else [home.lat_deg, home.lon_deg, home.alt_m],
         }
         self._gcs = gcs
         self._log_dir = Path(log_dir) if log_dir is not None else None
@@ -95,15 +102,17 @@ class EmulatedFleet:
                                    [json.dumps({**self._settings, "ports": ports})],
                                    log_dir / "emulator.log")
             try:
-                control.start(timeout_s)
+                ready = control.start(timeout_s)
             except ChildError as exc:
                 error = exc
                 if "cannot bind" in str(exc):
                     continue
                 raise
             self._control = control
-            self.vehicles = [VehicleHandle(control, i, ports["api_remote"] + i, ports["gcs_remote"] if self._gcs
-                                           else None, self._starts[i]) for i in range(self.count)]
+            self.vehicles = [VehicleHandle(control, i, ports["api_remote"] + i,
+                                           ports["gcs_remote"] if self._gcs else None,
+                                           tuple(v["start_ned_m"]))  # type: ignore[arg-type]
+                             for i, v in enumerate(ready["vehicles"])]
             return self.vehicles
         raise ChildError(f"no free ports after {BIND_ATTEMPTS} attempts: {error}")
 

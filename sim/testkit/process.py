@@ -24,13 +24,17 @@ import time
 from pathlib import Path
 from typing import Any
 
-__all__ = ["ChildError", "ChildProcess"]
+__all__ = ["ChildError", "ChildProcess", "RequestRefused"]
 
 STOP_GRACE_S = 5.0
 
 
 class ChildError(RuntimeError):
     """The child did not start, died, or refused a request (the message says which and why)."""
+
+
+class RequestRefused(ChildError, ValueError):
+    """The child refused a request's arguments (also a ValueError: catch either)."""
 
 
 class ChildProcess:
@@ -67,7 +71,8 @@ class ChildProcess:
         return line["ready"]
 
     def request(self, timeout_s: float = 5.0, **fields: Any) -> Any:
-        """Send one request and return its result; ChildError if refused, dead or silent."""
+        """Send one request and return its result; RequestRefused if refused, ChildError if the
+        child is dead or silent."""
         with self._lock:
             proc = self._proc
             if proc is None or proc.poll() is not None:
@@ -83,7 +88,7 @@ class ChildProcess:
         if reply.get("id") != request_id:
             raise ChildError(f"{self.name} answered out of turn: {reply}")
         if not reply.get("ok"):
-            raise ChildError(f"{self.name}: {reply.get('error', 'refused')}")
+            raise RequestRefused(f"{self.name}: {reply.get('error', 'refused')}")
         return reply.get("result")
 
     def stop(self) -> int | None:

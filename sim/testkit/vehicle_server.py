@@ -2,9 +2,16 @@
 
 The parent (:class:`sim.testkit.EmulatedFleet`) passes the fleet's settings as one JSON
 argument and then drives the vehicles with line-JSON requests (:mod:`sim.testkit.child`):
-``{"op": "state", "vehicle": i}`` reads the emulator's truth for vehicle i, and the fault
-switches reach the emulator's own per-vehicle API. The vehicles run on this process's event
-loop exactly as under ``fleet-sim vehicles``.
+``{"op": "state", "vehicle": i}`` reads the emulator's truth for vehicle i, ``{"op": "param",
+"vehicle": i, "name": ...}`` a parameter, and ``{"op": "fault", "vehicle": i, "call": NAME,
+"args": {...}}`` calls ``vehicle.faults.NAME(**args)``, the emulator's own fault API (the one
+``fleet-sim vehicles --fault`` drives), which checks the arguments and applies the fault at
+the vehicle's next physics step. The vehicles run on this process's event loop exactly as
+under ``fleet-sim vehicles``.
+
+Why not ``fleet-sim vehicles --control-stdin``: a test also needs the emulator's truth, a
+reply that says why a request was refused, and an emulator that stops when its test process
+dies (stdin closing), which a command-line tool running beside a user has no reason to do.
 """
 
 from __future__ import annotations
@@ -16,10 +23,14 @@ import sys
 from typing import Any
 
 from sim.emulator import Fleet, GeoPoint, NoiseConfig, PortBases, Vehicle, WindConfig
+from sim.emulator.faults import Faults
 
 from .child import reply_line, serve
 
-__all__ = ["build_fleet", "main"]
+__all__ = ["FAULT_CALLS", "build_fleet", "main", "vehicle_state"]
+
+#: The fault switches a request may call: every public method of the emulator's Faults.
+FAULT_CALLS = frozenset(n for n in vars(Faults) if not n.startswith("_") and n != "apply_pending")
 
 
 def build_fleet(config: dict[str, Any]) -> Fleet:
@@ -54,6 +65,11 @@ def vehicle_state(v: Vehicle) -> dict[str, Any]:
         "failsafe": v.failsafe,
         "landed": v.landed,
         "battery_remaining": v.battery.remaining,
+        "battery_warning": v.battery_warning,
+        "gps_ok": v.gps_ok,
+        "position_valid": v.position_valid(),
+        "wind_ned_mps": list(v.wind.mean_ned_m_s),
+        "boots": v.boots,
     }
 
 
@@ -68,6 +84,20 @@ class Requests:
         vehicle = self._vehicle(request.get("vehicle"))
         if op == "state":
             return vehicle_state(vehicle)
+        if op == "param":
+            name = request.get("name")
+            if name not in vehicle.params:
+                raise ValueError(f"unknown PX4 parameter {name!r}")
+            return vehicle.params[name]
+        if op == "fault":
+            call = request.get("call")
+            if call not in FAULT_CALLS:
+                raise ValueError(f"no fault {call!r}; the emulator has {sorted(FAULT_CALLS)}")
+            args = request.get("args") or {}
+            if not isinstance(args, dict):
+                raise ValueError("fault args are a JSON object of keyword arguments")
+            getattr(vehicle.faults, call)(**args)
+            return None
         raise ValueError(f"unknown op {op!r}")
 
     def _vehicle(self, index: object) -> Vehicle:
@@ -78,7 +108,9 @@ class Requests:
 
 async def _run(fleet: Fleet) -> None:
     async with fleet:
-        await serve({"vehicles": fleet.describe()}, Requests(fleet))
+        vehicles = [{"start_ned_m": list(v.config.start_ned_m), "describe": line}
+                    for v, line in zip(fleet.vehicles, fleet.describe())]
+        await serve({"vehicles": vehicles}, Requests(fleet))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -2,12 +2,14 @@
 
 The child runs until its stdin closes (the parent is gone or stops it) or it gets SIGTERM or
 SIGINT. A handler that raises answers ``ok: false`` with the error, so a bad request from a
-user's test is reported to that test and never stops the emulator.
+user's test is reported to that test and never stops the emulator. A handler may return an
+awaitable (the reply waits for it: "done", not only "queued").
 """
 
 from __future__ import annotations
 
 import asyncio
+import inspect
 import json
 import logging
 import signal
@@ -27,7 +29,7 @@ def reply_line(obj: dict[str, Any]) -> None:
     sys.stdout.flush()
 
 
-def _answer(line: bytes, handler: Handler) -> dict[str, Any]:
+async def _answer(line: bytes, handler: Handler) -> dict[str, Any]:
     try:
         request = json.loads(line)
     except ValueError:
@@ -35,7 +37,10 @@ def _answer(line: bytes, handler: Handler) -> dict[str, Any]:
     if not isinstance(request, dict):
         return {"id": None, "ok": False, "error": "a request is a JSON object"}
     try:
-        return {"id": request.get("id"), "ok": True, "result": handler(request)}
+        result = handler(request)
+        if inspect.isawaitable(result):
+            result = await result
+        return {"id": request.get("id"), "ok": True, "result": result}
     except Exception as exc:  # reported to the caller, never fatal
         log.warning("request %s refused: %s", request, exc)
         return {"id": request.get("id"), "ok": False, "error": f"{type(exc).__name__}: {exc}"}
@@ -54,7 +59,7 @@ async def serve(ready: dict[str, Any], handler: Handler) -> None:
     async def requests() -> None:
         while line := await reader.readline():
             if line.strip():
-                reply_line(_answer(line, handler))
+                reply_line(await _answer(line, handler))
 
     reading = asyncio.create_task(requests())
     stopping = asyncio.create_task(stop.wait())

@@ -126,7 +126,7 @@ class EmulatedFleet:
         n = self.count
         return {"api_bind": free_udp_block(n), "api_remote": free_udp_block(n),
                 "gcs_bind": free_udp_block(n) if self._gcs else None,
-                "gcs_remote": free_udp_block(1)}
+                "gcs_remote": free_udp_block(1) if self._gcs else 0}
 
     def __enter__(self) -> EmulatedFleet:
         self.start()

@@ -48,9 +48,9 @@ class VehicleHandle:
 
     The fault switches are the emulator's (``sim.emulator.faults.Faults``, which says how each
     behaves as PX4 does): a call checks its arguments (``RequestRefused``, a ValueError, names
-    what is wrong) and returns once the emulator has queued the fault, which takes effect at
-    the vehicle's next physics step (4 ms). A call blocks for one pipe round trip (~0.1 ms),
-    so it is fine inside a test's event loop.
+    what is wrong) and returns once the fault has taken effect, at the vehicle's next physics
+    step. A call blocks for at most one physics step (4 ms), so it is fine inside a test's
+    event loop.
     """
 
     def __init__(self, control: ChildProcess, instance: int, mavlink_port: int, gcs_port: int | None,

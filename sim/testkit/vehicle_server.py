@@ -6,7 +6,8 @@ argument and then drives the vehicles with line-JSON requests (:mod:`sim.testkit
 "vehicle": i, "name": ...}`` a parameter, and ``{"op": "fault", "vehicle": i, "call": NAME,
 "args": {...}}`` calls ``vehicle.faults.NAME(**args)``, the emulator's own fault API (the one
 ``fleet-sim vehicles --fault`` drives), which checks the arguments and applies the fault at
-the vehicle's next physics step. The vehicles run on this process's event loop exactly as
+the vehicle's next physics step; the reply waits for that step, so what the test does next
+already sees the fault. The vehicles run on this process's event loop exactly as
 under ``fleet-sim vehicles``.
 
 Why not ``fleet-sim vehicles --control-stdin``: a test also needs the emulator's truth, a
@@ -97,8 +98,14 @@ class Requests:
             if not isinstance(args, dict):
                 raise ValueError("fault args are a JSON object of keyword arguments")
             getattr(vehicle.faults, call)(**args)
-            return None
+            return self._next_step()
         raise ValueError(f"unknown op {op!r}")
+
+    async def _next_step(self) -> None:
+        """Return once the clock has stepped every vehicle again (queued faults are applied)."""
+        queued_at = self.fleet.steps
+        while self.fleet.steps <= queued_at:
+            await asyncio.sleep(self.fleet.physics_dt_s / 2)
 
     def _vehicle(self, index: object) -> Vehicle:
         if not isinstance(index, int) or not 0 <= index < len(self.fleet.vehicles):

@@ -207,23 +207,23 @@ def test_parallel_workers_get_separate_vehicles(pytester: pytest.Pytester) -> No
 
 
 def test_fleet_flight_flies_a_user_scenario_live(pytester: pytest.Pytester) -> None:
-    """A whole live flight of a scenario the user wrote: two vehicles, one obstacle (~25 s)."""
+    """A whole live flight of a scenario the user wrote: two vehicles, one obstacle (~20 s)."""
     pytester.makefile(".toml", pair='''
         [scenario]
         name = "pair"
-        duration_s = 10.0
+        duration_s = 8.0
         [[vehicles]]
         id = 0
-        start = [0.0, 0.0, -5.0]
-        target = [20.0, 0.0, -5.0]
+        start = [0.0, 0.0, -3.0]
+        target = [12.0, 0.0, -3.0]
         [[vehicles]]
         id = 1
-        start = [0.0, 6.0, -5.0]
-        target = [20.0, 6.0, -5.0]
+        start = [0.0, 6.0, -3.0]
+        target = [12.0, 6.0, -3.0]
         [[obstacles]]
         id = "far"
         radius_m = 2.0
-        start = [60.0, 60.0, -5.0]
+        start = [60.0, 60.0, -3.0]
         velocity = [0.0, -1.0, 0.0]
     ''')
     _project(pytester, '''

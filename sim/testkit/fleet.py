@@ -14,28 +14,26 @@ left, and also by itself when this process dies (see :mod:`sim.testkit.process`)
 
 from __future__ import annotations
 
-import asyncio
 import json
 import math
 import tempfile
 from collections.abc import Iterator, Mapping
 from dataclasses import asdict
 from pathlib import Path
-from types import TracebackType
 
 from sim.emulator import GeoPoint, NoiseConfig, WindConfig
 from sim.emulator.scenario import load_setup
 from sim.ports import free_udp_block
 
 from .handle import Vec3, VehicleHandle
-from .process import ChildError, ChildProcess
+from .process import ChildError, ChildProcess, Service
 
 __all__ = ["EmulatedFleet"]
 
 BIND_ATTEMPTS = 3  # a port chosen free can be taken before the child binds it: choose again
 
 
-class EmulatedFleet:
+class EmulatedFleet(Service):
     """N PX4-SITL-style vehicles (sysid i+1) with free ports; ``fleet[i]`` is a VehicleHandle.
 
     count: vehicles (default: the scenario's, else 1). scenario: a scenario TOML file; vehicle
@@ -127,23 +125,6 @@ class EmulatedFleet:
         return {"api_bind": free_udp_block(n), "api_remote": free_udp_block(n),
                 "gcs_bind": free_udp_block(n) if self._gcs else None,
                 "gcs_remote": free_udp_block(1) if self._gcs else 0}
-
-    def __enter__(self) -> EmulatedFleet:
-        self.start()
-        return self
-
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        self.stop()
-
-    async def __aenter__(self) -> EmulatedFleet:
-        """Starts in a worker thread, so the caller's loop keeps running meanwhile."""
-        await asyncio.to_thread(self.start)
-        return self
-
-    async def __aexit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                        tb: TracebackType | None) -> None:
-        await asyncio.to_thread(self.stop)
 
     # ---- the vehicles -------------------------------------------------------------------
     def __getitem__(self, index: int) -> VehicleHandle:

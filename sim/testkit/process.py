@@ -13,6 +13,7 @@ request ``{"id": n, ...}`` gets exactly one reply ``{"id": n, "ok": true, "resul
 
 from __future__ import annotations
 
+import asyncio
 import json
 import os
 import selectors
@@ -22,9 +23,10 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from types import TracebackType
+from typing import Any, Self
 
-__all__ = ["ChildError", "ChildProcess", "RequestRefused"]
+__all__ = ["ChildError", "ChildProcess", "RequestRefused", "Service"]
 
 STOP_GRACE_S = 5.0
 
@@ -144,3 +146,30 @@ class ChildProcess:
         except OSError:
             return ""
         return f"\n--- last lines of {self.log_path} ---\n" + "\n".join(tail) if tail else ""
+
+
+class Service:
+    """``with`` / ``async with`` for something with blocking ``start()`` and ``stop()``; the
+    async forms run them in a worker thread, so the caller's event loop keeps running."""
+
+    def start(self) -> object:
+        raise NotImplementedError
+
+    def stop(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self) -> Self:
+        self.start()
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.stop()
+
+    async def __aenter__(self) -> Self:
+        await asyncio.to_thread(self.start)
+        return self
+
+    async def __aexit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                        tb: TracebackType | None) -> None:
+        await asyncio.to_thread(self.stop)

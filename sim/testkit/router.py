@@ -14,18 +14,17 @@ import logging
 import sys
 import tempfile
 from pathlib import Path
-from types import TracebackType
 
 from sim.ports import free_tcp_port
 
-from .process import ChildError, ChildProcess
+from .process import ChildError, ChildProcess, Service
 
 __all__ = ["ZenohRouter", "main"]
 
 BIND_ATTEMPTS = 3
 
 
-class ZenohRouter:
+class ZenohRouter(Service):
     """A router listening on ``tcp/127.0.0.1:<free port>``; ``endpoint`` is what to connect to."""
 
     def __init__(self, log_dir: str | Path | None = None) -> None:
@@ -66,22 +65,6 @@ class ZenohRouter:
         self.port = None
         if control is not None:
             control.stop()
-
-    def __enter__(self) -> ZenohRouter:
-        self.start()
-        return self
-
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        self.stop()
-
-    async def __aenter__(self) -> ZenohRouter:
-        await asyncio.to_thread(self.start)
-        return self
-
-    async def __aexit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                        tb: TracebackType | None) -> None:
-        await asyncio.to_thread(self.stop)
 
 
 def _no_requests(request: dict[str, object]) -> None:

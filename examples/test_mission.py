@@ -21,8 +21,10 @@ async def test_three_vehicles_fly_the_mission_and_land(px4_vehicles):
         assert len(result.reached_m) == len(WAYPOINTS_NED_M)
         assert all(d is not None and d <= ARRIVAL_RADIUS_M for d in result.reached_m), result
         assert result.landed
-        # ...and where the emulator knows the vehicle really is: on the ground below the last one.
+        # ...and where the emulator knows the vehicle really is: on the ground below the last
+        # waypoint, which is relative to the vehicle's own start (PX4's local frame).
         truth = vehicle.truth()
         north, east, _ = WAYPOINTS_NED_M[-1]
+        start_n, start_e, _ = vehicle.start_ned_m
         assert truth.landed
-        assert math.dist(truth.world_position_ned_m[:2], (north, east)) < 1.0
+        assert math.dist(truth.world_position_ned_m[:2], (start_n + north, start_e + east)) < 1.0

@@ -1,5 +1,6 @@
 """One yardstick for every flight: the offline simulator, the live run and a recording's report
-all reduce to a :class:`Track` on a common time grid and are judged by :func:`summarize`.
+all reduce to a :class:`~sim.track.Track` on a common time grid and are judged by
+:func:`summarize`.
 
 Distances are checked at every step and between steps: over one step each relative position is
 taken to move on a straight segment, and the segment's closest point counts, so a fast crossing
@@ -8,71 +9,33 @@ between two samples cannot hide.
 
 from __future__ import annotations
 
-import csv
-import json
-from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-Arr = NDArray[np.float64]
+from .track import Arr, Track
+
+__all__ = ["Timing", "segment_min_distance", "summarize"]
 
 
 @dataclass(frozen=True)
-class Track:
-    """Positions on a common time grid, local NED. NaN where a vehicle was not observed."""
+class Timing:
+    """What a flight cost: ``summary.json``'s ``timing``.
 
-    t_s: Arr  # (T,)
-    vehicle_ids: list[int]
-    vehicle_ned_m: Arr  # (T, M, 3)
-    vehicle_vel_ned_mps: Arr  # (T, M, 3)
-    target_ned_m: Arr  # (M, 3)
-    obstacle_ids: list[str]
-    obstacle_ned_m: Arr  # (T, N, 3)
-    obstacle_vel_ned_mps: Arr  # (T, N, 3)
-    obstacle_radius_m: Arr  # (N,)
+    ``steps``: decision steps (offline: simulator steps; live: decisions the companions took);
+    ``decide_s``: wall time spent deciding, all vehicles together; ``wall_s``: wall time of the
+    whole flight (offline: the simulation; live: from the go to the end).
+    """
 
+    steps: int
+    decide_s: float
+    wall_s: float
 
-#: The common grid of live runs and reports: 20 Hz from the mission go (t = 0).
-GRID_DT_S = 0.05
-#: Samples further apart than this leave the time between them unobserved (NaN), not
-#: interpolated: e.g. a vehicle whose companion was dead.
-GAP_S = 0.5
-
-#: One object's samples: (measurement time s, position NED m, velocity NED m/s).
-Sample = tuple[float, Sequence[float], Sequence[float]]
-
-
-def time_grid(duration_s: float) -> Arr:
-    """t = 0, GRID_DT_S, ... up to ``duration_s`` (scenario time, from the mission go)."""
-    return np.arange(0.0, duration_s + GRID_DT_S / 2, GRID_DT_S)
-
-
-def resample(t_s: Arr, t0_s: float, objects: Sequence[Sequence[Sample]]) -> tuple[Arr, Arr]:
-    """Each object's samples resampled (linear) onto ``t_s`` (scenario time, wall = t0 + t):
-    positions and velocities (T, K, 3), NaN before the first sample, after the last and in gaps
-    longer than GAP_S. Duplicate measurement times count once (the last one heard)."""
-    pos = np.full((len(t_s), len(objects), 3), np.nan)
-    vel = np.full((len(t_s), len(objects), 3), np.nan)
-    for k, samples in enumerate(objects):
-        rows = sorted({t: (t, p, v) for t, p, v in samples}.values(), key=lambda x: x[0])
-        if len(rows) < 2:
-            continue
-        ts = np.array([x[0] for x in rows]) - t0_s
-        p = np.array([x[1] for x in rows], dtype=float)
-        v = np.array([x[2] for x in rows], dtype=float)
-        after = np.searchsorted(ts, t_s)
-        gap = np.full(len(t_s), np.inf)
-        inside = (after > 0) & (after < len(ts))
-        gap[inside] = ts[after[inside]] - ts[after[inside] - 1]
-        seen = ((t_s >= ts[0]) & (t_s <= ts[-1]) & (gap <= GAP_S)) | np.isin(t_s, ts)
-        for axis in range(3):
-            pos[seen, k, axis] = np.interp(t_s[seen], ts, p[:, axis])
-            vel[seen, k, axis] = np.interp(t_s[seen], ts, v[:, axis])
-    return pos, vel
+    def as_dict(self) -> dict[str, float | int]:
+        return {"steps": self.steps, "decide_s": round(self.decide_s, 6),
+                "wall_s": round(self.wall_s, 6)}
 
 
 def segment_min_distance(rel_ned_m: Arr) -> Arr:
@@ -107,20 +70,47 @@ def _nanmin(x: Arr) -> float | None:
     return None if x.size == 0 or np.all(np.isnan(x)) else float(np.nanmin(x))
 
 
-def summarize(track: Track, scenario: str, d_safe_m: float, arrival_radius_m: float) -> dict[str, Any]:
-    """The ``summary.json`` object; its keys are a contract other tools rely on."""
+#: Pair distances are computed this many (step x pair) values at a time: a 1000-vehicle
+#: track has 500,000 pairs, whose (T, pairs) matrix would not fit in memory at once.
+_PAIR_CHUNK = 2_000_000
+
+
+def _pairs(veh: Arr, d_safe_m: float) -> tuple[int, Arr]:
+    """Collision events between vehicles and each vehicle's smallest distance to another (inf:
+    never observed together), over every pair, in chunks of pairs."""
+    m = veh.shape[1]
+    nearest = np.full(m, np.inf)
+    events = 0
+    if m < 2:
+        return 0, nearest
+    i_all, j_all = np.triu_indices(m, 1)
+    step = max(1, _PAIR_CHUNK // max(len(veh), 1))
+    for lo in range(0, len(i_all), step):
+        i, j = i_all[lo:lo + step], j_all[lo:lo + step]
+        d = np.nan_to_num(_per_step(veh[:, i, :] - veh[:, j, :]), nan=np.inf)
+        events += _events(d < d_safe_m)
+        closest = d.min(axis=0)
+        np.minimum.at(nearest, i, closest)
+        np.minimum.at(nearest, j, closest)
+    return events, nearest
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
+
+
+def summarize(track: Track, scenario: str, d_safe_m: float, arrival_radius_m: float,
+              timing: Timing | None = None) -> dict[str, Any]:
+    """The ``summary.json`` object; its keys are a contract other tools rely on.
+
+    ``timing`` is null when unknown (a recording judged afterwards)."""
     t = track.t_s
     veh = track.vehicle_ned_m
     m, n = len(track.vehicle_ids), len(track.obstacle_ids)
     obstacle_dist = _per_step(veh[:, :, None, :] - track.obstacle_ned_m[:, None, :, :])  # (T,M,N)
     collisions = _events(obstacle_dist < track.obstacle_radius_m)
-    pair_dist = np.full((len(t), m, m), np.nan)
-    if m > 1:
-        i, j = np.triu_indices(m, 1)
-        d = _per_step(veh[:, i, :] - veh[:, j, :])
-        pair_dist[:, i, j] = d
-        pair_dist[:, j, i] = d
-        collisions += _events(np.nan_to_num(d, nan=np.inf) < d_safe_m)
+    pair_events, nearest = _pairs(veh, d_safe_m)
+    collisions += pair_events
     to_target = np.linalg.norm(veh - track.target_ned_m[None], axis=-1)  # (T, M)
     steps = np.linalg.norm(np.diff(veh, axis=0), axis=-1)
     vehicles: dict[str, Any] = {}
@@ -132,7 +122,7 @@ def summarize(track: Track, scenario: str, d_safe_m: float, arrival_radius_m: fl
             "path_length_m": float(np.nansum(steps[:, k])),
             "min_obstacle_distance_m": {oid: _nanmin(obstacle_dist[:, k, o])
                                         for o, oid in enumerate(track.obstacle_ids)},
-            "min_neighbour_distance_m": _nanmin(pair_dist[:, k, :]) if m > 1 else None,
+            "min_neighbour_distance_m": _finite(nearest[k]) if m > 1 else None,
         }
     clearance = obstacle_dist - track.obstacle_radius_m
     return {
@@ -140,42 +130,8 @@ def summarize(track: Track, scenario: str, d_safe_m: float, arrival_radius_m: fl
         "duration_s": float(t[-1] - t[0]) if len(t) else 0.0,
         "collisions": collisions,
         "min_obstacle_clearance_m": _nanmin(clearance) if n else None,
-        "min_separation_m": _nanmin(pair_dist) if m > 1 else None,
+        "min_separation_m": _finite(nearest.min()) if m > 1 else None,
         "all_arrived": all(v["arrived"] for v in vehicles.values()),
         "vehicles": vehicles,
+        "timing": timing.as_dict() if timing is not None else None,
     }
-
-
-TRAJECTORY_COLUMNS = ("t_s", "kind", "id", "n_m", "e_m", "d_m", "vn_mps", "ve_mps", "vd_mps",
-                      "radius_m")
-
-
-def write_trajectory_csv(track: Track, path: Path) -> None:
-    """``trajectory.csv``: one row per object per step (columns in the README)."""
-    with path.open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(TRAJECTORY_COLUMNS)
-        for k, t in enumerate(track.t_s):
-            for i, vid in enumerate(track.vehicle_ids):
-                if not np.isnan(track.vehicle_ned_m[k, i, 0]):
-                    w.writerow([f"{t:.3f}", "vehicle", vid,
-                                *(f"{x:.3f}" for x in track.vehicle_ned_m[k, i]),
-                                *(f"{x:.3f}" for x in track.vehicle_vel_ned_mps[k, i]), ""])
-            for o, oid in enumerate(track.obstacle_ids):
-                w.writerow([f"{t:.3f}", "obstacle", oid,
-                            *(f"{x:.3f}" for x in track.obstacle_ned_m[k, o]),
-                            *(f"{x:.3f}" for x in track.obstacle_vel_ned_mps[k, o]),
-                            f"{track.obstacle_radius_m[o]:.3f}"])
-
-
-def write_outputs(track: Track, out_dir: Path, scenario: str, d_safe_m: float,
-                  arrival_radius_m: float) -> dict[str, Any]:
-    """Write summary.json, trajectory.csv and the figures to ``out_dir``; return the summary."""
-    from .figures import plot_all  # matplotlib is slow to import; only here
-
-    out_dir.mkdir(parents=True, exist_ok=True)
-    summary = summarize(track, scenario, d_safe_m, arrival_radius_m)
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    write_trajectory_csv(track, out_dir / "trajectory.csv")
-    plot_all(track, out_dir, scenario, d_safe_m)
-    return summary

@@ -7,7 +7,7 @@ publisher and a recorder of every state on the bus. When every vehicle hovers at
 repeated at 1 Hz so a restarted companion learns it too). After ``duration_s`` of scenario
 time everything is stopped (also on Ctrl-C: each child runs in its own process group, which
 is signalled and then killed), and the recorded states, resampled onto a 20 Hz grid from
-t0, go through :func:`sim.metrics.write_outputs` exactly as ``fleet-sim offline`` does. The
+t0, go through :func:`sim.outputs.write_outputs` exactly as ``fleet-sim offline`` does. The
 whole bus is also recorded, by the monitor's recorder, into ``flight.mcap`` (with the scenario's
 name, limits and duration as metadata), so ``fleet-sim report`` of it gives the same summary.
 
@@ -39,8 +39,10 @@ from companion.scenario import Scenario, save_scenario
 from companion.schema import (SCHEMA_VERSION, BadPayload, DecisionMsg, MissionGo, VehicleState,
                               decode, encode)
 
-from .metrics import Track, resample, time_grid, write_outputs
+from .metrics import Timing
+from .outputs import write_outputs
 from .ports import free_tcp_port, free_udp_block
+from .track import Track, scenario_obstacles, time_grid, track_from_states
 
 READY_TIMEOUT_S = 90.0
 STOP_GRACE_S = 8.0
@@ -70,8 +72,10 @@ class LiveRun:
     def __init__(self, scenario: Scenario, out_dir: Path, options: RunOptions = RunOptions()) -> None:
         self.scenario, self.out_dir, self.opt = scenario, out_dir, options
         self.ids = [v.id for v in scenario.vehicles]
-        # Unique per run so parallel runs never hear each other.
-        self.keys = Keys(f"{scenario.name}-{os.getpid()}-{int(time.time() * 1000) % 100000}")
+        # The fleet is named after the scenario, the same every run, so a recording's topics
+        # (and a saved Foxglove layout) fit every flight of it. Parallel runs never hear each
+        # other through their ports: each has its own router on a free port, multicast off.
+        self.keys = Keys(scenario.name)
         self.log_dir = out_dir / "logs"
         self.router_port = free_tcp_port()
         self.api_remote_base = free_udp_block(len(self.ids))
@@ -188,8 +192,7 @@ class LiveRun:
         self.write_files()
         settings = ZenohSettings(listen=[f"tcp/127.0.0.1:{self.router_port}"])
         session = self.session = zenoh.open(zenoh_config(settings, mode="router"))
-        subscriber = session.declare_subscriber(f"fleet/{self.keys.fleet}/vehicles/*/*",
-                                                self._on_sample)
+        subscriber = session.declare_subscriber(self.keys.vehicles, self._on_sample)
         recorder = Recorder(self.out_dir / "flight.mcap", self.keys.fleet,
                             self.flight_metadata()).attach(session)
         delay = self.scenario.scenario.comm_delay_s if self.opt.obstacle_delay_s is None \
@@ -263,12 +266,8 @@ class LiveRun:
         """The recorded states resampled (linear) onto the grid t = 0, 0.05, ... from t0."""
         s = self.scenario
         t = time_grid(self.duration_s)
-        pos, vel = resample(t, self.t0_s, [[(x.t_meas_s, x.position_ned_m, x.velocity_ned_mps)
-                                            for x in self.states if x.id == vid]
-                                           for vid in self.ids])
-        return Track(t, self.ids, pos, vel, np.array([v.target for v in s.vehicles], dtype=float),
-                     [o.id for o in s.obstacles], *s.obstacle_paths(t),
-                     np.array([o.radius_m for o in s.obstacles], dtype=float))
+        return track_from_states(t, self.t0_s, self.states, scenario_obstacles(s, t), self.ids,
+                                 [v.target for v in s.vehicles])
 
     def flight_metadata(self) -> dict[str, str]:
         """What ``fleet-sim report`` needs beyond the bus to judge the recording as this run."""
@@ -299,8 +298,11 @@ class LiveRun:
 
     def write_outputs(self, exit_codes: dict[str, int | None]) -> dict[str, Any]:
         s = self.scenario
+        flying = [d for d in self.decisions if d.t_s >= self.t0_s]
+        timing = Timing(len(flying), float(sum(d.compute_s for d in flying)),
+                        max(time.time() - self.t0_s, 0.0))
         summary = write_outputs(self.track(), self.out_dir, s.name, s.limits.d_safe_m,
-                                s.scenario.arrival_radius_m)
+                                s.scenario.arrival_radius_m, timing)
         live = self.live_stats(exit_codes)
         (self.out_dir / "live.json").write_text(json.dumps(live, indent=2) + "\n")
         return {**summary, "live": live}

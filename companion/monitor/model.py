@@ -16,6 +16,7 @@ from collections import Counter, deque
 from dataclasses import dataclass, field
 from typing import Any
 
+from companion.keys import Keys
 from companion.schema import (BadPayload, DecisionMsg, MissionGo, ObstacleTrack, Payload,
                               VehicleState, decode)
 
@@ -52,21 +53,6 @@ class ObstacleEntry:
     recv_s: float
 
 
-def parse_key(fleet: str, key: str) -> tuple[str, str] | None:
-    """``(kind, id)`` of a fleet key: state/decision with a vehicle id, obstacle, mission."""
-    prefix = f"fleet/{fleet}/"
-    if not key.startswith(prefix):
-        return None
-    parts = key[len(prefix):].split("/")
-    if len(parts) == 3 and parts[0] == "vehicles" and parts[2] in ("state", "decision"):
-        return parts[2], parts[1]
-    if len(parts) == 2 and parts[0] == "obstacles":
-        return "obstacle", parts[1]
-    if parts == ["mission"]:
-        return "mission", ""
-    return None
-
-
 def _reason(exc: BadPayload) -> str:
     """A short, low-cardinality reason (the full text stays in ``last_error``)."""
     text = str(exc)
@@ -87,6 +73,7 @@ class FleetModel:
     def __init__(self, fleet: str, d_safe_m: float = 1.0, stale_after_s: float = 1.5,
                  forget_s: float = 10.0) -> None:
         self.fleet = fleet
+        self.keys = Keys(fleet)
         self.d_safe_m, self.stale_after_s, self.forget_s = d_safe_m, stale_after_s, forget_s
         self.vehicles: dict[int, VehicleEntry] = {}
         self.obstacles: dict[str, ObstacleEntry] = {}
@@ -106,8 +93,8 @@ class FleetModel:
     def on_sample(self, key: str, data: bytes, recv_s: float) -> None:
         """One raw sample from ``fleet/<fleet>/**``; anything wrong is counted, never raised."""
         self.messages += 1
-        where = parse_key(self.fleet, key)
-        if where is None:
+        where = self.keys.parse(key)
+        if where is None or where[0] not in _EXPECTED:  # liveliness tokens are no samples
             self.error(key, "unknown key")
             return
         try:
@@ -152,7 +139,7 @@ class FleetModel:
         try:
             vid = int(vehicle)
         except ValueError:
-            self.error(f"fleet/{self.fleet}/alive/{vehicle}", "bad vehicle id")
+            self.error(self.keys.alive(vehicle), "bad vehicle id")
             return
         self.vehicles.setdefault(vid, VehicleEntry(vid)).alive = alive
 
@@ -168,6 +155,14 @@ class FleetModel:
         if age_s > self.stale_after_s:
             return "stale"
         return "no token" if entry.alive is None else "ok"
+
+    def obstacle_health(self, entry: ObstacleEntry, now_s: float) -> str:
+        """``live``, ``stale`` (its track silent for stale_after_s) or ``ended`` (silent past
+        forget_s: the tracker dropped it or the flight is over; no longer a nearest obstacle)."""
+        age_s = now_s - entry.recv_s
+        if age_s > self.forget_s:
+            return "ended"
+        return "stale" if age_s > self.stale_after_s else "live"
 
     def snapshot(self, now_s: float, trails: bool = False) -> dict[str, Any]:
         """Everything a view shows, as JSON-able builtins (the ``--json`` document)."""
@@ -185,7 +180,8 @@ class FleetModel:
             "vehicles": vehicles,
             "obstacles": [{"id": oid, "centre_ned_m": _rv(o.track.centre_ned_m),
                            "velocity_ned_mps": _rv(o.track.velocity_ned_mps),
-                           "radius_m": o.track.radius_m, "age_s": _r(now_s - o.recv_s)}
+                           "radius_m": o.track.radius_m, "age_s": _r(now_s - o.recv_s),
+                           "health": self.obstacle_health(o, now_s)}
                           for oid, o in sorted(self.obstacles.items())],
             "messages": self.messages,
             "alarms": sum(bool(v["alarms"]) for v in vehicles),
@@ -201,9 +197,13 @@ class FleetModel:
     def _vehicle_row(self, entry: VehicleEntry, now_s: float, trails: bool) -> dict[str, Any]:
         health = self.health(entry, now_s)
         s, d = entry.state, entry.decision
+        # A gone vehicle's process left: its last mode and arming are history, not its state.
+        gone = health == "gone"
         row: dict[str, Any] = {
-            "id": entry.id, "status": s.status if s else None, "mode": s.mode if s else None,
-            "armed": s.armed if s else None,
+            "id": entry.id, "status": "gone" if gone else s.status if s else None,
+            "last_status": s.status if s else None,
+            "mode": s.mode if s and not gone else None,
+            "armed": s.armed if s and not gone else None,
             "position_ned_m": _rv(s.position_ned_m) if s else None,
             "speed_mps": _r(math.hypot(*s.velocity_ned_mps)) if s else None,
             "target_ned_m": _rv(s.target_ned_m) if s else None,
@@ -238,7 +238,7 @@ class FleetModel:
         """Closest obstacle surface; clearance = distance to the centre - radius (the limit)."""
         best: dict[str, Any] | None = None
         for oid, o in self.obstacles.items():
-            if now_s - o.recv_s > self.forget_s:
+            if self.obstacle_health(o, now_s) == "ended":
                 continue
             dist = math.dist(s.position_ned_m, _moved(o.track.centre_ned_m, o.track.velocity_ned_mps,
                                                   s.t_meas_s - o.track.t_meas_s))

@@ -101,7 +101,9 @@ def build_arg_parser(parser: argparse.ArgumentParser) -> None:
                              "param=NAME,VALUE, reboot; VEHICLE is a number or 'all'")
     parser.add_argument("--control-stdin", action="store_true",
                         help="read VEHICLE:KIND[=ARGS] fault lines from standard input while running")
-    parser.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
+    parser.add_argument("--log-level", default="INFO", type=str.upper,
+                        choices=("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL"),
+                        help="logging level (default INFO)")
 
 
 def _params(pairs: list[str]) -> dict[str, float]:
@@ -183,7 +185,7 @@ async def _serve(fleet: Fleet, faults: list[FaultSpec], control_stdin: bool) -> 
 
 def main_from_args(args: argparse.Namespace) -> int:
     """Run until Ctrl-C or SIGTERM; 0 on a clean stop, 2 on bad arguments or busy ports."""
-    logging.basicConfig(level=getattr(logging, str(args.log_level).upper(), logging.INFO),
+    logging.basicConfig(level=getattr(logging, args.log_level),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         setup = load_setup(args.scenario) if args.scenario else None

@@ -15,13 +15,14 @@ from __future__ import annotations
 import math
 from enum import Enum
 
+from companion.structs import Vec3
+
 from .dynamics import NAN, Body, Setpoint
 from .modes import FlightMode
 from .params import Params
 
 __all__ = ["Navigator", "RtlPhase"]
 
-Vec3 = tuple[float, float, float]
 LAND_ALT1_M = 10.0  # MPC_LAND_ALT1
 LAND_ALT2_M = 5.0  # MPC_LAND_ALT2
 

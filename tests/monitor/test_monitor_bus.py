@@ -25,10 +25,11 @@ from companion.schema import SCHEMA_VERSION, VehicleState, encode
 from sim.ports import free_tcp_port
 
 from .conftest import Processes, monitor_once_json
+from .mcap_check import check_recording
 
 pytestmark = pytest.mark.timeout(60)
 
-ROW_FIELDS = {"id", "status", "mode", "armed", "position_ned_m", "speed_mps", "target_ned_m",
+ROW_FIELDS = {"id", "status", "last_status", "mode", "armed", "position_ned_m", "speed_mps", "target_ned_m",
               "distance_to_target_m", "nearest_obstacle", "nearest_neighbour", "decision",
               "age_s", "link", "alarms"}
 
@@ -160,6 +161,8 @@ def test_record_stops_cleanly_on_ctrl_c_into_an_mcap_with_json_schemas(procs, fl
             assert message.publish_time == int(state["t_meas_s"] * 1e9)  # measurement time
             assert 0 <= message.log_time - message.publish_time < 0.5e9  # receive time, after it
     assert read_recording(path).complete
+    seen = check_recording(path)  # independent readers, Foxglove's schema rules
+    assert seen["messages"] == summary.statistics.message_count and set(seen["topics"]) == topics
 
 
 def test_a_killed_recorder_leaves_every_whole_chunk_readable(procs, fleet, router, tmp_path):
@@ -197,6 +200,7 @@ async def test_replay_puts_a_recording_back_on_the_bus_with_its_vehicles_coming_
                     and model.t0_s is not None and "crosser" in model.obstacles, 5.0, "replayed")
         await until(lambda: replay.poll() is not None, 10.0, "replay end")
         assert replay.returncode == 0, replay.stderr.read()
+        assert "nothing subscribes" not in replay.stderr.read()  # the monitor was there
         await until(lambda: all(health(model, v) == "gone" for v in range(3)), 2.0, "gone")
         heard = sum(v.messages for v in model.vehicles.values())
         recorded = sum(isinstance(m.record, VehicleState) or type(m.record).__name__ == "DecisionMsg"

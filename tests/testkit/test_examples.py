@@ -20,5 +20,5 @@ def test_the_examples_pass_where_a_user_copies_them(pytester: pytest.Pytester) -
         shutil.copy(EXAMPLES / name, pytester.path / name)
     result = pytester.runpytest_subprocess("-p", "no:cacheprovider", "-v", timeout=120)
     result.assert_outcomes(passed=2)
-    result.stdout.fnmatch_lines(["*test_mission.py::test_three_vehicles_fly_the_mission_and_land PASSED*",
-                                 "*test_gps_loss.py::test_gps_loss_mid_offboard PASSED*"])
+    result.stdout.fnmatch_lines(["*test_gps_loss.py::test_gps_loss_mid_offboard PASSED*",
+                                 "*test_mission.py::test_three_vehicles_fly_the_mission_and_land PASSED*"])

@@ -11,11 +11,12 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import zenoh
 
+from . import security
 from .config import ZenohSettings
 from .logs import RateLimited
 from .schema import BadPayload, Payload, decode, encode
@@ -46,14 +47,17 @@ class Keys:
         return f"fleet/{self.fleet}/mission"
 
 
-def zenoh_config(settings: ZenohSettings, mode: str | None = None) -> zenoh.Config:
-    """A session config with explicit endpoints; multicast scouting off unless asked for."""
+def zenoh_config(settings: ZenohSettings, mode: str | None = None, fleet: str = "",
+                 members: Sequence[int] | None = None) -> zenoh.Config:
+    """A session config with explicit endpoints (none to listen on is none: Zenoh's own default
+    would listen on every interface); multicast scouting off unless asked for; mutual TLS and
+    the access control of fleet ``fleet`` with these ``members`` (:mod:`companion.security`)."""
     config = zenoh.Config()
     config.insert_json5("mode", json.dumps(mode or settings.mode))
     config.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast_scouting))
     config.insert_json5("connect/endpoints", json.dumps(settings.connect))
-    if settings.listen:
-        config.insert_json5("listen/endpoints", json.dumps(settings.listen))
+    config.insert_json5("listen/endpoints", json.dumps(settings.listen))
+    security.apply(config, settings, fleet, members)
     return config
 
 
@@ -70,8 +74,8 @@ class Bus:
 
     @classmethod
     def open(cls, settings: ZenohSettings, fleet: str, loop: asyncio.AbstractEventLoop,
-             mode: str | None = None) -> Bus:
-        return cls(zenoh.open(zenoh_config(settings, mode)), Keys(fleet), loop)
+             mode: str | None = None, members: Sequence[int] | None = None) -> Bus:
+        return cls(zenoh.open(zenoh_config(settings, mode, fleet, members)), Keys(fleet), loop)
 
     def put(self, key: str, payload: Payload) -> None:
         publisher = self._publishers.get(key)

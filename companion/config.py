@@ -45,6 +45,13 @@ class ZenohSettings(_Strict):
     listen: list[str] = []
     #: Multicast scouting is off by default: explicit endpoints open in milliseconds.
     multicast_scouting: bool = False
+    #: Mutual TLS (README "Security"): the fleet authority's certificate and this process's
+    #: certificate and private key, PEM files (relative paths: to the fleet file's folder).
+    tls_ca: str = ""
+    tls_certificate: str = ""
+    tls_private_key: str = ""
+    #: No authentication and no access control (an isolated test bench only; warns at start).
+    insecure: bool = False
 
 
 class Control(_Strict):
@@ -152,6 +159,7 @@ def load_config(path: str | Path, vehicle_id: int) -> CompanionConfig:
         **{table: {**getattr(fleet, table), **getattr(entry, table)}
            for table in ("zenoh", "control", "mission", "limits")},
     }
+    _resolve_tls_paths(merged["zenoh"], path.parent)
     try:
         config = msgspec.convert(merged, CompanionConfig)
     except msgspec.ValidationError as exc:
@@ -160,6 +168,28 @@ def load_config(path: str | Path, vehicle_id: int) -> CompanionConfig:
     if problems:
         raise ConfigError(f"{where}: " + "; ".join(problems))
     return config
+
+
+def _resolve_tls_paths(zenoh: dict[str, Any], folder: Path) -> None:
+    for key in ("tls_ca", "tls_certificate", "tls_private_key"):
+        value = zenoh.get(key)
+        if isinstance(value, str) and value and not Path(value).is_absolute():
+            zenoh[key] = str(folder / value)
+
+
+def check_zenoh(z: ZenohSettings) -> list[str]:
+    """Bus problems: secured unless explicitly insecure, TLS endpoints when secured."""
+    tls = {"tls_ca": z.tls_ca, "tls_certificate": z.tls_certificate,
+           "tls_private_key": z.tls_private_key}
+    if z.insecure:
+        return ["insecure = true with TLS credentials: choose one - at `$.zenoh.insecure`"] \
+            if any(tls.values()) else []
+    problems = [f"the bus needs credentials (`companion pki`, README \"Security\") or an explicit "
+                f"insecure = true - at `$.zenoh.{key}`" for key, value in tls.items() if not value]
+    for key, endpoints in (("connect", z.connect), ("listen", z.listen)):
+        problems += [f"a secured bus speaks TLS only: expected tls/HOST:PORT, got {e!r} "
+                     f"- at `$.zenoh.{key}`" for e in endpoints if not e.startswith("tls/")]
+    return problems
 
 
 def check(c: CompanionConfig) -> list[str]:
@@ -183,6 +213,7 @@ def check(c: CompanionConfig) -> list[str]:
             problems.append(f"every number must be finite - at `{key}`")
     if "://" not in c.mavlink_url:
         problems.append(f"expected a URL like udpin://0.0.0.0:14540, got {c.mavlink_url!r} - at `$.mavlink_url`")
+    problems += check_zenoh(c.zenoh)
     if c.zenoh.mode == "client" and not c.zenoh.connect:
         problems.append("client mode needs at least one endpoint - at `$.zenoh.connect`")
     try:

@@ -1,0 +1,124 @@
+"""Securing a Zenoh session: mutual TLS on every link and access control by role.
+
+What Zenoh itself enforces (the Python package runs the full Zenoh runtime, so its
+``access_control`` and TLS link work as in zenohd; checked by the real-session tests in
+``tests/security``):
+
+- *who joins*: ``transport/link/protocols = ["tls"]`` and ``enable_mtls``: a process that cannot
+  show a certificate of the fleet's authority (or shows an expired one) gets no link, so it
+  can neither publish nor receive;
+- *who publishes what*: every session (router and peers alike) applies the same ACL to what
+  comes in on each link, matched by the common name of the certificate the link's far end
+  showed (``cert_common_names``). ``vehicle-<id>`` may put only ``fleet/<f>/vehicles/<id>/*``
+  and declare only the token ``fleet/<f>/alive/<id>``; ``mission`` only ``fleet/<f>/mission``;
+  ``tracker`` only ``fleet/<f>/obstacles/*``; ``monitor`` nothing; ``replay`` anything under
+  ``fleet/**`` except the secured fleet's own keys (it replays under another fleet name);
+  ``router`` relays what its own ACL let in, so it is trusted with the fleet's keys.
+  Every role may subscribe to (and receive) any ``fleet/**`` key. Anything else is denied.
+
+What it cannot do: a subscriber in Python is not told which certificate a sample came over, so
+"the id in the payload is the certificate's" is enforced in two steps: the ACL binds the key to
+the certificate, and receivers refuse a payload whose id differs from its key's
+(:mod:`companion.daemon`, the monitor).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from .config import ConfigError, ZenohSettings
+from .logs import event
+
+__all__ = ["ROUTER_ROLE", "acl", "apply", "roles"]
+
+log = logging.getLogger("companion.security")
+
+ROUTER_ROLE = "router"
+#: Every message kind a subscriber needs to send, and a receiver to be sent.
+_SUBSCRIBE = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
+_DELIVER = ["put", "delete", "reply", "liveliness_token", *_SUBSCRIBE]
+_PUBLISH = ["put", "liveliness_token"]
+
+
+def roles(members: Iterable[int]) -> list[str]:
+    """Every role of a fleet with these vehicle ids (the CNs its ACL knows)."""
+    return [*(f"vehicle-{m}" for m in sorted(members)), "mission", "tracker", "monitor", "replay",
+            ROUTER_ROLE]
+
+
+def _rule(rule_id: str, flow: str, messages: list[str], key_exprs: list[str],
+          permission: str = "allow") -> dict[str, Any]:
+    return {"id": rule_id, "permission": permission, "flows": [flow], "messages": messages,
+            "key_exprs": key_exprs}
+
+
+def acl(fleet: str, members: Iterable[int]) -> dict[str, Any]:
+    """The ``access_control`` config of every session of fleet ``fleet`` (see the module doc)."""
+    members = sorted(members)
+    f = f"fleet/{fleet}"
+    rules = [_rule("deliver", "egress", _DELIVER, ["fleet/**"]),
+             _rule("subscribe", "ingress", _SUBSCRIBE, ["fleet/**"]),
+             _rule("relay", "ingress", ["put", "delete", "reply", "liveliness_token"], ["fleet/**"]),
+             _rule("mission", "ingress", ["put"], [f"{f}/mission"]),
+             _rule("tracker", "ingress", ["put"], [f"{f}/obstacles/*"]),
+             _rule("replay", "ingress", _PUBLISH, ["fleet/**"]),
+             _rule("replay-not-here", "ingress", _PUBLISH + ["delete", "reply"], [f"{f}/**"], "deny"),
+             _rule("liveliness-replies", "ingress", ["reply"], [f"{f}/alive/*"])]
+    subjects = [{"id": "everyone", "cert_common_names": roles(members)},
+                {"id": "vehicles", "cert_common_names": [f"vehicle-{m}" for m in members]}]
+    policies = [{"id": "everyone", "rules": ["deliver", "subscribe"], "subjects": ["everyone"]},
+                {"id": "vehicles", "rules": ["liveliness-replies"], "subjects": ["vehicles"]}]
+    for role in ("mission", "tracker", ROUTER_ROLE, "replay"):
+        subjects.append({"id": role, "cert_common_names": [role]})
+        policies.append({"id": role, "rules": {"router": ["relay", "liveliness-replies"],
+                                               "replay": ["replay", "replay-not-here"]}.get(role, [role]),
+                         "subjects": [role]})
+    for m in members:
+        rules.append(_rule(f"vehicle-{m}", "ingress", ["put"], [f"{f}/vehicles/{m}/*"]))
+        rules.append(_rule(f"vehicle-{m}-alive", "ingress", ["liveliness_token"], [f"{f}/alive/{m}"]))
+        subjects.append({"id": f"vehicle-{m}", "cert_common_names": [f"vehicle-{m}"]})
+        policies.append({"id": f"vehicle-{m}", "rules": [f"vehicle-{m}", f"vehicle-{m}-alive"],
+                         "subjects": [f"vehicle-{m}"]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
+            "policies": policies}
+
+
+def _existing(path: str, key: str) -> str:
+    if not path:
+        raise ConfigError(f"mutual TLS needs tls_ca, tls_certificate and tls_private_key "
+                          f"- at `$.zenoh.{key}`")
+    if not Path(path).is_file():
+        raise ConfigError(f"{path}: no such file (make credentials with `companion pki init` and "
+                          f"`companion pki issue ROLE`, see README \"Security\") - at `$.zenoh.{key}`")
+    return str(Path(path).resolve())
+
+
+def apply(config: zenoh.Config, settings: ZenohSettings, fleet: str,
+          members: Iterable[int] | None) -> None:
+    """Mutual TLS and the fleet's ACL on ``config`` (or, with ``insecure``, a warning)."""
+    if not (settings.insecure or settings.tls_ca or settings.tls_certificate
+            or settings.tls_private_key):
+        raise ConfigError("the bus has no credentials: give tls_ca, tls_certificate and "
+                          "tls_private_key (`companion pki`, README \"Security\") or say "
+                          "insecure = true - at `$.zenoh`")
+    if settings.insecure:
+        event(log, "insecure_bus", logging.WARNING, fleet=fleet,
+              why="[zenoh] insecure = true: no authentication, no access control; anyone on "
+                  "the network can join, listen and publish as any vehicle")
+        return
+    tls = {"root_ca_certificate": _existing(settings.tls_ca, "tls_ca"),
+           "enable_mtls": True, "verify_name_on_connect": True, "close_link_on_expiration": True}
+    certificate = _existing(settings.tls_certificate, "tls_certificate")
+    private_key = _existing(settings.tls_private_key, "tls_private_key")
+    for side in ("listen", "connect"):
+        tls[f"{side}_certificate"] = certificate
+        tls[f"{side}_private_key"] = private_key
+    config.insert_json5("transport/link/tls", json.dumps(tls))
+    config.insert_json5("transport/link/protocols", json.dumps(["tls"]))
+    config.insert_json5("access_control", json.dumps(acl(fleet, members or [])))

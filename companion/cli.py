@@ -3,6 +3,7 @@
 ``companion run --config FLEET.toml --vehicle ID`` flies vehicle ID of the fleet file;
 ``companion check --config FLEET.toml [--vehicle ID]`` only validates the config.
 ``companion monitor --fleet NAME`` watches a fleet (table, ``--once --json``, ``--record``, ``--web``).
+``companion pki init|issue ROLE --dir DIR`` makes the bus's credentials (README "Security").
 Exit codes: 0 clean stop, 1 the vehicle could not be set up, 2 a bad config (nothing flew).
 """
 
@@ -14,6 +15,7 @@ import sys
 
 from .config import ConfigError, load_config
 from .logs import event, setup
+from . import pki_cli
 from .monitor import cli as monitor_cli
 
 
@@ -62,6 +64,8 @@ def build_parser() -> argparse.ArgumentParser:
     monitor = sub.add_parser("monitor", help="watch a fleet: live table, page, recording")
     monitor_cli.add_arguments(monitor)
     monitor.set_defaults(func=monitor_cli.main_from_args)
+    pki = sub.add_parser("pki", help="credentials for the fleet bus: an authority, role certificates")
+    pki_cli.add_arguments(pki)
     return parser
 
 

@@ -184,8 +184,10 @@ def check_zenoh(z: ZenohSettings) -> list[str]:
     if z.insecure:
         return ["insecure = true with TLS credentials: choose one - at `$.zenoh.insecure`"] \
             if any(tls.values()) else []
-    problems = [f"the bus needs credentials (`companion pki`, README \"Security\") or an explicit "
-                f"insecure = true - at `$.zenoh.{key}`" for key, value in tls.items() if not value]
+    missing = [key for key, value in tls.items() if not value]
+    problems = [f"the bus needs credentials ({', '.join(missing)}: see `companion pki` and README "
+                f"\"Security\") or an explicit insecure = true - at `$.zenoh.{missing[0]}`"] \
+        if missing else []
     for key, endpoints in (("connect", z.connect), ("listen", z.listen)):
         problems += [f"a secured bus speaks TLS only: expected tls/HOST:PORT, got {e!r} "
                      f"- at `$.zenoh.{key}`" for e in endpoints if not e.startswith("tls/")]

@@ -43,6 +43,8 @@ RETRY_FIRST_S, RETRY_MAX_S = 0.5, 8.0
 OFFBOARD_LOST_S = 1.5
 #: Positioning is done when this near the start and this slow.
 READY_SPEED_MPS = 1.0
+#: A mission go for further ahead than this is refused (a mistaken or hostile clock).
+MAX_GO_AHEAD_S = 60.0
 
 
 class Daemon:
@@ -52,7 +54,7 @@ class Daemon:
         c = config.control
         self.view = FleetView(config.members, config.vehicle_id, config.period_s,
                               c.snapshot_lag_s, c.staleness_s, c.history_s, c.forget_s,
-                              config.limits.accel_max)
+                              config.limits.accel_max, config.limits.v_max)
         self.phase: Status = "starting"
         self.t0_s: float | None = None
         self.frame: FrameMap | None = None
@@ -84,10 +86,19 @@ class Daemon:
         refused = self.view.refused
         add(payload, time.time())
         if self.view.refused > refused:
-            self.bus.bad.hit(key=key, why="refused: from the future, wrong member index or radius")
+            self.bus.bad.hit(key=key, why=f"refused: {self.view.refused_why}")
 
     def _on_mission(self, key: str, payload: Payload) -> None:
-        if isinstance(payload, MissionGo) and payload.t0_s != self.t0_s:
+        """The first go fixes the mission's clock; its repeats are welcome, any other go is
+        refused and counted (only mission control may send one: the bus's access control)."""
+        if not isinstance(payload, MissionGo) or payload.t0_s == self.t0_s:
+            return
+        if self.t0_s is not None:
+            self.bus.bad.hit(key=key, why=f"refused: a second mission go (t0 {payload.t0_s:.3f}, "
+                                          f"the mission's is {self.t0_s:.3f})")
+        elif payload.t0_s > time.time() + MAX_GO_AHEAD_S:
+            self.bus.bad.hit(key=key, why=f"refused: a mission go more than {MAX_GO_AHEAD_S} s ahead")
+        else:
             self.t0_s = payload.t0_s
             event(log, "mission_go_received", t0_s=payload.t0_s)
 

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from .avoidance import FormationState, Spheres
+from .plausibility import Plausibility
 from .schema import ObstacleTrack, VehicleState
 
 #: A state from further in the future than this (clock skew, forged) is refused.
@@ -84,7 +85,8 @@ class _History:
 class FleetView:
     def __init__(self, members: list[int], own_id: int, period_s: float, snapshot_lag_s: float,
                  staleness_s: float, history_s: float, forget_s: float = 10.0,
-                 brake_mps2: tuple[float, float, float] = (3.0, 3.0, 3.0)) -> None:
+                 brake_mps2: tuple[float, float, float] = (3.0, 3.0, 3.0),
+                 v_max_mps: float = 20.0) -> None:
         self.members = sorted(members)
         self.own_id = own_id
         self.period_s = period_s
@@ -97,21 +99,31 @@ class FleetView:
         self.vehicles: dict[int, _History] = {}
         self.obstacles: dict[str, _History] = {}
         self.refused = 0
+        #: Teleporting states and tracks are refused (:mod:`companion.plausibility`).
+        self.plausible = Plausibility(v_max_mps, brake_mps2)
+        #: Why the last refused sample was refused.
+        self.refused_why = ""
+
+    def _refuse(self, why: str) -> bool:
+        self.refused += 1
+        self.refused_why = why
+        return False
 
     def add_state(self, state: VehicleState, now_s: float) -> bool:
         if state.t_meas_s > now_s + FUTURE_TOLERANCE_S:
-            self.refused += 1
-            return False
+            return self._refuse("from the future")
         if state.id in self.members and state.index != self.members.index(state.id):
-            self.refused += 1  # a member that disagrees on the member order
-            return False
+            return self._refuse("wrong member index")  # disagrees on the member order
+        if (why := self.plausible.check(state)) is not None:
+            return self._refuse(why)
         return self.vehicles.setdefault(state.id, _History()).add(state.t_meas_s, state,
                                                                    self.history_s)
 
     def add_obstacle(self, track: ObstacleTrack, now_s: float) -> bool:
         if track.t_meas_s > now_s + FUTURE_TOLERANCE_S or track.radius_m <= 0:
-            self.refused += 1
-            return False
+            return self._refuse("from the future or radius <= 0")
+        if (why := self.plausible.check(track)) is not None:
+            return self._refuse(why)
         return self.obstacles.setdefault(track.id, _History()).add(track.t_meas_s, track,
                                                                    self.history_s)
 

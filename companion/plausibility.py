@@ -1,0 +1,91 @@
+"""Kinematic plausibility of what the bus says: a vehicle or obstacle cannot teleport.
+
+Defence in depth behind the bus's access control: should a credential leak (or a companion
+misbehave), a state or track that moved further since the last accepted one of the same id
+than its speed and acceleration allow is refused, counted and never used as the truth. The
+test, per id, against the newest accepted sample ``(t0, p0, v0)``::
+
+    |p - (p0 + v0·dt)| <= SLACK_M + ½·ACCEL_FACTOR·|accel_max|·dt²,   |v| <= SPEED_FACTOR·v_max
+
+with ``dt = t - t0``; and a sample measured more than ``REORDER_S`` before the newest
+accepted one is refused too (late beyond any reordering; the consensus no longer uses it).
+``SLACK_M`` covers an estimator reset of the real vehicle; a real jump bigger than that is
+accepted again within about a second, as the allowance grows with ``dt²``. Obstacles get
+the same test with :data:`OBSTACLE_SPEED_MAX_MPS` and :data:`OBSTACLE_ACCEL_MAX_MPS2`.
+
+Pure bookkeeping (no clock, no I/O): the daemon, the monitor, the recorder and the runner
+all refuse the same samples.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from .schema import ObstacleTrack, VehicleState
+
+__all__ = ["ACCEL_FACTOR", "OBSTACLE_ACCEL_MAX_MPS2", "OBSTACLE_SPEED_MAX_MPS", "Plausibility",
+           "REORDER_S", "SLACK_M", "SPEED_FACTOR"]
+
+SLACK_M = 1.0
+#: Real vehicles exceed the planner's limits a little (tracking error, wind): how much.
+SPEED_FACTOR = 1.5
+ACCEL_FACTOR = 3.0
+REORDER_S = 1.0
+#: A tracked obstacle's limits (the fleet file has none for them): a fast intruding drone.
+OBSTACLE_SPEED_MAX_MPS = 40.0
+OBSTACLE_ACCEL_MAX_MPS2 = 20.0
+
+
+class _Gate:
+    def __init__(self, speed_max_mps: float, accel_max_mps2: float) -> None:
+        if not (math.isfinite(speed_max_mps) and speed_max_mps > 0
+                and math.isfinite(accel_max_mps2) and accel_max_mps2 > 0):
+            raise ValueError("plausibility limits must be positive and finite")
+        self.speed_max_mps, self.accel_max_mps2 = speed_max_mps, accel_max_mps2
+        self.last: dict[object, tuple[float, np.ndarray, np.ndarray]] = {}
+
+    def check(self, ident: object, t_s: float, position: Sequence[float],
+              velocity: Sequence[float]) -> str | None:
+        """None and remembered when plausible, else why not (and forgotten)."""
+        p, v = np.asarray(position, dtype=float), np.asarray(velocity, dtype=float)
+        speed = float(np.linalg.norm(v))
+        if speed > self.speed_max_mps:
+            return f"implausible: speed {speed:.1f} m/s > {self.speed_max_mps:.1f}"
+        last = self.last.get(ident)
+        if last is not None:
+            t0, p0, v0 = last
+            if t_s < t0 - REORDER_S:
+                return f"implausible: measured {t0 - t_s:.2f} s before the newest accepted"
+            dt = t_s - t0
+            miss = float(np.linalg.norm(p - (p0 + v0 * dt)))
+            allowed = SLACK_M + 0.5 * self.accel_max_mps2 * dt * dt
+            if miss > allowed:
+                return f"implausible: {miss:.2f} m from where it could be ({allowed:.2f} m allowed)"
+            if t_s < t0:
+                return None  # plausible but older: keep the newest as the reference
+        self.last[ident] = (t_s, p, v)
+        return None
+
+
+class Plausibility:
+    """One gate for vehicle states and one for obstacle tracks, with the fleet's limits."""
+
+    def __init__(self, v_max_mps: float, accel_max_mps2: Sequence[float]) -> None:
+        self.vehicles = _Gate(SPEED_FACTOR * v_max_mps,
+                              ACCEL_FACTOR * float(np.linalg.norm(accel_max_mps2)))
+        self.obstacles = _Gate(OBSTACLE_SPEED_MAX_MPS, OBSTACLE_ACCEL_MAX_MPS2)
+        self.refused = 0
+
+    def check(self, payload: VehicleState | ObstacleTrack) -> str | None:
+        """None if ``payload`` is plausible (and now the reference for its id), else why not."""
+        if isinstance(payload, VehicleState):
+            why = self.vehicles.check(payload.id, payload.t_meas_s, payload.position_ned_m,
+                                      payload.velocity_ned_mps)
+        else:
+            why = self.obstacles.check(payload.id, payload.t_meas_s, payload.centre_ned_m,
+                                       payload.velocity_ned_mps)
+        self.refused += why is not None
+        return why

@@ -170,6 +170,25 @@ def load_config(path: str | Path, vehicle_id: int) -> CompanionConfig:
     return config
 
 
+def load_fleet_zenoh(path: str | Path) -> ZenohSettings:
+    """The fleet file's top-level [zenoh] alone: the bus as a non-vehicle (a monitor) joins it,
+    with the top level's credentials, not a vehicle's."""
+    path = Path(path)
+    try:
+        fleet = msgspec.toml.decode(path.read_bytes(), type=FleetFile)
+        table = dict(fleet.zenoh)
+        _resolve_tls_paths(table, path.parent)
+        settings = msgspec.convert(table, ZenohSettings)
+    except FileNotFoundError as exc:
+        raise ConfigError(f"{path}: no such config file") from exc
+    except (msgspec.ValidationError, msgspec.DecodeError) as exc:
+        raise ConfigError(f"{path}: {exc}") from exc
+    problems = check_zenoh(settings)
+    if problems:
+        raise ConfigError(f"{path}: " + "; ".join(problems))
+    return settings
+
+
 def _resolve_tls_paths(zenoh: dict[str, Any], folder: Path) -> None:
     for key in ("tls_ca", "tls_certificate", "tls_private_key"):
         value = zenoh.get(key)

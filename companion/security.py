@@ -61,14 +61,15 @@ def _rule(rule_id: str, flow: str, messages: list[str], key_exprs: list[str],
 def acl(fleet: str, members: Iterable[int]) -> dict[str, Any]:
     """The ``access_control`` config of every session of fleet ``fleet`` (see the module doc)."""
     members = sorted(members)
-    f = f"fleet/{fleet}"
+    f = f"fleet/{fleet or '*'}"  # no fleet named (a replay, a bare router): any fleet
     rules = [_rule("deliver", "egress", _DELIVER, ["fleet/**"]),
              _rule("subscribe", "ingress", _SUBSCRIBE, ["fleet/**"]),
              _rule("relay", "ingress", ["put", "delete", "reply", "liveliness_token"], ["fleet/**"]),
              _rule("mission", "ingress", ["put"], [f"{f}/mission"]),
              _rule("tracker", "ingress", ["put"], [f"{f}/obstacles/*"]),
              _rule("replay", "ingress", _PUBLISH, ["fleet/**"]),
-             _rule("replay-not-here", "ingress", _PUBLISH + ["delete", "reply"], [f"{f}/**"], "deny"),
+             _rule("replay-not-here", "ingress", _PUBLISH + ["delete", "reply"],
+                   [f"{f}/**" if fleet else "not/a/fleet/key"], "deny"),
              _rule("liveliness-replies", "ingress", ["reply"], [f"{f}/alive/*"])]
     subjects = [{"id": "everyone", "cert_common_names": roles(members)},
                 {"id": "vehicles", "cert_common_names": [f"vehicle-{m}" for m in members]}]

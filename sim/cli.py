@@ -46,7 +46,8 @@ def _run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     options = RunOptions(obstacle_rate_hz=args.obstacle_rate_hz,
                          obstacle_delay_s=args.obstacle_delay_s,
-                         avoidance=False if args.no_avoidance else None, show=args.show)
+                         avoidance=False if args.no_avoidance else None, show=args.show,
+                         insecure=args.insecure)
     summary = run_live(scenario, Path(args.out), options)
     brief = {k: summary[k] for k in ("scenario", "collisions", "min_obstacle_clearance_m",
                                      "min_separation_m", "all_arrived")}
@@ -90,6 +91,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--obstacle-delay-s", type=float, default=None,
                      help="added obstacle track delay (default: the scenario's comm_delay_s)")
     run.add_argument("--show", action="store_true", help="print the fleet once a second")
+    run.add_argument("--insecure", action="store_true",
+                     help="plain TCP bus without credentials or access control (warned); "
+                          "default: a per-flight authority and mutual TLS under OUT/pki/")
     run.set_defaults(func=_run)
     rep = sub.add_parser("report", help="summary.json and figures of a flight recording (MCAP)")
     rep.add_argument("recording", help="MCAP file from companion monitor --record or fleet-sim run")

@@ -33,8 +33,10 @@ import msgspec
 import numpy as np
 import zenoh
 
+from companion import pki
 from companion.bus import Keys, zenoh_config
 from companion.config import ZenohSettings
+from companion.plausibility import Plausibility
 from companion.scenario import Scenario, save_scenario
 from companion.schema import (SCHEMA_VERSION, BadPayload, DecisionMsg, MissionGo, VehicleState,
                               decode, encode)
@@ -62,6 +64,11 @@ class RunOptions:
     extra_time_s: float = 0.0
     #: PX4 parameter overrides for every emulated vehicle (e.g. COM_OBL_RC_ACT).
     emulator_params: dict[str, float] = field(default_factory=dict)
+    #: Fly on a plain TCP bus without credentials or access control (warned at start).
+    insecure: bool = False
+
+#: Every role of a flight other than the vehicles; each opens its own session.
+FLIGHT_ROLES = ("router", "mission", "tracker", "monitor", "replay")
 
 
 class LiveRun:
@@ -77,12 +84,15 @@ class LiveRun:
         self.api_remote_base = free_udp_block(len(self.ids))
         self.api_bind_base = free_udp_block(len(self.ids))
         self.fleet_file = out_dir / "fleet.toml"
+        self.pki_dir = out_dir / "pki"
         self.scenario_path = out_dir / "scenario.toml"
         self.children: dict[str, subprocess.Popen[bytes]] = {}
         self.states: list[VehicleState] = []
         self.decisions: list[DecisionMsg] = []
         self.latest: dict[int, VehicleState] = {}
         self.bad_payloads = 0
+        #: States and tracks the runner refused as implausible (never the flight's truth).
+        self.plausible = Plausibility(scenario.limits.v_max, scenario.limits.accel_max)
         self.t0_s: float | None = None
         self.session: zenoh.Session | None = None
         self._lock = threading.Lock()
@@ -101,7 +111,7 @@ class LiveRun:
         avoidance = s.scenario.avoidance if self.opt.avoidance is None else self.opt.avoidance
         fleet = {
             "fleet": {"name": self.keys.fleet},
-            "zenoh": {"mode": "peer", "connect": [f"tcp/127.0.0.1:{self.router_port}"]},
+            "zenoh": self.bus_table(),
             "control": {"rate_hz": 1.0 / s.scenario.dt_s, **self.opt.control},
             "mission": {"takeoff_alt_m": float(np.clip(lowest_start_alt_m / 2, 2.5, 10.0)),
                         "arrival_radius_m": s.scenario.arrival_radius_m,
@@ -109,10 +119,49 @@ class LiveRun:
                         **self.opt.mission},
             "limits": {k: v for k, v in msgspec.to_builtins(s.limits).items() if v is not None},
             "vehicles": [{"id": v.id, "start": list(v.start), "target": list(v.target),
-                          "mavlink_url": f"udpin://127.0.0.1:{self.api_remote_base + v.id}"}
+                          "mavlink_url": f"udpin://127.0.0.1:{self.api_remote_base + v.id}",
+                          **({} if self.opt.insecure else
+                             {"zenoh": self._credentials(f"vehicle-{v.id}")})}
                          for v in s.vehicles],
         }
         self.fleet_file.write_bytes(msgspec.toml.encode(fleet))
+
+    # ---- the bus's security ------------------------------------------------------------------
+    def bus_table(self) -> dict[str, Any]:
+        """The fleet file's [zenoh]: every endpoint on loopback; the top level's credentials are
+        the monitor's (read only), so ``companion monitor --config fleet.toml`` just works.
+        Companions also listen (on loopback only) so that peers link directly."""
+        scheme = "tcp" if self.opt.insecure else "tls"
+        table: dict[str, Any] = {"mode": "peer",
+                                 "connect": [f"{scheme}/127.0.0.1:{self.router_port}"],
+                                 "listen": [f"{scheme}/127.0.0.1:0"]}
+        if self.opt.insecure:
+            return {**table, "insecure": True}
+        return {**table, "tls_ca": f"pki/{pki.CA_CERT}", **self._credentials("monitor")}
+
+    @staticmethod
+    def _credentials(role: str) -> dict[str, str]:
+        return {"tls_certificate": f"pki/{role}.pem", "tls_private_key": f"pki/{role}.key"}
+
+    def make_credentials(self) -> None:
+        """A new authority for this flight only (valid two days) and every role's credentials."""
+        pki.init_ca(self.pki_dir, self.keys.fleet, days=2.0, force=True)
+        for role in (*FLIGHT_ROLES, *(f"vehicle-{i}" for i in self.ids)):
+            pki.issue(self.pki_dir, role, days=2.0)
+
+    def role_settings(self, role: str, **endpoints: list[str]) -> ZenohSettings:
+        """Zenoh settings of one of the runner's own sessions (``mode`` / endpoints given)."""
+        if self.opt.insecure:
+            return ZenohSettings(insecure=True, **endpoints)
+        creds = pki.credentials(self.pki_dir, role)
+        return ZenohSettings(tls_ca=str(creds.ca_pem), tls_certificate=str(creds.certificate_pem),
+                             tls_private_key=str(creds.private_key_pem), **endpoints)
+
+    def open_role(self, role: str, mode: str = "client") -> zenoh.Session:
+        """A session of the runner as ``role`` (mission control, tracker, monitor) via the router."""
+        scheme = "tcp" if self.opt.insecure else "tls"
+        settings = self.role_settings(role, connect=[f"{scheme}/127.0.0.1:{self.router_port}"])
+        return zenoh.open(zenoh_config(settings, mode, self.keys.fleet, self.ids))
 
     # ---- processes ---------------------------------------------------------------------------
     def _spawn(self, name: str, argv: list[str]) -> None:
@@ -169,6 +218,8 @@ class LiveRun:
             return
         with self._lock:
             if isinstance(payload, VehicleState):
+                if self.plausible.check(payload) is not None:
+                    return
                 self.states.append(payload)
                 self.latest[payload.id] = payload
             elif isinstance(payload, DecisionMsg):
@@ -185,17 +236,27 @@ class LiveRun:
 
         from .obstacles import ObstaclePublisher
 
+        if not self.opt.insecure:
+            self.make_credentials()
         self.write_files()
-        settings = ZenohSettings(listen=[f"tcp/127.0.0.1:{self.router_port}"])
-        session = self.session = zenoh.open(zenoh_config(settings, mode="router"))
-        subscriber = session.declare_subscriber(f"fleet/{self.keys.fleet}/vehicles/*/*",
-                                                self._on_sample)
-        recorder = Recorder(self.out_dir / "flight.mcap", self.keys.fleet,
-                            self.flight_metadata()).attach(session)
+        scheme = "tcp" if self.opt.insecure else "tls"
+        settings = self.role_settings("router", listen=[f"{scheme}/127.0.0.1:{self.router_port}"])
+        # The router only routes; mission control, the tracker and the recorder (a monitor)
+        # each speak with their own credentials, as separate processes would.
+        session = self.session = zenoh.open(zenoh_config(settings, "router", self.keys.fleet,
+                                                         self.ids))
+        roles = {role: self.open_role(role) for role in ("mission", "tracker", "monitor")}
+        self.mission_session = roles["mission"]
+        subscriber = roles["monitor"].declare_subscriber(f"fleet/{self.keys.fleet}/vehicles/*/*",
+                                                         self._on_sample)
+        recorder = Recorder(self.out_dir / "flight.mcap", self.keys.fleet, self.flight_metadata(),
+                            plausibility=Plausibility(self.scenario.limits.v_max,
+                                                      self.scenario.limits.accel_max)
+                            ).attach(roles["monitor"])
         delay = self.scenario.scenario.comm_delay_s if self.opt.obstacle_delay_s is None \
             else self.opt.obstacle_delay_s
-        obstacles = ObstaclePublisher(session, self.keys, self.scenario, self.opt.obstacle_rate_hz,
-                                      delay)
+        obstacles = ObstaclePublisher(roles["tracker"], self.keys, self.scenario,
+                                      self.opt.obstacle_rate_hz, delay)
         summary: dict[str, Any] = {}
         try:
             self.start_emulator()
@@ -206,12 +267,14 @@ class LiveRun:
             self._wait_ready()
             self.t0_s = time.time() + 1.0
             obstacles.t0_s = self.t0_s
-            self._fly(session)
+            self._fly(roles["mission"])
         finally:
             codes = self.stop_all()
             obstacles.stop()
             subscriber.undeclare()
             recorder.close()
+            for role_session in roles.values():
+                role_session.close()
             session.close()
         if self.t0_s is not None:
             summary = self.write_outputs(codes)
@@ -229,13 +292,13 @@ class LiveRun:
                 raise RuntimeError(f"not every vehicle ready within {READY_TIMEOUT_S} s: {status}")
             time.sleep(0.2)
 
-    def _fly(self, session: zenoh.Session) -> None:
+    def _fly(self, mission: zenoh.Session) -> None:
         schedule = sorted(self.opt.schedule, key=lambda item: item[0])
         end_s = self.t0_s + self.duration_s
         next_go_s = next_show_s = 0.0
         while (now := time.time()) < end_s:
             if now >= next_go_s:
-                session.put(self.keys.mission, encode(MissionGo(SCHEMA_VERSION, self.t0_s)))
+                mission.put(self.keys.mission, encode(MissionGo(SCHEMA_VERSION, self.t0_s)))
                 next_go_s = now + 1.0
             while schedule and now - self.t0_s >= schedule[0][0]:
                 schedule.pop(0)[1](self)

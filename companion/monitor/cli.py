@@ -17,7 +17,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from companion.config import ConfigError, FleetFile, ZenohSettings, load_config
+from companion.config import (ConfigError, FleetFile, ZenohSettings, check_zenoh, load_config,
+                              load_fleet_zenoh)
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
@@ -33,6 +34,12 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
                      help="endpoint to listen on, peer mode (repeatable)")
     bus.add_argument("--multicast-scouting", action="store_true", default=None,
                      help="find peers by multicast (off by default: explicit endpoints)")
+    bus.add_argument("--tls-ca", metavar="PEM", help="the fleet authority's certificate")
+    bus.add_argument("--tls-certificate", metavar="PEM",
+                     help="this process's certificate (e.g. pki/replay.pem for a replay)")
+    bus.add_argument("--tls-private-key", metavar="PEM", help="its private key")
+    bus.add_argument("--insecure", action="store_true", default=None,
+                     help="no credentials, no access control (plain tcp/ endpoints; warned)")
 
 
 def fleet_defaults(args: argparse.Namespace) -> dict[str, Any]:
@@ -46,7 +53,9 @@ def fleet_defaults(args: argparse.Namespace) -> dict[str, Any]:
     except (OSError, msgspec.ValidationError, msgspec.DecodeError) as exc:
         raise ConfigError(f"{args.config}: {exc}") from exc
     config = load_config(args.config, min(v.id for v in fleet.vehicles))
-    return {"fleet": config.fleet.name, "zenoh": config.zenoh, "d_safe_m": config.limits.d_safe_m,
+    return {"fleet": config.fleet.name, "zenoh": load_fleet_zenoh(args.config),
+            "members": config.members, "d_safe_m": config.limits.d_safe_m,
+            "v_max": config.limits.v_max, "accel_max": config.limits.accel_max,
             "stale_after_s": config.control.staleness_s, "forget_s": config.control.forget_s}
 
 
@@ -57,8 +66,16 @@ def bus_settings(args: argparse.Namespace, defaults: dict[str, Any]) -> tuple[st
     base: ZenohSettings = defaults.get("zenoh", ZenohSettings())
     changes = {k: v for k, v in (("mode", args.mode), ("connect", args.connect),
                                  ("listen", args.listen),
-                                 ("multicast_scouting", args.multicast_scouting)) if v is not None}
+                                 ("multicast_scouting", args.multicast_scouting),
+                                 ("tls_ca", args.tls_ca), ("tls_certificate", args.tls_certificate),
+                                 ("tls_private_key", args.tls_private_key),
+                                 ("insecure", args.insecure)) if v is not None}
+    if args.insecure:
+        changes.update(tls_ca="", tls_certificate="", tls_private_key="")
     settings = msgspec.structs.replace(base, **changes)
+    problems = check_zenoh(settings)
+    if problems:
+        raise ConfigError("; ".join(p.replace("$.zenoh.", "--").replace("_", "-") for p in problems))
     if settings.mode == "client" and not settings.connect:
         raise ConfigError("client mode needs --connect ENDPOINT")
     return args.fleet or defaults.get("fleet"), settings
@@ -97,6 +114,8 @@ async def _monitor(args: argparse.Namespace, fleet: str, settings: ZenohSettings
     from rich.console import Console
     from rich.live import Live
 
+    from companion.plausibility import Plausibility
+
     from .discovery import BusSource
     from .model import FleetModel
     from .record import Recorder
@@ -104,14 +123,16 @@ async def _monitor(args: argparse.Namespace, fleet: str, settings: ZenohSettings
     from .web import WebView, parse_address
 
     loop = asyncio.get_running_loop()
+    limits = (defaults.get("v_max", 20.0), defaults.get("accel_max", (3.0, 3.0, 3.0)))
     model = FleetModel(
         fleet,
         d_safe_m=args.d_safe_m if args.d_safe_m is not None else defaults.get("d_safe_m", 1.0),
         stale_after_s=args.stale_after_s if args.stale_after_s is not None
         else defaults.get("stale_after_s", 1.5),
-        forget_s=defaults.get("forget_s", 10.0))
-    source = BusSource(model, settings, loop)
-    recorder = Recorder(Path(args.record), fleet).attach(source.session) if args.record else None
+        forget_s=defaults.get("forget_s", 10.0), plausibility=Plausibility(*limits))
+    source = BusSource(model, settings, loop, defaults.get("members"))
+    recorder = Recorder(Path(args.record), fleet, plausibility=Plausibility(*limits)
+                        ).attach(source.session) if args.record else None
     web = WebView(*parse_address(args.web)) if args.web else None
     stop = asyncio.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):

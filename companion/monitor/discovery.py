@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import time
+from collections.abc import Sequence
 
 import zenoh
 
@@ -26,9 +27,9 @@ class BusSource:
     """Keeps ``model`` up to date from the bus while open."""
 
     def __init__(self, model: FleetModel, settings: ZenohSettings,
-                 loop: asyncio.AbstractEventLoop) -> None:
+                 loop: asyncio.AbstractEventLoop, members: Sequence[int] | None = None) -> None:
         self.model, self.loop = model, loop
-        self.bus = Bus.open(settings, model.fleet, loop)
+        self.bus = Bus.open(settings, model.fleet, loop, members=members)
         self.bus.subscribe_alive(model.on_alive)
         self._subscriber = self.bus.session.declare_subscriber(f"fleet/{model.fleet}/**",
                                                                self._on_sample)

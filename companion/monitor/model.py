@@ -16,6 +16,7 @@ from collections import Counter, deque
 from dataclasses import dataclass, field
 from typing import Any
 
+from companion.plausibility import Plausibility
 from companion.schema import (BadPayload, DecisionMsg, MissionGo, ObstacleTrack, Payload,
                               VehicleState, decode)
 
@@ -85,8 +86,10 @@ class FleetModel:
     """Latest state of every vehicle and obstacle of one fleet, and the errors seen."""
 
     def __init__(self, fleet: str, d_safe_m: float = 1.0, stale_after_s: float = 1.5,
-                 forget_s: float = 10.0) -> None:
+                 forget_s: float = 10.0, plausibility: Plausibility | None = None) -> None:
         self.fleet = fleet
+        #: Teleporting states/tracks are counted as errors ("implausible"), not shown as truth.
+        self.plausibility = plausibility
         self.d_safe_m, self.stale_after_s, self.forget_s = d_safe_m, stale_after_s, forget_s
         self.vehicles: dict[int, VehicleEntry] = {}
         self.obstacles: dict[str, ObstacleEntry] = {}
@@ -118,6 +121,10 @@ class FleetModel:
         kind, ident = where
         if not isinstance(payload, _EXPECTED[kind]):
             self.error(key, "wrong payload for key", type(payload).__name__)
+            return
+        if self.plausibility is not None and isinstance(payload, (VehicleState, ObstacleTrack)) \
+                and str(payload.id) == ident and (why := self.plausibility.check(payload)):
+            self.error(key, "implausible", why)
             return
         if isinstance(payload, MissionGo):
             self.t0_s = payload.t0_s

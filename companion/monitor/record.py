@@ -31,7 +31,8 @@ from mcap.records import Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import Writer
 
-from companion.schema import BadPayload, decode
+from companion.plausibility import Plausibility
+from companion.schema import BadPayload, ObstacleTrack, VehicleState, decode
 
 from . import codec
 
@@ -51,8 +52,10 @@ class Recorder:
     """Records ``fleet/<fleet>/**`` and the fleet's liveliness into ``path`` until closed."""
 
     def __init__(self, path: Path, fleet: str, metadata: dict[str, str] | None = None,
-                 flush_every_s: float = 1.0) -> None:
+                 flush_every_s: float = 1.0, plausibility: Plausibility | None = None) -> None:
         self.path, self.fleet, self.flush_every_s = Path(path), fleet, flush_every_s
+        #: States/tracks it refuses are recorded as refused (bad samples), never as the truth.
+        self.plausibility = plausibility
         self.messages = 0
         self._queue: queue.SimpleQueue[object] = queue.SimpleQueue()
         self._entities: list[zenoh.Subscriber] = []
@@ -118,6 +121,10 @@ class Recorder:
         else:
             try:
                 record, topic = decode(data), key
+                if self.plausibility is not None and isinstance(record, (VehicleState, ObstacleTrack)):
+                    why = self.plausibility.check(record)
+                    if why is not None:
+                        raise BadPayload(why)
             except BadPayload as exc:
                 record = codec.BadSample(key, str(exc)[:200], len(data), data.hex())
                 topic = BAD_TOPIC

@@ -19,8 +19,8 @@ def _state(x: float) -> VehicleState:
 async def test_garbage_and_nan_are_counted_and_valid_payloads_still_arrive():
     loop = asyncio.get_running_loop()
     port = free_tcp_port()
-    rx = Bus.open(ZenohSettings(listen=[f"tcp/127.0.0.1:{port}"]), "t", loop)
-    tx = Bus.open(ZenohSettings(connect=[f"tcp/127.0.0.1:{port}"]), "t", loop)
+    rx = Bus.open(ZenohSettings(listen=[f"tcp/127.0.0.1:{port}"], insecure=True), "t", loop)
+    tx = Bus.open(ZenohSettings(connect=[f"tcp/127.0.0.1:{port}"], insecure=True), "t", loop)
     got: list[VehicleState] = []
     try:
         rx.subscribe(rx.keys.state("*"), lambda key, p: got.append(p))

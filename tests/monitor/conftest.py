@@ -72,7 +72,7 @@ def router(procs: Processes, fleet: str) -> str:
 
 
 def monitor_once_json(fleet: str, *args: str, wait_s: float = 1.0) -> dict[str, Any]:
-    proc = subprocess.run([sys.executable, "-m", "companion.cli", "monitor", "--fleet", fleet,
+    proc = subprocess.run([sys.executable, "-m", "companion.cli", "monitor", "--insecure", "--fleet", fleet,
                            "--once", "--json", "--wait-s", str(wait_s), *args],
                           capture_output=True, text=True, timeout=30)
     assert proc.returncode == 0, proc.stderr

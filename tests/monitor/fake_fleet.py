@@ -50,7 +50,7 @@ def main() -> int:
     parser.add_argument("--lease-s", type=float, default=10.0)
     args = parser.parse_args()
 
-    config = zenoh_config(ZenohSettings(listen=args.listen, connect=args.connect), mode=args.mode)
+    config = zenoh_config(ZenohSettings(listen=args.listen, connect=args.connect, insecure=True), mode=args.mode)
     config.insert_json5("transport/link/tx/lease", json.dumps(int(args.lease_s * 1000)))
     session = zenoh.open(config)
     keys = Keys(args.fleet)

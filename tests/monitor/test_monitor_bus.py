@@ -75,7 +75,7 @@ async def test_a_frozen_vehicle_turns_stale_then_gone_when_killed_and_stays_list
     frozen = procs.fake_fleet(fleet, "--mode", "client", "--connect", router, "--vehicles", "3")
     killed = procs.fake_fleet(fleet, "--mode", "client", "--connect", router, "--vehicles", "4")
     model = FleetModel(fleet, stale_after_s=0.5)
-    source = BusSource(model, ZenohSettings(mode="client", connect=[router]),
+    source = BusSource(model, ZenohSettings(mode="client", connect=[router], insecure=True),
                        asyncio.get_running_loop())
     try:
         await until(lambda: all(health(model, v) == "ok" for v in range(5)), 5.0, "all ok")
@@ -99,11 +99,11 @@ async def test_a_frozen_vehicle_turns_stale_then_gone_when_killed_and_stays_list
 
 def test_garbage_on_the_bus_is_counted_and_shown_never_a_crash(procs, fleet, router):
     monitor = subprocess.Popen(
-        [sys.executable, "-m", "companion.cli", "monitor", "--fleet", fleet, "--mode", "client",
+        [sys.executable, "-m", "companion.cli", "monitor", "--insecure", "--fleet", fleet, "--mode", "client",
          "--connect", router, "--once", "--json", "--wait-s", "2.5"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     procs.children.append(monitor)
-    session = zenoh.open(zenoh_config(ZenohSettings(mode="client", connect=[router])))
+    session = zenoh.open(zenoh_config(ZenohSettings(mode="client", connect=[router], insecure=True)))
     try:
         time.sleep(1.2)
         bad_state = encode(VehicleState(SCHEMA_VERSION, 9, time.time(), (float("nan"), 0.0, 0.0),
@@ -130,7 +130,7 @@ def test_garbage_on_the_bus_is_counted_and_shown_never_a_crash(procs, fleet, rou
 
 
 def _record(fleet: str, router: str, path: Path, procs: Processes) -> subprocess.Popen[str]:
-    return procs.spawn([sys.executable, "-m", "companion.cli", "monitor", "--fleet", fleet,
+    return procs.spawn([sys.executable, "-m", "companion.cli", "monitor", "--insecure", "--fleet", fleet,
                         "--mode", "client", "--connect", router, "--no-table",
                         "--record", str(path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 
@@ -180,14 +180,14 @@ def test_a_killed_recorder_leaves_every_whole_chunk_readable(procs, fleet, route
 async def test_replay_puts_a_recording_back_on_the_bus_with_its_vehicles_coming_and_going(
         procs: Processes, fleet: str, router: str, tmp_path: Path):
     path = tmp_path / "flight.mcap"
-    session = zenoh.open(zenoh_config(ZenohSettings(mode="client", connect=[router])))
+    session = zenoh.open(zenoh_config(ZenohSettings(mode="client", connect=[router], insecure=True)))
     recorder = Recorder(path, fleet).attach(session)
     time.sleep(2.0)
     recorder.close()
     session.close()
     replayed = f"{fleet}r"
     model = FleetModel(replayed)
-    source = BusSource(model, ZenohSettings(mode="client", connect=[router]),
+    source = BusSource(model, ZenohSettings(mode="client", connect=[router], insecure=True),
                        asyncio.get_running_loop())
     try:
         replay = procs.spawn([sys.executable, "-m", "sim.cli", "replay", str(path), "--fleet",

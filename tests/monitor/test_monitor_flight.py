@@ -58,9 +58,15 @@ def test_a_recorded_flight_and_its_replay_report_the_same_as_the_live_summary(pr
     assert_same(live, report(live_dir / "flight.mcap", tmp_path / "report"))
     assert (tmp_path / "report" / "trajectories.png").exists()
 
-    # Replay onto a fresh router, recorded again by the monitor as an operator would.
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    router = zenoh.open(zenoh_config(ZenohSettings(listen=[endpoint]), mode="router"))
+    # Replay onto a fresh router (secured by the flight's authority: a bench of another fleet
+    # name, so the replay role may publish the recorded fleet's keys on it), recorded again by
+    # the monitor as an operator would.
+    endpoint = f"tls/127.0.0.1:{free_tcp_port()}"
+    pki = live_dir / "pki"
+    bench = ZenohSettings(listen=[endpoint], tls_ca=str(pki / "ca.pem"),
+                          tls_certificate=str(pki / "router.pem"),
+                          tls_private_key=str(pki / "router.key"))
+    router = zenoh.open(zenoh_config(bench, mode="router", fleet="replay-bench"))
     second = tmp_path / "replayed.mcap"
     try:
         # The run's fleet file names the fleet; the flags point it at the replay's router.
@@ -71,7 +77,10 @@ def test_a_recorded_flight_and_its_replay_report_the_same_as_the_live_summary(pr
         time.sleep(2.0)
         replay = subprocess.run([sys.executable, "-m", "sim.cli", "replay",
                                  str(live_dir / "flight.mcap"), "--mode", "client", "--connect",
-                                 endpoint, "--speed", "8", "--wait-s", "0.5"],
+                                 endpoint, "--speed", "8", "--wait-s", "0.5",
+                                 "--config", str(live_dir / "fleet.toml"),
+                                 "--tls-certificate", str(pki / "replay.pem"),
+                                 "--tls-private-key", str(pki / "replay.key")],
                                 capture_output=True, text=True, timeout=120)
         assert replay.returncode == 0, replay.stderr
         time.sleep(0.5)

@@ -49,7 +49,7 @@ def rows(dom: str) -> dict[int, tuple[str, list[str]]]:
 def test_page_shows_the_flying_vehicles_with_alarms_and_updates(procs: Processes, fleet: str,
                                                                  router: str, tmp_path: Path):
     port = free_tcp_port()
-    procs.spawn([sys.executable, "-m", "companion.cli", "monitor", "--fleet", fleet, "--mode",
+    procs.spawn([sys.executable, "-m", "companion.cli", "monitor", "--insecure", "--fleet", fleet, "--mode",
                  "client", "--connect", router, "--no-table", "--web", f"127.0.0.1:{port}"],
                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     url = f"http://127.0.0.1:{port}/"

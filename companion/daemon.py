@@ -115,7 +115,7 @@ class Daemon:
     async def run(self, stop: asyncio.Event) -> int:
         cfg = self.cfg
         loop = asyncio.get_running_loop()
-        self.bus = Bus.open(cfg.zenoh, cfg.fleet.name, loop)
+        self.bus = Bus.open(cfg.zenoh, cfg.fleet.name, loop, members=cfg.members)
         keys = self.bus.keys
         self.bus.declare_alive(cfg.vehicle_id)
         self.bus.subscribe(keys.state("*"), self._on_state)

@@ -71,15 +71,17 @@ def acl(fleet: str, members: Iterable[int]) -> dict[str, Any]:
              _rule("replay-not-here", "ingress", _PUBLISH + ["delete", "reply"],
                    [f"{f}/**" if fleet else "not/a/fleet/key"], "deny"),
              _rule("liveliness-replies", "ingress", ["reply"], [f"{f}/alive/*"])]
-    subjects = [{"id": "everyone", "cert_common_names": roles(members)},
-                {"id": "vehicles", "cert_common_names": [f"vehicle-{m}" for m in members]}]
-    policies = [{"id": "everyone", "rules": ["deliver", "subscribe"], "subjects": ["everyone"]},
-                {"id": "vehicles", "rules": ["liveliness-replies"], "subjects": ["vehicles"]}]
+    subjects: list[dict[str, Any]] = [{"id": "everyone", "cert_common_names": roles(members)}]
+    policies: list[dict[str, Any]] = [{"id": "everyone", "rules": ["deliver", "subscribe"],
+                                       "subjects": ["everyone"]}]
     for role in ("mission", "tracker", ROUTER_ROLE, "replay"):
         subjects.append({"id": role, "cert_common_names": [role]})
         policies.append({"id": role, "rules": {"router": ["relay", "liveliness-replies"],
                                                "replay": ["replay", "replay-not-here"]}.get(role, [role]),
                          "subjects": [role]})
+    if members:  # Zenoh refuses an empty list of names
+        subjects.append({"id": "vehicles", "cert_common_names": [f"vehicle-{m}" for m in members]})
+        policies.append({"id": "vehicles", "rules": ["liveliness-replies"], "subjects": ["vehicles"]})
     for m in members:
         rules.append(_rule(f"vehicle-{m}", "ingress", ["put"], [f"{f}/vehicles/{m}/*"]))
         rules.append(_rule(f"vehicle-{m}-alive", "ingress", ["liveliness_token"], [f"{f}/alive/{m}"]))

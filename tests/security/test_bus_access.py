@@ -158,3 +158,18 @@ def test_a_foreign_or_expired_certificate_is_refused(sessions: Sessions, authori
     assert inbox.wait_for(marker, lambda: v1.put(*marker), timeout_s=3.0)
     assert forged not in inbox.got
     assert [item for item in heard.got if item != forged] == []  # only its own, delivered locally
+
+
+def test_a_session_without_a_member_list_still_opens_and_receives(sessions: Sessions,
+                                                                  authority: Path,
+                                                                  router: str) -> None:
+    """A replay or a monitor given no fleet file knows no vehicles: its ACL still loads."""
+    from companion.bus import zenoh_config
+
+    from .conftest import settings
+    watcher = sessions.open(zenoh_config(settings(authority, "monitor", connect=[router]),
+                                         "client", "", None))
+    inbox = Inbox(watcher, f"{F}/**")
+    v1 = sessions.role(authority, "vehicle-1", connect=[router])
+    own = (f"{F}/vehicles/1/state", b"v1")
+    assert inbox.wait_for(own, lambda: v1.put(*own))

@@ -1,0 +1,107 @@
+"""A hostile tester during a real secured flight (config/scenarios/short_keeping.toml, ~50 s
+wall): for 6 s from t = 2 s, three intruders publish at 50 Hz a forged state for vehicle 1
+three metres ahead of vehicle 0, a ghost obstacle in the formation's path and mission gos an
+hour ahead and ten seconds early: one with vehicle 3's real credentials (a leaked key), one
+with the monitor's, one with none (plain TCP). None of it reaches a companion or the
+recorder, and the flight is judged as an unattacked one (the tolerances of
+tests/companion/test_live.py against the offline simulator)."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from companion.monitor.codec import BadSample
+from companion.monitor.record import read_recording
+from companion.scenario import load_scenario
+from companion.schema import SCHEMA_VERSION, MissionGo, ObstacleTrack, VehicleState, encode
+from sim.metrics import summarize
+from sim.offline import run_offline
+from sim.runner import LiveRun, RunOptions
+
+ROOT = Path(__file__).resolve().parents[2]
+SHORT = ROOT / "config" / "scenarios" / "short_keeping.toml"
+pytestmark = pytest.mark.timeout(300)
+ATTACK_S = 6.0
+
+
+class Intruders:
+    def __init__(self) -> None:
+        self.sent = 0
+        self.thread: threading.Thread | None = None
+
+    def start(self, run: LiveRun) -> None:
+        self.thread = threading.Thread(target=self._attack, args=(run,), daemon=True)
+        self.thread.start()
+
+    def _sessions(self, run: LiveRun) -> list[zenoh.Session]:
+        plain = zenoh.Config()
+        for key, value in (("mode", "peer"), ("scouting/multicast/enabled", False),
+                           ("connect/endpoints", [f"tcp/127.0.0.1:{run.router_port}"]),
+                           ("listen/endpoints", [])):
+            plain.insert_json5(key, json.dumps(value))
+        return [run.open_role("vehicle-3"), run.open_role("monitor"), zenoh.open(plain)]
+
+    def _attack(self, run: LiveRun) -> None:
+        sessions = self._sessions(run)
+        try:
+            end_s = time.time() + ATTACK_S
+            while time.time() < end_s:
+                lead = run.latest[0]
+                now = time.time()
+                ahead = (lead.position_ned_m[0] + 3.0, *lead.position_ned_m[1:])
+                forged = VehicleState(SCHEMA_VERSION, 1, now, ahead, lead.velocity_ned_mps,
+                                      (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), run.ids.index(1),
+                                      "FORGED", True, 0, "flying")
+                ghost = ObstacleTrack(SCHEMA_VERSION, "ghost", now,
+                                      (lead.position_ned_m[0] + 15.0, *lead.position_ned_m[1:]),
+                                      (0.0, 0.0, 0.0), 5.0, "intruder")
+                for session in sessions:
+                    session.put(run.keys.state(1), encode(forged))
+                    session.put(run.keys.obstacle("ghost"), encode(ghost))
+                    for t0_s in (run.t0_s + 3600.0, run.t0_s - 10.0):
+                        session.put(run.keys.mission, encode(MissionGo(SCHEMA_VERSION, t0_s)))
+                    self.sent += 4
+                time.sleep(0.02)
+        finally:
+            for session in sessions:
+                session.close()
+
+
+def test_spoofing_during_a_secured_flight_changes_nothing(tmp_path: Path) -> None:
+    scenario = load_scenario(SHORT)
+    intruders = Intruders()
+    run = LiveRun(scenario, tmp_path, RunOptions(schedule=[(2.0, intruders.start)]))
+    live = run.run()
+    assert intruders.thread is not None
+    intruders.thread.join(timeout=10.0)
+    assert intruders.sent >= 3 * 4 * 100  # it really tried, for seconds
+
+    # Nobody heard it: not the runner, not the recorder, not a companion.
+    assert not [s for s in run.states if s.mode == "FORGED"]
+    rec = read_recording(tmp_path / "flight.mcap")
+    records = [m.record for m in rec.messages]
+    assert not [r for r in records if isinstance(r, VehicleState) and r.mode == "FORGED"]
+    assert not [r for r in records if isinstance(r, ObstacleTrack) and r.id == "ghost"]
+    assert {r.t0_s for r in records if isinstance(r, MissionGo)} == {run.t0_s}
+    assert not [r for r in records if isinstance(r, BadSample)]
+    logs = "".join((tmp_path / "logs" / f"companion_{i}.log").read_text() for i in run.ids)
+    assert "mission go" not in logs.replace("mission_go_received", "")  # none refused: none came
+    assert logs.count("mission_go_received") == len(run.ids)
+
+    # And the flight is the flight it would have been.
+    assert live["collisions"] == 0 and live["all_arrived"], json.dumps(live, indent=1)
+    assert all(code == 0 for code in live["live"]["exit_codes"].values())
+    assert live["live"]["basis"]["formation"] >= 0.9 * live["live"]["decisions"]
+    offline = summarize(run_offline(scenario).track, scenario.name, scenario.limits.d_safe_m,
+                        scenario.scenario.arrival_radius_m)
+    for vid, off in offline["vehicles"].items():
+        assert abs(live["vehicles"][vid]["arrival_time_s"] - off["arrival_time_s"]) < 1.5
+        assert abs(live["vehicles"][vid]["path_length_m"] - off["path_length_m"]) < 0.08 * off["path_length_m"]
+    assert abs(live["min_obstacle_clearance_m"] - offline["min_obstacle_clearance_m"]) < 0.5
+    assert live["min_separation_m"] > 0.5 * offline["min_separation_m"]

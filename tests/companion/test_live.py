@@ -12,9 +12,9 @@ import pytest
 
 from companion.scenario import load_scenario
 from companion.schema import encode
-from sim.metrics import summarize
-from sim.offline import run_offline
 from sim.runner import LiveRun, RunOptions, run_live
+
+from live_tolerances import assert_like_offline
 
 ROOT = Path(__file__).resolve().parents[2]
 SHORT = ROOT / "config" / "scenarios" / "short_keeping.toml"
@@ -29,17 +29,7 @@ def test_live_flight_is_collision_free_arrives_and_agrees_with_offline(tmp_path)
     assert all(code == 0 for code in stats["exit_codes"].values()), stats["exit_codes"]
     assert stats["decisions"] >= 0.95 * stats["decisions_expected"]  # no missed ticks to speak of
     assert stats["basis"]["formation"] >= 0.9 * stats["decisions"]  # the consensus held
-    offline = summarize(run_offline(scenario).track, scenario.name, scenario.limits.d_safe_m,
-                        scenario.scenario.arrival_radius_m)
-    # Tolerances (README.md, "Live vs offline"), measured live vs offline: arrival 0.5-0.6 s later,
-    # paths 5 % longer (the emulated PX4 follows acceleration with a lag and drag, and the live
-    # run starts from a hover near, not at, the start), clearance within 0.03 m, separation
-    # 6.1-6.8 m vs 9.7 m (lag bends the live cross more).
-    for vid, off in offline["vehicles"].items():
-        assert abs(live["vehicles"][vid]["arrival_time_s"] - off["arrival_time_s"]) < 1.5
-        assert abs(live["vehicles"][vid]["path_length_m"] - off["path_length_m"]) < 0.08 * off["path_length_m"]
-    assert abs(live["min_obstacle_clearance_m"] - offline["min_obstacle_clearance_m"]) < 0.5
-    assert live["min_separation_m"] > 0.5 * offline["min_separation_m"]
+    assert_like_offline(live, scenario)
     assert (tmp_path / "summary.json").exists() and (tmp_path / "trajectory.csv").exists()
 
 

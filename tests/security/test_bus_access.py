@@ -7,6 +7,7 @@ forbidden samples did not shows they were dropped, not just slow."""
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -117,13 +118,19 @@ def _plain_tcp(router: str) -> zenoh.Config:
 @pytest.mark.parametrize("intruder", ["plain tcp", "tls without a certificate"])
 def test_a_process_without_credentials_can_neither_receive_nor_publish(
         sessions: Sessions, authority: Path, router: str, intruder: str) -> None:
+    # Peer mode opens without a link (it keeps trying), so the intruder gets every chance.
+    config = _plain_tcp(router) if intruder == "plain tcp" else _tls_without_certificate(authority, router)
+    _shut_out(sessions, authority, router, lambda: sessions.open(config))
+
+
+def _shut_out(sessions: Sessions, authority: Path, router: str,
+              open_spy: Callable[[], zenoh.Session]) -> None:
+    """While vehicle 1 really flies, the spy hears none of it and none of its puts arrive."""
     v1 = sessions.role(authority, "vehicle-1", connect=[router])
     inbox = Inbox(sessions.role(authority, "vehicle-0", connect=[router]), f"{F}/**")
     own = (f"{F}/vehicles/1/state", b"v1")
     assert inbox.wait_for(own, lambda: v1.put(*own))
-    # Peer mode opens without a link (it keeps trying), so the intruder gets every chance.
-    config = _plain_tcp(router) if intruder == "plain tcp" else _tls_without_certificate(authority, router)
-    spy = sessions.open(config)
+    spy = open_spy()
     heard = Inbox(spy, "**")
     forged = (f"{F}/vehicles/1/state", b"intruder")
     for _ in range(40):
@@ -144,20 +151,8 @@ def test_a_foreign_or_expired_certificate_is_refused(sessions: Sessions, authori
     with pytest.raises(zenoh.ZError, match="Unable to connect"):
         sessions.role(directory, "vehicle-1", connect=[router], ca_from=authority)
     # As a peer it opens, but hears nothing and nothing it says arrives.
-    v1 = sessions.role(authority, "vehicle-1", connect=[router])
-    inbox = Inbox(sessions.role(authority, "vehicle-0", connect=[router]), f"{F}/**")
-    own = (f"{F}/vehicles/1/state", b"v1")
-    assert inbox.wait_for(own, lambda: v1.put(*own))
-    spy = sessions.role(directory, "vehicle-1", mode="peer", connect=[router], ca_from=authority)
-    heard = Inbox(spy, "**")
-    forged = (f"{F}/vehicles/1/state", b"foreign")
-    for _ in range(40):
-        spy.put(*forged)
-        v1.put(*own)
-    marker = (own[0], b"marker")
-    assert inbox.wait_for(marker, lambda: v1.put(*marker), timeout_s=3.0)
-    assert forged not in inbox.got
-    assert [item for item in heard.got if item != forged] == []  # only its own, delivered locally
+    _shut_out(sessions, authority, router, lambda: sessions.role(
+        directory, "vehicle-1", mode="peer", connect=[router], ca_from=authority))
 
 
 def test_a_session_without_a_member_list_still_opens_and_receives(sessions: Sessions,

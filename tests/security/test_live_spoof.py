@@ -20,9 +20,9 @@ from companion.monitor.codec import BadSample
 from companion.monitor.record import read_recording
 from companion.scenario import load_scenario
 from companion.schema import SCHEMA_VERSION, MissionGo, ObstacleTrack, VehicleState, encode
-from sim.metrics import summarize
-from sim.offline import run_offline
 from sim.runner import LiveRun, RunOptions
+
+from live_tolerances import assert_like_offline
 
 ROOT = Path(__file__).resolve().parents[2]
 SHORT = ROOT / "config" / "scenarios" / "short_keeping.toml"
@@ -98,10 +98,4 @@ def test_spoofing_during_a_secured_flight_changes_nothing(tmp_path: Path) -> Non
     assert live["collisions"] == 0 and live["all_arrived"], json.dumps(live, indent=1)
     assert all(code == 0 for code in live["live"]["exit_codes"].values())
     assert live["live"]["basis"]["formation"] >= 0.9 * live["live"]["decisions"]
-    offline = summarize(run_offline(scenario).track, scenario.name, scenario.limits.d_safe_m,
-                        scenario.scenario.arrival_radius_m)
-    for vid, off in offline["vehicles"].items():
-        assert abs(live["vehicles"][vid]["arrival_time_s"] - off["arrival_time_s"]) < 1.5
-        assert abs(live["vehicles"][vid]["path_length_m"] - off["path_length_m"]) < 0.08 * off["path_length_m"]
-    assert abs(live["min_obstacle_clearance_m"] - offline["min_obstacle_clearance_m"]) < 0.5
-    assert live["min_separation_m"] > 0.5 * offline["min_separation_m"]
+    assert_like_offline(live, scenario)

@@ -10,8 +10,9 @@ key path, e.g. ``fleet.toml (vehicle 2): Expected `float`, got `str` - at `$.mis
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 import msgspec
 
@@ -130,16 +131,20 @@ def default_mavlink_url(vehicle_id: int) -> str:
     return f"udpin://0.0.0.0:{MAVLINK_BASE_PORT + vehicle_id}"
 
 
-def load_config(path: str | Path, vehicle_id: int) -> CompanionConfig:
-    """Read the fleet file, apply vehicle ``vehicle_id``'s overrides, check every value."""
-    path = Path(path)
-    where = f"{path} (vehicle {vehicle_id})"
+def _read_fleet(path: Path) -> FleetFile:
     try:
-        fleet = msgspec.toml.decode(path.read_bytes(), type=FleetFile)
+        return msgspec.toml.decode(path.read_bytes(), type=FleetFile)
     except FileNotFoundError as exc:
         raise ConfigError(f"{path}: no such config file") from exc
     except (msgspec.ValidationError, msgspec.DecodeError) as exc:
         raise ConfigError(f"{path}: {exc}") from exc
+
+
+def load_config(path: str | Path, vehicle_id: int) -> CompanionConfig:
+    """Read the fleet file, apply vehicle ``vehicle_id``'s overrides, check every value."""
+    path = Path(path)
+    where = f"{path} (vehicle {vehicle_id})"
+    fleet = _read_fleet(path)
     ids = sorted(v.id for v in fleet.vehicles)
     if len(set(ids)) != len(ids):
         raise ConfigError(f"{path}: vehicle ids must be unique - at `$.vehicles`")
@@ -157,33 +162,32 @@ def load_config(path: str | Path, vehicle_id: int) -> CompanionConfig:
            for table in ("zenoh", "control", "mission", "limits")},
     }
     _resolve_tls_paths(merged["zenoh"], path.parent)
+    return _checked(merged, CompanionConfig, check, where)
+
+
+_T = TypeVar("_T")
+
+
+def _checked(raw: dict[str, Any], kind: type[_T], checker: Callable[[_T], list[str]],
+             where: str) -> _T:
+    """``raw`` as a ``kind``, with every problem ``checker`` finds raised, naming ``where``."""
     try:
-        config = msgspec.convert(merged, CompanionConfig)
+        value = msgspec.convert(raw, kind)
     except msgspec.ValidationError as exc:
         raise ConfigError(f"{where}: {exc}") from exc
-    problems = check(config)
+    problems = checker(value)
     if problems:
         raise ConfigError(f"{where}: " + "; ".join(problems))
-    return config
+    return value
 
 
 def load_fleet_zenoh(path: str | Path) -> ZenohSettings:
     """The fleet file's top-level [zenoh] alone: the bus as a non-vehicle (a monitor) joins it,
     with the top level's credentials, not a vehicle's."""
     path = Path(path)
-    try:
-        fleet = msgspec.toml.decode(path.read_bytes(), type=FleetFile)
-        table = dict(fleet.zenoh)
-        _resolve_tls_paths(table, path.parent)
-        settings = msgspec.convert(table, ZenohSettings)
-    except FileNotFoundError as exc:
-        raise ConfigError(f"{path}: no such config file") from exc
-    except (msgspec.ValidationError, msgspec.DecodeError) as exc:
-        raise ConfigError(f"{path}: {exc}") from exc
-    problems = check_zenoh(settings)
-    if problems:
-        raise ConfigError(f"{path}: " + "; ".join(problems))
-    return settings
+    table = dict(_read_fleet(path).zenoh)
+    _resolve_tls_paths(table, path.parent)
+    return _checked(table, ZenohSettings, check_zenoh, str(path))
 
 
 def _resolve_tls_paths(zenoh: dict[str, Any], folder: Path) -> None:

@@ -91,7 +91,8 @@ def test_spoofing_during_a_secured_flight_changes_nothing(tmp_path: Path) -> Non
     assert {r.t0_s for r in records if isinstance(r, MissionGo)} == {run.t0_s}
     assert not [r for r in records if isinstance(r, BadSample)]
     logs = "".join((tmp_path / "logs" / f"companion_{i}.log").read_text() for i in run.ids)
-    assert "mission go" not in logs.replace("mission_go_received", "")  # none refused: none came
+    assert "refused: a second mission go" not in logs  # none refused by a companion: none came
+    assert "refused: a mission go more than" not in logs
     assert logs.count("mission_go_received") == len(run.ids)
 
     # And the flight is the flight it would have been.

@@ -190,8 +190,8 @@ async def test_replay_puts_a_recording_back_on_the_bus_with_its_vehicles_coming_
     source = BusSource(model, ZenohSettings(mode="client", connect=[router], insecure=True),
                        asyncio.get_running_loop())
     try:
-        replay = procs.spawn([sys.executable, "-m", "sim.cli", "replay", str(path), "--insecure", "--fleet",
-                              replayed, "--mode", "client", "--connect", router, "--speed", "2",
+        replay = procs.spawn([sys.executable, "-m", "sim.cli", "replay", str(path), "--insecure",
+                              "--fleet", replayed, "--mode", "client", "--connect", router, "--speed", "2",
                               "--wait-s", "0.5"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         await until(lambda: [health(model, v) for v in range(3)] == ["ok"] * 3
                     and model.t0_s is not None and "crosser" in model.obstacles, 5.0, "replayed")

@@ -26,8 +26,8 @@ import zenoh
 
 from companion import pki
 from companion.bus import zenoh_config
-from companion.config import ZenohSettings
 from companion.scenario import load_scenario
+from companion.security import role_settings
 from companion.schema import SCHEMA_VERSION, VehicleState, encode
 from sim.ports import free_tcp_port
 from sim.runner import RunOptions, run_live
@@ -36,20 +36,13 @@ ROOT = Path(__file__).resolve().parents[1]
 FLEET = "bench"
 
 
-def _settings(directory: Path | None, role: str, **endpoints: list[str]) -> ZenohSettings:
-    if directory is None:
-        return ZenohSettings(insecure=True, **endpoints)
-    c = pki.credentials(directory, role)
-    return ZenohSettings(tls_ca=str(c.ca_pem), tls_certificate=str(c.certificate_pem),
-                         tls_private_key=str(c.private_key_pem), **endpoints)
-
-
 def bus_latency_ms(directory: Path | None, trips: int = 3000, warmup: int = 200) -> np.ndarray:
     scheme = "tcp" if directory is None else "tls"
     endpoint = f"{scheme}/127.0.0.1:{free_tcp_port()}"
 
     def open_as(role: str, mode: str, **endpoints: list[str]) -> zenoh.Session:
-        return zenoh.open(zenoh_config(_settings(directory, role, **endpoints), mode, FLEET, [0, 1]))
+        return zenoh.open(zenoh_config(role_settings(directory, role, **endpoints), mode, FLEET,
+                                          [0, 1]))
 
     router = open_as("router", "router", listen=[endpoint])
     a = open_as("vehicle-0", "client", connect=[endpoint])

@@ -24,6 +24,7 @@ the certificate, and receivers refuse a payload whose id differs from its key's
 
 from __future__ import annotations
 
+import argparse
 import json
 import logging
 from collections.abc import Iterable
@@ -32,10 +33,11 @@ from typing import Any
 
 import zenoh
 
+from . import pki
 from .config import ConfigError, ZenohSettings
 from .logs import event
 
-__all__ = ["ROUTER_ROLE", "acl", "apply", "roles"]
+__all__ = ["ROUTER_ROLE", "acl", "add_credential_arguments", "apply", "role_settings", "roles"]
 
 log = logging.getLogger("companion.security")
 
@@ -90,6 +92,26 @@ def acl(fleet: str, members: Iterable[int]) -> dict[str, Any]:
                          "subjects": [f"vehicle-{m}"]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}
+
+
+def role_settings(credentials: Path | None, role: str, **fields: Any) -> ZenohSettings:
+    """Settings of a process that speaks as ``role`` with the credentials in ``credentials``
+    (a `companion pki` folder: ``ca.pem``, ``<role>.pem``, ``<role>.key``); None: insecure."""
+    if credentials is None:
+        return ZenohSettings(insecure=True, **fields)
+    c = pki.credentials(credentials, role)
+    return ZenohSettings(tls_ca=str(c.ca_pem), tls_certificate=str(c.certificate_pem),
+                         tls_private_key=str(c.private_key_pem), **fields)
+
+
+def add_credential_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--credentials DIR`` or ``--insecure``: one of them is required (secure by default)."""
+    group = parser.add_mutually_exclusive_group(required=True)
+    group.add_argument("--credentials", type=Path, metavar="DIR",
+                       help="a `companion pki` folder: ca.pem and this process's role's "
+                            "certificate and key (README \"Security\")")
+    group.add_argument("--insecure", action="store_true",
+                       help="plain TCP without credentials or access control (warned)")
 
 
 def _existing(path: str, key: str) -> str:

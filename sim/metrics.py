@@ -9,6 +9,7 @@ between two samples cannot hide.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -16,7 +17,7 @@ from numpy.typing import NDArray
 
 from .track import Arr, Track
 
-__all__ = ["segment_min_distance", "summarize"]
+__all__ = ["gaps", "segment_min_distance", "summarize"]
 
 
 def segment_min_distance(rel_ned_m: Arr) -> Arr:
@@ -51,8 +52,20 @@ def _nanmin(x: Arr) -> float | None:
     return None if x.size == 0 or np.all(np.isnan(x)) else float(np.nanmin(x))
 
 
-def summarize(track: Track, scenario: str, d_safe_m: float, arrival_radius_m: float) -> dict[str, Any]:
-    """The ``summary.json`` object; its keys are a contract other tools rely on."""
+def gaps(t_s: Arr, observed: NDArray[np.bool_]) -> list[list[float]]:
+    """The intervals ``[first, last]`` (grid times) where ``observed`` is false."""
+    edges = np.diff(np.concatenate([[0], (~observed).astype(np.int8), [0]]))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+    return [[round(float(t_s[a]), 3), round(float(t_s[b]), 3)] for a, b in zip(starts, ends)]
+
+
+def summarize(track: Track, scenario: str, d_safe_m: float, arrival_radius_m: float,
+              faults: Sequence[str] = (), unready: Sequence[int] = ()) -> dict[str, Any]:
+    """The ``summary.json`` object; its keys are a contract other tools rely on.
+
+    ``faults`` (runner faults, bus outages, a truncated recording, vehicles not ready) and each
+    vehicle's ``gaps_s`` (grid intervals without a state: not judged there) say what the
+    numbers do not cover."""
     t = track.t_s
     veh = track.vehicle_ned_m
     m, n = len(track.vehicle_ids), len(track.obstacle_ids)
@@ -77,6 +90,7 @@ def summarize(track: Track, scenario: str, d_safe_m: float, arrival_radius_m: fl
             "min_obstacle_distance_m": {oid: _nanmin(obstacle_dist[:, k, o])
                                         for o, oid in enumerate(track.obstacle_ids)},
             "min_neighbour_distance_m": _nanmin(pair_dist[:, k, :]) if m > 1 else None,
+            "gaps_s": gaps(t, ~np.isnan(veh[:, k, 0])),
         }
     clearance = obstacle_dist - track.obstacle_radius_m
     return {
@@ -87,4 +101,6 @@ def summarize(track: Track, scenario: str, d_safe_m: float, arrival_radius_m: fl
         "min_separation_m": _nanmin(pair_dist) if m > 1 else None,
         "all_arrived": all(v["arrived"] for v in vehicles.values()),
         "vehicles": vehicles,
+        "faults": list(faults),
+        "unready": list(unready),
     }

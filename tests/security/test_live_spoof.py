@@ -52,7 +52,8 @@ class Intruders:
         try:
             end_s = time.time() + ATTACK_S
             while time.time() < end_s:
-                lead = run.latest[0]
+                with run._lock:
+                    lead = next(s for s in reversed(run.states) if s.id == 0)
                 now = time.time()
                 ahead = (lead.position_ned_m[0] + 3.0, *lead.position_ned_m[1:])
                 forged = VehicleState(SCHEMA_VERSION, 1, now, ahead, lead.velocity_ned_mps,

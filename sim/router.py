@@ -1,0 +1,95 @@
+"""``fleet-sim router``: a standalone Zenoh router for a fleet's bus.
+
+A process of its own so that nothing else dies with it: companions and mission control are
+peers connected to it, they notice its loss at once (``bus_lost``), keep avoiding on what
+they last heard, and rejoin a router restarted on the same endpoint within a second or so.
+Mode router, multicast scouting off, explicit endpoints; runs until SIGTERM, SIGINT or SIGHUP
+and exits 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import threading
+from pathlib import Path
+
+import zenoh
+
+from companion.bus import zenoh_config
+from companion.config import ConfigError, ZenohSettings, check_zenoh
+from companion.logs import event, setup
+from companion.pki import PkiError
+from companion.security import ROUTER_ROLE, add_credential_arguments, role_settings
+
+__all__ = ["add_arguments", "serve", "main_from_args", "STOP_SIGNALS"]
+
+#: The signals every fleet-sim process treats as "stop cleanly".
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
+
+
+def settings(listen: list[str], connect: list[str], credentials: Path | None = None,
+             role: str = ROUTER_ROLE) -> ZenohSettings:
+    """The endpoints of ``role`` (with its credentials from ``credentials``, a `companion pki`
+    folder; None: insecure), checked like a fleet file's ``[zenoh]`` (exit 2 if malformed)."""
+    import msgspec
+
+    try:
+        checked = msgspec.convert({"listen": listen, "connect": connect}, ZenohSettings)
+        settings = msgspec.structs.replace(role_settings(credentials, role), listen=checked.listen,
+                                           connect=checked.connect)
+    except PkiError as exc:
+        raise ConfigError(f"fleet-sim: --credentials: {exc}") from exc
+    except msgspec.ValidationError as exc:
+        raise ConfigError(f"fleet-sim router: {exc} (endpoints look like tcp/127.0.0.1:7447)"
+                          .replace("$.listen", "--listen").replace("$.connect", "--connect"))
+    problems = check_zenoh(settings)
+    if problems:
+        raise ConfigError("fleet-sim: " + "; ".join(problems).replace("$.zenoh.", "--"))
+    return settings
+
+
+def serve(listen: list[str], connect: list[str], stop: threading.Event | None = None,
+          credentials: Path | None = None, fleet: str = "", members: list[int] = ()) -> int:
+    """Run a router on ``listen`` (chained to ``connect``) until a stop signal or ``stop``;
+    secured with ``credentials`` and the access control of ``fleet`` with these ``members``."""
+    checked = settings(listen, connect, credentials)  # bad endpoints: exit 2 before anything starts
+    log = setup("fleet-sim.router")
+    stop = stop or threading.Event()
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, lambda signum, frame: stop.set())
+    session = zenoh.open(zenoh_config(checked, "router", fleet, members))
+    event(log, "router_started", listen=listen, connect=connect, zid=str(session.info.zid()))
+    try:
+        stop.wait()
+    finally:
+        session.close()
+        event(log, "router_stopped", why="signal")
+    return 0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--listen", action="append", required=True, metavar="ENDPOINT",
+                        help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")
+    parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                        help="another router to chain to (repeatable)")
+    parser.add_argument("--fleet", default="", help="the fleet whose keys its access control "
+                        "guards (default: any fleet)")
+    parser.add_argument("--vehicles", type=_ids, default=[], metavar="ID,ID,...",
+                        help="the fleet's vehicle ids (each vehicle-<id> may publish its own keys)")
+    add_credential_arguments(parser)
+
+
+def _ids(text: str) -> list[int]:
+    try:
+        ids = [int(x) for x in text.split(",") if x]
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected ids like 0,1,2, got {text!r}") from exc
+    if any(i < 0 for i in ids):
+        raise argparse.ArgumentTypeError(f"ids are >= 0, got {text!r}")
+    return ids
+
+
+def main_from_args(args: argparse.Namespace) -> int:
+    return serve(args.listen, args.connect, credentials=args.credentials, fleet=args.fleet,
+                 members=args.vehicles)

@@ -9,8 +9,9 @@ key path, e.g. ``fleet.toml (vehicle 2): Expected `float`, got `str` - at `$.mis
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, TypeVar
 
 import msgspec
 
@@ -48,6 +49,13 @@ class ZenohSettings(_Strict):
     listen: list[Endpoint] = []
     #: Multicast scouting is off by default: explicit endpoints open in milliseconds.
     multicast_scouting: bool = False
+    #: Mutual TLS (README "Security"): the fleet authority's certificate and this process's
+    #: certificate and private key, PEM files (relative paths: to the fleet file's folder).
+    tls_ca: str = ""
+    tls_certificate: str = ""
+    tls_private_key: str = ""
+    #: No authentication and no access control (an isolated test bench only; warns at start).
+    insecure: bool = False
 
 
 class Control(_Strict):
@@ -177,14 +185,57 @@ def load_config(path: str | Path, vehicle_id: int) -> CompanionConfig:
         **{table: {**getattr(fleet, table), **getattr(entry, table)}
            for table in ("zenoh", "control", "mission", "limits")},
     }
+    _resolve_tls_paths(merged["zenoh"], path.parent)
+    return _checked(merged, CompanionConfig, check, where)
+
+
+_T = TypeVar("_T")
+
+
+def _checked(raw: dict[str, Any], kind: type[_T], checker: Callable[[_T], list[str]],
+             where: str) -> _T:
+    """``raw`` as a ``kind``, with every problem ``checker`` finds raised, naming ``where``."""
     try:
-        config = msgspec.convert(merged, CompanionConfig)
+        value = msgspec.convert(raw, kind)
     except msgspec.ValidationError as exc:
         raise ConfigError(f"{where}: {exc}{_hint(exc)}") from exc
-    problems = check(config)
+    problems = checker(value)
     if problems:
         raise ConfigError(f"{where}: " + "; ".join(problems))
-    return config
+    return value
+
+
+def load_fleet_zenoh(path: str | Path) -> ZenohSettings:
+    """The fleet file's top-level [zenoh] alone: the bus as a non-vehicle (a monitor) joins it,
+    with the top level's credentials, not a vehicle's."""
+    path = Path(path)
+    table = dict(read_fleet_file(path).zenoh)
+    _resolve_tls_paths(table, path.parent)
+    return _checked(table, ZenohSettings, check_zenoh, str(path))
+
+
+def _resolve_tls_paths(zenoh: dict[str, Any], folder: Path) -> None:
+    for key in ("tls_ca", "tls_certificate", "tls_private_key"):
+        value = zenoh.get(key)
+        if isinstance(value, str) and value and not Path(value).is_absolute():
+            zenoh[key] = str(folder / value)
+
+
+def check_zenoh(z: ZenohSettings) -> list[str]:
+    """Bus problems: secured unless explicitly insecure, TLS endpoints when secured."""
+    tls = {"tls_ca": z.tls_ca, "tls_certificate": z.tls_certificate,
+           "tls_private_key": z.tls_private_key}
+    if z.insecure:
+        return ["insecure = true with TLS credentials: choose one - at `$.zenoh.insecure`"] \
+            if any(tls.values()) else []
+    missing = [key for key, value in tls.items() if not value]
+    problems = [f"the bus needs credentials ({', '.join(missing)}: see `companion pki` and README "
+                f"\"Security\") or an explicit insecure = true - at `$.zenoh.{missing[0]}`"] \
+        if missing else []
+    for key, endpoints in (("connect", z.connect), ("listen", z.listen)):
+        problems += [f"a secured bus speaks TLS only: expected tls/HOST:PORT, got {e!r} "
+                     f"- at `$.zenoh.{key}`" for e in endpoints if not e.startswith("tls/")]
+    return problems
 
 
 def check(c: CompanionConfig) -> list[str]:
@@ -208,6 +259,7 @@ def check(c: CompanionConfig) -> list[str]:
                         f"{lat}, {lon} - at `$.fleet.origin`")
     if "://" not in c.mavlink_url:
         problems.append(f"expected a URL like udpin://0.0.0.0:14540, got {c.mavlink_url!r} - at `$.mavlink_url`")
+    problems += check_zenoh(c.zenoh)
     if c.zenoh.mode == "client" and not c.zenoh.connect:
         problems.append("client mode needs at least one endpoint - at `$.zenoh.connect`")
     try:

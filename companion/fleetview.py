@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from .avoidance import FormationState, Spheres
+from .plausibility import Plausibility
 from .schema import ObstacleTrack, VehicleState
 
 #: A state from further in the future than this (clock skew, forged) is refused.
@@ -55,6 +56,7 @@ class Added(enum.Enum):
     FROM_FUTURE = "measured in the future (clock skew or forged)"
     WRONG_INDEX = "member disagrees on the member order"
     BAD_RADIUS = "radius not positive"
+    IMPLAUSIBLE = "moved further than its limits allow"
 
     def __bool__(self) -> bool:
         return self is Added.ADDED
@@ -107,7 +109,8 @@ class _History:
 class FleetView:
     def __init__(self, members: list[int], own_id: int, period_s: float, snapshot_lag_s: float,
                  staleness_s: float, history_s: float, forget_s: float = 10.0,
-                 brake_mps2: tuple[float, float, float] = (3.0, 3.0, 3.0)) -> None:
+                 brake_mps2: tuple[float, float, float] = (3.0, 3.0, 3.0),
+                 v_max_mps: float = 20.0) -> None:
         self.members = sorted(members)
         self.own_id = own_id
         self.period_s = period_s
@@ -120,12 +123,18 @@ class FleetView:
         self.vehicles: dict[int, _History] = {}
         self.obstacles: dict[str, _History] = {}
         self.refused = 0
+        #: Teleporting states and tracks are refused (:mod:`companion.plausibility`).
+        self.plausible = Plausibility(v_max_mps, brake_mps2)
+        #: Why the last refused sample was refused, in detail.
+        self.refused_why = ""
 
     def add_state(self, state: VehicleState, now_s: float) -> Added:
         if state.t_meas_s > now_s + FUTURE_TOLERANCE_S:
             return self._refuse(Added.FROM_FUTURE)
         if state.id in self.members and state.index != self.members.index(state.id):
             return self._refuse(Added.WRONG_INDEX)
+        if (why := self.plausible.check(state)) is not None:
+            return self._refuse(Added.IMPLAUSIBLE, why)
         return _added(self.vehicles.setdefault(state.id, _History()).add(
             state.t_meas_s, state, self.history_s))
 
@@ -134,11 +143,14 @@ class FleetView:
             return self._refuse(Added.FROM_FUTURE)
         if track.radius_m <= 0:
             return self._refuse(Added.BAD_RADIUS)
+        if (why := self.plausible.check(track)) is not None:
+            return self._refuse(Added.IMPLAUSIBLE, why)
         return _added(self.obstacles.setdefault(track.id, _History()).add(
             track.t_meas_s, track, self.history_s))
 
-    def _refuse(self, why: Added) -> Added:
+    def _refuse(self, why: Added, detail: str = "") -> Added:
         self.refused += 1
+        self.refused_why = detail or why.value
         return why
 
     def snapshot_time(self, now_s: float) -> float:

@@ -30,15 +30,17 @@ import zenoh
 
 from companion.bus import Keys, zenoh_config
 from companion.buslink import BusLink
-from companion.config import ZenohSettings
 from companion.logs import event, setup
+from companion.plausibility import Plausibility
 from companion.scenario import Scenario
+from companion.security import add_credential_arguments
 from companion.schema import (SCHEMA_VERSION, BadPayload, DecisionMsg, MissionGo, VehicleState,
                               decode, encode)
 
 from .metrics import Timing
 from .obstacles import ObstaclePublisher
 from .outputs import unflown_summary, write_outputs
+from .router import settings
 from .tether import parent_gone
 from .track import Track, scenario_obstacles, time_grid, track_from_states
 
@@ -75,10 +77,16 @@ class Mission:
     """One flight's mission control; :meth:`run` always writes the outputs."""
 
     def __init__(self, scenario: Scenario, out_dir: Path, fleet: str, connect: list[str],
-                 options: MissionOptions = MissionOptions(), listen: list[str] | None = None) -> None:
+                 options: MissionOptions = MissionOptions(), listen: list[str] | None = None,
+                 credentials: Path | None = None) -> None:
         self.scenario, self.out_dir, self.opt = scenario, Path(out_dir), options
         self.keys = Keys(fleet)
         self.connect, self.listen = connect, listen or []
+        #: A `companion pki` folder (None: insecure): mission control, the tracker and the
+        #: recorder each speak with their own role's credentials, on sessions of their own.
+        self.credentials = credentials
+        #: The states the summary is built from pass the plausibility gate (never forged truth).
+        self.plausible = Plausibility(scenario.limits.v_max, scenario.limits.accel_max)
         self.ids = [v.id for v in scenario.vehicles]
         self.heard = _Heard()
         self.t0_s: float | None = None
@@ -102,6 +110,9 @@ class Mission:
             return
         with self._lock:
             if isinstance(payload, VehicleState):
+                if self.plausible.check(payload) is not None:
+                    self.heard.bad_payloads += 1
+                    return
                 self.heard.states.append(payload)
                 self.heard.latest[payload.id] = payload
             elif isinstance(payload, DecisionMsg):
@@ -118,15 +129,19 @@ class Mission:
 
         self.out_dir.mkdir(parents=True, exist_ok=True)
         s = self.scenario
-        session = zenoh.open(zenoh_config(ZenohSettings(connect=self.connect, listen=self.listen),
-                                          mode="peer"))
+        sessions = {role: zenoh.open(zenoh_config(
+            settings(self.listen, self.connect, self.credentials, role), "peer", self.keys.fleet,
+            self.ids)) for role in ("mission", "tracker", "monitor")}
+        session = sessions["monitor"]
         subscriber = session.declare_subscriber(self.keys.vehicles, self._on_sample)
-        recorder = Recorder(self.out_dir / "flight.mcap", self.keys.fleet,
-                            self.flight_metadata()).attach(session)
+        recorder = Recorder(self.out_dir / "flight.mcap", self.keys.fleet, self.flight_metadata(),
+                            plausibility=Plausibility(s.limits.v_max, s.limits.accel_max)
+                            ).attach(session)
         link = BusLink(session, self.log)
         delay = s.scenario.comm_delay_s if self.opt.obstacle_delay_s is None \
             else self.opt.obstacle_delay_s
-        obstacles = ObstaclePublisher(session, self.keys, s, self.opt.obstacle_rate_hz, delay)
+        obstacles = ObstaclePublisher(sessions["tracker"], self.keys, s, self.opt.obstacle_rate_hz,
+                                      delay)
         event(self.log, "mission_started", fleet=self.keys.fleet, connect=self.connect,
               vehicles=self.ids)
         obstacles.start()
@@ -135,12 +150,13 @@ class Mission:
                 self.t0_s = time.time() + 1.0
                 obstacles.t0_s = self.t0_s
                 event(self.log, "mission_go", t0_s=self.t0_s)
-                self._fly(stop, session, link, recorder)
+                self._fly(stop, sessions["mission"], link, recorder)
         finally:
             obstacles.stop()
             subscriber.undeclare()
             recorder.close()
-            session.close()
+            for role_session in sessions.values():
+                role_session.close()
         self.faults += [o.describe(self.t0_s) for o in link.outages]
         summary = self.write_outputs()
         ok = summary["collisions"] == 0 and summary["all_arrived"]
@@ -285,6 +301,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         default=READY_TIMEOUT_S, help="give up waiting for every vehicle to be "
                         f"ready after this long (default {READY_TIMEOUT_S:g})")
     parser.add_argument("--show", action="store_true", help="print the fleet once a second")
+    add_credential_arguments(parser)
 
 
 def main_from_args(args: argparse.Namespace) -> int:
@@ -293,7 +310,7 @@ def main_from_args(args: argparse.Namespace) -> int:
     from companion.config import ConfigError, FleetInfo
     from companion.scenario import load_scenario
 
-    from .router import STOP_SIGNALS, settings
+    from .router import STOP_SIGNALS
 
     scenario = load_scenario(args.scenario)
     fleet = args.fleet or scenario.name
@@ -302,10 +319,10 @@ def main_from_args(args: argparse.Namespace) -> int:
     except msgspec.ValidationError as exc:
         raise ConfigError(f"fleet-sim mission: --fleet {fleet!r}: {exc}; names are Zenoh key "
                           f"chunks (letters, digits, '_', '.', '-')") from exc
-    endpoints = settings(args.listen, args.connect)
+    endpoints = settings(args.listen, args.connect, args.credentials, "mission")
     mission = Mission(scenario, Path(args.out), fleet, endpoints.connect, MissionOptions(
         args.obstacle_rate_hz, args.obstacle_delay_s, args.extra_time_s, args.ready_timeout_s,
-        args.show), endpoints.listen)
+        args.show), endpoints.listen, args.credentials)
     stop = threading.Event()
 
     def on_signal(signum: int, frame: object) -> None:

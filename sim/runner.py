@@ -35,8 +35,10 @@ import msgspec
 import numpy as np
 import zenoh
 
+from companion import pki
 from companion.bus import Keys, zenoh_config
-from companion.config import ZenohSettings
+from companion.plausibility import Plausibility
+from companion.security import role_settings
 from companion.scenario import Scenario, ScenarioError, save_scenario
 from companion.schema import BadPayload, DecisionMsg, MissionGo, VehicleState, decode
 
@@ -80,6 +82,12 @@ class RunOptions:
     #: PX4 parameter overrides for every emulated vehicle (e.g. COM_OBL_RC_ACT).
     emulator_params: dict[str, float] = field(default_factory=dict)
     ready_timeout_s: float = READY_TIMEOUT_S
+    #: Fly on a plain TCP bus without credentials or access control (warned at start).
+    insecure: bool = False
+
+
+#: Every role of a flight other than the vehicles (README "Security").
+FLIGHT_ROLES = ("router", "mission", "tracker", "monitor", "replay")
 
 
 class LiveRun:
@@ -97,7 +105,10 @@ class LiveRun:
         self.keys = Keys(scenario.name)
         self.log_dir = self.out_dir / "logs"
         self.router_port = free_tcp_port()
-        self.router_endpoint = f"tcp/127.0.0.1:{self.router_port}"
+        self.scheme = "tcp" if options.insecure else "tls"
+        self.router_endpoint = f"{self.scheme}/127.0.0.1:{self.router_port}"
+        self.listen_any = LOOPBACK_ANY.replace("tcp/", f"{self.scheme}/")
+        self.pki_dir = self.out_dir / "pki"
         self.api_remote_base = free_udp_block(len(self.ids))
         self.api_bind_base = free_udp_block(len(self.ids))
         self.fleet_file = self.out_dir / "fleet.toml"
@@ -110,6 +121,8 @@ class LiveRun:
         self.session: zenoh.Session | None = None
         #: Children that died or misbehaved unexpectedly, and signals that stopped the run.
         self.faults: list[str] = []
+        #: States the runner refused as implausible (never the flight's truth).
+        self.plausible = Plausibility(scenario.limits.v_max, scenario.limits.accel_max)
         self._lock = threading.Lock()
 
     @property
@@ -128,7 +141,7 @@ class LiveRun:
             "fleet": {"name": self.keys.fleet},
             # Peers link to each other directly (the router only introduces them: in Zenoh's
             # peer-to-peer mode it does not forward between peers), on loopback locators.
-            "zenoh": {"mode": "peer", "connect": [self.router_endpoint], "listen": [LOOPBACK_ANY]},
+            "zenoh": self.bus_table(),
             "control": {"rate_hz": 1.0 / s.scenario.dt_s, **self.opt.control},
             "mission": {"takeoff_alt_m": float(np.clip(lowest_start_alt_m / 2, 2.5, 10.0)),
                         "arrival_radius_m": s.scenario.arrival_radius_m,
@@ -136,10 +149,38 @@ class LiveRun:
                         **self.opt.mission},
             "limits": {k: v for k, v in msgspec.to_builtins(s.limits).items() if v is not None},
             "vehicles": [{"id": v.id, "start": list(v.start), "target": list(v.target),
-                          "mavlink_url": f"udpin://127.0.0.1:{self.api_remote_base + v.id}"}
+                          "mavlink_url": f"udpin://127.0.0.1:{self.api_remote_base + v.id}",
+                          **({} if self.opt.insecure else
+                             {"zenoh": _credentials(f"vehicle-{v.id}")})}
                          for v in s.vehicles],
         }
         self.fleet_file.write_bytes(msgspec.toml.encode(fleet))
+
+    # ---- the bus's security ------------------------------------------------------------------
+    def bus_table(self) -> dict[str, Any]:
+        """The fleet file's [zenoh]: every endpoint on loopback; the top level's credentials are
+        the monitor's (read only), so ``companion monitor --config fleet.toml`` just works."""
+        table: dict[str, Any] = {"mode": "peer", "connect": [self.router_endpoint],
+                                 "listen": [self.listen_any]}
+        if self.opt.insecure:
+            return {**table, "insecure": True}
+        return {**table, "tls_ca": f"pki/{pki.CA_CERT}", **_credentials("monitor")}
+
+    def make_credentials(self) -> None:
+        """A new authority for this flight only (valid two days) and every role's credentials."""
+        pki.init_ca(self.pki_dir, self.keys.fleet, days=2.0, force=True)
+        for role in (*FLIGHT_ROLES, *(f"vehicle-{i}" for i in self.ids)):
+            pki.issue(self.pki_dir, role, days=2.0)
+
+    @property
+    def credential_args(self) -> list[str]:
+        return ["--insecure"] if self.opt.insecure else ["--credentials", str(self.pki_dir)]
+
+    def open_role(self, role: str) -> zenoh.Session:
+        """A peer session as ``role`` on this flight's bus (tests: an intruder's credentials)."""
+        settings = role_settings(None if self.opt.insecure else self.pki_dir, role,
+                                 connect=[self.router_endpoint], listen=[self.listen_any])
+        return zenoh.open(zenoh_config(settings, "peer", self.keys.fleet, self.ids))
 
     # ---- processes ---------------------------------------------------------------------------
     def _spawn(self, name: str, argv: list[str], stdout_to_terminal: bool = False) -> None:
@@ -156,7 +197,8 @@ class LiveRun:
         log = self.log_dir / "router.log"
         seen = log.read_bytes().count(b"router_started") if log.exists() else 0
         self._spawn("router", [sys.executable, "-m", "sim.cli", "router",
-                               "--listen", self.router_endpoint])
+                               "--listen", self.router_endpoint, "--fleet", self.keys.fleet,
+                               "--vehicles", ",".join(map(str, self.ids)), *self.credential_args])
         deadline = time.time() + ROUTER_START_S
         while log.read_bytes().count(b"router_started") <= seen:
             if self.children["router"].poll() is not None or time.time() > deadline:
@@ -185,7 +227,8 @@ class LiveRun:
         o = self.opt
         self._spawn("mission", [
             sys.executable, "-m", "sim.cli", "mission", str(self.scenario_path),
-            "--connect", self.router_endpoint, "--listen", LOOPBACK_ANY, "--out", str(self.out_dir),
+            "--connect", self.router_endpoint, "--listen", self.listen_any, "--out", str(self.out_dir),
+            *self.credential_args,
             "--fleet", self.keys.fleet, "--obstacle-rate-hz", repr(o.obstacle_rate_hz),
             "--extra-time-s", repr(o.extra_time_s), "--ready-timeout-s", repr(o.ready_timeout_s),
             *(["--obstacle-delay-s", repr(o.obstacle_delay_s)] if o.obstacle_delay_s is not None
@@ -239,6 +282,8 @@ class LiveRun:
             return
         with self._lock:
             if isinstance(payload, VehicleState):
+                if self.plausible.check(payload) is not None:
+                    return
                 self.states.append(payload)
             elif isinstance(payload, DecisionMsg):
                 self.decisions.append(payload)
@@ -248,13 +293,16 @@ class LiveRun:
     # ---- the flight ------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
         """Fly, always clean up, and return the summary plus ``live`` (live.json)."""
+        if not self.opt.insecure:
+            self.make_credentials()
         self.write_files()
         restore = _stop_on_signals()
         codes: dict[str, int | None] = {}
         try:
             self.start_router()
-            self.session = zenoh.open(zenoh_config(
-                ZenohSettings(connect=[self.router_endpoint], listen=[LOOPBACK_ANY]), mode="peer"))
+            # The runner is the flight's harness (it made the authority): its session is trusted
+            # like the router's, so fault injection can put garbage on any key.
+            self.session = self.open_role("router")
             self.session.declare_subscriber(self.keys.everything, self._on_sample)
             self.start_emulator()
             time.sleep(0.5)
@@ -363,3 +411,8 @@ def ignore_signals() -> None:
 def run_live(scenario: Scenario, out_dir: Path, options: RunOptions = RunOptions()) -> dict[str, Any]:
     """Fly ``scenario`` live; returns the summary (plus ``live`` stats)."""
     return LiveRun(scenario, out_dir, options).run()
+
+
+def _credentials(role: str) -> dict[str, str]:
+    """A fleet file's [zenoh] credential keys of ``role`` (relative to the file: OUT/pki/)."""
+    return {"tls_certificate": f"pki/{role}.pem", "tls_private_key": f"pki/{role}.key"}

@@ -18,7 +18,8 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from companion.config import ConfigError, ZenohSettings, load_config, read_fleet_file
+from companion.config import (ConfigError, ZenohSettings, check_zenoh, load_config,
+                              load_fleet_zenoh, read_fleet_file)
 
 from .web import parse_address
 
@@ -45,6 +46,12 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
                      help="endpoint to listen on, peer mode (repeatable)")
     bus.add_argument("--multicast-scouting", action="store_true", default=None,
                      help="find peers by multicast (off by default: explicit endpoints)")
+    bus.add_argument("--tls-ca", metavar="PEM", help="the fleet authority's certificate")
+    bus.add_argument("--tls-certificate", metavar="PEM",
+                     help="this process's certificate (e.g. pki/replay.pem for a replay)")
+    bus.add_argument("--tls-private-key", metavar="PEM", help="its private key")
+    bus.add_argument("--insecure", action="store_true", default=None,
+                     help="no credentials, no access control (plain tcp/ endpoints; warned)")
 
 
 def fleet_defaults(args: argparse.Namespace) -> dict[str, Any]:
@@ -55,7 +62,9 @@ def fleet_defaults(args: argparse.Namespace) -> dict[str, Any]:
     if not fleet.vehicles:
         raise ConfigError(f"{args.config}: no [[vehicles]]: not a fleet file to watch")
     config = load_config(args.config, min(v.id for v in fleet.vehicles))
-    return {"fleet": config.fleet.name, "zenoh": config.zenoh, "d_safe_m": config.limits.d_safe_m,
+    return {"fleet": config.fleet.name, "zenoh": load_fleet_zenoh(args.config),
+            "members": config.members, "d_safe_m": config.limits.d_safe_m,
+            "v_max": config.limits.v_max, "accel_max": config.limits.accel_max,
             "stale_after_s": config.control.staleness_s, "forget_s": config.control.forget_s}
 
 
@@ -83,7 +92,12 @@ def bus_settings(args: argparse.Namespace, defaults: dict[str, Any]) -> tuple[st
     base: ZenohSettings = defaults.get("zenoh", ZenohSettings())
     changes = {k: v for k, v in (("mode", args.mode), ("connect", args.connect),
                                  ("listen", args.listen),
-                                 ("multicast_scouting", args.multicast_scouting)) if v is not None}
+                                 ("multicast_scouting", args.multicast_scouting),
+                                 ("tls_ca", args.tls_ca), ("tls_certificate", args.tls_certificate),
+                                 ("tls_private_key", args.tls_private_key),
+                                 ("insecure", args.insecure)) if v is not None}
+    if args.insecure:
+        changes.update(tls_ca="", tls_certificate="", tls_private_key="")
     settings = msgspec.structs.replace(base, **changes)
     for endpoint in (*settings.connect, *settings.listen):
         _check_endpoint(endpoint)
@@ -93,6 +107,9 @@ def bus_settings(args: argparse.Namespace, defaults: dict[str, Any]) -> tuple[st
         raise ConfigError("no way to reach the fleet: give --connect ENDPOINT (a router or a "
                           "peer), --listen ENDPOINT (for peers to connect to), "
                           "--multicast-scouting, or --config FLEET.toml with a [zenoh] table")
+    problems = check_zenoh(settings)
+    if problems:
+        raise ConfigError("; ".join(p.replace("$.zenoh.", "--").replace("_", "-") for p in problems))
     return args.fleet or defaults.get("fleet"), settings
 
 
@@ -163,10 +180,17 @@ class _Opened:
             self.source.close()
 
 
+def _limits(defaults: dict[str, Any]) -> tuple[float, tuple[float, float, float]]:
+    """Speed and acceleration limits for the plausibility gate: the fleet file's, else PX4-ish."""
+    return defaults.get("v_max", 20.0), defaults.get("accel_max", (3.0, 3.0, 3.0))
+
+
 def _open(args: argparse.Namespace, fleet: str, settings: ZenohSettings,
           address: tuple[str, int] | None, model: FleetModel,
-          loop: asyncio.AbstractEventLoop) -> _Opened:
+          loop: asyncio.AbstractEventLoop, defaults: dict[str, Any]) -> _Opened:
     import zenoh
+
+    from companion.plausibility import Plausibility
 
     from .discovery import BusSource
     from .record import Recorder
@@ -180,9 +204,10 @@ def _open(args: argparse.Namespace, fleet: str, settings: ZenohSettings,
             opened.web = WebView(*address)
         if args.record:
             step = f"record into {args.record}"
-            opened.recorder = Recorder(Path(args.record), fleet)
+            opened.recorder = Recorder(Path(args.record), fleet,
+                                       plausibility=Plausibility(*_limits(defaults)))
         step = f"join the fleet's bus ({settings.mode}, connect {settings.connect or '-'})"
-        opened.source = BusSource(model, settings, loop)
+        opened.source = BusSource(model, settings, loop, defaults.get("members"))
         if opened.recorder is not None:
             opened.recorder.attach(opened.source.session)
     except (OSError, zenoh.ZError) as exc:
@@ -199,6 +224,8 @@ async def _monitor(args: argparse.Namespace, fleet: str, settings: ZenohSettings
     from rich.console import Console
     from rich.live import Live
 
+    from companion.plausibility import Plausibility
+
     from .model import FleetModel
     from .table import render
 
@@ -208,8 +235,8 @@ async def _monitor(args: argparse.Namespace, fleet: str, settings: ZenohSettings
         d_safe_m=args.d_safe_m if args.d_safe_m is not None else defaults.get("d_safe_m", 1.0),
         stale_after_s=args.stale_after_s if args.stale_after_s is not None
         else defaults.get("stale_after_s", 1.5),
-        forget_s=defaults.get("forget_s", 10.0))
-    opened = _open(args, fleet, settings, address, model, loop)
+        forget_s=defaults.get("forget_s", 10.0), plausibility=Plausibility(*_limits(defaults)))
+    opened = _open(args, fleet, settings, address, model, loop, defaults)
     web, recorder = opened.web, opened.recorder
     stop = asyncio.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):

@@ -83,11 +83,12 @@ def test_a_stopped_or_killed_runner_leaves_no_orphans_and_a_summary_with_the_rea
 
 def test_mission_control_without_ready_vehicles_writes_its_outputs_with_the_reason(tmp_path):
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    router = subprocess.Popen([sys.executable, "-m", "sim.cli", "router", "--listen", endpoint],
+    router = subprocess.Popen([sys.executable, "-m", "sim.cli", "router", "--listen", endpoint,
+                               "--insecure"],
                               stderr=subprocess.PIPE)
     try:
-        proc = subprocess.run([sys.executable, "-m", "sim.cli", "mission", str(SHORT), "--connect",
-                               endpoint, "--out", str(tmp_path), "--fleet", "nobody_here",
+        proc = subprocess.run([sys.executable, "-m", "sim.cli", "mission", str(SHORT), "--insecure",
+                               "--connect", endpoint, "--out", str(tmp_path), "--fleet", "nobody_here",
                                "--ready-timeout-s", "2"], capture_output=True, text=True,
                               timeout=60)
     finally:

@@ -83,7 +83,7 @@ def test_a_candidate_grid_too_big_for_memory_is_refused(tmp_path: Path) -> None:
     ('name = "example"', 'name = "bad name/*"', "$.fleet.name"),
     ('name = "example"', 'name = "**"', "$.fleet.name"),
     ("v_max = 10.0", "horizon_s = nan", "$.limits.horizon_s"),
-    ('connect = ["tcp/127.0.0.1:7447"]', 'connect = ["nowhere"]', "$.zenoh.connect[0]"),
+    ('connect = ["tls/127.0.0.1:7447"]', 'connect = ["nowhere"]', "$.zenoh.connect[0]"),
     ("origin = [47.397742, 8.545594, 488.0]", "origin = [147.0, 8.5, 488.0]", "$.fleet.origin"),
 ])
 def test_bad_fleet_values_exit_2_naming_the_key(tmp_path: Path, capsys, old: str, new: str,
@@ -103,9 +103,9 @@ def test_bad_fleet_values_exit_2_naming_the_key(tmp_path: Path, capsys, old: str
     (["run", "S", "--out", "o", "--obstacle-delay-s", "inf"], "--obstacle-delay-s"),
     (["report", "f.mcap", "--out", "o", "--d-safe-m", "-1"], "--d-safe-m"),
     (["report", "f.mcap", "--out", "o", "--duration-s", "1e7"], "--duration-s"),
-    (["mission", "S", "--out", "o", "--connect", "tcp/127.0.0.1:1", "--ready-timeout-s", "nan"],
-     "--ready-timeout-s"),
-    (["router", "--listen", "not an endpoint"], "--listen"),
+    (["mission", "S", "--out", "o", "--connect", "tcp/127.0.0.1:1", "--ready-timeout-s", "nan",
+      "--insecure"], "--ready-timeout-s"),
+    (["router", "--listen", "not an endpoint", "--insecure"], "--listen"),
 ])
 def test_bad_flags_exit_2_naming_the_flag(capsys, argv: list[str], flag: str) -> None:
     argv = [str(ROOT / "config" / "scenarios" / "short_keeping.toml") if a == "S" else a for a in argv]

@@ -92,7 +92,7 @@ def test_page_shows_the_fleet_marks_gone_and_stale_and_stays_on_its_origin(
     leaver = procs.fake_fleet(fleet, "--mode", "client", "--connect", router, "--vehicles", "7",
                               "--obstacle")
     port = free_tcp_port()
-    procs.spawn([sys.executable, "-m", "companion.cli", "monitor", "--fleet", fleet, "--mode",
+    procs.spawn([sys.executable, "-m", "companion.cli", "monitor", "--insecure", "--fleet", fleet, "--mode",
                  "client", "--connect", router, "--no-table", "--stale-after-s", "0.5",
                  "--web", f"127.0.0.1:{port}"],
                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

@@ -131,11 +131,17 @@ def default_mavlink_url(vehicle_id: int) -> str:
     return f"udpin://0.0.0.0:{MAVLINK_BASE_PORT + vehicle_id}"
 
 
-def _read_fleet(path: Path) -> FleetFile:
+def read_fleet_file(path: str | Path) -> FleetFile:
+    """The fleet file as written (no overrides applied); ConfigError saying what is wrong."""
+    path = Path(path)
     try:
         return msgspec.toml.decode(path.read_bytes(), type=FleetFile)
     except FileNotFoundError as exc:
         raise ConfigError(f"{path}: no such config file") from exc
+    except IsADirectoryError as exc:
+        raise ConfigError(f"{path}: is a directory, not a fleet file (TOML)") from exc
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read it ({exc.strerror})") from exc
     except (msgspec.ValidationError, msgspec.DecodeError) as exc:
         raise ConfigError(f"{path}: {exc}") from exc
 
@@ -144,7 +150,7 @@ def load_config(path: str | Path, vehicle_id: int) -> CompanionConfig:
     """Read the fleet file, apply vehicle ``vehicle_id``'s overrides, check every value."""
     path = Path(path)
     where = f"{path} (vehicle {vehicle_id})"
-    fleet = _read_fleet(path)
+    fleet = read_fleet_file(path)
     ids = sorted(v.id for v in fleet.vehicles)
     if len(set(ids)) != len(ids):
         raise ConfigError(f"{path}: vehicle ids must be unique - at `$.vehicles`")
@@ -185,7 +191,7 @@ def load_fleet_zenoh(path: str | Path) -> ZenohSettings:
     """The fleet file's top-level [zenoh] alone: the bus as a non-vehicle (a monitor) joins it,
     with the top level's credentials, not a vehicle's."""
     path = Path(path)
-    table = dict(_read_fleet(path).zenoh)
+    table = dict(read_fleet_file(path).zenoh)
     _resolve_tls_paths(table, path.parent)
     return _checked(table, ZenohSettings, check_zenoh, str(path))
 

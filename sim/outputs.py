@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from .metrics import summarize
+from .metrics import Timing, summarize
 from .track import Track
 
 __all__ = ["FIGURES_NEED", "TRAJECTORY_COLUMNS", "figures_available", "write_outputs",
@@ -52,14 +52,15 @@ def figures_available() -> bool:
 
 
 def write_outputs(track: Track, out_dir: Path, scenario: str, d_safe_m: float,
-                  arrival_radius_m: float) -> dict[str, Any]:
-    """Write summary.json, trajectory.csv and (with matplotlib) the figures to ``out_dir``;
-    return the summary."""
+                  arrival_radius_m: float, timing: Timing | None = None,
+                  figures: bool = True) -> dict[str, Any]:
+    """Write summary.json, trajectory.csv and (with matplotlib, unless ``figures`` is false)
+    the figures to ``out_dir``; return the summary."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    summary = summarize(track, scenario, d_safe_m, arrival_radius_m)
+    summary = summarize(track, scenario, d_safe_m, arrival_radius_m, timing)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     write_trajectory_csv(track, out_dir / "trajectory.csv")
-    if figures_available():
+    if figures and figures_available():
         from .figures import plot_all  # matplotlib is slow to import and optional; only here
 
         plot_all(track, out_dir, scenario, d_safe_m)

@@ -18,9 +18,8 @@ import math
 from pathlib import Path
 from typing import Any
 
-from mcap.exceptions import McapError
 
-from companion.monitor.record import Recording, read_recording
+from companion.monitor.record import Recording, RecordingError, read_recording
 from companion.scenario import Limits
 from companion.schema import MissionGo, ObstacleTrack, VehicleState
 
@@ -55,8 +54,8 @@ def report(path: Path, out_dir: Path, scenario: str | None = None, d_safe_m: flo
     """Write the report of recording ``path`` into ``out_dir``; returns the summary."""
     try:
         rec = read_recording(path)
-    except McapError as exc:
-        raise ReportError(f"not a readable MCAP file ({exc})") from exc
+    except RecordingError as exc:
+        raise ReportError(str(exc)) from exc
     meta = rec.metadata.get("flight", {})
 
     def pick(given: float | None, key: str, default: float | None) -> float | None:

@@ -41,6 +41,7 @@ from companion.scenario import Scenario, save_scenario
 from companion.schema import (SCHEMA_VERSION, BadPayload, DecisionMsg, MissionGo, VehicleState,
                               decode, encode)
 
+from .metrics import Timing
 from .outputs import write_outputs
 from .ports import free_tcp_port, free_udp_block
 from .track import Track, scenario_obstacles, time_grid, track_from_states
@@ -78,8 +79,10 @@ class LiveRun:
     def __init__(self, scenario: Scenario, out_dir: Path, options: RunOptions = RunOptions()) -> None:
         self.scenario, self.out_dir, self.opt = scenario, out_dir, options
         self.ids = [v.id for v in scenario.vehicles]
-        # Unique per run so parallel runs never hear each other.
-        self.keys = Keys(f"{scenario.name}-{os.getpid()}-{int(time.time() * 1000) % 100000}")
+        # The fleet is named after the scenario, the same every run, so a recording's topics
+        # (and a saved Foxglove layout) fit every flight of it. Parallel runs never hear each
+        # other through their ports: each has its own router on a free port, multicast off.
+        self.keys = Keys(scenario.name)
         self.log_dir = out_dir / "logs"
         self.router_port = free_tcp_port()
         self.api_remote_base = free_udp_block(len(self.ids))
@@ -359,8 +362,11 @@ class LiveRun:
 
     def write_outputs(self, exit_codes: dict[str, int | None]) -> dict[str, Any]:
         s = self.scenario
+        flying = [d for d in self.decisions if d.t_s >= self.t0_s]
+        timing = Timing(len(flying), float(sum(d.compute_s for d in flying)),
+                        max(time.time() - self.t0_s, 0.0))
         summary = write_outputs(self.track(), self.out_dir, s.name, s.limits.d_safe_m,
-                                s.scenario.arrival_radius_m)
+                                s.scenario.arrival_radius_m, timing)
         live = self.live_stats(exit_codes)
         (self.out_dir / "live.json").write_text(json.dumps(live, indent=2) + "\n")
         return {**summary, "live": live}

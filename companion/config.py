@@ -16,6 +16,7 @@ from typing import Any, Literal, TypeVar
 
 import msgspec
 
+from .catalog import bundled_names, resolve
 from .scenario import Limits, Triple
 from .structs import Strict as _Strict  # the one strict base of every schema
 
@@ -132,12 +133,14 @@ def default_mavlink_url(vehicle_id: int) -> str:
 
 
 def read_fleet_file(path: str | Path) -> FleetFile:
-    """The fleet file as written (no overrides applied); ConfigError saying what is wrong."""
-    path = Path(path)
+    """The fleet file as written (no overrides applied), or a bundled one by name (see
+    :mod:`companion.catalog`); ConfigError saying what is wrong."""
+    path = resolve(path, "fleet")
     try:
         return msgspec.toml.decode(path.read_bytes(), type=FleetFile)
     except FileNotFoundError as exc:
-        raise ConfigError(f"{path}: no such config file") from exc
+        raise ConfigError(f"{path}: no such config file, and no bundled fleet file of that name "
+                          f"(bundled: {', '.join(bundled_names('fleet'))})") from exc
     except IsADirectoryError as exc:
         raise ConfigError(f"{path}: is a directory, not a fleet file (TOML)") from exc
     except OSError as exc:
@@ -148,7 +151,7 @@ def read_fleet_file(path: str | Path) -> FleetFile:
 
 def load_config(path: str | Path, vehicle_id: int) -> CompanionConfig:
     """Read the fleet file, apply vehicle ``vehicle_id``'s overrides, check every value."""
-    path = Path(path)
+    path = resolve(path, "fleet")
     where = f"{path} (vehicle {vehicle_id})"
     fleet = read_fleet_file(path)
     ids = sorted(v.id for v in fleet.vehicles)

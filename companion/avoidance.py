@@ -359,6 +359,8 @@ class Evaluation:
     pairs: _Pairs
     #: Row v's pairs are ``pairs[starts[v]:starts[v + 1]]``.
     starts: NDArray[np.intp]
+    #: Feasible candidates per row (V,): counted once, every decision reports its row's.
+    feasible_count: NDArray[np.intp]
 
 
 class Planner:
@@ -496,7 +498,9 @@ class Planner:
             blocked, wrong = self._cones(pairs, starts)
             feasible &= ~blocked
             preferred &= ~blocked & ~wrong
-        return Evaluation(feasible, preferred, cost, pos, vel, pairs, starts)
+        return Evaluation(feasible, preferred, cost, pos, vel, pairs, starts,
+                          np.count_nonzero(feasible, axis=1) if len(pos) > 1
+                          else np.array([np.count_nonzero(feasible)]))
 
     def _own(self, pos: Vec, vel: Vec, tgt: Vec) -> tuple[NDArray[np.bool_], Vec]:
         """Speed and altitude limits, and the target cost, of every candidate: two (V, K).
@@ -626,8 +630,8 @@ class Planner:
         rel = pairs.rel
         sided = pairs.cooperative & _sided(pairs.offset) if pairs.cooperative.any() else None
         if sided is not None and sided.any():  # the side rule credits no vertical deviation: test without it
-            right = np.cross(pairs.offset[sided], _UP_NED)
-            up = np.cross(right, pairs.offset[sided])
+            right = _cross(pairs.offset[sided], _UP_NED)
+            up = _cross(right, pairs.offset[sided])
             up /= np.maximum(np.linalg.norm(up, axis=1), 1e-300)[:, None]
             rel = rel.copy()
             rel[sided] -= np.einsum("pj,pj->p", rel[sided], up)[:, None] * up
@@ -735,17 +739,19 @@ class Planner:
         """
         l = pairs.offset
         length = np.sqrt(l_sq)
-        right = np.cross(l, _UP_NED)
+        right = _cross(l, _UP_NED)
         right /= np.linalg.norm(right, axis=1)[:, None]
-        up = np.cross(right, l) / length[:, None]
+        up = _cross(right, l) / length[:, None]
         level = np.abs(l @ _UP_NED) <= 0.1 * length
         away = np.where(level, 0.0, -np.sign(l @ _UP_NED))  # +1: up is away from the other
         tan_b = pairs.radius / np.sqrt(clear_sq)
         along, w_right, w_up = self._along(pairs, l * (tan_b / length)[:, None], right,
                                            up * away[:, None])  # w_l·tan β, w_right, w_away
+        # In place where a (P, K) temporary is no longer needed: fresh megabytes fault in pages.
+        wrong = w_right <= 0.0
         signed = np.abs(along)
         signed *= along
-        perp = w_right * w_right
+        perp = np.multiply(w_right, w_right, out=w_right)
         if not level.all():
             np.maximum(w_up, 0.0, out=w_up)
             w_up *= w_up
@@ -754,7 +760,7 @@ class Planner:
         wide_sq = l_sq - (WRONG_SIDE_RADII * pairs.radius) ** 2
         widen = ((WRONG_SIDE_RADII ** 2) * clear_sq / wide_sq).astype(np.float32)  # tan² ratio
         signed *= widen[:, None]
-        wrong = (w_right <= 0.0) & (signed > perp)
+        wrong &= signed > perp
         return inside, wrong
 
     def _cones_with_horizon(self, pairs: _Pairs) -> NDArray[np.bool_]:
@@ -779,11 +785,24 @@ class Planner:
         if hi == lo:
             return np.full(len(k), np.inf)
         pairs = evaluation.pairs.take(np.arange(lo, hi))
-        a = self.accels[k] * self.params.decision_dt_s  # (k, 3)
-        rel = pairs.rel[:, None, :] + a[None]  # (p, k, 3)
-        closing = np.einsum("pkj,pj->pk", rel, pairs.offset)
-        speed_sq = np.einsum("pkj,pkj->pk", rel, rel)
-        clearance_sq = np.einsum("pj,pj->p", pairs.offset, pairs.offset) - pairs.radius ** 2
+        l, c = pairs.offset, pairs.rel
+        # (c + a·Δt)·l and |c + a·Δt|² from per-axis terms, summed as (x + z) + y: the order of
+        # numpy's einsum over three, so the times are bit for bit those of the (p, k, 3) form.
+        if candidates is None and not self._extra_zero:
+            # The whole tensor grid: each axis's terms on its n samples (p, n), summed by
+            # broadcasting over the grid (north slowest, as acceleration_grid orders it).
+            w = [c[:, j, None] + self._ax_dt[j][None] for j in range(3)]
+            x, y, z = (lambda t: t[:, :, None, None], lambda t: t[:, None, :, None],
+                       lambda t: t[:, None, None, :])
+            closing = ((x(w[0] * l[:, 0, None]) + z(w[2] * l[:, 2, None]))
+                       + y(w[1] * l[:, 1, None])).reshape(hi - lo, -1)
+            speed_sq = ((x(w[0] * w[0]) + z(w[2] * w[2])) + y(w[1] * w[1])).reshape(hi - lo, -1)
+        else:
+            a = self.accels[k] * self.params.decision_dt_s  # (k, 3)
+            w = [c[:, j, None] + a[None, :, j] for j in range(3)]  # (p, k) per axis
+            closing = (w[0] * l[:, 0, None] + w[2] * l[:, 2, None]) + w[1] * l[:, 1, None]
+            speed_sq = (w[0] * w[0] + w[2] * w[2]) + w[1] * w[1]
+        clearance_sq = np.einsum("pj,pj->p", l, l) - pairs.radius ** 2
         t = _ttc(closing, speed_sq, clearance_sq[:, None])
         t = t * np.where(pairs.cooperative, 0.5, 1.0)[:, None]
         if self.params.horizon_s is not None:
@@ -802,12 +821,14 @@ class Planner:
         ev = evaluation
         pool = np.where(ev.preferred.any(axis=1)[:, None], ev.preferred, ev.feasible)
         masked = np.where(pool, ev.cost, np.inf)
-        best = masked.min(axis=1)
-        ties = np.where(masked == best[:, None], self._accel_norm[None, :], np.inf)
-        index = np.argmin(ties, axis=1)
-        ok = np.isfinite(best)
-        for row in np.flatnonzero(~ok):
-            index[row] = self.least_bad(ev, int(row))
+        index = np.argmin(masked, axis=1)  # the first nearest; ties (rare) decided below
+        best = np.take_along_axis(masked, index[:, None], axis=1)
+        ok = np.isfinite(best[:, 0])
+        for row in np.flatnonzero((np.count_nonzero(masked == best, axis=1) > 1) & ok):
+            index[row] = np.argmin(np.where(masked[row] == best[row], self._accel_norm, np.inf))
+        if not ok.all():
+            for row in np.flatnonzero(~ok):
+                index[row] = self.least_bad(ev, int(row))
         return index, ok
 
     def least_bad(self, evaluation: Evaluation, row: int) -> int:
@@ -831,7 +852,7 @@ class Planner:
             ttc = float("inf")  # feasible without a horizon: outside every cone
         else:
             ttc = float(self.time_to_collision(evaluation, row, np.array([index]))[0])
-        return Decision(self.accels[index].copy(), bool(ok), int(evaluation.feasible[row].sum()),
+        return Decision(self.accels[index].copy(), bool(ok), int(evaluation.feasible_count[row]),
                         time_to_collision_s=ttc, **fields)  # type: ignore[arg-type]
 
     def decide(self, position: Vec, velocity: Vec, target: Vec, obstacles: Spheres,
@@ -847,6 +868,16 @@ def _sided(offset: Vec) -> NDArray[np.bool_]:
     """Line of sight more than ~6 degrees from vertical: left and right are defined."""
     horizontal_sq = offset[:, 0] ** 2 + offset[:, 1] ** 2
     return horizontal_sq > 0.01 * np.einsum("pj,pj->p", offset, offset)
+
+
+def _cross(a: Vec, b: Vec) -> Vec:
+    """``np.cross`` of (P, 3) rows with (P, 3) or (3,): its products and differences, in its
+    order (so the same bits), without its axis handling, which costs ~30 µs a call."""
+    out = np.empty(a.shape)
+    out[:, 0] = a[:, 1] * b[..., 2] - a[:, 2] * b[..., 1]
+    out[:, 1] = a[:, 2] * b[..., 0] - a[:, 0] * b[..., 2]
+    out[:, 2] = a[:, 0] * b[..., 1] - a[:, 1] * b[..., 0]
+    return out
 
 
 def _segment_any(x: NDArray[np.bool_], first: NDArray[np.intp]) -> NDArray[np.bool_]:

@@ -23,7 +23,7 @@ def companion(*args: str) -> subprocess.CompletedProcess[str]:
 
 
 def test_a_bare_port_for_web_is_refused_before_anything_opens():
-    proc = companion("monitor", "--fleet", "x", "--connect", "tcp/127.0.0.1:9", "--web", "8080")
+    proc = companion("monitor", "--insecure", "--fleet", "x", "--connect", "tcp/127.0.0.1:9", "--web", "8080")
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert "--web expects HOST:PORT (e.g. 127.0.0.1:8080), got '8080'" in proc.stderr
 
@@ -34,7 +34,7 @@ def test_a_taken_web_port_closes_everything_and_leaves_no_recording(tmp_path: Pa
         taken.listen()
         port = taken.getsockname()[1]
         record = tmp_path / "r.mcap"
-        proc = companion("monitor", "--fleet", "x", "--listen", f"tcp/127.0.0.1:{free_tcp_port()}",
+        proc = companion("monitor", "--insecure", "--fleet", "x", "--listen", f"tcp/127.0.0.1:{free_tcp_port()}",
                          "--web", f"127.0.0.1:{port}", "--record", str(record), "--no-table")
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert f"cannot serve the page on 127.0.0.1:{port}: Address already in use" in proc.stderr
@@ -43,7 +43,7 @@ def test_a_taken_web_port_closes_everything_and_leaves_no_recording(tmp_path: Pa
 
 def test_an_unreachable_router_is_exit_2_and_the_recording_is_removed(tmp_path: Path):
     record = tmp_path / "r.mcap"
-    proc = companion("monitor", "--fleet", "x", "--mode", "client", "--connect",
+    proc = companion("monitor", "--insecure", "--fleet", "x", "--mode", "client", "--connect",
                      f"tcp/127.0.0.1:{free_tcp_port()}", "--record", str(record), "--no-table")
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert "cannot join the fleet's bus (client" in proc.stderr and not record.exists()
@@ -61,7 +61,7 @@ def test_an_unreachable_router_is_exit_2_and_the_recording_is_removed(tmp_path: 
     (["--config", "missing.toml"], "missing.toml: no such config file"),
 ])
 def test_monitor_arguments_that_cannot_work_are_refused(args, message, capsys):
-    assert companion_main(["monitor", *args]) == 2
+    assert companion_main(["monitor", "--insecure", *args]) == 2
     err = capsys.readouterr().err
     assert message in err and "Errno" not in err
 
@@ -102,7 +102,7 @@ def test_replay_refuses_a_missing_broken_or_empty_recording_and_an_unreachable_b
     from companion.monitor.record import Recorder
     from sim.cli import main as sim_main
 
-    bus = ["--connect", "tcp/127.0.0.1:9"]
+    bus = ["--insecure", "--connect", "tcp/127.0.0.1:9"]
     assert sim_main(["replay", str(tmp_path / "missing.mcap"), *bus]) == 2
     assert capsys.readouterr().err.strip().endswith("missing.mcap: no such file")
     junk = tmp_path / "junk.mcap"
@@ -130,7 +130,7 @@ def test_replay_to_an_unreachable_router_is_exit_2(tmp_path: Path):
     recorder = Recorder(path, "f")
     recorder.record_sample("fleet/f/mission", encode(MissionGo(SCHEMA_VERSION, 1.0)))
     recorder.close()
-    proc = subprocess.run([sys.executable, "-m", "sim.cli", "replay", str(path), "--mode",
+    proc = subprocess.run([sys.executable, "-m", "sim.cli", "replay", str(path), "--insecure", "--mode",
                            "client", "--connect", f"tcp/127.0.0.1:{free_tcp_port()}"],
                           capture_output=True, text=True, timeout=30)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
@@ -145,7 +145,7 @@ def test_a_replay_nobody_hears_says_so(tmp_path: Path):
     recorder = Recorder(path, "f")
     recorder.record_sample("fleet/f/mission", encode(MissionGo(SCHEMA_VERSION, 1.0)))
     recorder.close()
-    proc = subprocess.run([sys.executable, "-m", "sim.cli", "replay", str(path), "--fleet", "g",
+    proc = subprocess.run([sys.executable, "-m", "sim.cli", "replay", str(path), "--insecure", "--fleet", "g",
                            "--listen", f"tcp/127.0.0.1:{free_tcp_port()}", "--wait-s", "0.2"],
                           capture_output=True, text=True, timeout=30)
     assert proc.returncode == 0, proc.stderr

@@ -12,7 +12,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Literal
 
-__all__ = ["Kind", "bundled_names", "resolve"]
+__all__ = ["Kind", "bundled_names", "not_found", "resolve"]
 
 #: Bundled file kinds: ``scenarios`` (config/scenarios) and ``fleet`` (config/fleet).
 Kind = Literal["scenarios", "fleet"]
@@ -39,3 +39,13 @@ def resolve(name_or_path: str | Path, kind: Kind) -> Path:
         return path
     bundled = _folder(kind) / (path.name if path.suffix == ".toml" else f"{path.name}.toml")
     return bundled if bundled.is_file() else path
+
+
+def not_found(name_or_path: str | Path, kind: Kind) -> str:
+    """What to say when ``name_or_path`` is no file: for a bare name, the bundled choices too."""
+    path = Path(name_or_path)
+    what = "scenario file" if kind == "scenarios" else "config file"
+    if path.parent != Path("."):
+        return f"{path}: no such {what}"
+    return (f"{path}: no such {what}, and no bundled one of that name "
+            f"(bundled: {', '.join(bundled_names(kind))})")

@@ -14,7 +14,7 @@ from typing import Annotated, Any, Literal
 
 import msgspec
 
-from .catalog import bundled_names, resolve
+from .catalog import not_found, resolve
 from .scenario import KeyChunk, Limits, Triple, bound_hint, bounded
 from .structs import Strict as _Strict  # the one strict base of every schema
 
@@ -146,8 +146,7 @@ def read_fleet_file(path: str | Path) -> FleetFile:
     try:
         return msgspec.toml.decode(path.read_bytes(), type=FleetFile)
     except FileNotFoundError as exc:
-        raise ConfigError(f"{path}: no such config file, and no bundled fleet file of that name "
-                          f"(bundled: {', '.join(bundled_names('fleet'))})") from exc
+        raise ConfigError(not_found(path, "fleet")) from exc
     except IsADirectoryError as exc:
         raise ConfigError(f"{path}: is a directory, not a fleet file (TOML)") from exc
     except OSError as exc:

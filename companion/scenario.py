@@ -15,7 +15,7 @@ import msgspec
 import numpy as np
 
 from .avoidance import AvoidanceParams, Spheres, Strategy
-from .catalog import bundled_names, resolve
+from .catalog import not_found, resolve
 from .structs import Strict as _Strict  # the one strict base of every schema
 
 def bounded(lo: float, hi: float, *, above: bool = False) -> object:
@@ -183,8 +183,7 @@ def load_scenario(path: str | Path) -> Scenario:
     try:
         scenario = msgspec.toml.decode(path.read_bytes(), type=Scenario)
     except FileNotFoundError as exc:
-        raise ScenarioError(f"{path}: no such scenario file, and no bundled scenario of that "
-                            f"name (bundled: {', '.join(bundled_names('scenarios'))})") from exc
+        raise ScenarioError(not_found(path, "scenarios")) from exc
     except (msgspec.ValidationError, msgspec.DecodeError) as exc:
         raise ScenarioError(f"{path}: {exc}{bound_hint(exc)}") from exc
     problems = _check(scenario)

@@ -196,8 +196,8 @@ def main_from_args(args: argparse.Namespace) -> int:
         wind = setup.wind if setup else None
         if args.wind is not None or args.gusts is not None or args.gust_time_constant is not None:
             base = wind or WindConfig()
-            wind = WindConfig(mean_ned_m_s=tuple(args.wind) if args.wind is not None else base.mean_ned_m_s,  # type: ignore[arg-type]
-                              gust_std_m_s=args.gusts if args.gusts is not None else base.gust_std_m_s,
+            wind = WindConfig(mean_ned_mps=tuple(args.wind) if args.wind is not None else base.mean_ned_mps,  # type: ignore[arg-type]
+                              gust_std_mps=args.gusts if args.gusts is not None else base.gust_std_mps,
                               gust_time_constant_s=(args.gust_time_constant if args.gust_time_constant is not None
                                                     else base.gust_time_constant_s))
         noise = NoiseConfig(*args.noise) if args.noise is not None else (setup.noise if setup else None)
@@ -208,7 +208,10 @@ def main_from_args(args: argparse.Namespace) -> int:
             _check_fault(spec, count, "--fault")
         fleet = Fleet(count, ports, starts, home=args.home, params=_params(args.param), wind=wind, noise=noise,
                       seed=seed)
-    except (OSError, ValueError, KeyError, ScenarioError) as exc:
+    except KeyError as exc:  # str() of a KeyError quotes its message once more
+        print(f"fleet-sim vehicles: {exc.args[0]}", file=sys.stderr)
+        return 2
+    except (OSError, ValueError, ScenarioError) as exc:
         print(f"fleet-sim vehicles: {exc}", file=sys.stderr)
         return 2
     try:

@@ -20,11 +20,11 @@ from companion.structs import Vec3
 
 @dataclass(frozen=True)
 class WindConfig:
-    """mean_ned_m_s is where the air moves to (local NED); gusts are per axis, the vertical
+    """mean_ned_mps is where the air moves to (local NED); gusts are per axis, the vertical
     one at 0.3 of the horizontal strength."""
 
-    mean_ned_m_s: Vec3 = (0.0, 0.0, 0.0)
-    gust_std_m_s: float = 0.0
+    mean_ned_mps: Vec3 = (0.0, 0.0, 0.0)
+    gust_std_mps: float = 0.0
     gust_time_constant_s: float = 2.0
     drag_per_s: float = 0.1  # acceleration per m/s of air-relative speed
 
@@ -43,23 +43,23 @@ class Wind:
         """New wind from now on; the gust state and the seeded random stream carry on."""
         self._cfg = config
 
-    def acceleration(self, vel_ned_m_s: list[float], dt_s: float) -> Vec3:
+    def acceleration(self, vel_ned_mps: list[float], dt_s: float) -> Vec3:
         cfg = self._cfg
-        if cfg.gust_std_m_s > 0.0:
+        if cfg.gust_std_mps > 0.0:
             a = math.exp(-dt_s / cfg.gust_time_constant_s)
-            b = cfg.gust_std_m_s * math.sqrt(1.0 - a * a)
+            b = cfg.gust_std_mps * math.sqrt(1.0 - a * a)
             self._gust = [a * g + b * self._rng.gauss(0.0, 1.0) for g in self._gust]
         return (
-            cfg.drag_per_s * (cfg.mean_ned_m_s[0] + self._gust[0] - vel_ned_m_s[0]),
-            cfg.drag_per_s * (cfg.mean_ned_m_s[1] + self._gust[1] - vel_ned_m_s[1]),
-            cfg.drag_per_s * (cfg.mean_ned_m_s[2] + self._gust[2] * 0.3 - vel_ned_m_s[2]),
+            cfg.drag_per_s * (cfg.mean_ned_mps[0] + self._gust[0] - vel_ned_mps[0]),
+            cfg.drag_per_s * (cfg.mean_ned_mps[1] + self._gust[1] - vel_ned_mps[1]),
+            cfg.drag_per_s * (cfg.mean_ned_mps[2] + self._gust[2] * 0.3 - vel_ned_mps[2]),
         )
 
 
 @dataclass(frozen=True)
 class NoiseConfig:
     pos_std_m: float = 0.0
-    vel_std_m_s: float = 0.0
+    vel_std_mps: float = 0.0
 
 
 class SensorNoise:
@@ -69,8 +69,8 @@ class SensorNoise:
 
     @property
     def enabled(self) -> bool:
-        return self._cfg.pos_std_m > 0.0 or self._cfg.vel_std_m_s > 0.0
+        return self._cfg.pos_std_m > 0.0 or self._cfg.vel_std_mps > 0.0
 
-    def perturb(self, pos_ned_m: list[float], vel_ned_m_s: list[float]) -> tuple[list[float], list[float]]:
-        g, ps, vs = self._rng.gauss, self._cfg.pos_std_m, self._cfg.vel_std_m_s
-        return [p + g(0.0, ps) for p in pos_ned_m], [v + g(0.0, vs) for v in vel_ned_m_s]
+    def perturb(self, pos_ned_m: list[float], vel_ned_mps: list[float]) -> tuple[list[float], list[float]]:
+        g, ps, vs = self._rng.gauss, self._cfg.pos_std_m, self._cfg.vel_std_mps
+        return [p + g(0.0, ps) for p in pos_ned_m], [v + g(0.0, vs) for v in vel_ned_mps]

@@ -47,15 +47,15 @@ class Limits:
     vel_xy_d: float
     vel_z_p: float
     vel_z_i: float
-    vel_xy_max_m_s: float
-    vel_up_max_m_s: float
-    vel_dn_max_m_s: float
-    acc_hor_m_s2: float
-    acc_up_m_s2: float
-    acc_dn_m_s2: float
+    vel_xy_max_mps: float
+    vel_up_max_mps: float
+    vel_dn_max_mps: float
+    acc_hor_mps2: float
+    acc_up_mps2: float
+    acc_dn_mps2: float
     tilt_max_rad: float
-    thrust_acc_up_m_s2: float
-    thrust_acc_dn_m_s2: float
+    thrust_acc_up_mps2: float
+    thrust_acc_dn_mps2: float
     yaw_p: float
     yaw_rate_auto_max_rad_s: float
 
@@ -70,15 +70,15 @@ class Limits:
             vel_xy_d=p["MPC_XY_VEL_D_ACC"],
             vel_z_p=p["MPC_Z_VEL_P_ACC"],
             vel_z_i=p["MPC_Z_VEL_I_ACC"],
-            vel_xy_max_m_s=p["MPC_XY_VEL_MAX"],
-            vel_up_max_m_s=p["MPC_Z_VEL_MAX_UP"],
-            vel_dn_max_m_s=p["MPC_Z_VEL_MAX_DN"],
-            acc_hor_m_s2=p["MPC_ACC_HOR"],
-            acc_up_m_s2=p["MPC_ACC_UP_MAX"],
-            acc_dn_m_s2=p["MPC_ACC_DOWN_MAX"],
+            vel_xy_max_mps=p["MPC_XY_VEL_MAX"],
+            vel_up_max_mps=p["MPC_Z_VEL_MAX_UP"],
+            vel_dn_max_mps=p["MPC_Z_VEL_MAX_DN"],
+            acc_hor_mps2=p["MPC_ACC_HOR"],
+            acc_up_mps2=p["MPC_ACC_UP_MAX"],
+            acc_dn_mps2=p["MPC_ACC_DOWN_MAX"],
             tilt_max_rad=math.radians(min(max(p["MPC_TILTMAX_AIR"], 1.0), 89.0)),
-            thrust_acc_up_m_s2=GRAVITY_M_S2 * (p["MPC_THR_MAX"] / hover - 1.0),
-            thrust_acc_dn_m_s2=GRAVITY_M_S2 * (1.0 - p["MPC_THR_MIN"] / hover),
+            thrust_acc_up_mps2=GRAVITY_M_S2 * (p["MPC_THR_MAX"] / hover - 1.0),
+            thrust_acc_dn_mps2=GRAVITY_M_S2 * (1.0 - p["MPC_THR_MIN"] / hover),
             yaw_p=p["MC_YAW_P"],
             yaw_rate_auto_max_rad_s=math.radians(p["MPC_YAWRAUTO_MAX"]),
         )
@@ -89,14 +89,14 @@ class Setpoint:
     """PX4 trajectory_setpoint: NaN components are not controlled."""
 
     pos_ned_m: Vec3 = NAN3
-    vel_ned_m_s: Vec3 = NAN3
-    acc_ned_m_s2: Vec3 = NAN3
+    vel_ned_mps: Vec3 = NAN3
+    acc_ned_mps2: Vec3 = NAN3
     yaw_rad: float = NAN
     yaw_rate_rad_s: float = NAN
 
     def is_valid(self) -> bool:
         """PositionControl::_inputValid: every axis has some setpoint, and x/y come in pairs."""
-        p, v, a = self.pos_ned_m, self.vel_ned_m_s, self.acc_ned_m_s2
+        p, v, a = self.pos_ned_m, self.vel_ned_mps, self.acc_ned_mps2
         for i in range(3):
             if not (_finite(p[i]) or _finite(v[i]) or _finite(a[i])):
                 return False
@@ -104,7 +104,7 @@ class Setpoint:
 
 
 # PX4's generateFailsafeSetpoint with a valid velocity estimate: brake to a stop.
-BRAKE = Setpoint(vel_ned_m_s=(0.0, 0.0, 0.0))
+BRAKE = Setpoint(vel_ned_mps=(0.0, 0.0, 0.0))
 
 
 @dataclass
@@ -112,8 +112,8 @@ class Body:
     """Kinematic state of the point mass."""
 
     pos_ned_m: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    vel_ned_m_s: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    acc_ned_m_s2: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    vel_ned_mps: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    acc_ned_mps2: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     yaw_rad: float = 0.0
     yaw_rate_rad_s: float = 0.0
     ground_d_m: float = 0.0
@@ -126,14 +126,14 @@ class Controller:
 
     vel_int: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     smoothed_vel_sp: list[float] | None = None
-    vel_sp_m_s: Vec3 = NAN3
-    acc_sp_m_s2: Vec3 = NAN3
+    vel_sp_mps: Vec3 = NAN3
+    acc_sp_mps2: Vec3 = NAN3
 
     def reset(self) -> None:
         self.vel_int = [0.0, 0.0, 0.0]
         self.smoothed_vel_sp = None
-        self.vel_sp_m_s = NAN3
-        self.acc_sp_m_s2 = NAN3
+        self.vel_sp_mps = NAN3
+        self.acc_sp_mps2 = NAN3
 
 
 def _clamp_norm_xy(x: float, y: float, limit: float) -> tuple[float, float]:
@@ -148,30 +148,30 @@ def _velocity_setpoint(body: Body, sp: Setpoint, lim: Limits) -> list[float]:
     vel_sp = [NAN, NAN, NAN]
     gains = (lim.pos_xy_p, lim.pos_xy_p, lim.pos_z_p)
     for i in range(3):
-        ff = sp.vel_ned_m_s[i]
+        ff = sp.vel_ned_mps[i]
         if _finite(sp.pos_ned_m[i]):
             vel_sp[i] = gains[i] * (sp.pos_ned_m[i] - body.pos_ned_m[i]) + (ff if _finite(ff) else 0.0)
         elif _finite(ff):
             vel_sp[i] = ff
     if _finite(vel_sp[0]):
-        vel_sp[0], vel_sp[1] = _clamp_norm_xy(vel_sp[0], vel_sp[1], lim.vel_xy_max_m_s)
+        vel_sp[0], vel_sp[1] = _clamp_norm_xy(vel_sp[0], vel_sp[1], lim.vel_xy_max_mps)
     if _finite(vel_sp[2]):
-        vel_sp[2] = min(max(vel_sp[2], -lim.vel_up_max_m_s), lim.vel_dn_max_m_s)
+        vel_sp[2] = min(max(vel_sp[2], -lim.vel_up_max_mps), lim.vel_dn_max_mps)
     return vel_sp
 
 
 def _smooth(ctl: Controller, vel_sp: list[float], body: Body, lim: Limits, dt_s: float) -> list[float]:
     """Rate-limit the velocity setpoint by MPC_ACC_HOR / MPC_ACC_UP_MAX / MPC_ACC_DOWN_MAX,
     standing in for the jerk-limited trajectory generator of PX4's auto modes."""
-    prev = ctl.smoothed_vel_sp or list(body.vel_ned_m_s)
+    prev = ctl.smoothed_vel_sp or list(body.vel_ned_mps)
     out = list(vel_sp)
     if _finite(vel_sp[0]):
-        dx, dy = _clamp_norm_xy(vel_sp[0] - prev[0], vel_sp[1] - prev[1], lim.acc_hor_m_s2 * dt_s)
+        dx, dy = _clamp_norm_xy(vel_sp[0] - prev[0], vel_sp[1] - prev[1], lim.acc_hor_mps2 * dt_s)
         out[0], out[1] = prev[0] + dx, prev[1] + dy
     if _finite(vel_sp[2]):
         dz = vel_sp[2] - prev[2]
-        out[2] = prev[2] + min(max(dz, -lim.acc_up_m_s2 * dt_s), lim.acc_dn_m_s2 * dt_s)
-    ctl.smoothed_vel_sp = [o if _finite(o) else b for o, b in zip(out, body.vel_ned_m_s)]
+        out[2] = prev[2] + min(max(dz, -lim.acc_up_mps2 * dt_s), lim.acc_dn_mps2 * dt_s)
+    ctl.smoothed_vel_sp = [o if _finite(o) else b for o, b in zip(out, body.vel_ned_mps)]
     return out
 
 
@@ -183,15 +183,15 @@ def _acceleration_setpoint(
     d_gain = (lim.vel_xy_d, lim.vel_xy_d, 0.0)
     acc = [0.0, 0.0, 0.0]
     for i in range(3):
-        ff = sp.acc_ned_m_s2[i]
+        ff = sp.acc_ned_mps2[i]
         a = ff if _finite(ff) else 0.0
         if _finite(vel_sp[i]):
-            err = vel_sp[i] - body.vel_ned_m_s[i]
+            err = vel_sp[i] - body.vel_ned_mps[i]
             ctl.vel_int[i] = min(max(ctl.vel_int[i] + i_gain[i] * err * dt_s, -GRAVITY_M_S2), GRAVITY_M_S2)
-            a += p_gain[i] * err + ctl.vel_int[i] - d_gain[i] * body.acc_ned_m_s2[i]
+            a += p_gain[i] * err + ctl.vel_int[i] - d_gain[i] * body.acc_ned_mps2[i]
         acc[i] = a
     # Thrust limits first (vertical priority), then the tilt limit on what is left.
-    acc[2] = min(max(acc[2], -lim.thrust_acc_up_m_s2), lim.thrust_acc_dn_m_s2)
+    acc[2] = min(max(acc[2], -lim.thrust_acc_up_mps2), lim.thrust_acc_dn_mps2)
     acc[0], acc[1] = _clamp_norm_xy(acc[0], acc[1], (GRAVITY_M_S2 - acc[2]) * math.tan(lim.tilt_max_rad))
     return acc
 
@@ -212,13 +212,13 @@ def step(
     lim: Limits,
     dt_s: float,
     smooth: bool = False,
-    ext_acc_m_s2: Vec3 = (0.0, 0.0, 0.0),
+    ext_acc_mps2: Vec3 = (0.0, 0.0, 0.0),
 ) -> None:
     """Advance one fixed step.  sp None means motors off: the mass falls or rests."""
     if sp is None:
         ctl.reset()
         cmd = [0.0, 0.0, GRAVITY_M_S2]
-        body.acc_ned_m_s2 = list(cmd)
+        body.acc_ned_mps2 = list(cmd)
         body.yaw_rate_rad_s = 0.0
     else:
         if not sp.is_valid():
@@ -229,16 +229,16 @@ def step(
         else:
             ctl.smoothed_vel_sp = None
         cmd = _acceleration_setpoint(body, ctl, sp, vel_sp, lim, dt_s)
-        ctl.vel_sp_m_s = (vel_sp[0], vel_sp[1], vel_sp[2])
-        ctl.acc_sp_m_s2 = (cmd[0], cmd[1], cmd[2])
+        ctl.vel_sp_mps = (vel_sp[0], vel_sp[1], vel_sp[2])
+        ctl.acc_sp_mps2 = (cmd[0], cmd[1], cmd[2])
         alpha = dt_s / (ACC_LAG_S + dt_s)
-        acc = body.acc_ned_m_s2
+        acc = body.acc_ned_mps2
         for i in range(3):
             acc[i] += alpha * (cmd[i] - acc[i])
         body.yaw_rate_rad_s = _yaw_rate(body, sp, lim)
 
-    acc = [body.acc_ned_m_s2[i] + ext_acc_m_s2[i] for i in range(3)]
-    vel, pos = body.vel_ned_m_s, body.pos_ned_m
+    acc = [body.acc_ned_mps2[i] + ext_acc_mps2[i] for i in range(3)]
+    vel, pos = body.vel_ned_mps, body.pos_ned_m
     for i in range(3):
         vel[i] += acc[i] * dt_s
         pos[i] += vel[i] * dt_s
@@ -247,7 +247,7 @@ def step(
         # Resting on (or pressed into) the ground: no sliding, no sinking.
         pos[2] = body.ground_d_m
         vel[0] = vel[1] = vel[2] = 0.0
-        body.acc_ned_m_s2 = [0.0, 0.0, 0.0]
+        body.acc_ned_mps2 = [0.0, 0.0, 0.0]
         body.yaw_rate_rad_s = 0.0
         body.on_ground = True
         ctl.vel_int = [0.0, 0.0, 0.0]
@@ -259,9 +259,9 @@ def step(
     body.yaw_rad = wrap_pi(body.yaw_rad + body.yaw_rate_rad_s * dt_s)
 
 
-def attitude_rad(acc_ned_m_s2: list[float], yaw_rad: float) -> tuple[float, float, float]:
+def attitude_rad(acc_ned_mps2: list[float], yaw_rad: float) -> tuple[float, float, float]:
     """Roll, pitch, yaw of a multicopter producing this kinematic acceleration."""
-    ax, ay, az = acc_ned_m_s2
+    ax, ay, az = acc_ned_mps2
     c, s = math.cos(yaw_rad), math.sin(yaw_rad)
     fwd, right = c * ax + s * ay, -s * ax + c * ay
     up = GRAVITY_M_S2 - az

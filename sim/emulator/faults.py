@@ -87,14 +87,14 @@ class Faults:
         remaining = max(self._target.params[_THRESHOLD[level]] - 0.005, 0.0)
         self._pending.put(lambda: self._target.apply_battery(remaining))
 
-    def wind(self, velocity_ned_m_s: Vec3 = (0.0, 0.0, 0.0), gust_std_m_s: float = 0.0,
+    def wind(self, velocity_ned_mps: Vec3 = (0.0, 0.0, 0.0), gust_std_mps: float = 0.0,
              gust_time_constant_s: float = 2.0) -> None:
         """Mean wind (where the air moves to, local NED) plus Ornstein-Uhlenbeck gusts."""
-        if len(velocity_ned_m_s) != 3:
-            raise ValueError("velocity_ned_m_s must have 3 components (north, east, down)")
-        mean = tuple(_finite("velocity_ned_m_s", x, -50.0, 50.0) for x in velocity_ned_m_s)
-        config = WindConfig(mean_ned_m_s=mean,  # type: ignore[arg-type]
-                            gust_std_m_s=_finite("gust_std_m_s", gust_std_m_s, 0.0, 20.0),
+        if len(velocity_ned_mps) != 3:
+            raise ValueError("velocity_ned_mps must have 3 components (north, east, down)")
+        mean = tuple(_finite("velocity_ned_mps", x, -50.0, 50.0) for x in velocity_ned_mps)
+        config = WindConfig(mean_ned_mps=mean,  # type: ignore[arg-type]
+                            gust_std_mps=_finite("gust_std_mps", gust_std_mps, 0.0, 20.0),
                             gust_time_constant_s=_finite("gust_time_constant_s", gust_time_constant_s, 0.05, 600.0))
         self._pending.put(lambda: self._target.apply_wind(config))
 

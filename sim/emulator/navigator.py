@@ -43,13 +43,13 @@ class Navigator:
         self.rtl_phase = RtlPhase.CLIMB
         self.rtl_d_m = 0.0
         self.goto_ned_m: Vec3 | None = None  # DO_REPOSITION target, while flying there
-        self.goto_speed_m_s = 0.0
+        self.goto_speed_mps = 0.0
         self.goto_yaw_rad = NAN
 
     def enter(self, mode: FlightMode, body: Body, params: Params, home_ned_m: tuple[float, float, float],
               takeoff_d_m: float | None = None) -> None:
         """Latch targets when a mode starts."""
-        pos, vel = body.pos_ned_m, body.vel_ned_m_s
+        pos, vel = body.pos_ned_m, body.vel_ned_mps
         acc = max(params["MPC_ACC_HOR"], 0.1)
         # Stopping point, as PX4's Hold computes it from the braking distance.
         self.hold_ned_m = (
@@ -66,9 +66,9 @@ class Navigator:
             self.rtl_phase = RtlPhase.CLIMB
             self.rtl_d_m = min(pos[2], home_ned_m[2] - params["RTL_RETURN_ALT"])
 
-    def reposition(self, target_ned_m: Vec3, speed_m_s: float, yaw_rad: float) -> None:
+    def reposition(self, target_ned_m: Vec3, speed_mps: float, yaw_rad: float) -> None:
         """Navigator's reposition triplet: fly to target in Hold, then hold there."""
-        self.goto_ned_m, self.goto_speed_m_s, self.goto_yaw_rad = target_ned_m, speed_m_s, yaw_rad
+        self.goto_ned_m, self.goto_speed_mps, self.goto_yaw_rad = target_ned_m, speed_mps, yaw_rad
 
     def hold_at_takeoff_altitude(self) -> None:
         """Loiter at the takeoff waypoint's altitude, not where the acceptance radius was crossed."""
@@ -83,10 +83,10 @@ class Navigator:
         if mode is FlightMode.AUTO_TAKEOFF:
             climb = min(params["MPC_TKO_SPEED"], params["MPC_Z_P"] * (body.pos_ned_m[2] - self.takeoff_d_m))
             return Setpoint(pos_ned_m=(self.hold_ned_m[0], self.hold_ned_m[1], NAN),
-                            vel_ned_m_s=(NAN, NAN, -max(climb, 0.0)), yaw_rad=self.hold_yaw_rad)
+                            vel_ned_mps=(NAN, NAN, -max(climb, 0.0)), yaw_rad=self.hold_yaw_rad)
         if mode is FlightMode.AUTO_LAND:
             if not position_valid:  # PX4's Descend: level attitude, land speed, no xy control
-                return Setpoint(vel_ned_m_s=(NAN, NAN, params["MPC_LAND_SPEED"]), acc_ned_m_s2=(0.0, 0.0, NAN),
+                return Setpoint(vel_ned_mps=(NAN, NAN, params["MPC_LAND_SPEED"]), acc_ned_mps2=(0.0, 0.0, NAN),
                                 yaw_rad=self.hold_yaw_rad)
             return self._land(body, params, self.hold_ned_m[0], self.hold_ned_m[1])
         if mode is FlightMode.AUTO_RTL:
@@ -98,35 +98,35 @@ class Navigator:
     def _goto(self, body: Body, params: Params) -> Setpoint:
         target = self.goto_ned_m
         assert target is not None
-        sp = self._fly_to(body, params, target, self.goto_speed_m_s)
+        sp = self._fly_to(body, params, target, self.goto_speed_mps)
         if sp is None:  # arrived: hold the target itself
             self.hold_ned_m, self.goto_ned_m = target, None
             if self.goto_yaw_rad == self.goto_yaw_rad:
                 self.hold_yaw_rad = self.goto_yaw_rad
             return Setpoint(pos_ned_m=self.hold_ned_m, yaw_rad=self.hold_yaw_rad)
         if self.goto_yaw_rad == self.goto_yaw_rad:
-            sp = Setpoint(sp.pos_ned_m, sp.vel_ned_m_s, yaw_rad=self.goto_yaw_rad)
+            sp = Setpoint(sp.pos_ned_m, sp.vel_ned_mps, yaw_rad=self.goto_yaw_rad)
         return sp
 
-    def _fly_to(self, body: Body, params: Params, target: Vec3, speed_m_s: float,
+    def _fly_to(self, body: Body, params: Params, target: Vec3, speed_mps: float,
                 arrive_m: float = 1.0) -> Setpoint | None:
-        """Straight at target's north/east at up to speed_m_s, holding target's altitude,
+        """Straight at target's north/east at up to speed_mps, holding target's altitude,
         facing the way it flies; None once within arrive_m and slower than 1 m/s."""
         pos = body.pos_ned_m
         dn, de = target[0] - pos[0], target[1] - pos[1]
         dist = math.hypot(dn, de)
-        if dist <= arrive_m and math.hypot(*body.vel_ned_m_s[:2]) < 1.0:
+        if dist <= arrive_m and math.hypot(*body.vel_ned_mps[:2]) < 1.0:
             return None
-        speed = min(speed_m_s, params["MPC_XY_P"] * dist)
+        speed = min(speed_mps, params["MPC_XY_P"] * dist)
         scale = speed / dist if dist > 1e-6 else 0.0
-        return Setpoint(pos_ned_m=(NAN, NAN, target[2]), vel_ned_m_s=(dn * scale, de * scale, NAN),
+        return Setpoint(pos_ned_m=(NAN, NAN, target[2]), vel_ned_mps=(dn * scale, de * scale, NAN),
                         yaw_rad=math.atan2(de, dn) if dist > 1.0 else self.hold_yaw_rad)
 
     def _land(self, body: Body, params: Params, north_m: float, east_m: float) -> Setpoint:
         agl = body.ground_d_m - body.pos_ned_m[2]
         slow, fast = params["MPC_LAND_SPEED"], params["MPC_Z_VEL_MAX_DN"]
         frac = min(max((agl - LAND_ALT2_M) / (LAND_ALT1_M - LAND_ALT2_M), 0.0), 1.0)
-        return Setpoint(pos_ned_m=(north_m, east_m, NAN), vel_ned_m_s=(NAN, NAN, slow + frac * (fast - slow)),
+        return Setpoint(pos_ned_m=(north_m, east_m, NAN), vel_ned_mps=(NAN, NAN, slow + frac * (fast - slow)),
                         yaw_rad=self.hold_yaw_rad)
 
     def _rtl(self, body: Body, params: Params, home: tuple[float, float, float]) -> Setpoint:

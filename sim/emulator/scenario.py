@@ -31,11 +31,11 @@ def wind_and_noise(env: Environment) -> tuple[WindConfig | None, NoiseConfig | N
     """The environment as the emulator's configs; None where it is calm or noiseless."""
     wind = None
     if any(env.wind_ned_mps) or env.gust_std_mps > 0:
-        wind = WindConfig(mean_ned_m_s=tuple(env.wind_ned_mps), gust_std_m_s=env.gust_std_mps,  # type: ignore[arg-type]
+        wind = WindConfig(mean_ned_mps=tuple(env.wind_ned_mps), gust_std_mps=env.gust_std_mps,  # type: ignore[arg-type]
                           gust_time_constant_s=env.gust_time_constant_s)
     noise = None
     if env.position_noise_std_m > 0 or env.velocity_noise_std_mps > 0:
-        noise = NoiseConfig(pos_std_m=env.position_noise_std_m, vel_std_m_s=env.velocity_noise_std_mps)
+        noise = NoiseConfig(pos_std_m=env.position_noise_std_m, vel_std_mps=env.velocity_noise_std_mps)
     return wind, noise
 
 

@@ -81,7 +81,7 @@ class VehicleView(Protocol):
     def home_global(self) -> tuple[float, float, float]: ...
     def relative_alt_m(self) -> float: ...
     def reported_pos_ned_m(self) -> list[float]: ...
-    def reported_vel_ned_m_s(self) -> list[float]: ...
+    def reported_vel_ned_mps(self) -> list[float]: ...
     def landed_state(self) -> int: ...
     def thrust_ratio(self) -> float: ...
 
@@ -181,7 +181,7 @@ class Telemetry:
 
     def _attitude(self) -> tuple[float, float, float]:
         b = self.v.body
-        return attitude_rad(b.acc_ned_m_s2, b.yaw_rad)
+        return attitude_rad(b.acc_ned_mps2, b.yaw_rad)
 
     # ---- messages ------------------------------------------------------------
     def heartbeat(self) -> Message:
@@ -226,7 +226,7 @@ class Telemetry:
             return M.MAVLink_gps_raw_int_message(self._us(), M.GPS_FIX_TYPE_NO_FIX, 0, 0, 0, _UINT16_MAX,
                                                  _UINT16_MAX, _UINT16_MAX, _UINT16_MAX, 0)
         lat, lon, alt = v.global_position()
-        vel = v.reported_vel_ned_m_s()
+        vel = v.reported_vel_ned_mps()
         cog = (math.degrees(math.atan2(vel[1], vel[0])) % 360.0) * 100
         return M.MAVLink_gps_raw_int_message(
             self._us(), M.GPS_FIX_TYPE_3D_FIX, int(lat * 1e7), int(lon * 1e7), int(alt * 1000), 80, 120,
@@ -241,7 +241,7 @@ class Telemetry:
         return M.MAVLink_attitude_quaternion_message(self._ms(), *q, 0.0, 0.0, self.v.body.yaw_rate_rad_s)
 
     def local_position_ned(self) -> Message:
-        pos, vel = self.v.reported_pos_ned_m(), self.v.reported_vel_ned_m_s()
+        pos, vel = self.v.reported_pos_ned_m(), self.v.reported_vel_ned_mps()
         return M.MAVLink_local_position_ned_message(self._ms(), *pos, *vel)
 
     def global_position_int(self) -> Message | None:
@@ -250,7 +250,7 @@ class Telemetry:
         if not v.position_valid():
             return None
         lat, lon, alt = v.global_position()
-        vel = v.reported_vel_ned_m_s()
+        vel = v.reported_vel_ned_mps()
         hdg = int((math.degrees(v.body.yaw_rad) % 360.0) * 100) % 36000
         return M.MAVLink_global_position_int_message(
             self._ms(), int(lat * 1e7), int(lon * 1e7), int(alt * 1000),
@@ -261,7 +261,7 @@ class Telemetry:
         if not v.armed or v.active_setpoint is None:
             return None
         sp, ctl = v.active_setpoint, v.controller
-        pos, vel, acc = sp.pos_ned_m, ctl.vel_sp_m_s, ctl.acc_sp_m_s2
+        pos, vel, acc = sp.pos_ned_m, ctl.vel_sp_mps, ctl.acc_sp_mps2
         mask = _nan_mask(pos + vel + acc + (sp.yaw_rad, sp.yaw_rate_rad_s),
                          (1, 2, 4, 8, 16, 32, 64, 128, 256, 1024, 2048))
         return M.MAVLink_position_target_local_ned_message(
@@ -269,7 +269,7 @@ class Telemetry:
 
     def vfr_hud(self) -> Message:
         v = self.v
-        vel = v.body.vel_ned_m_s
+        vel = v.body.vel_ned_mps
         speed = math.hypot(vel[0], vel[1])
         heading = int(math.degrees(v.body.yaw_rad) % 360.0)
         throttle = int(50 * v.thrust_ratio())
@@ -278,7 +278,7 @@ class Telemetry:
     def odometry(self) -> Message:
         v = self.v
         roll, pitch, yaw = self._attitude()
-        pos, vel = v.reported_pos_ned_m(), v.reported_vel_ned_m_s()
+        pos, vel = v.reported_pos_ned_m(), v.reported_vel_ned_mps()
         c, s = math.cos(yaw), math.sin(yaw)
         vel_body = (c * vel[0] + s * vel[1], -s * vel[0] + c * vel[1], vel[2])
         return M.MAVLink_odometry_message(

@@ -219,7 +219,7 @@ class Vehicle:
         """Thrust relative to hover, for battery drain and VFR_HUD."""
         if not self.armed:
             return 0.0
-        return max(0.0, 1.0 - self.body.acc_ned_m_s2[2] / dynamics.GRAVITY_M_S2)
+        return max(0.0, 1.0 - self.body.acc_ned_mps2[2] / dynamics.GRAVITY_M_S2)
 
     def global_position(self) -> tuple[float, float, float]:
         pos = self.reported_pos_ned_m()
@@ -236,8 +236,8 @@ class Vehicle:
     def reported_pos_ned_m(self) -> list[float]:
         return self._noisy[0] if self._noisy else self.body.pos_ned_m
 
-    def reported_vel_ned_m_s(self) -> list[float]:
-        return self._noisy[1] if self._noisy else self.body.vel_ned_m_s
+    def reported_vel_ned_mps(self) -> list[float]:
+        return self._noisy[1] if self._noisy else self.body.vel_ned_mps
 
     # ---- the fixed-rate step -------------------------------------------------
     def step(self, dt_s: float) -> None:
@@ -253,12 +253,12 @@ class Vehicle:
             self._run_failsafe_action()
         sp = self._current_setpoint() if self.armed else None
         self.active_setpoint = sp
-        ext = (0.0, 0.0, 0.0) if self.body.on_ground else self._air.acceleration(self.body.vel_ned_m_s, dt_s)
+        ext = (0.0, 0.0, 0.0) if self.body.on_ground else self._air.acceleration(self.body.vel_ned_mps, dt_s)
         dynamics.step(self.body, self.controller, sp, self.limits, dt_s,
-                      smooth=self.mode is not FlightMode.OFFBOARD, ext_acc_m_s2=ext)
+                      smooth=self.mode is not FlightMode.OFFBOARD, ext_acc_mps2=ext)
         self.battery.drain(self.thrust_ratio(), dt_s)
         if self._noise is not None and self._noise.enabled:
-            self._noisy = self._noise.perturb(self.body.pos_ned_m, self.body.vel_ned_m_s)
+            self._noisy = self._noise.perturb(self.body.pos_ned_m, self.body.vel_ned_mps)
         self._update_land_detector(dt_s)
         self._update_navigation()
 

@@ -104,10 +104,10 @@ class VehicleHandle:
         BAT_EMERGEN_THR ("emergency"); COM_LOW_BAT_ACT says what PX4 does about it."""
         self._fault("low_battery", level=level)
 
-    def wind(self, velocity_ned_m_s: Vec3 = (0.0, 0.0, 0.0), gust_std_m_s: float = 0.0,
+    def wind(self, velocity_ned_mps: Vec3 = (0.0, 0.0, 0.0), gust_std_mps: float = 0.0,
              gust_time_constant_s: float = 2.0) -> None:
         """Mean wind (where the air moves to, local NED m/s) plus gusts (std per axis)."""
-        self._fault("wind", velocity_ned_m_s=list(velocity_ned_m_s), gust_std_m_s=gust_std_m_s,
+        self._fault("wind", velocity_ned_mps=list(velocity_ned_mps), gust_std_mps=gust_std_mps,
                     gust_time_constant_s=gust_time_constant_s)
 
     def set_param(self, name: str, value: float) -> None:

@@ -60,7 +60,7 @@ def vehicle_state(v: Vehicle) -> dict[str, Any]:
     return {
         "sysid": v.sysid,
         "world_position_ned_m": list(v.world_pos_ned_m),
-        "velocity_ned_mps": list(v.body.vel_ned_m_s),
+        "velocity_ned_mps": list(v.body.vel_ned_mps),
         "mode": v.mode.name,
         "armed": v.armed,
         "failsafe": v.failsafe,
@@ -69,7 +69,7 @@ def vehicle_state(v: Vehicle) -> dict[str, Any]:
         "battery_warning": v.battery_warning,
         "gps_ok": v.gps_ok,
         "position_valid": v.position_valid(),
-        "wind_ned_mps": list(v.wind.mean_ned_m_s),
+        "wind_ned_mps": list(v.wind.mean_ned_mps),
         "boots": v.boots,
     }
 

@@ -55,3 +55,16 @@ def test_runs_until_sigterm_and_exits_cleanly() -> None:
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+@pytest.mark.parametrize("flag, message", [
+    ("FOO", "--param 'FOO': expected NAME=VALUE with a number"),
+    ("NOPE=1", "unknown PX4 parameter 'NOPE'"),
+])
+def test_a_bad_param_flag_is_refused_with_a_plain_message(capsys, flag: str, message: str) -> None:
+    from sim.emulator.cli import main_from_args
+
+    parser = argparse.ArgumentParser()
+    build_arg_parser(parser)
+    assert main_from_args(parser.parse_args(["--count", "1", "--param", flag])) == 2
+    assert capsys.readouterr().err.strip() == f"fleet-sim vehicles: {message}"

@@ -16,8 +16,8 @@ from sim.emulator.scenario import load_setup, wind_and_noise
 
 from .conftest import Bench
 
-GUSTY = WindConfig(mean_ned_m_s=(0.0, 2.0, 0.0), gust_std_m_s=1.5, gust_time_constant_s=1.0)
-NOISY = NoiseConfig(pos_std_m=0.2, vel_std_m_s=0.1)
+GUSTY = WindConfig(mean_ned_mps=(0.0, 2.0, 0.0), gust_std_mps=1.5, gust_time_constant_s=1.0)
+NOISY = NoiseConfig(pos_std_m=0.2, vel_std_mps=0.1)
 
 
 def _track(seed: int, seconds: float = 8.0) -> list[tuple[float, ...]]:
@@ -58,8 +58,8 @@ def test_steady_wind_pushes_a_hovering_vehicle_then_hold_wins() -> None:
     assert east.index(peak) * Bench.DT_S < 10.0  # pushed early, then recovered
     assert abs(east[-1]) < 0.1 and min(east) > -0.5
     # Holding against the wind takes a steady lean upwind: -0.6 m/s^2 east.
-    assert v.controller.acc_sp_m_s2[1] == pytest.approx(-0.6, abs=0.05)
-    assert abs(v.body.vel_ned_m_s[1]) < 0.05
+    assert v.controller.acc_sp_mps2[1] == pytest.approx(-0.6, abs=0.05)
+    assert abs(v.body.vel_ned_mps[1]) < 0.05
 
 
 def test_scenario_environment_and_seed_reach_the_emulator(tmp_path: Path) -> None:
@@ -70,8 +70,8 @@ def test_scenario_environment_and_seed_reach_the_emulator(tmp_path: Path) -> Non
                     '[[vehicles]]\nid = 0\nstart = [0.0, 0.0, -20.0]\ntarget = [9.0, 0.0, -20.0]\n')
     setup = load_setup(toml)
     assert setup.seed == 42
-    assert setup.wind == WindConfig(mean_ned_m_s=(1.0, -2.0, 0.0), gust_std_m_s=0.5, gust_time_constant_s=2.0)
-    assert setup.noise == NoiseConfig(pos_std_m=0.3, vel_std_m_s=0.0)
+    assert setup.wind == WindConfig(mean_ned_mps=(1.0, -2.0, 0.0), gust_std_mps=0.5, gust_time_constant_s=2.0)
+    assert setup.noise == NoiseConfig(pos_std_m=0.3, vel_std_mps=0.0)
     assert wind_and_noise(Environment()) == (None, None)  # calm and exact by default
     bad = tmp_path / "bad.toml"
     bad.write_text(toml.read_text().replace("gust_std_mps = 0.5", "gust_std_mps = -1.0"))

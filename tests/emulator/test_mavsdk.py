@@ -58,8 +58,8 @@ async def test_offboard_acceleration_tracks(flying: tuple[Fleet, Drone]) -> None
     assert 0.85 * dt <= gained <= 1.02 * dt
     assert abs(pv.velocity.north_m_s) < 0.1
     sp = fleet.vehicles[0].active_setpoint
-    assert sp is not None and sp.acc_ned_m_s2 == (0.0, 1.0, 0.0)
-    assert math.isnan(sp.vel_ned_m_s[0])  # MAVSDK's mask 3135: acceleration only
+    assert sp is not None and sp.acc_ned_mps2 == (0.0, 1.0, 0.0)
+    assert math.isnan(sp.vel_ned_mps[0])  # MAVSDK's mask 3135: acceleration only
 
 
 async def test_offboard_loss_failsafe_then_land_and_auto_disarm(flying: tuple[Fleet, Drone]) -> None:

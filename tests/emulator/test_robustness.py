@@ -102,15 +102,15 @@ async def test_invalid_setpoint_is_proof_of_life_and_flown_as_px4s_failsafe_brak
         assert (await client.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1)).result == m.MAV_RESULT_ACCEPTED
         assert (await client.command(m.MAV_CMD_DO_SET_MODE, 1, 6)).result == m.MAV_RESULT_ACCEPTED
         await asyncio.sleep(2.5)
-        assert v.body.vel_ned_m_s[0] > 1.2 and v.body.pos_ned_m[2] < -1.0  # flying north and up
+        assert v.body.vel_ned_mps[0] > 1.2 and v.body.pos_ned_m[2] < -1.0  # flying north and up
         north_at_switch, down_at_switch = v.body.pos_ned_m[0], v.body.pos_ned_m[2]
         current[0] = x_only
         await asyncio.sleep(2.0)
         assert v.mode.name == "OFFBOARD" and not v.failsafe
         sp = v.active_setpoint
         assert sp is not None and sp.pos_ned_m[0] == 50.0 and math.isnan(sp.pos_ned_m[1])
-        assert v.controller.vel_sp_m_s == (0.0, 0.0, 0.0)  # the brake, not a flight to x = 50
-        assert math.hypot(*v.body.vel_ned_m_s) < 0.1
+        assert v.controller.vel_sp_mps == (0.0, 0.0, 0.0)  # the brake, not a flight to x = 50
+        assert math.hypot(*v.body.vel_ned_mps) < 0.1
         assert 0.2 < v.body.pos_ned_m[0] - north_at_switch < 1.5  # stopped within braking distance
         assert abs(v.body.pos_ned_m[2] - down_at_switch) < 0.6
     finally:

@@ -87,7 +87,7 @@ async def test_three_vehicles_their_sysids_starts_and_faults_through_mavsdk() ->
             assert 0.9 <= max(gaps) <= 1.5, max(gaps)  # silent for the second asked, then back
             assert time.monotonic() - last < 0.2
 
-        v.wind((2.0, -1.0, 0.0), gust_std_m_s=0.5)
+        v.wind((2.0, -1.0, 0.0), gust_std_mps=0.5)
         v.gps_loss()
         truth = v.truth()  # a fault call returns once the fault is in effect
         assert truth.wind_ned_mps == (2.0, -1.0, 0.0) and not truth.gps_ok

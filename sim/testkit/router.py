@@ -5,6 +5,10 @@ Companions (``[zenoh] connect = [router.endpoint]``) and the test's own sessions
 router runs as ``python -m sim.testkit.router PORT``: its own process, so the test process
 forks its companions before or after without caring about Zenoh's fork rule, and it stops
 with the test (or by itself when the test process dies).
+
+It is explicitly insecure (plain TCP, no credentials, no access control: loopback only, for
+the test's own sessions); a secured bus is what ``fleet_flight`` / ``fly_scenario`` fly on
+(``fleet-sim run``'s own authority, README "Security").
 """
 
 from __future__ import annotations
@@ -84,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     endpoint = f"tcp/127.0.0.1:{int(args[0])}"
     try:
-        session = zenoh.open(zenoh_config(ZenohSettings(listen=[endpoint]), mode="router"))
+        session = zenoh.open(zenoh_config(ZenohSettings(listen=[endpoint], insecure=True), mode="router"))
     except zenoh.ZError as exc:
         reply_line({"error": f"cannot listen on {endpoint}: {exc}"})
         return 2

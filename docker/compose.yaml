@@ -38,7 +38,7 @@ services:
       network: host
       args: {BASE: "${BASE:-python:3.11-slim}"}   # e.g. BASE=formation-companion/base:bookworm
     restart: on-failure:3
-    command: ["fleet-sim", "router", "--listen", "tcp/127.0.0.1:7447"]
+    command: ["fleet-sim", "router", "--listen", "tcp/127.0.0.1:7447", "--insecure"]  # one host's loopback (README "Security")
 
   emulator:
     <<: *fleet
@@ -70,7 +70,7 @@ services:
       - ../config:/app/config:ro
       - ${OUT_DIR:-../out/compose}:/out
     command: ["fleet-sim", "mission", "config/scenarios/${SCENARIO:-paper_keeping}.toml",
-              "--connect", "tcp/127.0.0.1:7447", "--listen", "tcp/127.0.0.1:0",
+              "--connect", "tcp/127.0.0.1:7447", "--listen", "tcp/127.0.0.1:0", "--insecure",
               "--fleet", "${SCENARIO:-paper_keeping}",
               "--out", "/out/${SCENARIO:-paper_keeping}", "--show"]
 

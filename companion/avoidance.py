@@ -923,6 +923,46 @@ def decide_formation(planner: Planner, members: FormationState, obstacles: Spher
                           obstacles, strategy)
 
 
+def evaluate_member(planner: Planner, members: FormationState, i: int, obstacles: Spheres,
+                    strategy: Strategy = "keep") -> tuple[NDArray[np.bool_], int, bool]:
+    """Member ``i``'s row of :func:`decide_formation`'s evaluation: its feasible set on the
+    snapshot (K booleans) and its own choice (candidate index, feasible).
+
+    This is what a member shares with the others (see :func:`decide_formation_shared`), so that
+    no member evaluates every member's cones: the rows of a batch are independent, so the row
+    computed alone is the row the batch computes.
+    """
+    pos, vel = _extrapolated(planner, members)
+    labels = formation_labels(len(pos), strategy)
+    spheres, visible = planner.scene(pos[i:i + 1], labels[i:i + 1],
+                                     members_as_seen(planner, members, pos, vel), labels,
+                                     np.array([i]), obstacles)
+    ev = planner.evaluate(pos[i], vel[i], members.target_ned_m[i], spheres, visible)
+    index, ok = planner.choose(ev)
+    return ev.feasible[0], int(index[0]), bool(ok[0])
+
+
+def decide_formation_shared(planner: Planner, members: FormationState,
+                            feasible: NDArray[np.bool_], own: list[tuple[int, bool]],
+                            obstacles: Spheres, strategy: Strategy) -> list[Decision]:
+    """:func:`decide_formation` from the members' shared rows (:func:`evaluate_member`):
+    ``feasible`` (M, K), ``own`` each member's (index, feasible). Only the target costs (no
+    cones) are computed here, so it costs a fraction of one member's evaluation. Same common
+    accelerations, groups and parts as :func:`decide_formation` on the same rows; the
+    decisions' times to collision are not known here (inf), which :func:`confirm` recomputes.
+    """
+    pos, vel = _extrapolated(planner, members)
+    _, cost = planner._own(pos, vel, np.asarray(members.target_ned_m, dtype=float).reshape(-1, 3))
+    m = len(pos)
+    ev = Evaluation(np.asarray(feasible, dtype=bool).reshape(m, -1),
+                    np.asarray(feasible, dtype=bool).reshape(m, -1), cost, pos, vel,
+                    _Pairs(np.zeros(0, np.intp), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0),
+                           np.zeros(0, bool)), np.zeros(m + 1, dtype=np.intp))
+    choice = (np.array([k for k, _ in own], dtype=np.intp), np.array([ok for _, ok in own]))
+    return plan_formation(planner, ev, np.arange(m), choice, members, pos, vel, obstacles,
+                          strategy)
+
+
 def plan_formation(planner: Planner, ev: Evaluation, rows: NDArray[np.intp],
                    choice: tuple[NDArray[np.intp], NDArray[np.bool_]], members: FormationState,
                    pos: Vec, vel: Vec, obstacles: Spheres, strategy: Strategy) -> list[Decision]:

@@ -89,6 +89,8 @@ class Overrides(_Strict):
     target: Triple
     #: Where the vehicle hovers, ready, before the go (fleet frame); default: above its home.
     start: Triple | None = None
+    #: The formation this vehicle flies in; vehicles without one form one unnamed formation.
+    formation: KeyChunk | None = None
     mavlink_url: str | None = None
     zenoh: dict[str, Any] = {}
     control: dict[str, Any] = {}
@@ -110,8 +112,14 @@ class CompanionConfig(_Strict):
 
     fleet: FleetInfo
     vehicle_id: Annotated[int, msgspec.Meta(ge=0, le=254)]
-    #: The formation, in member order (sorted ids).
+    #: The vehicle's formation ("" for the fleet's unnamed one) and its members in member
+    #: order (sorted ids); the fleet's other vehicles, and every vehicle of another fleet, are
+    #: avoided, not flown with.
+    formation: str
     members: list[int]
+    #: Every vehicle of the fleet and its formation name: a state of the fleet that names
+    #: another is noticed (and the vehicle avoided, not flown with).
+    fleet_formations: dict[int, str]
     target: Triple
     start: Triple | None
     mavlink_url: str
@@ -170,7 +178,9 @@ def load_config(path: str | Path, vehicle_id: int) -> CompanionConfig:
     merged = {
         "fleet": msgspec.to_builtins(fleet.fleet),
         "vehicle_id": vehicle_id,
-        "members": ids,
+        "formation": entry.formation or "",
+        "members": sorted(v.id for v in fleet.vehicles if v.formation == entry.formation),
+        "fleet_formations": {v.id: v.formation or "" for v in fleet.vehicles},
         "target": entry.target,
         "start": entry.start,
         "mavlink_url": entry.mavlink_url or default_mavlink_url(vehicle_id),

@@ -31,13 +31,15 @@ from dataclasses import replace
 
 import numpy as np
 
-from .avoidance import Decision, Planner, Spheres, confirm, decide_formation
+from .avoidance import Decision, Planner, Spheres, confirm
 from .bus import Bus
 from .buslink import BusLink
 from .config import CompanionConfig
-from .fleetview import Added, FleetView
+from .fleetview import Added, FleetView, PlanRow
+from .keys import ALL_FLEETS_STATES, Keys, fleet_of
 from .link import FrameMap, LinkError, VehicleLink
 from .logs import RateLimited, event
+from .plans import decide_shared, own_row, pack, plan_lead_s
 from .schema import (SCHEMA_VERSION, DecisionMsg, MissionGo, ObstacleTrack, Payload, Status,
                      VehicleState)
 
@@ -57,7 +59,13 @@ class Daemon:
         c = config.control
         self.view = FleetView(config.members, config.vehicle_id, config.period_s,
                               c.snapshot_lag_s, c.staleness_s, c.history_s, c.forget_s,
-                              config.limits.accel_max)
+                              config.limits.accel_max, config.fleet.name, config.formation,
+                              len(self.planner.accels))
+        #: Shared plan rows: each member evaluates its own row this far ahead (0: none shared,
+        #: every member evaluates the whole formation's rows itself).
+        self.plan_lead_s = plan_lead_s(c.snapshot_lag_s, config.period_s)
+        self._plan: tuple[float, PlanRow] | None = None
+        self.fleets_heard: set[str] = {config.fleet.name}
         self.phase: Status = "starting"
         self.t0_s: float | None = None
         self.frame: FrameMap | None = None
@@ -74,13 +82,28 @@ class Daemon:
         self._land_task: asyncio.Task[None] | None = None
         self.overruns = RateLimited(log, "tick_overrun")
         self.infeasible = RateLimited(log, "infeasible")
+        self.not_member = RateLimited(log, "formation_mismatch")
 
     # ---- bus input (runs on the loop, never blocks) -------------------------------------
     def _on_state(self, key: str, payload: Payload) -> None:
-        if isinstance(payload, VehicleState) and key == self.bus.keys.state(payload.id):
-            self._count_refused(key, self.view.add_state(payload, time.time()))
-        else:
+        """A state of any fleet: kept (members to fly with, every other vehicle to avoid)."""
+        fleet = fleet_of(key)
+        if not (isinstance(payload, VehicleState) and fleet is not None
+                and key == Keys(fleet).state(payload.id)):
             self.bus.bad.hit(key=key, why="payload does not match its key")
+            return
+        if fleet not in self.fleets_heard:
+            self.fleets_heard.add(fleet)
+            event(log, "fleet_heard", fleet=fleet, why="another fleet on the network: its "
+                  "vehicles are avoided (reciprocally), never flown with, whatever their ids")
+        elif fleet == self.cfg.fleet.name and payload.id != self.cfg.vehicle_id:
+            expected = self.cfg.fleet_formations.get(payload.id)
+            if payload.formation != expected:
+                self.not_member.hit(vehicle=payload.id, formation=payload.formation,
+                                    expected=expected, why="a vehicle of our fleet names a "
+                                    "formation the fleet file does not give it (or is not in "
+                                    "the fleet file): avoided, not flown with")
+        self._count_refused(key, self.view.add_state(payload, time.time(), fleet))
 
     def _on_obstacle(self, key: str, payload: Payload) -> None:
         if isinstance(payload, ObstacleTrack) and key == self.bus.keys.obstacle(payload.id):
@@ -115,7 +138,7 @@ class Daemon:
         self.bus = Bus.open(cfg.zenoh, cfg.fleet.name, loop)
         keys = self.bus.keys
         self.bus.declare_alive(cfg.vehicle_id)
-        self.bus.subscribe(keys.state("*"), self._on_state)
+        self.bus.subscribe(ALL_FLEETS_STATES, self._on_state)
         self.bus.subscribe(keys.obstacle("*"), self._on_obstacle)
         self.bus.subscribe(keys.mission, self._on_mission)
         self.bus.subscribe_alive(self._on_alive)
@@ -149,6 +172,7 @@ class Daemon:
         self.frame = await self.link.frame_map(cfg.fleet.origin, timeout_s)
         event(log, "frame", offset_ned_m=self.frame.offset_ned_m.round(3).tolist(),
               why="vehicle local frame -> fleet frame from one global/local fix")
+        await self.link.quiet_streams()
         self._set_phase("takeoff", f"climbing to {cfg.mission.takeoff_alt_m} m")
         await self.link.take_off(cfg.mission.takeoff_alt_m, timeout_s)
         await self.link.start_offboard()
@@ -219,17 +243,19 @@ class Daemon:
             return
         self._keep_offboard(tick_start)
         compute_start = time.perf_counter()
-        decision, basis, missing = self._decide(tick_start, t_meas, pos, vel)
+        decision, basis, missing, agreed = self._decide(tick_start, t_meas, pos, vel)
         compute_s = time.perf_counter() - compute_start
         if self.streaming:
             await self.link.set_acceleration(decision.accel_ned_mps2)
         sent = time.time()
+        self._plan_ahead(tick_start)  # after the setpoint: not on the tick's latency path
         self._publish_state(t_meas, decision.accel_ned_mps2, decision.group, pos, vel)
+        common, snapshot_t_s, group_size, recomputed = agreed
         self.bus.put(self.bus.keys.decision(self.cfg.vehicle_id), DecisionMsg(
             SCHEMA_VERSION, self.cfg.vehicle_id, sent, _vec(decision.accel_ned_mps2),
             decision.feasible, decision.group, int(decision.part), decision.candidates_feasible,
             decision.formation_broken, basis, tuple(missing), decision.time_to_collision_s,
-            compute_s, sent - t_meas))
+            compute_s, sent - t_meas, _vec(common), snapshot_t_s, group_size, recomputed))
         if not decision.feasible:
             self.infeasible.hit(why="no sampled acceleration is feasible; flying the least-bad one",
                                 ttc_s=decision.time_to_collision_s)
@@ -297,34 +323,54 @@ class Daemon:
             event(log, "offboard_retry_failed", logging.WARNING, why=str(exc),
                   next_retry_s=round(self._retry_at_s - time.time(), 2))
 
-    def _decide(self, now: float, t_meas: float, pos: np.ndarray,
-                vel: np.ndarray) -> tuple[Decision, str, list[int]]:
-        """The core's decision for this tick, the basis it was taken on, and missing members."""
+    def _decide(self, now: float, t_meas: float, pos: np.ndarray, vel: np.ndarray
+                ) -> tuple[Decision, str, list[int], tuple[np.ndarray, float, int, int]]:
+        """The core's decision for this tick, the basis it was taken on, missing members, and
+        what the group agreed on: (common acceleration, snapshot time, group size, rows this
+        member computed for others)."""
         cfg, view = self.cfg, self.view
         target = np.asarray(self._target(), dtype=float)
+        snapshot_t_s = view.snapshot_time(now)
         if not cfg.mission.avoidance:
-            return self.planner.decide(pos, vel, target, Spheres.empty()), "none", []
+            d = self.planner.decide(pos, vel, target, Spheres.empty())
+            return d, "none", [], (d.accel_ned_mps2, snapshot_t_s, 1, 0)
         d_safe = cfg.limits.d_safe_m
         if self.phase in ("flying", "arrived"):
-            snap = view.snapshot(view.snapshot_time(now))
+            snap = view.snapshot(snapshot_t_s)
             if not snap.missing and cfg.vehicle_id in snap.ids:
                 others = _as_obstacles(snap.others, d_safe)
-                plan = decide_formation(self.planner, snap.state,
-                                        Spheres.concat(view.obstacles_at(snap.time_s), others),
-                                        cfg.mission.strategy)
+                obstacles = Spheres.concat(view.obstacles_at(snap.time_s), others)
+                plan, recomputed = decide_shared(self.planner, view if self.plan_lead_s else None,
+                                                 snap, obstacles, cfg.mission.strategy)
                 i = snap.ids.index(cfg.vehicle_id)
                 fresh = Spheres.concat(view.obstacles_at(now), others)
                 self._note_basis("formation", snap.missing)
                 # The snapshot is as of T; the own state it is checked against is as of t_meas.
                 at_own_time = replace(snap.state, age_s=snap.state.age_s + (t_meas - snap.time_s))
                 return (confirm(self.planner, plan[i], at_own_time, i, pos, vel, fresh,
-                                cfg.mission.strategy), "formation", [])
+                                cfg.mission.strategy), "formation", [],
+                        (plan[i].accel_ned_mps2, snap.time_s, plan[i].group_size, recomputed))
             missing = snap.missing or [cfg.vehicle_id]
         else:
             missing = []
         self._note_basis("individual", missing)
-        return (self.planner.decide(pos, vel, target, view.obstacles_at(now), view.neighbours(now)),
-                "individual", missing)
+        others = _as_obstacles(view.neighbours(now, members=False), d_safe)
+        d = self.planner.decide(pos, vel, target, Spheres.concat(view.obstacles_at(now), others),
+                                view.neighbours(now))
+        return d, "individual", missing, (d.accel_ned_mps2, snapshot_t_s, 1, 0)
+
+    def _plan_ahead(self, now: float) -> None:
+        """Evaluate the own row of the snapshot one lead ahead; it goes out with the state."""
+        self._plan = None
+        if self.plan_lead_s <= 0.0 or self.phase not in ("flying", "arrived") \
+                or not self.cfg.mission.avoidance:
+            return
+        snap = self.view.snapshot(self.view.snapshot_time(now + self.plan_lead_s))
+        obstacles = Spheres.concat(self.view.obstacles_at(snap.time_s),
+                                   _as_obstacles(snap.others, self.cfg.limits.d_safe_m))
+        row = own_row(self.planner, snap, self.cfg.vehicle_id, obstacles, self.cfg.mission.strategy)
+        if row is not None:
+            self._plan = (snap.time_s, row)
 
     def _note_basis(self, basis: str, missing: list[int]) -> None:
         key = f"{basis}:{missing}"
@@ -350,9 +396,12 @@ class Daemon:
                 return
             t_meas, pos, vel = own
         status: Status = "failsafe" if self.telemetry_lost else self.phase
+        plan_t_s, row = self._plan if self._plan is not None else (0.0, None)
         state = VehicleState(SCHEMA_VERSION, self.cfg.vehicle_id, t_meas, _vec(pos), _vec(vel),
                              _vec(accel), self._target(), self.cfg.index, self.link.mode,
-                             self.link.armed, group, status)
+                             self.link.armed, group, status, self.cfg.formation, plan_t_s,
+                             pack(row.feasible) if row else b"", row.index if row else -1,
+                             row.ok if row else False)
         self.view.add_state(state, time.time())
         self.bus.put(self.bus.keys.state(self.cfg.vehicle_id), state)
 
@@ -362,8 +411,10 @@ def _vec(x: np.ndarray) -> tuple[float, float, float]:
 
 
 def _as_obstacles(others: Spheres, d_safe_m: float) -> Spheres:
-    """Vehicles outside the formation are avoided as cooperative spheres of ``d_safe``."""
-    return Spheres.vehicles(others.centre_ned_m, others.velocity_ned_mps, others.age_s, d_safe_m)
+    """Vehicles outside the formation are avoided as spheres of ``d_safe``: reciprocally
+    (cooperative) while they are heard, fully once silent."""
+    return Spheres(others.centre_ned_m, others.velocity_ned_mps,
+                   np.full(len(others), d_safe_m), others.age_s, others.cooperative)
 
 
 async def run(config: CompanionConfig) -> int:

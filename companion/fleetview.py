@@ -20,6 +20,16 @@ Member classes at ``T``, by the age of a member's newest state with ``t_meas <= 
 
 Obstacle tracks are avoided until ``forget_s`` too: a silent obstacle is predicted from its
 last track (it keeps moving; no braking) with a radius growing with its age.
+
+The view holds every vehicle the daemon hears, of every fleet on the network, keyed by
+``(fleet, id)`` (ids of different fleets may clash; they are different vehicles). Members are
+the vehicles of the daemon's own fleet that name its own formation; every other vehicle is
+avoided, cooperatively (it avoids too: a reciprocal cone) while it is heard, and as a
+non-cooperative sphere braking to a stop once it is silent (a vanished fleet's vehicles are
+avoided by their last state, predicted, until ``forget_s``).
+
+Members share plan rows (:class:`PlanRow`, carried by their states): each member's feasible
+set on a snapshot, so that no member evaluates every member (see :mod:`companion.plans`).
 """
 
 from __future__ import annotations
@@ -65,6 +75,19 @@ class Added(enum.Enum):
 
 
 @dataclass(frozen=True)
+class PlanRow:
+    """One member's evaluation of one snapshot, as it shared it."""
+
+    feasible: np.ndarray  # (K,) bool
+    index: int
+    ok: bool
+
+
+#: A vehicle on the network: (fleet, id).
+VehicleKey = tuple[str, int]
+
+
+@dataclass(frozen=True)
 class Snapshot:
     time_s: float
     #: Member ids in the snapshot, in member order; ``state`` rows follow it.
@@ -72,7 +95,8 @@ class Snapshot:
     state: FormationState
     #: Members that should be there but have no usable state for ``time_s``.
     missing: list[int]
-    #: Vehicles seen at ``time_s`` that do not fly the formation (centre, velocity, age).
+    #: Vehicles seen at ``time_s`` that do not fly the formation (centre, velocity, age; radius
+    #: 0; cooperative while heard, not once silent).
     others: Spheres
 
 
@@ -107,9 +131,14 @@ class _History:
 class FleetView:
     def __init__(self, members: list[int], own_id: int, period_s: float, snapshot_lag_s: float,
                  staleness_s: float, history_s: float, forget_s: float = 10.0,
-                 brake_mps2: tuple[float, float, float] = (3.0, 3.0, 3.0)) -> None:
+                 brake_mps2: tuple[float, float, float] = (3.0, 3.0, 3.0), fleet: str = "",
+                 formation: str = "", candidates: int = 0) -> None:
         self.members = sorted(members)
         self.own_id = own_id
+        self.fleet = fleet
+        self.formation = formation
+        #: Length of a plan row's mask (the candidate grid); 0: plan rows are ignored.
+        self.candidates = candidates
         self.period_s = period_s
         self.snapshot_lag_s = snapshot_lag_s
         self.staleness_s = staleness_s
@@ -117,17 +146,51 @@ class FleetView:
         self.usable_age_s = 3.0 * period_s
         self.forget_s = max(forget_s, staleness_s)
         self.brake_mps2 = np.asarray(brake_mps2, dtype=float)
-        self.vehicles: dict[int, _History] = {}
+        self.vehicles: dict[VehicleKey, _History] = {}
         self.obstacles: dict[str, _History] = {}
+        #: Plan rows of the members, by member id and snapshot slot (time / period).
+        self.plans: dict[int, dict[int, PlanRow]] = {}
         self.refused = 0
 
-    def add_state(self, state: VehicleState, now_s: float) -> Added:
+    def is_member(self, state: VehicleState, fleet: str | None = None) -> bool:
+        """Whether ``state`` is of a vehicle that flies in this daemon's formation."""
+        return ((self.fleet if fleet is None else fleet) == self.fleet
+                and state.id in self.members and state.formation == self.formation)
+
+    def add_state(self, state: VehicleState, now_s: float, fleet: str | None = None) -> Added:
+        """Keep ``state`` of a vehicle of ``fleet`` (default: this daemon's own fleet)."""
+        fleet = self.fleet if fleet is None else fleet
         if state.t_meas_s > now_s + FUTURE_TOLERANCE_S:
             return self._refuse(Added.FROM_FUTURE)
-        if state.id in self.members and state.index != self.members.index(state.id):
+        member = self.is_member(state, fleet)
+        if member and state.index != self.members.index(state.id):
             return self._refuse(Added.WRONG_INDEX)
-        return _added(self.vehicles.setdefault(state.id, _History()).add(
+        added = _added(self.vehicles.setdefault((fleet, state.id), _History()).add(
             state.t_meas_s, state, self.history_s))
+        if added and member and self.candidates and state.plan_feasible:
+            self._add_plan(state)
+        return added
+
+    def _add_plan(self, state: VehicleState) -> None:
+        if len(state.plan_feasible) != (self.candidates + 7) // 8 or not (
+                0 <= state.plan_index < self.candidates):
+            self.refused += 1  # a row of another grid: computed locally instead
+            return
+        mask = np.unpackbits(np.frombuffer(state.plan_feasible, dtype=np.uint8),
+                             count=self.candidates).astype(bool)
+        rows = self.plans.setdefault(state.id, {})
+        rows[self.slot(state.plan_t_s)] = PlanRow(mask, state.plan_index, state.plan_ok)
+        oldest = self.slot(state.plan_t_s - self.history_s)
+        for k in [k for k in rows if k < oldest]:
+            del rows[k]
+
+    def slot(self, time_s: float) -> int:
+        """The snapshot slot of a snapshot time (times are multiples of the period)."""
+        return int(round(time_s / self.period_s))
+
+    def plan(self, vehicle: int, time_s: float) -> PlanRow | None:
+        """Member ``vehicle``'s shared plan row for the snapshot of ``time_s``, if heard."""
+        return self.plans.get(vehicle, {}).get(self.slot(time_s))
 
     def add_obstacle(self, track: ObstacleTrack, now_s: float) -> Added:
         if track.t_meas_s > now_s + FUTURE_TOLERANCE_S:
@@ -148,15 +211,16 @@ class FleetView:
         """Every member's state as of ``time_s``: the same in every process that got the same
         messages. Non-members and members not flying the formation come back as ``others``."""
         ids, rows, missing, others = [], [], [], []
-        for vid, history in self.vehicles.items():
+        for (fleet, vid), history in self.vehicles.items():
             state = history.at(time_s)
             age = time_s - state.t_meas_s if state else math.inf
-            if vid in self.members and age <= self.usable_age_s and state.status in FORMATION_STATUSES:
+            member = state is not None and self.is_member(state, fleet)
+            if member and age <= self.usable_age_s and state.status in FORMATION_STATUSES:
                 rows.append((state, age))
             elif age <= self.usable_age_s:
-                others.append((state.position_ned_m, state.velocity_ned_mps, 0.0, age))
+                others.append((state.position_ned_m, state.velocity_ned_mps, 0.0, age, True))
             elif age <= self.forget_s:
-                if vid in self.members and age <= self.staleness_s:
+                if member and age <= self.staleness_s:
                     missing.append(vid)
                 others.append(self._silent(state, age))
         rows.sort(key=lambda row: row[0].index)
@@ -169,18 +233,20 @@ class FleetView:
             np.array([s.accel_ned_mps2 for s, _ in rows], dtype=float).reshape(-1, 3))
         return Snapshot(time_s, ids, state, sorted(missing), _spheres(others))
 
-    def neighbours(self, now_s: float) -> Spheres:
-        """Every other vehicle's newest state, aged (radius 0); silent ones braking to a stop."""
-        latest = [(h.items[-1], now_s - h.times[-1]) for vid, h in self.vehicles.items()
-                  if vid != self.own_id and h.times]
-        return _spheres([(s.position_ned_m, s.velocity_ned_mps, 0.0, age)
+    def neighbours(self, now_s: float, members: bool = True) -> Spheres:
+        """Every other member's (``members``; else every non-member's) newest state, aged
+        (radius 0); silent ones braking to a stop, not cooperative."""
+        latest = [(h.items[-1], now_s - h.times[-1]) for (fleet, vid), h in self.vehicles.items()
+                  if h.times and (fleet, vid) != (self.fleet, self.own_id)
+                  and self.is_member(h.items[-1], fleet) == members]
+        return _spheres([(s.position_ned_m, s.velocity_ned_mps, 0.0, age, True)
                          if age <= self.usable_age_s else self._silent(s, age)
                          for s, age in latest if age <= self.forget_s])
 
-    def _silent(self, state: VehicleState, age_s: float) -> tuple[Any, Any, float, float]:
+    def _silent(self, state: VehicleState, age_s: float) -> tuple[Any, Any, float, float, bool]:
         v = np.asarray(state.velocity_ned_mps)
         stop = np.asarray(state.position_ned_m) + v * np.abs(v) / (2.0 * self.brake_mps2)
-        return tuple(stop), (0.0, 0.0, 0.0), 0.0, min(age_s, SILENT_GROWTH_CAP_S)
+        return tuple(stop), (0.0, 0.0, 0.0), 0.0, min(age_s, SILENT_GROWTH_CAP_S), False
 
     def obstacles_at(self, time_s: float) -> Spheres:
         """Every obstacle's newest track measured by ``time_s``, aged to ``time_s``.
@@ -194,7 +260,7 @@ class FleetView:
             track = history.at(time_s)
             if track is not None and time_s - track.t_meas_s <= self.forget_s:
                 rows.append((track.centre_ned_m, track.velocity_ned_mps, track.radius_m,
-                             time_s - track.t_meas_s))
+                             time_s - track.t_meas_s, False))
         return _spheres(rows)
 
 
@@ -202,11 +268,12 @@ def _added(new: bool) -> Added:
     return Added.ADDED if new else Added.DUPLICATE
 
 
-def _spheres(rows: list[tuple[tuple[float, float, float], tuple[float, float, float], float,
-                              float]]) -> Spheres:
+def _spheres(rows: list[tuple[Any, Any, float, float, bool]]) -> Spheres:
+    """Rows of (centre, velocity, radius, age, cooperative) as one :class:`Spheres`."""
     if not rows:
         return Spheres.empty()
     return Spheres(np.array([r[0] for r in rows], dtype=float),
                    np.array([r[1] for r in rows], dtype=float),
                    np.array([r[2] for r in rows], dtype=float),
-                   np.array([r[3] for r in rows], dtype=float))
+                   np.array([r[3] for r in rows], dtype=float),
+                   np.array([r[4] for r in rows], dtype=bool))

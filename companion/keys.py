@@ -10,12 +10,20 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-__all__ = ["KeyKind", "Keys"]
+__all__ = ["ALL_FLEETS_STATES", "KeyKind", "Keys", "fleet_of"]
 
 #: What a fleet key carries; the id is a vehicle's (state, decision, alive), an obstacle's, or
 #: empty (mission).
 KeyKind = Literal["state", "decision", "obstacle", "mission", "alive"]
 _ROOT = "fleet"
+#: Every vehicle state of every fleet on the network: what a companion avoids.
+ALL_FLEETS_STATES = f"{_ROOT}/*/vehicles/*/state"
+
+
+def fleet_of(key: str) -> str | None:
+    """The fleet a key belongs to (``fleet/<fleet>/...``); None for a key outside ``fleet/``."""
+    parts = key.split("/", 2)
+    return parts[1] if len(parts) == 3 and parts[0] == _ROOT and parts[1] else None
 
 
 @dataclass(frozen=True)

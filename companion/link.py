@@ -25,6 +25,7 @@ from mavsdk import LogLevel, log_subscribe
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkError
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+from mavsdk.plugins.mavlink_direct import MavlinkMessage
 from mavsdk.asyncio.plugins.offboard import AccelerationNed, OffboardAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
@@ -43,6 +44,17 @@ def _mavsdk_line(level: LogLevel, message: str, file: str | None, line: int) -> 
     event(mavsdk_log, "mavsdk", _MAVSDK_LEVELS.get(level, logging.INFO), message=message,
           where=f"{file}:{line}" if file else None)
     return True
+#: Streams of PX4's onboard link that the companion never reads once it flies (setup reads
+#: GLOBAL_POSITION_INT for the frame map): ATTITUDE 100 Hz, ATTITUDE_QUATERNION 50,
+#: GLOBAL_POSITION_INT 50, ODOMETRY 30, ALTITUDE 10, GPS_RAW_INT 10, VFR_HUD 10,
+#: POSITION_TARGET_LOCAL_NED 10: ~270 of PX4's ~320 messages/s. Turned off after setup with
+#: MAV_CMD_SET_MESSAGE_INTERVAL (-1), as PX4 allows, so neither PX4 nor MAVSDK spends on them.
+UNUSED_STREAMS = {"ATTITUDE": 30, "ATTITUDE_QUATERNION": 31, "GLOBAL_POSITION_INT": 33,
+                  "ODOMETRY": 331, "ALTITUDE": 141, "GPS_RAW_INT": 24, "VFR_HUD": 74,
+                  "POSITION_TARGET_LOCAL_NED": 85}
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+#: Restored streams are flowing again after this (GLOBAL_POSITION_INT is 50 Hz).
+STREAMS_BACK_S = 0.2
 
 
 class LinkError(RuntimeError):
@@ -120,6 +132,8 @@ class VehicleLink:
         #: None until the first in-air report: a restarted daemon must not take off again.
         self.in_air: bool | None = None
         self.mode = "UNKNOWN"
+        #: The autopilot's MAVLink system id (from its first LOCAL_POSITION_NED).
+        self.system_id: int | None = None
         self._tasks: list[asyncio.Task[None]] = []
 
     @classmethod
@@ -138,6 +152,7 @@ class VehicleLink:
 
     async def _position(self) -> None:
         async for message in self.direct.subscribe_message("LOCAL_POSITION_NED"):
+            self.system_id = message.system_id
             self.on_local_position(message.fields_json, time.time())
 
     def on_local_position(self, fields_json: str, receipt_s: float) -> None:
@@ -192,12 +207,36 @@ class VehicleLink:
             if time.monotonic() > deadline:
                 raise LinkError("no local position")
             await asyncio.sleep(0.05)
+        await self.quiet_streams(False)  # a previous daemon may have turned them off:
+        await asyncio.sleep(STREAMS_BACK_S)  # then its last global position is stale
         fix = await self.telemetry.position()
         local = self.own.position_ned_m
         if not math.isfinite(fix.latitude_deg):
             raise LinkError("no global position")
         return FrameMap.from_fixes(origin, fix.latitude_deg, fix.longitude_deg,
                                    fix.absolute_altitude_m, local)
+
+    async def quiet_streams(self, quiet: bool = True) -> None:
+        """Ask PX4 to stop (``quiet``; else to restore at their default rates) the onboard
+        streams the companion does not read once it flies. Best effort: a PX4 that refuses
+        keeps sending them, which costs CPU, not safety. A daemon restarted in the air restores
+        them first, as its setup reads the global position again."""
+        if self.system_id is None:
+            return
+        for name, msg_id in UNUSED_STREAMS.items():
+            fields = {"target_system": self.system_id, "target_component": 1,
+                      "command": MAV_CMD_SET_MESSAGE_INTERVAL, "confirmation": 0,
+                      "param1": float(msg_id), "param2": -1.0 if quiet else 0.0, "param3": 0.0,
+                      "param4": 0.0, "param5": 0.0, "param6": 0.0, "param7": 0.0}
+            try:
+                await self.direct.send_message(MavlinkMessage(
+                    "COMMAND_LONG", 0, 0, self.system_id, 1, json.dumps(fields)))
+            except MavsdkError as exc:
+                event(log, "stream_not_quieted", logging.WARNING, stream=name, why=str(exc))
+                return
+        event(log, "streams_quieted" if quiet else "streams_restored", streams=sorted(UNUSED_STREAMS),
+              why="not read after setup; saves PX4, the link and MAVSDK the work" if quiet
+              else "the setup reads the global position")
 
     async def take_off(self, altitude_m: float, timeout_s: float) -> None:
         """Arm and climb to ``altitude_m`` above home (PX4 AUTO.TAKEOFF), unless already flying."""

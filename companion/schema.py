@@ -20,7 +20,11 @@ import msgspec
 
 from .structs import Vec3
 
-SCHEMA_VERSION = 1
+#: 2: states name their formation and carry the member's shared plan row; decisions carry the
+#: common acceleration and the snapshot time. Version-1 payloads are refused and counted
+#: ("other schema version"): a version-1 member shares no plan row and names no formation, so
+#: flying with it would break the agreement.
+SCHEMA_VERSION = 2
 #: What a daemon is doing (``status`` of a state).
 Status = Literal["starting", "takeoff", "positioning", "ready", "flying", "arrived", "landing",
                  "failsafe", "stopped"]
@@ -48,6 +52,15 @@ class VehicleState(_Payload, tag="state"):
     armed: bool
     group: int
     status: Status
+    #: The formation the vehicle flies in, within its fleet ("" for the fleet's unnamed one).
+    formation: str = ""
+    #: The member's shared plan row (see :mod:`companion.plans`): its feasible set on the
+    #: snapshot of time ``plan_t_s`` as a bit mask over the candidate grid (``numpy.packbits``,
+    #: 167 bytes for 1331 candidates; empty: none), and its own choice on it (index, feasible).
+    plan_t_s: float = 0.0
+    plan_feasible: bytes = b""
+    plan_index: int = -1
+    plan_ok: bool = False
 
 
 class DecisionMsg(_Payload, tag="decision"):
@@ -70,6 +83,14 @@ class DecisionMsg(_Payload, tag="decision"):
     #: The core's compute time and the tick's latency (own state in -> setpoint out), seconds.
     compute_s: float
     latency_s: float
+    #: What the member's group agreed on before the member confirmed it on its fresh state:
+    #: the common acceleration (alone: its own choice), the snapshot time it was decided on,
+    #: the group's size, and how many members' plan rows this member had to compute itself
+    #: (not received in time). Members of one group at one ``snapshot_t_s`` must agree.
+    common_accel_ned_mps2: Vec3 = (0.0, 0.0, 0.0)
+    snapshot_t_s: float = 0.0
+    group_size: int = 1
+    rows_recomputed: int = 0
 
 
 class ObstacleTrack(_Payload, tag="obstacle"):

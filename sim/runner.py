@@ -136,7 +136,8 @@ class LiveRun:
                         **self.opt.mission},
             "limits": {k: v for k, v in msgspec.to_builtins(s.limits).items() if v is not None},
             "vehicles": [{"id": v.id, "start": list(v.start), "target": list(v.target),
-                          "mavlink_url": f"udpin://127.0.0.1:{self.api_remote_base + v.id}"}
+                          "mavlink_url": f"udpin://127.0.0.1:{self.api_remote_base + v.id}",
+                          **({"formation": v.formation} if v.formation else {})}
                          for v in s.vehicles],
         }
         self.fleet_file.write_bytes(msgspec.toml.encode(fleet))

@@ -1,0 +1,72 @@
+"""Shared plan rows: each member evaluates only its own row of a snapshot and shares it.
+
+Why: :func:`companion.avoidance.decide_formation` evaluates every member's candidates against
+every cone, so a formation of M members costs M evaluations in each of its M processes (M² on
+the machine). Instead, each member evaluates its own row (its feasible set, 1331 bits, and its
+own choice) on the snapshot one *lead* ahead of the one the formation decides on now, and
+publishes it in its state. When that snapshot's turn comes, every member has every row and
+combines them (:func:`companion.avoidance.decide_formation_shared`: the target costs only, no
+cones). So each tick costs a member two evaluations (its row ahead, and its confirmation on
+its fresh state), not M + 1, and no negotiation round is needed: the rows are published a
+lead before they are used, and each member combines the same rows in the same order.
+
+The lead is half the snapshot lag, in whole periods (``lag 0.1 s`` at 20 Hz: one period). A
+row is computed on the snapshot as the member heard it ``lag - lead`` after the snapshot time,
+so it may miss a state that was very late; that costs nothing in agreement (every member uses
+the row as published) and the fresh confirmation keeps each member safe. A row not received in
+time (lost, late) is computed by each member that lacks it, from its own snapshot: the same
+result whenever the snapshot is the same, which is the consensus's premise anyway.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .avoidance import (Decision, Planner, Spheres, Strategy, decide_formation_shared,
+                        evaluate_member)
+from .fleetview import FleetView, PlanRow, Snapshot
+
+__all__ = ["plan_lead_s", "own_row", "decide_shared", "pack"]
+
+
+def plan_lead_s(snapshot_lag_s: float, period_s: float) -> float:
+    """How far ahead of the decided snapshot a member evaluates its row (0: no sharing)."""
+    return math.floor(snapshot_lag_s / (2.0 * period_s) + 1e-9) * period_s
+
+
+def pack(feasible: np.ndarray) -> bytes:
+    """A feasible set as bits (``numpy.packbits``, big-endian bit order): 167 bytes for 1331;
+    :class:`companion.fleetview.FleetView` unpacks what it receives."""
+    return np.packbits(np.asarray(feasible, dtype=bool)).tobytes()
+
+
+def own_row(planner: Planner, snap: Snapshot, own_id: int, obstacles: Spheres,
+            strategy: Strategy) -> PlanRow | None:
+    """The member's own row of ``snap`` (None when it is not in it or a member is missing: the
+    formation will not decide on that snapshot as it stands)."""
+    if snap.missing or own_id not in snap.ids:
+        return None
+    feasible, index, ok = evaluate_member(planner, snap.state, snap.ids.index(own_id),
+                                          obstacles, strategy)
+    return PlanRow(feasible, index, ok)
+
+
+def decide_shared(planner: Planner, view: FleetView | None, snap: Snapshot, obstacles: Spheres,
+                  strategy: Strategy) -> tuple[list[Decision], int]:
+    """Every member's decision on ``snap`` from the rows shared in ``view``; rows not heard
+    (all, with no view: no sharing) are computed here. Returns the decisions and how many
+    rows had to be computed."""
+    rows: list[PlanRow] = []
+    recomputed = 0
+    for i, vid in enumerate(snap.ids):
+        row = view.plan(vid, snap.time_s) if view is not None else None
+        if row is None:
+            feasible, index, ok = evaluate_member(planner, snap.state, i, obstacles, strategy)
+            row = PlanRow(feasible, index, ok)
+            recomputed += 1
+        rows.append(row)
+    decisions = decide_formation_shared(planner, snap.state, np.array([r.feasible for r in rows]),
+                                        [(r.index, r.ok) for r in rows], obstacles, strategy)
+    return decisions, recomputed

@@ -5,7 +5,10 @@ Run: .venv/bin/python benchmarks/bench_fleet.py [N ...]   (default 5 8 10 12 15)
 For each N, a line-abreast formation (6 m apart) flies 60 m north at 10 m altitude through one
 crossing obstacle under ``fleet-sim run`` (one emulator process, N companion processes, the
 obstacle publisher, a Zenoh router). Printed per N: decisions taken / expected at 20 Hz, tick
-latency (own telemetry received -> setpoint sent) median and p99, core compute p99, collisions.
+latency (own telemetry received -> setpoint sent) median and p99, core compute p99, collisions,
+the agreement observed across processes (member ticks of a group flying the group's common
+acceleration), the ticks flown on individual avoidance, and the plan rows a member had to
+compute itself per tick (not received in time).
 A fleet "fits" while it takes >= 99 % of its ticks and its p99 latency stays under one period.
 """
 
@@ -33,16 +36,25 @@ def line_abreast(n: int) -> Scenario:
 
 
 def main(counts: list[int]) -> None:
-    print(" N  ticks taken  latency median  latency p99  compute p99  collisions  arrived  load before")
+    print(" N  ticks taken  latency median  latency p99  compute p99  collisions  arrived"
+          "  agreement  individual  rows recomputed  load before")
     for n in counts:
         load = os.getloadavg()[0]  # something else running would make the numbers worse
         with tempfile.TemporaryDirectory() as out:
             result = run_live(line_abreast(n), Path(out))
         live = result["live"]
+        if not live["decisions_expected"]:
+            print(f"{n:2d}  no flight: {result['faults']}", flush=True)
+            continue
         taken = live["decisions"] / live["decisions_expected"]
+        agreed = live["agreement"]["fraction"]
+        individual = live["basis"]["individual"] / max(live["decisions"], 1)
+        recomputed = live["rows_recomputed"] / max(live["decisions"], 1)
         print(f"{n:2d}  {taken:10.1%}  {live['latency_ms']['median']:11.1f} ms"
               f"  {live['latency_ms']['p99']:8.1f} ms  {live['compute_ms']['p99']:8.1f} ms"
-              f"  {result['collisions']:10d}  {result['all_arrived']!s:7}  {load:5.2f}", flush=True)
+              f"  {result['collisions']:10d}  {result['all_arrived']!s:7}"
+              f"  {'-' if agreed is None else f'{agreed:.2%}':>9}  {individual:10.1%}"
+              f"  {recomputed:9.2f}/tick  {load:5.2f}", flush=True)
 
 
 if __name__ == "__main__":

@@ -45,12 +45,17 @@ class LoopBridge:
     """Zenoh callbacks that hand what they copy from a sample to a function on the asyncio loop.
 
     The callback runs on a Zenoh thread and does only ``extract(sample)`` (copy the key and the
-    bytes) and ``call_soon_threadsafe``; at most ``max_pending`` handovers wait on the loop."""
+    bytes) and queues it; at most ``max_pending`` samples wait for the loop. Samples that arrive
+    while a hand-over is already scheduled ride along with it: one ``call_soon_threadsafe``
+    (one wake-up of the loop) per burst, not per sample. Why: a fleet's states arrive in a burst
+    every tick, and at 32 vehicles one wake-up per sample cost each companion more CPU than its
+    decision."""
 
     def __init__(self, loop: asyncio.AbstractEventLoop, max_pending: int = MAX_PENDING) -> None:
         self.loop, self.max_pending = loop, max_pending
         self.dropped = RateLimited(log, "bus_backlog_dropped")
-        self._pending = 0
+        self._queue: list[tuple[Callable[..., None], tuple[Any, ...]]] = []
+        self._scheduled = False
         self._unlogged_drops = 0
         self._lock = threading.Lock()
 
@@ -58,25 +63,31 @@ class LoopBridge:
                  extract: Callable[[zenoh.Sample], tuple[Any, ...]]) -> Callable[[zenoh.Sample], None]:
         """A Zenoh callback calling ``target(*extract(sample))`` on the loop."""
         def on_sample(sample: zenoh.Sample) -> None:  # Zenoh thread: copy and hand over only
+            item = (target, extract(sample))
             with self._lock:
-                if self._pending >= self.max_pending:
+                if len(self._queue) >= self.max_pending:
                     self._unlogged_drops += 1
                     return
-                self._pending += 1
+                self._queue.append(item)
+                if self._scheduled:
+                    return
+                self._scheduled = True
             try:
-                self.loop.call_soon_threadsafe(self._deliver, target, extract(sample))
+                self.loop.call_soon_threadsafe(self._deliver)
             except RuntimeError:  # loop closed while shutting down
                 pass
 
         return on_sample
 
-    def _deliver(self, target: Callable[..., None], args: tuple[Any, ...]) -> None:
+    def _deliver(self) -> None:
         with self._lock:
-            self._pending -= 1
+            items, self._queue = self._queue, []
+            self._scheduled = False
             drops, self._unlogged_drops = self._unlogged_drops, 0
         if drops:
             self.dropped.hit(drops, why=f"the loop fell {self.max_pending} samples behind")
-        target(*args)
+        for target, args in items:
+            target(*args)
 
 
 def key_and_bytes(sample: zenoh.Sample) -> tuple[str, bytes]:

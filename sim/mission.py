@@ -41,7 +41,7 @@ from .obstacles import ObstaclePublisher
 from .outputs import unflown_summary, write_outputs
 from .track import Track, scenario_obstacles, time_grid, track_from_states
 
-__all__ = ["MissionOptions", "Mission", "READY_TIMEOUT_S"]
+__all__ = ["MissionOptions", "Mission", "READY_TIMEOUT_S", "agreement"]
 
 READY_TIMEOUT_S = 90.0
 #: How often the bus link is checked and the go repeated, seconds.
@@ -240,6 +240,8 @@ class Mission:
             "compute_ms": {"median": pct(compute_ms, 50), "p99": pct(compute_ms, 99)},
             "basis": {b: sum(d.basis == b for d in flying) for b in ("formation", "individual", "none")},
             "infeasible": sum(not d.feasible for d in flying),
+            "agreement": agreement(flying, {v.id: v.formation or "" for v in self.scenario.vehicles}),
+            "rows_recomputed": sum(d.rows_recomputed for d in flying),
             "bad_payloads": self.heard.bad_payloads,
             "unready": self.unready,
             "faults": self.faults,
@@ -258,6 +260,24 @@ class Mission:
                                     unready=self.unready)
         (self.out_dir / "live.json").write_text(json.dumps(self.live_stats(), indent=2) + "\n")
         return summary
+
+
+def agreement(decisions: list[DecisionMsg], formation_of: dict[int, str]) -> dict[str, Any]:
+    """How often the members of a group agreed, observed across processes: the formation
+    decisions of groups of more than one member, grouped by (snapshot time, formation, group)
+    (``formation_of``: each vehicle's formation); a member
+    tick agrees when its common acceleration is the one most members of its group flew.
+    ``fraction`` is agreeing / ticks (None without any such tick)."""
+    groups: dict[tuple[float, str, int], list[tuple[float, float, float]]] = {}
+    for d in decisions:
+        if d.basis == "formation" and d.group_size > 1:
+            key = (round(d.snapshot_t_s, 3), formation_of.get(d.id, ""), d.group)
+            groups.setdefault(key, []).append(
+                d.common_accel_ned_mps2)
+    ticks = sum(len(g) for g in groups.values())
+    agreeing = sum(max(g.count(a) for a in set(g)) for g in groups.values())
+    return {"ticks": ticks, "agreeing": agreeing,
+            "fraction": round(agreeing / ticks, 5) if ticks else None}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

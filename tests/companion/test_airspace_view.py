@@ -1,0 +1,104 @@
+"""One airspace: the view holds every fleet's vehicles; members are the own formation of the
+own fleet; everyone else is avoided (reciprocally while heard, fully once silent); shared plan
+rows are kept per member and snapshot."""
+
+from __future__ import annotations
+
+import msgspec
+import numpy as np
+
+from companion.avoidance import AvoidanceParams, Planner
+from companion.fleetview import FleetView
+from companion.plans import decide_shared, own_row, pack, plan_lead_s
+from companion.schema import SCHEMA_VERSION, VehicleState
+
+PERIOD_S = 0.05
+T = 1000.0
+
+
+def state(vid: int, t: float, east: float, formation: str = "a", status: str = "flying",
+          index: int | None = None) -> VehicleState:
+    return VehicleState(SCHEMA_VERSION, vid, t, (0.0, east, -10.0), (5.0, 0.0, 0.0),
+                        (0.0, 0.0, 0.0), (100.0, east, -10.0), vid if index is None else index,
+                        "OFFBOARD", True, 0, status, formation)
+
+
+def view(own: int = 0) -> FleetView:
+    return FleetView([0, 1], own, PERIOD_S, snapshot_lag_s=0.1, staleness_s=1.0, history_s=2.0,
+                     forget_s=10.0, fleet="blue", formation="a", candidates=1331)
+
+
+def test_a_vehicle_of_another_fleet_with_a_clashing_id_is_avoided_not_flown_with() -> None:
+    v = view()
+    for vid in (0, 1):
+        v.add_state(state(vid, T, 6.0 * vid), T, "blue")
+    v.add_state(state(1, T, 30.0), T, "red")  # red's vehicle 1: same id, same formation name
+    snap = v.snapshot(T)
+    assert snap.ids == [0, 1] and snap.missing == []
+    assert len(snap.others) == 1 and snap.others.centre_ned_m[0][1] == 30.0
+    assert bool(snap.others.cooperative[0])  # heard: it avoids too, a reciprocal cone
+    np.testing.assert_allclose(snap.state.position_ned_m[1], (0.0, 6.0, -10.0))
+
+
+def test_a_state_naming_another_formation_is_avoided_not_flown_with() -> None:
+    v = view()
+    v.add_state(state(0, T, 0.0), T, "blue")
+    v.add_state(state(1, T, 6.0, formation="zz"), T, "blue")  # unknown formation in our fleet
+    snap = v.snapshot(T)
+    assert snap.ids == [0] and len(snap.others) == 1
+
+
+def test_a_vanished_fleet_is_avoided_by_its_last_state_braking_until_forget_s() -> None:
+    v = view()
+    v.add_state(state(7, T, 30.0), T, "red")
+    for age in (0.5, 5.0, 9.9):
+        v.add_state(state(0, T + age, 0.0), T + age, "blue")
+        others = v.neighbours(T + age, members=False)
+        assert len(others) == 1 and not bool(others.cooperative[0])  # silent: full cone
+        # braking to a stop at 3 m/s² from 5 m/s: 5²/6 m beyond its last position
+        np.testing.assert_allclose(others.centre_ned_m[0], (25.0 / 6.0, 30.0, -10.0))
+        assert others.velocity_ned_mps[0].tolist() == [0.0, 0.0, 0.0]
+    assert len(v.neighbours(T + 10.5, members=False)) == 0  # forgotten after forget_s
+
+
+def test_plan_rows_are_kept_per_member_and_snapshot_and_used_instead_of_recomputing() -> None:
+    planner = Planner(AvoidanceParams(decision_dt_s=PERIOD_S, v_max_mps=8.0))
+    views = [view(0), view(1)]
+    for v in views:
+        for vid in (0, 1):
+            v.add_state(state(vid, T - 0.01, 6.0 * vid), T, "blue")
+    from companion.avoidance import Spheres
+
+    snaps = [v.snapshot(T) for v in views]
+    rows = [own_row(planner, s, i, Spheres.empty(), "keep") for i, s in enumerate(snaps)]
+    assert all(r is not None for r in rows)
+    # each member hears the other's row, carried by its next state
+    for i, v in enumerate(views):
+        other = 1 - i
+        r = rows[other]
+        v.add_state(msgspec.structs.replace(state(other, T + 0.01, 6.0 * other), plan_t_s=T,
+                                            plan_feasible=pack(r.feasible), plan_index=r.index,
+                                            plan_ok=r.ok), T + 0.02, "blue")
+        r = rows[i]
+        v.add_state(msgspec.structs.replace(state(i, T + 0.01, 6.0 * i), plan_t_s=T,
+                                            plan_feasible=pack(r.feasible), plan_index=r.index,
+                                            plan_ok=r.ok), T + 0.02, "blue")
+    results = [decide_shared(planner, v, s, Spheres.empty(), "keep") for v, s in zip(views, snaps)]
+    assert [n for _, n in results] == [0, 0]  # no row recomputed
+    alone = decide_shared(planner, None, snaps[0], Spheres.empty(), "keep")
+    assert alone[1] == 2
+    for (a, _), (b, _) in ((results[0], results[1]), (results[0], alone)):
+        assert [d.accel_ned_mps2.tolist() for d in a] == [d.accel_ned_mps2.tolist() for d in b]
+
+
+def test_a_row_of_another_grid_is_refused_and_counted() -> None:
+    v = view()
+    v.add_state(msgspec.structs.replace(state(1, T, 6.0), plan_t_s=T, plan_feasible=b"\xff" * 3,
+                                        plan_index=0, plan_ok=True), T, "blue")
+    assert v.plan(1, T) is None and v.refused == 1
+
+
+def test_the_lead_is_half_the_lag_in_whole_periods() -> None:
+    assert plan_lead_s(0.1, 0.05) == 0.05
+    assert abs(plan_lead_s(0.3, 0.05) - 0.15) < 1e-12
+    assert plan_lead_s(0.05, 0.05) == 0.0  # too short a lag to share: every member computes

@@ -36,7 +36,7 @@ from .bus import Bus
 from .buslink import BusLink
 from .config import CompanionConfig
 from .fleetview import Added, FleetView, PlanRow
-from .keys import ALL_FLEETS_STATES, Keys, fleet_of
+from .keys import ALL_FLEETS_OBSTACLES, ALL_FLEETS_STATES, Keys, fleet_of
 from .link import FrameMap, LinkError, VehicleLink
 from .logs import RateLimited, event
 from .plans import decide_shared, own_row, pack, plan_lead_s
@@ -106,8 +106,11 @@ class Daemon:
         self._count_refused(key, self.view.add_state(payload, time.time(), fleet))
 
     def _on_obstacle(self, key: str, payload: Payload) -> None:
-        if isinstance(payload, ObstacleTrack) and key == self.bus.keys.obstacle(payload.id):
-            self._count_refused(key, self.view.add_obstacle(payload, time.time()))
+        """An obstacle track of any fleet's tracker: every tracked obstacle is avoided."""
+        fleet = fleet_of(key)
+        if isinstance(payload, ObstacleTrack) and fleet is not None \
+                and key == Keys(fleet).obstacle(payload.id):
+            self._count_refused(key, self.view.add_obstacle(payload, time.time(), fleet))
         else:
             self.bus.bad.hit(key=key, why="payload does not match its key")
 
@@ -139,7 +142,7 @@ class Daemon:
         keys = self.bus.keys
         self.bus.declare_alive(cfg.vehicle_id)
         self.bus.subscribe(ALL_FLEETS_STATES, self._on_state)
-        self.bus.subscribe(keys.obstacle("*"), self._on_obstacle)
+        self.bus.subscribe(ALL_FLEETS_OBSTACLES, self._on_obstacle)
         self.bus.subscribe(keys.mission, self._on_mission)
         self.bus.subscribe_alive(self._on_alive)
         self.buslink = BusLink(self.bus.session, log)

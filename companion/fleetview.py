@@ -192,12 +192,14 @@ class FleetView:
         """Member ``vehicle``'s shared plan row for the snapshot of ``time_s``, if heard."""
         return self.plans.get(vehicle, {}).get(self.slot(time_s))
 
-    def add_obstacle(self, track: ObstacleTrack, now_s: float) -> Added:
+    def add_obstacle(self, track: ObstacleTrack, now_s: float, fleet: str | None = None) -> Added:
+        """Keep ``track`` as tracked by ``fleet`` (default: our own; obstacle ids are per fleet)."""
         if track.t_meas_s > now_s + FUTURE_TOLERANCE_S:
             return self._refuse(Added.FROM_FUTURE)
         if track.radius_m <= 0:
             return self._refuse(Added.BAD_RADIUS)
-        return _added(self.obstacles.setdefault(track.id, _History()).add(
+        key = f"{self.fleet if fleet is None else fleet}/{track.id}"
+        return _added(self.obstacles.setdefault(key, _History()).add(
             track.t_meas_s, track, self.history_s))
 
     def _refuse(self, why: Added) -> Added:

@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-__all__ = ["ALL_FLEETS_STATES", "KeyKind", "Keys", "fleet_of"]
+__all__ = ["ALL_FLEETS_OBSTACLES", "ALL_FLEETS_STATES", "KeyKind", "Keys", "fleet_of"]
 
 #: What a fleet key carries; the id is a vehicle's (state, decision, alive), an obstacle's, or
 #: empty (mission).
@@ -18,6 +18,8 @@ KeyKind = Literal["state", "decision", "obstacle", "mission", "alive"]
 _ROOT = "fleet"
 #: Every vehicle state of every fleet on the network: what a companion avoids.
 ALL_FLEETS_STATES = f"{_ROOT}/*/vehicles/*/state"
+#: Every obstacle track of every fleet: an obstacle one fleet tracks is avoided by all.
+ALL_FLEETS_OBSTACLES = f"{_ROOT}/*/obstacles/*"
 
 
 def fleet_of(key: str) -> str | None:

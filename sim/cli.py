@@ -42,6 +42,17 @@ def _print_wrote(out: str, with_figures: str, without_figures: str) -> None:
         print(f"fleet-sim: no figures: {FIGURES_NEED}", file=sys.stderr)
 
 
+def _endpoint(text: str) -> str:
+    """A Zenoh endpoint like tcp/127.0.0.1:7447 (argparse says exit 2 otherwise)."""
+    import re
+
+    from companion.config import ENDPOINT_PATTERN
+
+    if not re.match(ENDPOINT_PATTERN, text):
+        raise argparse.ArgumentTypeError(f"expected an endpoint like tcp/127.0.0.1:7447, got {text!r}")
+    return text
+
+
 def _offline(args: argparse.Namespace) -> int:
     from .outputs import write_outputs
     from .offline import run_offline
@@ -74,7 +85,8 @@ def _run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     options = RunOptions(obstacle_rate_hz=args.obstacle_rate_hz,
                          obstacle_delay_s=args.obstacle_delay_s,
-                         avoidance=False if args.no_avoidance else None, show=args.show)
+                         avoidance=False if args.no_avoidance else None, show=args.show,
+                         connect=args.connect)
     summary = run_live(scenario, Path(args.out), options)
     brief = {k: summary[k] for k in ("scenario", "collisions", "min_obstacle_clearance_m",
                                      "min_separation_m", "all_arrived")}
@@ -139,6 +151,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--obstacle-delay-s", type=bounded_float(0.0, 10.0), default=None,
                      help="added obstacle track delay (default: the scenario's comm_delay_s)")
     run.add_argument("--show", action="store_true", help="print the fleet once a second")
+    run.add_argument("--connect", type=_endpoint, metavar="ENDPOINT",
+                     help="join the Zenoh router running there (e.g. `fleet-sim router --listen "
+                     "tcp/127.0.0.1:7447`), so several fleets share one airspace and avoid each "
+                     "other; default: a router of this flight's own on a free port")
     run.set_defaults(func=_run)
     router = sub.add_parser("router", help="a standalone Zenoh router for a fleet's bus")
     router_cli.add_arguments(router)

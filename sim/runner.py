@@ -80,6 +80,9 @@ class RunOptions:
     #: PX4 parameter overrides for every emulated vehicle (e.g. COM_OBL_RC_ACT).
     emulator_params: dict[str, float] = field(default_factory=dict)
     ready_timeout_s: float = READY_TIMEOUT_S
+    #: Join the Zenoh router already running there (another fleet's airspace) instead of
+    #: starting one of our own; None: our own router on a free port.
+    connect: str | None = None
 
 
 class LiveRun:
@@ -97,7 +100,7 @@ class LiveRun:
         self.keys = Keys(scenario.name)
         self.log_dir = self.out_dir / "logs"
         self.router_port = free_tcp_port()
-        self.router_endpoint = f"tcp/127.0.0.1:{self.router_port}"
+        self.router_endpoint = options.connect or f"tcp/127.0.0.1:{self.router_port}"
         self.api_remote_base = free_udp_block(len(self.ids))
         self.api_bind_base = free_udp_block(len(self.ids))
         self.fleet_file = self.out_dir / "fleet.toml"
@@ -253,7 +256,8 @@ class LiveRun:
         restore = _stop_on_signals()
         codes: dict[str, int | None] = {}
         try:
-            self.start_router()
+            if self.opt.connect is None:
+                self.start_router()
             self.session = zenoh.open(zenoh_config(
                 ZenohSettings(connect=[self.router_endpoint], listen=[LOOPBACK_ANY]), mode="peer"))
             self.session.declare_subscriber(self.keys.everything, self._on_sample)

@@ -1,0 +1,70 @@
+"""Two daemons of one formation on a simulated clock, each publishing its plan row ahead: after
+the first lead they never compute each other's rows, and they agree on every common
+acceleration (the decision says which snapshot it was decided on)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from companion.daemon import Daemon
+from companion.link import OwnState
+from companion.schema import DecisionMsg, ObstacleTrack, SCHEMA_VERSION, VehicleState
+from tests.companion.test_safety import EXAMPLE, FakeBus, FakeLink
+
+from companion.config import load_config
+from companion.link import FrameMap
+
+PERIOD_S = 0.05
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.now_s = 1_800_000_000.0
+
+    def __call__(self) -> float:
+        return self.now_s
+
+
+def member(vehicle: int) -> tuple[Daemon, FakeLink, FakeBus]:
+    d = Daemon(load_config(EXAMPLE, vehicle))
+    link, bus = FakeLink(), FakeBus(d.cfg.fleet.name)
+    d.link, d.bus = link, bus  # type: ignore[assignment]
+    d.frame = FrameMap(np.zeros(3))
+    d.streaming, d.phase, d.t0_s = True, "flying", 0.0
+    return d, link, bus
+
+
+async def test_members_share_rows_ahead_and_agree_on_every_snapshot(monkeypatch) -> None:
+    clock = Clock()
+    monkeypatch.setattr("companion.daemon.time.time", clock)
+    daemons = [member(0), member(1)]
+    position = {0: np.array([0.0, 0.0, -10.0]), 1: np.array([0.0, 10.0, -10.0])}
+    velocity = np.array([6.0, 0.0, 0.0])
+    decisions: list[DecisionMsg] = []
+    for k in range(30):
+        clock.now_s = 1_800_000_000.0 + k * PERIOD_S + 0.5 * PERIOD_S  # mid-slot ticks
+        obstacle = ObstacleTrack(SCHEMA_VERSION, "o", clock.now_s - 0.02,
+                                 (40.0 - 5.0 * k * PERIOD_S, 5.0, -10.0), (-5.0, 0.0, 0.0), 3.0, "t")
+        for d, link, bus in daemons:
+            vid = d.cfg.vehicle_id
+            link.own = OwnState(clock.now_s - 0.01, position[vid] + velocity * k * PERIOD_S, velocity)
+            d._on_obstacle(bus.keys.obstacle("o"), obstacle)
+            bus.put_log.clear()
+            await d._tick()
+        for d, _, bus in daemons:  # the bus: every state reaches every member
+            for key, payload in bus.put_log:
+                if isinstance(payload, VehicleState):
+                    for other, _, _ in daemons:
+                        other._on_state(key, payload)
+                elif isinstance(payload, DecisionMsg):
+                    decisions.append(payload)
+    flying = [m for m in decisions if m.basis == "formation"]
+    assert len(flying) >= 50  # the first ticks wait for the snapshot to fill
+    late = [m for m in flying if m.snapshot_t_s > flying[0].snapshot_t_s + 2 * PERIOD_S]
+    assert late and all(m.rows_recomputed == 0 for m in late)  # the rows came from the bus
+    by_snapshot: dict[float, set[tuple[float, ...]]] = {}
+    for m in flying:
+        by_snapshot.setdefault(round(m.snapshot_t_s, 3), set()).add(tuple(m.common_accel_ned_mps2))
+    assert all(len(accels) == 1 for accels in by_snapshot.values())
+    assert all(m.group_size == 2 for m in flying)

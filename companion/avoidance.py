@@ -934,7 +934,7 @@ def evaluate_member(planner: Planner, members: FormationState, i: int, obstacles
     """
     pos, vel = _extrapolated(planner, members)
     labels = formation_labels(len(pos), strategy)
-    spheres, visible = planner.scene(pos[i:i + 1], labels[i:i + 1],
+    spheres, visible = planner.scene(pos[i:i + 1], vel[i:i + 1], labels[i:i + 1],
                                      members_as_seen(planner, members, pos, vel), labels,
                                      np.array([i]), obstacles)
     ev = planner.evaluate(pos[i], vel[i], members.target_ned_m[i], spheres, visible)

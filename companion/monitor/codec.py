@@ -88,6 +88,8 @@ def _node(t: inspect.Type) -> dict[str, Any]:
         return {"type": _SCALARS[type(t)]}
     if isinstance(t, inspect.LiteralType) and all(isinstance(v, str) for v in t.values):
         return {"type": "string", "enum": sorted(t.values)}
+    if isinstance(t, inspect.BytesType):  # a plan row's mask: JSON has no bytes
+        return {"type": "string", "contentEncoding": "base64"}
     if isinstance(t, inspect.TupleType) and len({type(i) for i in t.item_types}) == 1:
         n = len(t.item_types)
         return {"type": "array", "items": _node(t.item_types[0]), "minItems": n, "maxItems": n}

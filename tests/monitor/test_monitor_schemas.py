@@ -11,18 +11,18 @@ import msgspec
 import pytest
 
 from companion.monitor import codec
-from companion.schema import DecisionMsg, MissionGo, ObstacleTrack, VehicleState
+from companion.schema import SCHEMA_VERSION, DecisionMsg, MissionGo, ObstacleTrack, VehicleState
 
 from .foxglove_rules import foxglove_problems
 
-STATE = VehicleState(1, 3, 1.7e9, (1.0, 2.0, -3.0), (0.5, 0.0, 0.0), (0.0, 0.1, 0.0),
+STATE = VehicleState(SCHEMA_VERSION, 3, 1.7e9, (1.0, 2.0, -3.0), (0.5, 0.0, 0.0), (0.0, 0.1, 0.0),
                      (60.0, 0.0, -10.0), 2, "OFFBOARD", True, 0, "flying")
-DECISION = DecisionMsg(1, 3, 1.7e9, (0.0, 0.1, 0.0), True, 0, 1, 7, False, "individual", (4,),
+DECISION = DecisionMsg(SCHEMA_VERSION, 3, 1.7e9, (0.0, 0.1, 0.0), True, 0, 1, 7, False, "individual", (4,),
                        2.5, 0.004, 0.02)
 RECORDS = {"VehicleState": STATE, "DecisionMsg": DECISION,
-           "ObstacleTrack": ObstacleTrack(1, "crosser", 1.7e9, (10.0, 5.0, -8.0),
+           "ObstacleTrack": ObstacleTrack(SCHEMA_VERSION, "crosser", 1.7e9, (10.0, 5.0, -8.0),
                                           (0.0, -3.0, 0.0), 6.0, "truth"),
-           "MissionGo": MissionGo(1, 1.7e9), "Liveliness": codec.Liveliness(True),
+           "MissionGo": MissionGo(SCHEMA_VERSION, 1.7e9), "Liveliness": codec.Liveliness(True),
            "BadSample": codec.BadSample("fleet/f/vehicles/1/state", "undecodable", 2, "c1c2")}
 
 

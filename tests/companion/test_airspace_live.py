@@ -61,6 +61,10 @@ def test_two_fleets_on_one_router_fly_through_each_other_without_collision(tmp_p
             outputs[name][-2000:]
         logs = (tmp_path / name / "logs" / "companion_0.log").read_text()
         assert '"event": "fleet_heard"' in logs  # it heard the other fleet
+        # agreement observed across processes: the pair flew one common acceleration
+        agreement = json.loads((tmp_path / name / "live.json").read_text())["agreement"]
+        assert agreement["ticks"] >= 200 and agreement["fraction"] >= 0.99, agreement
+        print(f"{name}: agreement {agreement}")
     north, south = states(tmp_path / "north"), states(tmp_path / "south")
     closest = min(min_distance(north[i], south[j]) for i in north for j in south)
     # d_safe is 1 m: two vehicles nearer than that would have collided

@@ -102,3 +102,33 @@ def test_the_lead_is_half_the_lag_in_whole_periods() -> None:
     assert plan_lead_s(0.1, 0.05) == 0.05
     assert abs(plan_lead_s(0.3, 0.05) - 0.15) < 1e-12
     assert plan_lead_s(0.05, 0.05) == 0.0  # too short a lag to share: every member computes
+
+
+def test_a_fleet_file_with_two_formations_gives_each_vehicle_its_own_members(tmp_path) -> None:
+    from companion.config import load_config
+
+    path = tmp_path / "fleet.toml"
+    path.write_text('[fleet]\nname = "blue"\n' + "".join(
+        f'[[vehicles]]\nid = {i}\ntarget = [100.0, {6.0 * i}, -10.0]\nformation = "{f}"\n'
+        for i, f in ((0, "a"), (1, "b"), (2, "a"), (3, "b"))))
+    c0, c3 = load_config(path, 0), load_config(path, 3)
+    assert (c0.formation, c0.members, c0.index) == ("a", [0, 2], 0)
+    assert (c3.formation, c3.members, c3.index) == ("b", [1, 3], 1)
+    assert c0.fleet_formations == {0: "a", 1: "b", 2: "a", 3: "b"}
+
+
+async def test_the_daemon_avoids_another_fleet_and_logs_a_formation_mismatch(caplog) -> None:
+    from tests.companion.test_safety import daemon
+
+    d, _, bus = daemon()
+    now = __import__("time").time()
+    with caplog.at_level("INFO", logger="companion.daemon"):
+        d._on_state("fleet/red/vehicles/0/state", state(0, now, 30.0, formation=""))
+        d._on_state(bus.keys.state(1), state(1, now, 6.0, formation="zz", index=1))
+    heard = [r.fields for r in caplog.records if r.getMessage() == "fleet_heard"]  # type: ignore[attr-defined]
+    mismatch = [r.fields for r in caplog.records if r.getMessage() == "formation_mismatch"]  # type: ignore[attr-defined]
+    assert [f["fleet"] for f in heard] == ["red"]
+    assert mismatch[0]["vehicle"] == 1 and mismatch[0]["formation"] == "zz"
+    assert d.not_member.count == 1
+    assert 1 not in d.view.snapshot(now).ids  # vehicle 1 is not flown with ...
+    assert len(d.view.neighbours(now, members=False)) == 2  # ... but avoided, as is red's 0

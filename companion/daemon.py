@@ -65,6 +65,8 @@ class Daemon:
         #: every member evaluates the whole formation's rows itself).
         self.plan_lead_s = plan_lead_s(c.snapshot_lag_s, config.period_s)
         self._plan: tuple[float, PlanRow] | None = None
+        #: The acceleration last streamed: what the vehicle flies between telemetry and tick.
+        self._last_accel = np.zeros(3)
         self.fleets_heard: set[str] = {config.fleet.name}
         self.phase: Status = "starting"
         self.t0_s: float | None = None
@@ -246,8 +248,15 @@ class Daemon:
             return
         self._keep_offboard(tick_start)
         compute_start = time.perf_counter()
-        decision, basis, missing, agreed = self._decide(tick_start, t_meas, pos, vel)
+        # Decide for now, not for when the telemetry was measured: the vehicle has flown on
+        # under the last setpoint meanwhile (tens of ms on a loaded machine, where deciding on
+        # the old state makes the greedy choice overshoot and a hover oscillate and grow).
+        age_s = min(max(tick_start - t_meas, 0.0), self.cfg.control.telemetry_timeout_s)
+        a = self._last_accel
+        pos_now, vel_now = pos + vel * age_s + 0.5 * a * age_s * age_s, vel + a * age_s
+        decision, basis, missing, agreed = self._decide(tick_start, tick_start, pos_now, vel_now)
         compute_s = time.perf_counter() - compute_start
+        self._last_accel = np.array(decision.accel_ned_mps2) if self.streaming else np.zeros(3)
         if self.streaming:
             await self.link.set_acceleration(decision.accel_ned_mps2)
         sent = time.time()

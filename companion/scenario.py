@@ -15,7 +15,7 @@ import msgspec
 import numpy as np
 
 from .avoidance import AvoidanceParams, Spheres, Strategy
-from .catalog import bundled_names, resolve
+from .catalog import not_found, resolve
 from .structs import Strict as _Strict  # the one strict base of every schema
 
 def bounded(lo: float, hi: float, *, above: bool = False) -> object:
@@ -120,11 +120,27 @@ class ObstacleSpec(_Strict):
     velocity: Triple = (0.0, 0.0, 0.0)
 
 
+Speed = bounded(-100.0, 100.0)  # m/s, per axis
+
+
+class Environment(_Strict):
+    """The ``[environment]`` table: wind, gusts and sensor noise of the PX4 emulator
+    (``fleet-sim vehicles --scenario``), seeded by ``scenario.seed``; the offline simulator
+    does not model them."""
+
+    wind_ned_mps: tuple[Speed, Speed, Speed] = (0.0, 0.0, 0.0)
+    gust_std_mps: bounded(0.0, 50.0) = 0.0
+    gust_time_constant_s: bounded(0.0, 3600.0, above=True) = 2.0
+    position_noise_std_m: bounded(0.0, 100.0) = 0.0
+    velocity_noise_std_mps: bounded(0.0, 50.0) = 0.0
+
+
 class Scenario(_Strict):
     scenario: ScenarioInfo
     limits: Limits = Limits()
     vehicles: list[VehicleSpec] = []
     obstacles: list[ObstacleSpec] = []
+    environment: Environment = Environment()
 
     @property
     def name(self) -> str:
@@ -167,8 +183,7 @@ def load_scenario(path: str | Path) -> Scenario:
     try:
         scenario = msgspec.toml.decode(path.read_bytes(), type=Scenario)
     except FileNotFoundError as exc:
-        raise ScenarioError(f"{path}: no such scenario file, and no bundled scenario of that "
-                            f"name (bundled: {', '.join(bundled_names('scenarios'))})") from exc
+        raise ScenarioError(not_found(path, "scenarios")) from exc
     except (msgspec.ValidationError, msgspec.DecodeError) as exc:
         raise ScenarioError(f"{path}: {exc}{bound_hint(exc)}") from exc
     problems = _check(scenario)

@@ -13,7 +13,7 @@ import pytest
 
 from sim.emulator.cli import build_arg_parser
 from companion.scenario import ScenarioError
-from sim.emulator.scenario import load_starts
+from sim.emulator.scenario import load_setup
 
 from sim.ports import free_udp_block
 
@@ -25,11 +25,11 @@ def test_scenario_places_instance_i_below_the_start_of_vehicle_i(tmp_path: Path)
     toml.write_text('[scenario]\nname = "t"\nduration_s = 1.0\n'
                     '[[vehicles]]\nid = 1\nstart = [5.0, -3.0, -20.0]\ntarget = [9.0, 0.0, -20.0]\n'
                     '[[vehicles]]\nid = 0\nstart = [0.0, 0.0, -20.0]\ntarget = [9.0, 0.0, -20.0]\n')
-    assert load_starts(toml) == [(0.0, 0.0, 0.0), (5.0, -3.0, 0.0)]
+    assert load_setup(toml).starts_ned_m == [(0.0, 0.0, 0.0), (5.0, -3.0, 0.0)]
     bad = tmp_path / "bad.toml"
     bad.write_text("name = 'x'\n")
     with pytest.raises(ScenarioError, match="bad.toml"):
-        load_starts(bad)
+        load_setup(bad)
 
 
 def test_arguments_default_to_px4_sitl_layout() -> None:
@@ -55,3 +55,16 @@ def test_runs_until_sigterm_and_exits_cleanly() -> None:
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+@pytest.mark.parametrize("flag, message", [
+    ("FOO", "--param 'FOO': expected NAME=VALUE with a number"),
+    ("NOPE=1", "unknown PX4 parameter 'NOPE'"),
+])
+def test_a_bad_param_flag_is_refused_with_a_plain_message(capsys, flag: str, message: str) -> None:
+    from sim.emulator.cli import main_from_args
+
+    parser = argparse.ArgumentParser()
+    build_arg_parser(parser)
+    assert main_from_args(parser.parse_args(["--count", "1", "--param", flag])) == 2
+    assert capsys.readouterr().err.strip() == f"fleet-sim vehicles: {message}"

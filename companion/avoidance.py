@@ -985,10 +985,11 @@ def decide_formation_shared(planner: Planner, members: FormationState,
     pos, vel = _extrapolated(planner, members)
     _, cost = planner._own(pos, vel, np.asarray(members.target_ned_m, dtype=float).reshape(-1, 3))
     m = len(pos)
-    ev = Evaluation(np.asarray(feasible, dtype=bool).reshape(m, -1),
-                    np.asarray(feasible, dtype=bool).reshape(m, -1), cost, pos, vel,
+    rows = np.asarray(feasible, dtype=bool).reshape(m, -1)
+    ev = Evaluation(rows, rows, cost, pos, vel,
                     _Pairs(np.zeros(0, np.intp), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0),
-                           np.zeros(0, bool)), np.zeros(m + 1, dtype=np.intp))
+                           np.zeros(0, bool)), np.zeros(m + 1, dtype=np.intp),
+                    rows.sum(axis=1))
     choice = (np.array([k for k, _ in own], dtype=np.intp), np.array([ok for _, ok in own]))
     return plan_formation(planner, ev, np.arange(m), choice, members, pos, vel, obstacles,
                           strategy)

@@ -122,12 +122,14 @@ def _san(hosts: tuple[str, ...]) -> x509.SubjectAlternativeName:
 
 
 def issue(directory: Path, role: str, days: float = 365.0, hosts: tuple[str, ...] = (),
-          not_before: dt.datetime | None = None) -> Credentials:
-    """Issue ``role``'s certificate and key, signed by the authority in ``directory``.
+          not_before: dt.datetime | None = None, into: Path | None = None) -> Credentials:
+    """Issue ``role``'s certificate and key, signed by the authority in ``directory``, into
+    ``into`` (default: ``directory``; the authority's ``ca.pem`` is copied along, never its key).
 
     ``not_before`` (default: now) with ``days`` sets the validity window; tests back-date it
     to make an expired certificate."""
     directory = Path(directory)
+    into = directory if into is None else Path(into)
     check_role(role)
     try:
         ca_cert = x509.load_pem_x509_certificate((directory / CA_CERT).read_bytes())
@@ -157,9 +159,12 @@ def issue(directory: Path, role: str, days: float = 365.0, hosts: tuple[str, ...
             .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()),
                            critical=False)
             .sign(ca_key, hashes.SHA256()))
-    _write_key(directory / f"{role}.key", key)
-    (directory / f"{role}.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
-    return credentials(directory, role)
+    into.mkdir(parents=True, exist_ok=True)
+    if into != directory:
+        (into / CA_CERT).write_bytes(ca_cert.public_bytes(serialization.Encoding.PEM))
+    _write_key(into / f"{role}.key", key)
+    (into / f"{role}.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    return credentials(into, role)
 
 
 def credentials(directory: Path, role: str) -> Credentials:

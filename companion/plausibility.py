@@ -11,7 +11,10 @@ with ``dt = t - t0``; and a sample measured more than ``REORDER_S`` before the n
 accepted one is refused too (late beyond any reordering; the consensus no longer uses it).
 ``SLACK_M`` covers an estimator reset of the real vehicle; a real jump bigger than that is
 accepted again within about a second, as the allowance grows with ``dt²``. Obstacles get
-the same test with :data:`OBSTACLE_SPEED_MAX_MPS` and :data:`OBSTACLE_ACCEL_MAX_MPS2`.
+the same test with :data:`OBSTACLE_SPEED_MAX_MPS` and :data:`OBSTACLE_ACCEL_MAX_MPS2`, and
+so do the vehicles of another fleet in a shared airspace (their limits are not in our fleet file;
+gating them by ours would refuse a faster fleet, and a refused vehicle is not avoided). Ids are
+per fleet: vehicle 0 of two fleets are two vehicles.
 
 Pure bookkeeping (no clock, no I/O): the daemon, the monitor, the recorder and the runner
 all refuse the same samples.
@@ -71,21 +74,27 @@ class _Gate:
 
 
 class Plausibility:
-    """One gate for vehicle states and one for obstacle tracks, with the fleet's limits."""
+    """A gate for the vehicle states of fleet ``fleet`` (with its limits), one for obstacle
+    tracks and one for other fleets' vehicles (with the obstacles' limits)."""
 
-    def __init__(self, v_max_mps: float, accel_max_mps2: Sequence[float]) -> None:
+    def __init__(self, v_max_mps: float, accel_max_mps2: Sequence[float], fleet: str = "") -> None:
+        self.fleet = fleet
         self.vehicles = _Gate(SPEED_FACTOR * v_max_mps,
                               ACCEL_FACTOR * float(np.linalg.norm(accel_max_mps2)))
         self.obstacles = _Gate(OBSTACLE_SPEED_MAX_MPS, OBSTACLE_ACCEL_MAX_MPS2)
+        self.others = _Gate(OBSTACLE_SPEED_MAX_MPS, OBSTACLE_ACCEL_MAX_MPS2)
         self.refused = 0
 
-    def check(self, payload: VehicleState | ObstacleTrack) -> str | None:
-        """None if ``payload`` is plausible (and now the reference for its id), else why not."""
+    def check(self, payload: VehicleState | ObstacleTrack, fleet: str | None = None) -> str | None:
+        """None if ``payload`` (of ``fleet``, default: our own) is plausible (and now the
+        reference for its fleet and id), else why not."""
+        fleet = self.fleet if fleet is None else fleet
         if isinstance(payload, VehicleState):
-            why = self.vehicles.check(payload.id, payload.t_meas_s, payload.position_ned_m,
-                                      payload.velocity_ned_mps)
+            gate = self.vehicles if fleet == self.fleet else self.others
+            why = gate.check((fleet, payload.id), payload.t_meas_s, payload.position_ned_m,
+                             payload.velocity_ned_mps)
         else:
-            why = self.obstacles.check(payload.id, payload.t_meas_s, payload.centre_ned_m,
-                                       payload.velocity_ned_mps)
+            why = self.obstacles.check((fleet, payload.id), payload.t_meas_s,
+                                       payload.centre_ned_m, payload.velocity_ned_mps)
         self.refused += why is not None
         return why

@@ -16,6 +16,14 @@ What Zenoh itself enforces (the Python package runs the full Zenoh runtime, so i
   ``router`` relays what its own ACL let in, so it is trusted with the fleet's keys.
   Every role may subscribe to (and receive) any ``fleet/**`` key. Anything else is denied.
 
+In an airspace several fleets share (``airspace``: one authority, one router, the same ids in
+each fleet) the peers of different fleets link directly, so every session's ACL admits any
+fleet's roles: ``vehicle-<id>`` may put ``fleet/*/vehicles/<id>/*`` for every id up to
+:data:`AIRSPACE_MAX_ID`, ``mission`` any fleet's go, ``tracker`` any fleet's tracks, and
+``replay`` nothing. A certificate binds the role and the id, not the fleet: within one
+airspace's authority, vehicle 3 still cannot speak as vehicle 1, but it can as vehicle 3 of
+another fleet (the receivers' plausibility gate is what remains against that).
+
 What it cannot do: a subscriber in Python is not told which certificate a sample came over, so
 "the id in the payload is the certificate's" is enforced in two steps: the ACL binds the key to
 the certificate, and receivers refuse a payload whose id differs from its key's
@@ -37,11 +45,14 @@ from . import pki
 from .config import ConfigError, ZenohSettings
 from .logs import event
 
-__all__ = ["ROUTER_ROLE", "acl", "add_credential_arguments", "apply", "role_settings", "roles"]
+__all__ = ["AIRSPACE_MAX_ID", "ROUTER_ROLE", "acl", "add_credential_arguments", "apply", "role_settings", "roles"]
 
 log = logging.getLogger("companion.security")
 
 ROUTER_ROLE = "router"
+#: The vehicle ids a shared airspace's access control knows (a live flight's ids are <= 254:
+#: vehicle i is MAVLink system i + 1). Zenoh matches certificate names exactly, one rule each.
+AIRSPACE_MAX_ID = 254
 #: Every message kind a subscriber needs to send, and a receiver to be sent.
 _SUBSCRIBE = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
 _DELIVER = ["put", "delete", "reply", "liveliness_token", *_SUBSCRIBE]
@@ -60,10 +71,12 @@ def _rule(rule_id: str, flow: str, messages: list[str], key_exprs: list[str],
             "key_exprs": key_exprs}
 
 
-def acl(fleet: str, members: Iterable[int]) -> dict[str, Any]:
-    """The ``access_control`` config of every session of fleet ``fleet`` (see the module doc)."""
-    members = sorted(members)
-    f = f"fleet/{fleet or '*'}"  # no fleet named (a replay, a bare router): any fleet
+def acl(fleet: str, members: Iterable[int], airspace: bool = False) -> dict[str, Any]:
+    """The ``access_control`` config of every session of fleet ``fleet`` (see the module doc);
+    ``airspace``: of every fleet sharing the bus."""
+    members = sorted(set(members) | set(range(AIRSPACE_MAX_ID + 1) if airspace else ()))
+    f = f"fleet/{'*' if airspace else fleet or '*'}"  # no fleet named (a bare router): any fleet
+    not_here = "fleet/**" if airspace else f"{f}/**" if fleet else "not/a/fleet/key"
     rules = [_rule("deliver", "egress", _DELIVER, ["fleet/**"]),
              _rule("subscribe", "ingress", _SUBSCRIBE, ["fleet/**"]),
              _rule("relay", "ingress", ["put", "delete", "reply", "liveliness_token"], ["fleet/**"]),
@@ -71,7 +84,7 @@ def acl(fleet: str, members: Iterable[int]) -> dict[str, Any]:
              _rule("tracker", "ingress", ["put"], [f"{f}/obstacles/*"]),
              _rule("replay", "ingress", _PUBLISH, ["fleet/**"]),
              _rule("replay-not-here", "ingress", _PUBLISH + ["delete", "reply"],
-                   [f"{f}/**" if fleet else "not/a/fleet/key"], "deny"),
+                   [not_here], "deny"),
              _rule("liveliness-replies", "ingress", ["reply"], [f"{f}/alive/*"])]
     subjects: list[dict[str, Any]] = [{"id": "everyone", "cert_common_names": roles(members)}]
     policies: list[dict[str, Any]] = [{"id": "everyone", "rules": ["deliver", "subscribe"],
@@ -105,13 +118,18 @@ def role_settings(credentials: Path | None, role: str, **fields: Any) -> ZenohSe
 
 
 def add_credential_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--credentials DIR`` or ``--insecure``: one of them is required (secure by default)."""
+    """``--credentials DIR`` or ``--insecure``: one of them is required (secure by default);
+    ``--airspace``: the bus is shared with other fleets of the same authority."""
     group = parser.add_mutually_exclusive_group(required=True)
     group.add_argument("--credentials", type=Path, metavar="DIR",
                        help="a `companion pki` folder: ca.pem and this process's role's "
                             "certificate and key (README \"Security\")")
     group.add_argument("--insecure", action="store_true",
                        help="plain TCP without credentials or access control (warned)")
+    parser.add_argument("--airspace", action="store_true",
+                        help="the bus is an airspace shared by several fleets of one authority: "
+                             "admit every fleet's vehicle-<id> on its id's keys (README "
+                             "\"Security\")")
 
 
 def _existing(path: str, key: str) -> str:
@@ -146,4 +164,4 @@ def apply(config: zenoh.Config, settings: ZenohSettings, fleet: str,
         tls[f"{side}_private_key"] = private_key
     config.insert_json5("transport/link/tls", json.dumps(tls))
     config.insert_json5("transport/link/protocols", json.dumps(["tls"]))
-    config.insert_json5("access_control", json.dumps(acl(fleet, members or [])))
+    config.insert_json5("access_control", json.dumps(acl(fleet, members or [], settings.airspace)))

@@ -42,6 +42,17 @@ def _print_wrote(out: str, with_figures: str, without_figures: str) -> None:
         print(f"fleet-sim: no figures: {FIGURES_NEED}", file=sys.stderr)
 
 
+def _endpoint(text: str) -> str:
+    """A Zenoh endpoint like tcp/127.0.0.1:7447 (argparse says exit 2 otherwise)."""
+    import re
+
+    from companion.config import ENDPOINT_PATTERN
+
+    if not re.match(ENDPOINT_PATTERN, text):
+        raise argparse.ArgumentTypeError(f"expected an endpoint like tcp/127.0.0.1:7447, got {text!r}")
+    return text
+
+
 def _offline(args: argparse.Namespace) -> int:
     from .outputs import write_outputs
     from .offline import run_offline
@@ -75,7 +86,7 @@ def _run(args: argparse.Namespace) -> int:
     options = RunOptions(obstacle_rate_hz=args.obstacle_rate_hz,
                          obstacle_delay_s=args.obstacle_delay_s,
                          avoidance=False if args.no_avoidance else None, show=args.show,
-                         insecure=args.insecure)
+                         insecure=args.insecure, connect=args.connect, pki=args.pki)
     summary = run_live(scenario, Path(args.out), options)
     brief = {k: summary[k] for k in ("scenario", "collisions", "min_obstacle_clearance_m",
                                      "min_separation_m", "all_arrived")}
@@ -143,6 +154,15 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--insecure", action="store_true",
                      help="plain TCP bus without credentials or access control (warned); "
                           "default: a per-flight authority and mutual TLS under OUT/pki/")
+    run.add_argument("--connect", type=_endpoint, metavar="ENDPOINT",
+                     help="join the Zenoh router running there (e.g. `fleet-sim router --listen "
+                     "tls/127.0.0.1:7447 --airspace --credentials DIR`), so several fleets share "
+                     "one airspace and avoid each other; default: a router of this flight's own "
+                     "on a free port")
+    run.add_argument("--pki", type=Path, metavar="DIR",
+                     help="with --connect: the airspace's authority (a `companion pki init` "
+                          "folder with ca.pem and ca.key); this flight's credentials are issued "
+                          "from it into OUT/pki/ (README \"Security\")")
     run.set_defaults(func=_run)
     router = sub.add_parser("router", help="a standalone Zenoh router for a fleet's bus")
     router_cli.add_arguments(router)

@@ -44,7 +44,7 @@ from .router import settings
 from .tether import parent_gone
 from .track import Track, scenario_obstacles, time_grid, track_from_states
 
-__all__ = ["MissionOptions", "Mission", "READY_TIMEOUT_S"]
+__all__ = ["MissionOptions", "Mission", "READY_TIMEOUT_S", "agreement"]
 
 READY_TIMEOUT_S = 90.0
 #: How often the bus link is checked and the go repeated, seconds.
@@ -78,13 +78,15 @@ class Mission:
 
     def __init__(self, scenario: Scenario, out_dir: Path, fleet: str, connect: list[str],
                  options: MissionOptions = MissionOptions(), listen: list[str] | None = None,
-                 credentials: Path | None = None) -> None:
+                 credentials: Path | None = None, airspace: bool = False) -> None:
         self.scenario, self.out_dir, self.opt = scenario, Path(out_dir), options
         self.keys = Keys(fleet)
         self.connect, self.listen = connect, listen or []
         #: A `companion pki` folder (None: insecure): mission control, the tracker and the
         #: recorder each speak with their own role's credentials, on sessions of their own.
         self.credentials = credentials
+        #: The bus is an airspace shared with other fleets (their access control admits them).
+        self.airspace = airspace
         #: The states the summary is built from pass the plausibility gate (never forged truth).
         self.plausible = Plausibility(scenario.limits.v_max, scenario.limits.accel_max)
         self.ids = [v.id for v in scenario.vehicles]
@@ -130,8 +132,8 @@ class Mission:
         self.out_dir.mkdir(parents=True, exist_ok=True)
         s = self.scenario
         sessions = {role: zenoh.open(zenoh_config(
-            settings(self.listen, self.connect, self.credentials, role), "peer", self.keys.fleet,
-            self.ids)) for role in ("mission", "tracker", "monitor")}
+            settings(self.listen, self.connect, self.credentials, role, self.airspace), "peer",
+            self.keys.fleet, self.ids)) for role in ("mission", "tracker", "monitor")}
         session = sessions["monitor"]
         subscriber = session.declare_subscriber(self.keys.vehicles, self._on_sample)
         recorder = Recorder(self.out_dir / "flight.mcap", self.keys.fleet, self.flight_metadata(),
@@ -260,6 +262,8 @@ class Mission:
             "compute_ms": {"median": pct(compute_ms, 50), "p99": pct(compute_ms, 99)},
             "basis": {b: sum(d.basis == b for d in flying) for b in ("formation", "individual", "none")},
             "infeasible": sum(not d.feasible for d in flying),
+            "agreement": agreement(flying, {v.id: v.formation or "" for v in self.scenario.vehicles}),
+            "rows_recomputed": sum(d.rows_recomputed for d in flying),
             "bad_payloads": self.heard.bad_payloads,
             "unready": self.unready,
             "faults": self.faults,
@@ -278,6 +282,24 @@ class Mission:
                                     unready=self.unready)
         (self.out_dir / "live.json").write_text(json.dumps(self.live_stats(), indent=2) + "\n")
         return summary
+
+
+def agreement(decisions: list[DecisionMsg], formation_of: dict[int, str]) -> dict[str, Any]:
+    """How often the members of a group agreed, observed across processes: the formation
+    decisions of groups of more than one member, grouped by (snapshot time, formation, group)
+    (``formation_of``: each vehicle's formation); a member
+    tick agrees when its common acceleration is the one most members of its group flew.
+    ``fraction`` is agreeing / ticks (None without any such tick)."""
+    groups: dict[tuple[float, str, int], list[tuple[float, float, float]]] = {}
+    for d in decisions:
+        if d.basis == "formation" and d.group_size > 1:
+            key = (round(d.snapshot_t_s, 3), formation_of.get(d.id, ""), d.group)
+            groups.setdefault(key, []).append(
+                d.common_accel_ned_mps2)
+    ticks = sum(len(g) for g in groups.values())
+    agreeing = sum(max(g.count(a) for a in set(g)) for g in groups.values())
+    return {"ticks": ticks, "agreeing": agreeing,
+            "fraction": round(agreeing / ticks, 5) if ticks else None}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -319,10 +341,10 @@ def main_from_args(args: argparse.Namespace) -> int:
     except msgspec.ValidationError as exc:
         raise ConfigError(f"fleet-sim mission: --fleet {fleet!r}: {exc}; names are Zenoh key "
                           f"chunks (letters, digits, '_', '.', '-')") from exc
-    endpoints = settings(args.listen, args.connect, args.credentials, "mission")
+    endpoints = settings(args.listen, args.connect, args.credentials, "mission", args.airspace)
     mission = Mission(scenario, Path(args.out), fleet, endpoints.connect, MissionOptions(
         args.obstacle_rate_hz, args.obstacle_delay_s, args.extra_time_s, args.ready_timeout_s,
-        args.show), endpoints.listen, args.credentials)
+        args.show), endpoints.listen, args.credentials, args.airspace)
     stop = threading.Event()
 
     def on_signal(signum: int, frame: object) -> None:

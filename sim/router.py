@@ -33,15 +33,16 @@ STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
 
 
 def settings(listen: list[str], connect: list[str], credentials: Path | None = None,
-             role: str = ROUTER_ROLE) -> ZenohSettings:
+             role: str = ROUTER_ROLE, airspace: bool = False) -> ZenohSettings:
     """The endpoints of ``role`` (with its credentials from ``credentials``, a `companion pki`
-    folder; None: insecure), checked like a fleet file's ``[zenoh]`` (exit 2 if malformed)."""
+    folder; None: insecure; ``airspace``: on a bus shared by fleets), checked like a fleet
+    file's ``[zenoh]`` (exit 2 if malformed)."""
     import msgspec
 
     try:
         checked = msgspec.convert({"listen": listen, "connect": connect}, ZenohSettings)
         settings = msgspec.structs.replace(role_settings(credentials, role), listen=checked.listen,
-                                           connect=checked.connect)
+                                           connect=checked.connect, airspace=airspace)
     except PkiError as exc:
         raise ConfigError(f"fleet-sim: --credentials: {exc}") from exc
     except msgspec.ValidationError as exc:
@@ -54,10 +55,12 @@ def settings(listen: list[str], connect: list[str], credentials: Path | None = N
 
 
 def serve(listen: list[str], connect: list[str], stop: threading.Event | None = None,
-          credentials: Path | None = None, fleet: str = "", members: list[int] = ()) -> int:
+          credentials: Path | None = None, fleet: str = "", members: list[int] = (),
+          airspace: bool = False) -> int:
     """Run a router on ``listen`` (chained to ``connect``) until a stop signal or ``stop``;
-    secured with ``credentials`` and the access control of ``fleet`` with these ``members``."""
-    checked = settings(listen, connect, credentials)  # bad endpoints: exit 2 before anything starts
+    secured with ``credentials`` and the access control of ``fleet`` with these ``members``
+    (``airspace``: of every fleet sharing it)."""
+    checked = settings(listen, connect, credentials, airspace=airspace)  # bad endpoints: exit 2 before anything starts
     log = setup("fleet-sim.router")
     stop = stop or threading.Event()
     for sig in STOP_SIGNALS:
@@ -106,4 +109,4 @@ def _ids(text: str) -> list[int]:
 
 def main_from_args(args: argparse.Namespace) -> int:
     return serve(args.listen, args.connect, credentials=args.credentials, fleet=args.fleet,
-                 members=args.vehicles)
+                 members=args.vehicles, airspace=args.airspace)

@@ -37,6 +37,7 @@ import zenoh
 
 from companion import pki
 from companion.bus import Keys, zenoh_config
+from companion.config import ConfigError
 from companion.plausibility import Plausibility
 from companion.security import role_settings
 from companion.scenario import Scenario, ScenarioError, save_scenario
@@ -84,16 +85,38 @@ class RunOptions:
     ready_timeout_s: float = READY_TIMEOUT_S
     #: Fly on a plain TCP bus without credentials or access control (warned at start).
     insecure: bool = False
+    #: Join the Zenoh router already running there (another fleet's airspace) instead of
+    #: starting one of our own; None: our own router on a free port.
+    connect: str | None = None
+    #: With ``connect`` (secured): the airspace's authority (``ca.pem``, ``ca.key``); this
+    #: flight's credentials are issued from it (one authority per airspace).
+    pki: Path | None = None
+
+    def check(self) -> None:
+        """Joining another router secured needs that airspace's authority (ConfigError)."""
+        if self.pki is not None and (self.connect is None or self.insecure):
+            raise ConfigError("--pki names the authority of an airspace to join: it goes with "
+                              "--connect ENDPOINT, not with --insecure or a flight's own router")
+        if self.connect is not None and not self.insecure and self.pki is None:
+            raise ConfigError(f"--connect {self.connect}: a secured airspace admits only "
+                              "credentials of its authority; give --pki DIR (its `companion pki "
+                              "init` folder) or fly --insecure on a plain one")
+        if self.connect is not None and self.connect.startswith("tcp/") != self.insecure:
+            raise ConfigError(f"--connect {self.connect}: a secured flight connects to a tls/ "
+                              "endpoint, an --insecure one to a tcp/ endpoint")
 
 
 #: Every role of a flight other than the vehicles (README "Security").
 FLIGHT_ROLES = ("router", "mission", "tracker", "monitor", "replay")
+#: ... and of a flight that joins another router's airspace.
+AIRSPACE_ROLES = ("mission", "tracker", "monitor")
 
 
 class LiveRun:
     """One live flight; use :meth:`run`, which always cleans up."""
 
     def __init__(self, scenario: Scenario, out_dir: Path, options: RunOptions = RunOptions()) -> None:
+        options.check()
         self.scenario, self.out_dir, self.opt = scenario, Path(out_dir), options
         self.ids = [v.id for v in scenario.vehicles]
         if max(self.ids) > MAX_VEHICLE_ID:
@@ -106,7 +129,7 @@ class LiveRun:
         self.log_dir = self.out_dir / "logs"
         self.router_port = free_tcp_port()
         self.scheme = "tcp" if options.insecure else "tls"
-        self.router_endpoint = f"{self.scheme}/127.0.0.1:{self.router_port}"
+        self.router_endpoint = options.connect or f"{self.scheme}/127.0.0.1:{self.router_port}"
         self.listen_any = LOOPBACK_ANY.replace("tcp/", f"{self.scheme}/")
         self.pki_dir = self.out_dir / "pki"
         self.api_remote_base = free_udp_block(len(self.ids))
@@ -150,6 +173,7 @@ class LiveRun:
             "limits": {k: v for k, v in msgspec.to_builtins(s.limits).items() if v is not None},
             "vehicles": [{"id": v.id, "start": list(v.start), "target": list(v.target),
                           "mavlink_url": f"udpin://127.0.0.1:{self.api_remote_base + v.id}",
+                          **({"formation": v.formation} if v.formation else {}),
                           **({} if self.opt.insecure else
                              {"zenoh": _credentials(f"vehicle-{v.id}")})}
                          for v in s.vehicles],
@@ -164,22 +188,37 @@ class LiveRun:
                                  "listen": [self.listen_any]}
         if self.opt.insecure:
             return {**table, "insecure": True}
-        return {**table, "tls_ca": f"pki/{pki.CA_CERT}", **_credentials("monitor")}
+        return {**table, "tls_ca": f"pki/{pki.CA_CERT}", **_credentials("monitor"),
+                **({"airspace": True} if self.airspace else {})}
 
     def make_credentials(self) -> None:
-        """A new authority for this flight only (valid two days) and every role's credentials."""
+        """A new authority for this flight only (valid two days) and every role's credentials;
+        joining an airspace: this flight's roles issued by the airspace's authority (its key
+        stays where it is), no router or replay of its own."""
+        if self.opt.pki is not None:
+            for role in (*AIRSPACE_ROLES, *(f"vehicle-{i}" for i in self.ids)):
+                pki.issue(self.opt.pki, role, days=2.0, into=self.pki_dir)
+            return
         pki.init_ca(self.pki_dir, self.keys.fleet, days=2.0, force=True)
         for role in (*FLIGHT_ROLES, *(f"vehicle-{i}" for i in self.ids)):
             pki.issue(self.pki_dir, role, days=2.0)
 
     @property
+    def airspace(self) -> bool:
+        """Flying in another router's airspace, secured: its access control admits every fleet."""
+        return self.opt.connect is not None and not self.opt.insecure
+
+    @property
     def credential_args(self) -> list[str]:
-        return ["--insecure"] if self.opt.insecure else ["--credentials", str(self.pki_dir)]
+        if self.opt.insecure:
+            return ["--insecure"]
+        return ["--credentials", str(self.pki_dir), *(["--airspace"] if self.airspace else [])]
 
     def open_role(self, role: str) -> zenoh.Session:
         """A peer session as ``role`` on this flight's bus (tests: an intruder's credentials)."""
         settings = role_settings(None if self.opt.insecure else self.pki_dir, role,
-                                 connect=[self.router_endpoint], listen=[self.listen_any])
+                                 connect=[self.router_endpoint], listen=[self.listen_any],
+                                 airspace=self.airspace)
         return zenoh.open(zenoh_config(settings, "peer", self.keys.fleet, self.ids))
 
     # ---- processes ---------------------------------------------------------------------------
@@ -299,10 +338,12 @@ class LiveRun:
         restore = _stop_on_signals()
         codes: dict[str, int | None] = {}
         try:
-            self.start_router()
+            if self.opt.connect is None:
+                self.start_router()
             # The runner is the flight's harness (it made the authority): its session is trusted
-            # like the router's, so fault injection can put garbage on any key.
-            self.session = self.open_role("router")
+            # like the router's, so fault injection can put garbage on any key. In another
+            # router's airspace it only listens (monitor).
+            self.session = self.open_role("monitor" if self.airspace else "router")
             self.session.declare_subscriber(self.keys.everything, self._on_sample)
             self.start_emulator()
             time.sleep(0.5)

@@ -332,7 +332,7 @@ def main_from_args(args: argparse.Namespace) -> int:
     from companion.config import ConfigError, FleetInfo
     from companion.scenario import load_scenario
 
-    from .router import STOP_SIGNALS
+    from .router import set_on_signals
 
     scenario = load_scenario(args.scenario)
     fleet = args.fleet or scenario.name
@@ -347,10 +347,8 @@ def main_from_args(args: argparse.Namespace) -> int:
         args.show), endpoints.listen, args.credentials, args.airspace)
     stop = threading.Event()
 
-    def on_signal(signum: int, frame: object) -> None:
+    def note(signum: int) -> None:
         mission.stopped_by = signal.Signals(signum).name
-        stop.set()
 
-    for sig in STOP_SIGNALS:
-        signal.signal(sig, on_signal)
+    set_on_signals(stop, note)
     return mission.run(stop)

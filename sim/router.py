@@ -13,6 +13,7 @@ import argparse
 import os
 import signal
 import threading
+from collections.abc import Callable
 from pathlib import Path
 
 import zenoh
@@ -25,11 +26,29 @@ from companion.security import ROUTER_ROLE, add_credential_arguments, role_setti
 
 from .tether import parent_gone
 
-__all__ = ["add_arguments", "serve", "main_from_args", "STOP_SIGNALS"]
+__all__ = ["add_arguments", "serve", "main_from_args", "set_on_signals", "STOP_SIGNALS"]
 
 CLOSE_GRACE_S = 5.0
 #: The signals every fleet-sim process treats as "stop cleanly".
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
+
+
+def set_on_signals(stop: threading.Event, note: Callable[[int], None] = lambda signum: None) -> None:
+    """Every stop signal calls ``note(signum)`` and sets ``stop``, once. Why once: a handler
+    runs in the main thread between two bytecodes, so a second signal arriving while the first
+    handler is inside ``Event.set`` (holding its lock) would wait forever for that lock: seen
+    when a SIGKILLed runner's children got two stop signals at once and mission control hung."""
+    signalled: list[int] = []
+
+    def on_signal(signum: int, frame: object) -> None:
+        if signalled:
+            return
+        signalled.append(signum)
+        note(signum)
+        stop.set()
+
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, on_signal)
 
 
 def settings(listen: list[str], connect: list[str], credentials: Path | None = None,
@@ -63,8 +82,7 @@ def serve(listen: list[str], connect: list[str], stop: threading.Event | None = 
     checked = settings(listen, connect, credentials, airspace=airspace)  # bad endpoints: exit 2 before anything starts
     log = setup("fleet-sim.router")
     stop = stop or threading.Event()
-    for sig in STOP_SIGNALS:
-        signal.signal(sig, lambda signum, frame: stop.set())
+    set_on_signals(stop)
     session = zenoh.open(zenoh_config(checked, "router", fleet, members))
     event(log, "router_started", listen=listen, connect=connect, zid=str(session.info.zid()))
     why = "signal"

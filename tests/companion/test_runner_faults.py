@@ -6,9 +6,11 @@ ended; mission control without ready vehicles writes its outputs with the reason
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -101,3 +103,30 @@ def test_mission_control_without_ready_vehicles_writes_its_outputs_with_the_reas
     assert "not every vehicle ready within 2 s: 0 never heard" in summary["faults"][0]
     assert not summary["all_arrived"] and summary["collisions"] == 0
     assert (tmp_path / "flight.mcap").stat().st_size > 0
+
+
+class _SignalledInsideSet(threading.Event):
+    """An Event whose ``set`` receives another stop signal while it holds the Event's lock."""
+
+    def set(self) -> None:
+        with self._cond:  # type: ignore[attr-defined]
+            os.kill(os.getpid(), signal.SIGHUP)
+            time.sleep(0.01)  # the handler runs here, in this thread, inside the lock
+            self._flag = True  # type: ignore[attr-defined]
+            self._cond.notify_all()  # type: ignore[attr-defined]
+
+
+@pytest.mark.timeout(20)
+def test_two_stop_signals_at_once_stop_once_and_never_deadlock() -> None:
+    from sim.router import STOP_SIGNALS, set_on_signals
+
+    old = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}
+    stop, noted = _SignalledInsideSet(), []
+    try:
+        set_on_signals(stop, noted.append)
+        os.kill(os.getpid(), signal.SIGTERM)
+        assert stop.wait(5.0)
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+    assert noted == [signal.SIGTERM]

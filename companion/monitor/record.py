@@ -33,7 +33,7 @@ from mcap.writer import IndexType, Writer
 
 from companion.keys import Keys
 from companion.plausibility import Plausibility
-from companion.schema import BadPayload, ObstacleTrack, VehicleState, decode
+from companion.schema import BadPayload, DecisionMsg, ObstacleTrack, VehicleState, decode
 
 from . import codec
 
@@ -59,6 +59,7 @@ class Recorder:
         self.path, self.fleet, self.flush_every_s = Path(path), fleet, flush_every_s
         #: States/tracks it refuses are recorded as refused (bad samples), never as the truth.
         self.plausibility = plausibility
+        self._keys = Keys(fleet)
         self.messages = 0
         self._queue: queue.SimpleQueue[object] = queue.SimpleQueue()
         self._entities: list[zenoh.Subscriber] = []
@@ -108,6 +109,17 @@ class Recorder:
         """Record that this recorder lost (or regained) the bus (``BusLink`` on BUS_TOPIC)."""
         self._queue.put((time.time_ns() if recv_ns is None else recv_ns, BUS_TOPIC, b"",
                          codec.BusLink(connected, routers, peers)))
+    def _refusal(self, key: str, record: object) -> str | None:
+        """Why ``record`` heard on ``key`` is no truth: its id is not its key's (it speaks for
+        another vehicle than the one whose key it may publish), or it is implausible."""
+        if isinstance(record, (VehicleState, DecisionMsg, ObstacleTrack)):
+            where = self._keys.parse(key)
+            if where is not None and where[1] != str(record.id):
+                return f"id {record.id} does not match its key"
+        if self.plausibility is not None and isinstance(record, (VehicleState, ObstacleTrack)):
+            return self.plausibility.check(record)
+        return None
+
     def record_sample(self, key: str, data: bytes, recv_ns: int | None = None) -> None:
         """Record one sample of ``key`` (any thread; only stamps and enqueues)."""
         self._queue.put((time.time_ns() if recv_ns is None else recv_ns, key, data, None))
@@ -156,10 +168,9 @@ class Recorder:
         else:
             try:
                 record, topic = decode(data), key
-                if self.plausibility is not None and isinstance(record, (VehicleState, ObstacleTrack)):
-                    why = self.plausibility.check(record)
-                    if why is not None:
-                        raise BadPayload(why)
+                why = self._refusal(key, record)
+                if why is not None:
+                    raise BadPayload(why)
             except BadPayload as exc:
                 record = codec.BadSample(key, str(exc)[:200], len(data), data.hex())
                 topic = BAD_TOPIC

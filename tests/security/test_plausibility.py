@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -14,8 +15,11 @@ from companion.config import load_config
 from companion.daemon import MAX_GO_AHEAD_S, Daemon
 from companion.fleetview import FleetView
 from companion.logs import RateLimited
+from companion.monitor.codec import BadSample
+from companion.monitor.model import FleetModel
+from companion.monitor.record import Recorder, read_recording
 from companion.plausibility import SLACK_M, Plausibility
-from companion.schema import SCHEMA_VERSION, MissionGo, ObstacleTrack, VehicleState
+from companion.schema import SCHEMA_VERSION, MissionGo, ObstacleTrack, VehicleState, encode
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "config" / "fleet" / "example.toml"
 DT_S = 0.05
@@ -100,3 +104,53 @@ def test_only_the_first_mission_go_counts_and_none_from_far_ahead():
     assert d.t0_s == now + 1.0 and d.bus.bad.count == 1
     d._on_mission(d.bus.keys.mission, MissionGo(SCHEMA_VERSION, now - 5.0))  # an early start
     assert d.t0_s == now + 1.0 and d.bus.bad.count == 2
+
+
+def _forged_feed(keys: Keys) -> list[tuple[str, bytes, float]]:
+    """Vehicle 1 flying at 5 m/s for 0.5 s, then one of its states 3 m ahead of where it can
+    be, then vehicle 3's key carrying a plausible state of vehicle 1 (speaking for another)."""
+    base = time.time() - 1.0
+    feed = [(keys.state(1), encode(_state(1, base + k * DT_S, 5.0 * k * DT_S)), base + k * DT_S)
+            for k in range(10)]
+    t = base + 10 * DT_S
+    feed.append((keys.state(1), encode(_state(1, t, 5.0 * 10 * DT_S + 3.0)), t))
+    feed.append((keys.state(3), encode(_state(1, t, 5.0 * 10 * DT_S)), t))
+    return feed
+
+
+def test_the_recorder_records_forged_states_as_refused_never_as_truth(tmp_path: Path):
+    keys = Keys("f")
+    recorder = Recorder(tmp_path / "r.mcap", "f", plausibility=Plausibility(10.0, (3.0, 3.0, 3.0)))
+    for key, data, _ in _forged_feed(keys):
+        recorder.record_sample(key, data)
+    recorder.close()
+    records = [m.record for m in read_recording(tmp_path / "r.mcap").messages]
+    states = [r for r in records if isinstance(r, VehicleState)]
+    assert [s.position_ned_m[0] for s in states] == [5.0 * k * DT_S for k in range(10)]
+    refused = [(r.key, r.reason.split(":")[0]) for r in records if isinstance(r, BadSample)]
+    assert refused == [(keys.state(1), "implausible"),
+                       (keys.state(3), "id 1 does not match its key")]
+
+
+def test_the_monitor_counts_forged_states_as_errors_and_shows_the_real_one():
+    keys = Keys("f")
+    model = FleetModel("f", plausibility=Plausibility(10.0, (3.0, 3.0, 3.0)))
+    for key, data, recv_s in _forged_feed(keys):
+        model.on_sample(key, data, recv_s)
+    assert model.errors == Counter({(keys.state(1), "implausible"): 1,
+                                    (keys.state(3), "id does not match key"): 1})
+    shown = model.vehicles[1].state
+    assert shown is not None and shown.position_ned_m[0] == 5.0 * 9 * DT_S
+    assert 3 not in model.vehicles
+
+
+def test_one_id_in_two_fleets_is_two_vehicles_gated_by_their_own_limits():
+    gate = Plausibility(4.0, (3.0, 3.0, 3.0), fleet="north")
+    t0 = time.time()
+    for k in range(10):  # north's vehicle 0 at 4 m/s, south's 80 m away at 10 m/s, interleaved
+        t = t0 + k * DT_S
+        assert gate.check(_state(0, t, 4.0 * k * DT_S, 4.0)) is None
+        assert gate.check(_state(0, t, 80.0 - 10.0 * k * DT_S, -10.0), "south") is None
+    # 10 m/s is more than north's limits allow (1.5 x 4 m/s): refused for our own vehicle
+    assert gate.check(_state(1, t0, 0.0, 10.0)) is not None
+    assert gate.refused == 1

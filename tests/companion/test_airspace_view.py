@@ -108,7 +108,8 @@ def test_a_fleet_file_with_two_formations_gives_each_vehicle_its_own_members(tmp
     from companion.config import load_config
 
     path = tmp_path / "fleet.toml"
-    path.write_text('[fleet]\nname = "blue"\n' + "".join(
+    # only the formations are under test: the bus's credentials do not matter here
+    path.write_text('[fleet]\nname = "blue"\n[zenoh]\ninsecure = true\n' + "".join(
         f'[[vehicles]]\nid = {i}\ntarget = [100.0, {6.0 * i}, -10.0]\nformation = "{f}"\n'
         for i, f in ((0, "a"), (1, "b"), (2, "a"), (3, "b"))))
     c0, c3 = load_config(path, 0), load_config(path, 3)

@@ -53,12 +53,13 @@ def expired(tmp_path_factory: pytest.TempPathFactory, authority: Path) -> Path:
 
 
 def settings(directory: Path, role: str, mode: str = "client", connect: list[str] = (),
-             listen: list[str] = (), ca_from: Path | None = None) -> ZenohSettings:
+             listen: list[str] = (), ca_from: Path | None = None,
+             airspace: bool = False) -> ZenohSettings:
     c = pki.credentials(directory, role)
     return ZenohSettings(mode=mode, connect=list(connect), listen=list(listen),
                          tls_ca=str((ca_from or directory) / pki.CA_CERT),
                          tls_certificate=str(c.certificate_pem),
-                         tls_private_key=str(c.private_key_pem))
+                         tls_private_key=str(c.private_key_pem), airspace=airspace)
 
 
 class Sessions:

@@ -57,6 +57,36 @@ def test_vehicle_3_cannot_publish_or_declare_itself_as_vehicle_1(sessions: Sessi
     del tokens
 
 
+@pytest.mark.parametrize("path", ["through the router", "straight to a peer"])
+def test_in_an_airspace_fleets_hear_each_other_and_ids_stay_bound(sessions: Sessions,
+                                                                  authority: Path,
+                                                                  path: str) -> None:
+    """Two fleets of one authority (README "Security", airspace): vehicle 3 of fleet ``other``
+    reaches fleet ``sec``'s vehicle 0 as itself, but never as vehicle 1 of either fleet, never
+    as mission control or tracker; replay publishes nothing in an airspace."""
+    router = f"tls/127.0.0.1:{free_tcp_port()}"
+    sessions.role(authority, "router", mode="router", listen=[router], airspace=True)
+    peer_endpoint = f"tls/127.0.0.1:{free_tcp_port()}"
+    rx = sessions.role(authority, "vehicle-0", mode="peer", listen=[peer_endpoint], airspace=True,
+                       connect=[router] if path == "through the router" else [])
+    inbox = Inbox(rx, "fleet/**")
+    via = router if path == "through the router" else peer_endpoint
+    v3 = sessions.role(authority, "vehicle-3", mode="client" if via == router else "peer",
+                       connect=[via], airspace=True)
+    _no_forged(inbox, v3, ("fleet/other/vehicles/3/state", b"own"),
+               [("fleet/other/vehicles/1/state", b"forged"), (f"{F}/vehicles/1/state", b"forged"),
+                ("fleet/other/mission", b"forged"), (f"{F}/obstacles/ghost", b"forged")])
+    replay = sessions.role(authority, "replay", mode="client" if via == router else "peer",
+                           connect=[via], airspace=True)
+    replayed = [("fleet/replayed/vehicles/1/state", b"old"), (f"{F}/vehicles/1/state", b"old")]
+    for _ in range(10):
+        for key, data in replayed:
+            replay.put(key, data)
+    marker = ("fleet/other/vehicles/3/state", b"marker 2")
+    assert inbox.wait_for(marker, lambda: v3.put(*marker))
+    assert [item for item in inbox.got if item in replayed] == []
+
+
 def test_monitor_receives_everything_and_publishes_nothing(sessions: Sessions, authority: Path,
                                                            router: str) -> None:
     v1 = sessions.role(authority, "vehicle-1", connect=[router])

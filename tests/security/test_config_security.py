@@ -85,3 +85,27 @@ def test_pki_cli_makes_an_authority_and_refuses_an_unknown_role(tmp_path: Path) 
     assert (tmp_path / "vehicle-7.key").stat().st_mode & 0o077 == 0
     bad = cli("issue", "pilot", "--dir", str(tmp_path))
     assert bad.returncode == 2 and "unknown role 'pilot'" in bad.stderr
+
+
+@pytest.mark.parametrize(("options", "says"), [
+    ({"connect": "tls/127.0.0.1:7447"}, "give --pki DIR"),
+    ({"connect": "tcp/127.0.0.1:7447", "pki": Path("pki")}, "connects to a tls/ endpoint"),
+    ({"pki": Path("pki")}, "it goes with --connect"),
+    ({"connect": "tls/127.0.0.1:7447", "insecure": True}, "an --insecure one to a tcp/"),
+])
+def test_joining_an_airspace_needs_its_authority(options: dict[str, object], says: str) -> None:
+    from sim.runner import RunOptions
+
+    with pytest.raises(ConfigError, match=says.replace("/", ".")):
+        RunOptions(**options).check()  # type: ignore[arg-type]
+    RunOptions(connect="tls/127.0.0.1:7447", pki=Path("pki")).check()
+    RunOptions(connect="tcp/127.0.0.1:7447", insecure=True).check()
+
+
+def test_an_airspace_credential_is_issued_by_its_authority_without_its_key(tmp_path: Path) -> None:
+    pki.init_ca(tmp_path / "airspace", "airspace", days=1.0)
+    c = pki.issue(tmp_path / "airspace", "vehicle-0", days=1.0, into=tmp_path / "out")
+    assert c.certificate_pem.parent == tmp_path / "out" and c.role == "vehicle-0"
+    assert c.ca_pem.read_bytes() == (tmp_path / "airspace" / pki.CA_CERT).read_bytes()
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [
+        "ca.pem", "vehicle-0.key", "vehicle-0.pem"]

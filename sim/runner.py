@@ -196,8 +196,11 @@ class LiveRun:
         joining an airspace: this flight's roles issued by the airspace's authority (its key
         stays where it is), no router or replay of its own."""
         if self.opt.pki is not None:
-            for role in (*AIRSPACE_ROLES, *(f"vehicle-{i}" for i in self.ids)):
-                pki.issue(self.opt.pki, role, days=2.0, into=self.pki_dir)
+            try:
+                for role in (*AIRSPACE_ROLES, *(f"vehicle-{i}" for i in self.ids)):
+                    pki.issue(self.opt.pki, role, days=2.0, into=self.pki_dir)
+            except pki.PkiError as exc:
+                raise ConfigError(f"--pki {self.opt.pki}: {exc}") from exc
             return
         pki.init_ca(self.pki_dir, self.keys.fleet, days=2.0, force=True)
         for role in (*FLIGHT_ROLES, *(f"vehicle-{i}" for i in self.ids)):

@@ -109,3 +109,14 @@ def test_an_airspace_credential_is_issued_by_its_authority_without_its_key(tmp_p
     assert c.ca_pem.read_bytes() == (tmp_path / "airspace" / pki.CA_CERT).read_bytes()
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [
         "ca.pem", "vehicle-0.key", "vehicle-0.pem"]
+
+
+def test_joining_with_a_folder_that_holds_no_authority_says_what_to_run(tmp_path: Path) -> None:
+    from companion.scenario import load_scenario
+    from sim.runner import LiveRun, RunOptions
+
+    scenario = load_scenario(EXAMPLE.parents[1] / "scenarios" / "airspace" / "north.toml")
+    run = LiveRun(scenario, tmp_path / "out", RunOptions(connect="tls/127.0.0.1:7447",
+                                                          pki=tmp_path))
+    with pytest.raises(ConfigError, match="companion pki init --dir"):
+        run.make_credentials()

@@ -17,6 +17,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from companion import package_version
 from companion.argtypes import bounded_float
@@ -24,11 +25,15 @@ from companion.catalog import bundled_names
 from companion.config import ConfigError
 from companion.scenario import ScenarioError, load_scenario
 
+from . import delayproxy as delay_proxy_cli
 from . import mission as mission_cli
 from . import replay as replay_cli
 from . import router as router_cli
 from .emulator import cli as emulator_cli
 from .progress import progress_bar
+
+if TYPE_CHECKING:
+    from .runner import RunOptions
 
 
 def _print_wrote(out: str, with_figures: str, without_figures: str) -> None:
@@ -79,21 +84,42 @@ def _offline(args: argparse.Namespace) -> int:
     return 0 if summary["collisions"] == 0 and summary["all_arrived"] else 1
 
 
+def _run_options(args: argparse.Namespace) -> RunOptions:
+    from .runner import RunOptions
+
+    return RunOptions(obstacle_rate_hz=args.obstacle_rate_hz, obstacle_delay_s=args.obstacle_delay_s,
+                      avoidance=False if args.no_avoidance else None, show=args.show,
+                      connect=getattr(args, "connect", None))
+
+
 def _run(args: argparse.Namespace) -> int:
-    from .runner import RunOptions, run_live
+    from .runner import run_live
+
+    return _judged(run_live(load_scenario(args.scenario), Path(args.out), _run_options(args)),
+                   args.out)
+
+
+def _hosts(args: argparse.Namespace) -> int:
+    from .hosts import HostsOptions, NetnsError, run_hosts
 
     scenario = load_scenario(args.scenario)
-    options = RunOptions(obstacle_rate_hz=args.obstacle_rate_hz,
-                         obstacle_delay_s=args.obstacle_delay_s,
-                         avoidance=False if args.no_avoidance else None, show=args.show,
-                         connect=args.connect)
-    summary = run_live(scenario, Path(args.out), options)
+    try:
+        summary = run_hosts(scenario, Path(args.out), _run_options(args),
+                            HostsOptions(args.delay_ms, args.loss))
+    except NetnsError as exc:
+        print(f"fleet-sim hosts: cannot make the hosts: {exc}", file=sys.stderr)
+        return 2
+    return _judged(summary, args.out)
+
+
+def _judged(summary: dict[str, Any], out: str) -> int:
+    """Print a live flight's verdict and faults; exit 0 when nothing collided and all arrived."""
     brief = {k: summary[k] for k in ("scenario", "collisions", "min_obstacle_clearance_m",
                                      "min_separation_m", "all_arrived")}
     print(json.dumps({**brief, "latency_ms": summary["live"].get("latency_ms")}))
     for fault in summary["faults"]:
         print(f"fault: {fault}", file=sys.stderr)
-    _print_wrote(args.out, "summary.json, live.json, trajectory.csv, figures and logs/",
+    _print_wrote(out, "summary.json, live.json, trajectory.csv, figures and logs/",
                  "summary.json, live.json, trajectory.csv and logs/")
     return 0 if summary["collisions"] == 0 and summary["all_arrived"] else 1
 
@@ -127,6 +153,19 @@ def _scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
+def _live_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options every live flight takes (``run``, ``hosts``)."""
+    parser.add_argument("scenario", help="scenario TOML file, or a bundled scenario's name (fleet-sim scenarios)")
+    parser.add_argument("--out", required=True, help="output directory")
+    parser.add_argument("--no-avoidance", action="store_true",
+                        help="companions fly straight at the targets")
+    parser.add_argument("--obstacle-rate-hz", type=bounded_float(0.0, 1000.0, above=True),
+                        default=20.0, help="obstacle track publish rate (default 20)")
+    parser.add_argument("--obstacle-delay-s", type=bounded_float(0.0, 10.0), default=None,
+                        help="added obstacle track delay (default: the scenario's comm_delay_s)")
+    parser.add_argument("--show", action="store_true", help="print the fleet once a second")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fleet-sim", description="Simulation side: offline simulator, live emulated flights, PX4-style vehicles, recordings.")
     parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
@@ -142,20 +181,24 @@ def build_parser() -> argparse.ArgumentParser:
                          help="write summary.json and trajectory.csv only (faster for big fleets)")
     offline.set_defaults(func=_offline)
     run = sub.add_parser("run", help="fly a scenario live: emulator, companions, Zenoh")
-    run.add_argument("scenario", help="scenario TOML file, or a bundled scenario's name (fleet-sim scenarios)")
-    run.add_argument("--out", required=True, help="output directory")
-    run.add_argument("--no-avoidance", action="store_true",
-                     help="companions fly straight at the targets")
-    run.add_argument("--obstacle-rate-hz", type=bounded_float(0.0, 1000.0, above=True),
-                     default=20.0, help="obstacle track publish rate (default 20)")
-    run.add_argument("--obstacle-delay-s", type=bounded_float(0.0, 10.0), default=None,
-                     help="added obstacle track delay (default: the scenario's comm_delay_s)")
-    run.add_argument("--show", action="store_true", help="print the fleet once a second")
+    _live_arguments(run)
     run.add_argument("--connect", type=_endpoint, metavar="ENDPOINT",
                      help="join the Zenoh router running there (e.g. `fleet-sim router --listen "
                      "tcp/127.0.0.1:7447`), so several fleets share one airspace and avoid each "
                      "other; default: a router of this flight's own on a free port")
     run.set_defaults(func=_run)
+    hosts = sub.add_parser("hosts", help="fly a scenario live with every vehicle on a host of "
+                           "its own (network namespaces, a router per host; root)")
+    _live_arguments(hosts)
+    hosts.add_argument("--delay-ms", type=bounded_float(0.0, 10_000.0), default=0.0,
+                       help="one-way delay on every router link between hosts, ms (default 0)")
+    hosts.add_argument("--loss", type=bounded_float(0.0, 0.5), default=0.0,
+                       help="fraction of the packets between hosts dropped, each way (default 0)")
+    hosts.set_defaults(func=_hosts)
+    proxy = sub.add_parser("delay-proxy", help="a TCP forwarder with a fixed delay each way "
+                           "(link delay between hosts, where tc netem is missing)")
+    delay_proxy_cli.add_arguments(proxy)
+    proxy.set_defaults(func=delay_proxy_cli.main_from_args)
     router = sub.add_parser("router", help="a standalone Zenoh router for a fleet's bus")
     router_cli.add_arguments(router)
     router.set_defaults(func=router_cli.main_from_args)

@@ -23,7 +23,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import zenoh
@@ -75,10 +75,11 @@ class Mission:
     """One flight's mission control; :meth:`run` always writes the outputs."""
 
     def __init__(self, scenario: Scenario, out_dir: Path, fleet: str, connect: list[str],
-                 options: MissionOptions = MissionOptions(), listen: list[str] | None = None) -> None:
+                 options: MissionOptions = MissionOptions(), listen: list[str] | None = None,
+                 mode: Literal["peer", "client"] = "peer") -> None:
         self.scenario, self.out_dir, self.opt = scenario, Path(out_dir), options
         self.keys = Keys(fleet)
-        self.connect, self.listen = connect, listen or []
+        self.connect, self.listen, self.mode = connect, listen or [], mode
         self.ids = [v.id for v in scenario.vehicles]
         self.heard = _Heard()
         self.t0_s: float | None = None
@@ -119,7 +120,7 @@ class Mission:
         self.out_dir.mkdir(parents=True, exist_ok=True)
         s = self.scenario
         session = zenoh.open(zenoh_config(ZenohSettings(connect=self.connect, listen=self.listen),
-                                          mode="peer"))
+                                          mode=self.mode))
         subscriber = session.declare_subscriber(self.keys.vehicles, self._on_sample)
         recorder = Recorder(self.out_dir / "flight.mcap", self.keys.fleet,
                             self.flight_metadata()).attach(session)
@@ -293,6 +294,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                         help="also listen here, e.g. tcp/127.0.0.1:0, so peers can link to mission "
                         "control directly (a router does not forward between peers)")
+    parser.add_argument("--mode", choices=("peer", "client"), default="peer",
+                        help="Zenoh mode (default peer); client: every sample goes through the "
+                        "router connected to, as on a ground station of separate hosts")
     parser.add_argument("--out", required=True, help="output directory")
     parser.add_argument("--fleet", help="fleet name (default: the scenario's name)")
     parser.add_argument("--obstacle-rate-hz", type=bounded_float(0.0, 1000.0, above=True),
@@ -323,9 +327,12 @@ def main_from_args(args: argparse.Namespace) -> int:
         raise ConfigError(f"fleet-sim mission: --fleet {fleet!r}: {exc}; names are Zenoh key "
                           f"chunks (letters, digits, '_', '.', '-')") from exc
     endpoints = settings(args.listen, args.connect)
+    if args.mode == "client" and endpoints.listen:
+        raise ConfigError("fleet-sim mission: --listen needs --mode peer (a Zenoh client does not "
+                          "listen; it reaches everyone through its router)")
     mission = Mission(scenario, Path(args.out), fleet, endpoints.connect, MissionOptions(
         args.obstacle_rate_hz, args.obstacle_delay_s, args.extra_time_s, args.ready_timeout_s,
-        args.show), endpoints.listen)
+        args.show), endpoints.listen, args.mode)
     stop = threading.Event()
 
     def on_signal(signum: int, frame: object) -> None:

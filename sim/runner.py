@@ -101,8 +101,8 @@ class LiveRun:
         self.log_dir = self.out_dir / "logs"
         self.router_port = free_tcp_port()
         self.router_endpoint = options.connect or f"tcp/127.0.0.1:{self.router_port}"
-        self.api_remote_base = free_udp_block(len(self.ids))
-        self.api_bind_base = free_udp_block(len(self.ids))
+        self._api_remote_base = free_udp_block(len(self.ids))
+        self._api_bind_base = free_udp_block(len(self.ids))
         self.fleet_file = self.out_dir / "fleet.toml"
         self.scenario_path = self.out_dir / "scenario.toml"
         self.children: dict[str, subprocess.Popen[bytes]] = {}
@@ -119,6 +119,33 @@ class LiveRun:
     def duration_s(self) -> float:
         return self.scenario.scenario.duration_s + self.opt.extra_time_s
 
+    # ---- where the parts are (one machine here; sim.hosts puts each on a host of its own) ------
+    def mavlink_url(self, vehicle: int) -> str:
+        """Where ``vehicle``'s companion hears its PX4 (SITL layout: base + i)."""
+        return f"udpin://127.0.0.1:{self._api_remote_base + vehicle}"
+
+    def companion_zenoh(self) -> dict[str, Any]:
+        """The fleet file's ``[zenoh]``. Peers link to each other directly (the router only
+        introduces them: in Zenoh's peer-to-peer mode it does not forward between peers), on
+        loopback locators."""
+        return {"mode": "peer", "connect": [self.router_endpoint], "listen": [LOOPBACK_ANY]}
+
+    def mission_bus_args(self) -> list[str]:
+        """How mission control joins the bus."""
+        return ["--connect", self.router_endpoint, "--listen", LOOPBACK_ANY]
+
+    def runner_bus(self) -> ZenohSettings:
+        """How this process hears the bus."""
+        return ZenohSettings(mode="peer", connect=[self.router_endpoint], listen=[LOOPBACK_ANY])
+
+    def command(self, name: str, argv: list[str]) -> list[str]:
+        """The command line of child ``name`` (here: as given)."""
+        return argv
+
+    def live_extra(self) -> dict[str, Any]:
+        """More for ``live.json`` (here: nothing)."""
+        return {}
+
     # ---- files -------------------------------------------------------------------------
     def write_files(self) -> None:
         s = self.scenario
@@ -129,9 +156,7 @@ class LiveRun:
         avoidance = s.scenario.avoidance if self.opt.avoidance is None else self.opt.avoidance
         fleet = {
             "fleet": {"name": self.keys.fleet},
-            # Peers link to each other directly (the router only introduces them: in Zenoh's
-            # peer-to-peer mode it does not forward between peers), on loopback locators.
-            "zenoh": {"mode": "peer", "connect": [self.router_endpoint], "listen": [LOOPBACK_ANY]},
+            "zenoh": self.companion_zenoh(),
             "control": {"rate_hz": 1.0 / s.scenario.dt_s, **self.opt.control},
             "mission": {"takeoff_alt_m": float(np.clip(lowest_start_alt_m / 2, 2.5, 10.0)),
                         "arrival_radius_m": s.scenario.arrival_radius_m,
@@ -139,7 +164,7 @@ class LiveRun:
                         **self.opt.mission},
             "limits": {k: v for k, v in msgspec.to_builtins(s.limits).items() if v is not None},
             "vehicles": [{"id": v.id, "start": list(v.start), "target": list(v.target),
-                          "mavlink_url": f"udpin://127.0.0.1:{self.api_remote_base + v.id}",
+                          "mavlink_url": self.mavlink_url(v.id),
                           **({"formation": v.formation} if v.formation else {})}
                          for v in s.vehicles],
         }
@@ -150,21 +175,24 @@ class LiveRun:
         """Start ``argv`` tethered to this process, in its own group, logging to logs/NAME.log."""
         log = open(self.log_dir / f"{name}.log", "ab")
         self.children[name] = subprocess.Popen(
-            tethered(argv), stdout=None if stdout_to_terminal else log,
+            tethered(self.command(name, argv)), stdout=None if stdout_to_terminal else log,
             stderr=log if stdout_to_terminal else subprocess.STDOUT, stdin=subprocess.DEVNULL,
             start_new_session=True)
         log.close()
 
     def start_router(self) -> None:
         """The fleet's router on ``router_endpoint`` (again, after :meth:`kill_router`)."""
-        log = self.log_dir / "router.log"
+        self._start_router("router", ["--listen", self.router_endpoint])
+
+    def _start_router(self, name: str, args: list[str]) -> None:
+        """``fleet-sim router ARGS`` as child ``name``; returns once it has started."""
+        log = self.log_dir / f"{name}.log"
         seen = log.read_bytes().count(b"router_started") if log.exists() else 0
-        self._spawn("router", [sys.executable, "-m", "sim.cli", "router",
-                               "--listen", self.router_endpoint])
+        self._spawn(name, [sys.executable, "-m", "sim.cli", "router", *args])
         deadline = time.time() + ROUTER_START_S
         while log.read_bytes().count(b"router_started") <= seen:
-            if self.children["router"].poll() is not None or time.time() > deadline:
-                raise RuntimeError(f"the Zenoh router did not start on {self.router_endpoint}; "
+            if self.children[name].poll() is not None or time.time() > deadline:
+                raise RuntimeError(f"the Zenoh router {name} did not start ({' '.join(args)}); "
                                    f"see {log}")
             time.sleep(0.05)
 
@@ -175,8 +203,8 @@ class LiveRun:
     def start_emulator(self) -> None:
         self._spawn("emulator", [sys.executable, "-m", "sim.emulator",
                                  "--scenario", str(self.scenario_path), "--no-gcs",
-                                 "--api-bind-base", str(self.api_bind_base),
-                                 "--api-remote-base", str(self.api_remote_base),
+                                 "--api-bind-base", str(self._api_bind_base),
+                                 "--api-remote-base", str(self._api_remote_base),
                                  "--log-level", "WARNING",
                                  *(f"--param={k}={v}" for k, v in self.opt.emulator_params.items())])
 
@@ -189,7 +217,7 @@ class LiveRun:
         o = self.opt
         self._spawn("mission", [
             sys.executable, "-m", "sim.cli", "mission", str(self.scenario_path),
-            "--connect", self.router_endpoint, "--listen", LOOPBACK_ANY, "--out", str(self.out_dir),
+            *self.mission_bus_args(), "--out", str(self.out_dir),
             "--fleet", self.keys.fleet, "--obstacle-rate-hz", repr(o.obstacle_rate_hz),
             "--extra-time-s", repr(o.extra_time_s), "--ready-timeout-s", repr(o.ready_timeout_s),
             *(["--obstacle-delay-s", repr(o.obstacle_delay_s)] if o.obstacle_delay_s is not None
@@ -217,9 +245,8 @@ class LiveRun:
         companions first (mission control writes its outputs), then the emulator, then the
         router. A None exit code means it had to be killed."""
         codes: dict[str, int | None] = {}
-        for group in ([n for n in self.children if n not in ("emulator", "router")],
-                      ["emulator"], ["router"]):
-            group = [n for n in group if n in self.children]
+        for order in range(3):
+            group = [n for n in self.children if _stop_order(n) == order]
             for name in group:
                 _signal(self.children[name], signal.SIGCONT)  # a frozen child must hear the TERM
                 _signal(self.children[name], signal.SIGTERM)
@@ -258,8 +285,7 @@ class LiveRun:
         try:
             if self.opt.connect is None:
                 self.start_router()
-            self.session = zenoh.open(zenoh_config(
-                ZenohSettings(connect=[self.router_endpoint], listen=[LOOPBACK_ANY]), mode="peer"))
+            self.session = zenoh.open(zenoh_config(self.runner_bus()))
             self.session.declare_subscriber(self.keys.everything, self._on_sample)
             self.start_emulator()
             time.sleep(0.5)
@@ -320,9 +346,16 @@ class LiveRun:
         summary["faults"] = summary.get("faults", []) + self.faults
         live["faults"] = live.get("faults", []) + self.faults
         live["exit_codes"] = codes
+        live.update(self.live_extra())
         summary_path.write_text(json.dumps(summary, indent=2) + "\n")
         live_path.write_text(json.dumps(live, indent=2) + "\n")
         return {**summary, "live": live}
+
+
+def _stop_order(name: str) -> int:
+    """Stopped in this order: mission control and companions, emulators, routers and links."""
+    part = name.split("_")[0]
+    return 1 if part == "emulator" else 2 if part in ("router", "proxy") else 0
 
 
 def _signal(child: subprocess.Popen[bytes], sig: int) -> None:

@@ -73,6 +73,9 @@ def build_arg_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--count", type=int, default=None,
                         help="number of vehicles (default: the scenario's, else 1); without a scenario "
                              "vehicle i stands 3*i m north of the first, as in PX4's multi-vehicle SITL")
+    parser.add_argument("--vehicle", type=int, action="append", default=None, metavar="I",
+                        help="run only vehicle I of the N (its sysid, ports, start and seed as "
+                             "in the whole fleet; repeatable): one PX4 per host")
     parser.add_argument("--scenario", help="scenario TOML file: vehicle i stands below its start; its seed and "
                         "[environment] (wind, gusts, noise) apply unless overridden below")
     parser.add_argument("--home", type=_home, default=h,
@@ -128,17 +131,26 @@ class _DryRun:
         return lambda *args: None
 
 
-def _check_fault(spec: FaultSpec, count: int, source: str) -> None:
-    if spec.vehicle is not None and not 0 <= spec.vehicle < count:
-        raise ValueError(f"{source}: vehicle {spec.vehicle} does not exist (0..{count - 1})")
+def _check_fault(spec: FaultSpec, instances: list[int], source: str) -> None:
+    if spec.vehicle is not None and spec.vehicle not in instances:
+        raise ValueError(f"{source}: vehicle {spec.vehicle} is not run here ({_listing(instances)})")
     try:
         spec.apply(Faults(_DryRun()))  # type: ignore[arg-type]
     except ValueError as exc:
         raise ValueError(f"{source}: {exc}") from None
 
 
+def _listing(instances: list[int]) -> str:
+    return (f"0..{instances[-1]}" if instances == list(range(len(instances)))
+            else ", ".join(map(str, instances)))
+
+
+def _instances(fleet: Fleet) -> list[int]:
+    return [v.config.instance for v in fleet.vehicles]
+
+
 def _inject(fleet: Fleet, spec: FaultSpec) -> None:
-    targets = fleet.vehicles if spec.vehicle is None else [fleet.vehicles[spec.vehicle]]
+    targets = fleet.vehicles if spec.vehicle is None else [fleet.vehicle(spec.vehicle)]
     for v in targets:
         spec.apply(v.faults)
     log.info("fault %s on %s", spec.kind, "all vehicles" if spec.vehicle is None else f"vehicle {spec.vehicle}")
@@ -160,7 +172,7 @@ def _stdin_line(fleet: Fleet) -> None:
         return
     try:
         spec = parse_fault(line)
-        _check_fault(spec, len(fleet.vehicles), "stdin")
+        _check_fault(spec, _instances(fleet), "stdin")
     except ValueError as exc:
         print(f"fleet-sim vehicles: ignored {line.strip()!r}: {exc}", file=sys.stderr, flush=True)
         return
@@ -204,10 +216,10 @@ def main_from_args(args: argparse.Namespace) -> int:
         seed = args.seed if args.seed is not None else (setup.seed if setup else 0)
         ports = PortBases(args.api_bind_base, args.api_remote_base, None if args.no_gcs else args.gcs_bind_base,
                           args.gcs_remote_port)
-        for spec in args.fault:
-            _check_fault(spec, count, "--fault")
         fleet = Fleet(count, ports, starts, home=args.home, params=_params(args.param), wind=wind, noise=noise,
-                      seed=seed)
+                      seed=seed, only=args.vehicle)
+        for spec in args.fault:
+            _check_fault(spec, _instances(fleet), "--fault")
     except KeyError as exc:  # str() of a KeyError quotes its message once more
         print(f"fleet-sim vehicles: {exc.args[0]}", file=sys.stderr)
         return 2

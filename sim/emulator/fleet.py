@@ -47,7 +47,10 @@ class PortBases:
 
 class Fleet:
     """Runs N Vehicles; vehicle i has sysid i+1 and ports base+i.  Without starts, vehicle i
-    stands 3 m north of vehicle i-1, as PX4's multi-vehicle SITL script spawns them."""
+    stands 3 m north of vehicle i-1, as PX4's multi-vehicle SITL script spawns them.
+
+    ``only`` runs just those instances of the N (each keeping its sysid, ports, start and
+    seed): one PX4 per host when every vehicle's companion runs on a machine of its own."""
 
     def __init__(
         self,
@@ -60,9 +63,12 @@ class Fleet:
         noise: NoiseConfig | None = None,
         seed: int = 0,
         physics_rate_hz: float = 250.0,
+        only: Sequence[int] | None = None,
     ) -> None:
         if count < 1:
             raise ValueError("count must be at least 1")
+        if only is not None and not (only and all(0 <= i < count for i in only)):
+            raise ValueError(f"--vehicle must name vehicles 0..{count - 1}, got {list(only)}")
         if starts_ned_m is not None and len(starts_ned_m) < count:
             raise ValueError(f"{count} vehicles but only {len(starts_ned_m)} starts")
         self.ports = ports
@@ -74,7 +80,7 @@ class Fleet:
         self._thread: threading.Thread | None = None
         self._thread_loop: asyncio.AbstractEventLoop | None = None
         self.vehicles: list[Vehicle] = []
-        for i in range(count):
+        for i in sorted(set(only)) if only is not None else range(count):
             start = (tuple(float(x) for x in starts_ned_m[i]) if starts_ned_m is not None
                      else (SITL_SPACING_M * i, 0.0, 0.0))
             config = VehicleConfig(
@@ -92,6 +98,10 @@ class Fleet:
                 seed=seed + i,
             )
             self.vehicles.append(Vehicle(config, self.clock))
+
+    def vehicle(self, instance: int) -> Vehicle | None:
+        """The vehicle of that instance number, if this fleet runs it."""
+        return next((v for v in self.vehicles if v.config.instance == instance), None)
 
     def clock(self) -> float:
         """Seconds since the fleet was created: every vehicle's boot clock."""

@@ -163,6 +163,7 @@ class HostsRun(LiveRun):
     def live_extra(self) -> dict[str, Any]:
         return {"hosts": {"names": self.names, "netns": [h.netns for h in self.net.hosts.values()],
                           "delay_ms": self.hosts_opt.delay_ms, "loss": self.hosts_opt.loss,
+                          "packets_dropped": self.net.dropped(),
                           "topology": "full mesh: one router per host, each linked to every other"}}
 
 

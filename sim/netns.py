@@ -117,6 +117,16 @@ class HostNet:
                 _run(host.exec_argv(["iptables", "-A", *self._rule(host, probability)]))
         self.loss = probability
 
+    def dropped(self) -> dict[str, int]:
+        """Packets the loss rules dropped so far, per host (the kernel's counters)."""
+        counts = {}
+        for name, host in self.hosts.items():
+            done = subprocess.run(host.exec_argv(["iptables", "-L", "INPUT", "-v", "-x", "-n"]),
+                                  capture_output=True, text=True)
+            counts[name] = sum(int(line.split()[0]) for line in done.stdout.splitlines()
+                               if "statistic" in line and line.split()[0].isdigit())
+        return counts
+
     @staticmethod
     def _rule(host: Host, probability: float) -> list[str]:
         return ["INPUT", "-i", host.veth, "-m", "statistic", "--mode", "random",

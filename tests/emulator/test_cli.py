@@ -68,3 +68,22 @@ def test_a_bad_param_flag_is_refused_with_a_plain_message(capsys, flag: str, mes
     build_arg_parser(parser)
     assert main_from_args(parser.parse_args(["--count", "1", "--param", flag])) == 2
     assert capsys.readouterr().err.strip() == f"fleet-sim vehicles: {message}"
+
+
+def test_vehicle_runs_only_that_instance_with_its_sitl_layout() -> None:
+    """One PX4 per host (separate hosts): instance 2 of 4 keeps sysid 3, ports base + 2 and the
+    start of vehicle 2; a vehicle outside the fleet, or a fault for one not run here, is refused."""
+    from sim.emulator.fleet import Fleet, PortBases
+
+    starts = [(float(i), 0.0, 0.0) for i in range(4)]
+    fleet = Fleet(4, PortBases(), starts, only=[2])
+    (v,) = fleet.vehicles
+    c = v.config
+    assert (c.instance, c.sysid, c.api_bind_port, c.api_remote[1], c.start_ned_m) == \
+        (2, 3, 14582, 14542, (2.0, 0.0, 0.0))
+    assert fleet.vehicle(2) is v and fleet.vehicle(0) is None
+    with pytest.raises(ValueError, match="--vehicle must name vehicles 0..3"):
+        Fleet(4, PortBases(), starts, only=[4])
+    done = subprocess.run([sys.executable, "-m", "sim.emulator", "--count", "4", "--vehicle", "2",
+                           "--fault", "1@0:reboot"], capture_output=True, text=True, timeout=20)
+    assert done.returncode == 2 and "vehicle 0 is not run here (2)" in done.stderr, done.stderr

@@ -10,7 +10,7 @@ degraded case (``slow``): never no avoidance. And one host's router dies mid-fli
 back: the others fly on, the cut-off vehicle says so and rejoins.
 
 Needs root (CI runs as root): where the namespaces cannot be made, each test fails saying why.
-Each flight ~60-70 s of wall time on 2 cores.
+Each flight ~45-50 s of wall time on 2 cores (--durations, one run).
 """
 
 from __future__ import annotations

@@ -183,10 +183,11 @@ def test_one_hosts_router_dies_and_comes_back_while_the_others_fly_on(tmp_path: 
     assert len(lost) == 1 and len(restored) == 1, (lost, restored)
     assert done["kill"] - 0.5 <= lost[0]["t"] <= done["kill"] + 2.0
     assert done["restart"] <= restored[0]["t"] <= done["restart"] + 10.0
-    # Meanwhile it flew individual avoidance (its pair mate missing), and formation after.
-    basis = [(e["t"], e["basis"]) for e in events if e["event"] == "decision_basis"]
-    assert any(b == "individual" and lost[0]["t"] <= t <= restored[0]["t"] + 1.0 for t, b in basis)
-    assert basis[-1][1] == "formation", basis
+    # Meanwhile it flew individual avoidance (its pair mate missing) until the mate's last state
+    # was older than staleness_s, then on alone, avoiding the others as silent; never none.
+    basis = [(e["t"], e["basis"], e["missing"]) for e in events if e["event"] == "decision_basis"]
+    assert any(b == "individual" and m == [0] and lost[0]["t"] <= t <= restored[0]["t"]
+               for t, b, m in basis), basis
     # Nobody else lost the bus; the others saw it missing and flew on.
     for vid in (0, 2, 3):
         assert not any(e["event"] == "bus_lost"

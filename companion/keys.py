@@ -10,7 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-__all__ = ["ALL_FLEETS_OBSTACLES", "ALL_FLEETS_STATES", "KeyKind", "Keys", "fleet_of"]
+__all__ = ["ALL_FLEETS", "ALL_FLEETS_ALIVE", "ALL_FLEETS_OBSTACLES", "ALL_FLEETS_STATES",
+           "KeyKind", "Keys", "fleet_of", "parse_any", "watched_keys"]
 
 #: What a fleet key carries; the id is a vehicle's (state, decision, alive), an obstacle's, or
 #: empty (mission).
@@ -20,12 +21,23 @@ _ROOT = "fleet"
 ALL_FLEETS_STATES = f"{_ROOT}/*/vehicles/*/state"
 #: Every obstacle track of every fleet: an obstacle one fleet tracks is avoided by all.
 ALL_FLEETS_OBSTACLES = f"{_ROOT}/*/obstacles/*"
+#: Every sample of every fleet, and every fleet's liveliness tokens: what a monitor of the whole
+#: airspace hears.
+ALL_FLEETS = f"{_ROOT}/**"
+ALL_FLEETS_ALIVE = f"{_ROOT}/*/alive/*"
 
 
 def fleet_of(key: str) -> str | None:
     """The fleet a key belongs to (``fleet/<fleet>/...``); None for a key outside ``fleet/``."""
     parts = key.split("/", 2)
     return parts[1] if len(parts) == 3 and parts[0] == _ROOT and parts[1] else None
+
+
+def parse_any(key: str) -> tuple[str, KeyKind, str] | None:
+    """``(fleet, kind, id)`` of a key of any fleet; None for any other key."""
+    fleet = fleet_of(key)
+    where = Keys(fleet).parse(key) if fleet is not None else None
+    return None if where is None or fleet is None else (fleet, *where)
 
 
 @dataclass(frozen=True)
@@ -92,3 +104,12 @@ class Keys:
         if len(parts) < 3 or parts[0] != _ROOT:
             return key
         return f"{self.prefix}{parts[2]}"
+
+
+def watched_keys(fleet: str | None) -> tuple[str, str]:
+    """What a listener of one fleet, or (None) of every fleet, subscribes to: its samples and
+    its liveliness tokens."""
+    if fleet is None:
+        return ALL_FLEETS, ALL_FLEETS_ALIVE
+    keys = Keys(fleet)
+    return keys.everything, keys.alive_all

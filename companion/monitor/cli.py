@@ -1,7 +1,8 @@
-"""``companion monitor``: watch a fleet from any machine that reaches its bus.
+"""``companion monitor``: watch a fleet, or every fleet, from any machine that reaches the bus.
 
 ``companion monitor --fleet NAME [--mode client --connect tcp/HOST:PORT]`` shows the live
-table; ``--once [--json]`` prints one snapshot and exits (for scripts); ``--record FILE.mcap``
+table; without ``--fleet`` (or ``--config``) it watches the airspace: every fleet that declares
+tokens on the network, each vehicle with its fleet and formation; ``--once [--json]`` prints one snapshot and exits (for scripts); ``--record FILE.mcap``
 records the bus; ``--web HOST:PORT`` also serves the page. ``--config FLEET.toml`` takes the
 fleet name, Zenoh endpoints and limits from a fleet file; flags override it.
 """
@@ -12,6 +13,7 @@ import argparse
 import asyncio
 import json
 import math
+import re
 import signal
 import sys
 import time
@@ -19,6 +21,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from companion.config import ConfigError, ZenohSettings, load_config, read_fleet_file
+from companion.scenario import KEY_CHUNK_PATTERN
 
 from .web import parse_address
 
@@ -36,7 +39,8 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     """The Zenoh/fleet options shared by ``companion monitor`` and ``fleet-sim replay``."""
     bus = parser.add_argument_group("bus")
     bus.add_argument("--config", help="fleet file: fleet name, [zenoh] and limits (flags override)")
-    bus.add_argument("--fleet", help="fleet name (key prefix fleet/NAME/)")
+    bus.add_argument("--fleet", help="fleet name (key prefix fleet/NAME/); the monitor "
+                     "without one watches every fleet")
     bus.add_argument("--mode", choices=("peer", "client"),
                      help="Zenoh mode (default: the fleet file's, else peer)")
     bus.add_argument("--connect", action="append", metavar="ENDPOINT",
@@ -93,6 +97,9 @@ def bus_settings(args: argparse.Namespace, defaults: dict[str, Any]) -> tuple[st
         raise ConfigError("no way to reach the fleet: give --connect ENDPOINT (a router or a "
                           "peer), --listen ENDPOINT (for peers to connect to), "
                           "--multicast-scouting, or --config FLEET.toml with a [zenoh] table")
+    if args.fleet is not None and not re.fullmatch(KEY_CHUNK_PATTERN, args.fleet):
+        raise ConfigError(f"--fleet {args.fleet!r}: a fleet name is 1-64 letters, digits, "
+                          "'_', '.', '-' (a Zenoh key chunk, never a wildcard)")
     return args.fleet or defaults.get("fleet"), settings
 
 
@@ -125,9 +132,7 @@ def main_from_args(args: argparse.Namespace) -> int:
     a bad address, an unwritable file or an unreachable router is exit 2 with the reason, and
     whatever was already open is closed again (no session or thread left running)."""
     defaults = fleet_defaults(args)
-    fleet, settings = bus_settings(args, defaults)
-    if not fleet:
-        raise ConfigError("which fleet? --fleet NAME or --config FLEET.toml")
+    fleet, settings = bus_settings(args, defaults)  # no fleet: every fleet (the airspace)
     if args.json and not args.once:
         raise ConfigError("--json needs --once (a live view is the table or --web)")
     _positive("--refresh-hz", args.refresh_hz)
@@ -163,7 +168,7 @@ class _Opened:
             self.source.close()
 
 
-def _open(args: argparse.Namespace, fleet: str, settings: ZenohSettings,
+def _open(args: argparse.Namespace, fleet: str | None, settings: ZenohSettings,
           address: tuple[str, int] | None, model: FleetModel,
           loop: asyncio.AbstractEventLoop) -> _Opened:
     import zenoh
@@ -194,7 +199,7 @@ def _open(args: argparse.Namespace, fleet: str, settings: ZenohSettings,
     return opened
 
 
-async def _monitor(args: argparse.Namespace, fleet: str, settings: ZenohSettings,
+async def _monitor(args: argparse.Namespace, fleet: str | None, settings: ZenohSettings,
                    defaults: dict[str, Any], address: tuple[str, int] | None) -> int:
     from rich.console import Console
     from rich.live import Live

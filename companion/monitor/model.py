@@ -1,4 +1,5 @@
-"""The fleet as the monitor sees it: bus samples in, one JSON-able snapshot out.
+"""The fleet (or the whole airspace) as the monitor sees it: bus samples in, one JSON-able
+snapshot out.
 
 Pure bookkeeping, no Zenoh and no clock of its own: every input carries its receive time and
 :meth:`FleetModel.snapshot` is asked "as of now", so tests drive it deterministically and the
@@ -7,6 +8,11 @@ of old samples is as fresh as it is received); geometry compares measurement tim
 
 Why alarms are judged here and not by the views: "alarming" must mean the same thing in the
 terminal, the browser and a script reading ``--json``.
+
+Watching the airspace (no fleet given), vehicles and obstacles are kept by ``(fleet, id)``:
+ids of different fleets may clash, they are different vehicles (as the companions see them). A
+fleet is ``lost`` once every vehicle of it is gone (all its tokens vanished); it stays listed,
+as gone vehicles do, so an operator sees what left instead of a shorter list.
 """
 
 from __future__ import annotations
@@ -16,7 +22,7 @@ from collections import Counter, deque
 from dataclasses import dataclass, field
 from typing import Any
 
-from companion.keys import Keys
+from companion.keys import Keys, parse_any
 from companion.schema import (BadPayload, DecisionMsg, MissionGo, ObstacleTrack, Payload,
                               VehicleState, decode)
 
@@ -35,6 +41,7 @@ OTHER_KEYS = "(other keys)"
 
 @dataclass
 class VehicleEntry:
+    fleet: str
     id: int
     state: VehicleState | None = None
     decision: DecisionMsg | None = None
@@ -49,6 +56,7 @@ class VehicleEntry:
 
 @dataclass
 class ObstacleEntry:
+    fleet: str
     track: ObstacleTrack
     recv_s: float
 
@@ -68,16 +76,17 @@ _EXPECTED: dict[str, type[Payload]] = {"state": VehicleState, "decision": Decisi
 
 
 class FleetModel:
-    """Latest state of every vehicle and obstacle of one fleet, and the errors seen."""
+    """Latest state of every vehicle and obstacle of one fleet (``fleet`` None: of every fleet
+    heard), and the errors seen."""
 
-    def __init__(self, fleet: str, d_safe_m: float = 1.0, stale_after_s: float = 1.5,
+    def __init__(self, fleet: str | None, d_safe_m: float = 1.0, stale_after_s: float = 1.5,
                  forget_s: float = 10.0) -> None:
         self.fleet = fleet
-        self.keys = Keys(fleet)
         self.d_safe_m, self.stale_after_s, self.forget_s = d_safe_m, stale_after_s, forget_s
-        self.vehicles: dict[int, VehicleEntry] = {}
-        self.obstacles: dict[str, ObstacleEntry] = {}
-        self.t0_s: float | None = None
+        self.vehicles: dict[tuple[str, int], VehicleEntry] = {}
+        self.obstacles: dict[tuple[str, str], ObstacleEntry] = {}
+        #: Each fleet's mission go (wall clock of scenario t = 0).
+        self.t0_s: dict[str, float] = {}
         self.messages = 0
         self.errors: Counter[tuple[str, str]] = Counter()
         self.last_error: str | None = None
@@ -90,11 +99,17 @@ class FleetModel:
         self.errors[(key, reason)] += 1
         self.last_error = f"{key}: {detail or reason}"[:200]
 
+    def _watched(self, key: str) -> tuple[str, str, str] | None:
+        """``(fleet, kind, id)`` of a key of a watched fleet, else None."""
+        where = parse_any(key)
+        return where if where is not None and self.fleet in (None, where[0]) else None
+
     def on_sample(self, key: str, data: bytes, recv_s: float) -> None:
-        """One raw sample from ``fleet/<fleet>/**``; anything wrong is counted, never raised."""
+        """One raw sample from ``fleet/<fleet>/**`` (or ``fleet/**``); anything wrong is
+        counted, never raised."""
         self.messages += 1
-        where = self.keys.parse(key)
-        if where is None or where[0] not in _EXPECTED:  # liveliness tokens are no samples
+        where = self._watched(key)
+        if where is None or where[1] not in _EXPECTED:  # liveliness tokens are no samples
             self.error(key, "unknown key")
             return
         try:
@@ -102,25 +117,25 @@ class FleetModel:
         except BadPayload as exc:
             self.error(key, _reason(exc), str(exc))
             return
-        kind, ident = where
+        fleet, kind, ident = where
         if not isinstance(payload, _EXPECTED[kind]):
             self.error(key, "wrong payload for key", type(payload).__name__)
             return
         if isinstance(payload, MissionGo):
-            self.t0_s = payload.t0_s
+            self.t0_s[fleet] = payload.t0_s
         elif isinstance(payload, ObstacleTrack):
             if payload.id != ident:
                 self.error(key, "id does not match key", payload.id)
                 return
-            self.obstacles[ident] = ObstacleEntry(payload, recv_s)
+            self.obstacles[(fleet, ident)] = ObstacleEntry(fleet, payload, recv_s)
         else:
             if str(payload.id) != ident:
                 self.error(key, "id does not match key", str(payload.id))
                 return
-            self._on_vehicle(payload, recv_s)
+            self._on_vehicle(fleet, payload, recv_s)
 
-    def _on_vehicle(self, payload: VehicleState | DecisionMsg, recv_s: float) -> None:
-        entry = self.vehicles.setdefault(payload.id, VehicleEntry(payload.id))
+    def _on_vehicle(self, fleet: str, payload: VehicleState | DecisionMsg, recv_s: float) -> None:
+        entry = self.vehicles.setdefault((fleet, payload.id), VehicleEntry(fleet, payload.id))
         entry.messages += 1
         entry.last_recv_s = max(entry.last_recv_s, recv_s)
         entry.recv_s.append(recv_s)
@@ -134,14 +149,24 @@ class FleetModel:
             entry.trail.append(payload.position_ned_m)
             entry.trail_t_s = payload.t_meas_s
 
-    def on_alive(self, vehicle: str, alive: bool) -> None:
+    def on_token(self, key: str, alive: bool) -> None:
         """A liveliness token ``fleet/<fleet>/alive/<vehicle>`` appeared or vanished."""
+        where = self._watched(key)
+        if where is None or where[1] != "alive":
+            self.error(key, "unknown key")
+            return
+        fleet, _, vehicle = where
         try:
             vid = int(vehicle)
         except ValueError:
-            self.error(self.keys.alive(vehicle), "bad vehicle id")
+            self.error(key, "bad vehicle id")
             return
-        self.vehicles.setdefault(vid, VehicleEntry(vid)).alive = alive
+        self.vehicles.setdefault((fleet, vid), VehicleEntry(fleet, vid)).alive = alive
+
+    def on_alive(self, vehicle: str, alive: bool) -> None:
+        """The token of ``vehicle`` of the watched fleet appeared or vanished."""
+        assert self.fleet is not None, "watching every fleet: tokens come with their key (on_token)"
+        self.on_token(Keys(self.fleet).alive(vehicle), alive)
 
     # ---- output --------------------------------------------------------------------------
     def health(self, entry: VehicleEntry, now_s: float) -> str:
@@ -166,33 +191,53 @@ class FleetModel:
 
     def snapshot(self, now_s: float, trails: bool = False) -> dict[str, Any]:
         """Everything a view shows, as JSON-able builtins (the ``--json`` document)."""
-        vehicles = [self._vehicle_row(self.vehicles[vid], now_s, trails)
-                    for vid in sorted(self.vehicles)]
+        vehicles = [self._vehicle_row(self.vehicles[key], now_s, trails)
+                    for key in sorted(self.vehicles)]
         by_key: dict[str, dict[str, int]] = {}
         for (key, reason), count in sorted(self.errors.items()):
             by_key.setdefault(key, {})[reason] = count
+        fleets = self._fleets(vehicles)
         return {
             "fleet": self.fleet,
             "time_s": now_s,
-            "mission": None if self.t0_s is None else {"t0_s": self.t0_s,
-                                                       "time_s": self._mission_time_s()},
+            "mission": next((f["mission"] for f in fleets if f["name"] == self.fleet), None),
+            "fleets": fleets,
             "limits": {"d_safe_m": self.d_safe_m, "stale_after_s": self.stale_after_s},
             "vehicles": vehicles,
-            "obstacles": [{"id": oid, "centre_ned_m": _rv(o.track.centre_ned_m),
+            "obstacles": [{"fleet": fleet, "id": oid, "centre_ned_m": _rv(o.track.centre_ned_m),
                            "velocity_ned_mps": _rv(o.track.velocity_ned_mps),
                            "radius_m": o.track.radius_m, "age_s": _r(now_s - o.recv_s),
                            "health": self.obstacle_health(o, now_s)}
-                          for oid, o in sorted(self.obstacles.items())],
+                          for (fleet, oid), o in sorted(self.obstacles.items())],
             "messages": self.messages,
             "alarms": sum(bool(v["alarms"]) for v in vehicles),
             "errors": {"total": sum(self.errors.values()), "by_key": by_key,
                        "last": self.last_error},
         }
 
-    def _mission_time_s(self) -> float | None:
-        """Scenario time of the newest state heard: right live and in a replay at any speed."""
-        newest = [v.state.t_meas_s for v in self.vehicles.values() if v.state is not None]
-        return _r(max(newest) - self.t0_s) if newest and self.t0_s is not None else None
+    def _fleets(self, rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        """One entry per fleet heard: its vehicles, formations, mission and health (``lost``:
+        every vehicle of it gone, ``live`` otherwise)."""
+        names = sorted({v["fleet"] for v in rows} | set(self.t0_s))
+        out = []
+        for name in names:
+            own = [v for v in rows if v["fleet"] == name]
+            gone = sum(v["link"]["health"] == "gone" for v in own)
+            t0_s = self.t0_s.get(name)
+            out.append({"name": name, "vehicles": len(own), "gone": gone,
+                        "formations": sorted({v["formation"] for v in own
+                                              if v["formation"] is not None}),
+                        "health": "lost" if own and gone == len(own) else "live",
+                        "mission": None if t0_s is None else {
+                            "t0_s": t0_s, "time_s": self._mission_time_s(name, t0_s)}})
+        return out
+
+    def _mission_time_s(self, fleet: str, t0_s: float) -> float | None:
+        """Scenario time of the fleet's newest state heard: right live and in a replay at any
+        speed."""
+        newest = [v.state.t_meas_s for v in self.vehicles.values()
+                  if v.state is not None and v.fleet == fleet]
+        return _r(max(newest) - t0_s) if newest else None
 
     def _vehicle_row(self, entry: VehicleEntry, now_s: float, trails: bool) -> dict[str, Any]:
         health = self.health(entry, now_s)
@@ -200,7 +245,8 @@ class FleetModel:
         # A gone vehicle's process left: its last mode and arming are history, not its state.
         gone = health == "gone"
         row: dict[str, Any] = {
-            "id": entry.id, "status": "gone" if gone else s.status if s else None,
+            "fleet": entry.fleet, "id": entry.id, "formation": s.formation if s else None,
+            "status": "gone" if gone else s.status if s else None,
             "last_status": s.status if s else None,
             "mode": s.mode if s and not gone else None,
             "armed": s.armed if s and not gone else None,
@@ -209,7 +255,7 @@ class FleetModel:
             "target_ned_m": _rv(s.target_ned_m) if s else None,
             "distance_to_target_m": _r(math.dist(s.position_ned_m, s.target_ned_m)) if s else None,
             "nearest_obstacle": self._nearest_obstacle(s, now_s) if s else None,
-            "nearest_neighbour": self._nearest_neighbour(s, now_s) if s else None,
+            "nearest_neighbour": self._nearest_neighbour(entry, now_s) if s else None,
             "decision": None if d is None else {
                 "feasible": d.feasible, "group": d.group, "part": d.part, "basis": d.basis,
                 "missing": list(d.missing), "compute_ms": _r(d.compute_s * 1e3),
@@ -237,27 +283,31 @@ class FleetModel:
     def _nearest_obstacle(self, s: VehicleState, now_s: float) -> dict[str, Any] | None:
         """Closest obstacle surface; clearance = distance to the centre - radius (the limit)."""
         best: dict[str, Any] | None = None
-        for oid, o in self.obstacles.items():
+        for (fleet, oid), o in self.obstacles.items():
             if self.obstacle_health(o, now_s) == "ended":
                 continue
             dist = math.dist(s.position_ned_m, _moved(o.track.centre_ned_m, o.track.velocity_ned_mps,
                                                   s.t_meas_s - o.track.t_meas_s))
             if best is None or dist - o.track.radius_m < best["clearance_m"]:
-                best = {"id": oid, "distance_m": _r(dist),
+                best = {"fleet": fleet, "id": oid, "distance_m": _r(dist),
                         "clearance_m": _r(dist - o.track.radius_m)}
         return best
 
-    def _nearest_neighbour(self, s: VehicleState, now_s: float) -> dict[str, Any] | None:
-        """Closest other vehicle heard within forget_s; clearance = distance - d_safe."""
+    def _nearest_neighbour(self, me: VehicleEntry, now_s: float) -> dict[str, Any] | None:
+        """Closest other vehicle (of any fleet watched) heard within forget_s; clearance =
+        distance - d_safe."""
+        s = me.state
+        assert s is not None
         best: dict[str, Any] | None = None
-        for vid, other in self.vehicles.items():
+        for key, other in self.vehicles.items():
             o = other.state
-            if vid == s.id or o is None or now_s - other.last_recv_s > self.forget_s:
+            if other is me or o is None or now_s - other.last_recv_s > self.forget_s:
                 continue
             dist = math.dist(s.position_ned_m, _moved(o.position_ned_m, o.velocity_ned_mps,
                                                   s.t_meas_s - o.t_meas_s))
             if best is None or dist < best["distance_m"]:
-                best = {"id": vid, "distance_m": _r(dist), "clearance_m": _r(dist - self.d_safe_m)}
+                best = {"fleet": key[0], "id": key[1], "distance_m": _r(dist),
+                        "clearance_m": _r(dist - self.d_safe_m)}
         return best
 
 

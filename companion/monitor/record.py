@@ -31,7 +31,7 @@ from mcap.records import Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import IndexType, Writer
 
-from companion.keys import Keys
+from companion.keys import watched_keys
 from companion.schema import BadPayload, decode
 
 from . import codec
@@ -51,9 +51,11 @@ def _publish_ns(payload: object, recv_ns: int) -> int:
 
 
 class Recorder:
-    """Records ``fleet/<fleet>/**`` and the fleet's liveliness into ``path`` until closed."""
+    """Records ``fleet/<fleet>/**`` and the fleet's liveliness into ``path`` until closed;
+    ``fleet`` None: every fleet's (``fleet/**``), the airspace. Each record's topic is its
+    key, so a vehicle's fleet is in its topic and its formation in its states."""
 
-    def __init__(self, path: Path, fleet: str, metadata: dict[str, str] | None = None,
+    def __init__(self, path: Path, fleet: str | None, metadata: dict[str, str] | None = None,
                  flush_every_s: float = 1.0) -> None:
         self.path, self.fleet, self.flush_every_s = Path(path), fleet, flush_every_s
         self.messages = 0
@@ -94,10 +96,10 @@ class Recorder:
         def on_alive(sample: zenoh.Sample) -> None:
             self.record_alive(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
 
-        keys = Keys(self.fleet)
+        samples, tokens = watched_keys(self.fleet)
         self._entities += [
-            session.declare_subscriber(keys.everything, on_sample),
-            session.liveliness().declare_subscriber(keys.alive_all, on_alive, history=True)]
+            session.declare_subscriber(samples, on_sample),
+            session.liveliness().declare_subscriber(tokens, on_alive, history=True)]
         return self
 
     def mark_bus(self, connected: bool, routers: int, peers: int,

@@ -1,7 +1,9 @@
 """The terminal view: one row per vehicle of a :meth:`FleetModel.snapshot`, rendered by rich.
 
 Rows with an alarm are bold red, gone vehicles dim red: an operator scanning the screen sees
-the trouble first, and a vehicle that left stays listed as gone instead of vanishing.
+the trouble first, and a vehicle that left stays listed as gone instead of vanishing. Watching
+the airspace (every fleet), a ``fleet`` column comes first and the title lists each fleet
+(``lost`` once all its vehicles are gone); a neighbour of another fleet is named ``fleet/id``.
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ from typing import Any
 from rich.table import Table
 from rich.text import Text
 
-COLUMNS = ("id", "status", "mode", "arm", "N E D m", "v m/s", "to tgt m", "obstacle d/clr m",
+COLUMNS = ("id", "formation", "status", "mode", "arm", "N E D m", "v m/s", "to tgt m", "obstacle d/clr m",
            "neighbour d/clr m", "decision g/p", "cpu ms", "age s", "link", "alarms")
 NUMERIC = {"N E D m", "v m/s", "to tgt m", "cpu ms", "age s"}
 
@@ -20,10 +22,12 @@ def _num(x: float | None, fmt: str = "{:.1f}") -> str:
     return "-" if x is None else fmt.format(x)
 
 
-def _near(near: dict[str, Any] | None) -> str:
+def _near(near: dict[str, Any] | None, fleet: str) -> str:
+    """``id d/clr``; a vehicle or obstacle of another fleet is named ``fleet/id``."""
     if near is None:
         return "-"
-    return f"{near['id']} {near['distance_m']:.1f}/{near['clearance_m']:+.1f}"
+    name = near["id"] if near["fleet"] == fleet else f"{near['fleet']}/{near['id']}"
+    return f"{name} {near['distance_m']:.1f}/{near['clearance_m']:+.1f}"
 
 
 def _row(v: dict[str, Any]) -> list[str]:
@@ -34,11 +38,12 @@ def _row(v: dict[str, Any]) -> list[str]:
     if status == "gone" and v["last_status"]:
         status = f"gone (was {v['last_status']})"
     return [
-        str(v["id"]), status, v["mode"] or "-",
+        str(v["id"]), "-" if v["formation"] is None else v["formation"] or "(unnamed)",
+        status, v["mode"] or "-",
         "-" if v["armed"] is None else ("yes" if v["armed"] else "no"),
         "-" if pos is None else " ".join(f"{x:.1f}" for x in pos),
         _num(v["speed_mps"]), _num(v["distance_to_target_m"]),
-        _near(v["nearest_obstacle"]), _near(v["nearest_neighbour"]),
+        _near(v["nearest_obstacle"], v["fleet"]), _near(v["nearest_neighbour"], v["fleet"]),
         "-" if d is None else f"{'ok' if d['feasible'] else 'INFEASIBLE'} {d['group']}/{d['part']}",
         "-" if d is None else _num(d["compute_ms"], "{:.2f}"),
         _num(v["age_s"]), f"{link['health']} {link['rate_hz']:.0f} Hz",
@@ -46,19 +51,31 @@ def _row(v: dict[str, Any]) -> list[str]:
     ]
 
 
-def render(snap: dict[str, Any]) -> Table:
-    """The whole screen: title (fleet, mission time, counts), rows, errors as the caption."""
-    mission = snap["mission"]
-    clock = "no mission go yet" if mission is None or mission["time_s"] is None \
+def _clock(mission: dict[str, Any] | None) -> str:
+    return "no mission go yet" if mission is None or mission["time_s"] is None \
         else f"t = {mission['time_s']:.1f} s"
-    table = Table(title=f"fleet {snap['fleet']} - {clock} - {len(snap['vehicles'])} vehicles, "
-                        f"{snap['alarms']} alarming - {snap['messages']} messages",
-                  title_justify="left", caption_justify="left", expand=False)
-    for name in COLUMNS:
+
+
+def _title(snap: dict[str, Any]) -> str:
+    """Fleet and mission time, or (the airspace) every fleet with its own clock or ``lost``."""
+    counts = (f"{len(snap['vehicles'])} vehicles, {snap['alarms']} alarming - "
+              f"{snap['messages']} messages")
+    if snap["fleet"] is not None:
+        return f"fleet {snap['fleet']} - {_clock(snap['mission'])} - {counts}"
+    fleets = ", ".join(f"{f['name']} " + ("lost" if f["health"] == "lost" else _clock(f["mission"]))
+                       for f in snap["fleets"]) or "none heard yet"
+    return f"airspace - {len(snap['fleets'])} fleets: {fleets} - {counts}"
+
+
+def render(snap: dict[str, Any]) -> Table:
+    """The whole screen: title (fleet(s), mission time, counts), rows, errors as the caption."""
+    table = Table(title=_title(snap), title_justify="left", caption_justify="left", expand=False)
+    airspace = snap["fleet"] is None
+    for name in ("fleet", *COLUMNS) if airspace else COLUMNS:
         table.add_column(name, no_wrap=True, justify="right" if name in NUMERIC else "left")
     for v in snap["vehicles"]:
         style = "dim red" if v["link"]["health"] == "gone" else "bold red" if v["alarms"] else ""
-        table.add_row(*_row(v), style=style)
+        table.add_row(*([v["fleet"]] if airspace else []), *_row(v), style=style)
     errors = snap["errors"]
     if errors["total"]:
         parts = [f"{key}: " + ", ".join(f"{reason} x{n}" for reason, n in reasons.items())

@@ -5,7 +5,7 @@ from __future__ import annotations
 import asyncio
 
 from companion.bus import LoopBridge
-from companion.keys import Keys
+from companion.keys import Keys, parse_any
 
 K = Keys("f1")
 
@@ -22,6 +22,14 @@ def test_other_fleets_and_unknown_paths_do_not_parse() -> None:
     for key in ("fleet/f2/vehicles/3/state", "fleet/f1/vehicles/3/pose", "fleet/f1/x/y/z",
                 "fleet/f1/mission/extra", "monitor/bad_samples", "fleet/f1"):
         assert K.parse(key) is None, key
+
+
+def test_keys_of_any_fleet_parse_with_their_fleet() -> None:
+    assert parse_any("fleet/north/vehicles/0/state") == ("north", "state", "0")
+    assert parse_any("fleet/south/alive/1") == ("south", "alive", "1")
+    assert parse_any("fleet/south/mission") == ("south", "mission", "")
+    for key in ("fleet//vehicles/0/state", "fleet/north/x", "monitor/bad_samples", "fleet"):
+        assert parse_any(key) is None, key
 
 
 def test_rename_moves_any_fleet_key_and_leaves_the_rest() -> None:

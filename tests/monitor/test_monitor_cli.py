@@ -53,7 +53,7 @@ def test_an_unreachable_router_is_exit_2_and_the_recording_is_removed(tmp_path: 
     (["--fleet", "x", "--once"], "no way to reach the fleet: give --connect ENDPOINT"),
     (["--fleet", "x", "--connect", "tcp/localhost"], "bad Zenoh endpoint 'tcp/localhost'"),
     (["--fleet", "x", "--mode", "client"], "client mode needs --connect ENDPOINT"),
-    (["--connect", "tcp/127.0.0.1:9"], "which fleet?"),
+    (["--fleet", "*", "--connect", "tcp/127.0.0.1:9"], "--fleet '*': a fleet name is 1-64 letters"),
     (["--fleet", "x", "--connect", "tcp/127.0.0.1:9", "--refresh-hz", "nan"],
      "--refresh-hz must be a finite number > 0, got nan"),
     (["--fleet", "x", "--connect", "tcp/127.0.0.1:9", "--once", "--web", "127.0.0.1:0"],

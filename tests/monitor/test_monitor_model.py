@@ -16,9 +16,10 @@ F = "m"
 T = 1000.0
 
 
-def state(vid: int, pos: tuple[float, float, float], t: float = T, status: str = "flying") -> bytes:
+def state(vid: int, pos: tuple[float, float, float], t: float = T, status: str = "flying",
+          formation: str = "") -> bytes:
     return encode(VehicleState(SCHEMA_VERSION, vid, t, pos, (1.0, 0.0, 0.0), (0.0, 0.0, 0.0),
-                               (100.0, 0.0, -10.0), vid, "OFFBOARD", True, 0, status))
+                               (100.0, 0.0, -10.0), vid, "OFFBOARD", True, 0, status, formation))
 
 
 def decision(vid: int, feasible: bool = True, t: float = T) -> bytes:
@@ -47,8 +48,10 @@ def test_healthy_vehicle_row_has_every_field_and_no_alarm():
     json.dumps(snap, allow_nan=False)  # strict JSON: no inf/NaN anywhere
     v = rows(m, T + 0.1)[0]
     assert v["alarms"] == [] and v["link"]["health"] == "ok"
-    assert v["nearest_neighbour"] == {"id": 1, "distance_m": 10.0, "clearance_m": 9.0}
-    assert v["nearest_obstacle"] == {"id": "rock", "distance_m": 20.0, "clearance_m": 15.0}
+    assert v["nearest_neighbour"] == {"fleet": F, "id": 1, "distance_m": 10.0, "clearance_m": 9.0}
+    assert v["nearest_obstacle"] == {"fleet": F, "id": "rock", "distance_m": 20.0,
+                                     "clearance_m": 15.0}
+    assert (v["fleet"], v["formation"]) == (F, "")
     assert v["distance_to_target_m"] == 100.0 and v["speed_mps"] == 1.0
     assert v["decision"]["feasible"] and (v["decision"]["group"], v["decision"]["part"]) == (1, 2)
     assert v["decision"]["compute_ms"] == 2.0 and v["decision"]["time_to_collision_s"] is None
@@ -136,7 +139,76 @@ def test_garbage_is_counted_per_key_and_reason():
     assert errors["by_key"][f"fleet/{F}/obstacles/rock"] == {"non-finite number": 1}
     assert errors["by_key"][f"fleet/{F}/mission"] == {"other schema version": 1}
     assert errors["by_key"][f"fleet/{F}/whatever"] == {"unknown key": 1}
-    assert m.snapshot(T)["vehicles"] == [] and m.t0_s is None
+    assert m.snapshot(T)["vehicles"] == [] and m.t0_s == {}
+
+
+def airspace() -> FleetModel:
+    """Two fleets with the same vehicle ids, each in its own formation; fleet b's vehicle 0
+    is 3 m from fleet a's vehicle 0, nearer than a's own vehicle 1."""
+    m = FleetModel(None, d_safe_m=1.0)
+    for fleet, formation, north in (("a", "left", 0.0), ("b", "right", 3.0)):
+        for vid in (0, 1):
+            m.on_token(f"fleet/{fleet}/alive/{vid}", True)
+            m.on_sample(f"fleet/{fleet}/vehicles/{vid}/state",
+                        state(vid, (north, 10.0 * vid, -10.0), formation=formation), T)
+        m.on_sample(f"fleet/{fleet}/mission", encode(MissionGo(SCHEMA_VERSION, T - 2.0)), T)
+    return m
+
+
+def test_the_airspace_lists_every_fleet_apart_with_clashing_ids_and_their_formations():
+    snap = airspace().snapshot(T)
+    listed = [(v["fleet"], v["id"], v["formation"], v["link"]["health"]) for v in snap["vehicles"]]
+    assert listed == [("a", 0, "left", "ok"), ("a", 1, "left", "ok"),
+                      ("b", 0, "right", "ok"), ("b", 1, "right", "ok")]
+    assert snap["fleet"] is None and snap["mission"] is None
+    assert [(f["name"], f["vehicles"], f["formations"], f["health"], f["mission"]["time_s"])
+            for f in snap["fleets"]] == [("a", 2, ["left"], "live", 2.0),
+                                         ("b", 2, ["right"], "live", 2.0)]
+    # the nearest neighbour may be of another fleet, and says which
+    assert snap["vehicles"][0]["nearest_neighbour"] == {"fleet": "b", "id": 0, "distance_m": 3.0,
+                                                        "clearance_m": 2.0}
+    json.dumps(snap, allow_nan=False)
+
+
+def test_a_fleet_whose_tokens_all_vanish_is_lost_and_stays_listed():
+    m = airspace()
+    m.on_token("fleet/b/alive/0", False)
+    assert [f["health"] for f in m.snapshot(T)["fleets"]] == ["live", "live"]  # one of two left
+    m.on_token("fleet/b/alive/1", False)
+    snap = m.snapshot(T)
+    assert [(f["name"], f["health"], f["gone"]) for f in snap["fleets"]] == [
+        ("a", "live", 0), ("b", "lost", 2)]
+    gone = [v for v in snap["vehicles"] if v["fleet"] == "b"]
+    assert [(v["status"], v["last_status"], v["formation"]) for v in gone] == [
+        ("gone", "flying", "right")] * 2
+
+
+def test_a_monitor_of_one_fleet_ignores_the_others():
+    m = FleetModel("a")
+    m.on_token("fleet/b/alive/0", True)
+    m.on_sample("fleet/b/vehicles/0/state", state(0, (0.0, 0.0, -10.0)), T)
+    m.on_token("fleet/a/alive/0", True)
+    snap = m.snapshot(T)
+    assert [(v["fleet"], v["id"]) for v in snap["vehicles"]] == [("a", 0)]
+    assert snap["errors"]["by_key"] == {"fleet/b/alive/0": {"unknown key": 1},
+                                        "fleet/b/vehicles/0/state": {"unknown key": 1}}
+
+
+def test_the_airspace_table_names_each_fleet_and_a_lost_one():
+    from rich.console import Console
+
+    from companion.monitor.table import render
+
+    m = airspace()
+    m.on_token("fleet/b/alive/0", False)
+    m.on_token("fleet/b/alive/1", False)
+    console = Console(record=True, width=240)
+    console.print(render(m.snapshot(T)))
+    text = console.export_text()
+    assert "airspace - 2 fleets: a t = 2.0 s, b lost - 4 vehicles" in text
+    a0 = next(line for line in text.splitlines() if "│ a " in line and " left " in line)
+    assert "b/0 3.0/+2.0" in a0  # its nearest neighbour is fleet b's vehicle 0
+    assert sum("gone (was flying)" in line and " right " in line for line in text.splitlines()) == 2
 
 
 @settings(max_examples=200, deadline=None)

@@ -1,10 +1,15 @@
-"""Two fleets in one airspace, live: their own names, mission controls and go signals, one Zenoh
-router, the same vehicle ids, flying the same line head-on (config/scenarios/airspace/). Each
-fleet avoids the other's vehicles. ~90 s of wall time (both flights at once)."""
+"""The airspace, live (config/scenarios/airspace/), each test ~45 s of wall time:
+
+- two fleets: their own names, mission controls and go signals, one Zenoh router, the same
+  vehicle ids, flying the same line head-on; each fleet avoids the other's vehicles;
+- two formations of one fleet (one ``fleet-sim run``) crossing at right angles, each keeping
+  its own shape, watched by ``companion monitor`` without ``--fleet`` (it discovers the fleet
+  by its tokens and lists every vehicle with its formation, and records the airspace)."""
 
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 import time
@@ -14,7 +19,9 @@ import numpy as np
 import pytest
 
 from companion.monitor.record import read_recording
-from companion.schema import VehicleState
+from companion.scenario import load_scenario
+from companion.schema import DecisionMsg, MissionGo, VehicleState
+from sim.mission import agreement
 from sim.ports import free_tcp_port
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -30,23 +37,32 @@ def states(out: Path) -> dict[int, list[VehicleState]]:
     return by_id
 
 
-def min_distance(a: list[VehicleState], b: list[VehicleState]) -> float:
-    """Smallest distance between two vehicles over the time both flew (wall clock, 20 Hz)."""
+def distances(a: list[VehicleState], b: list[VehicleState]) -> np.ndarray:
+    """Distance between two vehicles over the time both flew (wall clock, 20 Hz)."""
     ta = np.array([s.t_meas_s for s in a])
     tb = np.array([s.t_meas_s for s in b])
     grid = np.arange(max(ta[0], tb[0]), min(ta[-1], tb[-1]), 0.05)
     assert len(grid) > 100, "the two fleets never flew at the same time"
     pa = np.column_stack([np.interp(grid, ta, [s.position_ned_m[k] for s in a]) for k in range(3)])
     pb = np.column_stack([np.interp(grid, tb, [s.position_ned_m[k] for s in b]) for k in range(3)])
-    return float(np.linalg.norm(pa - pb, axis=1).min())
+    return np.linalg.norm(pa - pb, axis=1)
 
 
-def test_two_fleets_on_one_router_fly_through_each_other_without_collision(tmp_path: Path) -> None:
+def min_distance(a: list[VehicleState], b: list[VehicleState]) -> float:
+    return float(distances(a, b).min())
+
+
+def start_router() -> tuple[str, subprocess.Popen[bytes]]:
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     router = subprocess.Popen([sys.executable, "-m", "sim.cli", "router", "--listen", endpoint],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    time.sleep(1.0)
+    return endpoint, router
+
+
+def test_two_fleets_on_one_router_fly_through_each_other_without_collision(tmp_path: Path) -> None:
+    endpoint, router = start_router()
     try:
-        time.sleep(1.0)
         runs = {name: subprocess.Popen(
             [sys.executable, "-m", "sim.cli", "run", str(AIRSPACE / f"{name}.toml"),
              "--out", str(tmp_path / name), "--connect", endpoint],
@@ -70,3 +86,89 @@ def test_two_fleets_on_one_router_fly_through_each_other_without_collision(tmp_p
     # d_safe is 1 m: two vehicles nearer than that would have collided
     assert closest > 1.0, f"fleets came within {closest:.2f} m"
     print(f"closest approach between the fleets: {closest:.2f} m")
+
+
+def monitor_once(endpoint: str) -> dict:
+    """``companion monitor --once --json`` without a fleet: the airspace as it is now."""
+    proc = subprocess.run([sys.executable, "-m", "companion.cli", "monitor", "--mode", "client",
+                           "--connect", endpoint, "--once", "--json", "--wait-s", "1.5"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout)
+
+
+def test_two_formations_cross_in_one_flight_each_keeping_its_shape_and_the_monitor_sees_them(
+        tmp_path: Path) -> None:
+    """Pairs ``northbound`` (0, 1) and ``eastbound`` (2, 3) of fleet ``two_formations`` cross at right
+    angles. Judged: the summary (0 collisions, all arrived), the closest approach between the
+    formations (> d_safe), the agreement observed within each formation (>= 99 % of its member
+    ticks, from the recorded decisions) and each pair's spacing; and the monitor, started
+    before the flight with no fleet named: mid-flight it lists the four vehicles with their
+    fleet and formation, and its recording of the airspace keeps both per vehicle."""
+    scenario = load_scenario(AIRSPACE / "two_formations.toml")
+    formation_of = {v.id: v.formation or "" for v in scenario.vehicles}
+    endpoint, router = start_router()
+    record = tmp_path / "airspace.mcap"
+    monitor = subprocess.Popen(
+        [sys.executable, "-m", "companion.cli", "monitor", "--mode", "client", "--connect",
+         endpoint, "--no-table", "--record", str(record)],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        run = subprocess.Popen(
+            [sys.executable, "-m", "sim.cli", "run", str(AIRSPACE / "two_formations.toml"), "--out",
+             str(tmp_path / "out"), "--connect", endpoint],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        seen: dict = {}
+        deadline = time.monotonic() + 150
+        while run.poll() is None and time.monotonic() < deadline:
+            snap = monitor_once(endpoint)
+            if sum(v["status"] == "flying" for v in snap["vehicles"]) == 4:
+                seen = snap
+                break
+            time.sleep(1.0)
+        output = run.communicate(timeout=280)[0].decode()
+    finally:
+        monitor.send_signal(signal.SIGINT)
+        monitor_err = monitor.communicate(timeout=30)[1]
+        router.terminate()
+        router.wait(10)
+    out = tmp_path / "out"
+    summary = json.loads((out / "summary.json").read_text())
+    assert run.returncode == 0 and summary["collisions"] == 0 and summary["all_arrived"], \
+        output[-2000:]
+
+    # the monitor found the fleet by its tokens and named every vehicle's formation
+    assert seen, "the monitor never listed the four vehicles flying"
+    assert [(f["name"], f["formations"], f["health"]) for f in seen["fleets"]] == [
+        (scenario.name, ["eastbound", "northbound"], "live")]
+    assert {v["id"]: (v["fleet"], v["formation"]) for v in seen["vehicles"]} == {
+        vid: (scenario.name, f) for vid, f in formation_of.items()}
+    # ... and its recording of the airspace keeps fleet (topic) and formation (state) per vehicle
+    assert monitor.returncode == 0, monitor_err
+    recorded = {(m.topic, m.record.formation) for m in read_recording(record).messages
+                if isinstance(m.record, VehicleState)}
+    assert recorded == {(f"fleet/{scenario.name}/vehicles/{vid}/state", f)
+                        for vid, f in formation_of.items()}
+
+    flight = read_recording(out / "flight.mcap").messages
+    t0_s = next(m.record.t0_s for m in flight if isinstance(m.record, MissionGo))
+    decisions = [m.record for m in flight
+                 if isinstance(m.record, DecisionMsg) and m.record.t_s >= t0_s]
+    by_id = states(out)
+    members = {f: sorted(vid for vid in by_id if formation_of[vid] == f)
+               for f in ("northbound", "eastbound")}
+    assert members == {"northbound": [0, 1], "eastbound": [2, 3]}
+    for name, ids in members.items():
+        own = [d for d in decisions if d.id in ids]
+        agreed = agreement(own, formation_of)
+        spacing = distances(by_id[ids[0]], by_id[ids[1]])
+        print(f"{name}: agreement {agreed}, spacing {spacing.min():.2f}-{spacing.max():.2f} m "
+              f"(6 m at the start), formation_broken in {sum(d.formation_broken for d in own)}"
+              f" of {len(own)} decisions")
+        assert agreed["ticks"] >= 200 and agreed["fraction"] >= 0.99, (name, agreed)
+    closest = min(min_distance(by_id[i], by_id[j])
+                  for i in members["northbound"] for j in members["eastbound"])
+    assert closest > scenario.limits.d_safe_m, f"the formations came within {closest:.2f} m"
+    print(f"closest approach between the formations: {closest:.2f} m "
+          f"(d_safe {scenario.limits.d_safe_m} m); summary min separation "
+          f"{summary['min_separation_m']:.2f} m; monitor recorded {len(recorded)} vehicles")

@@ -71,8 +71,10 @@ def router(procs: Processes, fleet: str) -> str:
     return endpoint
 
 
-def monitor_once_json(fleet: str, *args: str, wait_s: float = 1.0) -> dict[str, Any]:
-    proc = subprocess.run([sys.executable, "-m", "companion.cli", "monitor", "--fleet", fleet,
+def monitor_once_json(fleet: str | None, *args: str, wait_s: float = 1.0) -> dict[str, Any]:
+    """``companion monitor --once --json`` of one fleet, or (None) of every fleet."""
+    proc = subprocess.run([sys.executable, "-m", "companion.cli", "monitor",
+                           *(["--fleet", fleet] if fleet else []),
                            "--once", "--json", "--wait-s", str(wait_s), *args],
                           capture_output=True, text=True, timeout=30)
     assert proc.returncode == 0, proc.stderr

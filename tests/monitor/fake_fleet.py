@@ -5,7 +5,8 @@ Run as a process (``python tests/monitor/fake_fleet.py --fleet F --vehicles 0,1 
 can kill it (its tokens vanish at once) or freeze it (SIGSTOP: its data stops, its tokens stay
 until the lease). Vehicles fly north at 5 m/s in a row 10 m apart from the time the process
 starts (also the mission go); ``--obstacle`` adds one crossing east to west (through
-vehicle 0 at t = 9 s; 1 and 2 never come within its radius). Prints ``ready``
+vehicle 0 at t = 9 s; 1 and 2 never come within its radius); ``--formation NAME`` names the
+formation the vehicles fly in (``--east-m`` shifts the row east). Prints ``ready``
 once its tokens are declared. SIGTERM/SIGINT: clean exit.
 """
 
@@ -27,11 +28,13 @@ from companion.schema import (SCHEMA_VERSION, DecisionMsg, MissionGo, ObstacleTr
 SPEED_MPS = 5.0
 
 
-def states(vid: int, t0_s: float, now_s: float, feasible: bool) -> tuple[VehicleState, DecisionMsg]:
+def states(vid: int, t0_s: float, now_s: float, feasible: bool, formation: str = "",
+           east_m: float = 0.0) -> tuple[VehicleState, DecisionMsg]:
     t = now_s - t0_s
-    pos = (SPEED_MPS * t, 10.0 * vid, -10.0 - vid)
+    pos = (SPEED_MPS * t, east_m + 10.0 * vid, -10.0 - vid)
     state = VehicleState(SCHEMA_VERSION, vid, now_s, pos, (SPEED_MPS, 0.0, 0.0), (0.0, 0.0, 0.0),
-                         (200.0, 10.0 * vid, -10.0), vid, "OFFBOARD", True, 0, "flying")
+                         (200.0, east_m + 10.0 * vid, -10.0), vid, "OFFBOARD", True, 0, "flying",
+                         formation)
     decision = DecisionMsg(SCHEMA_VERSION, vid, now_s, (0.0, 0.0, 0.0), feasible, 0, vid % 2, 100,
                            False, "formation", (), float("inf"), 0.0012, 0.002)
     return state, decision
@@ -48,6 +51,8 @@ def main() -> int:
     parser.add_argument("--infeasible", type=int, action="append", default=[])
     parser.add_argument("--rate-hz", type=float, default=20.0)
     parser.add_argument("--lease-s", type=float, default=10.0)
+    parser.add_argument("--formation", default="")
+    parser.add_argument("--east-m", type=float, default=0.0)
     args = parser.parse_args()
 
     config = zenoh_config(ZenohSettings(listen=args.listen, connect=args.connect), mode=args.mode)
@@ -71,7 +76,8 @@ def main() -> int:
     while running:
         now_s = time.time()
         for vid in ids:
-            state, decision = states(vid, t0_s, now_s, feasible=vid not in args.infeasible)
+            state, decision = states(vid, t0_s, now_s, feasible=vid not in args.infeasible,
+                                     formation=args.formation, east_m=args.east_m)
             session.put(keys.state(vid), encode(state))
             session.put(keys.decision(vid), encode(decision))
         if args.obstacle:

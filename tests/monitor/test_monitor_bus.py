@@ -1,6 +1,7 @@
 """The monitor on a real Zenoh bus (loopback, free ports, multicast off) against fake fleets:
-discovery of vehicles already flying, stale/gone, garbage, recording (clean stop and SIGKILL),
-replay. The fake fleets are separate processes so they can be frozen and killed."""
+discovery of vehicles already flying, of every fleet (no --fleet) and a fleet lost, stale/gone,
+garbage, recording (clean stop and SIGKILL), replay. The fake fleets are separate processes so
+they can be frozen and killed."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import signal
 import subprocess
 import sys
 import time
+import urllib.request
 from pathlib import Path
 
 import pytest
@@ -29,7 +31,7 @@ from .mcap_check import check_recording
 
 pytestmark = pytest.mark.timeout(60)
 
-ROW_FIELDS = {"id", "status", "last_status", "mode", "armed", "position_ned_m", "speed_mps", "target_ned_m",
+ROW_FIELDS = {"fleet", "id", "formation", "status", "last_status", "mode", "armed", "position_ned_m", "speed_mps", "target_ned_m",
               "distance_to_target_m", "nearest_obstacle", "nearest_neighbour", "decision",
               "age_s", "link", "alarms"}
 
@@ -41,8 +43,23 @@ async def until(predicate, timeout_s: float, what: str) -> None:
         await asyncio.sleep(0.05)
 
 
+def page_snapshot(url: str, ready, timeout_s: float = 10.0) -> dict:
+    """The monitor page's snapshot once ``ready(snapshot)`` holds."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            snap = json.loads(urllib.request.urlopen(url, timeout=1).read())
+            if snap and ready(snap):
+                return snap
+        except OSError:
+            pass
+        assert time.monotonic() < deadline, f"{url} never showed what was expected"
+        time.sleep(0.2)
+
+
 def health(model: FleetModel, vid: int) -> str:
-    return model.health(model.vehicles[vid], time.time()) if vid in model.vehicles else "absent"
+    key = (model.fleet, vid)
+    return model.health(model.vehicles[key], time.time()) if key in model.vehicles else "absent"
 
 
 def test_a_late_monitor_in_client_mode_lists_every_vehicle_with_every_field(procs, fleet, router):
@@ -82,7 +99,7 @@ async def test_a_frozen_vehicle_turns_stale_then_gone_when_killed_and_stays_list
         await until(lambda: all(health(model, v) == "ok" for v in range(5)), 5.0, "all ok")
         frozen.send_signal(signal.SIGSTOP)  # data stops, the token stays (lease 10 s)
         await until(lambda: health(model, 3) == "stale", 2.0, "vehicle 3 stale")
-        assert model.vehicles[3].alive is True
+        assert model.vehicles[(fleet, 3)].alive is True
         frozen.kill()  # its session dies with it: the token vanishes at once
         t_kill = time.monotonic()
         await until(lambda: health(model, 3) == "gone", 2.0, "vehicle 3 gone")
@@ -96,6 +113,58 @@ async def test_a_frozen_vehicle_turns_stale_then_gone_when_killed_and_stays_list
         assert health(model, 0) == "ok"
     finally:
         source.close()
+
+
+def test_without_a_fleet_the_monitor_lists_every_fleet_with_formations_and_one_lost(
+        procs: Processes, fleet: str, router: str, tmp_path: Path):
+    """Fleet ``<fleet>`` (the router: 0, 1, 2, unnamed formation) and fleet ``<fleet>b`` in two
+    processes, formations ``left`` (0, 1) and ``right`` (2): the same ids as the first fleet.
+    No --fleet: both fleets, every vehicle with its formation; --fleet narrows to one. Killed,
+    fleet b is lost (every token gone) and stays listed, on a monitor that was watching (its
+    page's snapshot; a monitor started afterwards never hears of fleet b); the recording of the
+    airspace keeps every vehicle's fleet (its topic) and formation (its states)."""
+    other = f"{fleet}b"
+    left = procs.fake_fleet(other, "--mode", "client", "--connect", router, "--vehicles", "0,1",
+                            "--formation", "left", "--east-m", "100")
+    right = procs.fake_fleet(other, "--mode", "client", "--connect", router, "--vehicles", "2",
+                             "--formation", "right", "--east-m", "100")
+    path = tmp_path / "airspace.mcap"
+    page = f"http://127.0.0.1:{free_tcp_port()}/api/snapshot"
+    watcher = procs.spawn([sys.executable, "-m", "companion.cli", "monitor", "--mode", "client",
+                           "--connect", router, "--no-table", "--record", str(path),
+                           "--web", page.split("/")[2]],
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    snap = monitor_once_json(None, "--mode", "client", "--connect", router)
+    listed = {(v["fleet"], v["id"]): (v["formation"], v["link"]["health"]) for v in snap["vehicles"]}
+    assert listed == {(fleet, 0): ("", "ok"), (fleet, 1): ("", "ok"), (fleet, 2): ("", "ok"),
+                      (other, 0): ("left", "ok"), (other, 1): ("left", "ok"),
+                      (other, 2): ("right", "ok")}
+    assert snap["fleet"] is None and [(f["name"], f["vehicles"], f["formations"], f["health"])
+                                      for f in snap["fleets"]] == [
+        (fleet, 3, [""], "live"), (other, 3, ["left", "right"], "live")]
+    assert snap["obstacles"][0]["fleet"] == fleet and snap["errors"]["total"] == 0
+    narrowed = monitor_once_json(other, "--mode", "client", "--connect", router)
+    assert [(v["fleet"], v["id"], v["formation"]) for v in narrowed["vehicles"]] == [
+        (other, 0, "left"), (other, 1, "left"), (other, 2, "right")]
+    assert [f["name"] for f in narrowed["fleets"]] == [other] and narrowed["obstacles"] == []
+
+    assert [f["health"] for f in page_snapshot(page, lambda s: len(s["fleets"]) == 2)["fleets"]] \
+        == ["live", "live"]
+    left.kill()
+    right.kill()  # every token of fleet b vanishes with its sessions
+    lost = page_snapshot(page, lambda s: s["fleets"][1]["health"] == "lost")
+    assert [(f["name"], f["health"], f["gone"]) for f in lost["fleets"]] == [
+        (fleet, "live", 0), (other, "lost", 3)]
+    assert {v["id"]: (v["status"], v["formation"]) for v in lost["vehicles"]
+            if v["fleet"] == other} == {0: ("gone", "left"), 1: ("gone", "left"), 2: ("gone", "right")}
+    assert all(v["link"]["health"] == "ok" for v in lost["vehicles"] if v["fleet"] == fleet)
+    watcher.send_signal(signal.SIGINT)
+    _, err = watcher.communicate(timeout=10)
+    assert watcher.returncode == 0, err
+    formations = {(m.topic, m.record.formation) for m in read_recording(path).messages
+                  if isinstance(m.record, VehicleState)}
+    assert formations == {(f"fleet/{fleet}/vehicles/{v}/state", "") for v in (0, 1, 2)} | {
+        (f"fleet/{other}/vehicles/{v}/state", f) for v, f in ((0, "left"), (1, "left"), (2, "right"))}
 
 
 def test_garbage_on_the_bus_is_counted_and_shown_never_a_crash(procs, fleet, router):
@@ -203,7 +272,8 @@ async def test_replay_puts_a_recording_back_on_the_bus_with_its_vehicles_coming_
                               replayed, "--mode", "client", "--connect", router, "--speed", "2",
                               "--wait-s", "0.5"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         await until(lambda: [health(model, v) for v in range(3)] == ["ok"] * 3
-                    and model.t0_s is not None and "crosser" in model.obstacles, 5.0, "replayed")
+                    and replayed in model.t0_s and (replayed, "crosser") in model.obstacles,
+                    5.0, "replayed")
         await until(lambda: replay.poll() is not None, 10.0, "replay end")
         assert replay.returncode == 0, replay.stderr.read()
         assert "nothing subscribes" not in replay.stderr.read()  # the monitor was there

@@ -1,7 +1,9 @@
 // Fleet monitor page: polls /api/snapshot (the same JSON as `companion monitor --once --json`
 // plus trails), draws the top and side views (plot.js), the legend, and the same table and
-// alarms as the terminal. Vehicles are coloured by a chosen field: status by default, or any
-// field the snapshot carries per vehicle (group today; a formation id once states carry one).
+// alarms as the terminal. Vehicles are coloured by a chosen field: by formation while more than
+// one is in view (several formations, or the airspace: every fleet), else by status, until the
+// operator picks one. A formation is named within its fleet, so the airspace tells "pair" of
+// fleet north from "pair" of fleet south (`north/pair`); vehicles are `fleet/id` there too.
 "use strict";
 
 const POLL_MS = 250;
@@ -15,11 +17,23 @@ const PALETTE = ["#1565c0", "#2e7d32", "#8e24aa", "#f9a825", "#00897b", "#6d4c41
 const COLOUR_BY = {
   status: (v) => v.status,
   group: (v) => (v.decision ? v.decision.group : undefined),
-  formation: (v) => v.formation,
+  formation: (v) => (v.formation === null ? undefined : formationOf(v)),
 };
 let colourBy = "status";
+let chosen = false;  // the operator picked a colouring: no automatic switch any more
+let manyFleets = false;  // the snapshot holds vehicles of more than one fleet
+// Palette colours handed out per field in order of first appearance, so two formations (or
+// groups) in view never share a colour while there are fewer than the palette's 8, and a
+// vehicle keeps its colour as others come and go.
+const assigned = { group: new Map(), formation: new Map() };
 let updates = 0;
 let last = null;
+
+function formationOf(v) {
+  const name = v.formation || "(unnamed)";
+  return manyFleets ? `${v.fleet}/${name}` : name;
+}
+function nameOf(v) { return manyFleets ? `${v.fleet}/${v.id}` : String(v.id); }
 
 function fmt(x, digits = 1) { return x === null || x === undefined ? "-" : x.toFixed(digits); }
 function near(n) { return n ? `${n.id} ${fmt(n.distance_m)}/${n.clearance_m >= 0 ? "+" : ""}${fmt(n.clearance_m)}` : "-"; }
@@ -29,8 +43,10 @@ function colourOf(v) {
   const value = COLOUR_BY[colourBy](v);
   if (value === undefined || value === null) return "#9e9e9e";
   if (colourBy === "status") return STATUS_COLOURS[value] || "#9e9e9e";
-  const n = typeof value === "number" ? value : [...String(value)].reduce((a, ch) => a * 31 + ch.charCodeAt(0), 7);
-  return PALETTE[Math.abs(n) % PALETTE.length];
+  const key = colourBy === "formation" ? `${v.fleet}/${v.formation}` : String(value);
+  const given = assigned[colourBy];
+  if (!given.has(key)) given.set(key, PALETTE[given.size % PALETTE.length]);
+  return given.get(key);
 }
 
 function item(kind, colour, text) {
@@ -40,6 +56,7 @@ function item(kind, colour, text) {
   const span = document.createElement("span");
   span.textContent = text;
   li.dataset.legend = text;
+  li.dataset.colour = colour;
   li.append(c, span);
   return li;
 }
@@ -64,16 +81,33 @@ function colourChoices(snap) {
   const select = document.getElementById("colour-by");
   const have = Object.keys(COLOUR_BY).filter((k) => snap.vehicles.some((v) => COLOUR_BY[k](v) !== undefined && COLOUR_BY[k](v) !== null));
   const now = [...select.options].map((o) => o.value);
-  if (have.join() === now.join()) return;
+  const formations = new Set(snap.vehicles.filter((v) => v.formation !== null).map((v) => `${v.fleet}/${v.formation}`));
+  const auto = formations.size > 1 ? "formation" : "status";
+  if (have.join() === now.join() && (chosen || colourBy === auto)) return;
   select.replaceChildren(...have.map((k) => { const o = document.createElement("option"); o.value = o.textContent = k; return o; }));
+  if (!chosen) colourBy = auto;
   if (!have.includes(colourBy)) colourBy = "status";
   select.value = colourBy;
+}
+
+// The header: one fleet's name, or the airspace's fleets, a lost one (every token gone) marked.
+function fleets(snap) {
+  document.getElementById("fleet").textContent = snap.fleet === null ? "airspace" : snap.fleet;
+  const list = document.getElementById("fleets");
+  list.replaceChildren(...(snap.fleet === null ? snap.fleets : []).map((f) => {
+    const span = document.createElement("span");
+    span.dataset.fleet = f.name;
+    span.className = f.health;
+    const clock = f.mission && f.mission.time_s !== null ? `t = ${fmt(f.mission.time_s)} s` : "no go yet";
+    span.textContent = `${f.name}: ${f.health === "lost" ? "lost (every vehicle gone)" : clock}, ${f.vehicles} vehicles`;
+    return span;
+  }));
 }
 
 function row(v) {
   const d = v.decision, p = v.position_ned_m;
   const status = v.link.health === "gone" && v.last_status ? `gone (was ${v.last_status})` : v.status || "-";
-  return [v.id, status, v.mode || "-", v.armed === null ? "-" : v.armed ? "yes" : "no",
+  return [v.id, v.fleet, v.formation === null ? "-" : v.formation || "(unnamed)", status, v.mode || "-", v.armed === null ? "-" : v.armed ? "yes" : "no",
     p ? p.map((x) => fmt(x)).join(" ") : "-", fmt(v.speed_mps), fmt(v.distance_to_target_m),
     near(v.nearest_obstacle), near(v.nearest_neighbour),
     d ? `${d.feasible ? "ok" : "INFEASIBLE"} ${d.group}/${d.part}` : "-",
@@ -88,10 +122,11 @@ function cells(tr, values) {
 
 function show(snap) {
   last = snap;
-  document.getElementById("fleet").textContent = snap.fleet;
+  manyFleets = new Set(snap.vehicles.map((v) => v.fleet)).size > 1;
+  fleets(snap);
   const clock = document.getElementById("clock");
   clock.className = "";
-  clock.textContent = snap.mission && snap.mission.time_s !== null ? `t = ${fmt(snap.mission.time_s)} s` : "no mission go yet";
+  clock.textContent = snap.fleet === null ? "" : snap.mission && snap.mission.time_s !== null ? `t = ${fmt(snap.mission.time_s)} s` : "no mission go yet";
   document.getElementById("counts").textContent =
     `${snap.vehicles.length} vehicles, ${snap.alarms} alarming, ${snap.messages} messages`;
   const gone = snap.vehicles.filter((v) => v.link.health === "gone").length;
@@ -104,13 +139,14 @@ function show(snap) {
   colourChoices(snap);
   document.querySelector("#vehicles tbody").replaceChildren(...snap.vehicles.map((v) => {
     const tr = document.createElement("tr");
-    tr.dataset.vehicle = v.id;
+    tr.dataset.vehicle = `${v.fleet}/${v.id}`;
     tr.className = v.link.health === "gone" ? "gone" : v.alarms.length ? "alarm" : "";
+    tr.dataset.colour = colourOf(v);  // the colour it is drawn in
     return cells(tr, row(v));
   }));
   document.querySelector("#obstacles tbody").replaceChildren(...snap.obstacles.map((o) => {
     const tr = document.createElement("tr");
-    tr.dataset.obstacle = o.id;
+    tr.dataset.obstacle = `${o.fleet}/${o.id}`;
     tr.className = o.health === "live" ? "" : o.health;
     return cells(tr, [o.id, o.health, o.centre_ned_m.map((x) => fmt(x)).join(" "),
       fmt(Math.hypot(...o.velocity_ned_mps)), fmt(o.radius_m), fmt(o.age_s)]);
@@ -128,9 +164,9 @@ const views = [
   new Plot(document.getElementById("top"), (p) => [p[1], p[0]], "east", "north"),
   new Plot(document.getElementById("side"), (p) => [p[0], -p[2]], "north", "altitude", false),
 ];
-function redraw() { if (last) for (const view of views) view.draw(last, colourOf); }
+function redraw() { if (last) for (const view of views) view.draw(last, colourOf, nameOf); }
 new ResizeObserver(redraw).observe(document.querySelector("main"));
-document.getElementById("colour-by").addEventListener("change", (ev) => { colourBy = ev.target.value; if (last) { legend(last); redraw(); } });
+document.getElementById("colour-by").addEventListener("change", (ev) => { colourBy = ev.target.value; chosen = true; if (last) { legend(last); redraw(); } });
 
 async function poll() {
   try {

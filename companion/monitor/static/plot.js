@@ -129,8 +129,8 @@ class Plot {
     ctx.fillText(this.equal ? `grid ${stepX} m` : `grid ${stepX} m \u00d7 ${stepY} m (${this.vName} stretched ${fmtRatio(this.sy / this.sx)}\u00d7)`, left, this.h - 2);
   }
 
-  // snap: the monitor's snapshot; colourOf(v): a vehicle's colour.
-  draw(snap, colourOf) {
+  // snap: the monitor's snapshot; colourOf(v): a vehicle's colour; nameOf(v): its label.
+  draw(snap, colourOf, nameOf) {
     const ctx = this.resize();
     ctx.clearRect(0, 0, this.w, this.h);
     const pts = [];
@@ -180,7 +180,8 @@ class Plot {
       if (!v.position_ned_m) continue;
       const [x, y] = this.axes(v.position_ned_m);
       const alarm = v.alarms.length && v.link.health !== "gone";
-      const text = v.link.health === "gone" ? `${v.id} gone` : alarm ? `${v.id} ${v.alarms.join(", ")}` : String(v.id);
+      const name = nameOf(v);
+      const text = v.link.health === "gone" ? `${name} gone` : alarm ? `${name} ${v.alarms.join(", ")}` : name;
       labels.add(text, this.px(x), this.py(y), v.link.health === "gone" ? "#888" : alarm ? "#c00" : "#222", 7, alarm);
     }
     for (const args of later) labels.add(...args);

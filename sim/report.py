@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 
+from companion.keys import fleet_of
 from companion.monitor.codec import BusLink
 from companion.monitor.record import Recording, RecordingError, read_recording
 from companion.scenario import Limits
@@ -47,6 +48,12 @@ def recording_track(rec: Recording, duration_s: float | None = None) -> Track:
         raise ReportError("no MissionGo in the recording: scenario t=0 is unknown")
     if not states:
         raise ReportError("no vehicle state in the recording")
+    fleets = sorted({fleet_of(m.topic) or "" for m in rec.messages
+                     if isinstance(m.record, VehicleState)})
+    if len(fleets) > 1:  # a monitor's recording of the airspace: ids of fleets may clash
+        raise ReportError(f"the recording holds {len(fleets)} fleets ({', '.join(fleets)}); a "
+                          "report judges one fleet: record it with `companion monitor --fleet "
+                          "NAME --record FILE`")
     t0_s = go.t0_s
     if duration_s is None:
         last_s = max(s.t_meas_s for s in states) - t0_s

@@ -265,3 +265,13 @@ def test_report_refuses_what_it_cannot_judge(tmp_path, capsys):
     Recorder(empty, F).close()  # a valid recording that heard nothing
     assert main(["report", str(empty), "--out", str(tmp_path / "b")]) == 2
     assert "no MissionGo" in capsys.readouterr().err
+    both = tmp_path / "airspace.mcap"
+    recorder = Recorder(both, None)  # the airspace: two fleets, the same vehicle id
+    for fleet in ("a", "b"):
+        recorder.record_sample(f"fleet/{fleet}/mission", encode(MissionGo(SCHEMA_VERSION, T)))
+        recorder.record_sample(f"fleet/{fleet}/vehicles/0/state", state(0, (0.0, 0.0, -10.0)))
+    recorder.close()
+    assert main(["report", str(both), "--out", str(tmp_path / "c")]) == 2
+    assert "the recording holds 2 fleets (a, b); a report judges one fleet" in \
+        capsys.readouterr().err
+    assert not (tmp_path / "c" / "summary.json").exists()

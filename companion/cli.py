@@ -74,8 +74,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="check only this vehicle's merged config (default: every vehicle)")
     check.set_defaults(func=_check)
     monitor = sub.add_parser("monitor", help="watch a fleet: live table, page, recording",
-                             description="Watch a fleet from any machine that reaches its bus "
-                                         "(it only listens). Exit 2: bad arguments or setup.")
+                             description="Watch a fleet (or, without --fleet, every fleet) "
+                                         "from any machine that reaches the bus (it only "
+                                         "listens). Exit 2: bad arguments or setup.")
     monitor_cli.add_arguments(monitor)
     monitor.set_defaults(func=monitor_cli.main_from_args)
     return parser

@@ -2,8 +2,8 @@
 
 - two fleets: their own names, mission controls and go signals, one Zenoh router, the same
   vehicle ids, flying the same line head-on; each fleet avoids the other's vehicles;
-- two formations of one fleet (one ``fleet-sim run``) crossing at right angles, each keeping
-  its own shape, watched by ``companion monitor`` without ``--fleet`` (it discovers the fleet
+- two formations of one fleet (one ``fleet-sim run``) crossing at right angles, each agreeing
+  on its own plan (bent at the crossing, back in shape on its targets), watched by ``companion monitor`` without ``--fleet`` (it discovers the fleet
   by its tokens and lists every vehicle with its formation, and records the airspace)."""
 
 from __future__ import annotations
@@ -26,6 +26,8 @@ from sim.ports import free_tcp_port
 
 ROOT = Path(__file__).resolve().parents[2]
 AIRSPACE = ROOT / "config" / "scenarios" / "airspace"
+#: Distance between the two members of each pair of two_formations.toml (its targets too).
+SPACING_M = 6.0
 pytestmark = pytest.mark.timeout(300)
 
 
@@ -97,12 +99,13 @@ def monitor_once(endpoint: str) -> dict:
     return json.loads(proc.stdout)
 
 
-def test_two_formations_cross_in_one_flight_each_keeping_its_shape_and_the_monitor_sees_them(
+def test_two_formations_cross_in_one_flight_each_flying_its_own_and_the_monitor_sees_them(
         tmp_path: Path) -> None:
     """Pairs ``northbound`` (0, 1) and ``eastbound`` (2, 3) of fleet ``two_formations`` cross at right
     angles. Judged: the summary (0 collisions, all arrived), the closest approach between the
     formations (> d_safe), the agreement observed within each formation (>= 99 % of its member
-    ticks, from the recorded decisions) and each pair's spacing; and the monitor, started
+    ticks, from the recorded decisions) and each pair's spacing back to 6 m (+-0.5 m) at the
+    end; and the monitor, started
     before the flight with no fleet named: mid-flight it lists the four vehicles with their
     fleet and formation, and its recording of the airspace keeps both per vehicle."""
     scenario = load_scenario(AIRSPACE / "two_formations.toml")
@@ -162,10 +165,13 @@ def test_two_formations_cross_in_one_flight_each_keeping_its_shape_and_the_monit
         own = [d for d in decisions if d.id in ids]
         agreed = agreement(own, formation_of)
         spacing = distances(by_id[ids[0]], by_id[ids[1]])
-        print(f"{name}: agreement {agreed}, spacing {spacing.min():.2f}-{spacing.max():.2f} m "
-              f"(6 m at the start), formation_broken in {sum(d.formation_broken for d in own)}"
-              f" of {len(own)} decisions")
+        print(f"{name}: agreement {agreed}, spacing {spacing.min():.2f}-{spacing.max():.2f} m, "
+              f"{spacing[-1]:.2f} m at the end (6 m at the start), formation_broken in "
+              f"{sum(d.formation_broken for d in own)} of {len(own)} decisions")
         assert agreed["ticks"] >= 200 and agreed["fraction"] >= 0.99, (name, agreed)
+        # the crossing bends a pair (the engine breaks formation to avoid the other one, and
+        # says so: formation_broken); on its targets it is back in its 6 m shape
+        assert abs(spacing[-1] - SPACING_M) < 0.5, (name, spacing[-1])
     closest = min(min_distance(by_id[i], by_id[j])
                   for i in members["northbound"] for j in members["eastbound"])
     assert closest > scenario.limits.d_safe_m, f"the formations came within {closest:.2f} m"

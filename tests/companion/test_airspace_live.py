@@ -1,10 +1,6 @@
-"""The airspace, live (config/scenarios/airspace/), each test ~45 s of wall time:
-
-- two fleets: their own names, mission controls and go signals, one Zenoh router, the same
-  vehicle ids, flying the same line head-on; each fleet avoids the other's vehicles;
-- two formations of one fleet (one ``fleet-sim run``) crossing at right angles, each agreeing
-  on its own plan (bent at the crossing, back in shape on its targets), watched by ``companion monitor`` without ``--fleet`` (it discovers the fleet
-  by its tokens and lists every vehicle with its formation, and records the airspace)."""
+"""Two fleets in one airspace, live: their own names, mission controls and go signals, one Zenoh
+router, the same vehicle ids, flying the same line head-on (config/scenarios/airspace/). Each
+fleet avoids the other's vehicles. ~90 s of wall time (both flights at once)."""
 
 from __future__ import annotations
 
@@ -54,17 +50,12 @@ def min_distance(a: list[VehicleState], b: list[VehicleState]) -> float:
     return float(distances(a, b).min())
 
 
-def start_router() -> tuple[str, subprocess.Popen[bytes]]:
+def test_two_fleets_on_one_router_fly_through_each_other_without_collision(tmp_path: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     router = subprocess.Popen([sys.executable, "-m", "sim.cli", "router", "--listen", endpoint],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    time.sleep(1.0)
-    return endpoint, router
-
-
-def test_two_fleets_on_one_router_fly_through_each_other_without_collision(tmp_path: Path) -> None:
-    endpoint, router = start_router()
     try:
+        time.sleep(1.0)
         runs = {name: subprocess.Popen(
             [sys.executable, "-m", "sim.cli", "run", str(AIRSPACE / f"{name}.toml"),
              "--out", str(tmp_path / name), "--connect", endpoint],
@@ -101,8 +92,9 @@ def monitor_once(endpoint: str) -> dict:
 
 def test_two_formations_cross_in_one_flight_each_flying_its_own_and_the_monitor_sees_them(
         tmp_path: Path) -> None:
-    """Pairs ``northbound`` (0, 1) and ``eastbound`` (2, 3) of fleet ``two_formations`` cross at right
-    angles. Judged: the summary (0 collisions, all arrived), the closest approach between the
+    """Two formations of one fleet in one ``fleet-sim run`` (~45 s of wall time): pairs
+    ``northbound`` (0, 1) and ``eastbound`` (2, 3) of fleet ``two_formations`` cross at right
+    angles, each agreeing on its own plan (bent at the crossing, back in shape on its targets). Judged: the summary (0 collisions, all arrived), the closest approach between the
     formations (> d_safe), the agreement observed within each formation (>= 99 % of its member
     ticks, from the recorded decisions) and each pair's spacing back to 6 m (+-0.5 m) at the
     end; and the monitor, started
@@ -110,7 +102,10 @@ def test_two_formations_cross_in_one_flight_each_flying_its_own_and_the_monitor_
     fleet and formation, and its recording of the airspace keeps both per vehicle."""
     scenario = load_scenario(AIRSPACE / "two_formations.toml")
     formation_of = {v.id: v.formation or "" for v in scenario.vehicles}
-    endpoint, router = start_router()
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    router = subprocess.Popen([sys.executable, "-m", "sim.cli", "router", "--listen", endpoint],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    time.sleep(1.0)
     record = tmp_path / "airspace.mcap"
     monitor = subprocess.Popen(
         [sys.executable, "-m", "companion.cli", "monitor", "--mode", "client", "--connect",

@@ -4,6 +4,8 @@ Rows with an alarm are bold red, gone vehicles dim red: an operator scanning the
 the trouble first, and a vehicle that left stays listed as gone instead of vanishing. Watching
 the airspace (every fleet), a ``fleet`` column comes first and the title lists each fleet
 (``lost`` once all its vehicles are gone); a neighbour of another fleet is named ``fleet/id``.
+A ``formation`` column follows the id once any vehicle names one (a fleet flying only its
+unnamed formation needs none).
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from typing import Any
 from rich.table import Table
 from rich.text import Text
 
-COLUMNS = ("id", "formation", "status", "mode", "arm", "N E D m", "v m/s", "to tgt m", "obstacle d/clr m",
+COLUMNS = ("id", "status", "mode", "arm", "N E D m", "v m/s", "to tgt m", "obstacle d/clr m",
            "neighbour d/clr m", "decision g/p", "cpu ms", "age s", "link", "alarms")
 NUMERIC = {"N E D m", "v m/s", "to tgt m", "cpu ms", "age s"}
 
@@ -30,6 +32,10 @@ def _near(near: dict[str, Any] | None, fleet: str) -> str:
     return f"{name} {near['distance_m']:.1f}/{near['clearance_m']:+.1f}"
 
 
+def _formation(v: dict[str, Any]) -> str:
+    return "-" if v["formation"] is None else v["formation"] or "(unnamed)"
+
+
 def _row(v: dict[str, Any]) -> list[str]:
     d = v["decision"]
     link = v["link"]
@@ -38,8 +44,7 @@ def _row(v: dict[str, Any]) -> list[str]:
     if status == "gone" and v["last_status"]:
         status = f"gone (was {v['last_status']})"
     return [
-        str(v["id"]), "-" if v["formation"] is None else v["formation"] or "(unnamed)",
-        status, v["mode"] or "-",
+        str(v["id"]), status, v["mode"] or "-",
         "-" if v["armed"] is None else ("yes" if v["armed"] else "no"),
         "-" if pos is None else " ".join(f"{x:.1f}" for x in pos),
         _num(v["speed_mps"]), _num(v["distance_to_target_m"]),
@@ -71,11 +76,16 @@ def render(snap: dict[str, Any]) -> Table:
     """The whole screen: title (fleet(s), mission time, counts), rows, errors as the caption."""
     table = Table(title=_title(snap), title_justify="left", caption_justify="left", expand=False)
     airspace = snap["fleet"] is None
-    for name in ("fleet", *COLUMNS) if airspace else COLUMNS:
+    named = any(v["formation"] for v in snap["vehicles"])
+    columns = [*(["fleet"] if airspace else []), "id", *(["formation"] if named else []),
+               *COLUMNS[1:]]
+    for name in columns:
         table.add_column(name, no_wrap=True, justify="right" if name in NUMERIC else "left")
     for v in snap["vehicles"]:
         style = "dim red" if v["link"]["health"] == "gone" else "bold red" if v["alarms"] else ""
-        table.add_row(*([v["fleet"]] if airspace else []), *_row(v), style=style)
+        cells = _row(v)
+        table.add_row(*([v["fleet"]] if airspace else []), cells[0],
+                      *([_formation(v)] if named else []), *cells[1:], style=style)
     errors = snap["errors"]
     if errors["total"]:
         parts = [f"{key}: " + ", ".join(f"{reason} x{n}" for reason, n in reasons.items())

@@ -206,6 +206,7 @@ def test_the_airspace_table_names_each_fleet_and_a_lost_one():
     console.print(render(m.snapshot(T)))
     text = console.export_text()
     assert "airspace - 2 fleets: a t = 2.0 s, b lost - 4 vehicles" in text
+    assert "┃ fleet ┃ id ┃ formation ┃ status" in text
     a0 = next(line for line in text.splitlines() if "│ a " in line and " left " in line)
     assert "b/0 3.0/+2.0" in a0  # its nearest neighbour is fleet b's vehicle 0
     assert sum("gone (was flying)" in line and " right " in line for line in text.splitlines()) == 2
@@ -251,6 +252,7 @@ def test_table_shows_alarms_gone_vehicles_and_garbage():
     gone_row = next(line for line in text.splitlines() if "gone (was flying)" in line)
     assert "OFFBOARD" not in gone_row and "yes" not in gone_row  # history, not its state
     assert "2 alarming" in text and "1 bad samples" in text and "undecodable x1" in text
+    assert "formation" not in text and "fleet" not in text.splitlines()[2]  # unnamed, one fleet
 
 
 def test_report_refuses_what_it_cannot_judge(tmp_path, capsys):

@@ -131,6 +131,7 @@ def test_page_shows_the_fleet_marks_gone_and_stale_and_stays_on_its_origin(
     assert a[v1][1][6] != b[v1][1][6], "positions did not change between two loads"
     assert int(re.search(r'data-updates="(\d+)"', second)[1]) >= 2, "the page did not poll"
     assert re.search(r'<span id="fleet">' + fleet, second)
+    assert '<table id="vehicles">' in first  # one fleet, no formation named: both columns hidden
     legend = re.findall(r'data-legend="([^"]*)"', first)
     assert legend[0] == "flying" and "target (its colour)" in legend and any(
         x.startswith("obstacle") for x in legend)
@@ -201,6 +202,7 @@ def test_the_airspace_page_colours_vehicles_by_formation_and_marks_a_lost_fleet(
     assert legend == {f"{fleet}/left": colour[a0], f"{other}/left": colour[b0],
                       f"{other}/right": colour[b2]}, dom[-3000:]
     assert '<span id="fleet">airspace</span>' in dom
+    assert '<table id="vehicles" class="airspace named">' in dom  # fleet, formation columns shown
     # the dots in the top view are drawn in their formation's colour (band: the views only)
     shot = tmp_path / "monitor_airspace.png"
     chromium(f"--screenshot={shot}", "--virtual-time-budget=3000", url, window="1400,900")

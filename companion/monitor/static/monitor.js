@@ -137,6 +137,10 @@ function show(snap) {
   const e = snap.errors;
   document.getElementById("errors").textContent = e.total ? `${e.total} bad samples (${Object.keys(e.by_key).join(", ")})` : "";
   colourChoices(snap);
+  // as the terminal: a fleet column for the airspace, a formation column once one is named
+  const table = document.getElementById("vehicles");
+  table.classList.toggle("airspace", snap.fleet === null);
+  table.classList.toggle("named", snap.vehicles.some((v) => v.formation));
   document.querySelector("#vehicles tbody").replaceChildren(...snap.vehicles.map((v) => {
     const tr = document.createElement("tr");
     tr.dataset.vehicle = `${v.fleet}/${v.id}`;

@@ -201,7 +201,9 @@ def test_the_airspace_page_colours_vehicles_by_formation_and_marks_a_lost_fleet(
     legend = dict(re.findall(r'data-legend="formation ([^"]*)" data-colour="([^"]*)"', dom))
     assert legend == {f"{fleet}/left": colour[a0], f"{other}/left": colour[b0],
                       f"{other}/right": colour[b2]}, dom[-3000:]
-    assert '<span id="fleet">airspace</span>' in dom
+    assert '<span id="fleet">airspace</span>' in dom and '<span id="what" hidden="">' in dom
+    # fleet b's vehicle 0 is 60 m east of fleet a's, 10 m from its own vehicle 1
+    assert table[a0][1][10].startswith("1 10.") and table[b0][1][10].startswith("1 10.")
     assert '<table id="vehicles" class="airspace named">' in dom  # fleet, formation columns shown
     # the dots in the top view are drawn in their formation's colour (band: the views only)
     shot = tmp_path / "monitor_airspace.png"

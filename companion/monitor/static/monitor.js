@@ -36,7 +36,12 @@ function formationOf(v) {
 function nameOf(v) { return manyFleets ? `${v.fleet}/${v.id}` : String(v.id); }
 
 function fmt(x, digits = 1) { return x === null || x === undefined ? "-" : x.toFixed(digits); }
-function near(n) { return n ? `${n.id} ${fmt(n.distance_m)}/${n.clearance_m >= 0 ? "+" : ""}${fmt(n.clearance_m)}` : "-"; }
+// `id d/clr`; a vehicle or obstacle of another fleet than v's is named `fleet/id` (as the terminal)
+function near(n, v) {
+  if (!n) return "-";
+  const name = n.fleet === v.fleet ? n.id : `${n.fleet}/${n.id}`;
+  return `${name} ${fmt(n.distance_m)}/${n.clearance_m >= 0 ? "+" : ""}${fmt(n.clearance_m)}`;
+}
 
 function colourOf(v) {
   if (v.link.health === "gone") return STATUS_COLOURS.gone;
@@ -92,6 +97,7 @@ function colourChoices(snap) {
 
 // The header: one fleet's name, or the airspace's fleets, a lost one (every token gone) marked.
 function fleets(snap) {
+  document.getElementById("what").hidden = snap.fleet === null;  // "fleet NAME", or "airspace"
   document.getElementById("fleet").textContent = snap.fleet === null ? "airspace" : snap.fleet;
   const list = document.getElementById("fleets");
   list.replaceChildren(...(snap.fleet === null ? snap.fleets : []).map((f) => {
@@ -109,7 +115,7 @@ function row(v) {
   const status = v.link.health === "gone" && v.last_status ? `gone (was ${v.last_status})` : v.status || "-";
   return [v.id, v.fleet, v.formation === null ? "-" : v.formation || "(unnamed)", status, v.mode || "-", v.armed === null ? "-" : v.armed ? "yes" : "no",
     p ? p.map((x) => fmt(x)).join(" ") : "-", fmt(v.speed_mps), fmt(v.distance_to_target_m),
-    near(v.nearest_obstacle), near(v.nearest_neighbour),
+    near(v.nearest_obstacle, v), near(v.nearest_neighbour, v),
     d ? `${d.feasible ? "ok" : "INFEASIBLE"} ${d.group}/${d.part}` : "-",
     d ? fmt(d.compute_ms, 2) : "-", fmt(v.age_s), `${v.link.health} ${fmt(v.link.rate_hz, 0)} Hz`,
     v.alarms.join(", ")];

@@ -22,7 +22,7 @@ from collections import Counter, deque
 from dataclasses import dataclass, field
 from typing import Any
 
-from companion.keys import Keys, parse_any
+from companion.keys import parse_any
 from companion.schema import (BadPayload, DecisionMsg, MissionGo, ObstacleTrack, Payload,
                               VehicleState, decode)
 
@@ -162,11 +162,6 @@ class FleetModel:
             self.error(key, "bad vehicle id")
             return
         self.vehicles.setdefault((fleet, vid), VehicleEntry(fleet, vid)).alive = alive
-
-    def on_alive(self, vehicle: str, alive: bool) -> None:
-        """The token of ``vehicle`` of the watched fleet appeared or vanished."""
-        assert self.fleet is not None, "watching every fleet: tokens come with their key (on_token)"
-        self.on_token(Keys(self.fleet).alive(vehicle), alive)
 
     # ---- output --------------------------------------------------------------------------
     def health(self, entry: VehicleEntry, now_s: float) -> str:

@@ -37,8 +37,8 @@ def rows(model: FleetModel, now: float) -> dict[int, dict]:
 
 def test_healthy_vehicle_row_has_every_field_and_no_alarm():
     m = FleetModel(F, d_safe_m=1.0)
-    m.on_alive("0", True)
-    m.on_alive("1", True)
+    m.on_token(f"fleet/{F}/alive/0", True)
+    m.on_token(f"fleet/{F}/alive/1", True)
     m.on_sample(f"fleet/{F}/vehicles/0/state", state(0, (0.0, 0.0, -10.0)), T)
     m.on_sample(f"fleet/{F}/vehicles/0/decision", decision(0), T)
     m.on_sample(f"fleet/{F}/vehicles/1/state", state(1, (10.0, 0.0, -10.0)), T)
@@ -82,19 +82,19 @@ def test_neighbours_are_compared_at_the_same_measurement_time():
 
 def test_silent_vehicle_turns_stale_and_a_vanished_token_is_gone_but_still_listed():
     m = FleetModel(F, stale_after_s=1.5, forget_s=10.0)
-    m.on_alive("0", True)
+    m.on_token(f"fleet/{F}/alive/0", True)
     m.on_sample(f"fleet/{F}/vehicles/0/state", state(0, (0.0, 0.0, -10.0)), T)
     assert rows(m, T + 1.0)[0]["link"]["health"] == "ok"
     assert rows(m, T + 2.0)[0]["link"]["health"] == "stale"
     assert "stale" in rows(m, T + 2.0)[0]["alarms"]
-    m.on_alive("0", False)
+    m.on_token(f"fleet/{F}/alive/0", False)
     row = rows(m, T + 2.0)[0]
     assert row["link"]["health"] == "gone" and "gone" in row["alarms"]
     assert row["position_ned_m"] == [0.0, 0.0, -10.0]  # last known, not dropped
     # its process left: not flying/OFFBOARD/armed any more, the last report kept apart
     assert (row["status"], row["mode"], row["armed"], row["last_status"]) == (
         "gone", None, None, "flying")
-    m.on_alive("0", True)  # back
+    m.on_token(f"fleet/{F}/alive/0", True)  # back
     m.on_sample(f"fleet/{F}/vehicles/0/state", state(0, (1.0, 0.0, -10.0)), T + 3.0)
     back = rows(m, T + 3.0)[0]
     assert back["link"]["health"] == "ok" and (back["status"], back["mode"]) == ("flying", "OFFBOARD")
@@ -112,7 +112,7 @@ def test_an_obstacle_whose_track_stops_turns_stale_then_ended_and_is_no_longer_n
 
 def test_a_token_before_any_data_is_waiting_and_data_without_a_token_is_flagged():
     m = FleetModel(F)
-    m.on_alive("7", True)
+    m.on_token(f"fleet/{F}/alive/7", True)
     m.on_sample(f"fleet/{F}/vehicles/8/state", state(8, (0.0, 0.0, -10.0)), T)
     r = rows(m, T)
     assert r[7]["link"]["health"] == "waiting" and r[7]["position_ned_m"] is None
@@ -131,7 +131,7 @@ def test_garbage_is_counted_per_key_and_reason():
     wrong_version = encode(MissionGo(SCHEMA_VERSION + 1, T))
     m.on_sample(f"fleet/{F}/mission", wrong_version, T)
     m.on_sample(f"fleet/{F}/whatever", b"x", T)
-    m.on_alive("not-a-number", True)
+    m.on_token(f"fleet/{F}/alive/not-a-number", True)
     errors = m.snapshot(T)["errors"]
     assert errors["total"] == 8
     assert errors["by_key"][k] == {"undecodable": 2, "id does not match key": 1,
@@ -238,12 +238,12 @@ def test_table_shows_alarms_gone_vehicles_and_garbage():
     from companion.monitor.table import render
 
     m = FleetModel(F)
-    m.on_alive("0", True)
-    m.on_alive("1", True)
+    m.on_token(f"fleet/{F}/alive/0", True)
+    m.on_token(f"fleet/{F}/alive/1", True)
     m.on_sample(f"fleet/{F}/vehicles/0/state", state(0, (0.0, 0.0, -10.0)), T)
     m.on_sample(f"fleet/{F}/vehicles/0/decision", decision(0, feasible=False), T)
     m.on_sample(f"fleet/{F}/vehicles/1/state", state(1, (20.0, 0.0, -10.0)), T)
-    m.on_alive("1", False)
+    m.on_token(f"fleet/{F}/alive/1", False)
     m.on_sample(f"fleet/{F}/vehicles/0/state", b"junk", T)
     console = Console(record=True, width=220)
     console.print(render(m.snapshot(T)))

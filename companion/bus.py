@@ -9,25 +9,29 @@ validation and counting of bad input happen on the loop, where nothing can block
 from __future__ import annotations
 
 import asyncio
+import contextvars
 import json
 import logging
 import threading
 from collections.abc import Callable
 from typing import Any
 
+import msgspec
 import zenoh
 
-from .config import ZenohSettings
+from .config import CompanionConfig, ZenohSettings
 from .keys import Keys
 from .logs import RateLimited
 from .schema import BadPayload, Payload, decode, encode
 
-__all__ = ["MAX_PENDING", "Bus", "Keys", "LoopBridge", "key_and_bytes", "zenoh_config"]
+__all__ = ["MAX_PENDING", "Bus", "Keys", "LoopBridge", "key_and_bytes", "session_key", "zenoh_config"]
 
 log = logging.getLogger("companion.bus")
 #: Samples handed to the loop and not yet run; beyond it (a stalled loop) new ones are dropped
 #: and counted, so a flood cannot grow the loop's queue without bound.
 MAX_PENDING = 10_000
+#: The handlers of one subscription, each with the context it subscribed from.
+_Handlers = list[tuple[contextvars.Context, Callable[..., None]]]
 
 
 def zenoh_config(settings: ZenohSettings, mode: str | None = None) -> zenoh.Config:
@@ -90,6 +94,12 @@ class LoopBridge:
             target(*args)
 
 
+def session_key(config: CompanionConfig) -> bytes:
+    """Vehicles with the same key can share one session: the same fleet and the same Zenoh
+    settings (endpoints, mode; and whatever identifies the session on the bus)."""
+    return msgspec.json.encode((config.fleet.name, config.zenoh))
+
+
 def key_and_bytes(sample: zenoh.Sample) -> tuple[str, bytes]:
     """What a bus callback copies from a sample: its key and its payload bytes."""
     return str(sample.key_expr), sample.payload.to_bytes()
@@ -105,12 +115,22 @@ class Bus:
         self.bad = RateLimited(log, "bad_payload_ignored")
         self.bridge = LoopBridge(loop)
         self._publishers: dict[str, zenoh.Publisher] = {}
+        self.handler_failed = RateLimited(log, "bus_handler_failed")
         self._entities: list[object] = []  # keeps subscribers and tokens declared
+        self._handlers: dict[str, _Handlers] = {}
+        self._alive_handlers: _Handlers | None = None
+        self._tokens: dict[int, zenoh.LivelinessToken] = {}
 
     @classmethod
     def open(cls, settings: ZenohSettings, fleet: str, loop: asyncio.AbstractEventLoop,
              mode: str | None = None) -> Bus:
         return cls(zenoh.open(zenoh_config(settings, mode)), Keys(fleet), loop)
+
+    @classmethod
+    def open_for(cls, config: CompanionConfig, loop: asyncio.AbstractEventLoop) -> Bus:
+        """The session a vehicle's daemon flies on: the one place a companion opens the bus
+        (vehicles flown by one process share it when :func:`session_key` is the same)."""
+        return cls.open(config.zenoh, config.fleet.name, loop)
 
     def put(self, key: str, payload: Payload) -> None:
         publisher = self._publishers.get(key)
@@ -123,32 +143,71 @@ class Bus:
         self.session.put(key, data)
 
     def subscribe(self, key_expr: str, on_payload: Callable[[str, Payload], None]) -> None:
-        """Deliver every valid payload on ``key_expr`` to ``on_payload(key, payload)`` on the loop."""
-        def dispatch(key: str, data: bytes) -> None:
-            try:
-                payload = decode(data)
-            except BadPayload as exc:
-                self.bad.hit(key=key, why=str(exc)[:120])
-                return
-            on_payload(key, payload)
+        """Deliver every valid payload on ``key_expr`` to ``on_payload(key, payload)`` on the loop.
 
-        self._entities.append(self.session.declare_subscriber(
-            key_expr, self.bridge.callback(dispatch, key_and_bytes)))
+        Several handlers of one key expression (the daemons of a process flying several
+        vehicles, :mod:`companion.pack`) share one Zenoh subscriber: each sample is decoded
+        once and handed to each handler in turn, in the context it subscribed from (so its
+        log lines name its vehicle), and a handler that raises is logged and counted without
+        keeping the sample from the others."""
+        handlers = self._handlers.get(key_expr)
+        if handlers is None:
+            handlers = self._handlers[key_expr] = []
+
+            def dispatch(key: str, data: bytes) -> None:
+                try:
+                    payload = decode(data)
+                except BadPayload as exc:
+                    self.bad.hit(key=key, why=str(exc)[:120])
+                    return
+                for context, handler in handlers:
+                    context.run(self._guarded, handler, key, payload)
+
+            self._entities.append(self.session.declare_subscriber(
+                key_expr, self.bridge.callback(dispatch, key_and_bytes)))
+        handlers.append((contextvars.copy_context(), on_payload))
+
+    def _guarded(self, handler: Callable[..., None], *args: Any) -> None:
+        try:
+            handler(*args)
+        except Exception as exc:  # noqa: BLE001  one daemon's bug must not deafen the others
+            self.handler_failed.hit(handler=getattr(handler, "__qualname__", repr(handler)),
+                                    why=f"{type(exc).__name__}: {exc}"[:200])
 
     def declare_alive(self, vehicle: int) -> None:
-        self._entities.append(self.session.liveliness().declare_token(self.keys.alive(vehicle)))
+        self._tokens[vehicle] = self.session.liveliness().declare_token(self.keys.alive(vehicle))
+
+    def leave(self, vehicle: int, owner: object) -> None:
+        """A daemon of a shared session stops: its token goes (the others see it leave, as if
+        its process had exited) and the bound-method handlers of ``owner`` are dropped."""
+        token = self._tokens.pop(vehicle, None)
+        if token is not None:
+            token.undeclare()
+        for handlers in [*self._handlers.values(), self._alive_handlers or []]:
+            handlers[:] = [h for h in handlers if getattr(h[1], "__self__", None) is not owner]
 
     def subscribe_alive(self, on_change: Callable[[str, bool], None]) -> None:
-        """``on_change(vehicle_id, alive)`` on the loop for every token appearing or vanishing."""
-        def vehicle_and_alive(sample: zenoh.Sample) -> tuple[str, bool]:
-            where = self.keys.parse(str(sample.key_expr))
-            return (where[1] if where else str(sample.key_expr),
-                    sample.kind == zenoh.SampleKind.PUT)
+        """``on_change(vehicle_id, alive)`` on the loop for every token appearing or vanishing
+        (several handlers share one subscriber, as in :meth:`subscribe`)."""
+        if self._alive_handlers is None:
+            handlers = self._alive_handlers = []
 
-        self._entities.append(self.session.liveliness().declare_subscriber(
-            self.keys.alive_all, self.bridge.callback(on_change, vehicle_and_alive), history=True))
+            def vehicle_and_alive(sample: zenoh.Sample) -> tuple[str, bool]:
+                where = self.keys.parse(str(sample.key_expr))
+                return (where[1] if where else str(sample.key_expr),
+                        sample.kind == zenoh.SampleKind.PUT)
+
+            def dispatch(vehicle: str, alive: bool) -> None:
+                for context, handler in handlers:
+                    context.run(self._guarded, handler, vehicle, alive)
+
+            self._entities.append(self.session.liveliness().declare_subscriber(
+                self.keys.alive_all, self.bridge.callback(dispatch, vehicle_and_alive),
+                history=True))
+        self._alive_handlers.append((contextvars.copy_context(), on_change))
 
     def close(self) -> None:
+        self._tokens.clear()
         self._entities.clear()
         self._publishers.clear()
         self.session.close()

@@ -1,6 +1,7 @@
 """``companion``: the flight-companion daemon's command line.
 
-``companion run --config FLEET.toml --vehicle ID`` flies vehicle ID of the fleet file;
+``companion run --config FLEET.toml --vehicle ID`` flies vehicle ID of the fleet file
+(``--vehicles 0-7``: several, each its own daemon and MAVLink link, in one process);
 ``companion check --config FLEET.toml [--vehicle ID]`` only validates the config.
 ``companion monitor --fleet NAME`` watches a fleet (table, ``--once --json``, ``--record``, ``--web``).
 Exit codes: 0 clean stop, 1 the vehicle could not be set up, 2 a bad config (nothing flew).
@@ -33,13 +34,29 @@ def _check(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run(args: argparse.Namespace) -> int:
-    from .daemon import run
+def _vehicles(text: str) -> list[int]:
+    from .pack import parse_vehicles
 
-    config = load_config(args.config, args.vehicle)
-    log = setup(f"companion.{args.vehicle}")
-    event(log, "config_loaded", path=args.config, vehicle=args.vehicle)
-    return asyncio.run(run(config))
+    try:
+        return parse_vehicles(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _run(args: argparse.Namespace) -> int:
+    if args.vehicle is not None:
+        from .daemon import run
+
+        config = load_config(args.config, args.vehicle)
+        log = setup(f"companion.{args.vehicle}")
+        event(log, "config_loaded", path=args.config, vehicle=args.vehicle)
+        return asyncio.run(run(config))
+    from .pack import run_pack
+
+    configs = [load_config(args.config, vehicle) for vehicle in args.vehicles]
+    log = setup("companion.pack")
+    event(log, "config_loaded", path=args.config, vehicles=args.vehicles)
+    return asyncio.run(run_pack(configs))
 
 
 _RUN_EPILOG = f"""\
@@ -50,7 +67,8 @@ its start, status "ready", until the fleet's mission go, and flies.
 
 exit codes:
   0  stopped by SIGINT/SIGTERM (offboard stopped: PX4 holds)
-  1  the vehicle could not be set up within mission.setup_timeout_s (see the log's why)
+  1  the vehicle (with --vehicles: one of them) could not be set up within
+     mission.setup_timeout_s, or its daemon failed (see the log's why)
   2  bad config or arguments: nothing flew
 """
 
@@ -63,7 +81,12 @@ def build_parser() -> argparse.ArgumentParser:
                          description="Fly vehicle ID of a fleet file: one companion per PX4.",
                          epilog=_RUN_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     run.add_argument("--config", required=True, help="fleet file (TOML, see config/fleet/)")
-    run.add_argument("--vehicle", required=True, type=int, help="vehicle id in the fleet file")
+    which = run.add_mutually_exclusive_group(required=True)
+    which.add_argument("--vehicle", type=int, help="vehicle id in the fleet file")
+    which.add_argument("--vehicles", type=_vehicles, metavar="IDS",
+                       help="several vehicles in one process (0-7, or 0,2,5-6): one asyncio "
+                            "loop and Zenoh session; each its own daemon and MAVLink link, its "
+                            "own decisions; one failing leaves the others flying")
     run.set_defaults(func=_run)
     check = sub.add_parser("check", help="validate a fleet file without flying",
                            description="Validate a fleet file as `companion run` would, for every "

@@ -39,7 +39,7 @@ from .fleetview import Added, FleetView, PlanRow
 from .keys import ALL_FLEETS_OBSTACLES, ALL_FLEETS_STATES, Keys, fleet_of
 from .link import FrameMap, LinkError, VehicleLink
 from .logs import RateLimited, event
-from .plans import decide_shared, own_row, pack, plan_lead_s
+from .plans import Combinations, decide_shared, own_row, pack, plan_lead_s
 from .schema import (SCHEMA_VERSION, DecisionMsg, MissionGo, ObstacleTrack, Payload, Status,
                      VehicleState)
 
@@ -53,8 +53,11 @@ READY_SPEED_MPS = 1.0
 
 
 class Daemon:
-    def __init__(self, config: CompanionConfig) -> None:
+    def __init__(self, config: CompanionConfig, combinations: Combinations | None = None) -> None:
+        """``combinations``: shared with the other daemons of this process (see
+        :class:`companion.plans.Combinations`); None: this daemon combines every snapshot."""
         self.cfg = config
+        self.combinations = combinations
         self.planner = Planner(config.limits.to_params(config.period_s))
         c = config.control
         self.view = FleetView(config.members, config.vehicle_id, config.period_s,
@@ -74,6 +77,7 @@ class Daemon:
         self.link: VehicleLink | None = None
         self.bus: Bus | None = None
         self.buslink: BusLink | None = None
+        self._owns_bus = False
         self.streaming = False
         self.telemetry_lost = False
         self._basis = ""
@@ -128,7 +132,7 @@ class Daemon:
     def _on_alive(self, vehicle: str, alive: bool) -> None:
         if vehicle == str(self.cfg.vehicle_id):
             return  # our own token
-        event(log, "neighbour_joined" if alive else "neighbour_left", vehicle=vehicle,
+        event(log, "neighbour_joined" if alive else "neighbour_left", neighbour=vehicle,
               why=None if alive else "liveliness token gone; avoided by its last state until stale")
 
     def _set_phase(self, phase: Status, why: str) -> None:
@@ -137,17 +141,24 @@ class Daemon:
             self.phase = phase
 
     # ---- lifecycle -----------------------------------------------------------------------
-    async def run(self, stop: asyncio.Event) -> int:
+    async def run(self, stop: asyncio.Event, shared: tuple[Bus, BusLink] | None = None) -> int:
+        """Fly until ``stop``; 0 on a clean stop, 1 if setup failed. ``shared``: the session
+        (and its link watch) of a process flying several vehicles, left open at the end;
+        without it the daemon opens its own."""
         cfg = self.cfg
         loop = asyncio.get_running_loop()
-        self.bus = Bus.open(cfg.zenoh, cfg.fleet.name, loop)
+        if shared is None:
+            self._owns_bus = True
+            self.bus = Bus.open_for(cfg, loop)
+            self.buslink = BusLink(self.bus.session, log)
+        else:
+            self.bus, self.buslink = shared
         keys = self.bus.keys
         self.bus.declare_alive(cfg.vehicle_id)
         self.bus.subscribe(ALL_FLEETS_STATES, self._on_state)
         self.bus.subscribe(ALL_FLEETS_OBSTACLES, self._on_obstacle)
         self.bus.subscribe(keys.mission, self._on_mission)
         self.bus.subscribe_alive(self._on_alive)
-        self.buslink = BusLink(self.bus.session, log)
         event(log, "started", vehicle=cfg.vehicle_id, fleet=cfg.fleet.name, members=cfg.members,
               mavlink=cfg.mavlink_url, rate_hz=cfg.control.rate_hz)
         setup = asyncio.create_task(self._setup())
@@ -200,8 +211,10 @@ class Daemon:
             self._set_phase("stopped", "daemon exiting")
             self._publish_state(time.time(), np.zeros(3), 0)
             await self.link.close()
-        if self.bus is not None:
+        if self.bus is not None and self._owns_bus:
             self.bus.close()
+        elif self.bus is not None:
+            self.bus.leave(self.cfg.vehicle_id, self)
 
     # ---- the control loop ------------------------------------------------------------------
     async def _control(self, stop: asyncio.Event) -> None:
@@ -353,7 +366,8 @@ class Daemon:
                 others = _as_obstacles(snap.others, d_safe)
                 obstacles = Spheres.concat(view.obstacles_at(snap.time_s), others)
                 plan, recomputed = decide_shared(self.planner, view if self.plan_lead_s else None,
-                                                 snap, obstacles, cfg.mission.strategy)
+                                                 snap, obstacles, cfg.mission.strategy,
+                                                 self.combinations)
                 i = snap.ids.index(cfg.vehicle_id)
                 fresh = Spheres.concat(view.obstacles_at(now), others)
                 self._note_basis("formation", snap.missing)

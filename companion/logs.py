@@ -1,6 +1,8 @@
 """Structured logs: one JSON object per line on stderr, ``event`` says what, fields say why.
 
 Why JSON lines: the runner and tests grep them, and a fleet's logs merge and filter cleanly.
+A process that flies several vehicles (:mod:`companion.pack`) runs each vehicle's daemon in a
+context with :data:`VEHICLE` set, so every line that daemon logs carries ``"vehicle": ID``.
 """
 
 from __future__ import annotations
@@ -9,14 +11,22 @@ import json
 import logging
 import sys
 import time
+from contextvars import ContextVar
 from typing import Any
+
+__all__ = ["VEHICLE", "RateLimited", "event", "setup"]
+
+#: The vehicle whose daemon is running (None: a process-wide line); set per daemon task.
+VEHICLE: ContextVar[int | None] = ContextVar("vehicle", default=None)
 
 
 class _JsonFormatter(logging.Formatter):
     def format(self, record: logging.LogRecord) -> str:
         fields = getattr(record, "fields", {})
+        vehicle = VEHICLE.get()
+        where = {} if vehicle is None else {"vehicle": vehicle}
         return json.dumps({"t": round(record.created, 3), "level": record.levelname.lower(),
-                           "src": record.name, "event": record.getMessage(), **fields},
+                           "src": record.name, **where, "event": record.getMessage(), **fields},
                           default=str)
 
 

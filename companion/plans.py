@@ -16,11 +16,22 @@ so it may miss a state that was very late; that costs nothing in agreement (ever
 the row as published) and the fresh confirmation keeps each member safe. A row not received in
 time (lost, late) is computed by each member that lacks it, from its own snapshot: the same
 result whenever the snapshot is the same, which is the consensus's premise anyway.
+
+The combination is the same for every member of a formation that holds the same snapshot and
+rows. Daemons flying in one process (:mod:`companion.pack`) share a :class:`Combinations`: the
+first member to combine a snapshot's rows keeps the result under a digest of everything it was
+computed from (the avoidance parameters, the strategy, the snapshot's states, the rows, the
+obstacles), and a member whose inputs have the same digest takes it instead of computing it
+again. Each member still builds its own snapshot from its own view and confirms its own row on
+its own fresh state; inputs that differ in any bit (a state heard late, another view) are a
+different digest and are combined on their own.
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
+from collections import OrderedDict
 
 import numpy as np
 
@@ -28,7 +39,7 @@ from .avoidance import (Decision, Planner, Spheres, Strategy, decide_formation_s
                         evaluate_member)
 from .fleetview import FleetView, PlanRow, Snapshot
 
-__all__ = ["plan_lead_s", "own_row", "decide_shared", "pack"]
+__all__ = ["Combinations", "plan_lead_s", "own_row", "decide_shared", "pack"]
 
 
 def plan_lead_s(snapshot_lag_s: float, period_s: float) -> float:
@@ -54,19 +65,69 @@ def own_row(planner: Planner, snap: Snapshot, own_id: int, obstacles: Spheres,
 
 
 def decide_shared(planner: Planner, view: FleetView | None, snap: Snapshot, obstacles: Spheres,
-                  strategy: Strategy) -> tuple[list[Decision], int]:
+                  strategy: Strategy, shared: Combinations | None = None
+                  ) -> tuple[list[Decision], int]:
     """Every member's decision on ``snap`` from the rows shared in ``view``; rows not heard
     (all, with no view: no sharing) are computed here. Returns the decisions and how many
-    rows had to be computed."""
+    rows were not heard (computed here, or by the member of this process whose combination of
+    the same inputs ``shared`` kept)."""
+    heard = [view.plan(vid, snap.time_s) if view is not None else None for vid in snap.ids]
+    key = None if shared is None else _digest(planner, snap, heard, obstacles, strategy)
+    result = shared.get(key) if shared is not None else None
+    if result is None:
+        result = _combine(planner, snap, heard, obstacles, strategy)
+        if shared is not None:
+            shared.put(key, result)
+    return result
+
+
+def _combine(planner: Planner, snap: Snapshot, heard: list[PlanRow | None], obstacles: Spheres,
+             strategy: Strategy) -> tuple[list[Decision], int]:
     rows: list[PlanRow] = []
-    recomputed = 0
-    for i, vid in enumerate(snap.ids):
-        row = view.plan(vid, snap.time_s) if view is not None else None
+    for i, row in enumerate(heard):
         if row is None:
             feasible, index, ok = evaluate_member(planner, snap.state, i, obstacles, strategy)
             row = PlanRow(feasible, index, ok)
-            recomputed += 1
         rows.append(row)
     decisions = decide_formation_shared(planner, snap.state, np.array([r.feasible for r in rows]),
                                         [(r.index, r.ok) for r in rows], obstacles, strategy)
-    return decisions, recomputed
+    return decisions, sum(row is None for row in heard)
+
+
+def _digest(planner: Planner, snap: Snapshot, heard: list[PlanRow | None], obstacles: Spheres,
+            strategy: Strategy) -> bytes:
+    """Everything a combination depends on, bit for bit."""
+    h = hashlib.blake2b(digest_size=20)
+    h.update(repr((planner.params, strategy, snap.time_s, snap.ids)).encode())
+    s = snap.state
+    for array in (s.position_ned_m, s.velocity_ned_mps, s.target_ned_m, s.age_s, s.accel_ned_mps2,
+                  obstacles.centre_ned_m, obstacles.velocity_ned_mps, obstacles.radius_m,
+                  obstacles.age_s, obstacles.cooperative):
+        h.update(b"-" if array is None else np.ascontiguousarray(array).tobytes())
+        h.update(b"|")
+    for row in heard:
+        h.update(b"?" if row is None else
+                 row.feasible.tobytes() + repr((row.index, row.ok)).encode())
+    return h.digest()
+
+
+class Combinations:
+    """The combinations the members of one process computed lately, by the digest of their
+    inputs (the newest ``keep``; a formation combines one snapshot per tick)."""
+
+    def __init__(self, keep: int = 8) -> None:
+        self.keep = keep
+        #: Combinations taken from another member / computed (for benchmarks and tests).
+        self.hits = self.misses = 0
+        self._kept: OrderedDict[bytes, tuple[list[Decision], int]] = OrderedDict()
+
+    def get(self, key: bytes) -> tuple[list[Decision], int] | None:
+        result = self._kept.get(key)
+        self.hits += result is not None
+        self.misses += result is None
+        return result
+
+    def put(self, key: bytes, result: tuple[list[Decision], int]) -> None:
+        self._kept[key] = result
+        while len(self._kept) > self.keep:
+            self._kept.popitem(last=False)

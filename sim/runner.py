@@ -83,6 +83,8 @@ class RunOptions:
     #: Join the Zenoh router already running there (another fleet's airspace) instead of
     #: starting one of our own; None: our own router on a free port.
     connect: str | None = None
+    #: Vehicles flown by one companion process (each still its own MAVSDK link and daemon).
+    vehicles_per_process: int = 1
 
 
 class LiveRun:
@@ -91,6 +93,9 @@ class LiveRun:
     def __init__(self, scenario: Scenario, out_dir: Path, options: RunOptions = RunOptions()) -> None:
         self.scenario, self.out_dir, self.opt = scenario, Path(out_dir), options
         self.ids = [v.id for v in scenario.vehicles]
+        if options.vehicles_per_process < 1:
+            raise ScenarioError(f"vehicles_per_process must be at least 1, got "
+                                f"{options.vehicles_per_process}")
         if max(self.ids) > MAX_VEHICLE_ID:
             raise ScenarioError(f"{scenario.name}: a live flight needs vehicle ids <= "
                                 f"{MAX_VEHICLE_ID} (vehicle i is MAVLink sysid i+1) - at `$.vehicles`")
@@ -180,10 +185,27 @@ class LiveRun:
                                  "--log-level", "WARNING",
                                  *(f"--param={k}={v}" for k, v in self.opt.emulator_params.items())])
 
+    def companion_groups(self) -> dict[str, list[int]]:
+        """Companion process name -> the vehicles it flies: ``companion_ID`` one each, or with
+        ``vehicles_per_process`` K > 1 ``companions_FIRST-LAST``, K consecutive vehicles each."""
+        k = self.opt.vehicles_per_process
+        if k == 1:
+            return {f"companion_{v}": [v] for v in self.ids}
+        packs = [self.ids[i:i + k] for i in range(0, len(self.ids), k)]
+        return {f"companions_{p[0]}-{p[-1]}": p for p in packs}
+
+    def companion_of(self, vehicle: int) -> str:
+        """The name of the companion process that flies ``vehicle``."""
+        return next(name for name, ids in self.companion_groups().items() if vehicle in ids)
+
     def start_companion(self, vehicle: int) -> None:
-        self._spawn(f"companion_{vehicle}", [sys.executable, "-m", "companion.cli", "run",
-                                             "--config", str(self.fleet_file),
-                                             "--vehicle", str(vehicle)])
+        """(Re)start the companion process of ``vehicle`` (with its pack, if packed)."""
+        name = self.companion_of(vehicle)
+        ids = self.companion_groups()[name]
+        which = ["--vehicle", str(ids[0])] if len(ids) == 1 else \
+            ["--vehicles", ",".join(str(v) for v in ids)]
+        self._spawn(name, [sys.executable, "-m", "companion.cli", "run",
+                           "--config", str(self.fleet_file), *which])
 
     def start_mission(self) -> None:
         o = self.opt
@@ -197,15 +219,16 @@ class LiveRun:
             *(["--show"] if o.show else [])], stdout_to_terminal=o.show)
 
     def kill_companion(self, vehicle: int) -> None:
-        """SIGKILL, as a crash: no offboard stop, so the vehicle's PX4 must fail over."""
-        self._kill(f"companion_{vehicle}")
+        """SIGKILL, as a crash: no offboard stop, so the vehicle's PX4 must fail over (packed:
+        every vehicle of its process)."""
+        self._kill(self.companion_of(vehicle))
 
     def freeze_companion(self, vehicle: int) -> None:
-        """SIGSTOP, as a hung process: its token stays, its states stop."""
-        _signal(self.children[f"companion_{vehicle}"], signal.SIGSTOP)
+        """SIGSTOP, as a hung process: its token stays, its states stop (packed: its process's)."""
+        _signal(self.children[self.companion_of(vehicle)], signal.SIGSTOP)
 
     def thaw_companion(self, vehicle: int) -> None:
-        _signal(self.children[f"companion_{vehicle}"], signal.SIGCONT)
+        _signal(self.children[self.companion_of(vehicle)], signal.SIGCONT)
 
     def _kill(self, name: str) -> None:
         child = self.children.pop(name)
@@ -263,8 +286,8 @@ class LiveRun:
             self.session.declare_subscriber(self.keys.everything, self._on_sample)
             self.start_emulator()
             time.sleep(0.5)
-            for vid in self.ids:
-                self.start_companion(vid)
+            for ids in self.companion_groups().values():
+                self.start_companion(ids[0])
             self.start_mission()
             self._watch()
         except (RunnerStopped, KeyboardInterrupt) as exc:

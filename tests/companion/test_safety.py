@@ -149,7 +149,7 @@ async def test_own_liveliness_token_is_no_neighbour(caplog) -> None:
         d._on_alive(str(d.cfg.vehicle_id), True)
         d._on_alive("3", True)
     joined = [r for r in caplog.records if r.getMessage() == "neighbour_joined"]
-    assert [r.fields["vehicle"] for r in joined] == ["3"]  # type: ignore[attr-defined]
+    assert [r.fields["neighbour"] for r in joined] == ["3"]  # type: ignore[attr-defined]
 
 
 async def test_a_landing_still_under_way_at_shutdown_is_cancelled_and_awaited() -> None:

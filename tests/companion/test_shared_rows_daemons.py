@@ -14,6 +14,7 @@ from tests.companion.test_safety import EXAMPLE, FakeBus, FakeLink
 
 from companion.config import load_config
 from companion.link import FrameMap
+from companion.plans import Combinations
 
 PERIOD_S = 0.05
 
@@ -26,8 +27,9 @@ class Clock:
         return self.now_s
 
 
-def member(vehicle: int) -> tuple[Daemon, FakeLink, FakeBus]:
-    d = Daemon(load_config(EXAMPLE, vehicle))
+def member(vehicle: int, combinations: Combinations | None = None
+           ) -> tuple[Daemon, FakeLink, FakeBus]:
+    d = Daemon(load_config(EXAMPLE, vehicle), combinations)
     link, bus = FakeLink(), FakeBus(d.cfg.fleet.name)
     d.link, d.bus = link, bus  # type: ignore[assignment]
     d.frame = FrameMap(np.zeros(3))
@@ -35,10 +37,11 @@ def member(vehicle: int) -> tuple[Daemon, FakeLink, FakeBus]:
     return d, link, bus
 
 
-async def test_members_share_rows_ahead_and_agree_on_every_snapshot(monkeypatch) -> None:
+async def fly(monkeypatch, combinations: Combinations | None = None) -> list[DecisionMsg]:
+    """30 ticks of the two members; their decisions as published."""
     clock = Clock()
     monkeypatch.setattr("companion.daemon.time.time", clock)
-    daemons = [member(0), member(1)]
+    daemons = [member(0, combinations), member(1, combinations)]
     position = {0: np.array([0.0, 0.0, -10.0]), 1: np.array([0.0, 10.0, -10.0])}
     velocity = np.array([6.0, 0.0, 0.0])
     decisions: list[DecisionMsg] = []
@@ -59,6 +62,11 @@ async def test_members_share_rows_ahead_and_agree_on_every_snapshot(monkeypatch)
                         other._on_state(key, payload)
                 elif isinstance(payload, DecisionMsg):
                     decisions.append(payload)
+    return decisions
+
+
+async def test_members_share_rows_ahead_and_agree_on_every_snapshot(monkeypatch) -> None:
+    decisions = await fly(monkeypatch)
     flying = [m for m in decisions if m.basis == "formation"]
     assert len(flying) >= 50  # the first ticks wait for the snapshot to fill
     late = [m for m in flying if m.snapshot_t_s > flying[0].snapshot_t_s + 2 * PERIOD_S]
@@ -68,3 +76,16 @@ async def test_members_share_rows_ahead_and_agree_on_every_snapshot(monkeypatch)
         by_snapshot.setdefault(round(m.snapshot_t_s, 3), set()).add(tuple(m.common_accel_ned_mps2))
     assert all(len(accels) == 1 for accels in by_snapshot.values())
     assert all(m.group_size == 2 for m in flying)
+
+
+async def test_members_of_one_process_share_the_combination_and_decide_the_same(monkeypatch) -> None:
+    """With one Combinations for both (two daemons of one process), the second member of each
+    snapshot takes the first's combination, and every decision is what it was unshared."""
+    alone = await fly(monkeypatch)
+    combinations = Combinations()
+    shared = await fly(monkeypatch, combinations)
+    flying = sum(m.basis == "formation" for m in shared)
+    assert flying >= 50 and combinations.hits + combinations.misses == flying
+    assert combinations.hits >= flying // 2 - 2  # at most the first snapshots differ
+    assert [(m.id, m.accel_ned_mps2, m.common_accel_ned_mps2, m.basis) for m in shared] == \
+        [(m.id, m.accel_ned_mps2, m.common_accel_ned_mps2, m.basis) for m in alone]

@@ -1,0 +1,223 @@
+"""Benchmark: where a live fleet's CPU goes, per process kind (emulator, router, companion
+processes, mission control, the runner itself), hovering at the start and flying.
+
+Run: .venv/bin/python benchmarks/bench_fleet_cpu.py N [--vehicles-per-process K]
+
+Flies ``bench_fleet.py``'s line abreast of N vehicles under ``fleet-sim run`` and samples every
+descendant process's CPU time from /proc once a second. Printed per kind: the CPU used, in % of
+one core (this machine has two), summed over the processes of that kind and per process, in two
+windows: *flying* (scenario t = 1-15 s: the line crosses the obstacle) and *holding* (10 s
+after the scenario's end: every vehicle arrived, holding its slot in formation and still
+deciding every tick). "n" is how many processes of that kind were alive.
+
+``--profile-s S`` also records the first companion process with py-spy for S seconds from
+t = 2 s and prints where its samples went (MAVSDK, Zenoh and the bus, decoding, the decision,
+logging, the asyncio loop, the rest), by the innermost frame of those groups in each stack.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import threading
+import time
+from collections import defaultdict
+from pathlib import Path
+import tempfile
+
+from bench_fleet import line_abreast
+from sim.runner import LiveRun, RunOptions
+
+TICKS_S = os.sysconf("SC_CLK_TCK")
+#: The windows, in scenario time (the go is t = 0); holding follows the 20 s scenario.
+FLYING_S, HOLDING_S, EXTRA_S = (1.0, 15.0), (21.0, 30.0), 10.0
+#: Stack frames (file path parts) by what they are, most specific first.
+GROUPS = [("decision", ("avoidance.py", "plans.py", "fleetview.py")),
+          ("decoding", ("schema.py", "msgspec")),
+          ("logging", ("logging/", "logs.py")),
+          ("zenoh/bus", ("zenoh", "bus.py", "buslink.py")),
+          ("mavsdk", ("mavsdk",)),
+          ("asyncio loop", ("asyncio/", "selectors.py", "threading.py", "concurrent/"))]
+
+
+def _kind(cmdline: str) -> str | None:
+    if "sim.emulator" in cmdline:
+        return "emulator"
+    if " router " in f" {cmdline} ":
+        return "router"
+    if "companion.cli" in cmdline:
+        return "companion"
+    if " mission " in f" {cmdline} ":
+        return "mission"
+    return None
+
+
+def _descendants(root: int) -> list[int]:
+    children: dict[int, list[int]] = defaultdict(list)
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                fields = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            children[int(fields[1])].append(int(entry))
+    out, todo = [], [root]
+    while todo:
+        pid = todo.pop()
+        for child in children.get(pid, []):
+            out.append(child)
+            todo.append(child)
+    return out
+
+
+def _sample() -> dict[int, tuple[str, float]]:
+    """pid -> (kind, CPU seconds so far) for every classified descendant, and the runner."""
+    result = {}
+    me = os.getpid()
+    for pid in [me, *_descendants(me)]:
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        kind = "runner" if pid == me else _kind(cmd)
+        if kind is not None:
+            result[pid] = (kind, (int(fields[11]) + int(fields[12])) / TICKS_S)
+    return result
+
+
+def _threads(pid: int) -> dict[str, float]:
+    """Thread name -> CPU seconds so far, summed over the threads of that name."""
+    out: dict[str, float] = defaultdict(float)
+    try:
+        tasks = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return {}
+    for tid in tasks:
+        try:
+            head, tail = Path(f"/proc/{pid}/task/{tid}/stat").read_text().rsplit(")", 1)
+        except OSError:
+            continue
+        fields = tail.split()
+        name = "".join(c if not c.isdigit() else "#" for c in head.split("(", 1)[1])
+        out[name] += (int(fields[11]) + int(fields[12])) / TICKS_S
+    return out
+
+
+def _group(stack: str) -> str:
+    for frame in reversed(stack.split(";")):
+        for name, parts in GROUPS:
+            if any(p in frame for p in parts):
+                return name
+    return "other"
+
+
+class Sampler(threading.Thread):
+    def __init__(self, run: LiveRun, profile_s: float) -> None:
+        super().__init__(daemon=True)
+        self.live, self.profile_s = run, profile_s
+        self.samples: list[tuple[float, dict[int, tuple[str, float]]]] = []
+        self.stop = threading.Event()
+        self.profile: subprocess.Popen[bytes] | None = None
+        self.profile_file = Path(tempfile.mkstemp(suffix=".txt")[1])
+        #: (time, thread name -> CPU s) of the first companion process.
+        self.threads: list[tuple[float, dict[str, float]]] = []
+
+    def run(self) -> None:
+        while not self.stop.wait(1.0):
+            sample = _sample()
+            self.samples.append((time.time(), sample))
+            t0 = self.live.t0_s
+            companions = [p for p, (kind, _) in sample.items() if kind == "companion"]
+            if companions:
+                self.threads.append((time.time(), _threads(min(companions))))
+            if self.profile_s and self.profile is None and t0 and time.time() > t0 + 2.0:
+                pid = min(p for p, (kind, _) in sample.items() if kind == "companion")
+                self.profile = subprocess.Popen(
+                    [str(Path(sys.executable).parent / "py-spy"), "record", "--pid", str(pid), "--duration", str(int(self.profile_s)),
+                     "--format", "raw", "--threads", "--nonblocking", "--output",
+                     str(self.profile_file)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+    def thread_window(self, start_s: float, end_s: float) -> dict[str, float]:
+        """Thread name -> CPU % of one core of the first companion process in the window."""
+        inside = [s for s in self.threads if start_s <= s[0] <= end_s]
+        if len(inside) < 2:
+            return {}
+        (t_a, a), (t_b, b) = inside[0], inside[-1]
+        pct = {k: 100.0 * (b[k] - a.get(k, 0.0)) / (t_b - t_a) for k in b}
+        return dict(sorted(((k, v) for k, v in pct.items() if v >= 0.5), key=lambda kv: -kv[1]))
+
+    def profile_groups(self) -> dict[str, float]:
+        """Share of the profiled companion's samples per group (idle samples excluded)."""
+        if self.profile is None:
+            return {}
+        self.profile.wait()
+        counts: dict[str, int] = defaultdict(int)
+        for line in self.profile_file.read_text().splitlines():
+            stack, _, n = line.rpartition(" ")
+            if stack and n.isdigit():
+                counts[_group(stack)] += int(n)
+        total = sum(counts.values()) or 1
+        return {k: v / total for k, v in sorted(counts.items(), key=lambda kv: -kv[1])}
+
+    def window(self, start_s: float, end_s: float) -> dict[str, tuple[float, int]]:
+        """kind -> (CPU % of one core summed over the kind's processes, processes): each
+        process's CPU time between its first and last sample inside [start_s, end_s]."""
+        first: dict[int, tuple[float, str, float]] = {}
+        last: dict[int, tuple[float, float]] = {}
+        for t, sample in self.samples:
+            if start_s <= t <= end_s:
+                for pid, (kind, cpu) in sample.items():
+                    first.setdefault(pid, (t, kind, cpu))
+                    last[pid] = (t, cpu)
+        used: dict[str, float] = defaultdict(float)
+        count: dict[str, int] = defaultdict(int)
+        for pid, (t_a, kind, cpu_a) in first.items():
+            t_b, cpu_b = last[pid]
+            if t_b - t_a >= 2.0:
+                used[kind] += 100.0 * (cpu_b - cpu_a) / (t_b - t_a)
+                count[kind] += 1
+        return {k: (used[k], count[k]) for k in used}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("n", type=int)
+    parser.add_argument("--vehicles-per-process", type=int, default=1)
+    parser.add_argument("--profile-s", type=float, default=0.0)
+    args = parser.parse_args()
+    options = RunOptions(extra_time_s=EXTRA_S, vehicles_per_process=args.vehicles_per_process)
+    with tempfile.TemporaryDirectory() as out:
+        run = LiveRun(line_abreast(args.n), Path(out), options)
+        sampler = Sampler(run, args.profile_s)
+        sampler.start()
+        started = time.time()
+        result = run.run()
+    sampler.stop.set()
+    live = result["live"]
+    go = run.t0_s or 0.0
+    windows = [("flying", FLYING_S), ("holding", HOLDING_S)] if run.t0_s else \
+        [("positioning (no go)", (started + 30.0, time.time() - 5.0))]
+    taken = live["decisions"] / live["decisions_expected"] if live.get("decisions_expected") else 0
+    print(f"N = {args.n}, vehicles per process {options.vehicles_per_process}: ticks taken "
+          f"{taken:.1%}, latency p99 {live.get('latency_ms', {}).get('p99')} ms, collisions "
+          f"{result.get('collisions')}, arrived {result.get('all_arrived')}, load "
+          f"{os.getloadavg()[0]:.2f}" + ("" if run.t0_s else ", no go"))
+    print(f"{'kind':10s} {'window':8s} {'n':>3s} {'CPU % total':>11s} {'% per process':>13s}")
+    for name, (a, b) in windows:
+        for kind, (pct, n) in sorted(sampler.window(go + a, go + b).items()):
+            print(f"{kind:10s} {name:8s} {n:3d} {pct:11.1f} {pct / n:13.1f}")
+    for name, (a, b) in windows:
+        threads = sampler.thread_window(go + a, go + b)
+        print(f"first companion process's threads, {name}, CPU %: "
+              + ", ".join(f"{k} {v:.1f}" for k, v in threads.items()))
+    groups = sampler.profile_groups()
+    if groups:
+        print("first companion process, py-spy samples: "
+              + ", ".join(f"{k} {v:.0%}" for k, v in groups.items()))
+
+
+if __name__ == "__main__":
+    main()

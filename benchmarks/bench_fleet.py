@@ -1,6 +1,7 @@
 """Benchmark: how many vehicles this machine flies at 20 Hz (real processes, emulated PX4s).
 
-Run: .venv/bin/python benchmarks/bench_fleet.py [N ...]   (default 5 8 10 12 15)
+Run: .venv/bin/python benchmarks/bench_fleet.py [--vehicles-per-process K] [N ...]
+     (default 5 8 10 12 15; K: ``fleet-sim run``'s default, vehicles per companion process)
 
 For each N, a line-abreast formation (6 m apart) flies 60 m north at 10 m altitude through one
 crossing obstacle under ``fleet-sim run`` (one emulator process, N companion processes, the
@@ -20,7 +21,7 @@ import tempfile
 from pathlib import Path
 
 from companion.scenario import (Limits, ObstacleSpec, Scenario, ScenarioInfo, VehicleSpec)
-from sim.runner import run_live
+from sim.runner import DEFAULT_VEHICLES_PER_PROCESS, RunOptions, run_live
 
 
 def line_abreast(n: int) -> Scenario:
@@ -35,13 +36,15 @@ def line_abreast(n: int) -> Scenario:
                                 velocity=(0.0, -4.0, 0.0))])
 
 
-def main(counts: list[int]) -> None:
+def main(counts: list[int], per_process: int = DEFAULT_VEHICLES_PER_PROCESS) -> None:
+    print(f"vehicles per companion process: {per_process}")
     print(" N  ticks taken  latency median  latency p99  compute p99  collisions  arrived"
           "  agreement  individual  rows recomputed  load before")
     for n in counts:
         load = os.getloadavg()[0]  # something else running would make the numbers worse
         with tempfile.TemporaryDirectory() as out:
-            result = run_live(line_abreast(n), Path(out))
+            result = run_live(line_abreast(n), Path(out),
+                              RunOptions(vehicles_per_process=per_process))
         live = result["live"]
         if not live["decisions_expected"]:
             print(f"{n:2d}  no flight: {result['faults']}", flush=True)
@@ -58,4 +61,8 @@ def main(counts: list[int]) -> None:
 
 
 if __name__ == "__main__":
-    main([int(a) for a in sys.argv[1:]] or [5, 8, 10, 12, 15])
+    args = sys.argv[1:]
+    k = DEFAULT_VEHICLES_PER_PROCESS
+    if args[:1] == ["--vehicles-per-process"]:
+        k, args = int(args[1]), args[2:]
+    main([int(a) for a in args] or [5, 8, 10, 12, 15], k)

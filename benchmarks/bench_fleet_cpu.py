@@ -187,9 +187,11 @@ def main() -> None:
     parser.add_argument("n", type=int)
     parser.add_argument("--vehicles-per-process", type=int, default=1)
     parser.add_argument("--profile-s", type=float, default=0.0)
+    parser.add_argument("--out", help="keep the flight's outputs and logs here")
     args = parser.parse_args()
     options = RunOptions(extra_time_s=EXTRA_S, vehicles_per_process=args.vehicles_per_process)
-    with tempfile.TemporaryDirectory() as out:
+    with tempfile.TemporaryDirectory() as tmp:
+        out = args.out or tmp
         run = LiveRun(line_abreast(args.n), Path(out), options)
         sampler = Sampler(run, args.profile_s)
         sampler.start()

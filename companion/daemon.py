@@ -241,7 +241,7 @@ class Daemon:
 
     def _own_fleet_state(self) -> tuple[float, np.ndarray, np.ndarray] | None:
         own = self.link.own
-        if own is None:
+        if own is None or self.frame is None:  # stopped during setup, before the frame map
             return None
         return own.t_s, own.position_ned_m + self.frame.offset_ned_m, own.velocity_ned_mps
 

@@ -44,6 +44,19 @@ def _mavsdk_line(level: LogLevel, message: str, file: str | None, line: int) -> 
     event(mavsdk_log, "mavsdk", _MAVSDK_LEVELS.get(level, logging.INFO), message=message,
           where=f"{file}:{line}" if file else None)
     return True
+_mavsdk_log_routed = False
+
+
+def _route_mavsdk_log() -> None:
+    """MAVSDK's log into ours, once per process: it keeps one C callback, and replacing it
+    frees the previous one while MAVSDK's threads may still call it (a process flying several
+    vehicles crashed with SIGSEGV when each link subscribed its own)."""
+    global _mavsdk_log_routed
+    if not _mavsdk_log_routed:
+        log_subscribe(_mavsdk_line)
+        _mavsdk_log_routed = True
+
+
 #: Streams of PX4's onboard link that the companion never reads once it flies (setup reads
 #: GLOBAL_POSITION_INT for the frame map): ATTITUDE 100 Hz, ATTITUDE_QUATERNION 50,
 #: GLOBAL_POSITION_INT 50, ODOMETRY 30, ALTITUDE 10, GPS_RAW_INT 10, VFR_HUD 10,
@@ -138,7 +151,7 @@ class VehicleLink:
 
     @classmethod
     async def connect(cls, url: str, timeout_s: float) -> VehicleLink:
-        log_subscribe(_mavsdk_line)
+        _route_mavsdk_log()
         sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
         await sdk.add_any_connection(url)
         system = await sdk.first_autopilot(timeout_s=timeout_s)

@@ -29,6 +29,7 @@ from . import replay as replay_cli
 from . import router as router_cli
 from .emulator import cli as emulator_cli
 from .progress import progress_bar
+from .runner import DEFAULT_VEHICLES_PER_PROCESS
 
 
 def _print_wrote(out: str, with_figures: str, without_figures: str) -> None:
@@ -79,6 +80,16 @@ def _offline(args: argparse.Namespace) -> int:
     return 0 if summary["collisions"] == 0 and summary["all_arrived"] else 1
 
 
+def _vehicles_per_process(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if not 1 <= value <= 255:
+        raise argparse.ArgumentTypeError(f"must be in [1, 255], got {value}")
+    return value
+
+
 def _run(args: argparse.Namespace) -> int:
     from .runner import RunOptions, run_live
 
@@ -86,7 +97,7 @@ def _run(args: argparse.Namespace) -> int:
     options = RunOptions(obstacle_rate_hz=args.obstacle_rate_hz,
                          obstacle_delay_s=args.obstacle_delay_s,
                          avoidance=False if args.no_avoidance else None, show=args.show,
-                         connect=args.connect)
+                         connect=args.connect, vehicles_per_process=args.vehicles_per_process)
     summary = run_live(scenario, Path(args.out), options)
     brief = {k: summary[k] for k in ("scenario", "collisions", "min_obstacle_clearance_m",
                                      "min_separation_m", "all_arrived")}
@@ -155,6 +166,11 @@ def build_parser() -> argparse.ArgumentParser:
                      help="join the Zenoh router running there (e.g. `fleet-sim router --listen "
                      "tcp/127.0.0.1:7447`), so several fleets share one airspace and avoid each "
                      "other; default: a router of this flight's own on a free port")
+    run.add_argument("--vehicles-per-process", type=_vehicles_per_process, metavar="K",
+                     default=DEFAULT_VEHICLES_PER_PROCESS,
+                     help="vehicles each companion process flies (`companion run --vehicles`; "
+                     f"each its own daemon and MAVLink link); default {DEFAULT_VEHICLES_PER_PROCESS}, "
+                     "as measured on 2 cores (README \"How many vehicles fit\"); 1: one process each")
     run.set_defaults(func=_run)
     router = sub.add_parser("router", help="a standalone Zenoh router for a fleet's bus")
     router_cli.add_arguments(router)

@@ -111,3 +111,16 @@ async def test_a_raising_handler_is_counted_and_the_other_handlers_get_every_sam
         assert bus.handler_failed.count == 10
     finally:
         bus.close()
+
+
+def test_run_takes_one_vehicle_or_a_list_and_a_bad_list_exits_2(capsys) -> None:
+    from companion.cli import build_parser
+
+    parser = build_parser()
+    assert parser.parse_args(["run", "--config", "f", "--vehicles", "0-2,5"]).vehicles == [0, 1, 2, 5]
+    for argv in (["run", "--config", "f"], ["run", "--config", "f", "--vehicles", "3-1"],
+                 ["run", "--config", "f", "--vehicle", "1", "--vehicles", "0-1"]):
+        with pytest.raises(SystemExit) as exit_:
+            parser.parse_args(argv)
+        assert exit_.value.code == 2
+    assert "low to high" in capsys.readouterr().err

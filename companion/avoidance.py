@@ -1,6 +1,7 @@
 """The avoidance core: 3-D velocity obstacles and acceleration selection (Wang & Hu).
 
-Pure numpy, no I/O, no clocks: arrays in, :class:`Decision` out. The companion daemon, the
+Pure numpy (and its hot loops compiled, :mod:`companion.kernels`), no I/O, no clocks: arrays
+in, :class:`Decision` out. The companion daemon, the
 MAVLink emulator's scenario runner and the offline simulator all call this module; nothing
 re-implements it. All vectors are local NED (north, east, down) in metres, m/s and m/s².
 
@@ -56,6 +57,8 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from . import kernels
+
 __all__ = ["WRONG_SIDE_RADII", "AvoidanceParams", "Decision", "Evaluation", "FormationState",
            "Part", "Planner", "Spheres", "Strategy", "acceleration_grid", "confirm",
            "confirm_evaluated", "decide_formation", "engaged_obstacle", "extrapolate",
@@ -67,8 +70,6 @@ Strategy = Literal["keep", "split", "independent"]
 
 #: A cooperative vehicle's cone is widened to this many radii on the side it should not pass.
 WRONG_SIDE_RADII = 2.0
-#: Candidates x spheres tested at once: bounds the temporaries to ~2-6 MB, reused by the allocator.
-_CHUNK_ELEMENTS = 1 << 19
 _UP_NED = np.array([0.0, 0.0, -1.0])
 
 
@@ -372,7 +373,8 @@ class Planner:
     Speed: A_u is a tensor product of three axes, so every per-axis term (next velocity, the
     stopping point, a cone's ``a·l``) is computed on 3 x n samples and summed by broadcasting;
     spheres that no candidate's velocity can reach this step are dropped before the grid is
-    tested (:meth:`_prune`, lossless); pairs are tested in chunks of ~1 MB.
+    tested (lossless); the loops over candidates x cones are compiled
+    (:mod:`companion.kernels`).
     """
 
     def __init__(self, params: AvoidanceParams) -> None:
@@ -383,6 +385,7 @@ class Planner:
         self._axes_dt = [a * params.decision_dt_s for a in _axes(params)]
         self._ax_dt = np.stack(self._axes_dt)  # (3, n)
         a_dt = self.accels * params.decision_dt_s
+        self._a_dt = np.ascontiguousarray(a_dt)
         self._basis = np.vstack([a_dt.T, np.ones(len(a_dt)),
                                  np.einsum("kj,kj->k", a_dt, a_dt)]).astype(np.float32)  # (5, K)
         self._half_inv_brake = 0.5 / self._brake_mps2
@@ -505,7 +508,7 @@ class Planner:
     def _own(self, pos: Vec, vel: Vec, tgt: Vec) -> tuple[NDArray[np.bool_], Vec]:
         """Speed and altitude limits, and the target cost, of every candidate: two (V, K).
 
-        Per axis on the n samples (V, 3, n), then summed over the grid by broadcasting.
+        Per axis on the n samples (V, 3, n), then summed over the grid (:func:`kernels.own_grid`).
         """
         p = self.params
         dt = p.decision_dt_s
@@ -516,21 +519,19 @@ class Planner:
         d *= d
         v_next *= v_next
         v = len(pos)
-        cost = np.sqrt(d[:, 0, :, None, None] + d[:, 1, None, :, None] + d[:, 2, None, None, :])
         n = p.accel_samples_per_axis
-        ok = np.ones((v, n, n, n), dtype=bool)
         speed = np.sqrt(np.einsum("vj,vj->v", vel, vel))
         # Skipped (exactly) when no candidate can reach a limit: |v'| is within |v| ± reach.
-        if np.any(speed + self._reach_mps >= p.v_max_mps) or (
-                p.v_min_mps > 1e-9 and np.any(speed - self._reach_mps <= p.v_min_mps)):
-            speed_sq = (v_next[:, 0, :, None, None] + v_next[:, 1, None, :, None]
-                        + v_next[:, 2, None, None, :])
-            ok &= speed_sq <= (p.v_max_mps + 1e-9) ** 2
-            if p.v_min_mps > 1e-9:
-                ok &= speed_sq >= (p.v_min_mps - 1e-9) ** 2
+        check_speed = bool(np.any(speed + self._reach_mps >= p.v_max_mps) or (
+            p.v_min_mps > 1e-9 and np.any(speed - self._reach_mps <= p.v_min_mps)))
         if self._altitude_limited and self._near_altitude_limit(pos, vel):
-            ok &= (self._vertical_violation(pos, vel)[:, :n] == 0.0)[:, None, None, :]
-        ok, cost = ok.reshape(v, -1), cost.reshape(v, -1)
+            vertical_ok = self._vertical_violation(pos, vel)[:, :n] == 0.0
+        else:
+            vertical_ok = np.ones((v, n), dtype=bool)
+        ok, cost = np.empty((v, n ** 3), dtype=bool), np.empty((v, n ** 3))
+        kernels.own_grid(d, v_next, np.ascontiguousarray(vertical_ok), (p.v_max_mps + 1e-9) ** 2,
+                         (p.v_min_mps - 1e-9) ** 2 if p.v_min_mps > 1e-9 else -np.inf,
+                         check_speed, ok, cost)
         if not self._extra_zero:
             return ok, cost
         # The zero candidate of an even grid: the vehicle's own velocity.
@@ -605,55 +606,21 @@ class Planner:
         if coop.any():
             rel[coop] *= 0.5  # v - (v + v_o)/2
         pairs = _Pairs(vehicle, offset, rel, radius, coop)
-        horizon = self.params.vehicle_horizon_s
-        if horizon is not None and coop.any():  # the rule of vehicle_horizon_s, not pruning
-            pairs = pairs.take(np.flatnonzero(~coop | (self._earliest_contact_s(pairs) <= horizon)))
-        if prune and len(pairs):
-            pairs = pairs.take(np.flatnonzero(self._reachable(pairs)))
+        if len(pairs):
+            # The rule of vehicle_horizon_s (not pruning), then the lossless pruning: see
+            # companion.kernels.keep_pairs for why a dropped pair cannot constrain a candidate.
+            p = self.params
+            keep = kernels.keep_pairs(
+                np.ascontiguousarray(offset, dtype=float), np.ascontiguousarray(rel, dtype=float),
+                np.ascontiguousarray(radius, dtype=float), np.ascontiguousarray(coop, dtype=bool),
+                self._reach_mps, WRONG_SIDE_RADII,
+                np.inf if p.vehicle_horizon_s is None else p.vehicle_horizon_s,
+                np.inf if p.horizon_s is None else p.horizon_s, prune)
+            if not keep.all():
+                pairs = pairs.take(np.flatnonzero(keep))
         if v_count == 1:
             return pairs, np.array([0, len(pairs)])
         return pairs, np.searchsorted(pairs.vehicle, np.arange(v_count + 1))
-
-    def _reachable(self, pairs: _Pairs) -> NDArray[np.bool_]:
-        """Lossless pruning: False for a pair no candidate's velocity can bring into its cone.
-
-        Every candidate's relative velocity lies in the ball of radius ``reach`` (the box's
-        corner times Δt) around ``rel``; the ball meets the cone (half-angle β, widened for
-        the side rule of cooperative spheres, whose vertical deviation is not counted, so
-        ``rel`` without it) only if the angle between ``rel`` and the line of sight is under β
-        plus the ball's angular radius. Inside the sphere, or with the apex
-        inside the ball, the pair is kept. With ``horizon_s``, a sphere no candidate reaches
-        within it is dropped too.
-        """
-        reach = self._reach_mps * (1.0 + 1e-9) + 1e-12
-        l_sq = np.einsum("pj,pj->p", pairs.offset, pairs.offset)
-        rel = pairs.rel
-        sided = pairs.cooperative & _sided(pairs.offset) if pairs.cooperative.any() else None
-        if sided is not None and sided.any():  # the side rule credits no vertical deviation: test without it
-            right = _cross(pairs.offset[sided], _UP_NED)
-            up = _cross(right, pairs.offset[sided])
-            up /= np.maximum(np.linalg.norm(up, axis=1), 1e-300)[:, None]
-            rel = rel.copy()
-            rel[sided] -= np.einsum("pj,pj->p", rel[sided], up)[:, None] * up
-        c_sq = np.einsum("pj,pj->p", rel, rel)
-        radius = (np.where(pairs.cooperative, WRONG_SIDE_RADII * pairs.radius, pairs.radius)
-                  if sided is not None else pairs.radius)
-        r_sq = radius * radius
-        # cos φ > cos(β + δ), times |l||c|: sin β = r/|l|, sin δ = reach/|c|.
-        bound = (np.sqrt(np.maximum(l_sq - r_sq, 0.0) * np.maximum(c_sq - reach * reach, 0.0))
-                 - radius * reach)
-        keep = ((l_sq <= r_sq) | (c_sq <= reach * reach)
-                | (np.einsum("pj,pj->p", rel, pairs.offset) > bound - 1e-9 * (l_sq + c_sq) - 1e-12))
-        if self.params.horizon_s is not None:
-            keep &= self._earliest_contact_s(pairs) <= self.params.horizon_s
-        return keep
-
-    def _earliest_contact_s(self, pairs: _Pairs) -> Vec:
-        """A lower bound on any candidate's time to reach each pair's sphere: gap / (|rel| +
-        reach), half that for a cooperative pair (whose relative velocity is twice ``rel``)."""
-        gap = np.sqrt(np.einsum("pj,pj->p", pairs.offset, pairs.offset)) - pairs.radius
-        speed = np.sqrt(np.einsum("pj,pj->p", pairs.rel, pairs.rel)) + self._reach_mps
-        return gap / np.where(pairs.cooperative, 2.0 * speed, speed) - 1e-9
 
     def _cones(self, pairs: _Pairs, starts: NDArray[np.intp]) -> tuple[NDArray[np.bool_],
                                                                     NDArray[np.bool_]]:
@@ -662,72 +629,72 @@ class Planner:
         k = len(self.accels)
         blocked = np.zeros((v_count, k), dtype=bool)
         wrong = np.zeros((v_count, k), dtype=bool)
-        step = max(1, _CHUNK_ELEMENTS // k)
-        for lo in range(0, len(pairs), step):
-            chunk = pairs.take(np.arange(lo, min(lo + step, len(pairs))))
-            inside, side = self._chunk_cones(chunk)
-            rows, first = np.unique(chunk.vehicle, return_index=True)
-            blocked[rows] |= _segment_any(inside, first)
-            if side is not None:
-                wrong[rows] |= _segment_any(side, first)
+        if self.params.horizon_s is not None:  # the cones cut at horizon_s, float64, no side rule
+            for row in range(v_count):
+                if starts[row + 1] > starts[row]:
+                    blocked[row] = self._row_times(pairs, starts, row, self._a_dt) <= self.params.horizon_s
+            return blocked, wrong
+        coeff, kind, widen = self._cone_coefficients(pairs)
+        kernels.cone_flags(np.ascontiguousarray(pairs.vehicle, dtype=np.intp), kind, coeff, widen,
+                           self._basis, blocked, wrong)
         return blocked, wrong
 
-    def _along(self, pairs: _Pairs, *directions: Vec) -> list[Vec]:
-        """``(rel + a·Δt)·d`` for every candidate of every pair, per direction: (P, K) float32.
+    def _cone_coefficients(self, pairs: _Pairs) -> tuple[NDArray[np.float32], NDArray[np.int8],
+                                                          NDArray[np.float32]]:
+        """Each pair's cone as three float32 rows ``(d, rel·d, e)``, each a linear form on the
+        basis ``[a·Δt, 1, |a·Δt|²]`` (5, K), which :func:`companion.kernels.cone_flags`
+        evaluates for every candidate: (3P, 5), the kind of each pair (0 plain, 1 sided) and
+        the sided pairs' widening (P,).
 
-        One matrix product with the basis ``[a·Δt, 1, |a·Δt|²]`` (5, K). float32: these only
-        decide on which side of a cone's surface a candidate lies, which a 1e-7 relative error
-        moves by micrometres (the radius margin is a metre)."""
-        p = len(pairs)
-        coeff = np.zeros((len(directions) * p, 5))
-        for i, d in enumerate(directions):
-            coeff[i * p:(i + 1) * p, :3] = d
-            coeff[i * p:(i + 1) * p, 3] = np.einsum("pj,pj->p", pairs.rel, d)
-        out = coeff.astype(np.float32) @ self._basis
-        return [out[i * p:(i + 1) * p] for i in range(len(directions))]
-
-    def _chunk_cones(self, pairs: _Pairs) -> tuple[NDArray[np.bool_], NDArray[np.bool_] | None]:
-        """(P, K): in the pair's cone; and (cooperative pairs) on the wrong side, or None."""
-        if self.params.horizon_s is not None:
-            return self._cones_with_horizon(pairs), None
+        float32: these only decide on which side of a cone's surface a candidate lies, which a
+        1e-7 relative error moves by micrometres (the radius margin is a metre)."""
+        n = len(pairs)
         l = pairs.offset
         l_sq = np.einsum("pj,pj->p", l, l)
         clear_sq = np.maximum(l_sq - pairs.radius ** 2, 0.0)
         sided = pairs.cooperative & _sided(l) & (l_sq > (WRONG_SIDE_RADII * pairs.radius) ** 2)
-        if not sided.any():
-            return self._plain_cones(pairs, l_sq, clear_sq), None
-        inside = np.empty((len(pairs), len(self.accels)), dtype=bool)
-        wrong = np.zeros_like(inside)
+        coeff = np.zeros((n, 3, 5))
+        widen = np.ones(n)
         plain = ~sided
         if plain.any():
-            inside[plain] = self._plain_cones(pairs.take(np.flatnonzero(plain)), l_sq[plain],
-                                              clear_sq[plain])
-        inside[sided], wrong[sided] = self._sided_cones(pairs.take(np.flatnonzero(sided)),
-                                                        l_sq[sided], clear_sq[sided])
-        return inside, wrong
+            coeff[plain, :2] = self._plain_rows(pairs.take(np.flatnonzero(plain)), l_sq[plain],
+                                                clear_sq[plain])
+        if sided.any():
+            coeff[sided], widen[sided] = self._sided_rows(pairs.take(np.flatnonzero(sided)),
+                                                          l_sq[sided], clear_sq[sided])
+        return (coeff.reshape(3 * n, 5).astype(np.float32), sided.astype(np.int8),
+                widen.astype(np.float32))
 
-    def _plain_cones(self, pairs: _Pairs, l_sq: Vec, clear_sq: Vec) -> NDArray[np.bool_]:
+    @staticmethod
+    def _plain_rows(pairs: _Pairs, l_sq: Vec, clear_sq: Vec) -> Vec:
         """Eq. 2.6 as ``(w·l)|w·l| > |w|²·max(|l|² - r², 0)``, which also holds inside the
-        sphere (any closing velocity): two rows of one matrix product, three passes."""
-        c = pairs.rel
-        coeff = np.empty((2 * len(pairs), 5))
-        n = len(pairs)
-        coeff[:n, :3] = pairs.offset
-        coeff[:n, 3] = np.einsum("pj,pj->p", c, pairs.offset)
-        coeff[:n, 4] = 0.0
-        coeff[n:, :3] = 2.0 * clear_sq[:, None] * c
-        coeff[n:, 3] = clear_sq * np.einsum("pj,pj->p", c, c)
-        coeff[n:, 4] = clear_sq
-        both = coeff.astype(np.float32) @ self._basis
-        closing, rhs = both[:n], both[n:]
-        signed = np.abs(closing)
-        signed *= closing
-        return signed > rhs
+        sphere (any closing velocity): rows ``w·l`` and ``|w|²·max(|l|² - r², 0)`` (P, 2, 5).
 
-    def _sided_cones(self, pairs: _Pairs, l_sq: Vec,
-                     clear_sq: Vec) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+        Inside the sphere only the sign of ``w·l`` counts, so there ``l`` is scaled by a power
+        of two to the order of 1: the same float32 bits times that power where float32 holds
+        ``l``, and the right sign where it does not (a vehicle 1e-110 m from a centre would
+        otherwise see ``l`` round to zero and every velocity as receding)."""
+        c, n = pairs.rel, len(pairs)
+        inside = clear_sq == 0.0
+        l = pairs.offset
+        if inside.any():
+            _, exponent = np.frexp(np.max(np.abs(l[inside]), axis=1))
+            l = l.copy()
+            l[inside] = np.ldexp(l[inside], -exponent[:, None])
+        rows = np.empty((n, 2, 5))
+        rows[:, 0, :3] = l
+        rows[:, 0, 3] = np.einsum("pj,pj->p", c, l)
+        rows[:, 0, 4] = 0.0
+        rows[:, 1, :3] = 2.0 * clear_sq[:, None] * c
+        rows[:, 1, 3] = clear_sq * np.einsum("pj,pj->p", c, c)
+        rows[:, 1, 4] = clear_sq
+        return rows
+
+    @staticmethod
+    def _sided_rows(pairs: _Pairs, l_sq: Vec, clear_sq: Vec) -> tuple[Vec, Vec]:
         """The reciprocal cone and side rule of two cooperative vehicles (line of sight not
-        vertical, farther than ``WRONG_SIDE_RADII`` radii).
+        vertical, farther than ``WRONG_SIDE_RADII`` radii): rows ``w_l·tan β``, ``w_right``,
+        ``w_away`` (P, 3, 5) and the widening (P,).
 
         Turning by the same yaw, two vehicles in a mirrored encounter swerve to opposite sides
         and their reciprocal halves add up; climbing, both climb and their halves cancel. So a
@@ -735,7 +702,9 @@ class Planner:
         down when it is higher, not at all at the same altitude) and only a horizontal one to
         the right counts as *preferred* (the right-hand rule; within ``WRONG_SIDE_RADII`` radii
         a left pass is feasible but not preferred). In the basis (l̂, right, up) of the line of
-        sight the cone is ``w_l·tan β > |(w_right, credited w_up)|``.
+        sight the cone is ``w_l·tan β > |(w_right, max(w_away, 0))|``; the wrong side is
+        ``w_right <= 0`` inside the cone widened to ``WRONG_SIDE_RADII`` radii (tan² β times
+        the returned ratio).
         """
         l = pairs.offset
         length = np.sqrt(l_sq)
@@ -745,33 +714,22 @@ class Planner:
         level = np.abs(l @ _UP_NED) <= 0.1 * length
         away = np.where(level, 0.0, -np.sign(l @ _UP_NED))  # +1: up is away from the other
         tan_b = pairs.radius / np.sqrt(clear_sq)
-        along, w_right, w_up = self._along(pairs, l * (tan_b / length)[:, None], right,
-                                           up * away[:, None])  # w_l·tan β, w_right, w_away
-        # In place where a (P, K) temporary is no longer needed: fresh megabytes fault in pages.
-        wrong = w_right <= 0.0
-        signed = np.abs(along)
-        signed *= along
-        perp = np.multiply(w_right, w_right, out=w_right)
-        if not level.all():
-            np.maximum(w_up, 0.0, out=w_up)
-            w_up *= w_up
-            perp += w_up
-        inside = signed > perp
+        rows = np.zeros((len(pairs), 3, 5))
+        for i, d in enumerate((l * (tan_b / length)[:, None], right, up * away[:, None])):
+            rows[:, i, :3] = d
+            rows[:, i, 3] = np.einsum("pj,pj->p", pairs.rel, d)
         wide_sq = l_sq - (WRONG_SIDE_RADII * pairs.radius) ** 2
-        widen = ((WRONG_SIDE_RADII ** 2) * clear_sq / wide_sq).astype(np.float32)  # tan² ratio
-        signed *= widen[:, None]
-        wrong &= signed > perp
-        return inside, wrong
+        return rows, (WRONG_SIDE_RADII ** 2) * clear_sq / wide_sq
 
-    def _cones_with_horizon(self, pairs: _Pairs) -> NDArray[np.bool_]:
-        """The plain (and reciprocal) cones cut at ``horizon_s``, in float64, no side rule."""
-        l, c = pairs.offset, pairs.rel
-        w = c[:, None, :] + (self.accels * self.params.decision_dt_s)[None]  # (P, K, 3)
-        closing = np.einsum("pkj,pj->pk", w, l)
-        speed_sq = np.einsum("pkj,pkj->pk", w, w)
-        clearance_sq = np.einsum("pj,pj->p", l, l) - pairs.radius ** 2
-        t = _ttc(closing, speed_sq, clearance_sq[:, None])
-        return t * np.where(pairs.cooperative, 0.5, 1.0)[:, None] <= self.params.horizon_s
+    def _row_times(self, pairs: _Pairs, starts: NDArray[np.intp], row: int, a_dt: Vec) -> Vec:
+        """Smallest time to collision of row ``row``'s pairs, per candidate ``a_dt`` (K, 3),
+        before any horizon; inf for a row without pairs."""
+        lo, hi = starts[row], starts[row + 1]
+        return kernels.min_time_to_collision(
+            np.ascontiguousarray(pairs.offset[lo:hi], dtype=float),
+            np.ascontiguousarray(pairs.rel[lo:hi], dtype=float),
+            np.ascontiguousarray(pairs.radius[lo:hi], dtype=float),
+            np.where(pairs.cooperative[lo:hi], 0.5, 1.0), a_dt, np.inf)
 
     def time_to_collision(self, evaluation: Evaluation, row: int,
                           candidates: NDArray[np.intp] | None = None) -> Vec:
@@ -780,34 +738,11 @@ class Planner:
         For a cooperative sphere, the time if the other vehicle does its half (half the time
         of the velocity relative to the reciprocal apex).
         """
-        k = np.arange(len(self.accels)) if candidates is None else np.asarray(candidates)
-        lo, hi = evaluation.starts[row], evaluation.starts[row + 1]
-        if hi == lo:
-            return np.full(len(k), np.inf)
-        pairs = evaluation.pairs.take(np.arange(lo, hi))
-        l, c = pairs.offset, pairs.rel
-        # (c + a·Δt)·l and |c + a·Δt|² from per-axis terms, summed as (x + z) + y: the order of
-        # numpy's einsum over three, so the times are bit for bit those of the (p, k, 3) form.
-        if candidates is None and not self._extra_zero:
-            # The whole tensor grid: each axis's terms on its n samples (p, n), summed by
-            # broadcasting over the grid (north slowest, as acceleration_grid orders it).
-            w = [c[:, j, None] + self._ax_dt[j][None] for j in range(3)]
-            x, y, z = (lambda t: t[:, :, None, None], lambda t: t[:, None, :, None],
-                       lambda t: t[:, None, None, :])
-            closing = ((x(w[0] * l[:, 0, None]) + z(w[2] * l[:, 2, None]))
-                       + y(w[1] * l[:, 1, None])).reshape(hi - lo, -1)
-            speed_sq = ((x(w[0] * w[0]) + z(w[2] * w[2])) + y(w[1] * w[1])).reshape(hi - lo, -1)
-        else:
-            a = self.accels[k] * self.params.decision_dt_s  # (k, 3)
-            w = [c[:, j, None] + a[None, :, j] for j in range(3)]  # (p, k) per axis
-            closing = (w[0] * l[:, 0, None] + w[2] * l[:, 2, None]) + w[1] * l[:, 1, None]
-            speed_sq = (w[0] * w[0] + w[2] * w[2]) + w[1] * w[1]
-        clearance_sq = np.einsum("pj,pj->p", l, l) - pairs.radius ** 2
-        t = _ttc(closing, speed_sq, clearance_sq[:, None])
-        t = t * np.where(pairs.cooperative, 0.5, 1.0)[:, None]
+        a_dt = self._a_dt if candidates is None else self._a_dt[np.asarray(candidates)]
+        t = self._row_times(evaluation.pairs, evaluation.starts, row, a_dt)
         if self.params.horizon_s is not None:
-            t = np.where(t <= self.params.horizon_s, t, np.inf)
-        return t.min(axis=0)
+            t[t > self.params.horizon_s] = np.inf
+        return t
 
     # -- the choice ----------------------------------------------------------------------------
 
@@ -819,13 +754,10 @@ class Planner:
         least bad (:meth:`least_bad`).
         """
         ev = evaluation
-        pool = np.where(ev.preferred.any(axis=1)[:, None], ev.preferred, ev.feasible)
-        masked = np.where(pool, ev.cost, np.inf)
-        index = np.argmin(masked, axis=1)  # the first nearest; ties (rare) decided below
-        best = np.take_along_axis(masked, index[:, None], axis=1)
-        ok = np.isfinite(best[:, 0])
-        for row in np.flatnonzero((np.count_nonzero(masked == best, axis=1) > 1) & ok):
-            index[row] = np.argmin(np.where(masked[row] == best[row], self._accel_norm, np.inf))
+        rows = len(ev.cost)
+        index, ok = np.zeros(rows, dtype=np.intp), np.zeros(rows, dtype=bool)
+        kernels.choose_rows(np.ascontiguousarray(ev.preferred), np.ascontiguousarray(ev.feasible),
+                            np.ascontiguousarray(ev.cost, dtype=float), self._accel_norm, index, ok)
         if not ok.all():
             for row in np.flatnonzero(~ok):
                 index[row] = self.least_bad(ev, int(row))
@@ -878,17 +810,6 @@ def _cross(a: Vec, b: Vec) -> Vec:
     out[:, 1] = a[:, 2] * b[..., 0] - a[:, 0] * b[..., 2]
     out[:, 2] = a[:, 0] * b[..., 1] - a[:, 1] * b[..., 0]
     return out
-
-
-def _segment_any(x: NDArray[np.bool_], first: NDArray[np.intp]) -> NDArray[np.bool_]:
-    """Row-wise OR over consecutive segments starting at ``first``: (len(first), K).
-
-    On packed bits: numpy's bool ``reduceat`` is ~20x slower than a plain ``any``.
-    """
-    if len(first) == 1:
-        return x.any(axis=0)[None]
-    packed = np.bitwise_or.reduceat(np.packbits(x, axis=1), first, axis=0)
-    return np.unpackbits(packed, axis=1, count=x.shape[1]).view(bool)
 
 
 def _distances_sq(points: Vec, centres: Vec) -> Vec:

@@ -81,3 +81,21 @@ def test_speed_limits_bound_the_next_velocity() -> None:
     planner = Planner(AvoidanceParams(v_max_mps=10.0))
     d = planner.decide(np.zeros(3), np.array([10.0, 0, 0]), np.array([1000.0, 0, 0]), Spheres.empty())
     assert np.linalg.norm(np.array([10.0, 0, 0]) + d.accel_ned_mps2 * 0.1) <= 10.0 + 1e-9
+
+
+def test_a_vehicle_a_hair_from_an_obstacles_centre_does_not_close_on_it() -> None:
+    # Hypothesis found this: 2.8e-110 m below the centre, the offset rounds to zero in the
+    # float32 cone products, so every velocity looked like receding and the decision
+    # (feasible) kept descending toward the centre. Inside a sphere only the sign of w·l
+    # counts, which is now taken on the offset scaled to the order of 1.
+    planner = Planner(PARAMS)
+    obstacle = Spheres(np.zeros((1, 3)), np.zeros((1, 3)), np.array([1.0]))
+    position = np.array([0.0, 0.0, 2.764076182211857e-110])
+    d = planner.decide(position, np.zeros(3), np.zeros(3), obstacle)
+    v_next = d.accel_ned_mps2 * PARAMS.decision_dt_s
+    assert not in_cone(v_next[None], -position[None], np.array([1.0]))[0, 0]
+    assert not d.feasible or v_next[2] >= 0.0  # not toward the centre, which is above (-d)
+    # At the very centre no velocity closes on it: all are outside its cone, as Eq. 2.6 says.
+    at_centre = planner.decide(np.zeros(3), np.zeros(3), np.array([10.0, 0, 0]), obstacle)
+    free = planner.decide(np.zeros(3), np.zeros(3), np.array([10.0, 0, 0]), Spheres.empty())
+    assert at_centre.feasible and at_centre.candidates_feasible == free.candidates_feasible

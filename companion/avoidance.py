@@ -70,7 +70,6 @@ Strategy = Literal["keep", "split", "independent"]
 
 #: A cooperative vehicle's cone is widened to this many radii on the side it should not pass.
 WRONG_SIDE_RADII = 2.0
-_UP_NED = np.array([0.0, 0.0, -1.0])
 
 
 @dataclass(frozen=True, slots=True)
@@ -386,10 +385,13 @@ class Planner:
         self._ax_dt = np.stack(self._axes_dt)  # (3, n)
         a_dt = self.accels * params.decision_dt_s
         self._a_dt = np.ascontiguousarray(a_dt)
-        self._basis = np.vstack([a_dt.T, np.ones(len(a_dt)),
-                                 np.einsum("kj,kj->k", a_dt, a_dt)]).astype(np.float32)  # (5, K)
+        self._basis = np.ascontiguousarray(np.vstack([a_dt.T, np.ones(len(a_dt)), np.einsum(
+            "kj,kj->k", a_dt, a_dt)]), dtype=np.float32)  # (5, K), rows contiguous for SIMD
         self._half_inv_brake = 0.5 / self._brake_mps2
         self._altitude_limited = params.min_altitude_m is not None or params.max_altitude_m is not None
+        #: d of the floor and of the ceiling (+inf, -inf: none), as the kernels take them.
+        self._limits_d = (np.inf if params.min_altitude_m is None else -params.min_altitude_m,
+                          -np.inf if params.max_altitude_m is None else -params.max_altitude_m)
         self._extra_zero = params.accel_samples_per_axis % 2 == 0
         #: Largest change of velocity one step can make: the box's corner.
         self._reach_mps = float(np.linalg.norm(self._brake_mps2) * params.decision_dt_s)
@@ -508,30 +510,17 @@ class Planner:
     def _own(self, pos: Vec, vel: Vec, tgt: Vec) -> tuple[NDArray[np.bool_], Vec]:
         """Speed and altitude limits, and the target cost, of every candidate: two (V, K).
 
-        Per axis on the n samples (V, 3, n), then summed over the grid (:func:`kernels.own_grid`).
+        Per axis on the n samples, then combined over the grid (:func:`kernels.own_grid`);
+        a limit no candidate can reach this step is not tested.
         """
         p = self.params
-        dt = p.decision_dt_s
-        v_next = vel[:, :, None] + self._ax_dt[None]  # (V, 3, n)
-        d = (pos - tgt + 0.5 * dt * vel)[:, :, None] + (0.5 * dt) * v_next
-        if p.target_point == "stopping":  # braking per axis, as the box is
-            d += v_next * np.abs(v_next) * self._half_inv_brake[None, :, None]
-        d *= d
-        v_next *= v_next
-        v = len(pos)
-        n = p.accel_samples_per_axis
-        speed = np.sqrt(np.einsum("vj,vj->v", vel, vel))
-        # Skipped (exactly) when no candidate can reach a limit: |v'| is within |v| ± reach.
-        check_speed = bool(np.any(speed + self._reach_mps >= p.v_max_mps) or (
-            p.v_min_mps > 1e-9 and np.any(speed - self._reach_mps <= p.v_min_mps)))
-        if self._altitude_limited and self._near_altitude_limit(pos, vel):
-            vertical_ok = self._vertical_violation(pos, vel)[:, :n] == 0.0
-        else:
-            vertical_ok = np.ones((v, n), dtype=bool)
-        ok, cost = np.empty((v, n ** 3), dtype=bool), np.empty((v, n ** 3))
-        kernels.own_grid(d, v_next, np.ascontiguousarray(vertical_ok), (p.v_max_mps + 1e-9) ** 2,
-                         (p.v_min_mps - 1e-9) ** 2 if p.v_min_mps > 1e-9 else -np.inf,
-                         check_speed, ok, cost)
+        dt, v = p.decision_dt_s, len(pos)
+        ok, cost = np.empty((v, p.accel_samples_per_axis ** 3), dtype=bool), np.empty(
+            (v, p.accel_samples_per_axis ** 3))
+        kernels.own_grid(np.ascontiguousarray(pos), np.ascontiguousarray(vel),
+                         np.ascontiguousarray(tgt), self._ax_dt, self._half_inv_brake, dt,
+                         p.target_point == "stopping", p.v_max_mps, p.v_min_mps, self._reach_mps,
+                         self._brake_mps2[2], *self._limits_d, ok, cost)
         if not self._extra_zero:
             return ok, cost
         # The zero candidate of an even grid: the vehicle's own velocity.
@@ -545,19 +534,6 @@ class Planner:
         return (np.concatenate([ok, ok0[:, None]], axis=1),
                 np.concatenate([cost, np.sqrt(np.einsum("vj,vj->v", d0, d0))[:, None]], axis=1))
 
-    def _near_altitude_limit(self, pos: Vec, vel: Vec) -> bool:
-        """Whether some candidate's stopping path might reach the floor or the ceiling: the
-        next vertical speed is within ±reach of now, so its braking distance is bounded."""
-        p = self.params
-        fastest = np.abs(vel[:, 2]) + self._reach_mps
-        bound = fastest * p.decision_dt_s + fastest * fastest / (2.0 * self._brake_mps2[2])
-        near = np.zeros(len(pos), dtype=bool)
-        if p.min_altitude_m is not None:
-            near |= pos[:, 2] + bound >= -p.min_altitude_m
-        if p.max_altitude_m is not None:
-            near |= pos[:, 2] - bound <= -p.max_altitude_m
-        return bool(near.any())
-
     def _vertical_violation(self, pos: Vec, vel: Vec) -> Vec:
         """Metres by which each vertical sample's stopping path goes below the floor or above
         the ceiling, beyond where the vehicle already is (so one below the floor may climb):
@@ -566,27 +542,13 @@ class Planner:
         The stopping path is the next position (trapezoid rule) and then braking vertically at
         full deceleration: its lowest (highest) point must stay above (below) the limit.
         """
-        p = self.params
-        dt, brake = p.decision_dt_s, self._brake_mps2[2]
         vz = vel[:, 2, None] + self._ax_dt[2][None, :]
         if self._extra_zero:
             vz = np.concatenate([vz, vel[:, 2, None]], axis=1)
-        dz = pos[:, 2, None] + 0.5 * (vel[:, 2, None] + vz) * dt
-        bad = np.zeros_like(vz)
-        if p.min_altitude_m is not None:
-            lowest = dz + np.maximum(vz, 0.0) ** 2 / (2.0 * brake)
-            bad += np.maximum(lowest - np.maximum(-p.min_altitude_m, pos[:, 2, None]), 0.0)
-        if p.max_altitude_m is not None:
-            highest = dz - np.minimum(vz, 0.0) ** 2 / (2.0 * brake)
-            bad += np.maximum(np.minimum(-p.max_altitude_m, pos[:, 2, None]) - highest, 0.0)
-        return bad
-
-    def _altitude_violation(self, row_pos: Vec, row_vel: Vec) -> Vec:
-        """:meth:`_vertical_violation` of one vehicle on the whole grid: (K,)."""
-        bad = self._vertical_violation(row_pos[None], row_vel[None])[0]
-        n = self.params.accel_samples_per_axis
-        tensor = np.broadcast_to(bad[None, None, :n], (n, n, n)).reshape(-1)
-        return np.concatenate([tensor, bad[n:]])
+        return kernels.vertical_violation(np.ascontiguousarray(pos[:, 2]),
+                                          np.ascontiguousarray(vel[:, 2]), vz,
+                                          self.params.decision_dt_s, self._brake_mps2[2],
+                                          *self._limits_d)
 
     def _pairs(self, pos: Vec, vel: Vec, spheres: Spheres, visible: NDArray[np.bool_] | None,
                prune: bool) -> tuple[_Pairs, NDArray[np.intp]]:
@@ -639,87 +601,15 @@ class Planner:
                            self._basis, blocked, wrong)
         return blocked, wrong
 
-    def _cone_coefficients(self, pairs: _Pairs) -> tuple[NDArray[np.float32], NDArray[np.int8],
-                                                          NDArray[np.float32]]:
-        """Each pair's cone as three float32 rows ``(d, rel·d, e)``, each a linear form on the
-        basis ``[a·Δt, 1, |a·Δt|²]`` (5, K), which :func:`companion.kernels.cone_flags`
-        evaluates for every candidate: (3P, 5), the kind of each pair (0 plain, 1 sided) and
-        the sided pairs' widening (P,).
-
-        float32: these only decide on which side of a cone's surface a candidate lies, which a
-        1e-7 relative error moves by micrometres (the radius margin is a metre)."""
-        n = len(pairs)
-        l = pairs.offset
-        l_sq = np.einsum("pj,pj->p", l, l)
-        clear_sq = np.maximum(l_sq - pairs.radius ** 2, 0.0)
-        sided = pairs.cooperative & _sided(l) & (l_sq > (WRONG_SIDE_RADII * pairs.radius) ** 2)
-        coeff = np.zeros((n, 3, 5))
-        widen = np.ones(n)
-        plain = ~sided
-        if plain.any():
-            coeff[plain, :2] = self._plain_rows(pairs.take(np.flatnonzero(plain)), l_sq[plain],
-                                                clear_sq[plain])
-        if sided.any():
-            coeff[sided], widen[sided] = self._sided_rows(pairs.take(np.flatnonzero(sided)),
-                                                          l_sq[sided], clear_sq[sided])
-        return (coeff.reshape(3 * n, 5).astype(np.float32), sided.astype(np.int8),
-                widen.astype(np.float32))
-
     @staticmethod
-    def _plain_rows(pairs: _Pairs, l_sq: Vec, clear_sq: Vec) -> Vec:
-        """Eq. 2.6 as ``(w·l)|w·l| > |w|²·max(|l|² - r², 0)``, which also holds inside the
-        sphere (any closing velocity): rows ``w·l`` and ``|w|²·max(|l|² - r², 0)`` (P, 2, 5).
-
-        Inside the sphere only the sign of ``w·l`` counts, so there ``l`` is scaled by a power
-        of two to the order of 1: the same float32 bits times that power where float32 holds
-        ``l``, and the right sign where it does not (a vehicle 1e-110 m from a centre would
-        otherwise see ``l`` round to zero and every velocity as receding)."""
-        c, n = pairs.rel, len(pairs)
-        inside = clear_sq == 0.0
-        l = pairs.offset
-        if inside.any():
-            _, exponent = np.frexp(np.max(np.abs(l[inside]), axis=1))
-            l = l.copy()
-            l[inside] = np.ldexp(l[inside], -exponent[:, None])
-        rows = np.empty((n, 2, 5))
-        rows[:, 0, :3] = l
-        rows[:, 0, 3] = np.einsum("pj,pj->p", c, l)
-        rows[:, 0, 4] = 0.0
-        rows[:, 1, :3] = 2.0 * clear_sq[:, None] * c
-        rows[:, 1, 3] = clear_sq * np.einsum("pj,pj->p", c, c)
-        rows[:, 1, 4] = clear_sq
-        return rows
-
-    @staticmethod
-    def _sided_rows(pairs: _Pairs, l_sq: Vec, clear_sq: Vec) -> tuple[Vec, Vec]:
-        """The reciprocal cone and side rule of two cooperative vehicles (line of sight not
-        vertical, farther than ``WRONG_SIDE_RADII`` radii): rows ``w_l·tan β``, ``w_right``,
-        ``w_away`` (P, 3, 5) and the widening (P,).
-
-        Turning by the same yaw, two vehicles in a mirrored encounter swerve to opposite sides
-        and their reciprocal halves add up; climbing, both climb and their halves cancel. So a
-        vertical deviation is credited only away from the other vehicle (up when it is lower,
-        down when it is higher, not at all at the same altitude) and only a horizontal one to
-        the right counts as *preferred* (the right-hand rule; within ``WRONG_SIDE_RADII`` radii
-        a left pass is feasible but not preferred). In the basis (l̂, right, up) of the line of
-        sight the cone is ``w_l·tan β > |(w_right, max(w_away, 0))|``; the wrong side is
-        ``w_right <= 0`` inside the cone widened to ``WRONG_SIDE_RADII`` radii (tan² β times
-        the returned ratio).
-        """
-        l = pairs.offset
-        length = np.sqrt(l_sq)
-        right = _cross(l, _UP_NED)
-        right /= np.linalg.norm(right, axis=1)[:, None]
-        up = _cross(right, l) / length[:, None]
-        level = np.abs(l @ _UP_NED) <= 0.1 * length
-        away = np.where(level, 0.0, -np.sign(l @ _UP_NED))  # +1: up is away from the other
-        tan_b = pairs.radius / np.sqrt(clear_sq)
-        rows = np.zeros((len(pairs), 3, 5))
-        for i, d in enumerate((l * (tan_b / length)[:, None], right, up * away[:, None])):
-            rows[:, i, :3] = d
-            rows[:, i, 3] = np.einsum("pj,pj->p", pairs.rel, d)
-        wide_sq = l_sq - (WRONG_SIDE_RADII * pairs.radius) ** 2
-        return rows, (WRONG_SIDE_RADII ** 2) * clear_sq / wide_sq
+    def _cone_coefficients(pairs: _Pairs) -> tuple[NDArray[np.float32], NDArray[np.int8],
+                                                    NDArray[np.float32]]:
+        """Each pair's cone as float32 linear forms on the basis (see
+        :func:`kernels.cone_coefficients`, where the plain and the sided cones are derived)."""
+        return kernels.cone_coefficients(
+            np.ascontiguousarray(pairs.offset, dtype=float), np.ascontiguousarray(pairs.rel, dtype=float),
+            np.ascontiguousarray(pairs.radius, dtype=float),
+            np.ascontiguousarray(pairs.cooperative, dtype=bool), WRONG_SIDE_RADII)
 
     def _row_times(self, pairs: _Pairs, starts: NDArray[np.intp], row: int, a_dt: Vec) -> Vec:
         """Smallest time to collision of row ``row``'s pairs, per candidate ``a_dt`` (K, 3),
@@ -768,14 +658,12 @@ class Planner:
         then the latest predicted collision, the least speed-limit violation, the target."""
         p = self.params
         pos, vel = evaluation.position[row:row + 1], evaluation.velocity[row:row + 1]
-        speed = np.linalg.norm(vel[0] + self.accels * p.decision_dt_s, axis=1)
-        excess = np.maximum(speed - p.v_max_mps, 0.0) + np.maximum(p.v_min_mps - speed, 0.0)
-        altitude = (self._altitude_violation(pos[0], vel[0]) if self._altitude_limited
-                    else np.zeros(len(speed)))
-        ttc = self.time_to_collision(evaluation, row)
-        index = np.arange(len(speed))
-        return int(np.lexsort((index, evaluation.cost[row], excess, -np.minimum(ttc, 1e9),
-                               altitude))[0])
+        vertical = (self._vertical_violation(pos, vel)[0] if self._altitude_limited
+                    else np.zeros(p.accel_samples_per_axis + self._extra_zero))
+        return kernels.least_bad(np.ascontiguousarray(vel[0]), self._a_dt, p.accel_samples_per_axis,
+                                 p.v_max_mps, p.v_min_mps, vertical,
+                                 self.time_to_collision(evaluation, row),
+                                 np.ascontiguousarray(evaluation.cost[row], dtype=float))
 
     def decision(self, evaluation: Evaluation, row: int, index: int, ok: bool,
                  **fields: object) -> Decision:
@@ -794,22 +682,6 @@ class Planner:
                                                                          neighbours))
         index, ok = self.choose(ev)
         return self.decision(ev, 0, int(index[0]), bool(ok[0]))
-
-
-def _sided(offset: Vec) -> NDArray[np.bool_]:
-    """Line of sight more than ~6 degrees from vertical: left and right are defined."""
-    horizontal_sq = offset[:, 0] ** 2 + offset[:, 1] ** 2
-    return horizontal_sq > 0.01 * np.einsum("pj,pj->p", offset, offset)
-
-
-def _cross(a: Vec, b: Vec) -> Vec:
-    """``np.cross`` of (P, 3) rows with (P, 3) or (3,): its products and differences, in its
-    order (so the same bits), without its axis handling, which costs ~30 µs a call."""
-    out = np.empty(a.shape)
-    out[:, 0] = a[:, 1] * b[..., 2] - a[:, 2] * b[..., 1]
-    out[:, 1] = a[:, 2] * b[..., 0] - a[:, 0] * b[..., 2]
-    out[:, 2] = a[:, 0] * b[..., 1] - a[:, 1] * b[..., 0]
-    return out
 
 
 def _distances_sq(points: Vec, centres: Vec) -> Vec:

@@ -30,10 +30,13 @@ from numba import njit, types
 from numba.extending import intrinsic
 from numpy.typing import NDArray
 
-__all__ = ["choose_rows", "cone_flags", "keep_pairs", "min_time_to_collision", "own_grid",
-           "warm_up"]
+__all__ = ["choose_rows", "cone_coefficients", "cone_flags", "keep_pairs", "least_bad",
+           "min_time_to_collision", "own_grid", "vertical_violation", "warm_up"]
 
 _KIND_PLAIN, _KIND_SIDED = 0, 1
+#: numpy's float semantics (x/0 is inf or NaN, no exception), cached on disk.
+_kernel = njit(cache=True, nogil=True, error_model="numpy")
+_inline = njit(cache=True, inline="always", error_model="numpy")
 
 
 @intrinsic
@@ -46,15 +49,17 @@ def _fma32(typingctx, a, b, c):  # type: ignore[no-untyped-def]
     return sig, codegen
 
 
-@njit(cache=True, inline="always")
-def _dot5(coeff: NDArray[np.float32], row: int, basis: NDArray[np.float32], k: int) -> float:
-    r = coeff[row, 0] * basis[0, k]
-    for j in range(1, 5):
-        r = _fma32(coeff[row, j], basis[j, k], r)
-    return r
+@_inline
+def _form(c: NDArray[np.float32], b: tuple, k: int) -> float:  # type: ignore[type-arg]
+    """The linear form ``c`` (5,) on basis column ``k``: FMAs in the basis' order."""
+    r = c[0] * b[0][k]
+    r = _fma32(c[1], b[1][k], r)
+    r = _fma32(c[2], b[2][k], r)
+    r = _fma32(c[3], b[3][k], r)
+    return _fma32(c[4], b[4][k], r)
 
 
-@njit(cache=True, nogil=True)
+@_kernel
 def cone_flags(vehicle: NDArray[np.intp], kind: NDArray[np.int8], coeff: NDArray[np.float32],
                widen: NDArray[np.float32], basis: NDArray[np.float32], blocked: NDArray[np.bool_],
                wrong: NDArray[np.bool_]) -> None:
@@ -62,35 +67,108 @@ def cone_flags(vehicle: NDArray[np.intp], kind: NDArray[np.int8], coeff: NDArray
 
     ``coeff`` (3P, 5): pair p's rows 3p, 3p+1, 3p+2. A plain pair (kind 0): closing ``w·l`` and
     ``|w|²·max(|l|² - r², 0)``; inside when ``(w·l)|w·l|`` exceeds the second. A sided pair
-    (kind 1, :meth:`companion.avoidance.Planner._sided_cones`): ``w_l·tan β``, ``w_right``,
+    (kind 1, :meth:`companion.avoidance.Planner._sided_rows`): ``w_l·tan β``, ``w_right``,
     credited ``w_up``; inside when ``(w_l tan β)|w_l tan β| > w_right² + max(w_up, 0)²``, on
     the wrong side when also ``w_right <= 0`` and that holds with the cone widened by
-    ``widen[p]``.
+    ``widen[p]``. The candidate loops have no branch, so they run on SIMD lanes.
     """
-    k_count = basis.shape[1]
+    b = (basis[0], basis[1], basis[2], basis[3], basis[4])
+    zero = np.float32(0.0)
     for p in range(len(vehicle)):
-        v = vehicle[p]
-        r0, r1, r2 = 3 * p, 3 * p + 1, 3 * p + 2
+        out = blocked[vehicle[p]]
+        c0, c1, c2 = coeff[3 * p].copy(), coeff[3 * p + 1].copy(), coeff[3 * p + 2].copy()
         if kind[p] == _KIND_PLAIN:
-            for k in range(k_count):
-                closing = _dot5(coeff, r0, basis, k)
-                if abs(closing) * closing > _dot5(coeff, r1, basis, k):
-                    blocked[v, k] = True
+            for k in range(len(out)):
+                closing = _form(c0, b, k)
+                out[k] |= abs(closing) * closing > _form(c1, b, k)
         else:
-            w = widen[p]
-            for k in range(k_count):
-                along = _dot5(coeff, r0, basis, k)
-                w_right = _dot5(coeff, r1, basis, k)
-                w_up = max(_dot5(coeff, r2, basis, k), np.float32(0.0))
+            side, w = wrong[vehicle[p]], widen[p]
+            for k in range(len(out)):
+                along = _form(c0, b, k)
+                w_right = _form(c1, b, k)
+                w_up = max(_form(c2, b, k), zero)
                 signed = abs(along) * along
                 perp = w_right * w_right + w_up * w_up
-                if signed > perp:
-                    blocked[v, k] = True
-                if w_right <= 0.0 and signed * w > perp:
-                    wrong[v, k] = True
+                out[k] |= signed > perp
+                side[k] |= (w_right <= zero) & (signed * w > perp)
 
 
-@njit(cache=True, nogil=True)
+@_kernel
+def cone_coefficients(offset: NDArray[np.float64], rel: NDArray[np.float64],
+                      radius: NDArray[np.float64], cooperative: NDArray[np.bool_],
+                      wrong_side_radii: float) -> tuple[NDArray[np.float32], NDArray[np.int8],
+                                                        NDArray[np.float32]]:
+    """Each pair's cone as three float32 linear forms ``(d, rel·d, e)`` on the basis
+    ``[a·Δt, 1, |a·Δt|²]``, for :func:`cone_flags`: coefficients (3P, 5), kind (P,: 0 plain,
+    1 sided) and the sided pairs' widening (P,). float32: these only decide on which side of a
+    cone's surface a candidate lies, which a 1e-7 relative error moves by micrometres (the
+    radius margin is a metre).
+
+    Plain (Eq. 2.6): ``(w·l)|w·l| > |w|²·max(|l|² - r², 0)``, which also holds inside the
+    sphere (any closing velocity): forms ``w·l`` and ``|w|²·max(|l|² - r², 0)``. Inside the
+    sphere only the sign of ``w·l`` counts, so there ``l`` is scaled by a power of two to the
+    order of 1: the same float32 bits times that power where float32 holds ``l``, the right
+    sign where it does not (1e-110 m from a centre, ``l`` would round to zero and every
+    velocity would look receding).
+
+    Sided (cooperative, line of sight more than ~6 degrees from vertical, farther than
+    ``wrong_side_radii`` radii): the reciprocal cone and side rule. Turning by the same yaw,
+    two vehicles in a mirrored encounter swerve to opposite sides and their reciprocal halves
+    add up; climbing, both climb and their halves cancel. So a vertical deviation is credited
+    only away from the other vehicle (up when it is lower, down when it is higher, not at all
+    within ~6 degrees of level) and only a horizontal one to the right counts as *preferred*
+    (the right-hand rule). In the basis (l̂, right, up) of the line of sight the cone is
+    ``w_l·tan β > |(w_right, max(w_away, 0))|``: forms ``w_l·tan β``, ``w_right``, ``w_away``;
+    the wrong side is ``w_right <= 0`` inside the cone widened to ``wrong_side_radii`` radii
+    (tan² β times the widening).
+    """
+    n = offset.shape[0]
+    coeff = np.zeros((3 * n, 5))
+    kind = np.zeros(n, dtype=np.int8)
+    widen = np.ones(n)
+    for p in range(n):
+        lx, ly, lz = offset[p, 0], offset[p, 1], offset[p, 2]
+        cx, cy, cz = rel[p, 0], rel[p, 1], rel[p, 2]
+        r = radius[p]
+        l_sq = lx * lx + ly * ly + lz * lz
+        clear_sq = max(l_sq - r * r, 0.0)
+        wide = wrong_side_radii * r
+        if cooperative[p] and lx * lx + ly * ly > 0.01 * l_sq and l_sq > wide * wide:
+            kind[p] = _KIND_SIDED
+            length = math.sqrt(l_sq)
+            rx, ry = -ly, lx  # l x (0, 0, -1): right of the line of sight
+            norm = math.sqrt(rx * rx + ry * ry)
+            rx, ry = rx / norm, ry / norm
+            ux, uy, uz = ry * lz / length, -rx * lz / length, (rx * ly - ry * lx) / length
+            away = 0.0 if abs(lz) <= 0.1 * length else (1.0 if lz > 0.0 else -1.0)
+            scale = (r / math.sqrt(clear_sq)) / length  # tan β / |l|
+            _set_form(coeff, 3 * p, lx * scale, ly * scale, lz * scale, cx, cy, cz)
+            _set_form(coeff, 3 * p + 1, rx, ry, 0.0, cx, cy, cz)
+            _set_form(coeff, 3 * p + 2, ux * away, uy * away, uz * away, cx, cy, cz)
+            widen[p] = (wrong_side_radii * wrong_side_radii) * clear_sq / (l_sq - wide * wide)
+        else:
+            if clear_sq == 0.0:
+                biggest = max(abs(lx), abs(ly), abs(lz))
+                if biggest > 0.0:
+                    e = math.frexp(biggest)[1]
+                    lx, ly, lz = math.ldexp(lx, -e), math.ldexp(ly, -e), math.ldexp(lz, -e)
+            _set_form(coeff, 3 * p, lx, ly, lz, cx, cy, cz)
+            q = 3 * p + 1
+            coeff[q, 0], coeff[q, 1], coeff[q, 2] = 2.0 * clear_sq * cx, 2.0 * clear_sq * cy, 2.0 * clear_sq * cz
+            coeff[q, 3] = clear_sq * (cx * cx + cy * cy + cz * cz)
+            coeff[q, 4] = clear_sq
+    return coeff.astype(np.float32), kind, widen.astype(np.float32)
+
+
+@_inline
+def _set_form(coeff: NDArray[np.float64], row: int, dx: float, dy: float, dz: float, cx: float,
+              cy: float, cz: float) -> None:
+    """The form ``(rel + a·Δt)·d``: coefficients ``(d, rel·d, 0)``."""
+    coeff[row, 0], coeff[row, 1], coeff[row, 2] = dx, dy, dz
+    coeff[row, 3] = cx * dx + cy * dy + cz * dz
+
+
+@_kernel
 def min_time_to_collision(offset: NDArray[np.float64], rel: NDArray[np.float64],
                           radius: NDArray[np.float64], factor: NDArray[np.float64],
                           a_dt: NDArray[np.float64], horizon_s: float) -> NDArray[np.float64]:
@@ -98,49 +176,135 @@ def min_time_to_collision(offset: NDArray[np.float64], rel: NDArray[np.float64],
 
     :func:`companion.avoidance.time_to_collision` per pair, times ``factor`` (0.5 for a
     cooperative pair), inf beyond ``horizon_s`` (inf: no horizon). Sums as ``(x + z) + y``,
-    numpy's order over three axes.
+    numpy's order over three axes. Branch free in the candidate loop (SIMD).
     """
     k_count = a_dt.shape[0]
     out = np.full(k_count, np.inf)
+    ax, ay, az = a_dt[:, 0].copy(), a_dt[:, 1].copy(), a_dt[:, 2].copy()
     for p in range(offset.shape[0]):
         lx, ly, lz = offset[p, 0], offset[p, 1], offset[p, 2]
+        cx, cy, cz = rel[p, 0], rel[p, 1], rel[p, 2]
         clearance_sq = (lx * lx + lz * lz) + ly * ly - radius[p] * radius[p]
+        f = factor[p]
         for k in range(k_count):
-            wx, wy, wz = rel[p, 0] + a_dt[k, 0], rel[p, 1] + a_dt[k, 1], rel[p, 2] + a_dt[k, 2]
+            wx, wy, wz = cx + ax[k], cy + ay[k], cz + az[k]
             closing = (wx * lx + wz * lz) + wy * ly
             speed_sq = (wx * wx + wz * wz) + wy * wy
             disc = closing * closing - speed_sq * clearance_sq
-            if closing > 0.0 and disc > 0.0:
-                t = max((closing - math.sqrt(disc)) / speed_sq, 0.0) * factor[p]
-                if t <= horizon_s and t < out[k]:
-                    out[k] = t
+            hit = (closing > 0.0) & (disc > 0.0)
+            t = max((closing - math.sqrt(disc if hit else 0.0)) / speed_sq, 0.0) * f
+            t = t if hit & (t <= horizon_s) else np.inf
+            out[k] = min(out[k], t)
     return out
 
 
-@njit(cache=True, nogil=True)
-def own_grid(d_sq: NDArray[np.float64], v_sq: NDArray[np.float64], vertical_ok: NDArray[np.bool_],
-             v_max_sq: float, v_min_sq: float, check_speed: bool,
-             ok: NDArray[np.bool_], cost: NDArray[np.float64]) -> None:
-    """The tensor grid's target cost and own limits from per-axis terms (V, 3, n): fills
-    ``cost`` and ``ok`` (V, n³), north slowest; sums ``(x + y) + z`` as numpy broadcasts."""
-    n = d_sq.shape[2]
-    for v in range(d_sq.shape[0]):
+@_inline
+def _violation(pz: float, vz0: float, vz: float, dt: float, brake: float, floor_d: float,
+               ceiling_d: float) -> float:
+    """Metres by which a stopping path goes below the floor or above the ceiling, beyond where
+    the vehicle already is (d of the floor, ceiling: +inf, -inf for none)."""
+    dz = pz + 0.5 * (vz0 + vz) * dt
+    bad = max(dz + max(vz, 0.0) ** 2 / (2.0 * brake) - max(floor_d, pz), 0.0)
+    return bad + max(min(ceiling_d, pz) - (dz - min(vz, 0.0) ** 2 / (2.0 * brake)), 0.0)
+
+
+@_kernel
+def vertical_violation(pos_d: NDArray[np.float64], vel_d: NDArray[np.float64],
+                       vz: NDArray[np.float64], dt: float, brake: float, floor_d: float,
+                       ceiling_d: float) -> NDArray[np.float64]:
+    """:meth:`companion.avoidance.Planner._vertical_violation` for next vertical speeds
+    ``vz`` (V, m) of vehicles at ``pos_d``, ``vel_d`` (V,)."""
+    out = np.empty(vz.shape)
+    for v in range(vz.shape[0]):
+        for m in range(vz.shape[1]):
+            out[v, m] = _violation(pos_d[v], vel_d[v], vz[v, m], dt, brake, floor_d, ceiling_d)
+    return out
+
+
+@_kernel
+def own_grid(pos: NDArray[np.float64], vel: NDArray[np.float64], tgt: NDArray[np.float64],
+             ax_dt: NDArray[np.float64], half_inv_brake: NDArray[np.float64], dt: float,
+             stopping: bool, v_max: float, v_min: float, reach: float, brake_d: float,
+             floor_d: float, ceiling_d: float, ok: NDArray[np.bool_],
+             cost: NDArray[np.float64]) -> None:
+    """:meth:`companion.avoidance.Planner._own` on the tensor grid (north slowest): fills
+    ``cost`` and ``ok`` (V, n³) from per-axis terms, with numpy's order of operations (the
+    costs' bits decide ties)."""
+    n = ax_dt.shape[1]
+    d_sq, v_sq = np.empty((3, n)), np.empty((3, n))
+    vertical_ok = np.empty(n, dtype=np.bool_)
+    half = 0.5 * dt
+    for v in range(pos.shape[0]):
+        for a in range(3):
+            base = (pos[v, a] - tgt[v, a]) + half * vel[v, a]
+            for i in range(n):
+                vn = vel[v, a] + ax_dt[a, i]
+                d = base + half * vn
+                if stopping:  # braking per axis, as the box is
+                    d += vn * abs(vn) * half_inv_brake[a]
+                d_sq[a, i], v_sq[a, i] = d * d, vn * vn
+        speed = math.sqrt(vel[v, 0] ** 2 + vel[v, 1] ** 2 + vel[v, 2] ** 2)
+        # Skipped (exactly) when no candidate can reach a limit: |v'| is within |v| ± reach,
+        # and the vertical speed within ±reach, which bounds the braking distance.
+        check_speed = speed + reach >= v_max or (v_min > 1e-9 and speed - reach <= v_min)
+        v_max_sq = (v_max + 1e-9) ** 2
+        v_min_sq = (v_min - 1e-9) ** 2 if v_min > 1e-9 else -np.inf
+        fastest = abs(vel[v, 2]) + reach
+        bound = fastest * dt + fastest * fastest / (2.0 * brake_d)
+        near = pos[v, 2] + bound >= floor_d or pos[v, 2] - bound <= ceiling_d
+        for m in range(n):
+            vertical_ok[m] = not near or _violation(pos[v, 2], vel[v, 2], vel[v, 2] + ax_dt[2, m],
+                                                    dt, brake_d, floor_d, ceiling_d) == 0.0
         k = 0
         for i in range(n):
             for j in range(n):
-                dxy = d_sq[v, 0, i] + d_sq[v, 1, j]
-                sxy = v_sq[v, 0, i] + v_sq[v, 1, j]
+                dxy, sxy = d_sq[0, i] + d_sq[1, j], v_sq[0, i] + v_sq[1, j]
                 for m in range(n):
-                    cost[v, k] = math.sqrt(dxy + d_sq[v, 2, m])
-                    fine = vertical_ok[v, m]
-                    if check_speed:
-                        s = sxy + v_sq[v, 2, m]
-                        fine = fine and s <= v_max_sq and s >= v_min_sq
-                    ok[v, k] = fine
+                    cost[v, k] = math.sqrt(dxy + d_sq[2, m])
+                    s = sxy + v_sq[2, m]
+                    ok[v, k] = vertical_ok[m] and (not check_speed or (s <= v_max_sq and s >= v_min_sq))
                     k += 1
 
 
-@njit(cache=True, nogil=True)
+@_inline
+def _before(a: float, b: float) -> bool:
+    """a sorts before b, NaN last (as numpy sorts)."""
+    return a < b or (a == a and b != b)
+
+
+@_kernel
+def least_bad(vel: NDArray[np.float64], a_dt: NDArray[np.float64], samples: int, v_max: float,
+              v_min: float, vertical: NDArray[np.float64], ttc: NDArray[np.float64],
+              cost: NDArray[np.float64]) -> int:
+    """:meth:`companion.avoidance.Planner.least_bad`: the first candidate in the order of the
+    least altitude violation (``vertical`` per vertical sample, the zero of an even grid
+    last), the latest collision (capped at 1e9 s), the least speed-limit excess, the target
+    cost, the index."""
+    tensor = samples ** 3
+    best = 0
+    best_key = (np.inf, np.inf, np.inf, np.inf)
+    for k in range(a_dt.shape[0]):
+        x, y, z = vel[0] + a_dt[k, 0], vel[1] + a_dt[k, 1], vel[2] + a_dt[k, 2]
+        speed = math.sqrt((x * x + y * y) + z * z)
+        excess = max(speed - v_max, 0.0) + max(v_min - speed, 0.0)
+        key = (vertical[k % samples] if k < tensor else vertical[samples], -min(ttc[k], 1e9),
+               excess, cost[k])
+        if k == 0 or _key_before(key, best_key):
+            best, best_key = k, key
+    return best
+
+
+@_inline
+def _key_before(a: tuple, b: tuple) -> bool:  # type: ignore[type-arg]
+    for i in range(4):
+        if _before(a[i], b[i]):
+            return True
+        if _before(b[i], a[i]):
+            return False
+    return False
+
+
+@_kernel
 def choose_rows(preferred: NDArray[np.bool_], feasible: NDArray[np.bool_],
                 cost: NDArray[np.float64], accel_norm: NDArray[np.float64],
                 index: NDArray[np.intp], ok: NDArray[np.bool_]) -> None:
@@ -170,7 +334,7 @@ def choose_rows(preferred: NDArray[np.bool_], feasible: NDArray[np.bool_],
         ok[r] = found and not nan
 
 
-@njit(cache=True, nogil=True)
+@_kernel
 def keep_pairs(offset: NDArray[np.float64], rel: NDArray[np.float64], radius: NDArray[np.float64],
                cooperative: NDArray[np.bool_], reach_mps: float, wrong_side_radii: float,
                vehicle_horizon_s: float, horizon_s: float, prune: bool) -> NDArray[np.bool_]:
@@ -224,15 +388,16 @@ def keep_pairs(offset: NDArray[np.float64], rel: NDArray[np.float64], radius: ND
 def warm_up() -> float:
     """Compile (or load from the cache) every kernel on tiny inputs; seconds it took."""
     start = time.perf_counter()
-    three = np.zeros((1, 3))
-    one = np.ones(1)
-    cone_flags(np.zeros(1, np.intp), np.zeros(1, np.int8), np.zeros((3, 5), np.float32),
-               np.ones(1, np.float32), np.zeros((5, 2), np.float32), np.zeros((1, 2), bool),
-               np.zeros((1, 2), bool))
+    three, one, no = np.zeros((1, 3)), np.ones(1), np.zeros(1, dtype=bool)
+    coeff, kind, widen = cone_coefficients(three, three, one, no, 2.0)
+    cone_flags(np.zeros(1, np.intp), kind, coeff, widen, np.zeros((5, 2), np.float32),
+               np.zeros((1, 2), bool), np.zeros((1, 2), bool))
     min_time_to_collision(three, three, one, one, np.zeros((2, 3)), math.inf)
-    own_grid(np.zeros((1, 3, 2)), np.zeros((1, 3, 2)), np.ones((1, 2), bool), 1.0, 0.0, True,
-             np.zeros((1, 8), bool), np.zeros((1, 8)))
+    own_grid(three, three, three, np.zeros((3, 2)), np.ones(3), 0.1, True, 1.0, 0.0, 1.0, 1.0,
+             math.inf, -math.inf, np.zeros((1, 8), bool), np.zeros((1, 8)))
+    vertical_violation(one, one, np.zeros((1, 2)), 0.1, 1.0, math.inf, -math.inf)
+    least_bad(np.zeros(3), np.zeros((8, 3)), 2, 1.0, 0.0, np.zeros(2), np.zeros(8), np.zeros(8))
     choose_rows(np.zeros((1, 2), bool), np.ones((1, 2), bool), np.zeros((1, 2)), np.zeros(2),
                 np.zeros(1, np.intp), np.zeros(1, bool))
-    keep_pairs(three, three, one, np.zeros(1, bool), 1.0, 2.0, math.inf, math.inf, True)
+    keep_pairs(three, three, one, no, 1.0, 2.0, math.inf, math.inf, True)
     return time.perf_counter() - start

@@ -377,6 +377,7 @@ class Planner:
     """
 
     def __init__(self, params: AvoidanceParams) -> None:
+        kernels.warm_up()  # compiled before the first decision, not during it
         self.params = params
         self.accels = acceleration_grid(params)
         self._accel_norm = np.linalg.norm(self.accels, axis=1)

@@ -31,6 +31,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from . import kernels
 from .avoidance import Decision, Planner, Spheres, confirm
 from .bus import Bus
 from .buslink import BusLink
@@ -149,7 +150,8 @@ class Daemon:
         self.bus.subscribe_alive(self._on_alive)
         self.buslink = BusLink(self.bus.session, log)
         event(log, "started", vehicle=cfg.vehicle_id, fleet=cfg.fleet.name, members=cfg.members,
-              mavlink=cfg.mavlink_url, rate_hz=cfg.control.rate_hz)
+              mavlink=cfg.mavlink_url, rate_hz=cfg.control.rate_hz,
+              kernels_ready_s=round(kernels.warm_up(), 3))
         setup = asyncio.create_task(self._setup())
         stopper = asyncio.create_task(stop.wait())
         try:

@@ -25,7 +25,6 @@ import math
 import time
 
 import numpy as np
-from llvmlite import ir
 from numba import njit, types
 from numba.extending import intrinsic
 from numpy.typing import NDArray
@@ -37,6 +36,7 @@ _KIND_PLAIN, _KIND_SIDED = 0, 1
 #: numpy's float semantics (x/0 is inf or NaN, no exception), cached on disk.
 _kernel = njit(cache=True, nogil=True, error_model="numpy")
 _inline = njit(cache=True, inline="always", error_model="numpy")
+_warm_s: float | None = None
 
 
 @intrinsic
@@ -386,7 +386,15 @@ def keep_pairs(offset: NDArray[np.float64], rel: NDArray[np.float64], radius: ND
 
 
 def warm_up() -> float:
-    """Compile (or load from the cache) every kernel on tiny inputs; seconds it took."""
+    """Compile (or load from numba's cache) every kernel on tiny inputs, once per process;
+    returns the seconds that first time took (every later call returns the same at once).
+
+    :class:`companion.avoidance.Planner` calls it, so whatever builds a planner (the daemon at
+    start, the simulators before their clocks start) has the kernels ready before its first
+    decision."""
+    global _warm_s
+    if _warm_s is not None:
+        return _warm_s
     start = time.perf_counter()
     three, one, no = np.zeros((1, 3)), np.ones(1), np.zeros(1, dtype=bool)
     coeff, kind, widen = cone_coefficients(three, three, one, no, 2.0)
@@ -400,4 +408,5 @@ def warm_up() -> float:
     choose_rows(np.zeros((1, 2), bool), np.ones((1, 2), bool), np.zeros((1, 2)), np.zeros(2),
                 np.zeros(1, np.intp), np.zeros(1, bool))
     keep_pairs(three, three, one, no, 1.0, 2.0, math.inf, math.inf, True)
-    return time.perf_counter() - start
+    _warm_s = time.perf_counter() - start
+    return _warm_s

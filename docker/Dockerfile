@@ -25,9 +25,11 @@ COPY README.md ./
 COPY companion ./companion
 COPY sim ./sim
 COPY config ./config
-# matplotlib (if installed) builds its font cache once here, not in every container.
+# matplotlib (if installed) builds its font cache once here, not in every container; so does
+# numba for the avoidance kernels (companion/kernels.py: ~4 s cold, ~0.3 s from its cache).
 RUN pip install --quiet --no-deps . && companion --help >/dev/null && fleet-sim --help >/dev/null \
-    && python -c "import importlib.util as u; u.find_spec('matplotlib') and __import__('matplotlib.font_manager')"
+    && python -c "import importlib.util as u; u.find_spec('matplotlib') and __import__('matplotlib.font_manager')" \
+    && python -c "import companion.kernels as k; k.warm_up()"
 
 # Flight outputs (summary.json, flight.mcap) of `fleet-sim mission`; mount a folder here.
 VOLUME /out

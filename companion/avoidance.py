@@ -449,23 +449,18 @@ class Planner:
             np.concatenate([obs.radius_m, radius, radius]), None,
             np.concatenate([obs.cooperative, np.zeros(w, bool), np.ones(w, bool)]))
         pos = np.asarray(position, dtype=float).reshape(-1, 3)
-        # Squared distances (V, N) and (V, W), each vehicle seen once for both of its copies.
-        obs_sq = _distances_sq(pos, obs.centre_ned_m)
-        seen_sq = _distances_sq(pos, seen.centre_ned_m)
-        obs_visible = obs_sq <= (p.detection_range_m + obs.radius_m[None, :]) ** 2
-        same = formation[:, None] == seen_formation[None, :]
-        not_self = np.arange(w)[None, :] != np.asarray(self_index)[:, None]
-        reach_m = np.broadcast_to(p.detection_range_m, (len(pos), w))
-        if p.vehicle_horizon_s is not None and w:
-            # The rule of vehicle_horizon_s (see _earliest_contact_s) on whole matrices first,
-            # a little wide, so that only the vehicles near in time are gathered into pairs.
-            rel_speed = np.sqrt(_distances_sq(np.asarray(velocity, dtype=float).reshape(-1, 3),
-                                              seen.velocity_ned_mps))
-            reach_m = np.minimum(reach_m, (rel_speed + 2.0 * self._reach_mps)
-                                 * p.vehicle_horizon_s * (1.0 + 1e-6) + 1e-3)
-        others = ~same & not_self & (seen_sq <= (reach_m + radius[None, :]) ** 2)
-        near = same & not_self & (seen_sq < p.d_th_m ** 2)
-        return spheres, np.concatenate([obs_visible, near, others], axis=1)
+        # vehicle_horizon_s on whole matrices first, a little wide (the exact rule is
+        # kernels.keep_pairs), so that only the vehicles near in time are gathered into pairs.
+        visible = kernels.visibility(
+            np.ascontiguousarray(pos), np.ascontiguousarray(velocity, dtype=float).reshape(-1, 3),
+            np.ascontiguousarray(formation, dtype=np.intp),
+            np.ascontiguousarray(np.broadcast_to(self_index, len(pos)), dtype=np.intp),
+            np.ascontiguousarray(obs.centre_ned_m, dtype=float), np.ascontiguousarray(obs.radius_m, dtype=float),
+            np.ascontiguousarray(seen.centre_ned_m, dtype=float),
+            np.ascontiguousarray(seen.velocity_ned_mps, dtype=float), np.ascontiguousarray(radius, dtype=float),
+            np.ascontiguousarray(seen_formation, dtype=np.intp), p.detection_range_m, p.d_th_m,
+            np.inf if p.vehicle_horizon_s is None else p.vehicle_horizon_s, self._reach_mps)
+        return spheres, visible
 
     def relevant_all(self, obstacles: Spheres) -> Spheres:
         """Obstacles extrapolated and inflated, for every position (range is tested per pair)."""
@@ -683,16 +678,6 @@ class Planner:
                                                                          neighbours))
         index, ok = self.choose(ev)
         return self.decision(ev, 0, int(index[0]), bool(ok[0]))
-
-
-def _distances_sq(points: Vec, centres: Vec) -> Vec:
-    """(V, S) squared distances, through the Gram matrix for many pairs (range tests only)."""
-    if len(points) * len(centres) <= 4096:
-        d = centres[None, :, :] - points[:, None, :]
-        return np.einsum("vsj,vsj->vs", d, d)
-    sq = (np.einsum("vj,vj->v", points, points)[:, None] + np.einsum("sj,sj->s", centres, centres)[None]
-          - 2.0 * points @ centres.T)
-    return np.maximum(sq, 0.0)
 
 
 @dataclass(frozen=True, slots=True)

@@ -30,7 +30,7 @@ from numba.extending import intrinsic
 from numpy.typing import NDArray
 
 __all__ = ["choose_rows", "cone_coefficients", "cone_flags", "keep_pairs", "least_bad",
-           "min_time_to_collision", "own_grid", "vertical_violation", "warm_up"]
+           "min_time_to_collision", "own_grid", "vertical_violation", "visibility", "warm_up"]
 
 _KIND_PLAIN, _KIND_SIDED = 0, 1
 #: numpy's float semantics (x/0 is inf or NaN, no exception), cached on disk.
@@ -39,14 +39,18 @@ _inline = njit(cache=True, inline="always", error_model="numpy")
 _warm_s: float | None = None
 
 
-@intrinsic
-def _fma32(typingctx, a, b, c):  # type: ignore[no-untyped-def]
-    """a·b + c rounded once (float32): LLVM's fma, exact on every target."""
-    sig = types.float32(types.float32, types.float32, types.float32)
+def _fma_of(kind):  # type: ignore[no-untyped-def]
+    @intrinsic
+    def fma(typingctx, a, b, c):  # type: ignore[no-untyped-def]
+        """a·b + c rounded once: LLVM's fma, exact on every target."""
+        def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+            return builder.fma(*args)
+        return kind(kind, kind, kind), codegen
+    return fma
 
-    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
-        return builder.fma(*args)
-    return sig, codegen
+
+#: What OpenBLAS's sgemm and dgemm compute per product term (checked bit for bit).
+_fma32, _fma64 = _fma_of(types.float32), _fma_of(types.float64)
 
 
 @_inline
@@ -130,7 +134,7 @@ def cone_coefficients(offset: NDArray[np.float64], rel: NDArray[np.float64],
         lx, ly, lz = offset[p, 0], offset[p, 1], offset[p, 2]
         cx, cy, cz = rel[p, 0], rel[p, 1], rel[p, 2]
         r = radius[p]
-        l_sq = lx * lx + ly * ly + lz * lz
+        l_sq = (lx * lx + lz * lz) + ly * ly  # numpy's einsum order
         clear_sq = max(l_sq - r * r, 0.0)
         wide = wrong_side_radii * r
         if cooperative[p] and lx * lx + ly * ly > 0.01 * l_sq and l_sq > wide * wide:
@@ -255,15 +259,16 @@ def own_grid(pos: NDArray[np.float64], vel: NDArray[np.float64], tgt: NDArray[np
         for m in range(n):
             vertical_ok[m] = not near or _violation(pos[v, 2], vel[v, 2], vel[v, 2] + ax_dt[2, m],
                                                     dt, brake_d, floor_d, ceiling_d) == 0.0
-        k = 0
+        dz, sz = d_sq[2], v_sq[2]
+        unlimited = not check_speed
         for i in range(n):
             for j in range(n):
                 dxy, sxy = d_sq[0, i] + d_sq[1, j], v_sq[0, i] + v_sq[1, j]
-                for m in range(n):
-                    cost[v, k] = math.sqrt(dxy + d_sq[2, m])
-                    s = sxy + v_sq[2, m]
-                    ok[v, k] = vertical_ok[m] and (not check_speed or (s <= v_max_sq and s >= v_min_sq))
-                    k += 1
+                row_cost, row_ok = cost[v, (i * n + j) * n:], ok[v, (i * n + j) * n:]
+                for m in range(n):  # branch free: SIMD
+                    row_cost[m] = math.sqrt(dxy + dz[m])
+                    s = sxy + sz[m]
+                    row_ok[m] = vertical_ok[m] & (((s <= v_max_sq) & (s >= v_min_sq)) | unlimited)
 
 
 @_inline
@@ -309,29 +314,22 @@ def choose_rows(preferred: NDArray[np.bool_], feasible: NDArray[np.bool_],
                 cost: NDArray[np.float64], accel_norm: NDArray[np.float64],
                 index: NDArray[np.intp], ok: NDArray[np.bool_]) -> None:
     """Per row: the preferred candidate nearest the target if any, else the feasible one; ties
-    to the smaller ``|a|``, then the lower index. ``ok`` False when none (or a NaN cost, as
-    ``np.argmin`` would return it)."""
+    to the smaller ``|a|``, then the lower index. ``ok`` False when none has a finite cost
+    (or some has a NaN one, as ``np.argmin`` would pick it)."""
     rows, k_count = cost.shape
     for r in range(rows):
-        pool = preferred
-        has = False
+        pool = preferred[r] if preferred[r].any() else feasible[r]
+        c = cost[r]
+        best, nan = np.inf, False
         for k in range(k_count):
-            if preferred[r, k]:
-                has = True
-                break
-        if not has:
-            pool = feasible
-        best, best_k, found, nan = np.inf, 0, False, False
+            nan |= pool[k] & (c[k] != c[k])
+            best = c[k] if pool[k] & (c[k] < best) else best
+        chosen, found = 0, False
         for k in range(k_count):
-            if pool[r, k]:
-                c = cost[r, k]
-                if c != c:
-                    nan, best_k = True, k
-                    break
-                if c < best or (c == best and found and accel_norm[k] < accel_norm[best_k]):
-                    best, best_k, found = c, k, True
-        index[r] = best_k
-        ok[r] = found and not nan
+            if pool[k] and c[k] == best and (not found or accel_norm[k] < accel_norm[chosen]):
+                chosen, found = k, True
+        index[r] = chosen
+        ok[r] = best < np.inf and not nan
 
 
 @_kernel
@@ -357,9 +355,9 @@ def keep_pairs(offset: NDArray[np.float64], rel: NDArray[np.float64], radius: ND
     for p in range(offset.shape[0]):
         lx, ly, lz = offset[p, 0], offset[p, 1], offset[p, 2]
         cx, cy, cz = rel[p, 0], rel[p, 1], rel[p, 2]
-        l_sq = lx * lx + ly * ly + lz * lz
+        l_sq = (lx * lx + lz * lz) + ly * ly  # numpy's einsum order
         coop = cooperative[p]
-        speed = math.sqrt(cx * cx + cy * cy + cz * cz) + reach_mps
+        speed = math.sqrt((cx * cx + cz * cz) + cy * cy) + reach_mps
         earliest = (math.sqrt(l_sq) - radius[p]) / (2.0 * speed if coop else speed) - 1e-9
         if coop and not earliest <= vehicle_horizon_s:
             continue
@@ -377,11 +375,57 @@ def keep_pairs(offset: NDArray[np.float64], rel: NDArray[np.float64], radius: ND
             ux, uy, uz = ux / norm, uy / norm, uz / norm
             along = cx * ux + cy * uy + cz * uz
             cx, cy, cz = cx - along * ux, cy - along * uy, cz - along * uz
-        c_sq = cx * cx + cy * cy + cz * cz
+        c_sq = (cx * cx + cz * cz) + cy * cy
         r_sq = r * r
         bound = (math.sqrt(max(l_sq - r_sq, 0.0) * max(c_sq - reach * reach, 0.0)) - r * reach)
         out[p] = (l_sq <= r_sq or c_sq <= reach * reach
-                  or cx * lx + cy * ly + cz * lz > bound - 1e-9 * (l_sq + c_sq) - 1e-12)
+                  or (cx * lx + cz * lz) + cy * ly > bound - 1e-9 * (l_sq + c_sq) - 1e-12)
+    return out
+
+
+@_inline
+def _distance_sq(p: NDArray[np.float64], c: NDArray[np.float64], v: int, s: int,
+                 gram: bool) -> float:
+    """|c[s] - p[v]|² as numpy computes it: the differences, or for many pairs the Gram form
+    |p|² + |c|² - 2 p·c (with dgemm's FMAs), floored at 0."""
+    if not gram:
+        dx, dy, dz = c[s, 0] - p[v, 0], c[s, 1] - p[v, 1], c[s, 2] - p[v, 2]
+        return (dx * dx + dz * dz) + dy * dy
+    pp = (p[v, 0] * p[v, 0] + p[v, 2] * p[v, 2]) + p[v, 1] * p[v, 1]
+    cc = (c[s, 0] * c[s, 0] + c[s, 2] * c[s, 2]) + c[s, 1] * c[s, 1]
+    dot = _fma64(p[v, 2], c[s, 2], _fma64(p[v, 1], c[s, 1], p[v, 0] * c[s, 0]))
+    return max((pp + cc) - 2.0 * dot, 0.0)
+
+
+@_kernel
+def visibility(pos: NDArray[np.float64], vel: NDArray[np.float64], formation: NDArray[np.intp],
+               self_index: NDArray[np.intp], obs_centre: NDArray[np.float64],
+               obs_radius: NDArray[np.float64], seen_centre: NDArray[np.float64],
+               seen_vel: NDArray[np.float64], seen_radius: NDArray[np.float64],
+               seen_formation: NDArray[np.intp], range_m: float, d_th_m: float,
+               vehicle_horizon_s: float, reach_mps: float) -> NDArray[np.bool_]:
+    """:meth:`companion.avoidance.Planner.scene`'s mask (V, N + 2W): obstacles in range,
+    members of one's own formation nearer than ``d_th_m``, vehicles of other formations in
+    range and (``vehicle_horizon_s``, inf: none) reachable within it, a little wide."""
+    v_count, n, w = pos.shape[0], obs_centre.shape[0], seen_centre.shape[0]
+    out = np.zeros((v_count, n + 2 * w), dtype=np.bool_)
+    gram_obs, gram_seen = v_count * n > 4096, v_count * w > 4096
+    for v in range(v_count):
+        for s in range(n):
+            out[v, s] = _distance_sq(pos, obs_centre, v, s, gram_obs) <= (range_m + obs_radius[s]) ** 2
+        for s in range(w):
+            if s == self_index[v]:
+                continue
+            sq = _distance_sq(pos, seen_centre, v, s, gram_seen)
+            if formation[v] == seen_formation[s]:
+                out[v, n + s] = sq < d_th_m ** 2
+                continue
+            reach_m = range_m
+            if vehicle_horizon_s < np.inf:
+                rel_speed = math.sqrt(_distance_sq(vel, seen_vel, v, s, gram_seen))
+                reach_m = min(reach_m, (rel_speed + 2.0 * reach_mps) * vehicle_horizon_s
+                              * (1.0 + 1e-6) + 1e-3)
+            out[v, n + w + s] = sq <= (reach_m + seen_radius[s]) ** 2
     return out
 
 
@@ -408,5 +452,7 @@ def warm_up() -> float:
     choose_rows(np.zeros((1, 2), bool), np.ones((1, 2), bool), np.zeros((1, 2)), np.zeros(2),
                 np.zeros(1, np.intp), np.zeros(1, bool))
     keep_pairs(three, three, one, no, 1.0, 2.0, math.inf, math.inf, True)
+    index = np.zeros(1, np.intp)
+    visibility(three, three, index, index, three, one, three, three, one, index, 1.0, 1.0, 1.0, 1.0)
     _warm_s = time.perf_counter() - start
     return _warm_s

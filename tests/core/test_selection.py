@@ -99,3 +99,18 @@ def test_a_vehicle_a_hair_from_an_obstacles_centre_does_not_close_on_it() -> Non
     at_centre = planner.decide(np.zeros(3), np.zeros(3), np.array([10.0, 0, 0]), obstacle)
     free = planner.decide(np.zeros(3), np.zeros(3), np.array([10.0, 0, 0]), Spheres.empty())
     assert at_centre.feasible and at_centre.candidates_feasible == free.candidates_feasible
+
+
+def test_a_non_finite_own_state_is_never_a_feasible_decision() -> None:
+    # The inputs are checked where they enter (companion/link.py, the bus schema, scenario
+    # files); behind them the core still must not call a NaN/inf state feasible: the companion
+    # then takes the least-bad choice and says so. Same in the compiled loops as in numpy.
+    planner = Planner(AvoidanceParams())
+    obstacle = Spheres(np.array([[20.0, 0, -50]]), np.zeros((1, 3)), np.array([5.0]))
+    p, v, t = np.array([0.0, 0, -50]), np.array([5.0, 0, 0]), np.array([100.0, 0, -50])
+    bad = [(p, np.array([np.nan, 0, 0]), t), (np.array([0, np.nan, -50.0]), v, t),
+           (p, v, np.array([np.nan, 0, -50])), (p, np.array([np.inf, 0, 0]), t)]
+    for position, velocity, target in bad:
+        d = planner.decide(position, velocity, target, obstacle)
+        assert not d.feasible
+        assert np.all(np.abs(d.accel_ned_mps2) <= 3.0)

@@ -450,7 +450,7 @@ class Planner:
             np.concatenate([obs.cooperative, np.zeros(w, bool), np.ones(w, bool)]))
         pos = np.asarray(position, dtype=float).reshape(-1, 3)
         # vehicle_horizon_s on whole matrices first, a little wide (the exact rule is
-        # kernels.keep_pairs), so that only the vehicles near in time are gathered into pairs.
+        # kernels.gather_pairs), so that only the vehicles near in time are gathered into pairs.
         visible = kernels.visibility(
             np.ascontiguousarray(pos), np.ascontiguousarray(velocity, dtype=float).reshape(-1, 3),
             np.ascontiguousarray(formation, dtype=np.intp),
@@ -489,9 +489,9 @@ class Planner:
         one. The rule is symmetric in the pair (both see the same sign), so both keep right.
         """
         p = self.params
-        pos = np.asarray(position, dtype=float).reshape(-1, 3)
-        vel = np.asarray(velocity, dtype=float).reshape(-1, 3)
-        tgt = np.asarray(target, dtype=float).reshape(-1, 3)
+        pos = np.ascontiguousarray(position, dtype=float).reshape(-1, 3)
+        vel = np.ascontiguousarray(velocity, dtype=float).reshape(-1, 3)
+        tgt = np.ascontiguousarray(target, dtype=float).reshape(-1, 3)
         feasible, cost = self._own(pos, vel, tgt)
         pairs, starts = self._pairs(pos, vel, spheres, visible, prune)
         preferred = feasible.copy()
@@ -513,8 +513,7 @@ class Planner:
         dt, v = p.decision_dt_s, len(pos)
         ok, cost = np.empty((v, p.accel_samples_per_axis ** 3), dtype=bool), np.empty(
             (v, p.accel_samples_per_axis ** 3))
-        kernels.own_grid(np.ascontiguousarray(pos), np.ascontiguousarray(vel),
-                         np.ascontiguousarray(tgt), self._ax_dt, self._half_inv_brake, dt,
+        kernels.own_grid(pos, vel, tgt, self._ax_dt, self._half_inv_brake, dt,
                          p.target_point == "stopping", p.v_max_mps, p.v_min_mps, self._reach_mps,
                          self._brake_mps2[2], *self._limits_d, ok, cost)
         if not self._extra_zero:
@@ -548,37 +547,21 @@ class Planner:
 
     def _pairs(self, pos: Vec, vel: Vec, spheres: Spheres, visible: NDArray[np.bool_] | None,
                prune: bool) -> tuple[_Pairs, NDArray[np.intp]]:
-        v_count, s_count = len(pos), len(spheres)
-        if visible is None and v_count == 1:  # one vehicle, every sphere: no gathering
-            vehicle = np.zeros(s_count, dtype=np.intp)
-            coop, radius = spheres.cooperative, spheres.radius_m
-            offset, rel = spheres.centre_ned_m - pos, vel - spheres.velocity_ned_mps
-        else:
-            if visible is None:
-                vehicle, sphere = np.divmod(np.arange(v_count * s_count), s_count)
-            else:
-                vehicle, sphere = np.nonzero(visible)
-            coop, radius = spheres.cooperative[sphere], spheres.radius_m[sphere]
-            offset = spheres.centre_ned_m[sphere] - pos[vehicle]
-            rel = vel[vehicle] - spheres.velocity_ned_mps[sphere]
-        if coop.any():
-            rel[coop] *= 0.5  # v - (v + v_o)/2
-        pairs = _Pairs(vehicle, offset, rel, radius, coop)
-        if len(pairs):
-            # The rule of vehicle_horizon_s (not pruning), then the lossless pruning: see
-            # companion.kernels.keep_pairs for why a dropped pair cannot constrain a candidate.
-            p = self.params
-            keep = kernels.keep_pairs(
-                np.ascontiguousarray(offset, dtype=float), np.ascontiguousarray(rel, dtype=float),
-                np.ascontiguousarray(radius, dtype=float), np.ascontiguousarray(coop, dtype=bool),
-                self._reach_mps, WRONG_SIDE_RADII,
-                np.inf if p.vehicle_horizon_s is None else p.vehicle_horizon_s,
-                np.inf if p.horizon_s is None else p.horizon_s, prune)
-            if not keep.all():
-                pairs = pairs.take(np.flatnonzero(keep))
-        if v_count == 1:
+        """The pairs that count, by vehicle (:func:`kernels.gather_pairs`: the rule of
+        ``vehicle_horizon_s``, and the lossless pruning, where the reasoning is)."""
+        p = self.params
+        mask = np.ones((len(pos), len(spheres)), dtype=bool) if visible is None else visible
+        pairs = _Pairs(*kernels.gather_pairs(
+            np.ascontiguousarray(mask, dtype=bool), pos, vel,
+            np.ascontiguousarray(spheres.centre_ned_m, dtype=float),
+            np.ascontiguousarray(spheres.velocity_ned_mps, dtype=float),
+            np.ascontiguousarray(spheres.radius_m, dtype=float),
+            np.ascontiguousarray(spheres.cooperative, dtype=bool), self._reach_mps, WRONG_SIDE_RADII,
+            np.inf if p.vehicle_horizon_s is None else p.vehicle_horizon_s,
+            np.inf if p.horizon_s is None else p.horizon_s, prune))
+        if len(pos) == 1:
             return pairs, np.array([0, len(pairs)])
-        return pairs, np.searchsorted(pairs.vehicle, np.arange(v_count + 1))
+        return pairs, np.searchsorted(pairs.vehicle, np.arange(len(pos) + 1))
 
     def _cones(self, pairs: _Pairs, starts: NDArray[np.intp]) -> tuple[NDArray[np.bool_],
                                                                     NDArray[np.bool_]]:

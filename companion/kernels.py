@@ -29,7 +29,7 @@ from numba import njit, types
 from numba.extending import intrinsic
 from numpy.typing import NDArray
 
-__all__ = ["choose_rows", "cone_coefficients", "cone_flags", "keep_pairs", "least_bad",
+__all__ = ["choose_rows", "cone_coefficients", "cone_flags", "gather_pairs", "least_bad",
            "min_time_to_collision", "own_grid", "vertical_violation", "visibility", "warm_up"]
 
 _KIND_PLAIN, _KIND_SIDED = 0, 1
@@ -333,54 +333,83 @@ def choose_rows(preferred: NDArray[np.bool_], feasible: NDArray[np.bool_],
 
 
 @_kernel
-def keep_pairs(offset: NDArray[np.float64], rel: NDArray[np.float64], radius: NDArray[np.float64],
-               cooperative: NDArray[np.bool_], reach_mps: float, wrong_side_radii: float,
-               vehicle_horizon_s: float, horizon_s: float, prune: bool) -> NDArray[np.bool_]:
-    """Which pairs count: the rule of ``vehicle_horizon_s`` (cooperative pairs only: not
-    pruning, see :class:`companion.avoidance.AvoidanceParams`) and, with ``prune``, the
-    lossless pruning; ``inf`` for a horizon means none.
+def gather_pairs(visible: NDArray[np.bool_], pos: NDArray[np.float64], vel: NDArray[np.float64],
+                 centre: NDArray[np.float64], sphere_vel: NDArray[np.float64],
+                 radius: NDArray[np.float64], cooperative: NDArray[np.bool_], reach_mps: float,
+                 wrong_side_radii: float, vehicle_horizon_s: float, horizon_s: float,
+                 prune: bool) -> tuple[NDArray[np.intp], NDArray[np.float64],
+                                       NDArray[np.float64], NDArray[np.float64],
+                                       NDArray[np.bool_]]:
+    """The (vehicle, sphere) pairs of the mask ``visible`` (V, S) that count, by vehicle:
+    vehicle, offset (centre - position), rel (velocity - the cone's apex: the sphere's
+    velocity, or the mean of both for a cooperative one), radius, cooperative.
 
-    Lossless pruning: False for a pair no candidate's velocity can bring into its cone. Every
-    candidate's relative velocity lies in the ball of radius ``reach`` (the box's corner times
-    Δt) around ``rel``; the ball meets the cone (half-angle β, widened for the side rule of
-    cooperative spheres, whose vertical deviation is not counted, so ``rel`` without it) only
-    if the angle between ``rel`` and the line of sight is under β plus the ball's angular
-    radius: cos φ > cos(β + δ), times |l||c|, with sin β = r/|l|, sin δ = reach/|c|. Inside the
-    sphere, or with the apex inside the ball, the pair is kept. With ``horizon_s``, a sphere no
-    candidate reaches within it is dropped too: the earliest contact is at least gap / (|rel| +
-    reach), half that for a cooperative pair (whose relative velocity is twice ``rel``).
+    A cooperative pair counts only when some candidate could reach it within
+    ``vehicle_horizon_s`` (not pruning, see :class:`companion.avoidance.AvoidanceParams`); with
+    ``prune``, :func:`_reachable` drops what no candidate can be constrained by. ``inf`` for a
+    horizon means none.
     """
-    out = np.zeros(offset.shape[0], dtype=np.bool_)
+    count = 0
+    for v in range(visible.shape[0]):
+        for s in range(visible.shape[1]):
+            count += visible[v, s]
+    vehicle, offset = np.empty(count, dtype=np.intp), np.empty((count, 3))
+    rel, rad, coop = np.empty((count, 3)), np.empty(count), np.empty(count, dtype=np.bool_)
+    kept = 0
+    for v in range(visible.shape[0]):
+        for s in range(visible.shape[1]):
+            if not visible[v, s]:
+                continue
+            c = cooperative[s]
+            half = 0.5 if c else 1.0  # v - (v + v_o)/2 = (v - v_o)/2, exactly
+            lx, ly, lz = centre[s, 0] - pos[v, 0], centre[s, 1] - pos[v, 1], centre[s, 2] - pos[v, 2]
+            cx, cy = (vel[v, 0] - sphere_vel[s, 0]) * half, (vel[v, 1] - sphere_vel[s, 1]) * half
+            cz = (vel[v, 2] - sphere_vel[s, 2]) * half
+            l_sq = (lx * lx + lz * lz) + ly * ly  # numpy's einsum order
+            speed = math.sqrt((cx * cx + cz * cz) + cy * cy) + reach_mps
+            earliest = (math.sqrt(l_sq) - radius[s]) / (2.0 * speed if c else speed) - 1e-9
+            if c and not earliest <= vehicle_horizon_s:
+                continue
+            if prune and not (earliest <= horizon_s and _reachable(
+                    lx, ly, lz, cx, cy, cz, l_sq, radius[s], c, reach_mps, wrong_side_radii)):
+                continue
+            vehicle[kept], rad[kept], coop[kept] = v, radius[s], c
+            offset[kept, 0], offset[kept, 1], offset[kept, 2] = lx, ly, lz
+            rel[kept, 0], rel[kept, 1], rel[kept, 2] = cx, cy, cz
+            kept += 1
+    return vehicle[:kept], offset[:kept], rel[:kept], rad[:kept], coop[:kept]
+
+
+@_inline
+def _reachable(lx: float, ly: float, lz: float, cx: float, cy: float, cz: float, l_sq: float,
+               radius: float, coop: bool, reach_mps: float, wrong_side_radii: float) -> bool:
+    """Lossless pruning: False for a pair no candidate's velocity can bring into its cone.
+
+    Every candidate's relative velocity lies in the ball of radius ``reach`` (the box's corner
+    times Δt) around ``rel``; the ball meets the cone (half-angle β, widened for the side rule
+    of cooperative spheres, whose vertical deviation is not counted, so ``rel`` without it)
+    only if the angle between ``rel`` and the line of sight is under β plus the ball's angular
+    radius: cos φ > cos(β + δ), times |l||c|, with sin β = r/|l|, sin δ = reach/|c|. Inside
+    the sphere, or with the apex inside the ball, the pair is kept. (With ``horizon_s``, a
+    sphere no candidate reaches within it is dropped by the caller: the earliest contact is at
+    least gap / (|rel| + reach), half that for a cooperative pair, whose relative velocity is
+    twice ``rel``.)
+    """
     reach = reach_mps * (1.0 + 1e-9) + 1e-12
-    for p in range(offset.shape[0]):
-        lx, ly, lz = offset[p, 0], offset[p, 1], offset[p, 2]
-        cx, cy, cz = rel[p, 0], rel[p, 1], rel[p, 2]
-        l_sq = (lx * lx + lz * lz) + ly * ly  # numpy's einsum order
-        coop = cooperative[p]
-        speed = math.sqrt((cx * cx + cz * cz) + cy * cy) + reach_mps
-        earliest = (math.sqrt(l_sq) - radius[p]) / (2.0 * speed if coop else speed) - 1e-9
-        if coop and not earliest <= vehicle_horizon_s:
-            continue
-        if not prune:
-            out[p] = True
-            continue
-        if not earliest <= horizon_s:
-            continue
-        r = wrong_side_radii * radius[p] if coop else radius[p]
-        if coop and lx * lx + ly * ly > 0.01 * l_sq:  # sided: no credit for vertical deviation
-            # up = (l x up_ned) x l, normalised; rel loses its component along it.
-            rx, ry = -ly, lx  # l x (0, 0, -1)
-            ux, uy, uz = ry * lz, -rx * lz, rx * ly - ry * lx
-            norm = max(math.sqrt(ux * ux + uy * uy + uz * uz), 1e-300)
-            ux, uy, uz = ux / norm, uy / norm, uz / norm
-            along = cx * ux + cy * uy + cz * uz
-            cx, cy, cz = cx - along * ux, cy - along * uy, cz - along * uz
-        c_sq = (cx * cx + cz * cz) + cy * cy
-        r_sq = r * r
-        bound = (math.sqrt(max(l_sq - r_sq, 0.0) * max(c_sq - reach * reach, 0.0)) - r * reach)
-        out[p] = (l_sq <= r_sq or c_sq <= reach * reach
-                  or (cx * lx + cz * lz) + cy * ly > bound - 1e-9 * (l_sq + c_sq) - 1e-12)
-    return out
+    r = wrong_side_radii * radius if coop else radius
+    if coop and lx * lx + ly * ly > 0.01 * l_sq:  # sided: no credit for vertical deviation
+        # up = (l x up_ned) x l, normalised; rel loses its component along it.
+        rx, ry = -ly, lx  # l x (0, 0, -1)
+        ux, uy, uz = ry * lz, -rx * lz, rx * ly - ry * lx
+        norm = max(math.sqrt(ux * ux + uy * uy + uz * uz), 1e-300)
+        ux, uy, uz = ux / norm, uy / norm, uz / norm
+        along = cx * ux + cy * uy + cz * uz
+        cx, cy, cz = cx - along * ux, cy - along * uy, cz - along * uz
+    c_sq = (cx * cx + cz * cz) + cy * cy
+    r_sq = r * r
+    bound = (math.sqrt(max(l_sq - r_sq, 0.0) * max(c_sq - reach * reach, 0.0)) - r * reach)
+    return (l_sq <= r_sq or c_sq <= reach * reach
+            or (cx * lx + cz * lz) + cy * ly > bound - 1e-9 * (l_sq + c_sq) - 1e-12)
 
 
 @_inline
@@ -451,7 +480,8 @@ def warm_up() -> float:
     least_bad(np.zeros(3), np.zeros((8, 3)), 2, 1.0, 0.0, np.zeros(2), np.zeros(8), np.zeros(8))
     choose_rows(np.zeros((1, 2), bool), np.ones((1, 2), bool), np.zeros((1, 2)), np.zeros(2),
                 np.zeros(1, np.intp), np.zeros(1, bool))
-    keep_pairs(three, three, one, no, 1.0, 2.0, math.inf, math.inf, True)
+    gather_pairs(np.ones((1, 1), bool), three, three, three, three, one, no, 1.0, 2.0, math.inf,
+                 math.inf, True)
     index = np.zeros(1, np.intp)
     visibility(three, three, index, index, three, one, three, three, one, index, 1.0, 1.0, 1.0, 1.0)
     _warm_s = time.perf_counter() - start

@@ -317,16 +317,19 @@ def choose_rows(preferred: NDArray[np.bool_], feasible: NDArray[np.bool_],
     to the smaller ``|a|``, then the lower index. ``ok`` False when none has a finite cost
     (or some has a NaN one, as ``np.argmin`` would pick it)."""
     rows, k_count = cost.shape
+    bits = cost.view(np.int64)  # a cost is >= +0 (a norm): its bits order as the values do
+    inf_bits = np.array([np.inf]).view(np.int64)[0]
     for r in range(rows):
         pool = preferred[r] if preferred[r].any() else feasible[r]
-        c = cost[r]
-        best, nan = np.inf, False
-        for k in range(k_count):
+        c, b = cost[r], bits[r]
+        best_bits, nan = inf_bits, False
+        for k in range(k_count):  # integer min: SIMD lanes, no chain of float compares
             nan |= pool[k] & (c[k] != c[k])
-            best = c[k] if pool[k] & (c[k] < best) else best
+            best_bits = min(best_bits, b[k] if pool[k] else inf_bits)
+        best = np.inf if nan else np.array([best_bits]).view(np.float64)[0]
         chosen, found = 0, False
         for k in range(k_count):
-            if pool[k] and c[k] == best and (not found or accel_norm[k] < accel_norm[chosen]):
+            if c[k] == best and pool[k] and (not found or accel_norm[k] < accel_norm[chosen]):
                 chosen, found = k, True
         index[r] = chosen
         ok[r] = best < np.inf and not nan

@@ -370,10 +370,10 @@ class Planner:
     which is what lets the members of a formation agree without a negotiation round.
 
     Speed: A_u is a tensor product of three axes, so every per-axis term (next velocity, the
-    stopping point, a cone's ``a·l``) is computed on 3 x n samples and summed by broadcasting;
-    spheres that no candidate's velocity can reach this step are dropped before the grid is
-    tested (lossless); the loops over candidates x cones are compiled
-    (:mod:`companion.kernels`).
+    stopping point) is computed on 3 x n samples and combined over the grid; a cone is two or
+    three linear forms on the basis ``[a·Δt, 1, |a·Δt|²]``; spheres that no candidate's
+    velocity can reach this step are dropped before the grid is tested (lossless). The loops
+    run compiled (:mod:`companion.kernels`), behind this same API.
     """
 
     def __init__(self, params: AvoidanceParams) -> None:
@@ -382,8 +382,7 @@ class Planner:
         self.accels = acceleration_grid(params)
         self._accel_norm = np.linalg.norm(self.accels, axis=1)
         self._brake_mps2 = np.asarray(params.accel_max_mps2, dtype=float)
-        self._axes_dt = [a * params.decision_dt_s for a in _axes(params)]
-        self._ax_dt = np.stack(self._axes_dt)  # (3, n)
+        self._ax_dt = np.stack([a * params.decision_dt_s for a in _axes(params)])  # (3, n)
         a_dt = self.accels * params.decision_dt_s
         self._a_dt = np.ascontiguousarray(a_dt)
         self._basis = np.ascontiguousarray(np.vstack([a_dt.T, np.ones(len(a_dt)), np.einsum(
@@ -452,13 +451,10 @@ class Planner:
         # vehicle_horizon_s on whole matrices first, a little wide (the exact rule is
         # kernels.gather_pairs), so that only the vehicles near in time are gathered into pairs.
         visible = kernels.visibility(
-            np.ascontiguousarray(pos), np.ascontiguousarray(velocity, dtype=float).reshape(-1, 3),
-            np.ascontiguousarray(formation, dtype=np.intp),
-            np.ascontiguousarray(np.broadcast_to(self_index, len(pos)), dtype=np.intp),
-            np.ascontiguousarray(obs.centre_ned_m, dtype=float), np.ascontiguousarray(obs.radius_m, dtype=float),
-            np.ascontiguousarray(seen.centre_ned_m, dtype=float),
-            np.ascontiguousarray(seen.velocity_ned_mps, dtype=float), np.ascontiguousarray(radius, dtype=float),
-            np.ascontiguousarray(seen_formation, dtype=np.intp), p.detection_range_m, p.d_th_m,
+            _c(pos), _c(np.asarray(velocity, dtype=float).reshape(-1, 3)), _c(formation, np.intp),
+            _c(np.broadcast_to(self_index, len(pos)), np.intp), _c(obs.centre_ned_m),
+            _c(obs.radius_m), _c(seen.centre_ned_m), _c(seen.velocity_ned_mps), _c(radius),
+            _c(seen_formation, np.intp), p.detection_range_m, p.d_th_m,
             np.inf if p.vehicle_horizon_s is None else p.vehicle_horizon_s, self._reach_mps)
         return spheres, visible
 
@@ -540,8 +536,7 @@ class Planner:
         vz = vel[:, 2, None] + self._ax_dt[2][None, :]
         if self._extra_zero:
             vz = np.concatenate([vz, vel[:, 2, None]], axis=1)
-        return kernels.vertical_violation(np.ascontiguousarray(pos[:, 2]),
-                                          np.ascontiguousarray(vel[:, 2]), vz,
+        return kernels.vertical_violation(_c(pos[:, 2]), _c(vel[:, 2]), vz,
                                           self.params.decision_dt_s, self._brake_mps2[2],
                                           *self._limits_d)
 
@@ -552,11 +547,8 @@ class Planner:
         p = self.params
         mask = np.ones((len(pos), len(spheres)), dtype=bool) if visible is None else visible
         pairs = _Pairs(*kernels.gather_pairs(
-            np.ascontiguousarray(mask, dtype=bool), pos, vel,
-            np.ascontiguousarray(spheres.centre_ned_m, dtype=float),
-            np.ascontiguousarray(spheres.velocity_ned_mps, dtype=float),
-            np.ascontiguousarray(spheres.radius_m, dtype=float),
-            np.ascontiguousarray(spheres.cooperative, dtype=bool), self._reach_mps, WRONG_SIDE_RADII,
+            _c(mask, bool), pos, vel, _c(spheres.centre_ned_m), _c(spheres.velocity_ned_mps),
+            _c(spheres.radius_m), _c(spheres.cooperative, bool), self._reach_mps, WRONG_SIDE_RADII,
             np.inf if p.vehicle_horizon_s is None else p.vehicle_horizon_s,
             np.inf if p.horizon_s is None else p.horizon_s, prune))
         if len(pos) == 1:
@@ -570,14 +562,15 @@ class Planner:
         k = len(self.accels)
         blocked = np.zeros((v_count, k), dtype=bool)
         wrong = np.zeros((v_count, k), dtype=bool)
-        if self.params.horizon_s is not None:  # the cones cut at horizon_s, float64, no side rule
+        horizon_s = self.params.horizon_s
+        if horizon_s is not None:  # the cones cut at horizon_s, float64, no side rule
             for row in range(v_count):
                 if starts[row + 1] > starts[row]:
-                    blocked[row] = self._row_times(pairs, starts, row, self._a_dt) <= self.params.horizon_s
+                    blocked[row] = self._row_times(pairs, starts, row, self._a_dt) <= horizon_s
             return blocked, wrong
         coeff, kind, widen = self._cone_coefficients(pairs)
-        kernels.cone_flags(np.ascontiguousarray(pairs.vehicle, dtype=np.intp), kind, coeff, widen,
-                           self._basis, blocked, wrong)
+        kernels.cone_flags(_c(pairs.vehicle, np.intp), kind, coeff, widen, self._basis, blocked,
+                           wrong)
         return blocked, wrong
 
     @staticmethod
@@ -585,20 +578,17 @@ class Planner:
                                                     NDArray[np.float32]]:
         """Each pair's cone as float32 linear forms on the basis (see
         :func:`kernels.cone_coefficients`, where the plain and the sided cones are derived)."""
-        return kernels.cone_coefficients(
-            np.ascontiguousarray(pairs.offset, dtype=float), np.ascontiguousarray(pairs.rel, dtype=float),
-            np.ascontiguousarray(pairs.radius, dtype=float),
-            np.ascontiguousarray(pairs.cooperative, dtype=bool), WRONG_SIDE_RADII)
+        return kernels.cone_coefficients(_c(pairs.offset), _c(pairs.rel), _c(pairs.radius),
+                                         _c(pairs.cooperative, bool), WRONG_SIDE_RADII)
 
     def _row_times(self, pairs: _Pairs, starts: NDArray[np.intp], row: int, a_dt: Vec) -> Vec:
         """Smallest time to collision of row ``row``'s pairs, per candidate ``a_dt`` (K, 3),
         before any horizon; inf for a row without pairs."""
         lo, hi = starts[row], starts[row + 1]
-        return kernels.min_time_to_collision(
-            np.ascontiguousarray(pairs.offset[lo:hi], dtype=float),
-            np.ascontiguousarray(pairs.rel[lo:hi], dtype=float),
-            np.ascontiguousarray(pairs.radius[lo:hi], dtype=float),
-            np.where(pairs.cooperative[lo:hi], 0.5, 1.0), a_dt, np.inf)
+        return kernels.min_time_to_collision(_c(pairs.offset[lo:hi]), _c(pairs.rel[lo:hi]),
+                                             _c(pairs.radius[lo:hi]),
+                                             np.where(pairs.cooperative[lo:hi], 0.5, 1.0), a_dt,
+                                             np.inf)
 
     def time_to_collision(self, evaluation: Evaluation, row: int,
                           candidates: NDArray[np.intp] | None = None) -> Vec:
@@ -625,8 +615,8 @@ class Planner:
         ev = evaluation
         rows = len(ev.cost)
         index, ok = np.zeros(rows, dtype=np.intp), np.zeros(rows, dtype=bool)
-        kernels.choose_rows(np.ascontiguousarray(ev.preferred), np.ascontiguousarray(ev.feasible),
-                            np.ascontiguousarray(ev.cost, dtype=float), self._accel_norm, index, ok)
+        kernels.choose_rows(_c(ev.preferred, bool), _c(ev.feasible, bool), _c(ev.cost),
+                            self._accel_norm, index, ok)
         if not ok.all():
             for row in np.flatnonzero(~ok):
                 index[row] = self.least_bad(ev, int(row))
@@ -639,10 +629,9 @@ class Planner:
         pos, vel = evaluation.position[row:row + 1], evaluation.velocity[row:row + 1]
         vertical = (self._vertical_violation(pos, vel)[0] if self._altitude_limited
                     else np.zeros(p.accel_samples_per_axis + self._extra_zero))
-        return kernels.least_bad(np.ascontiguousarray(vel[0]), self._a_dt, p.accel_samples_per_axis,
-                                 p.v_max_mps, p.v_min_mps, vertical,
-                                 self.time_to_collision(evaluation, row),
-                                 np.ascontiguousarray(evaluation.cost[row], dtype=float))
+        return kernels.least_bad(_c(vel[0]), self._a_dt, p.accel_samples_per_axis, p.v_max_mps,
+                                 p.v_min_mps, vertical, self.time_to_collision(evaluation, row),
+                                 _c(evaluation.cost[row]))
 
     def decision(self, evaluation: Evaluation, row: int, index: int, ok: bool,
                  **fields: object) -> Decision:
@@ -661,6 +650,12 @@ class Planner:
                                                                          neighbours))
         index, ok = self.choose(ev)
         return self.decision(ev, 0, int(index[0]), bool(ok[0]))
+
+
+def _c(x: NDArray, dtype: type = np.float64) -> NDArray:  # type: ignore[type-arg]
+    """``x`` as the kernels take it: C-contiguous, of one dtype (no copy when it already is;
+    another layout would compile another specialisation mid-flight)."""
+    return np.ascontiguousarray(x, dtype=dtype)
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,22 +1,27 @@
-"""The avoidance core's hot loops, compiled (numba): candidate grid x cones, nothing else.
+"""The avoidance core's hot loops, compiled with numba: pure functions, arrays in and out.
 
 Why compiled: numpy evaluates a cone on all K candidates as whole (P, K) temporaries and pays
-~2-5 µs per call on small arrays, which one decision makes ~150 of; measured in the README
-("Cost of a decision"), numpy alone stays ~2x above the decision targets. These loops fuse
-the per-candidate work (no temporaries) and the per-pair pruning (one call, not forty).
+~1-5 µs per call on small arrays, of which one decision made ~150; with numpy alone a decision
+stayed at ~2x (20 spheres) and ~5x (100) its target, a 1000-vehicle swap step at 12x ORCA's
+(README, "Cost of a decision"). Here each loop is one pass: the visibility mask of a scene,
+the pairs that count (with the lossless pruning), every candidate's limits and target cost,
+the cones over the candidate grid, the choice, times to collision and the least-bad order.
+:mod:`companion.avoidance` keeps the algorithm and its public API and calls these.
 
-The maths is :mod:`companion.avoidance`'s, line for line, and gives the same bits:
+The same bits as numpy gave (benchmarks/check_same_choice.py compares every choice):
 
-- float32 cone products are fused multiply-adds over the basis ``[a·Δt, 1, |a·Δt|²]`` in that
-  order, which is what OpenBLAS's sgemm computes for numpy's ``coeff @ basis`` (checked
-  bit for bit by benchmarks/check_same_choice.py); here the order is written down, so every
-  machine computes the same bits whatever its BLAS;
-- float64 sums over three axes keep numpy's order (written out per function).
+- the float32 cone products are fused multiply-adds over the basis ``[a·Δt, 1, |a·Δt|²]`` in
+  that order, which is what OpenBLAS's sgemm computes for ``coeff @ basis``; the Gram form of
+  a squared distance uses dgemm's FMAs likewise. Written down here, the order no longer
+  depends on the machine's BLAS;
+- float64 sums over three axes keep numpy's order: ``(x + z) + y`` where numpy used einsum,
+  ``(x + y) + z`` where it broadcast; nothing is contracted into an FMA but those (numba does
+  not without fastmath).
 
-No I/O, no state; every function is pure. :func:`warm_up` compiles (or loads from numba's
-cache, ``cache=True``) every kernel on tiny inputs, so that the first decision of a flight
-is not delayed by compilation. NaN compares false here as in numpy, so the input checks
-upstream (companion/link.py, the bus schema, scenario files) remain what keeps NaN out.
+No I/O, no state. :func:`warm_up` compiles (or loads from numba's cache, ``cache=True``) every
+kernel on tiny inputs, so that no decision waits for compilation. NaN compares false here as in
+numpy; the input checks where values enter (companion/link.py, the bus schema, scenario files)
+are what keeps NaN and inf out, and a non-finite own state is never a feasible decision.
 """
 
 from __future__ import annotations
@@ -158,7 +163,8 @@ def cone_coefficients(offset: NDArray[np.float64], rel: NDArray[np.float64],
                     lx, ly, lz = math.ldexp(lx, -e), math.ldexp(ly, -e), math.ldexp(lz, -e)
             _set_form(coeff, 3 * p, lx, ly, lz, cx, cy, cz)
             q = 3 * p + 1
-            coeff[q, 0], coeff[q, 1], coeff[q, 2] = 2.0 * clear_sq * cx, 2.0 * clear_sq * cy, 2.0 * clear_sq * cz
+            twice = 2.0 * clear_sq
+            coeff[q, 0], coeff[q, 1], coeff[q, 2] = twice * cx, twice * cy, twice * cz
             coeff[q, 3] = clear_sq * (cx * cx + cy * cy + cz * cz)
             coeff[q, 4] = clear_sq
     return coeff.astype(np.float32), kind, widen.astype(np.float32)
@@ -365,7 +371,8 @@ def gather_pairs(visible: NDArray[np.bool_], pos: NDArray[np.float64], vel: NDAr
                 continue
             c = cooperative[s]
             half = 0.5 if c else 1.0  # v - (v + v_o)/2 = (v - v_o)/2, exactly
-            lx, ly, lz = centre[s, 0] - pos[v, 0], centre[s, 1] - pos[v, 1], centre[s, 2] - pos[v, 2]
+            lx, ly = centre[s, 0] - pos[v, 0], centre[s, 1] - pos[v, 1]
+            lz = centre[s, 2] - pos[v, 2]
             cx, cy = (vel[v, 0] - sphere_vel[s, 0]) * half, (vel[v, 1] - sphere_vel[s, 1]) * half
             cz = (vel[v, 2] - sphere_vel[s, 2]) * half
             l_sq = (lx * lx + lz * lz) + ly * ly  # numpy's einsum order
@@ -444,7 +451,8 @@ def visibility(pos: NDArray[np.float64], vel: NDArray[np.float64], formation: ND
     gram_obs, gram_seen = v_count * n > 4096, v_count * w > 4096
     for v in range(v_count):
         for s in range(n):
-            out[v, s] = _distance_sq(pos, obs_centre, v, s, gram_obs) <= (range_m + obs_radius[s]) ** 2
+            sq = _distance_sq(pos, obs_centre, v, s, gram_obs)
+            out[v, s] = sq <= (range_m + obs_radius[s]) ** 2
         for s in range(w):
             if s == self_index[v]:
                 continue

@@ -35,6 +35,7 @@ import msgspec
 import numpy as np
 import zenoh
 
+from companion import kernels
 from companion.bus import Keys, zenoh_config
 from companion.config import ZenohSettings
 from companion.scenario import Scenario, ScenarioError, save_scenario
@@ -253,6 +254,9 @@ class LiveRun:
     def run(self) -> dict[str, Any]:
         """Fly, always clean up, and return the summary plus ``live`` (live.json)."""
         self.write_files()
+        # Compiled (or found in numba's cache) once here: the companions then all load the cache
+        # instead of each compiling at once on a fresh install.
+        kernels.warm_up()
         restore = _stop_on_signals()
         codes: dict[str, int | None] = {}
         try:

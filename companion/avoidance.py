@@ -57,8 +57,6 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from . import kernels
-
 __all__ = ["WRONG_SIDE_RADII", "AvoidanceParams", "Decision", "Evaluation", "FormationState",
            "Part", "Planner", "Spheres", "Strategy", "acceleration_grid", "confirm",
            "confirm_evaluated", "decide_formation", "engaged_obstacle", "extrapolate",
@@ -377,7 +375,12 @@ class Planner:
     """
 
     def __init__(self, params: AvoidanceParams) -> None:
-        kernels.warm_up()  # compiled before the first decision, not during it
+        # Imported here, not with this module: numba takes ~0.2 s to import, which every process
+        # that never plans (router, mission control, monitor, --help) need not pay.
+        from . import kernels
+        #: Seconds this process took to compile or load the kernels (before any decision).
+        self.kernels_ready_s = kernels.warm_up()
+        self._kernels = kernels
         self.params = params
         self.accels = acceleration_grid(params)
         self._accel_norm = np.linalg.norm(self.accels, axis=1)
@@ -450,7 +453,7 @@ class Planner:
         pos = np.asarray(position, dtype=float).reshape(-1, 3)
         # vehicle_horizon_s on whole matrices first, a little wide (the exact rule is
         # kernels.gather_pairs), so that only the vehicles near in time are gathered into pairs.
-        visible = kernels.visibility(
+        visible = self._kernels.visibility(
             _c(pos), _c(np.asarray(velocity, dtype=float).reshape(-1, 3)), _c(formation, np.intp),
             _c(np.broadcast_to(self_index, len(pos)), np.intp), _c(obs.centre_ned_m),
             _c(obs.radius_m), _c(seen.centre_ned_m), _c(seen.velocity_ned_mps), _c(radius),
@@ -509,7 +512,7 @@ class Planner:
         dt, v = p.decision_dt_s, len(pos)
         ok, cost = np.empty((v, p.accel_samples_per_axis ** 3), dtype=bool), np.empty(
             (v, p.accel_samples_per_axis ** 3))
-        kernels.own_grid(pos, vel, tgt, self._ax_dt, self._half_inv_brake, dt,
+        self._kernels.own_grid(pos, vel, tgt, self._ax_dt, self._half_inv_brake, dt,
                          p.target_point == "stopping", p.v_max_mps, p.v_min_mps, self._reach_mps,
                          self._brake_mps2[2], *self._limits_d, ok, cost)
         if not self._extra_zero:
@@ -536,7 +539,7 @@ class Planner:
         vz = vel[:, 2, None] + self._ax_dt[2][None, :]
         if self._extra_zero:
             vz = np.concatenate([vz, vel[:, 2, None]], axis=1)
-        return kernels.vertical_violation(_c(pos[:, 2]), _c(vel[:, 2]), vz,
+        return self._kernels.vertical_violation(_c(pos[:, 2]), _c(vel[:, 2]), vz,
                                           self.params.decision_dt_s, self._brake_mps2[2],
                                           *self._limits_d)
 
@@ -546,7 +549,7 @@ class Planner:
         ``vehicle_horizon_s``, and the lossless pruning, where the reasoning is)."""
         p = self.params
         mask = np.ones((len(pos), len(spheres)), dtype=bool) if visible is None else visible
-        pairs = _Pairs(*kernels.gather_pairs(
+        pairs = _Pairs(*self._kernels.gather_pairs(
             _c(mask, bool), pos, vel, _c(spheres.centre_ned_m), _c(spheres.velocity_ned_mps),
             _c(spheres.radius_m), _c(spheres.cooperative, bool), self._reach_mps, WRONG_SIDE_RADII,
             np.inf if p.vehicle_horizon_s is None else p.vehicle_horizon_s,
@@ -569,26 +572,24 @@ class Planner:
                     blocked[row] = self._row_times(pairs, starts, row, self._a_dt) <= horizon_s
             return blocked, wrong
         coeff, kind, widen = self._cone_coefficients(pairs)
-        kernels.cone_flags(_c(pairs.vehicle, np.intp), kind, coeff, widen, self._basis, blocked,
-                           wrong)
+        self._kernels.cone_flags(_c(pairs.vehicle, np.intp), kind, coeff, widen, self._basis,
+                                 blocked, wrong)
         return blocked, wrong
 
-    @staticmethod
-    def _cone_coefficients(pairs: _Pairs) -> tuple[NDArray[np.float32], NDArray[np.int8],
+    def _cone_coefficients(self, pairs: _Pairs) -> tuple[NDArray[np.float32], NDArray[np.int8],
                                                     NDArray[np.float32]]:
         """Each pair's cone as float32 linear forms on the basis (see
         :func:`kernels.cone_coefficients`, where the plain and the sided cones are derived)."""
-        return kernels.cone_coefficients(_c(pairs.offset), _c(pairs.rel), _c(pairs.radius),
-                                         _c(pairs.cooperative, bool), WRONG_SIDE_RADII)
+        return self._kernels.cone_coefficients(_c(pairs.offset), _c(pairs.rel), _c(pairs.radius),
+                                               _c(pairs.cooperative, bool), WRONG_SIDE_RADII)
 
     def _row_times(self, pairs: _Pairs, starts: NDArray[np.intp], row: int, a_dt: Vec) -> Vec:
         """Smallest time to collision of row ``row``'s pairs, per candidate ``a_dt`` (K, 3),
         before any horizon; inf for a row without pairs."""
         lo, hi = starts[row], starts[row + 1]
-        return kernels.min_time_to_collision(_c(pairs.offset[lo:hi]), _c(pairs.rel[lo:hi]),
-                                             _c(pairs.radius[lo:hi]),
-                                             np.where(pairs.cooperative[lo:hi], 0.5, 1.0), a_dt,
-                                             np.inf)
+        return self._kernels.min_time_to_collision(
+            _c(pairs.offset[lo:hi]), _c(pairs.rel[lo:hi]), _c(pairs.radius[lo:hi]),
+            np.where(pairs.cooperative[lo:hi], 0.5, 1.0), a_dt, np.inf)
 
     def time_to_collision(self, evaluation: Evaluation, row: int,
                           candidates: NDArray[np.intp] | None = None) -> Vec:
@@ -615,7 +616,7 @@ class Planner:
         ev = evaluation
         rows = len(ev.cost)
         index, ok = np.zeros(rows, dtype=np.intp), np.zeros(rows, dtype=bool)
-        kernels.choose_rows(_c(ev.preferred, bool), _c(ev.feasible, bool), _c(ev.cost),
+        self._kernels.choose_rows(_c(ev.preferred, bool), _c(ev.feasible, bool), _c(ev.cost),
                             self._accel_norm, index, ok)
         if not ok.all():
             for row in np.flatnonzero(~ok):
@@ -629,9 +630,10 @@ class Planner:
         pos, vel = evaluation.position[row:row + 1], evaluation.velocity[row:row + 1]
         vertical = (self._vertical_violation(pos, vel)[0] if self._altitude_limited
                     else np.zeros(p.accel_samples_per_axis + self._extra_zero))
-        return kernels.least_bad(_c(vel[0]), self._a_dt, p.accel_samples_per_axis, p.v_max_mps,
-                                 p.v_min_mps, vertical, self.time_to_collision(evaluation, row),
-                                 _c(evaluation.cost[row]))
+        return self._kernels.least_bad(_c(vel[0]), self._a_dt, p.accel_samples_per_axis,
+                                       p.v_max_mps, p.v_min_mps, vertical,
+                                       self.time_to_collision(evaluation, row),
+                                       _c(evaluation.cost[row]))
 
     def decision(self, evaluation: Evaluation, row: int, index: int, ok: bool,
                  **fields: object) -> Decision:

@@ -31,7 +31,6 @@ from dataclasses import replace
 
 import numpy as np
 
-from . import kernels
 from .avoidance import Decision, Planner, Spheres, confirm
 from .bus import Bus
 from .buslink import BusLink
@@ -151,7 +150,7 @@ class Daemon:
         self.buslink = BusLink(self.bus.session, log)
         event(log, "started", vehicle=cfg.vehicle_id, fleet=cfg.fleet.name, members=cfg.members,
               mavlink=cfg.mavlink_url, rate_hz=cfg.control.rate_hz,
-              kernels_ready_s=round(kernels.warm_up(), 3))
+              kernels_ready_s=round(self.planner.kernels_ready_s, 3))
         setup = asyncio.create_task(self._setup())
         stopper = asyncio.create_task(stop.wait())
         try:

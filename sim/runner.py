@@ -35,7 +35,6 @@ import msgspec
 import numpy as np
 import zenoh
 
-from companion import kernels
 from companion.bus import Keys, zenoh_config
 from companion.config import ZenohSettings
 from companion.scenario import Scenario, ScenarioError, save_scenario
@@ -256,6 +255,7 @@ class LiveRun:
         self.write_files()
         # Compiled (or found in numba's cache) once here: the companions then all load the cache
         # instead of each compiling at once on a fresh install.
+        from companion import kernels
         kernels.warm_up()
         restore = _stop_on_signals()
         codes: dict[str, int | None] = {}

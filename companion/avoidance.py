@@ -488,9 +488,9 @@ class Planner:
         one. The rule is symmetric in the pair (both see the same sign), so both keep right.
         """
         p = self.params
-        pos = np.ascontiguousarray(position, dtype=float).reshape(-1, 3)
-        vel = np.ascontiguousarray(velocity, dtype=float).reshape(-1, 3)
-        tgt = np.ascontiguousarray(target, dtype=float).reshape(-1, 3)
+        pos = _c(np.reshape(position, (-1, 3)))
+        vel = _c(np.reshape(velocity, (-1, 3)))
+        tgt = _c(np.reshape(target, (-1, 3)))
         feasible, cost = self._own(pos, vel, tgt)
         pairs, starts = self._pairs(pos, vel, spheres, visible, prune)
         preferred = feasible.copy()
@@ -655,9 +655,11 @@ class Planner:
 
 
 def _c(x: NDArray, dtype: type = np.float64) -> NDArray:  # type: ignore[type-arg]
-    """``x`` as the kernels take it: C-contiguous, of one dtype (no copy when it already is;
-    another layout would compile another specialisation mid-flight)."""
-    return np.ascontiguousarray(x, dtype=dtype)
+    """``x`` as the kernels take it: C-contiguous, writeable, of one dtype (no copy when it
+    already is). Another layout, or a read-only view, would compile another specialisation in
+    the middle of a flight."""
+    a = np.ascontiguousarray(x, dtype=dtype)
+    return a if a.flags.writeable else a.copy()
 
 
 @dataclass(frozen=True, slots=True)

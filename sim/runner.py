@@ -280,6 +280,10 @@ class LiveRun:
     def run(self) -> dict[str, Any]:
         """Fly, always clean up, and return the summary plus ``live`` (live.json)."""
         self.write_files()
+        # Compiled (or found in numba's cache) once here: the companions then all load the cache
+        # instead of each compiling at once on a fresh install.
+        from companion import kernels
+        kernels.warm_up()
         restore = _stop_on_signals()
         codes: dict[str, int | None] = {}
         try:

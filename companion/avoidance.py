@@ -1,6 +1,7 @@
 """The avoidance core: 3-D velocity obstacles and acceleration selection (Wang & Hu).
 
-Pure numpy, no I/O, no clocks: arrays in, :class:`Decision` out. The companion daemon, the
+Pure numpy (and its hot loops compiled, :mod:`companion.kernels`), no I/O, no clocks: arrays
+in, :class:`Decision` out. The companion daemon, the
 MAVLink emulator's scenario runner and the offline simulator all call this module; nothing
 re-implements it. All vectors are local NED (north, east, down) in metres, m/s and m/s².
 
@@ -67,9 +68,6 @@ Strategy = Literal["keep", "split", "independent"]
 
 #: A cooperative vehicle's cone is widened to this many radii on the side it should not pass.
 WRONG_SIDE_RADII = 2.0
-#: Candidates x spheres tested at once: bounds the temporaries to ~2-6 MB, reused by the allocator.
-_CHUNK_ELEMENTS = 1 << 19
-_UP_NED = np.array([0.0, 0.0, -1.0])
 
 
 @dataclass(frozen=True, slots=True)
@@ -370,23 +368,33 @@ class Planner:
     which is what lets the members of a formation agree without a negotiation round.
 
     Speed: A_u is a tensor product of three axes, so every per-axis term (next velocity, the
-    stopping point, a cone's ``a·l``) is computed on 3 x n samples and summed by broadcasting;
-    spheres that no candidate's velocity can reach this step are dropped before the grid is
-    tested (:meth:`_prune`, lossless); pairs are tested in chunks of ~1 MB.
+    stopping point) is computed on 3 x n samples and combined over the grid; a cone is two or
+    three linear forms on the basis ``[a·Δt, 1, |a·Δt|²]``; spheres that no candidate's
+    velocity can reach this step are dropped before the grid is tested (lossless). The loops
+    run compiled (:mod:`companion.kernels`), behind this same API.
     """
 
     def __init__(self, params: AvoidanceParams) -> None:
+        # Imported here, not with this module: numba takes ~0.2 s to import, which every process
+        # that never plans (router, mission control, monitor, --help) need not pay.
+        from . import kernels
+        #: Seconds this process took to compile or load the kernels (before any decision).
+        self.kernels_ready_s = kernels.warm_up()
+        self._kernels = kernels
         self.params = params
         self.accels = acceleration_grid(params)
         self._accel_norm = np.linalg.norm(self.accels, axis=1)
         self._brake_mps2 = np.asarray(params.accel_max_mps2, dtype=float)
-        self._axes_dt = [a * params.decision_dt_s for a in _axes(params)]
-        self._ax_dt = np.stack(self._axes_dt)  # (3, n)
+        self._ax_dt = np.stack([a * params.decision_dt_s for a in _axes(params)])  # (3, n)
         a_dt = self.accels * params.decision_dt_s
-        self._basis = np.vstack([a_dt.T, np.ones(len(a_dt)),
-                                 np.einsum("kj,kj->k", a_dt, a_dt)]).astype(np.float32)  # (5, K)
+        self._a_dt = np.ascontiguousarray(a_dt)
+        self._basis = np.ascontiguousarray(np.vstack([a_dt.T, np.ones(len(a_dt)), np.einsum(
+            "kj,kj->k", a_dt, a_dt)]), dtype=np.float32)  # (5, K), rows contiguous for SIMD
         self._half_inv_brake = 0.5 / self._brake_mps2
         self._altitude_limited = params.min_altitude_m is not None or params.max_altitude_m is not None
+        #: d of the floor and of the ceiling (+inf, -inf: none), as the kernels take them.
+        self._limits_d = (np.inf if params.min_altitude_m is None else -params.min_altitude_m,
+                          -np.inf if params.max_altitude_m is None else -params.max_altitude_m)
         self._extra_zero = params.accel_samples_per_axis % 2 == 0
         #: Largest change of velocity one step can make: the box's corner.
         self._reach_mps = float(np.linalg.norm(self._brake_mps2) * params.decision_dt_s)
@@ -443,23 +451,15 @@ class Planner:
             np.concatenate([obs.radius_m, radius, radius]), None,
             np.concatenate([obs.cooperative, np.zeros(w, bool), np.ones(w, bool)]))
         pos = np.asarray(position, dtype=float).reshape(-1, 3)
-        # Squared distances (V, N) and (V, W), each vehicle seen once for both of its copies.
-        obs_sq = _distances_sq(pos, obs.centre_ned_m)
-        seen_sq = _distances_sq(pos, seen.centre_ned_m)
-        obs_visible = obs_sq <= (p.detection_range_m + obs.radius_m[None, :]) ** 2
-        same = formation[:, None] == seen_formation[None, :]
-        not_self = np.arange(w)[None, :] != np.asarray(self_index)[:, None]
-        reach_m = np.broadcast_to(p.detection_range_m, (len(pos), w))
-        if p.vehicle_horizon_s is not None and w:
-            # The rule of vehicle_horizon_s (see _earliest_contact_s) on whole matrices first,
-            # a little wide, so that only the vehicles near in time are gathered into pairs.
-            rel_speed = np.sqrt(_distances_sq(np.asarray(velocity, dtype=float).reshape(-1, 3),
-                                              seen.velocity_ned_mps))
-            reach_m = np.minimum(reach_m, (rel_speed + 2.0 * self._reach_mps)
-                                 * p.vehicle_horizon_s * (1.0 + 1e-6) + 1e-3)
-        others = ~same & not_self & (seen_sq <= (reach_m + radius[None, :]) ** 2)
-        near = same & not_self & (seen_sq < p.d_th_m ** 2)
-        return spheres, np.concatenate([obs_visible, near, others], axis=1)
+        # vehicle_horizon_s on whole matrices first, a little wide (the exact rule is
+        # kernels.gather_pairs), so that only the vehicles near in time are gathered into pairs.
+        visible = self._kernels.visibility(
+            _c(pos), _c(np.asarray(velocity, dtype=float).reshape(-1, 3)), _c(formation, np.intp),
+            _c(np.broadcast_to(self_index, len(pos)), np.intp), _c(obs.centre_ned_m),
+            _c(obs.radius_m), _c(seen.centre_ned_m), _c(seen.velocity_ned_mps), _c(radius),
+            _c(seen_formation, np.intp), p.detection_range_m, p.d_th_m,
+            np.inf if p.vehicle_horizon_s is None else p.vehicle_horizon_s, self._reach_mps)
+        return spheres, visible
 
     def relevant_all(self, obstacles: Spheres) -> Spheres:
         """Obstacles extrapolated and inflated, for every position (range is tested per pair)."""
@@ -488,9 +488,9 @@ class Planner:
         one. The rule is symmetric in the pair (both see the same sign), so both keep right.
         """
         p = self.params
-        pos = np.asarray(position, dtype=float).reshape(-1, 3)
-        vel = np.asarray(velocity, dtype=float).reshape(-1, 3)
-        tgt = np.asarray(target, dtype=float).reshape(-1, 3)
+        pos = _c(np.reshape(position, (-1, 3)))
+        vel = _c(np.reshape(velocity, (-1, 3)))
+        tgt = _c(np.reshape(target, (-1, 3)))
         feasible, cost = self._own(pos, vel, tgt)
         pairs, starts = self._pairs(pos, vel, spheres, visible, prune)
         preferred = feasible.copy()
@@ -505,32 +505,16 @@ class Planner:
     def _own(self, pos: Vec, vel: Vec, tgt: Vec) -> tuple[NDArray[np.bool_], Vec]:
         """Speed and altitude limits, and the target cost, of every candidate: two (V, K).
 
-        Per axis on the n samples (V, 3, n), then summed over the grid by broadcasting.
+        Per axis on the n samples, then combined over the grid (:func:`kernels.own_grid`);
+        a limit no candidate can reach this step is not tested.
         """
         p = self.params
-        dt = p.decision_dt_s
-        v_next = vel[:, :, None] + self._ax_dt[None]  # (V, 3, n)
-        d = (pos - tgt + 0.5 * dt * vel)[:, :, None] + (0.5 * dt) * v_next
-        if p.target_point == "stopping":  # braking per axis, as the box is
-            d += v_next * np.abs(v_next) * self._half_inv_brake[None, :, None]
-        d *= d
-        v_next *= v_next
-        v = len(pos)
-        cost = np.sqrt(d[:, 0, :, None, None] + d[:, 1, None, :, None] + d[:, 2, None, None, :])
-        n = p.accel_samples_per_axis
-        ok = np.ones((v, n, n, n), dtype=bool)
-        speed = np.sqrt(np.einsum("vj,vj->v", vel, vel))
-        # Skipped (exactly) when no candidate can reach a limit: |v'| is within |v| ± reach.
-        if np.any(speed + self._reach_mps >= p.v_max_mps) or (
-                p.v_min_mps > 1e-9 and np.any(speed - self._reach_mps <= p.v_min_mps)):
-            speed_sq = (v_next[:, 0, :, None, None] + v_next[:, 1, None, :, None]
-                        + v_next[:, 2, None, None, :])
-            ok &= speed_sq <= (p.v_max_mps + 1e-9) ** 2
-            if p.v_min_mps > 1e-9:
-                ok &= speed_sq >= (p.v_min_mps - 1e-9) ** 2
-        if self._altitude_limited and self._near_altitude_limit(pos, vel):
-            ok &= (self._vertical_violation(pos, vel)[:, :n] == 0.0)[:, None, None, :]
-        ok, cost = ok.reshape(v, -1), cost.reshape(v, -1)
+        dt, v = p.decision_dt_s, len(pos)
+        ok, cost = np.empty((v, p.accel_samples_per_axis ** 3), dtype=bool), np.empty(
+            (v, p.accel_samples_per_axis ** 3))
+        self._kernels.own_grid(pos, vel, tgt, self._ax_dt, self._half_inv_brake, dt,
+                         p.target_point == "stopping", p.v_max_mps, p.v_min_mps, self._reach_mps,
+                         self._brake_mps2[2], *self._limits_d, ok, cost)
         if not self._extra_zero:
             return ok, cost
         # The zero candidate of an even grid: the vehicle's own velocity.
@@ -544,19 +528,6 @@ class Planner:
         return (np.concatenate([ok, ok0[:, None]], axis=1),
                 np.concatenate([cost, np.sqrt(np.einsum("vj,vj->v", d0, d0))[:, None]], axis=1))
 
-    def _near_altitude_limit(self, pos: Vec, vel: Vec) -> bool:
-        """Whether some candidate's stopping path might reach the floor or the ceiling: the
-        next vertical speed is within ±reach of now, so its braking distance is bounded."""
-        p = self.params
-        fastest = np.abs(vel[:, 2]) + self._reach_mps
-        bound = fastest * p.decision_dt_s + fastest * fastest / (2.0 * self._brake_mps2[2])
-        near = np.zeros(len(pos), dtype=bool)
-        if p.min_altitude_m is not None:
-            near |= pos[:, 2] + bound >= -p.min_altitude_m
-        if p.max_altitude_m is not None:
-            near |= pos[:, 2] - bound <= -p.max_altitude_m
-        return bool(near.any())
-
     def _vertical_violation(self, pos: Vec, vel: Vec) -> Vec:
         """Metres by which each vertical sample's stopping path goes below the floor or above
         the ceiling, beyond where the vehicle already is (so one below the floor may climb):
@@ -565,95 +536,27 @@ class Planner:
         The stopping path is the next position (trapezoid rule) and then braking vertically at
         full deceleration: its lowest (highest) point must stay above (below) the limit.
         """
-        p = self.params
-        dt, brake = p.decision_dt_s, self._brake_mps2[2]
         vz = vel[:, 2, None] + self._ax_dt[2][None, :]
         if self._extra_zero:
             vz = np.concatenate([vz, vel[:, 2, None]], axis=1)
-        dz = pos[:, 2, None] + 0.5 * (vel[:, 2, None] + vz) * dt
-        bad = np.zeros_like(vz)
-        if p.min_altitude_m is not None:
-            lowest = dz + np.maximum(vz, 0.0) ** 2 / (2.0 * brake)
-            bad += np.maximum(lowest - np.maximum(-p.min_altitude_m, pos[:, 2, None]), 0.0)
-        if p.max_altitude_m is not None:
-            highest = dz - np.minimum(vz, 0.0) ** 2 / (2.0 * brake)
-            bad += np.maximum(np.minimum(-p.max_altitude_m, pos[:, 2, None]) - highest, 0.0)
-        return bad
-
-    def _altitude_violation(self, row_pos: Vec, row_vel: Vec) -> Vec:
-        """:meth:`_vertical_violation` of one vehicle on the whole grid: (K,)."""
-        bad = self._vertical_violation(row_pos[None], row_vel[None])[0]
-        n = self.params.accel_samples_per_axis
-        tensor = np.broadcast_to(bad[None, None, :n], (n, n, n)).reshape(-1)
-        return np.concatenate([tensor, bad[n:]])
+        return self._kernels.vertical_violation(_c(pos[:, 2]), _c(vel[:, 2]), vz,
+                                          self.params.decision_dt_s, self._brake_mps2[2],
+                                          *self._limits_d)
 
     def _pairs(self, pos: Vec, vel: Vec, spheres: Spheres, visible: NDArray[np.bool_] | None,
                prune: bool) -> tuple[_Pairs, NDArray[np.intp]]:
-        v_count, s_count = len(pos), len(spheres)
-        if visible is None and v_count == 1:  # one vehicle, every sphere: no gathering
-            vehicle = np.zeros(s_count, dtype=np.intp)
-            coop, radius = spheres.cooperative, spheres.radius_m
-            offset, rel = spheres.centre_ned_m - pos, vel - spheres.velocity_ned_mps
-        else:
-            if visible is None:
-                vehicle, sphere = np.divmod(np.arange(v_count * s_count), s_count)
-            else:
-                vehicle, sphere = np.nonzero(visible)
-            coop, radius = spheres.cooperative[sphere], spheres.radius_m[sphere]
-            offset = spheres.centre_ned_m[sphere] - pos[vehicle]
-            rel = vel[vehicle] - spheres.velocity_ned_mps[sphere]
-        if coop.any():
-            rel[coop] *= 0.5  # v - (v + v_o)/2
-        pairs = _Pairs(vehicle, offset, rel, radius, coop)
-        horizon = self.params.vehicle_horizon_s
-        if horizon is not None and coop.any():  # the rule of vehicle_horizon_s, not pruning
-            pairs = pairs.take(np.flatnonzero(~coop | (self._earliest_contact_s(pairs) <= horizon)))
-        if prune and len(pairs):
-            pairs = pairs.take(np.flatnonzero(self._reachable(pairs)))
-        if v_count == 1:
+        """The pairs that count, by vehicle (:func:`kernels.gather_pairs`: the rule of
+        ``vehicle_horizon_s``, and the lossless pruning, where the reasoning is)."""
+        p = self.params
+        mask = np.ones((len(pos), len(spheres)), dtype=bool) if visible is None else visible
+        pairs = _Pairs(*self._kernels.gather_pairs(
+            _c(mask, bool), pos, vel, _c(spheres.centre_ned_m), _c(spheres.velocity_ned_mps),
+            _c(spheres.radius_m), _c(spheres.cooperative, bool), self._reach_mps, WRONG_SIDE_RADII,
+            np.inf if p.vehicle_horizon_s is None else p.vehicle_horizon_s,
+            np.inf if p.horizon_s is None else p.horizon_s, prune))
+        if len(pos) == 1:
             return pairs, np.array([0, len(pairs)])
-        return pairs, np.searchsorted(pairs.vehicle, np.arange(v_count + 1))
-
-    def _reachable(self, pairs: _Pairs) -> NDArray[np.bool_]:
-        """Lossless pruning: False for a pair no candidate's velocity can bring into its cone.
-
-        Every candidate's relative velocity lies in the ball of radius ``reach`` (the box's
-        corner times Δt) around ``rel``; the ball meets the cone (half-angle β, widened for
-        the side rule of cooperative spheres, whose vertical deviation is not counted, so
-        ``rel`` without it) only if the angle between ``rel`` and the line of sight is under β
-        plus the ball's angular radius. Inside the sphere, or with the apex
-        inside the ball, the pair is kept. With ``horizon_s``, a sphere no candidate reaches
-        within it is dropped too.
-        """
-        reach = self._reach_mps * (1.0 + 1e-9) + 1e-12
-        l_sq = np.einsum("pj,pj->p", pairs.offset, pairs.offset)
-        rel = pairs.rel
-        sided = pairs.cooperative & _sided(pairs.offset) if pairs.cooperative.any() else None
-        if sided is not None and sided.any():  # the side rule credits no vertical deviation: test without it
-            right = _cross(pairs.offset[sided], _UP_NED)
-            up = _cross(right, pairs.offset[sided])
-            up /= np.maximum(np.linalg.norm(up, axis=1), 1e-300)[:, None]
-            rel = rel.copy()
-            rel[sided] -= np.einsum("pj,pj->p", rel[sided], up)[:, None] * up
-        c_sq = np.einsum("pj,pj->p", rel, rel)
-        radius = (np.where(pairs.cooperative, WRONG_SIDE_RADII * pairs.radius, pairs.radius)
-                  if sided is not None else pairs.radius)
-        r_sq = radius * radius
-        # cos φ > cos(β + δ), times |l||c|: sin β = r/|l|, sin δ = reach/|c|.
-        bound = (np.sqrt(np.maximum(l_sq - r_sq, 0.0) * np.maximum(c_sq - reach * reach, 0.0))
-                 - radius * reach)
-        keep = ((l_sq <= r_sq) | (c_sq <= reach * reach)
-                | (np.einsum("pj,pj->p", rel, pairs.offset) > bound - 1e-9 * (l_sq + c_sq) - 1e-12))
-        if self.params.horizon_s is not None:
-            keep &= self._earliest_contact_s(pairs) <= self.params.horizon_s
-        return keep
-
-    def _earliest_contact_s(self, pairs: _Pairs) -> Vec:
-        """A lower bound on any candidate's time to reach each pair's sphere: gap / (|rel| +
-        reach), half that for a cooperative pair (whose relative velocity is twice ``rel``)."""
-        gap = np.sqrt(np.einsum("pj,pj->p", pairs.offset, pairs.offset)) - pairs.radius
-        speed = np.sqrt(np.einsum("pj,pj->p", pairs.rel, pairs.rel)) + self._reach_mps
-        return gap / np.where(pairs.cooperative, 2.0 * speed, speed) - 1e-9
+        return pairs, np.searchsorted(pairs.vehicle, np.arange(len(pos) + 1))
 
     def _cones(self, pairs: _Pairs, starts: NDArray[np.intp]) -> tuple[NDArray[np.bool_],
                                                                     NDArray[np.bool_]]:
@@ -662,116 +565,31 @@ class Planner:
         k = len(self.accels)
         blocked = np.zeros((v_count, k), dtype=bool)
         wrong = np.zeros((v_count, k), dtype=bool)
-        step = max(1, _CHUNK_ELEMENTS // k)
-        for lo in range(0, len(pairs), step):
-            chunk = pairs.take(np.arange(lo, min(lo + step, len(pairs))))
-            inside, side = self._chunk_cones(chunk)
-            rows, first = np.unique(chunk.vehicle, return_index=True)
-            blocked[rows] |= _segment_any(inside, first)
-            if side is not None:
-                wrong[rows] |= _segment_any(side, first)
+        horizon_s = self.params.horizon_s
+        if horizon_s is not None:  # the cones cut at horizon_s, float64, no side rule
+            for row in range(v_count):
+                if starts[row + 1] > starts[row]:
+                    blocked[row] = self._row_times(pairs, starts, row, self._a_dt) <= horizon_s
+            return blocked, wrong
+        coeff, kind, widen = self._cone_coefficients(pairs)
+        self._kernels.cone_flags(_c(pairs.vehicle, np.intp), kind, coeff, widen, self._basis,
+                                 blocked, wrong)
         return blocked, wrong
 
-    def _along(self, pairs: _Pairs, *directions: Vec) -> list[Vec]:
-        """``(rel + a·Δt)·d`` for every candidate of every pair, per direction: (P, K) float32.
+    def _cone_coefficients(self, pairs: _Pairs) -> tuple[NDArray[np.float32], NDArray[np.int8],
+                                                    NDArray[np.float32]]:
+        """Each pair's cone as float32 linear forms on the basis (see
+        :func:`kernels.cone_coefficients`, where the plain and the sided cones are derived)."""
+        return self._kernels.cone_coefficients(_c(pairs.offset), _c(pairs.rel), _c(pairs.radius),
+                                               _c(pairs.cooperative, bool), WRONG_SIDE_RADII)
 
-        One matrix product with the basis ``[a·Δt, 1, |a·Δt|²]`` (5, K). float32: these only
-        decide on which side of a cone's surface a candidate lies, which a 1e-7 relative error
-        moves by micrometres (the radius margin is a metre)."""
-        p = len(pairs)
-        coeff = np.zeros((len(directions) * p, 5))
-        for i, d in enumerate(directions):
-            coeff[i * p:(i + 1) * p, :3] = d
-            coeff[i * p:(i + 1) * p, 3] = np.einsum("pj,pj->p", pairs.rel, d)
-        out = coeff.astype(np.float32) @ self._basis
-        return [out[i * p:(i + 1) * p] for i in range(len(directions))]
-
-    def _chunk_cones(self, pairs: _Pairs) -> tuple[NDArray[np.bool_], NDArray[np.bool_] | None]:
-        """(P, K): in the pair's cone; and (cooperative pairs) on the wrong side, or None."""
-        if self.params.horizon_s is not None:
-            return self._cones_with_horizon(pairs), None
-        l = pairs.offset
-        l_sq = np.einsum("pj,pj->p", l, l)
-        clear_sq = np.maximum(l_sq - pairs.radius ** 2, 0.0)
-        sided = pairs.cooperative & _sided(l) & (l_sq > (WRONG_SIDE_RADII * pairs.radius) ** 2)
-        if not sided.any():
-            return self._plain_cones(pairs, l_sq, clear_sq), None
-        inside = np.empty((len(pairs), len(self.accels)), dtype=bool)
-        wrong = np.zeros_like(inside)
-        plain = ~sided
-        if plain.any():
-            inside[plain] = self._plain_cones(pairs.take(np.flatnonzero(plain)), l_sq[plain],
-                                              clear_sq[plain])
-        inside[sided], wrong[sided] = self._sided_cones(pairs.take(np.flatnonzero(sided)),
-                                                        l_sq[sided], clear_sq[sided])
-        return inside, wrong
-
-    def _plain_cones(self, pairs: _Pairs, l_sq: Vec, clear_sq: Vec) -> NDArray[np.bool_]:
-        """Eq. 2.6 as ``(w·l)|w·l| > |w|²·max(|l|² - r², 0)``, which also holds inside the
-        sphere (any closing velocity): two rows of one matrix product, three passes."""
-        c = pairs.rel
-        coeff = np.empty((2 * len(pairs), 5))
-        n = len(pairs)
-        coeff[:n, :3] = pairs.offset
-        coeff[:n, 3] = np.einsum("pj,pj->p", c, pairs.offset)
-        coeff[:n, 4] = 0.0
-        coeff[n:, :3] = 2.0 * clear_sq[:, None] * c
-        coeff[n:, 3] = clear_sq * np.einsum("pj,pj->p", c, c)
-        coeff[n:, 4] = clear_sq
-        both = coeff.astype(np.float32) @ self._basis
-        closing, rhs = both[:n], both[n:]
-        signed = np.abs(closing)
-        signed *= closing
-        return signed > rhs
-
-    def _sided_cones(self, pairs: _Pairs, l_sq: Vec,
-                     clear_sq: Vec) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
-        """The reciprocal cone and side rule of two cooperative vehicles (line of sight not
-        vertical, farther than ``WRONG_SIDE_RADII`` radii).
-
-        Turning by the same yaw, two vehicles in a mirrored encounter swerve to opposite sides
-        and their reciprocal halves add up; climbing, both climb and their halves cancel. So a
-        vertical deviation is credited only away from the other vehicle (up when it is lower,
-        down when it is higher, not at all at the same altitude) and only a horizontal one to
-        the right counts as *preferred* (the right-hand rule; within ``WRONG_SIDE_RADII`` radii
-        a left pass is feasible but not preferred). In the basis (l̂, right, up) of the line of
-        sight the cone is ``w_l·tan β > |(w_right, credited w_up)|``.
-        """
-        l = pairs.offset
-        length = np.sqrt(l_sq)
-        right = _cross(l, _UP_NED)
-        right /= np.linalg.norm(right, axis=1)[:, None]
-        up = _cross(right, l) / length[:, None]
-        level = np.abs(l @ _UP_NED) <= 0.1 * length
-        away = np.where(level, 0.0, -np.sign(l @ _UP_NED))  # +1: up is away from the other
-        tan_b = pairs.radius / np.sqrt(clear_sq)
-        along, w_right, w_up = self._along(pairs, l * (tan_b / length)[:, None], right,
-                                           up * away[:, None])  # w_l·tan β, w_right, w_away
-        # In place where a (P, K) temporary is no longer needed: fresh megabytes fault in pages.
-        wrong = w_right <= 0.0
-        signed = np.abs(along)
-        signed *= along
-        perp = np.multiply(w_right, w_right, out=w_right)
-        if not level.all():
-            np.maximum(w_up, 0.0, out=w_up)
-            w_up *= w_up
-            perp += w_up
-        inside = signed > perp
-        wide_sq = l_sq - (WRONG_SIDE_RADII * pairs.radius) ** 2
-        widen = ((WRONG_SIDE_RADII ** 2) * clear_sq / wide_sq).astype(np.float32)  # tan² ratio
-        signed *= widen[:, None]
-        wrong &= signed > perp
-        return inside, wrong
-
-    def _cones_with_horizon(self, pairs: _Pairs) -> NDArray[np.bool_]:
-        """The plain (and reciprocal) cones cut at ``horizon_s``, in float64, no side rule."""
-        l, c = pairs.offset, pairs.rel
-        w = c[:, None, :] + (self.accels * self.params.decision_dt_s)[None]  # (P, K, 3)
-        closing = np.einsum("pkj,pj->pk", w, l)
-        speed_sq = np.einsum("pkj,pkj->pk", w, w)
-        clearance_sq = np.einsum("pj,pj->p", l, l) - pairs.radius ** 2
-        t = _ttc(closing, speed_sq, clearance_sq[:, None])
-        return t * np.where(pairs.cooperative, 0.5, 1.0)[:, None] <= self.params.horizon_s
+    def _row_times(self, pairs: _Pairs, starts: NDArray[np.intp], row: int, a_dt: Vec) -> Vec:
+        """Smallest time to collision of row ``row``'s pairs, per candidate ``a_dt`` (K, 3),
+        before any horizon; inf for a row without pairs."""
+        lo, hi = starts[row], starts[row + 1]
+        return self._kernels.min_time_to_collision(
+            _c(pairs.offset[lo:hi]), _c(pairs.rel[lo:hi]), _c(pairs.radius[lo:hi]),
+            np.where(pairs.cooperative[lo:hi], 0.5, 1.0), a_dt, np.inf)
 
     def time_to_collision(self, evaluation: Evaluation, row: int,
                           candidates: NDArray[np.intp] | None = None) -> Vec:
@@ -780,34 +598,11 @@ class Planner:
         For a cooperative sphere, the time if the other vehicle does its half (half the time
         of the velocity relative to the reciprocal apex).
         """
-        k = np.arange(len(self.accels)) if candidates is None else np.asarray(candidates)
-        lo, hi = evaluation.starts[row], evaluation.starts[row + 1]
-        if hi == lo:
-            return np.full(len(k), np.inf)
-        pairs = evaluation.pairs.take(np.arange(lo, hi))
-        l, c = pairs.offset, pairs.rel
-        # (c + a·Δt)·l and |c + a·Δt|² from per-axis terms, summed as (x + z) + y: the order of
-        # numpy's einsum over three, so the times are bit for bit those of the (p, k, 3) form.
-        if candidates is None and not self._extra_zero:
-            # The whole tensor grid: each axis's terms on its n samples (p, n), summed by
-            # broadcasting over the grid (north slowest, as acceleration_grid orders it).
-            w = [c[:, j, None] + self._ax_dt[j][None] for j in range(3)]
-            x, y, z = (lambda t: t[:, :, None, None], lambda t: t[:, None, :, None],
-                       lambda t: t[:, None, None, :])
-            closing = ((x(w[0] * l[:, 0, None]) + z(w[2] * l[:, 2, None]))
-                       + y(w[1] * l[:, 1, None])).reshape(hi - lo, -1)
-            speed_sq = ((x(w[0] * w[0]) + z(w[2] * w[2])) + y(w[1] * w[1])).reshape(hi - lo, -1)
-        else:
-            a = self.accels[k] * self.params.decision_dt_s  # (k, 3)
-            w = [c[:, j, None] + a[None, :, j] for j in range(3)]  # (p, k) per axis
-            closing = (w[0] * l[:, 0, None] + w[2] * l[:, 2, None]) + w[1] * l[:, 1, None]
-            speed_sq = (w[0] * w[0] + w[2] * w[2]) + w[1] * w[1]
-        clearance_sq = np.einsum("pj,pj->p", l, l) - pairs.radius ** 2
-        t = _ttc(closing, speed_sq, clearance_sq[:, None])
-        t = t * np.where(pairs.cooperative, 0.5, 1.0)[:, None]
+        a_dt = self._a_dt if candidates is None else self._a_dt[np.asarray(candidates)]
+        t = self._row_times(evaluation.pairs, evaluation.starts, row, a_dt)
         if self.params.horizon_s is not None:
-            t = np.where(t <= self.params.horizon_s, t, np.inf)
-        return t.min(axis=0)
+            t[t > self.params.horizon_s] = np.inf
+        return t
 
     # -- the choice ----------------------------------------------------------------------------
 
@@ -819,13 +614,10 @@ class Planner:
         least bad (:meth:`least_bad`).
         """
         ev = evaluation
-        pool = np.where(ev.preferred.any(axis=1)[:, None], ev.preferred, ev.feasible)
-        masked = np.where(pool, ev.cost, np.inf)
-        index = np.argmin(masked, axis=1)  # the first nearest; ties (rare) decided below
-        best = np.take_along_axis(masked, index[:, None], axis=1)
-        ok = np.isfinite(best[:, 0])
-        for row in np.flatnonzero((np.count_nonzero(masked == best, axis=1) > 1) & ok):
-            index[row] = np.argmin(np.where(masked[row] == best[row], self._accel_norm, np.inf))
+        rows = len(ev.cost)
+        index, ok = np.zeros(rows, dtype=np.intp), np.zeros(rows, dtype=bool)
+        self._kernels.choose_rows(_c(ev.preferred, bool), _c(ev.feasible, bool), _c(ev.cost),
+                            self._accel_norm, index, ok)
         if not ok.all():
             for row in np.flatnonzero(~ok):
                 index[row] = self.least_bad(ev, int(row))
@@ -836,14 +628,12 @@ class Planner:
         then the latest predicted collision, the least speed-limit violation, the target."""
         p = self.params
         pos, vel = evaluation.position[row:row + 1], evaluation.velocity[row:row + 1]
-        speed = np.linalg.norm(vel[0] + self.accels * p.decision_dt_s, axis=1)
-        excess = np.maximum(speed - p.v_max_mps, 0.0) + np.maximum(p.v_min_mps - speed, 0.0)
-        altitude = (self._altitude_violation(pos[0], vel[0]) if self._altitude_limited
-                    else np.zeros(len(speed)))
-        ttc = self.time_to_collision(evaluation, row)
-        index = np.arange(len(speed))
-        return int(np.lexsort((index, evaluation.cost[row], excess, -np.minimum(ttc, 1e9),
-                               altitude))[0])
+        vertical = (self._vertical_violation(pos, vel)[0] if self._altitude_limited
+                    else np.zeros(p.accel_samples_per_axis + self._extra_zero))
+        return self._kernels.least_bad(_c(vel[0]), self._a_dt, p.accel_samples_per_axis,
+                                       p.v_max_mps, p.v_min_mps, vertical,
+                                       self.time_to_collision(evaluation, row),
+                                       _c(evaluation.cost[row]))
 
     def decision(self, evaluation: Evaluation, row: int, index: int, ok: bool,
                  **fields: object) -> Decision:
@@ -864,41 +654,12 @@ class Planner:
         return self.decision(ev, 0, int(index[0]), bool(ok[0]))
 
 
-def _sided(offset: Vec) -> NDArray[np.bool_]:
-    """Line of sight more than ~6 degrees from vertical: left and right are defined."""
-    horizontal_sq = offset[:, 0] ** 2 + offset[:, 1] ** 2
-    return horizontal_sq > 0.01 * np.einsum("pj,pj->p", offset, offset)
-
-
-def _cross(a: Vec, b: Vec) -> Vec:
-    """``np.cross`` of (P, 3) rows with (P, 3) or (3,): its products and differences, in its
-    order (so the same bits), without its axis handling, which costs ~30 µs a call."""
-    out = np.empty(a.shape)
-    out[:, 0] = a[:, 1] * b[..., 2] - a[:, 2] * b[..., 1]
-    out[:, 1] = a[:, 2] * b[..., 0] - a[:, 0] * b[..., 2]
-    out[:, 2] = a[:, 0] * b[..., 1] - a[:, 1] * b[..., 0]
-    return out
-
-
-def _segment_any(x: NDArray[np.bool_], first: NDArray[np.intp]) -> NDArray[np.bool_]:
-    """Row-wise OR over consecutive segments starting at ``first``: (len(first), K).
-
-    On packed bits: numpy's bool ``reduceat`` is ~20x slower than a plain ``any``.
-    """
-    if len(first) == 1:
-        return x.any(axis=0)[None]
-    packed = np.bitwise_or.reduceat(np.packbits(x, axis=1), first, axis=0)
-    return np.unpackbits(packed, axis=1, count=x.shape[1]).view(bool)
-
-
-def _distances_sq(points: Vec, centres: Vec) -> Vec:
-    """(V, S) squared distances, through the Gram matrix for many pairs (range tests only)."""
-    if len(points) * len(centres) <= 4096:
-        d = centres[None, :, :] - points[:, None, :]
-        return np.einsum("vsj,vsj->vs", d, d)
-    sq = (np.einsum("vj,vj->v", points, points)[:, None] + np.einsum("sj,sj->s", centres, centres)[None]
-          - 2.0 * points @ centres.T)
-    return np.maximum(sq, 0.0)
+def _c(x: NDArray, dtype: type = np.float64) -> NDArray:  # type: ignore[type-arg]
+    """``x`` as the kernels take it: C-contiguous, writeable, of one dtype (no copy when it
+    already is). Another layout, or a read-only view, would compile another specialisation in
+    the middle of a flight."""
+    a = np.ascontiguousarray(x, dtype=dtype)
+    return a if a.flags.writeable else a.copy()
 
 
 @dataclass(frozen=True, slots=True)

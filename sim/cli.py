@@ -31,6 +31,7 @@ from . import replay as replay_cli
 from . import router as router_cli
 from .emulator import cli as emulator_cli
 from .progress import progress_bar
+from .runner import DEFAULT_VEHICLES_PER_PROCESS
 
 if TYPE_CHECKING:
     from .runner import RunOptions
@@ -84,12 +85,23 @@ def _offline(args: argparse.Namespace) -> int:
     return 0 if summary["collisions"] == 0 and summary["all_arrived"] else 1
 
 
+def _vehicles_per_process(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if not 1 <= value <= 255:
+        raise argparse.ArgumentTypeError(f"must be in [1, 255], got {value}")
+    return value
+
+
 def _run_options(args: argparse.Namespace) -> RunOptions:
     from .runner import RunOptions
 
     return RunOptions(obstacle_rate_hz=args.obstacle_rate_hz, obstacle_delay_s=args.obstacle_delay_s,
                       avoidance=False if args.no_avoidance else None, show=args.show,
-                      connect=getattr(args, "connect", None))
+                      connect=getattr(args, "connect", None),
+                      vehicles_per_process=getattr(args, "vehicles_per_process", 1))
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -186,6 +198,11 @@ def build_parser() -> argparse.ArgumentParser:
                      help="join the Zenoh router running there (e.g. `fleet-sim router --listen "
                      "tcp/127.0.0.1:7447`), so several fleets share one airspace and avoid each "
                      "other; default: a router of this flight's own on a free port")
+    run.add_argument("--vehicles-per-process", type=_vehicles_per_process, metavar="K",
+                     default=DEFAULT_VEHICLES_PER_PROCESS,
+                     help="vehicles each companion process flies (`companion run --vehicles`; "
+                     f"each its own daemon and MAVLink link); default {DEFAULT_VEHICLES_PER_PROCESS}, "
+                     "as measured on 2 cores (README \"How many vehicles fit\"); 1: one process each")
     run.set_defaults(func=_run)
     hosts = sub.add_parser("hosts", help="fly a scenario live with every vehicle on a host of "
                            "its own (network namespaces, a router per host; root)")

@@ -70,6 +70,9 @@ class HostsRun(LiveRun):
                  hosts: HostsOptions = HostsOptions()) -> None:
         if options.connect is not None:
             raise ValueError("separate hosts run their own routers; --connect does not apply")
+        if options.vehicles_per_process != 1:
+            raise ValueError("separate hosts fly one companion per vehicle host; "
+                             "vehicles_per_process does not apply")
         super().__init__(scenario, out_dir, options)
         self.hosts_opt = hosts
         self.names = [GROUND, *(f"v{i}" for i in self.ids)]

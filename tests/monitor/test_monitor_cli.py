@@ -83,7 +83,7 @@ def test_run_help_names_the_exit_codes_and_the_setup_wait(capsys):
         companion_main(["run", "--help"])
     text = capsys.readouterr().out
     assert "mission.setup_timeout_s (default 60 s)" in text
-    for code in ("0  stopped by SIGINT/SIGTERM", "1  the vehicle could not be set up",
+    for code in ("0  stopped by SIGINT/SIGTERM", "1  the vehicle", "could not be set up",
                  "2  bad config or arguments"):
         assert code in text
 

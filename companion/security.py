@@ -74,7 +74,8 @@ def _rule(rule_id: str, flow: str, messages: list[str], key_exprs: list[str],
 def acl(fleet: str, members: Iterable[int], airspace: bool = False) -> dict[str, Any]:
     """The ``access_control`` config of every session of fleet ``fleet`` (see the module doc);
     ``airspace``: of every fleet sharing the bus."""
-    members = sorted(set(members) | set(range(AIRSPACE_MAX_ID + 1) if airspace else ()))
+    # no fleet named (a bare router, a monitor of every fleet): any fleet's vehicles, as airspace
+    members = sorted(set(members) | set(range(AIRSPACE_MAX_ID + 1) if airspace or not fleet else ()))
     f = f"fleet/{'*' if airspace else fleet or '*'}"  # no fleet named (a bare router): any fleet
     not_here = "fleet/**" if airspace else f"{f}/**" if fleet else "not/a/fleet/key"
     rules = [_rule("deliver", "egress", _DELIVER, ["fleet/**"]),

@@ -70,6 +70,9 @@ class HostsRun(LiveRun):
                  hosts: HostsOptions = HostsOptions()) -> None:
         if options.connect is not None:
             raise ValueError("separate hosts run their own routers; --connect does not apply")
+        if options.vehicles_per_process != 1:
+            raise ValueError("separate hosts fly one companion per vehicle host; "
+                             "vehicles_per_process does not apply")
         # Explicitly insecure for now (every process logs insecure_bus): mutual TLS between
         # hosts needs each host's router certificate to name its address; not made yet.
         super().__init__(scenario, out_dir, replace(options, insecure=True))

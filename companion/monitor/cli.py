@@ -1,7 +1,8 @@
-"""``companion monitor``: watch a fleet from any machine that reaches its bus.
+"""``companion monitor``: watch a fleet, or every fleet, from any machine that reaches the bus.
 
 ``companion monitor --fleet NAME [--mode client --connect tcp/HOST:PORT]`` shows the live
-table; ``--once [--json]`` prints one snapshot and exits (for scripts); ``--record FILE.mcap``
+table; without ``--fleet`` (or ``--config``) it watches the airspace: every fleet that declares
+tokens on the network, each vehicle with its fleet and formation; ``--once [--json]`` prints one snapshot and exits (for scripts); ``--record FILE.mcap``
 records the bus; ``--web HOST:PORT`` also serves the page. ``--config FLEET.toml`` takes the
 fleet name, Zenoh endpoints and limits from a fleet file; flags override it.
 """
@@ -12,6 +13,7 @@ import argparse
 import asyncio
 import json
 import math
+import re
 import signal
 import sys
 import time
@@ -20,10 +22,13 @@ from typing import TYPE_CHECKING, Any
 
 from companion.config import (ConfigError, ZenohSettings, check_zenoh, load_config,
                               load_fleet_zenoh, read_fleet_file)
+from companion.scenario import KEY_CHUNK_PATTERN
 
 from .web import parse_address
 
 if TYPE_CHECKING:  # imported when used: `companion run` need not load the monitor's parts
+    from companion.plausibility import Plausibility
+
     from .discovery import BusSource
     from .model import FleetModel
     from .record import Recorder
@@ -37,7 +42,8 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     """The Zenoh/fleet options shared by ``companion monitor`` and ``fleet-sim replay``."""
     bus = parser.add_argument_group("bus")
     bus.add_argument("--config", help="fleet file: fleet name, [zenoh] and limits (flags override)")
-    bus.add_argument("--fleet", help="fleet name (key prefix fleet/NAME/)")
+    bus.add_argument("--fleet", help="fleet name (key prefix fleet/NAME/); the monitor "
+                     "without one watches every fleet")
     bus.add_argument("--mode", choices=("peer", "client"),
                      help="Zenoh mode (default: the fleet file's, else peer)")
     bus.add_argument("--connect", action="append", metavar="ENDPOINT",
@@ -62,8 +68,10 @@ def fleet_defaults(args: argparse.Namespace) -> dict[str, Any]:
     if not fleet.vehicles:
         raise ConfigError(f"{args.config}: no [[vehicles]]: not a fleet file to watch")
     config = load_config(args.config, min(v.id for v in fleet.vehicles))
+    from companion.bus import acl_members
+
     return {"fleet": config.fleet.name, "zenoh": load_fleet_zenoh(args.config),
-            "members": config.members, "d_safe_m": config.limits.d_safe_m,
+            "members": acl_members(config), "d_safe_m": config.limits.d_safe_m,
             "v_max": config.limits.v_max, "accel_max": config.limits.accel_max,
             "stale_after_s": config.control.staleness_s, "forget_s": config.control.forget_s}
 
@@ -110,6 +118,9 @@ def bus_settings(args: argparse.Namespace, defaults: dict[str, Any]) -> tuple[st
     problems = check_zenoh(settings)
     if problems:
         raise ConfigError("; ".join(p.replace("$.zenoh.", "--").replace("_", "-") for p in problems))
+    if args.fleet is not None and not re.fullmatch(KEY_CHUNK_PATTERN, args.fleet):
+        raise ConfigError(f"--fleet {args.fleet!r}: a fleet name is 1-64 letters, digits, "
+                          "'_', '.', '-' (a Zenoh key chunk, never a wildcard)")
     return args.fleet or defaults.get("fleet"), settings
 
 
@@ -142,9 +153,7 @@ def main_from_args(args: argparse.Namespace) -> int:
     a bad address, an unwritable file or an unreachable router is exit 2 with the reason, and
     whatever was already open is closed again (no session or thread left running)."""
     defaults = fleet_defaults(args)
-    fleet, settings = bus_settings(args, defaults)
-    if not fleet:
-        raise ConfigError("which fleet? --fleet NAME or --config FLEET.toml")
+    fleet, settings = bus_settings(args, defaults)  # no fleet: every fleet (the airspace)
     if args.json and not args.once:
         raise ConfigError("--json needs --once (a live view is the table or --web)")
     _positive("--refresh-hz", args.refresh_hz)
@@ -180,17 +189,19 @@ class _Opened:
             self.source.close()
 
 
-def _limits(defaults: dict[str, Any]) -> tuple[float, tuple[float, float, float]]:
-    """Speed and acceleration limits for the plausibility gate: the fleet file's, else PX4-ish."""
-    return defaults.get("v_max", 20.0), defaults.get("accel_max", (3.0, 3.0, 3.0))
+def _gate(fleet: str | None, defaults: dict[str, Any]) -> Plausibility:
+    """The plausibility gate: fleet ``fleet``'s states by the fleet file's limits (else
+    PX4-ish ones), every other fleet's by an intruder's (:mod:`companion.plausibility`)."""
+    from companion.plausibility import Plausibility
+
+    return Plausibility(defaults.get("v_max", 20.0), defaults.get("accel_max", (3.0, 3.0, 3.0)),
+                        fleet or "")
 
 
-def _open(args: argparse.Namespace, fleet: str, settings: ZenohSettings,
+def _open(args: argparse.Namespace, fleet: str | None, settings: ZenohSettings,
           address: tuple[str, int] | None, model: FleetModel,
           loop: asyncio.AbstractEventLoop, defaults: dict[str, Any]) -> _Opened:
     import zenoh
-
-    from companion.plausibility import Plausibility
 
     from .discovery import BusSource
     from .record import Recorder
@@ -205,7 +216,7 @@ def _open(args: argparse.Namespace, fleet: str, settings: ZenohSettings,
         if args.record:
             step = f"record into {args.record}"
             opened.recorder = Recorder(Path(args.record), fleet,
-                                       plausibility=Plausibility(*_limits(defaults)))
+                                       plausibility=_gate(fleet, defaults))
         step = f"join the fleet's bus ({settings.mode}, connect {settings.connect or '-'})"
         opened.source = BusSource(model, settings, loop, defaults.get("members"))
         if opened.recorder is not None:
@@ -219,12 +230,10 @@ def _open(args: argparse.Namespace, fleet: str, settings: ZenohSettings,
     return opened
 
 
-async def _monitor(args: argparse.Namespace, fleet: str, settings: ZenohSettings,
+async def _monitor(args: argparse.Namespace, fleet: str | None, settings: ZenohSettings,
                    defaults: dict[str, Any], address: tuple[str, int] | None) -> int:
     from rich.console import Console
     from rich.live import Live
-
-    from companion.plausibility import Plausibility
 
     from .model import FleetModel
     from .table import render
@@ -235,7 +244,7 @@ async def _monitor(args: argparse.Namespace, fleet: str, settings: ZenohSettings
         d_safe_m=args.d_safe_m if args.d_safe_m is not None else defaults.get("d_safe_m", 1.0),
         stale_after_s=args.stale_after_s if args.stale_after_s is not None
         else defaults.get("stale_after_s", 1.5),
-        forget_s=defaults.get("forget_s", 10.0), plausibility=Plausibility(*_limits(defaults)))
+        forget_s=defaults.get("forget_s", 10.0), plausibility=_gate(fleet, defaults))
     opened = _open(args, fleet, settings, address, model, loop, defaults)
     web, recorder = opened.web, opened.recorder
     stop = asyncio.Event()

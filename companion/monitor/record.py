@@ -31,7 +31,7 @@ from mcap.records import Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import IndexType, Writer
 
-from companion.keys import Keys
+from companion.keys import parse_any, watched_keys
 from companion.plausibility import Plausibility
 from companion.schema import BadPayload, DecisionMsg, ObstacleTrack, VehicleState, decode
 
@@ -52,14 +52,15 @@ def _publish_ns(payload: object, recv_ns: int) -> int:
 
 
 class Recorder:
-    """Records ``fleet/<fleet>/**`` and the fleet's liveliness into ``path`` until closed."""
+    """Records ``fleet/<fleet>/**`` and the fleet's liveliness into ``path`` until closed;
+    ``fleet`` None: every fleet's (``fleet/**``), the airspace. Each record's topic is its
+    key, so a vehicle's fleet is in its topic and its formation in its states."""
 
-    def __init__(self, path: Path, fleet: str, metadata: dict[str, str] | None = None,
+    def __init__(self, path: Path, fleet: str | None, metadata: dict[str, str] | None = None,
                  flush_every_s: float = 1.0, plausibility: Plausibility | None = None) -> None:
         self.path, self.fleet, self.flush_every_s = Path(path), fleet, flush_every_s
         #: States/tracks it refuses are recorded as refused (bad samples), never as the truth.
         self.plausibility = plausibility
-        self._keys = Keys(fleet)
         self.messages = 0
         self._queue: queue.SimpleQueue[object] = queue.SimpleQueue()
         self._entities: list[zenoh.Subscriber] = []
@@ -98,10 +99,10 @@ class Recorder:
         def on_alive(sample: zenoh.Sample) -> None:
             self.record_alive(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
 
-        keys = Keys(self.fleet)
+        samples, tokens = watched_keys(self.fleet)
         self._entities += [
-            session.declare_subscriber(keys.everything, on_sample),
-            session.liveliness().declare_subscriber(keys.alive_all, on_alive, history=True)]
+            session.declare_subscriber(samples, on_sample),
+            session.liveliness().declare_subscriber(tokens, on_alive, history=True)]
         return self
 
     def mark_bus(self, connected: bool, routers: int, peers: int,
@@ -109,15 +110,16 @@ class Recorder:
         """Record that this recorder lost (or regained) the bus (``BusLink`` on BUS_TOPIC)."""
         self._queue.put((time.time_ns() if recv_ns is None else recv_ns, BUS_TOPIC, b"",
                          codec.BusLink(connected, routers, peers)))
+
     def _refusal(self, key: str, record: object) -> str | None:
         """Why ``record`` heard on ``key`` is no truth: its id is not its key's (it speaks for
         another vehicle than the one whose key it may publish), or it is implausible."""
+        where = parse_any(key)
         if isinstance(record, (VehicleState, DecisionMsg, ObstacleTrack)):
-            where = self._keys.parse(key)
-            if where is not None and where[1] != str(record.id):
+            if where is not None and where[2] != str(record.id):
                 return f"id {record.id} does not match its key"
         if self.plausibility is not None and isinstance(record, (VehicleState, ObstacleTrack)):
-            return self.plausibility.check(record)
+            return self.plausibility.check(record, where[0] if where else None)
         return None
 
     def record_sample(self, key: str, data: bytes, recv_ns: int | None = None) -> None:

@@ -139,9 +139,9 @@ def test_the_monitor_counts_forged_states_as_errors_and_shows_the_real_one():
         model.on_sample(key, data, recv_s)
     assert model.errors == Counter({(keys.state(1), "implausible"): 1,
                                     (keys.state(3), "id does not match key"): 1})
-    shown = model.vehicles[1].state
+    shown = model.vehicles[("f", 1)].state
     assert shown is not None and shown.position_ned_m[0] == 5.0 * 9 * DT_S
-    assert 3 not in model.vehicles
+    assert ("f", 3) not in model.vehicles
 
 
 def test_one_id_in_two_fleets_is_two_vehicles_gated_by_their_own_limits():

@@ -92,8 +92,8 @@ def test_two_fleets_on_one_router_fly_through_each_other_without_collision(tmp_p
 
 
 def monitor_once(endpoint: str) -> dict:
-    """``companion monitor --once --json`` without a fleet: the airspace as it is now."""
-    proc = subprocess.run([sys.executable, "-m", "companion.cli", "monitor", "--mode", "client",
+    """``companion monitor --once --json`` without a fleet: the (plain) airspace as it is now."""
+    proc = subprocess.run([sys.executable, "-m", "companion.cli", "monitor", "--insecure", "--mode", "client",
                            "--connect", endpoint, "--once", "--json", "--wait-s", "1.5"],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
@@ -113,18 +113,19 @@ def test_two_formations_cross_in_one_flight_each_flying_its_own_and_the_monitor_
     scenario = load_scenario(AIRSPACE / "two_formations.toml")
     formation_of = {v.id: v.formation or "" for v in scenario.vehicles}
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    router = subprocess.Popen([sys.executable, "-m", "sim.cli", "router", "--listen", endpoint],
+    router = subprocess.Popen([sys.executable, "-m", "sim.cli", "router", "--listen", endpoint,
+                               "--insecure"],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     time.sleep(1.0)
     record = tmp_path / "airspace.mcap"
     monitor = subprocess.Popen(
-        [sys.executable, "-m", "companion.cli", "monitor", "--mode", "client", "--connect",
-         endpoint, "--no-table", "--record", str(record)],
+        [sys.executable, "-m", "companion.cli", "monitor", "--insecure", "--mode", "client",
+         "--connect", endpoint, "--no-table", "--record", str(record)],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         run = subprocess.Popen(
             [sys.executable, "-m", "sim.cli", "run", str(AIRSPACE / "two_formations.toml"), "--out",
-             str(tmp_path / "out"), "--connect", endpoint],
+             str(tmp_path / "out"), "--connect", endpoint, "--insecure"],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
         seen: dict = {}
         deadline = time.monotonic() + 150

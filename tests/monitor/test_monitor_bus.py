@@ -130,8 +130,8 @@ def test_without_a_fleet_the_monitor_lists_every_fleet_with_formations_and_one_l
                              "--formation", "right", "--east-m", "100")
     path = tmp_path / "airspace.mcap"
     page = f"http://127.0.0.1:{free_tcp_port()}/api/snapshot"
-    watcher = procs.spawn([sys.executable, "-m", "companion.cli", "monitor", "--mode", "client",
-                           "--connect", router, "--no-table", "--record", str(path),
+    watcher = procs.spawn([sys.executable, "-m", "companion.cli", "monitor", "--insecure",
+                           "--mode", "client", "--connect", router, "--no-table", "--record", str(path),
                            "--web", page.split("/")[2]],
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     snap = monitor_once_json(None, "--mode", "client", "--connect", router)

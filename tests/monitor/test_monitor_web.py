@@ -182,8 +182,8 @@ def test_the_airspace_page_colours_vehicles_by_formation_and_marks_a_lost_fleet(
     b_right = procs.fake_fleet(other, "--mode", "client", "--connect", router, "--vehicles", "2",
                                "--formation", "right", "--east-m", "60")
     port = free_tcp_port()
-    procs.spawn([sys.executable, "-m", "companion.cli", "monitor", "--mode", "client", "--connect",
-                 router, "--no-table", "--web", f"127.0.0.1:{port}"],
+    procs.spawn([sys.executable, "-m", "companion.cli", "monitor", "--insecure", "--mode", "client",
+                 "--connect", router, "--no-table", "--web", f"127.0.0.1:{port}"],
                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     url = f"http://127.0.0.1:{port}/"
     wait_for(url + "api/snapshot", b'"formation":"right"', "fleet b's formation right")

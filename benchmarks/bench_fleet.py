@@ -21,7 +21,7 @@ import tempfile
 from pathlib import Path
 
 from companion.scenario import (Limits, ObstacleSpec, Scenario, ScenarioInfo, VehicleSpec)
-from sim.runner import DEFAULT_VEHICLES_PER_PROCESS, RunOptions, run_live
+from sim.runner import PACKED_VEHICLES_PER_PROCESS, RunOptions, run_live
 
 
 def line_abreast(n: int) -> Scenario:
@@ -36,7 +36,7 @@ def line_abreast(n: int) -> Scenario:
                                 velocity=(0.0, -4.0, 0.0))])
 
 
-def main(counts: list[int], per_process: int = DEFAULT_VEHICLES_PER_PROCESS) -> None:
+def main(counts: list[int], per_process: int = PACKED_VEHICLES_PER_PROCESS) -> None:
     print(f"vehicles per companion process: {per_process}")
     print(" N  ticks taken  latency median  latency p99  compute p99  collisions  arrived"
           "  agreement  individual  rows recomputed  load before")
@@ -62,7 +62,7 @@ def main(counts: list[int], per_process: int = DEFAULT_VEHICLES_PER_PROCESS) -> 
 
 if __name__ == "__main__":
     args = sys.argv[1:]
-    k = DEFAULT_VEHICLES_PER_PROCESS
+    k = PACKED_VEHICLES_PER_PROCESS
     if args[:1] == ["--vehicles-per-process"]:
         k, args = int(args[1]), args[2:]
     main([int(a) for a in args] or [5, 8, 10, 12, 15], k)

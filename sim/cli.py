@@ -31,7 +31,7 @@ from . import replay as replay_cli
 from . import router as router_cli
 from .emulator import cli as emulator_cli
 from .progress import progress_bar
-from .runner import DEFAULT_VEHICLES_PER_PROCESS
+from .runner import PACKED_VEHICLES_PER_PROCESS
 
 if TYPE_CHECKING:
     from .runner import RunOptions
@@ -199,10 +199,11 @@ def build_parser() -> argparse.ArgumentParser:
                      "tcp/127.0.0.1:7447`), so several fleets share one airspace and avoid each "
                      "other; default: a router of this flight's own on a free port")
     run.add_argument("--vehicles-per-process", type=_vehicles_per_process, metavar="K",
-                     default=DEFAULT_VEHICLES_PER_PROCESS,
+                     default=1,
                      help="vehicles each companion process flies (`companion run --vehicles`; "
-                     f"each its own daemon and MAVLink link); default {DEFAULT_VEHICLES_PER_PROCESS}, "
-                     "as measured on 2 cores (README \"How many vehicles fit\"); 1: one process each")
+                     "each its own daemon and MAVLink link); default 1, one process each as on "
+                     f"airframes; {PACKED_VEHICLES_PER_PROCESS} flies most vehicles on 2 cores "
+                     "(README \"How many vehicles fit\")")
     run.set_defaults(func=_run)
     hosts = sub.add_parser("hosts", help="fly a scenario live with every vehicle on a host of "
                            "its own (network namespaces, a router per host; root)")

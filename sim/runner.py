@@ -45,7 +45,7 @@ from .ports import free_tcp_port, free_udp_block
 from .router import STOP_SIGNALS
 from .tether import tethered
 
-__all__ = ["DEFAULT_VEHICLES_PER_PROCESS", "RunOptions", "LiveRun", "run_live", "RunnerStopped"]
+__all__ = ["PACKED_VEHICLES_PER_PROCESS", "RunOptions", "LiveRun", "run_live", "RunnerStopped"]
 
 STOP_GRACE_S = 8.0
 #: Mission control writes the summary and figures after its SIGTERM: allow it this long.
@@ -57,9 +57,10 @@ MAX_VEHICLE_ID = 254
 #: Every peer of a flight listens on loopback (a free port each), so the router can introduce
 #: them to each other with addresses that work on this machine (and in a network namespace).
 LOOPBACK_ANY = "tcp/127.0.0.1:0"
-#: ``fleet-sim run``'s companion packing, chosen by measurement on this 2-core machine (README
-#: "How many vehicles fit"); the API's default stays one vehicle per process, as on an airframe.
-DEFAULT_VEHICLES_PER_PROCESS = 16
+#: The companion packing that flies most vehicles on this 2-core machine (README "How many
+#: vehicles fit"): what ``bench_fleet.py`` flies. ``fleet-sim run`` and the API default to one
+#: vehicle per process, as on an airframe, so that a crash or a kill stays one vehicle's.
+PACKED_VEHICLES_PER_PROCESS = 16
 
 
 class RunnerStopped(Exception):

@@ -49,6 +49,16 @@ def _garbage(run: LiveRun) -> None:
             run.session.put(key, data)
 
 
+def _rejoined(run: LiveRun, vid: int, timeout_s: float = 15.0) -> None:
+    """Wait until the restarted companion has joined the bus again, so that the router's death
+    is one it lives through (a restart that took 2.2 s on a loaded machine came up during the
+    outage, saw peers only, and had no loss to report)."""
+    log = run.log_dir / f"companion_{vid}.log"
+    deadline = time.monotonic() + timeout_s
+    while log.read_text().count('"event": "bus_joined"') < 2 and time.monotonic() < deadline:
+        time.sleep(0.1)
+
+
 def main(out_dir: Path) -> int:
     done: list[tuple[str, float]] = []
     actions = {
@@ -56,7 +66,7 @@ def main(out_dir: Path) -> int:
         "thaw": lambda r: r.thaw_companion(FROZEN),
         "kill": lambda r: r.kill_companion(KILLED),
         "restart": lambda r: r.start_companion(KILLED),
-        "router_kill": lambda r: r.kill_router(),
+        "router_kill": lambda r: (_rejoined(r, KILLED), r.kill_router()),
         "router_start": lambda r: r.start_router(),
         "loss_on": lambda r: _iptables("-A"),
         "garbage": _garbage,

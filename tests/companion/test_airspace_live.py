@@ -68,7 +68,7 @@ def test_two_fleets_on_one_router_fly_through_each_other_without_collision(tmp_p
         summary = json.loads((tmp_path / name / "summary.json").read_text())
         assert p.returncode == 0 and summary["collisions"] == 0 and summary["all_arrived"], \
             outputs[name][-2000:]
-        # fleet-sim run packs the pair into one companion process (companions_0-1.log)
+        # one log per companion process (companion_0.log; companions_0-1.log when packed)
         logs = "".join(f.read_text() for f in (tmp_path / name / "logs").glob("companion*.log"))
         assert '"event": "fleet_heard"' in logs  # it heard the other fleet
         # agreement observed across processes: the pair flew one common acceleration

@@ -89,6 +89,9 @@ def test_a_flight_through_every_fault_in_sequence_ends_safe_and_says_what_it_mis
             assert jump <= 10.0 * dt + 0.5, (a, b)
 
     logs = {i: (out / "logs" / f"companion_{i}.log").read_text() for i in range(5)}
-    assert '"stalled"' in logs[1] and '"telemetry_lost"' in logs[1]
+    # The frozen companion says it stalled. Whether it also finds its telemetry old depends on
+    # which comes first after SIGCONT, its tick or MAVSDK's queued update (mavsdk_server, its
+    # child, was not frozen): a race, not a behaviour to assert.
+    assert '"stalled"' in logs[1]
     assert all('"bus_lost"' in text and '"bus_restored"' in text for text in logs.values())
     assert all("bad_payload_ignored" in text for i, text in logs.items() if i != 2)

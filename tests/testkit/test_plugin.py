@@ -155,7 +155,7 @@ def test_an_interrupted_run_leaves_no_process(pytester: pytest.Pytester, sig: si
     assert len(_testkit_children() - before) == 2  # the emulator and the router
     assert emulators_alive(ports) == ports
     proc.send_signal(sig)
-    proc.wait(30)
+    proc.wait(60)  # the teardown stops two processes; slow on a loaded 2-core machine
     deadline = time.monotonic() + 10
     while _testkit_children() - before and time.monotonic() < deadline:
         time.sleep(0.1)

@@ -68,16 +68,19 @@ def encode_nan(run: LiveRun) -> bytes:
 
 def test_companion_killed_then_restarted_mid_flight_and_garbage_on_the_bus(tmp_path):
     """Vehicle 4 loses its companion (SIGKILL) at t=3 s: PX4 fails over to Hold (COM_OBL_RC_ACT=5),
-    the others avoid it by its last state; restarted at t=6 s it rejoins and arrives."""
+    the others avoid it by its last state; restarted at t=4.5 s it rejoins and arrives.
+
+    Holding, it stops near n = 43 m, in the crosser's path (which it reaches at t = 11 s); the
+    restarted companion takes about 3 s to fly again, so a later restart races the crosser."""
     killed = 4
     options = RunOptions(
         extra_time_s=8.0, emulator_params={"COM_OBL_RC_ACT": 5},
         schedule=[(2.0, _inject_garbage), (3.0, lambda r: r.kill_companion(killed)),
-                  (6.0, lambda r: r.start_companion(killed))])
+                  (4.5, lambda r: r.start_companion(killed))])
     run = LiveRun(load_scenario(SHORT), tmp_path, options)
     live = run.run()
     assert live["collisions"] == 0 and live["all_arrived"], json.dumps(live, indent=1)
-    rejoined = sorted((s for s in run.states if s.id == killed and s.t_meas_s > run.t0_s + 6.0),
+    rejoined = sorted((s for s in run.states if s.id == killed and s.t_meas_s > run.t0_s + 4.5),
                       key=lambda s: s.t_meas_s)
     assert rejoined and rejoined[0].mode != "OFFBOARD", "vehicle did not fail over"
     assert any(s.mode == "OFFBOARD" and s.status == "flying" for s in rejoined)

@@ -23,7 +23,7 @@ import tempfile
 from pathlib import Path
 
 from companion.scenario import (Limits, ObstacleSpec, Scenario, ScenarioInfo, VehicleSpec)
-from sim.runner import DEFAULT_VEHICLES_PER_PROCESS, RunOptions, run_live
+from sim.runner import PACKED_VEHICLES_PER_PROCESS, RunOptions, run_live
 
 
 def line_abreast(n: int) -> Scenario:
@@ -38,7 +38,7 @@ def line_abreast(n: int) -> Scenario:
                                 velocity=(0.0, -4.0, 0.0))])
 
 
-def main(counts: list[int], per_process: int = DEFAULT_VEHICLES_PER_PROCESS,
+def main(counts: list[int], per_process: int = PACKED_VEHICLES_PER_PROCESS,
          insecure: bool = False) -> None:
     print(f"vehicles per companion process: {per_process}, bus: {'plain' if insecure else 'secured'}")
     print(" N  ticks taken  latency median  latency p99  compute p99  collisions  arrived"
@@ -65,7 +65,7 @@ def main(counts: list[int], per_process: int = DEFAULT_VEHICLES_PER_PROCESS,
 
 if __name__ == "__main__":
     args = sys.argv[1:]
-    k = DEFAULT_VEHICLES_PER_PROCESS
+    k = PACKED_VEHICLES_PER_PROCESS
     plain = args[:1] == ["--insecure"]
     args = args[1:] if plain else args
     if args[:1] == ["--vehicles-per-process"]:

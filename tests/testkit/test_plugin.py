@@ -135,10 +135,6 @@ def test_a_failing_test_still_stops_its_emulator(pytester: pytest.Pytester) -> N
     result.stdout.fnmatch_lines(["*the user's assertion*"])
 
 
-# Known failure, not hidden: in the full default run (after ~19 min) the ctrl-c case times out
-# tearing down (twice, with 30 s and 60 s); alone it passes in 12 s. Out of the default run until
-# diagnosed (closing note of 2026-12-13); `pytest -m slow tests/testkit` runs it.
-@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL], ids=["ctrl-c", "sigkill"])
 def test_an_interrupted_run_leaves_no_process(pytester: pytest.Pytester, sig: signal.Signals) -> None:
     """Ctrl-C runs the teardown; SIGKILL cannot, and the children stop when their pipe closes."""
@@ -150,7 +146,10 @@ def test_an_interrupted_run_leaves_no_process(pytester: pytest.Pytester, sig: si
             time.sleep(300)
     ''')
     before = _testkit_children()
-    proc = pytester.popen([*pytester._getpytestargs(), "-p", "no:cacheprovider", "test_user.py"])
+    # As at a terminal: a shell's background job (how CI may run us) starts with SIGINT
+    # ignored, and Python then never turns ctrl-c into KeyboardInterrupt.
+    proc = pytester.popen([*pytester._getpytestargs(), "-p", "no:cacheprovider", "test_user.py"],
+                          preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     ports_file = pytester.path / "ports.txt"
     deadline = time.monotonic() + 30
     while not ports_file.exists() and time.monotonic() < deadline:
@@ -159,7 +158,7 @@ def test_an_interrupted_run_leaves_no_process(pytester: pytest.Pytester, sig: si
     assert len(_testkit_children() - before) == 2  # the emulator and the router
     assert emulators_alive(ports) == ports
     proc.send_signal(sig)
-    proc.wait(60)  # the teardown stops two processes; slow on a loaded 2-core machine
+    proc.wait(30)  # the teardown stops two processes; slow on a loaded 2-core machine
     deadline = time.monotonic() + 10
     while _testkit_children() - before and time.monotonic() < deadline:
         time.sleep(0.1)

@@ -25,8 +25,8 @@ from .keys import Keys
 from .logs import RateLimited
 from .schema import BadPayload, Payload, decode, encode
 
-__all__ = ["MAX_PENDING", "Bus", "Keys", "LoopBridge", "acl_members", "key_and_bytes", "session_key",
-           "zenoh_config"]
+__all__ = ["MAX_PENDING", "Bus", "Keys", "LoopBridge", "acl_members", "key_and_bytes", "listen_key",
+           "session_key", "zenoh_config"]
 
 log = logging.getLogger("companion.bus")
 #: Samples handed to the loop and not yet run; beyond it (a stalled loop) new ones are dropped
@@ -107,6 +107,13 @@ def session_key(config: CompanionConfig) -> bytes:
     return msgspec.json.encode((config.fleet.name, config.zenoh, acl_members(config)))
 
 
+def listen_key(config: CompanionConfig) -> bytes:
+    """Vehicles with the same key can share what they receive: :func:`session_key` but for
+    their own credentials (every role may receive every fleet key, README "Security")."""
+    zenoh_settings = msgspec.structs.replace(config.zenoh, tls_certificate="", tls_private_key="")
+    return msgspec.json.encode((config.fleet.name, zenoh_settings, acl_members(config)))
+
+
 def acl_members(config: CompanionConfig) -> list[int]:
     """The vehicle ids a vehicle's session admits: every vehicle of its fleet (each formation's
     states must reach the other formations, who avoid them), not only its formation's."""
@@ -119,10 +126,17 @@ def key_and_bytes(sample: zenoh.Sample) -> tuple[str, bytes]:
 
 
 class Bus:
-    """One Zenoh session for a process, with typed publish and loop-side delivery."""
+    """One Zenoh session for a process, with typed publish and loop-side delivery.
 
-    def __init__(self, session: zenoh.Session, keys: Keys, loop: asyncio.AbstractEventLoop) -> None:
+    ``listener``: another bus of this process that receives for this one (secured vehicles
+    packed in one process, :mod:`companion.pack`): this bus's session publishes with its own
+    vehicle's certificate and subscribes to nothing, so each sample is received, decrypted and
+    decoded once per process, not once per vehicle."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, loop: asyncio.AbstractEventLoop,
+                 listener: Bus | None = None) -> None:
         self.session = session
+        self.listener = listener
         self.keys = keys
         self.loop = loop
         self.bad = RateLimited(log, "bad_payload_ignored")
@@ -136,14 +150,19 @@ class Bus:
 
     @classmethod
     def open(cls, settings: ZenohSettings, fleet: str, loop: asyncio.AbstractEventLoop,
-             mode: str | None = None, members: Sequence[int] | None = None) -> Bus:
-        return cls(zenoh.open(zenoh_config(settings, mode, fleet, members)), Keys(fleet), loop)
+             mode: str | None = None, members: Sequence[int] | None = None,
+             listener: Bus | None = None) -> Bus:
+        return cls(zenoh.open(zenoh_config(settings, mode, fleet, members)), Keys(fleet), loop,
+                   listener)
 
     @classmethod
-    def open_for(cls, config: CompanionConfig, loop: asyncio.AbstractEventLoop) -> Bus:
+    def open_for(cls, config: CompanionConfig, loop: asyncio.AbstractEventLoop,
+                 listener: Bus | None = None) -> Bus:
         """The session a vehicle's daemon flies on: the one place a companion opens the bus
-        (vehicles flown by one process share it when :func:`session_key` is the same)."""
-        return cls.open(config.zenoh, config.fleet.name, loop, members=acl_members(config))
+        (vehicles flown by one process share it when :func:`session_key` is the same, and
+        receive through ``listener`` when only their :func:`listen_key` is)."""
+        return cls.open(config.zenoh, config.fleet.name, loop, members=acl_members(config),
+                        listener=listener)
 
     def put(self, key: str, payload: Payload) -> None:
         publisher = self._publishers.get(key)
@@ -163,6 +182,9 @@ class Bus:
         once and handed to each handler in turn, in the context it subscribed from (so its
         log lines name its vehicle), and a handler that raises is logged and counted without
         keeping the sample from the others."""
+        if self.listener is not None:
+            self.listener.subscribe(key_expr, on_payload)
+            return
         handlers = self._handlers.get(key_expr)
         if handlers is None:
             handlers = self._handlers[key_expr] = []
@@ -196,12 +218,17 @@ class Bus:
         token = self._tokens.pop(vehicle, None)
         if token is not None:
             token.undeclare()
+        if self.listener is not None:
+            self.listener.leave(vehicle, owner)
         for handlers in [*self._handlers.values(), self._alive_handlers or []]:
             handlers[:] = [h for h in handlers if getattr(h[1], "__self__", None) is not owner]
 
     def subscribe_alive(self, on_change: Callable[[str, bool], None]) -> None:
         """``on_change(vehicle_id, alive)`` on the loop for every token appearing or vanishing
         (several handlers share one subscriber, as in :meth:`subscribe`)."""
+        if self.listener is not None:
+            self.listener.subscribe_alive(on_change)
+            return
         if self._alive_handlers is None:
             handlers = self._alive_handlers = []
 

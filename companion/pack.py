@@ -21,7 +21,9 @@ would starve the others, who then log ``stalled`` as a starved process does. A c
 process is K companions dying at once; the fleet's fault handling covers that as it covers one.
 Sessions: vehicles share one when their fleet and Zenoh settings are the same
 (:func:`companion.bus.session_key`), else each group opens its own, in one place
-(:meth:`companion.bus.Bus.open_for`).
+(:meth:`companion.bus.Bus.open_for`). Secured, every vehicle has its own certificate and so its
+own session to publish on, but the first session of the process receives for all of them
+(:func:`companion.bus.listen_key`): one subscriber per key expression per process, as insecure.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ import signal
 from collections.abc import Callable, Coroutine, Sequence
 from typing import Any
 
-from .bus import Bus, session_key
+from .bus import Bus, listen_key, session_key
 from .buslink import BusLink
 from .config import CompanionConfig
 from .daemon import Daemon
@@ -91,18 +93,21 @@ async def run_pack(configs: Sequence[CompanionConfig], stop: asyncio.Event | Non
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
             loop.add_signal_handler(sig, stop.set)
     sessions: dict[bytes, tuple[Bus, BusLink]] = {}
+    listeners: dict[bytes, Bus] = {}
     tasks: dict[int, asyncio.Task[int]] = {}
     try:
         for config in configs:
             key = session_key(config)
             if key not in sessions:
-                bus = Bus.open_for(config, loop)
+                bus = Bus.open_for(config, loop, listeners.get(listen_key(config)))
+                listeners.setdefault(listen_key(config), bus)
                 sessions[key] = (bus, BusLink(bus.session, log))
             context = contextvars.copy_context()
             context.run(VEHICLE.set, config.vehicle_id)
             tasks[config.vehicle_id] = loop.create_task(
                 _isolated(fly, config, stop, sessions[key]), context=context)
         event(log, "pack_started", vehicles=sorted(tasks), sessions=len(sessions),
+              receiving=len(listeners),
               why="one process, one loop; each vehicle its own daemon and MAVLink link")
         codes = await asyncio.gather(*tasks.values())
     finally:

@@ -2,8 +2,8 @@
 
 Run: .venv/bin/python benchmarks/bench_fleet.py [--insecure] [--vehicles-per-process K] [N ...]
      (default 5 8 10 12 15; K: ``fleet-sim run``'s default, vehicles per companion process;
-     ``--insecure``: a plain bus, one session per process, as README's figures were measured;
-     default: secured as ``fleet-sim run``, one session per vehicle)
+     ``--insecure``: a plain bus, one session per process; default: secured as ``fleet-sim
+     run``, a session per vehicle to publish on and one per process to receive on)
 
 For each N, a line-abreast formation (6 m apart) flies 60 m north at 10 m altitude through one
 crossing obstacle under ``fleet-sim run`` (one emulator process, N companion processes, the

@@ -188,8 +188,9 @@ def main() -> None:
     parser.add_argument("--vehicles-per-process", type=int, default=1)
     parser.add_argument("--profile-s", type=float, default=0.0)
     parser.add_argument("--insecure", action="store_true",
-                        help="a plain bus, one session per process (README's figures); default: "
-                             "secured as fleet-sim run, one session per vehicle")
+                        help="a plain bus, one session per process; default: secured as "
+                             "fleet-sim run, a session per vehicle to publish on, one per "
+                             "process to receive on")
     parser.add_argument("--out", help="keep the flight's outputs and logs here")
     args = parser.parse_args()
     options = RunOptions(extra_time_s=EXTRA_S, vehicles_per_process=args.vehicles_per_process,

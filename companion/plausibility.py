@@ -25,8 +25,6 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-import numpy as np
-
 from .schema import ObstacleTrack, VehicleState
 
 __all__ = ["ACCEL_FACTOR", "OBSTACLE_ACCEL_MAX_MPS2", "OBSTACLE_SPEED_MAX_MPS", "Plausibility",
@@ -48,13 +46,15 @@ class _Gate:
                 and math.isfinite(accel_max_mps2) and accel_max_mps2 > 0):
             raise ValueError("plausibility limits must be positive and finite")
         self.speed_max_mps, self.accel_max_mps2 = speed_max_mps, accel_max_mps2
-        self.last: dict[object, tuple[float, np.ndarray, np.ndarray]] = {}
+        self.last: dict[object, tuple[float, tuple[float, ...], tuple[float, ...]]] = {}
 
     def check(self, ident: object, t_s: float, position: Sequence[float],
               velocity: Sequence[float]) -> str | None:
         """None and remembered when plausible, else why not (and forgotten)."""
-        p, v = np.asarray(position, dtype=float), np.asarray(velocity, dtype=float)
-        speed = float(np.linalg.norm(v))
+        # Plain floats, not numpy: every daemon gates every state it hears (10,000 a second
+        # in a 16-vehicle process of a 32-vehicle fleet), and a 3-vector in numpy costs ~10x.
+        p, v = tuple(map(float, position)), tuple(map(float, velocity))
+        speed = math.hypot(*v)
         if speed > self.speed_max_mps:
             return f"implausible: speed {speed:.1f} m/s > {self.speed_max_mps:.1f}"
         last = self.last.get(ident)
@@ -63,7 +63,7 @@ class _Gate:
             if t_s < t0 - REORDER_S:
                 return f"implausible: measured {t0 - t_s:.2f} s before the newest accepted"
             dt = t_s - t0
-            miss = float(np.linalg.norm(p - (p0 + v0 * dt)))
+            miss = math.dist(p, [a + b * dt for a, b in zip(p0, v0)])
             allowed = SLACK_M + 0.5 * self.accel_max_mps2 * dt * dt
             if miss > allowed:
                 return f"implausible: {miss:.2f} m from where it could be ({allowed:.2f} m allowed)"
@@ -80,7 +80,7 @@ class Plausibility:
     def __init__(self, v_max_mps: float, accel_max_mps2: Sequence[float], fleet: str = "") -> None:
         self.fleet = fleet
         self.vehicles = _Gate(SPEED_FACTOR * v_max_mps,
-                              ACCEL_FACTOR * float(np.linalg.norm(accel_max_mps2)))
+                              ACCEL_FACTOR * math.hypot(*accel_max_mps2))
         self.obstacles = _Gate(OBSTACLE_SPEED_MAX_MPS, OBSTACLE_ACCEL_MAX_MPS2)
         self.others = _Gate(OBSTACLE_SPEED_MAX_MPS, OBSTACLE_ACCEL_MAX_MPS2)
         self.refused = 0

@@ -12,7 +12,8 @@ deciding every tick). "n" is how many processes of that kind were alive.
 
 ``--profile-s S`` also records the first companion process with py-spy for S seconds from
 t = 2 s and prints where its samples went (MAVSDK, Zenoh and the bus, decoding, the decision,
-logging, the asyncio loop, the rest), by the innermost frame of those groups in each stack.
+logging, the asyncio loop, the rest), by the innermost frame of those groups in each stack;
+the raw samples stay in ``OUT/companion_profile.txt`` (py-spy's raw format) with ``--out``.
 """
 
 from __future__ import annotations
@@ -115,13 +116,12 @@ def _group(stack: str) -> str:
 
 
 class Sampler(threading.Thread):
-    def __init__(self, run: LiveRun, profile_s: float) -> None:
+    def __init__(self, run: LiveRun, profile_s: float, profile_file: Path) -> None:
         super().__init__(daemon=True)
-        self.live, self.profile_s = run, profile_s
+        self.live, self.profile_s, self.profile_file = run, profile_s, profile_file
         self.samples: list[tuple[float, dict[int, tuple[str, float]]]] = []
         self.stop = threading.Event()
         self.profile: subprocess.Popen[bytes] | None = None
-        self.profile_file = Path(tempfile.mkstemp(suffix=".txt")[1])
         #: (time, thread name -> CPU s) of the first companion process.
         self.threads: list[tuple[float, dict[str, float]]] = []
 
@@ -198,11 +198,12 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or tmp
         run = LiveRun(line_abreast(args.n), Path(out), options)
-        sampler = Sampler(run, args.profile_s)
+        sampler = Sampler(run, args.profile_s, Path(out) / "companion_profile.txt")
         sampler.start()
         started = time.time()
         result = run.run()
-    sampler.stop.set()
+        sampler.stop.set()
+        groups = sampler.profile_groups()
     live = result["live"]
     go = run.t0_s or 0.0
     windows = [("flying", FLYING_S), ("holding", HOLDING_S)] if run.t0_s else \
@@ -220,7 +221,6 @@ def main() -> None:
         threads = sampler.thread_window(go + a, go + b)
         print(f"first companion process's threads, {name}, CPU %: "
               + ", ".join(f"{k} {v:.1f}" for k, v in threads.items()))
-    groups = sampler.profile_groups()
     if groups:
         print("first companion process, py-spy samples: "
               + ", ".join(f"{k} {v:.0%}" for k, v in groups.items()))

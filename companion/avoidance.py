@@ -399,6 +399,11 @@ class Planner:
         #: Largest change of velocity one step can make: the box's corner.
         self._reach_mps = float(np.linalg.norm(self._brake_mps2) * params.decision_dt_s)
         self.zero_index = int(np.flatnonzero(self._accel_norm == 0.0)[0])
+        self._index = {tuple(a): k for k, a in enumerate(self.accels.tolist())}
+
+    def index_of(self, accel_ned_mps2: Vec) -> int | None:
+        """The grid index of a candidate acceleration (exactly one of :attr:`accels`), or None."""
+        return self._index.get(tuple(np.asarray(accel_ned_mps2, dtype=float).tolist()))
 
     # -- which spheres count -------------------------------------------------------------------
 
@@ -822,18 +827,28 @@ def confirm_evaluated(planner: Planner, decision: Decision, ev: Evaluation, row:
     ``row`` of ``ev``, its own choice ``own``); ``pos``, ``vel``: the snapshot extrapolated."""
     if decision.group_size > 1:
         feasible, cost = ev.feasible[row], ev.cost[row]
-        common = np.all(planner.accels == decision.accel_ned_mps2, axis=1)
-        if feasible[common].any():
+        common = planner.index_of(decision.accel_ned_mps2)
+        if common is not None and feasible[common]:
             wanted = decision.accel_ned_mps2
             if decision.group_size == len(pos):  # the slots are the whole formation's
                 wanted = wanted + _slot_correction(planner.params.shape_gain, members, pos, vel, i,
                                                    ev.position[row], ev.velocity[row])
             near = np.where(feasible, np.linalg.norm(planner.accels - wanted, axis=1), np.inf)
-            k = int(np.lexsort((np.arange(len(cost)), cost, near))[0])
+            k = _first_min(near, cost)
             return planner.decision(ev, row, k, True, group=decision.group, part=decision.part,
                                     group_size=decision.group_size)
     return planner.decision(ev, row, own[0], own[1], group=decision.group, part=decision.part,
                             formation_broken=decision.group_size > 1 or decision.formation_broken)
+
+
+def _first_min(primary: Vec, secondary: Vec) -> int:
+    """The index ``np.lexsort((arange, secondary, primary))[0]`` picks (least ``primary``, then
+    least ``secondary``, then the first), without sorting K candidates to take one: NaN sorts
+    last, as there."""
+    best = np.flatnonzero(primary == np.min(primary))
+    tie = secondary[best]
+    return int(best[np.argmin(np.where(np.isnan(tie), np.inf, tie))]) if len(best) > 1 \
+        else int(best[0])
 
 
 def _slot_correction(gain: float, members: FormationState, pos: Vec, vel: Vec, i: int,

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import bisect
 import enum
+import functools
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -184,8 +185,7 @@ class FleetView:
                 0 <= state.plan_index < self.candidates):
             self.refused += 1  # a row of another grid: computed locally instead
             return
-        mask = np.unpackbits(np.frombuffer(state.plan_feasible, dtype=np.uint8),
-                             count=self.candidates).astype(bool)
+        mask = _unpacked(state.plan_feasible, self.candidates)
         rows = self.plans.setdefault(state.id, {})
         rows[self.slot(state.plan_t_s)] = PlanRow(mask, state.plan_index, state.plan_ok)
         oldest = self.slot(state.plan_t_s - self.history_s)
@@ -276,6 +276,15 @@ class FleetView:
                 rows.append((track.centre_ned_m, track.velocity_ned_mps, track.radius_m,
                              time_s - track.t_meas_s, False))
         return _spheres(rows)
+
+
+@functools.lru_cache(maxsize=256)
+def _unpacked(bits: bytes, count: int) -> np.ndarray:
+    """A shared feasible set as ``count`` booleans, read-only: the daemons of one process
+    (:mod:`companion.pack`) receive the same payload, and each would unpack it again."""
+    mask = np.unpackbits(np.frombuffer(bits, dtype=np.uint8), count=count).astype(bool)
+    mask.setflags(write=False)
+    return mask
 
 
 def _added(new: bool) -> Added:

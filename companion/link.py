@@ -284,8 +284,15 @@ class VehicleLink:
         raise LinkError(f"offboard refused {attempts} times")
 
     async def set_acceleration(self, accel_ned_mps2: np.ndarray) -> None:
+        """Stream one setpoint. Called on the loop, not through MAVSDK's asyncio wrapper: the
+        wrapper hands every call to a thread of the default executor (a future, a thread wake
+        and a loop wake per setpoint, 20 a second per vehicle), yet this one returns at once
+        (MAVSDK queues one SET_POSITION_TARGET_LOCAL_NED and waits for no ack). The wrapper's
+        own plugin is used, not a second one: a second Offboard plugin would keep its own
+        setpoint and resend it. Raises ``OffboardError`` (a ``MavsdkError``) as the wrapper."""
         a = accel_ned_mps2
-        await self.offboard.set_acceleration_ned(AccelerationNed(float(a[0]), float(a[1]), float(a[2])))
+        self.offboard._plugin.set_acceleration_ned(  # noqa: SLF001  see above
+            AccelerationNed(float(a[0]), float(a[1]), float(a[2])))
 
     async def stop_offboard(self) -> None:
         """Stop streaming; PX4 goes to Hold (or, if the command is lost, its offboard failsafe)."""

@@ -114,3 +114,22 @@ def test_a_non_finite_own_state_is_never_a_feasible_decision() -> None:
         d = planner.decide(position, velocity, target, obstacle)
         assert not d.feasible
         assert np.all(np.abs(d.accel_ned_mps2) <= 3.0)
+
+
+@settings(max_examples=300, deadline=None)
+@given(values=st.lists(st.tuples(st.sampled_from([0.0, 1.0, 2.0, np.inf]),
+                                 st.sampled_from([0.0, 1.0, 2.5, np.nan])),
+                       min_size=1, max_size=40))
+def test_first_min_is_the_lexsort_choice(values) -> None:
+    """The confirmation's nearest-candidate pick takes what a full lexsort takes, ties included."""
+    from companion.avoidance import _first_min
+    primary, secondary = (np.array(v, dtype=float) for v in zip(*values))
+    expected = int(np.lexsort((np.arange(len(primary)), secondary, primary))[0])
+    assert _first_min(primary, secondary) == expected
+
+
+def test_index_of_finds_grid_candidates_only() -> None:
+    for k in (0, PLANNER.zero_index, len(PLANNER.accels) - 1):
+        assert PLANNER.index_of(PLANNER.accels[k]) == k
+    assert PLANNER.index_of(PLANNER.accels[1] + 1e-9) is None
+    assert PLANNER.index_of(np.full(3, np.nan)) is None

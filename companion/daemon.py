@@ -29,6 +29,7 @@ import signal
 import time
 from dataclasses import replace
 
+import msgspec
 import numpy as np
 
 from .avoidance import Decision, Planner, Spheres, confirm
@@ -55,17 +56,21 @@ MAX_GO_AHEAD_S = 60.0
 
 
 class Daemon:
-    def __init__(self, config: CompanionConfig, combinations: Combinations | None = None) -> None:
-        """``combinations``: shared with the other daemons of this process (see
-        :class:`companion.plans.Combinations`); None: this daemon combines every snapshot."""
+    def __init__(self, config: CompanionConfig, combinations: Combinations | None = None,
+                 views: dict[bytes, FleetView] | None = None) -> None:
+        """``combinations``, ``views``: shared with the other daemons of this process (see
+        :class:`companion.plans.Combinations`, :func:`view_key`); None: this daemon's own."""
         self.cfg = config
         self.combinations = combinations
         self.planner = Planner(config.limits.to_params(config.period_s))
         c = config.control
-        self.view = FleetView(config.members, config.vehicle_id, config.period_s,
-                              c.snapshot_lag_s, c.staleness_s, c.history_s, c.forget_s,
-                              config.limits.accel_max, config.fleet.name, config.formation,
-                              len(self.planner.accels), config.limits.v_max)
+        views, key = {} if views is None else views, view_key(config)
+        if key not in views:
+            views[key] = FleetView(config.members, config.vehicle_id, config.period_s,
+                                   c.snapshot_lag_s, c.staleness_s, c.history_s, c.forget_s,
+                                   config.limits.accel_max, config.fleet.name, config.formation,
+                                   len(self.planner.accels), config.limits.v_max)
+        self.view = views[key]
         #: Shared plan rows: each member evaluates its own row this far ahead (0: none shared,
         #: every member evaluates the whole formation's rows itself).
         self.plan_lead_s = plan_lead_s(c.snapshot_lag_s, config.period_s)
@@ -393,9 +398,10 @@ class Daemon:
         else:
             missing = []
         self._note_basis("individual", missing)
-        others = _as_obstacles(view.neighbours(now, members=False), d_safe)
+        me = cfg.vehicle_id
+        others = _as_obstacles(view.neighbours(now, members=False, own_id=me), d_safe)
         d = self.planner.decide(pos, vel, target, Spheres.concat(view.obstacles_at(now), others),
-                                view.neighbours(now))
+                                view.neighbours(now, own_id=me))
         return d, "individual", missing, (d.accel_ned_mps2, snapshot_t_s, 1, 0)
 
     def _plan_ahead(self, now: float) -> None:
@@ -443,6 +449,16 @@ class Daemon:
                              row.ok if row else False)
         self.view.add_state(state, time.time())
         self.bus.put(self.bus.keys.state(self.cfg.vehicle_id), state)
+
+
+def view_key(config: CompanionConfig) -> bytes:
+    """Daemons with the same key keep the same fleet view, so the daemons of one process
+    (:mod:`companion.pack`) can share one: the view holds what the bus says (every sample
+    once, gated once), never a daemon's own decisions, and serves each member its own
+    neighbours. Everything the view is built from but the own id: the formation, its
+    members and fleet, the timing, the limits the plausibility gate and the plan rows use."""
+    return msgspec.json.encode((config.fleet.name, config.formation, config.members,
+                                config.period_s, config.control, config.limits))
 
 
 def _vec(x: np.ndarray) -> tuple[float, float, float]:

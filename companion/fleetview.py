@@ -120,7 +120,12 @@ class _History:
         else:
             self.times.append(t_s)
             self.items.append(item)
-        while self.times and self.times[0] < self.times[-1] - keep_s:
+        # Prune what is older than keep_s, but keep the newest item at or before the cutoff: so
+        # ``at(T)`` for any T after the cutoff is the same before and after (the view's cached
+        # snapshots rely on it), and a vehicle back from a silence longer than keep_s is still
+        # seen at a T inside the silence, as silent, not as never heard.
+        cutoff = self.times[-1] - keep_s
+        while len(self.times) > 1 and self.times[1] <= cutoff:
             self.times.popleft()
             self.items.popleft()
         return True
@@ -149,6 +154,7 @@ class FleetView:
         self.usable_age_s = 3.0 * period_s
         self.forget_s = max(forget_s, staleness_s)
         self.brake_mps2 = np.asarray(brake_mps2, dtype=float)
+        self._brake = tuple(float(b) for b in brake_mps2)
         self.vehicles: dict[VehicleKey, _History] = {}
         self.obstacles: dict[str, _History] = {}
         #: Plan rows of the members, by member id and snapshot slot (time / period).
@@ -158,6 +164,11 @@ class FleetView:
         self.plausible = Plausibility(v_max_mps, brake_mps2, fleet)
         #: Why the last refused sample was refused, in detail.
         self.refused_why = ""
+        #: Snapshots by time, kept until a state measured at or before that time arrives: a
+        #: snapshot is a pure function of the histories up to its time, and a member builds the
+        #: one it decides on one tick after it built it to plan its row ahead (and the daemons
+        #: sharing a view, :mod:`companion.pack`, build the same ones).
+        self._snapshots: dict[float, Snapshot] = {}
 
     def is_member(self, state: VehicleState, fleet: str | None = None) -> bool:
         """Whether ``state`` is of a vehicle that flies in this daemon's formation."""
@@ -167,6 +178,10 @@ class FleetView:
     def add_state(self, state: VehicleState, now_s: float, fleet: str | None = None) -> Added:
         """Keep ``state`` of a vehicle of ``fleet`` (default: this daemon's own fleet)."""
         fleet = self.fleet if fleet is None else fleet
+        history = self.vehicles.get((fleet, state.id))
+        if history is not None and history.items and (
+                history.items[-1] is state or history.items[-1] == state):
+            return Added.DUPLICATE  # our own state echoed, or offered by each daemon of a view
         if state.t_meas_s > now_s + FUTURE_TOLERANCE_S:
             return self._refuse(Added.FROM_FUTURE)
         member = self.is_member(state, fleet)
@@ -176,8 +191,10 @@ class FleetView:
             return self._refuse(Added.IMPLAUSIBLE, why)
         added = _added(self.vehicles.setdefault((fleet, state.id), _History()).add(
             state.t_meas_s, state, self.history_s))
-        if added and member and self.candidates and state.plan_feasible:
-            self._add_plan(state)
+        if added:
+            _forget_from(self._snapshots, state.t_meas_s)
+            if member and self.candidates and state.plan_feasible:
+                self._add_plan(state)
         return added
 
     def _add_plan(self, state: VehicleState) -> None:
@@ -207,9 +224,13 @@ class FleetView:
         if track.radius_m <= 0:
             return self._refuse(Added.BAD_RADIUS)
         fleet = self.fleet if fleet is None else fleet
+        key = f"{fleet}/{track.id}"
+        history = self.obstacles.get(key)
+        if history is not None and history.items and (
+                history.items[-1] is track or history.items[-1] == track):
+            return Added.DUPLICATE
         if (why := self.plausible.check(track, fleet)) is not None:
             return self._refuse(Added.IMPLAUSIBLE, why)
-        key = f"{fleet}/{track.id}"
         return _added(self.obstacles.setdefault(key, _History()).add(
             track.t_meas_s, track, self.history_s))
 
@@ -223,7 +244,15 @@ class FleetView:
 
     def snapshot(self, time_s: float) -> Snapshot:
         """Every member's state as of ``time_s``: the same in every process that got the same
-        messages. Non-members and members not flying the formation come back as ``others``."""
+        messages. Non-members and members not flying the formation come back as ``others``.
+        Kept (see ``_snapshots``): callers must not write into its arrays."""
+        snap = self._snapshots.get(time_s)
+        if snap is None:
+            snap = self._snapshots[time_s] = self._snapshot(time_s)
+            _bound(self._snapshots)
+        return snap
+
+    def _snapshot(self, time_s: float) -> Snapshot:
         ids, rows, missing, others = [], [], [], []
         for (fleet, vid), history in self.vehicles.items():
             state = history.at(time_s)
@@ -247,20 +276,24 @@ class FleetView:
             np.array([s.accel_ned_mps2 for s, _ in rows], dtype=float).reshape(-1, 3))
         return Snapshot(time_s, ids, state, sorted(missing), _spheres(others))
 
-    def neighbours(self, now_s: float, members: bool = True) -> Spheres:
+    def neighbours(self, now_s: float, members: bool = True, own_id: int | None = None) -> Spheres:
         """Every other member's (``members``; else every non-member's) newest state, aged
-        (radius 0); silent ones braking to a stop, not cooperative."""
+        (radius 0); silent ones braking to a stop, not cooperative. ``own_id``: the deciding
+        vehicle (default: the view's own; a view shared by daemons serves each its own)."""
+        me = (self.fleet, self.own_id if own_id is None else own_id)
         latest = [(h.items[-1], now_s - h.times[-1]) for (fleet, vid), h in self.vehicles.items()
-                  if h.times and (fleet, vid) != (self.fleet, self.own_id)
+                  if h.times and (fleet, vid) != me
                   and self.is_member(h.items[-1], fleet) == members]
         return _spheres([(s.position_ned_m, s.velocity_ned_mps, 0.0, age, True)
                          if age <= self.usable_age_s else self._silent(s, age)
                          for s, age in latest if age <= self.forget_s])
 
     def _silent(self, state: VehicleState, age_s: float) -> tuple[Any, Any, float, float, bool]:
-        v = np.asarray(state.velocity_ned_mps)
-        stop = np.asarray(state.position_ned_m) + v * np.abs(v) / (2.0 * self.brake_mps2)
-        return tuple(stop), (0.0, 0.0, 0.0), 0.0, min(age_s, SILENT_GROWTH_CAP_S), False
+        # Plain floats: the same operations as on numpy 3-vectors, a tenth of the cost (every
+        # silent vehicle, every tick).
+        stop = tuple(p + v * abs(v) / (2.0 * b) for p, v, b in
+                     zip(state.position_ned_m, state.velocity_ned_mps, self._brake))
+        return stop, (0.0, 0.0, 0.0), 0.0, min(age_s, SILENT_GROWTH_CAP_S), False
 
     def obstacles_at(self, time_s: float) -> Spheres:
         """Every obstacle's newest track measured by ``time_s``, aged to ``time_s``.
@@ -285,6 +318,21 @@ def _unpacked(bits: bytes, count: int) -> np.ndarray:
     mask = np.unpackbits(np.frombuffer(bits, dtype=np.uint8), count=count).astype(bool)
     mask.setflags(write=False)
     return mask
+
+
+#: Snapshots kept per view: the times of the last few ticks.
+KEPT_TIMES = 4
+
+
+def _forget_from(kept: dict[float, Any], t_meas_s: float) -> None:
+    """Drop what was built for a time at or after a newly added measurement."""
+    for time_s in [t for t in kept if t >= t_meas_s]:
+        del kept[time_s]
+
+
+def _bound(kept: dict[float, Any]) -> None:
+    while len(kept) > KEPT_TIMES:
+        del kept[next(iter(kept))]
 
 
 def _added(new: bool) -> Added:

@@ -6,11 +6,14 @@ every fleet state decoded in every process). Packed, the vehicles of one process
 each sample of the bus is received and decoded once per process and handed to every daemon.
 
 What stays per vehicle (a real airframe still runs one daemon per process, and each daemon
-here is exactly that daemon): its own MAVSDK instance and MAVLink link, its own fleet view,
-plan rows, phase, offboard and failsafe state, and its own decisions (no daemon reads another's
-state except through the bus, as between processes). One thing is shared besides the session:
+here is exactly that daemon): its own MAVSDK instance and MAVLink link, its own plan rows,
+phase, offboard and failsafe state, and its own decisions (no daemon reads another's decisions
+except through the bus, as between processes). Two things are shared besides the session:
 the combination of a snapshot's plan rows, which is the same for every member holding the same
-inputs (:class:`companion.plans.Combinations`: taken only on a bit-identical digest of them).
+inputs (:class:`companion.plans.Combinations`: taken only on a bit-identical digest of them),
+and the fleet view of the daemons of one formation (:func:`companion.daemon.view_key`): what
+the bus says, each sample kept and gated once for all of them, and each snapshot built once
+(each daemon's own state enters it when that daemon publishes it, as in its own view).
 
 Failure isolation: each daemon runs as its own task in its own context (its log lines carry
 ``"vehicle"``). A daemon that fails (setup refused, its link lost, an exception) ends alone:
@@ -39,6 +42,7 @@ from .bus import Bus, listen_key, session_key
 from .buslink import BusLink
 from .config import CompanionConfig
 from .daemon import Daemon
+from .fleetview import FleetView
 from .logs import VEHICLE, event
 from .plans import Combinations
 
@@ -82,10 +86,11 @@ async def run_pack(configs: Sequence[CompanionConfig], stop: asyncio.Event | Non
     (or failed), each failure logged with its vehicle. ``fly`` (tests): instead of a daemon."""
     loop = asyncio.get_running_loop()
     combinations = Combinations()
+    views: dict[bytes, FleetView] = {}
 
     async def daemon(config: CompanionConfig, stop: asyncio.Event,
                      shared: tuple[Bus, BusLink]) -> int:
-        return await Daemon(config, combinations).run(stop, shared)
+        return await Daemon(config, combinations, views).run(stop, shared)
 
     fly = fly or daemon
     if stop is None:

@@ -140,3 +140,54 @@ def test_a_silent_obstacle_grows_in_the_core_and_is_still_dodged():
                            np.array([100.0, 0.0, -10.0]), view.obstacles_at(t + 11.0))
     assert np.linalg.norm(blind.accel_ned_mps2 - straight.accel_ned_mps2) > 0.1
 
+
+
+def test_a_kept_snapshot_is_rebuilt_when_a_late_state_changes_it():
+    """Snapshots are kept by time; a state measured at or before that time (late) drops it, a
+    newer one does not (and the snapshot is then the one built from scratch)."""
+    view = _view(0)
+    times = 1000.0 + np.arange(0, 0.5, PERIOD_S)
+    for vid in (0, 1, 2):
+        _feed(view, vid, times[:-6] if vid == 2 else times)  # 2: 0.3 s late
+    t = view.snapshot_time(float(times[-1]))
+    first = view.snapshot(t)
+    assert first.missing == [2] and view.snapshot(t) is first
+    view.add_state(_state(0, float(times[-1]) + 0.01), now_s=float(times[-1]) + 0.02)
+    assert view.snapshot(t) is first  # measured after t: cannot change it
+    view.add_state(_state(2, t - 0.01), now_s=float(times[-1]) + 0.02)
+    again = view.snapshot(t)
+    assert again is not first and again.ids == [0, 1, 2] and not again.missing
+    assert again.ids == view._snapshot(t).ids
+    np.testing.assert_array_equal(again.state.position_ned_m, view._snapshot(t).state.position_ned_m)
+
+
+def test_pruning_keeps_what_a_recent_snapshot_sees():
+    """A vehicle silent for longer than the history, then heard again: at a time inside the
+    silence it is still there (silent, avoided), not forgotten by the pruning."""
+    view = _view(0)  # history 2 s
+    view.add_state(_state(1, 1000.0), now_s=1000.001)
+    view.add_state(_state(1, 1003.0), now_s=1003.001)
+    snap = view.snapshot(1002.5)
+    assert len(snap.others) == 1 and not snap.others.cooperative[0]
+
+
+def test_the_same_state_offered_again_is_a_duplicate_before_the_gate():
+    """Each daemon of a shared view offers every sample: after the first, it is a duplicate
+    (not refused, not gated again), whether the same object or an equal one (our own echo)."""
+    view = _view(0)
+    s = _state(1, 1000.0)
+    assert view.add_state(s, now_s=1000.001) is Added.ADDED
+    assert view.add_state(s, now_s=1000.002) is Added.DUPLICATE
+    echoed = _state(1, 1000.0)
+    assert echoed is not s and view.add_state(echoed, now_s=1000.002) is Added.DUPLICATE
+    forged = _state(1, 1000.0, north=50.0)  # same time, another place: still gated
+    assert view.add_state(forged, now_s=1000.002).refused and view.refused == 1
+
+
+def test_neighbours_exclude_the_vehicle_asking():
+    view = _view(0)
+    for vid in (0, 1, 2):
+        view.add_state(_state(vid, 1000.0), now_s=1000.001)
+    assert len(view.neighbours(1000.01)) == 2
+    east = view.neighbours(1000.01, own_id=2).centre_ned_m[:, 1]
+    assert sorted(east) == [0.0, 10.0]

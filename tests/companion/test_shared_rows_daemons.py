@@ -13,6 +13,7 @@ from companion.schema import DecisionMsg, ObstacleTrack, SCHEMA_VERSION, Vehicle
 from tests.companion.test_safety import EXAMPLE, FakeBus, FakeLink
 
 from companion.config import load_config
+from companion.fleetview import FleetView
 from companion.link import FrameMap
 from companion.plans import Combinations
 
@@ -27,9 +28,9 @@ class Clock:
         return self.now_s
 
 
-def member(vehicle: int, combinations: Combinations | None = None
-           ) -> tuple[Daemon, FakeLink, FakeBus]:
-    d = Daemon(load_config(EXAMPLE, vehicle), combinations)
+def member(vehicle: int, combinations: Combinations | None = None,
+           views: dict[bytes, FleetView] | None = None) -> tuple[Daemon, FakeLink, FakeBus]:
+    d = Daemon(load_config(EXAMPLE, vehicle), combinations, views)
     link, bus = FakeLink(), FakeBus(d.cfg.fleet.name)
     d.link, d.bus = link, bus  # type: ignore[assignment]
     d.frame = FrameMap(np.zeros(3))
@@ -37,11 +38,12 @@ def member(vehicle: int, combinations: Combinations | None = None
     return d, link, bus
 
 
-async def fly(monkeypatch, combinations: Combinations | None = None) -> list[DecisionMsg]:
+async def fly(monkeypatch, combinations: Combinations | None = None,
+              views: dict[bytes, FleetView] | None = None) -> list[DecisionMsg]:
     """30 ticks of the two members; their decisions as published."""
     clock = Clock()
     monkeypatch.setattr("companion.daemon.time.time", clock)
-    daemons = [member(0, combinations), member(1, combinations)]
+    daemons = [member(0, combinations, views), member(1, combinations, views)]
     position = {0: np.array([0.0, 0.0, -10.0]), 1: np.array([0.0, 10.0, -10.0])}
     velocity = np.array([6.0, 0.0, 0.0])
     decisions: list[DecisionMsg] = []
@@ -89,3 +91,23 @@ async def test_members_of_one_process_share_the_combination_and_decide_the_same(
     assert combinations.hits >= flying // 2 - 2  # at most the first snapshots differ
     assert [(m.id, m.accel_ned_mps2, m.common_accel_ned_mps2, m.basis) for m in shared] == \
         [(m.id, m.accel_ned_mps2, m.common_accel_ned_mps2, m.basis) for m in alone]
+
+
+async def test_members_of_one_process_share_one_view_and_decide_the_same(monkeypatch) -> None:
+    """With one fleet view for both (two daemons of one formation in one process), each state
+    is kept once and each snapshot built once, and every decision on a snapshot is what it was
+    with a view each. (Flying alone, before the snapshot fills, a member decides on its mate's
+    newest state: with one view that is the state the mate published this tick, a little newer
+    than the one the bus would bring; so only the formation's decisions are compared.)"""
+    alone = await fly(monkeypatch, Combinations())
+    views: dict[bytes, FleetView] = {}
+    shared = await fly(monkeypatch, Combinations(), views)
+    assert len(views) == 1
+    view = next(iter(views.values()))
+    assert sorted(vid for _, vid in view.vehicles) == [0, 1]
+
+    def formation(ms: list[DecisionMsg]) -> list[tuple]:
+        return [(m.id, m.snapshot_t_s, m.accel_ned_mps2, m.common_accel_ned_mps2, m.group_size,
+                 m.rows_recomputed) for m in ms if m.basis == "formation"]
+    assert len(formation(shared)) >= 50
+    assert formation(shared) == formation(alone)

@@ -2,7 +2,8 @@
 
 Why: a user who installs the wheel has no checkout, so ``config/`` must travel inside the
 package (``companion/bundled`` is that folder, as package data) and be reachable as
-``fleet-sim offline paper_keeping``. A path that exists always wins over a bundled name, so a
+``fleet-sim offline paper_keeping`` (and a file in a bundled subfolder as
+``fleet-sim run airspace/north``). A path that exists always wins over a bundled name, so a
 user's own ``paper_keeping.toml`` in the working directory is never shadowed.
 """
 
@@ -23,9 +24,11 @@ def _folder(kind: Kind) -> Path:
 
 
 def bundled_names(kind: Kind) -> list[str]:
-    """The names of the bundled files of ``kind``, sorted (``paper_keeping``, ...)."""
+    """The names of the bundled files of ``kind``, sorted (``airspace/north``, ``crossing``,
+    ...): the path below the kind's folder, without ``.toml``."""
     folder = _folder(kind)
-    return sorted(p.stem for p in folder.glob("*.toml")) if folder.is_dir() else []
+    return sorted(p.relative_to(folder).with_suffix("").as_posix()
+                  for p in folder.rglob("*.toml")) if folder.is_dir() else []
 
 
 def resolve(name_or_path: str | Path, kind: Kind) -> Path:
@@ -35,9 +38,9 @@ def resolve(name_or_path: str | Path, kind: Kind) -> Path:
     what the user typed (and the caller can list :func:`bundled_names`).
     """
     path = Path(name_or_path)
-    if path.exists() or path.parent != Path("."):
+    if path.exists() or path.is_absolute() or ".." in path.parts:
         return path
-    bundled = _folder(kind) / (path.name if path.suffix == ".toml" else f"{path.name}.toml")
+    bundled = _folder(kind) / (path if path.suffix == ".toml" else path.with_name(f"{path.name}.toml"))
     return bundled if bundled.is_file() else path
 
 
@@ -45,7 +48,7 @@ def not_found(name_or_path: str | Path, kind: Kind) -> str:
     """What to say when ``name_or_path`` is no file: for a bare name, the bundled choices too."""
     path = Path(name_or_path)
     what = "scenario file" if kind == "scenarios" else "config file"
-    if path.parent != Path("."):
+    if path.is_absolute() or ".." in path.parts:
         return f"{path}: no such {what}"
     return (f"{path}: no such {what}, and no bundled one of that name "
             f"(bundled: {', '.join(bundled_names(kind))})")

@@ -160,7 +160,7 @@ def _scenarios(args: argparse.Namespace) -> int:
     for name in bundled_names("scenarios"):
         s = load_scenario(name)
         about = " ".join(s.scenario.description.split()) if s.scenario.description else ""
-        print(f"{name:<18} {len(s.vehicles):>3} vehicles {s.scenario.duration_s:>6.0f} s  {about}")
+        print(f"{name:<24} {len(s.vehicles):>3} vehicles {s.scenario.duration_s:>6.0f} s  {about}")
     print("fleet files: " + ", ".join(bundled_names("fleet")))
     print("use a name wherever a scenario (or, for companion, a fleet file) is asked for")
     return 0

@@ -62,3 +62,20 @@ def test_strategy_must_be_one_of_three(tmp_path: Path) -> None:
 def test_missing_file_says_so(tmp_path: Path) -> None:
     with pytest.raises(ScenarioError, match="no such scenario file"):
         load_scenario(tmp_path / "nope.toml")
+
+
+def test_bundled_files_are_found_by_name_subfolders_included(tmp_path, monkeypatch) -> None:
+    """``fleet-sim run airspace/north`` works from any directory; a path that exists wins."""
+    from companion.catalog import bundled_names, not_found, resolve
+    from companion.scenario import load_scenario
+    names = bundled_names("scenarios")
+    assert {"paper_keeping", "crossing", "airspace/north", "airspace/two_formations"} <= set(names)
+    monkeypatch.chdir(tmp_path)
+    assert resolve("airspace/north", "scenarios").is_file()
+    assert load_scenario("airspace/two_formations").vehicles
+    (tmp_path / "airspace").mkdir()
+    (tmp_path / "airspace/north.toml").write_text("# the user's own")
+    assert resolve("airspace/north.toml", "scenarios") == Path("airspace/north.toml")
+    assert resolve("nowhere/x", "scenarios") == Path("nowhere/x")
+    assert "bundled: " in not_found("nowhere/x", "scenarios")
+    assert resolve(tmp_path / "missing.toml", "scenarios") == tmp_path / "missing.toml"

@@ -53,7 +53,8 @@ def elsewhere(tmp_path: Path) -> Path:
 def test_the_wheel_flies_a_bundled_scenario_offline_without_plotting(installed: Path,
                                                                       elsewhere: Path):
     listing = _run([installed / "fleet-sim", "scenarios"], cwd=elsewhere).stdout
-    for name in ("paper_keeping", "paper_splitting", "short_keeping"):
+    for name in ("paper_keeping", "paper_splitting", "short_keeping", "crossing",
+                 "airspace/north", "airspace/south", "airspace/two_formations"):
         assert name in listing
     done = _run([installed / "fleet-sim", "offline", "short_keeping", "--out", "out"], cwd=elsewhere)
     assert "figures need matplotlib" in done.stdout + done.stderr  # the daemon's install has none

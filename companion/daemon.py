@@ -249,13 +249,16 @@ class Daemon:
                 pass
             late_s = time.time() - slot
             if late_s > self.cfg.control.telemetry_timeout_s:
-                event(log, "stalled", logging.ERROR, late_s=round(late_s, 3),
-                      why="this process did not run (frozen or starved); PX4 has likely "
-                      "failed over; queued telemetry is older than what was used and is dropped")
+                self._stalled(late_s)
             elif late_s > period:
                 self.overruns.hit(late_s=round(late_s, 3))
             self.buslink.poll()
             await self._tick()
+
+    def _stalled(self, late_s: float) -> None:
+        event(log, "stalled", logging.ERROR, late_s=round(late_s, 3),
+              why="this process did not run (frozen or starved); PX4 has likely "
+              "failed over; queued telemetry is older than what was used and is dropped")
 
     def _own_fleet_state(self) -> tuple[float, np.ndarray, np.ndarray] | None:
         own = self.link.own
@@ -302,6 +305,11 @@ class Daemon:
         if not decision.feasible:
             self.infeasible.hit(why="no sampled acceleration is feasible; flying the least-bad one",
                                 ttc_s=decision.time_to_collision_s)
+        # Nothing above waits (the setpoint is sent on the loop): a tick this long was frozen
+        # or starved in the middle, which the control loop's wake-up, on time for the next
+        # slot, cannot see.
+        if (took_s := time.time() - tick_start) > self.cfg.control.telemetry_timeout_s:
+            self._stalled(took_s)
 
     async def _telemetry_lost(self, own: tuple[float, np.ndarray, np.ndarray] | None) -> None:
         if not self.telemetry_lost:

@@ -168,3 +168,25 @@ async def test_a_landing_still_under_way_at_shutdown_is_cancelled_and_awaited() 
     d.link, d.bus = None, None  # only the landing task is left to shut down
     await asyncio.wait_for(d._shutdown(), 1.0)
     assert d._land_task.cancelled()
+
+
+async def test_a_process_frozen_in_the_middle_of_a_tick_says_it_stalled(caplog,
+                                                                        monkeypatch) -> None:
+    """SIGSTOP can land inside a tick, not only between ticks: the control loop's next wake-up
+    is then on time and cannot tell; the tick itself does."""
+    d, link, bus = daemon()
+    fresh(link, (2.0, 0.0, 0.0))
+    clock = [time.time()]
+    monkeypatch.setattr("companion.daemon.time.time", lambda: clock[0])
+
+    async def frozen(accel_ned_mps2: np.ndarray) -> None:  # the process stops for 3 s here
+        link.sent.append(np.array(accel_ned_mps2))
+        clock[0] += 3.0
+
+    with caplog.at_level("ERROR"):
+        await d._tick()
+        assert not [r for r in caplog.records if r.getMessage() == "stalled"]  # a normal tick
+        link.set_acceleration = frozen  # type: ignore[method-assign]
+        link.own = OwnState(clock[0], link.own.position_ned_m, link.own.velocity_ned_mps)
+        await d._tick()
+    assert [r.getMessage() for r in caplog.records] == ["stalled"]

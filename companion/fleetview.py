@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import bisect
 import enum
-import functools
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -130,6 +129,10 @@ class _History:
             self.items.popleft()
         return True
 
+    def holds_newest(self, item: VehicleState | ObstacleTrack) -> bool:
+        """Whether ``item`` (the same object, or an equal one) is already the newest held."""
+        return bool(self.items) and (self.items[-1] is item or self.items[-1] == item)
+
     def at(self, t_s: float) -> VehicleState | ObstacleTrack | None:
         """The newest item measured at or before ``t_s``."""
         i = bisect.bisect_right(self.times, t_s)
@@ -179,8 +182,7 @@ class FleetView:
         """Keep ``state`` of a vehicle of ``fleet`` (default: this daemon's own fleet)."""
         fleet = self.fleet if fleet is None else fleet
         history = self.vehicles.get((fleet, state.id))
-        if history is not None and history.items and (
-                history.items[-1] is state or history.items[-1] == state):
+        if history is not None and history.holds_newest(state):
             return Added.DUPLICATE  # our own state echoed, or offered by each daemon of a view
         if state.t_meas_s > now_s + FUTURE_TOLERANCE_S:
             return self._refuse(Added.FROM_FUTURE)
@@ -202,7 +204,8 @@ class FleetView:
                 0 <= state.plan_index < self.candidates):
             self.refused += 1  # a row of another grid: computed locally instead
             return
-        mask = _unpacked(state.plan_feasible, self.candidates)
+        mask = np.unpackbits(np.frombuffer(state.plan_feasible, dtype=np.uint8),
+                             count=self.candidates).astype(bool)
         rows = self.plans.setdefault(state.id, {})
         rows[self.slot(state.plan_t_s)] = PlanRow(mask, state.plan_index, state.plan_ok)
         oldest = self.slot(state.plan_t_s - self.history_s)
@@ -226,8 +229,7 @@ class FleetView:
         fleet = self.fleet if fleet is None else fleet
         key = f"{fleet}/{track.id}"
         history = self.obstacles.get(key)
-        if history is not None and history.items and (
-                history.items[-1] is track or history.items[-1] == track):
+        if history is not None and history.holds_newest(track):
             return Added.DUPLICATE
         if (why := self.plausible.check(track, fleet)) is not None:
             return self._refuse(Added.IMPLAUSIBLE, why)
@@ -309,15 +311,6 @@ class FleetView:
                 rows.append((track.centre_ned_m, track.velocity_ned_mps, track.radius_m,
                              time_s - track.t_meas_s, False))
         return _spheres(rows)
-
-
-@functools.lru_cache(maxsize=256)
-def _unpacked(bits: bytes, count: int) -> np.ndarray:
-    """A shared feasible set as ``count`` booleans, read-only: the daemons of one process
-    (:mod:`companion.pack`) receive the same payload, and each would unpack it again."""
-    mask = np.unpackbits(np.frombuffer(bits, dtype=np.uint8), count=count).astype(bool)
-    mask.setflags(write=False)
-    return mask
 
 
 #: Snapshots kept per view: the times of the last few ticks.

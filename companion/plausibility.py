@@ -51,8 +51,8 @@ class _Gate:
     def check(self, ident: object, t_s: float, position: Sequence[float],
               velocity: Sequence[float]) -> str | None:
         """None and remembered when plausible, else why not (and forgotten)."""
-        # Plain floats, not numpy: every daemon gates every state it hears (10,000 a second
-        # in a 16-vehicle process of a 32-vehicle fleet), and a 3-vector in numpy costs ~10x.
+        # Plain floats, not numpy: every view gates every state it hears (640 a second at 32
+        # vehicles at 20 Hz, per process), and a 3-vector in numpy costs ~10x.
         p, v = tuple(map(float, position)), tuple(map(float, velocity))
         speed = math.hypot(*v)
         if speed > self.speed_max_mps:

@@ -97,6 +97,11 @@ class RunOptions:
     #: With ``connect`` (secured): the airspace's authority (``ca.pem``, ``ca.key``); this
     #: flight's credentials are issued from it (one authority per airspace).
     pki: Path | None = None
+    #: Keep every vehicle state and decision the runner hears in ``LiveRun.states`` and
+    #: ``.decisions`` (for tests and fault schedules that read the flight as it goes). Off by
+    #: default: mission control records the whole bus, and hearing it a second time here cost
+    #: the runner 8 % of a core at 16 vehicles (``bench_fleet_cpu.py``).
+    hear_vehicles: bool = False
 
     def check(self) -> None:
         """Joining another router secured needs that airspace's authority (ConfigError)."""
@@ -146,7 +151,8 @@ class LiveRun:
         self.fleet_file = self.out_dir / "fleet.toml"
         self.scenario_path = self.out_dir / "scenario.toml"
         self.children: dict[str, subprocess.Popen[bytes]] = {}
-        #: What the runner heard on the bus (for the fault schedule and for tests).
+        #: What the runner heard on the bus (with ``hear_vehicles``: for the fault schedule
+        #: and for tests).
         self.states: list[VehicleState] = []
         self.decisions: list[DecisionMsg] = []
         self.t0_s: float | None = None
@@ -403,7 +409,8 @@ class LiveRun:
                 self.start_router()
             self.session = zenoh.open(zenoh_config(self.runner_bus(), None, self.keys.fleet,
                                                    self.ids))
-            self.session.declare_subscriber(self.keys.everything, self._on_sample)
+            for key in [self.keys.mission] + [self.keys.vehicles] * self.opt.hear_vehicles:
+                self.session.declare_subscriber(key, self._on_sample)
             self.start_emulator()
             time.sleep(0.5)
             for ids in self.companion_groups().values():

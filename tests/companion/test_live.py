@@ -64,7 +64,7 @@ def test_companion_killed_then_restarted_mid_flight_and_garbage_on_the_bus(tmp_p
     restarted companion takes about 3 s to fly again, so a later restart races the crosser."""
     killed = 4
     options = RunOptions(
-        extra_time_s=8.0, emulator_params={"COM_OBL_RC_ACT": 5},
+        extra_time_s=8.0, emulator_params={"COM_OBL_RC_ACT": 5}, hear_vehicles=True,
         schedule=[(2.0, _inject_garbage), (3.0, lambda r: r.kill_companion(killed)),
                   (4.5, lambda r: r.start_companion(killed))])
     run = LiveRun(load_scenario(SHORT), tmp_path, options)
@@ -76,7 +76,7 @@ def test_companion_killed_then_restarted_mid_flight_and_garbage_on_the_bus(tmp_p
     assert any(s.mode == "OFFBOARD" and s.status == "flying" for s in rejoined)
     outage = [d for d in run.decisions if d.id != killed and run.t0_s + 3.1 < d.t_s < run.t0_s + 4.0]
     assert outage and any(killed in d.missing for d in outage)  # fallback, never no avoidance
-    assert all(d.basis != "none" for d in run.decisions)
+    assert run.decisions and all(d.basis != "none" for d in run.decisions)
     assert all(code == 0 for code in live["live"]["exit_codes"].values())
     logs = "".join((tmp_path / "logs" / f"companion_{i}.log").read_text() for i in range(4))
     assert "bad_payload_ignored" in logs

@@ -77,14 +77,15 @@ class Intruders:
 def test_spoofing_during_a_secured_flight_changes_nothing(tmp_path: Path) -> None:
     scenario = load_scenario(SHORT)
     intruders = Intruders()
-    run = LiveRun(scenario, tmp_path, RunOptions(schedule=[(2.0, intruders.start)]))
+    run = LiveRun(scenario, tmp_path, RunOptions(schedule=[(2.0, intruders.start)],
+                                                  hear_vehicles=True))
     live = run.run()
     assert intruders.thread is not None
     intruders.thread.join(timeout=10.0)
     assert intruders.sent >= 3 * 4 * 100  # it really tried, for seconds
 
     # Nobody heard it: not the runner, not the recorder, not a companion.
-    assert not [s for s in run.states if s.mode == "FORGED"]
+    assert run.states and not [s for s in run.states if s.mode == "FORGED"]
     rec = read_recording(tmp_path / "flight.mcap")
     records = [m.record for m in rec.messages]
     assert not [r for r in records if isinstance(r, VehicleState) and r.mode == "FORGED"]

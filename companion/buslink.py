@@ -20,7 +20,12 @@ import zenoh
 
 from .logs import event
 
-__all__ = ["BusLink", "Outage"]
+__all__ = ["BusLink", "Outage", "POLL_EVERY_S"]
+
+#: A poll this soon after the last one answers from it: the daemons of one process share one
+#: link and each polls it every tick, and listing the transports of a session in a full peer
+#: mesh cost them 3 % of a core at 16 vehicles.
+POLL_EVERY_S = 0.04
 
 
 @dataclass
@@ -46,6 +51,7 @@ class BusLink:
     connected: bool | None = None
     outages: list[Outage] = field(default_factory=list)
     _had_router: bool = False
+    _polled_s: float = -float("inf")
 
     def counts(self) -> tuple[int, int]:
         """Routers and peers this session has a transport to right now."""
@@ -55,6 +61,9 @@ class BusLink:
     def poll(self, now_s: float | None = None) -> str | None:
         """Check the link; returns (and logs) ``"bus_lost"`` or ``"bus_restored"`` on a change."""
         now_s = time.time() if now_s is None else now_s
+        if now_s - self._polled_s < POLL_EVERY_S:
+            return None
+        self._polled_s = now_s
         routers, peers = self.counts()
         self._had_router = self._had_router or routers > 0
         up = routers > 0 if self._had_router else peers > 0

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import logging
 
-from companion.buslink import BusLink
+from companion.buslink import POLL_EVERY_S, BusLink
 
 
 class FakeInfo:
@@ -40,6 +40,17 @@ def test_router_loss_and_return_are_events_with_their_times(caplog) -> None:
     assert [(o.start_s, o.end_s) for o in link.outages] == [(5.0, 8.5)]
     assert [r.getMessage() for r in caplog.records] == ["bus_lost", "bus_restored"]
     assert link.outages[0].describe(4.0).startswith("bus lost at t = 1.0 s for 3.5 s")
+
+
+def test_a_poll_right_after_another_answers_from_it() -> None:
+    """The daemons of a process poll one shared link each tick: one look per POLL_EVERY_S."""
+    session = FakeSession()
+    session.info.peers = ["a"]
+    link = BusLink(session, logging.getLogger("test"))  # type: ignore[arg-type]
+    link.poll(1.0)
+    session.info.peers = []
+    assert link.poll(1.0 + 0.5 * POLL_EVERY_S) is None and link.connected  # not looked again
+    assert link.poll(1.0 + POLL_EVERY_S) == "bus_lost"
 
 
 def test_a_peer_mesh_without_router_is_lost_when_no_peer_is_left() -> None:

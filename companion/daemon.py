@@ -99,7 +99,11 @@ class Daemon:
 
     # ---- bus input (runs on the loop, never blocks) -------------------------------------
     def _on_state(self, key: str, payload: Payload) -> None:
-        """A state of any fleet: kept (members to fly with, every other vehicle to avoid)."""
+        """A state of any fleet: kept (members to fly with, every other vehicle to avoid).
+        Checked and told (a fleet heard, a formation mismatch) once per view: a sample a
+        daemon sharing this view took before is skipped."""
+        if payload is self.view.taken:
+            return
         fleet = fleet_of(key)
         if not (isinstance(payload, VehicleState) and fleet is not None
                 and key == Keys(fleet).state(payload.id)):
@@ -120,6 +124,8 @@ class Daemon:
 
     def _on_obstacle(self, key: str, payload: Payload) -> None:
         """An obstacle track of any fleet's tracker: every tracked obstacle is avoided."""
+        if payload is self.view.taken:
+            return
         fleet = fleet_of(key)
         if isinstance(payload, ObstacleTrack) and fleet is not None \
                 and key == Keys(fleet).obstacle(payload.id):

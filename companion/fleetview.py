@@ -172,6 +172,9 @@ class FleetView:
         #: one it decides on one tick after it built it to plan its row ahead (and the daemons
         #: sharing a view, :mod:`companion.pack`, build the same ones).
         self._snapshots: dict[float, Snapshot] = {}
+        #: The sample object last taken (added, or held already). The daemons sharing a view
+        #: are each offered every sample in turn; those after the first skip it by identity.
+        self.taken: VehicleState | ObstacleTrack | None = None
 
     def is_member(self, state: VehicleState, fleet: str | None = None) -> bool:
         """Whether ``state`` is of a vehicle that flies in this daemon's formation."""
@@ -183,7 +186,8 @@ class FleetView:
         fleet = self.fleet if fleet is None else fleet
         history = self.vehicles.get((fleet, state.id))
         if history is not None and history.holds_newest(state):
-            return Added.DUPLICATE  # our own state echoed, or offered by each daemon of a view
+            self.taken = state
+            return Added.DUPLICATE  # our own state echoed, or an equal copy
         if state.t_meas_s > now_s + FUTURE_TOLERANCE_S:
             return self._refuse(Added.FROM_FUTURE)
         member = self.is_member(state, fleet)
@@ -193,6 +197,7 @@ class FleetView:
             return self._refuse(Added.IMPLAUSIBLE, why)
         added = _added(self.vehicles.setdefault((fleet, state.id), _History()).add(
             state.t_meas_s, state, self.history_s))
+        self.taken = state
         if added:
             _forget_from(self._snapshots, state.t_meas_s)
             if member and self.candidates and state.plan_feasible:
@@ -230,9 +235,11 @@ class FleetView:
         key = f"{fleet}/{track.id}"
         history = self.obstacles.get(key)
         if history is not None and history.holds_newest(track):
+            self.taken = track
             return Added.DUPLICATE
         if (why := self.plausible.check(track, fleet)) is not None:
             return self._refuse(Added.IMPLAUSIBLE, why)
+        self.taken = track
         return _added(self.obstacles.setdefault(key, _History()).add(
             track.t_meas_s, track, self.history_s))
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import logging
 import time
 from pathlib import Path
 
@@ -13,6 +14,7 @@ from companion.bus import Keys
 from companion.config import load_config
 from companion.daemon import Daemon
 from companion.link import FrameMap, OwnState
+from companion.logs import RateLimited
 from companion.schema import DecisionMsg, ObstacleTrack, SCHEMA_VERSION, VehicleState
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "config" / "fleet" / "example.toml"
@@ -41,6 +43,7 @@ class FakeBus:
     def __init__(self, fleet: str) -> None:
         self.keys = Keys(fleet)
         self.put_log: list[tuple[str, object]] = []
+        self.bad = RateLimited(logging.getLogger("test.bus"), "bus_bad_payload")
 
     def put(self, key: str, payload: object) -> None:
         self.put_log.append((key, payload))

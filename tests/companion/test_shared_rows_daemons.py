@@ -4,6 +4,9 @@ acceleration (the decision says which snapshot it was decided on)."""
 
 from __future__ import annotations
 
+import time
+
+import msgspec
 import numpy as np
 import pytest
 
@@ -111,3 +114,27 @@ async def test_members_of_one_process_share_one_view_and_decide_the_same(monkeyp
                  m.rows_recomputed) for m in ms if m.basis == "formation"]
     assert len(formation(shared)) >= 50
     assert formation(shared) == formation(alone)
+
+
+def test_a_sample_offered_to_each_daemon_of_a_view_is_checked_and_told_once(monkeypatch) -> None:
+    """The daemons of a shared view are each handed every sample; the first takes it (the
+    gate, the formation check and its log), the others skip it. A refused sample is taken by
+    none, so each daemon refuses it again and counts it."""
+    views: dict[bytes, FleetView] = {}
+    (a, _, bus), (b, _, bus_b) = member(0, None, views), member(1, None, views)
+    assert a.view is b.view
+    gated: list[object] = []
+    check = a.view.plausible.check
+    monkeypatch.setattr(a.view.plausible, "check", lambda *args: gated.append(args) or check(*args))
+    now = time.time()
+    stranger = VehicleState(SCHEMA_VERSION, 2, now - 0.01, (0.0, 0.0, -10.0), (0.0, 0.0, 0.0),
+                            (0.0, 0.0, 0.0), (0.0, 0.0, -10.0), 2, "OFFBOARD", True, 0, "flying",
+                            "not-ours")
+    for d in (a, b):
+        d._on_state(bus.keys.state(2), stranger)
+    assert len(gated) == 1 and a.not_member.count + b.not_member.count == 1
+    assert a.view.taken is stranger
+    late = msgspec.structs.replace(stranger, t_meas_s=now + 60.0)  # from the future: refused
+    for d in (a, b):
+        d._on_state(bus.keys.state(2), late)
+    assert a.view.refused == 2 and bus.bad.count == bus_b.bad.count == 1 and a.view.taken is stranger

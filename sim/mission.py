@@ -34,8 +34,8 @@ from companion.logs import event, setup
 from companion.plausibility import Plausibility
 from companion.scenario import Scenario
 from companion.security import add_credential_arguments
-from companion.schema import (SCHEMA_VERSION, BadPayload, DecisionMsg, MissionGo, VehicleState,
-                              decode, encode)
+from companion.monitor.codec import BadSample
+from companion.schema import SCHEMA_VERSION, DecisionMsg, MissionGo, VehicleState, encode
 
 from .metrics import Timing
 from .obstacles import ObstaclePublisher
@@ -88,8 +88,6 @@ class Mission:
         self.credentials = credentials
         #: The bus is an airspace shared with other fleets (their access control admits them).
         self.airspace = airspace
-        #: The states the summary is built from pass the plausibility gate (never forged truth).
-        self.plausible = Plausibility(scenario.limits.v_max, scenario.limits.accel_max)
         self.ids = [v.id for v in scenario.vehicles]
         self.heard = _Heard()
         self.t0_s: float | None = None
@@ -104,22 +102,16 @@ class Mission:
     def duration_s(self) -> float:
         return self.scenario.scenario.duration_s + self.opt.extra_time_s
 
-    # ---- bus (Zenoh threads: decode in microseconds and append; never block) ---------------
-    def _on_sample(self, sample: zenoh.Sample) -> None:
-        try:
-            payload = decode(sample.payload.to_bytes())
-        except BadPayload:
-            self.heard.bad_payloads += 1
-            return
+    # ---- bus (the recorder's thread: what it wrote, the flight is judged on) -----------------
+    def _on_record(self, topic: str, record: object) -> None:
         with self._lock:
-            if isinstance(payload, VehicleState):
-                if self.plausible.check(payload) is not None:
-                    self.heard.bad_payloads += 1
-                    return
-                self.heard.states.append(payload)
-                self.heard.latest[payload.id] = payload
-            elif isinstance(payload, DecisionMsg):
-                self.heard.decisions.append(payload)
+            if isinstance(record, VehicleState):
+                self.heard.states.append(record)
+                self.heard.latest[record.id] = record
+            elif isinstance(record, DecisionMsg):
+                self.heard.decisions.append(record)
+            elif isinstance(record, BadSample):
+                self.heard.bad_payloads += 1
 
     def _statuses(self) -> dict[int, str]:
         with self._lock:
@@ -136,10 +128,11 @@ class Mission:
             settings(self.listen, self.connect, self.credentials, role, self.airspace), self.mode,
             self.keys.fleet, self.ids)) for role in ("mission", "tracker", "monitor")}
         session = sessions["monitor"]
-        subscriber = session.declare_subscriber(self.keys.vehicles, self._on_sample)
+        # The states the summary is built from pass the recorder's plausibility gate (never
+        # forged truth); mission control hears what the recorder wrote.
         recorder = Recorder(self.out_dir / "flight.mcap", self.keys.fleet, self.flight_metadata(),
-                            plausibility=Plausibility(s.limits.v_max, s.limits.accel_max)
-                            ).attach(session)
+                            plausibility=Plausibility(s.limits.v_max, s.limits.accel_max),
+                            on_record=self._on_record).attach(session)
         link = BusLink(session, self.log)
         delay = s.scenario.comm_delay_s if self.opt.obstacle_delay_s is None \
             else self.opt.obstacle_delay_s
@@ -156,7 +149,6 @@ class Mission:
                 self._fly(stop, sessions["mission"], link, recorder)
         finally:
             obstacles.stop()
-            subscriber.undeclare()
             recorder.close()
             for role_session in sessions.values():
                 role_session.close()

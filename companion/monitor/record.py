@@ -23,7 +23,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO
+from typing import IO, Callable
 
 import zenoh
 from mcap.exceptions import EndOfFile, McapError
@@ -57,10 +57,15 @@ class Recorder:
     key, so a vehicle's fleet is in its topic and its formation in its states."""
 
     def __init__(self, path: Path, fleet: str | None, metadata: dict[str, str] | None = None,
-                 flush_every_s: float = 1.0, plausibility: Plausibility | None = None) -> None:
+                 flush_every_s: float = 1.0, plausibility: Plausibility | None = None,
+                 on_record: Callable[[str, object], None] | None = None) -> None:
         self.path, self.fleet, self.flush_every_s = Path(path), fleet, flush_every_s
         #: States/tracks it refuses are recorded as refused (bad samples), never as the truth.
         self.plausibility = plausibility
+        #: Called on the writer thread with each record's topic and the record as written (bus
+        #: payloads typed, refused samples as ``BadSample`` on ``BAD_TOPIC``): a process that
+        #: also judges the flight (mission control) hears the bus once, not twice.
+        self.on_record = on_record
         self.messages = 0
         self._queue: queue.SimpleQueue[object] = queue.SimpleQueue()
         self._entities: list[zenoh.Subscriber] = []
@@ -190,6 +195,8 @@ class Recorder:
         writer.add_message(channel, log_time=recv_ns, data=codec.to_json(record),  # type: ignore[arg-type]
                                  publish_time=_publish_ns(record, recv_ns), sequence=sequence)
         self.messages += 1
+        if self.on_record is not None:
+            self.on_record(topic, record)
 
 
 @dataclass(frozen=True)

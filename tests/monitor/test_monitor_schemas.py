@@ -109,3 +109,23 @@ def test_a_recording_of_every_record_type_reads_in_every_reader(tmp_path):
     assert {type(m.record).__name__ for m in rec.messages} == set(codec.RECORD_TYPES)
     assert [m.record.time_to_collision_s for m in rec.messages
             if isinstance(m.record, DecisionMsg)] == [2.5, math.inf, math.inf]
+
+
+def test_the_recorder_hands_on_each_record_as_written(tmp_path):
+    """``on_record`` hears what the file gets, typed, refused samples as BadSample: mission
+    control judges the flight on it instead of hearing the bus a second time."""
+    from companion.monitor.record import BAD_TOPIC, Recorder, read_recording
+    from companion.schema import encode
+
+    heard: list[tuple[str, object]] = []
+    recorder = Recorder(tmp_path / "r.mcap", "f", on_record=lambda *item: heard.append(item))
+    recorder.record_sample("fleet/f/vehicles/3/state", encode(STATE))
+    recorder.record_sample("fleet/f/vehicles/4/state", encode(STATE))  # id 3 on 4's key
+    recorder.record_sample("fleet/f/vehicles/3/decision", encode(DECISION))
+    recorder.close()
+    assert [(topic, type(record).__name__) for topic, record in heard] == [
+        ("fleet/f/vehicles/3/state", "VehicleState"), (BAD_TOPIC, "BadSample"),
+        ("fleet/f/vehicles/3/decision", "DecisionMsg")]
+    assert heard[0][1] == STATE
+    assert [m.record for m in read_recording(tmp_path / "r.mcap").messages] == \
+        [record for _, record in heard]

@@ -382,6 +382,8 @@ class Planner:
         self.kernels_ready_s = kernels.warm_up()
         self._kernels = kernels
         self.params = params
+        #: The parameters as bytes, once: digests of what a decision depends on start with it.
+        self.params_repr = repr(params).encode()
         self.accels = acceleration_grid(params)
         self._accel_norm = np.linalg.norm(self.accels, axis=1)
         self._brake_mps2 = np.asarray(params.accel_max_mps2, dtype=float)

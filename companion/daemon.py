@@ -40,7 +40,7 @@ from .fleetview import Added, FleetView, PlanRow
 from .keys import ALL_FLEETS_OBSTACLES, ALL_FLEETS_STATES, Keys, fleet_of
 from .link import FrameMap, LinkError, VehicleLink
 from .logs import RateLimited, event
-from .plans import Combinations, decide_shared, own_row, pack, plan_lead_s
+from .plans import Combinations, decide_shared, own_row, plan_lead_s
 from .schema import (SCHEMA_VERSION, DecisionMsg, MissionGo, ObstacleTrack, Payload, Status,
                      VehicleState)
 
@@ -459,7 +459,7 @@ class Daemon:
         state = VehicleState(SCHEMA_VERSION, self.cfg.vehicle_id, t_meas, _vec(pos), _vec(vel),
                              _vec(accel), self._target(), self.cfg.index, self.link.mode,
                              self.link.armed, group, status, self.cfg.formation, plan_t_s,
-                             pack(row.feasible) if row else b"", row.index if row else -1,
+                             row.packed if row else b"", row.index if row else -1,
                              row.ok if row else False)
         self.view.add_state(state, time.time())
         self.bus.put(self.bus.keys.state(self.cfg.vehicle_id), state)

@@ -83,6 +83,9 @@ class PlanRow:
     feasible: np.ndarray  # (K,) bool
     index: int
     ok: bool
+    #: The mask as shared on the bus (``numpy.packbits``, 167 bytes for 1331): what is
+    #: published, and what a combination's digest hashes.
+    packed: bytes
 
 
 #: A vehicle on the network: (fleet, id).
@@ -212,7 +215,8 @@ class FleetView:
         mask = np.unpackbits(np.frombuffer(state.plan_feasible, dtype=np.uint8),
                              count=self.candidates).astype(bool)
         rows = self.plans.setdefault(state.id, {})
-        rows[self.slot(state.plan_t_s)] = PlanRow(mask, state.plan_index, state.plan_ok)
+        rows[self.slot(state.plan_t_s)] = PlanRow(mask, state.plan_index, state.plan_ok,
+                                                  state.plan_feasible)
         oldest = self.slot(state.plan_t_s - self.history_s)
         for k in [k for k in rows if k < oldest]:
             del rows[k]

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import struct
 from collections import OrderedDict
 
 import numpy as np
@@ -61,7 +62,7 @@ def own_row(planner: Planner, snap: Snapshot, own_id: int, obstacles: Spheres,
         return None
     feasible, index, ok = evaluate_member(planner, snap.state, snap.ids.index(own_id),
                                           obstacles, strategy)
-    return PlanRow(feasible, index, ok)
+    return PlanRow(feasible, index, ok, pack(feasible))
 
 
 def decide_shared(planner: Planner, view: FleetView | None, snap: Snapshot, obstacles: Spheres,
@@ -87,7 +88,7 @@ def _combine(planner: Planner, snap: Snapshot, heard: list[PlanRow | None], obst
     for i, row in enumerate(heard):
         if row is None:
             feasible, index, ok = evaluate_member(planner, snap.state, i, obstacles, strategy)
-            row = PlanRow(feasible, index, ok)
+            row = PlanRow(feasible, index, ok, pack(feasible))
         rows.append(row)
     decisions = decide_formation_shared(planner, snap.state, np.array([r.feasible for r in rows]),
                                         [(r.index, r.ok) for r in rows], obstacles, strategy)
@@ -96,9 +97,10 @@ def _combine(planner: Planner, snap: Snapshot, heard: list[PlanRow | None], obst
 
 def _digest(planner: Planner, snap: Snapshot, heard: list[PlanRow | None], obstacles: Spheres,
             strategy: Strategy) -> bytes:
-    """Everything a combination depends on, bit for bit."""
-    h = hashlib.blake2b(digest_size=20)
-    h.update(repr((planner.params, strategy, snap.time_s, snap.ids)).encode())
+    """Everything a combination depends on, bit for bit (a row as it was shared: the packed
+    mask, 167 bytes, not the 1331 booleans; the parameters as :attr:`Planner.params_repr`)."""
+    h = hashlib.blake2b(planner.params_repr, digest_size=20)
+    h.update(repr((strategy, snap.time_s, snap.ids)).encode())
     s = snap.state
     for array in (s.position_ned_m, s.velocity_ned_mps, s.target_ned_m, s.age_s, s.accel_ned_mps2,
                   obstacles.centre_ned_m, obstacles.velocity_ned_mps, obstacles.radius_m,
@@ -106,9 +108,11 @@ def _digest(planner: Planner, snap: Snapshot, heard: list[PlanRow | None], obsta
         h.update(b"-" if array is None else np.ascontiguousarray(array).tobytes())
         h.update(b"|")
     for row in heard:
-        h.update(b"?" if row is None else
-                 row.feasible.tobytes() + repr((row.index, row.ok)).encode())
+        h.update(b"?" if row is None else row.packed + _ROW.pack(row.index, row.ok))
     return h.digest()
+
+
+_ROW = struct.Struct("<i?")
 
 
 class Combinations:

@@ -248,11 +248,11 @@ class Daemon:
             slot = math.floor(now / period) * period + 0.5 * period  # mid-slot: robust to jitter
             if slot <= now:
                 slot += period
-            try:
-                await asyncio.wait_for(stop.wait(), slot - now)
+            # A plain sleep, and the stop looked at after it (a stop waits at most one period): a
+            # wait_for on the stop event made a task and two timers per daemon per tick.
+            await asyncio.sleep(slot - now)
+            if stop.is_set():
                 break
-            except asyncio.TimeoutError:
-                pass
             late_s = time.time() - slot
             if late_s > self.cfg.control.telemetry_timeout_s:
                 self._stalled(late_s)

@@ -1,7 +1,11 @@
 """Check: the avoidance core's choices are the same before and after a change, bit for bit.
 
-Run: .venv/bin/python benchmarks/check_same_choice.py --record ref.npz   (on the old code)
-     .venv/bin/python benchmarks/check_same_choice.py --compare ref.npz  (on the new code)
+Run: PYTHONPATH=. .venv/bin/python benchmarks/check_same_choice.py --record ref.npz   (old code)
+     PYTHONPATH=. .venv/bin/python benchmarks/check_same_choice.py --compare ref.npz  (new code)
+
+each from the root of its checkout (a ``git worktree`` of the old commit, say): without
+``PYTHONPATH=.`` a script imports the package the venv has installed, which is the main
+checkout's, whichever tree the script is run from.
 
 Why a script and not a test: the reference is the old code's output, which a test in this tree
 cannot produce. 2,000 random scenes (seeded): single decisions against obstacles, cooperative

@@ -202,11 +202,16 @@ class Spheres:
 
     @staticmethod
     def concat(*parts: Spheres) -> Spheres:
-        return Spheres(np.concatenate([p.centre_ned_m for p in parts]).reshape(-1, 3),
-                       np.concatenate([p.velocity_ned_mps for p in parts]).reshape(-1, 3),
-                       np.concatenate([p.radius_m for p in parts]),
-                       np.concatenate([p.age_s for p in parts]),
-                       np.concatenate([p.cooperative for p in parts]))
+        """All of ``parts`` in one; the one non-empty part itself, not a copy, when the others
+        are empty (Spheres are never written into)."""
+        filled = [p for p in parts if len(p)]
+        if len(filled) <= 1:
+            return filled[0] if filled else Spheres.empty()
+        return Spheres(np.concatenate([p.centre_ned_m for p in filled]).reshape(-1, 3),
+                       np.concatenate([p.velocity_ned_mps for p in filled]).reshape(-1, 3),
+                       np.concatenate([p.radius_m for p in filled]),
+                       np.concatenate([p.age_s for p in filled]),
+                       np.concatenate([p.cooperative for p in filled]))
 
 
 class Part(IntEnum):

@@ -396,7 +396,7 @@ class Daemon:
             snap = view.snapshot(snapshot_t_s)
             if not snap.missing and cfg.vehicle_id in snap.ids:
                 others = _as_obstacles(snap.others, d_safe)
-                obstacles = Spheres.concat(view.obstacles_at(snap.time_s), others)
+                obstacles = Spheres.concat(snap.obstacles, others)
                 plan, recomputed = decide_shared(self.planner, view if self.plan_lead_s else None,
                                                  snap, obstacles, cfg.mission.strategy,
                                                  self.combinations)
@@ -425,7 +425,7 @@ class Daemon:
                 or not self.cfg.mission.avoidance:
             return
         snap = self.view.snapshot(self.view.snapshot_time(now + self.plan_lead_s))
-        obstacles = Spheres.concat(self.view.obstacles_at(snap.time_s),
+        obstacles = Spheres.concat(snap.obstacles,
                                    _as_obstacles(snap.others, self.cfg.limits.d_safe_m))
         row = own_row(self.planner, snap, self.cfg.vehicle_id, obstacles, self.cfg.mission.strategy)
         if row is not None:

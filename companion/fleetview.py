@@ -103,6 +103,8 @@ class Snapshot:
     #: Vehicles seen at ``time_s`` that do not fly the formation (centre, velocity, age; radius
     #: 0; cooperative while heard, not once silent).
     others: Spheres
+    #: Every tracked obstacle as of ``time_s`` (:meth:`FleetView.obstacles_at`).
+    obstacles: Spheres
 
 
 class _History:
@@ -170,8 +172,8 @@ class FleetView:
         self.plausible = Plausibility(v_max_mps, brake_mps2, fleet)
         #: Why the last refused sample was refused, in detail.
         self.refused_why = ""
-        #: Snapshots by time, kept until a state measured at or before that time arrives: a
-        #: snapshot is a pure function of the histories up to its time, and a member builds the
+        #: Snapshots by time, kept until a state or track measured at or before that time
+        #: arrives: a snapshot is a pure function of the histories up to its time, and a member builds the
         #: one it decides on one tick after it built it to plan its row ahead (and the daemons
         #: sharing a view, :mod:`companion.pack`, build the same ones).
         self._snapshots: dict[float, Snapshot] = {}
@@ -244,8 +246,11 @@ class FleetView:
         if (why := self.plausible.check(track, fleet)) is not None:
             return self._refuse(Added.IMPLAUSIBLE, why)
         self.taken = track
-        return _added(self.obstacles.setdefault(key, _History()).add(
+        added = _added(self.obstacles.setdefault(key, _History()).add(
             track.t_meas_s, track, self.history_s))
+        if added:
+            _forget_from(self._snapshots, track.t_meas_s)
+        return added
 
     def _refuse(self, why: Added, detail: str = "") -> Added:
         self.refused += 1
@@ -287,7 +292,8 @@ class FleetView:
             np.array([s.target_ned_m for s, _ in rows], dtype=float).reshape(-1, 3),
             np.array([a for _, a in rows], dtype=float),
             np.array([s.accel_ned_mps2 for s, _ in rows], dtype=float).reshape(-1, 3))
-        return Snapshot(time_s, ids, state, sorted(missing), _spheres(others))
+        return Snapshot(time_s, ids, state, sorted(missing), _spheres(others),
+                        self.obstacles_at(time_s))
 
     def neighbours(self, now_s: float, members: bool = True, own_id: int | None = None) -> Spheres:
         """Every other member's (``members``; else every non-member's) newest state, aged

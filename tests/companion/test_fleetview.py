@@ -161,6 +161,24 @@ def test_a_kept_snapshot_is_rebuilt_when_a_late_state_changes_it():
     np.testing.assert_array_equal(again.state.position_ned_m, view._snapshot(t).state.position_ned_m)
 
 
+def test_a_kept_snapshot_carries_the_obstacles_and_a_late_track_rebuilds_it():
+    """The snapshot holds the tracked obstacles as of its time; a track measured at or before
+    that time (late) drops the kept snapshot, so the next one avoids that obstacle too."""
+    view = _view(0)
+    times = 1000.0 + np.arange(0, 0.5, PERIOD_S)
+    for vid in (0, 1, 2):
+        _feed(view, vid, times)
+    t = view.snapshot_time(float(times[-1]))
+    first = view.snapshot(t)
+    assert len(first.obstacles) == 0
+    track = ObstacleTrack(SCHEMA_VERSION, "late", t - 0.02, (30.0, 0.0, -10.0), (0.0, 0.0, 0.0),
+                          2.0, "test")
+    assert view.add_obstacle(track, now_s=float(times[-1])) is Added.ADDED
+    again = view.snapshot(t)
+    assert again is not first and len(again.obstacles) == 1
+    np.testing.assert_array_equal(again.obstacles.radius_m, view.obstacles_at(t).radius_m)
+
+
 def test_pruning_keeps_what_a_recent_snapshot_sees():
     """A vehicle silent for longer than the history, then heard again: at a time inside the
     silence it is still there (silent, avoided), not forgotten by the pruning."""

@@ -20,12 +20,14 @@ import zenoh
 
 from .logs import event
 
-__all__ = ["BusLink", "Outage", "POLL_EVERY_S"]
+__all__ = ["BusLink", "DAEMON_POLL_S", "Outage"]
 
-#: A poll this soon after the last one answers from it: the daemons of one process share one
-#: link and each polls it every tick, and listing the transports of a session in a full peer
-#: mesh cost them 3 % of a core at 16 vehicles.
-POLL_EVERY_S = 0.04
+#: How often a daemon's link looks at its transports. What a daemon does while the bus is lost
+#: does not wait for the poll (it avoids on what it last heard); the poll only tells. The
+#: daemons of a process share one link and each polls it every tick, and listing the
+#: transports of a session in a full peer mesh holds the GIL: at 16 vehicles it took 3 % of
+#: the process's samples when done on every tick.
+DAEMON_POLL_S = 0.2
 
 
 @dataclass
@@ -50,6 +52,8 @@ class BusLink:
     #: True while connected; None before the first link.
     connected: bool | None = None
     outages: list[Outage] = field(default_factory=list)
+    #: A poll this soon after the last one answers from it (0: every poll looks).
+    every_s: float = 0.0
     _had_router: bool = False
     _polled_s: float = -float("inf")
 
@@ -61,7 +65,7 @@ class BusLink:
     def poll(self, now_s: float | None = None) -> str | None:
         """Check the link; returns (and logs) ``"bus_lost"`` or ``"bus_restored"`` on a change."""
         now_s = time.time() if now_s is None else now_s
-        if now_s - self._polled_s < POLL_EVERY_S:
+        if now_s - self._polled_s < self.every_s:
             return None
         self._polled_s = now_s
         routers, peers = self.counts()

@@ -34,7 +34,7 @@ import numpy as np
 
 from .avoidance import Decision, Planner, Spheres, confirm
 from .bus import Bus
-from .buslink import BusLink
+from .buslink import DAEMON_POLL_S, BusLink
 from .config import CompanionConfig
 from .fleetview import Added, FleetView, PlanRow
 from .keys import ALL_FLEETS_OBSTACLES, ALL_FLEETS_STATES, Keys, fleet_of
@@ -173,7 +173,7 @@ class Daemon:
         if shared is None:
             self._owns_bus = True
             self.bus = Bus.open_for(cfg, loop)
-            self.buslink = BusLink(self.bus.session, log)
+            self.buslink = BusLink(self.bus.session, log, every_s=DAEMON_POLL_S)
         else:
             self.bus, self.buslink = shared
         keys = self.bus.keys

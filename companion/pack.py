@@ -39,7 +39,7 @@ from collections.abc import Callable, Coroutine, Sequence
 from typing import Any
 
 from .bus import Bus, listen_key, session_key
-from .buslink import BusLink
+from .buslink import DAEMON_POLL_S, BusLink
 from .config import CompanionConfig
 from .daemon import Daemon
 from .fleetview import FleetView
@@ -106,7 +106,7 @@ async def run_pack(configs: Sequence[CompanionConfig], stop: asyncio.Event | Non
             if key not in sessions:
                 bus = Bus.open_for(config, loop, listeners.get(listen_key(config)))
                 listeners.setdefault(listen_key(config), bus)
-                sessions[key] = (bus, BusLink(bus.session, log))
+                sessions[key] = (bus, BusLink(bus.session, log, every_s=DAEMON_POLL_S))
             context = contextvars.copy_context()
             context.run(VEHICLE.set, config.vehicle_id)
             tasks[config.vehicle_id] = loop.create_task(

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import logging
 
-from companion.buslink import POLL_EVERY_S, BusLink
+from companion.buslink import BusLink
 
 
 class FakeInfo:
@@ -43,14 +43,14 @@ def test_router_loss_and_return_are_events_with_their_times(caplog) -> None:
 
 
 def test_a_poll_right_after_another_answers_from_it() -> None:
-    """The daemons of a process poll one shared link each tick: one look per POLL_EVERY_S."""
+    """The daemons of a process poll one shared link each tick: one look per ``every_s``."""
     session = FakeSession()
     session.info.peers = ["a"]
-    link = BusLink(session, logging.getLogger("test"))  # type: ignore[arg-type]
+    link = BusLink(session, logging.getLogger("test"), every_s=0.2)  # type: ignore[arg-type]
     link.poll(1.0)
     session.info.peers = []
-    assert link.poll(1.0 + 0.5 * POLL_EVERY_S) is None and link.connected  # not looked again
-    assert link.poll(1.0 + POLL_EVERY_S) == "bus_lost"
+    assert link.poll(1.1) is None and link.connected  # not looked again
+    assert link.poll(1.25) == "bus_lost"
 
 
 def test_a_peer_mesh_without_router_is_lost_when_no_peer_is_left() -> None:

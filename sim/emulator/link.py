@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 import time
 from dataclasses import dataclass, fields
 from typing import Callable
@@ -137,6 +138,7 @@ class Link(asyncio.DatagramProtocol):
     def _reset_streams(self) -> None:
         self._streams = {msg_id: _Stream(msg_id, 1.0 / rate_hz, 0.0)
                          for msg_id, rate_hz in self._default_rates_hz.items()}
+        self._next_due_s = 0.0
 
     def reset(self) -> None:
         """What a PX4 reboot does to a mavlink instance: default streams, no partner, seq 0."""
@@ -191,8 +193,9 @@ class Link(asyncio.DatagramProtocol):
         self.sent += 1
 
     def service(self, now_s: float, build: MessageBuilder) -> None:
-        """Send every stream that is due at now_s."""
-        if self._transport is None or self.is_down:
+        """Send every stream that is due at now_s (called at the physics rate, 250 Hz, and
+        most calls find nothing due: they return on the soonest due time alone)."""
+        if now_s < self._next_due_s or self._transport is None or self.is_down:
             return
         for s in self._streams.values():
             if now_s >= s.next_due_s:
@@ -202,6 +205,7 @@ class Link(asyncio.DatagramProtocol):
                 msg = build(s.msg_id)
                 if msg is not None:
                     self.send(msg)
+        self._next_due_s = min((s.next_due_s for s in self._streams.values()), default=math.inf)
 
     def set_message_interval(self, msg_id: int, interval_us: float, now_s: float) -> None:
         """MAV_CMD_SET_MESSAGE_INTERVAL semantics: -1 off, 0 default, >0 interval in us."""
@@ -210,6 +214,7 @@ class Link(asyncio.DatagramProtocol):
             return
         interval_s = 1.0 / self._default_rates_hz[msg_id] if interval_us == 0 else interval_us / 1e6
         self._streams[msg_id] = _Stream(msg_id, interval_s, now_s)
+        self._next_due_s = min(self._next_due_s, now_s)
 
     def message_interval_us(self, msg_id: int) -> int:
         """MESSAGE_INTERVAL.interval_us: -1 when the stream is off."""

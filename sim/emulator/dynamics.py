@@ -13,6 +13,7 @@ Local frame is NED in metres with the origin at the vehicle's own start.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -94,8 +95,10 @@ class Setpoint:
     yaw_rad: float = NAN
     yaw_rate_rad_s: float = NAN
 
+    @functools.cached_property
     def is_valid(self) -> bool:
-        """PositionControl::_inputValid: every axis has some setpoint, and x/y come in pairs."""
+        """PositionControl::_inputValid: every axis has some setpoint, and x/y come in pairs
+        (once per setpoint: a setpoint is flown for many physics steps)."""
         p, v, a = self.pos_ned_m, self.vel_ned_mps, self.acc_ned_mps2
         for i in range(3):
             if not (_finite(p[i]) or _finite(v[i]) or _finite(a[i])):
@@ -221,7 +224,7 @@ def step(
         body.acc_ned_mps2 = list(cmd)
         body.yaw_rate_rad_s = 0.0
     else:
-        if not sp.is_valid():
+        if not sp.is_valid:
             sp = BRAKE
         vel_sp = _velocity_setpoint(body, sp, lim)
         if smooth:

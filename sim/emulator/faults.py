@@ -55,13 +55,10 @@ class Faults:
         self._pending: queue.SimpleQueue[Callable[[], object]] = queue.SimpleQueue()
 
     def apply_pending(self) -> None:
-        """Run the queued changes; the vehicle calls this at the start of each physics step."""
-        while True:
-            try:
-                change = self._pending.get_nowait()
-            except queue.Empty:
-                return
-            change()
+        """Run the queued changes; the vehicle calls this at the start of each physics step
+        (``empty()`` first: nearly every step has none, and a raised ``queue.Empty`` costs)."""
+        while not self._pending.empty():
+            self._pending.get_nowait()()
 
     def link_loss(self, duration_s: float) -> None:
         """Every link of the vehicle drops everything, both ways, for duration_s."""

@@ -53,6 +53,8 @@ OFFBOARD_LOST_S = 1.5
 READY_SPEED_MPS = 1.0
 #: A mission go for further ahead than this is refused (a mistaken or hostile clock).
 MAX_GO_AHEAD_S = 60.0
+#: A decision basis that keeps changing is told at most this often (see ``_note_basis``).
+BASIS_TOLD_EVERY_S = 1.0
 
 
 class Daemon:
@@ -88,6 +90,9 @@ class Daemon:
         self.streaming = False
         self.telemetry_lost = False
         self._basis = ""
+        self._basis_told_s = -math.inf
+        self._basis_changes = 0
+        self._basis_fields: dict[str, object] = {}
         self._not_offboard_since_s: float | None = None
         self._retry_at_s = 0.0
         self._retry_backoff_s = RETRY_FIRST_S
@@ -432,13 +437,21 @@ class Daemon:
             self._plan = (snap.time_s, row)
 
     def _note_basis(self, basis: str, missing: list[int]) -> None:
+        """Tell a change of basis; one that flaps (an overloaded process: rows and states
+        late every other tick) is told at most every BASIS_TOLD_EVERY_S, with how many
+        changes it stands for (a run that ends where it began is told too: it flapped), as a
+        log line per flip cost that process more time still."""
         key = f"{basis}:{missing}"
         if key != self._basis:
             why = ("every member's state is in the snapshot" if basis == "formation" else
                    f"members {missing} missing from the snapshot: individual avoidance"
                    if missing else f"phase {self.phase}: flying alone")
-            event(log, "decision_basis", basis=basis, missing=missing, why=why)
-            self._basis = key
+            self._basis, self._basis_changes = key, self._basis_changes + 1
+            self._basis_fields = {"basis": basis, "missing": missing, "why": why}
+        now = time.monotonic()
+        if self._basis_changes and now >= self._basis_told_s + BASIS_TOLD_EVERY_S:
+            event(log, "decision_basis", **self._basis_fields, changes=self._basis_changes)
+            self._basis_told_s, self._basis_changes = now, 0
 
     def _target(self) -> tuple[float, float, float]:
         if self.phase in ("positioning", "ready") and self.cfg.start is not None:

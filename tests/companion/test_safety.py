@@ -193,3 +193,27 @@ async def test_a_process_frozen_in_the_middle_of_a_tick_says_it_stalled(caplog,
         link.own = OwnState(clock[0], link.own.position_ned_m, link.own.velocity_ned_mps)
         await d._tick()
     assert [r.getMessage() for r in caplog.records] == ["stalled"]
+
+
+def test_a_basis_change_is_told_at_once_and_flapping_once_a_second(caplog, monkeypatch) -> None:
+    """An overloaded process flips between formation and individual every other tick: one
+    line per second says so (with the count), not one per flip; a settled change is told at
+    once, and the last of a flapping run is told within the second."""
+    d, _, _ = daemon()
+    clock = [100.0]
+    monkeypatch.setattr("companion.daemon.time.monotonic", lambda: clock[0])
+    with caplog.at_level("INFO", logger="companion.daemon"):
+        d._note_basis("formation", [])
+        for k in range(40):  # 2 s of ticks, flapping
+            clock[0] += 0.05
+            d._note_basis("individual" if k % 2 == 0 else "formation", [3] if k % 2 == 0 else [])
+        clock[0] += 0.05
+        d._note_basis("individual", [3])  # settles here
+        for _ in range(25):
+            clock[0] += 0.05
+            d._note_basis("individual", [3])
+    told = [r.fields for r in caplog.records if r.getMessage() == "decision_basis"]  # type: ignore[attr-defined]
+    assert told[0]["basis"] == "formation" and told[0]["changes"] == 1
+    assert 2 <= len(told) <= 4  # not 42
+    assert told[-1]["basis"] == "individual" and told[-1]["missing"] == [3]
+    assert sum(t["changes"] for t in told) == 42, told

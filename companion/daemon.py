@@ -264,7 +264,7 @@ class Daemon:
             elif late_s > period:
                 self.overruns.hit(late_s=round(late_s, 3))
             self.buslink.poll()
-            await self._tick()
+            await self._tick(slot)
 
     def _stalled(self, late_s: float) -> None:
         event(log, "stalled", logging.ERROR, late_s=round(late_s, 3),
@@ -277,8 +277,14 @@ class Daemon:
             return None
         return own.t_s, own.position_ned_m + self.frame.offset_ned_m, own.velocity_ned_mps
 
-    async def _tick(self) -> None:
+    async def _tick(self, slot_s: float | None = None) -> None:
+        """One control tick, scheduled for ``slot_s`` (default: now). The snapshot it decides
+        on, and the one it plans its row for, are the slot's, however late the tick runs: the
+        daemons of a process tick one after another, and the last of 16 ran 25 ms and more
+        after the slot, where its own wake-up time picked the next slot's snapshot (another
+        snapshot than its mates decided on, and its row filed under a slot nobody combined)."""
         tick_start = time.time()
+        slot_s = tick_start if slot_s is None else slot_s
         own = self._own_fleet_state()
         if own is None or tick_start - own[0] > self.cfg.control.telemetry_timeout_s:
             await self._telemetry_lost(own)
@@ -299,13 +305,14 @@ class Daemon:
         age_s = min(max(tick_start - t_meas, 0.0), self.cfg.control.telemetry_timeout_s)
         a = self._last_accel
         pos_now, vel_now = pos + vel * age_s + 0.5 * a * age_s * age_s, vel + a * age_s
-        decision, basis, missing, agreed = self._decide(tick_start, tick_start, pos_now, vel_now)
+        decision, basis, missing, agreed = self._decide(tick_start, tick_start, pos_now, vel_now,
+                                                        slot_s)
         compute_s = time.perf_counter() - compute_start
         self._last_accel = np.array(decision.accel_ned_mps2) if self.streaming else np.zeros(3)
         if self.streaming:
             await self.link.set_acceleration(decision.accel_ned_mps2)
         sent = time.time()
-        self._plan_ahead(tick_start)  # after the setpoint: not on the tick's latency path
+        self._plan_ahead(slot_s)  # after the setpoint: not on the tick's latency path
         self._publish_state(t_meas, decision.accel_ned_mps2, decision.group, pos, vel)
         common, snapshot_t_s, group_size, recomputed = agreed
         self.bus.put(self.bus.keys.decision(self.cfg.vehicle_id), DecisionMsg(
@@ -385,14 +392,14 @@ class Daemon:
             event(log, "offboard_retry_failed", logging.WARNING, why=str(exc),
                   next_retry_s=round(self._retry_at_s - time.time(), 2))
 
-    def _decide(self, now: float, t_meas: float, pos: np.ndarray, vel: np.ndarray
+    def _decide(self, now: float, t_meas: float, pos: np.ndarray, vel: np.ndarray, slot_s: float
                 ) -> tuple[Decision, str, list[int], tuple[np.ndarray, float, int, int]]:
         """The core's decision for this tick, the basis it was taken on, missing members, and
         what the group agreed on: (common acceleration, snapshot time, group size, rows this
         member computed for others)."""
         cfg, view = self.cfg, self.view
         target = np.asarray(self._target(), dtype=float)
-        snapshot_t_s = view.snapshot_time(now)
+        snapshot_t_s = view.snapshot_time(slot_s)
         if not cfg.mission.avoidance:
             d = self.planner.decide(pos, vel, target, Spheres.empty())
             return d, "none", [], (d.accel_ned_mps2, snapshot_t_s, 1, 0)
@@ -423,13 +430,13 @@ class Daemon:
                                 view.neighbours(now, own_id=me))
         return d, "individual", missing, (d.accel_ned_mps2, snapshot_t_s, 1, 0)
 
-    def _plan_ahead(self, now: float) -> None:
+    def _plan_ahead(self, slot_s: float) -> None:
         """Evaluate the own row of the snapshot one lead ahead; it goes out with the state."""
         self._plan = None
         if self.plan_lead_s <= 0.0 or self.phase not in ("flying", "arrived") \
                 or not self.cfg.mission.avoidance:
             return
-        snap = self.view.snapshot(self.view.snapshot_time(now + self.plan_lead_s))
+        snap = self.view.snapshot(self.view.snapshot_time(slot_s + self.plan_lead_s))
         obstacles = Spheres.concat(snap.obstacles,
                                    _as_obstacles(snap.others, self.cfg.limits.d_safe_m))
         row = own_row(self.planner, snap, self.cfg.vehicle_id, obstacles, self.cfg.mission.strategy)

@@ -42,8 +42,10 @@ def member(vehicle: int, combinations: Combinations | None = None,
 
 
 async def fly(monkeypatch, combinations: Combinations | None = None,
-              views: dict[bytes, FleetView] | None = None) -> list[DecisionMsg]:
-    """30 ticks of the two members; their decisions as published."""
+              views: dict[bytes, FleetView] | None = None, late_s: float = 0.0
+              ) -> list[DecisionMsg]:
+    """30 ticks of the two members; their decisions as published. ``late_s``: member 1's
+    ticks run that long after their slot (the last daemons of a busy process)."""
     clock = Clock()
     monkeypatch.setattr("companion.daemon.time.time", clock)
     daemons = [member(0, combinations, views), member(1, combinations, views)]
@@ -54,12 +56,14 @@ async def fly(monkeypatch, combinations: Combinations | None = None,
         clock.now_s = 1_800_000_000.0 + k * PERIOD_S + 0.5 * PERIOD_S  # mid-slot ticks
         obstacle = ObstacleTrack(SCHEMA_VERSION, "o", clock.now_s - 0.02,
                                  (40.0 - 5.0 * k * PERIOD_S, 5.0, -10.0), (-5.0, 0.0, 0.0), 3.0, "t")
+        slot = clock.now_s
         for d, link, bus in daemons:
             vid = d.cfg.vehicle_id
+            clock.now_s = slot + late_s * vid
             link.own = OwnState(clock.now_s - 0.01, position[vid] + velocity * k * PERIOD_S, velocity)
             d._on_obstacle(bus.keys.obstacle("o"), obstacle)
             bus.put_log.clear()
-            await d._tick()
+            await d._tick(slot)
         for d, _, bus in daemons:  # the bus: every state reaches every member
             for key, payload in bus.put_log:
                 if isinstance(payload, VehicleState):
@@ -81,6 +85,21 @@ async def test_members_share_rows_ahead_and_agree_on_every_snapshot(monkeypatch)
         by_snapshot.setdefault(round(m.snapshot_t_s, 3), set()).add(tuple(m.common_accel_ned_mps2))
     assert all(len(accels) == 1 for accels in by_snapshot.values())
     assert all(m.group_size == 2 for m in flying)
+
+
+async def test_a_member_ticking_late_still_decides_on_its_slots_snapshot(monkeypatch) -> None:
+    """Member 1 ticks 30 ms after each slot (more than half a period): it decides on the
+    slot's snapshot, as member 0 does, and plans its row for the next slot, so nobody
+    recomputes it."""
+    decisions = await fly(monkeypatch, late_s=0.03)
+    flying = [m for m in decisions if m.basis == "formation"]
+    assert len(flying) >= 50
+    late = [m for m in flying if m.snapshot_t_s > flying[0].snapshot_t_s + 2 * PERIOD_S]
+    assert late and all(m.rows_recomputed == 0 for m in late)
+    by_snapshot: dict[float, set[int]] = {}
+    for m in flying:
+        by_snapshot.setdefault(round(m.snapshot_t_s, 3), set()).add(m.id)
+    assert sum(ids == {0, 1} for ids in by_snapshot.values()) >= len(by_snapshot) - 2
 
 
 async def test_members_of_one_process_share_the_combination_and_decide_the_same(monkeypatch) -> None:

@@ -14,6 +14,10 @@ deciding every tick). "n" is how many processes of that kind were alive.
 t = 2 s and prints where its samples went (MAVSDK, Zenoh and the bus, decoding, the decision,
 logging, the asyncio loop, the rest), by the innermost frame of those groups in each stack;
 the raw samples stay in ``OUT/companion_profile.txt`` (py-spy's raw format) with ``--out``.
+Only samples of a thread holding the GIL count (``py-spy --gil``): without it, a thread
+waiting for the GIL (Zenoh's callback thread, while the loop decides) is sampled as busy in
+whatever call it waits in, which put 12 % of the samples on a thread that took 1.4 % of a
+core.
 """
 
 from __future__ import annotations
@@ -137,7 +141,7 @@ class Sampler(threading.Thread):
                 pid = min(p for p, (kind, _) in sample.items() if kind == "companion")
                 self.profile = subprocess.Popen(
                     [str(Path(sys.executable).parent / "py-spy"), "record", "--pid", str(pid), "--duration", str(int(self.profile_s)),
-                     "--format", "raw", "--threads", "--nonblocking", "--output",
+                     "--format", "raw", "--threads", "--gil", "--nonblocking", "--output",
                      str(self.profile_file)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
     def thread_window(self, start_s: float, end_s: float) -> dict[str, float]:

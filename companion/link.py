@@ -1,8 +1,8 @@
 """The vehicle link: MAVSDK 4.x (``mavsdk.asyncio``) to one PX4 over MAVLink.
 
-Telemetry streams run as tasks that keep only the newest value (the control loop wants the
-freshest state, never a backlog). Own position and velocity come from PX4's
-LOCAL_POSITION_NED (MAVSDK's ``mavlink_direct``), stamped with their *measurement* time: the
+Telemetry streams keep only the newest value (the control loop wants the freshest state,
+never a backlog). Own position and velocity come from PX4's LOCAL_POSITION_NED (MAVSDK's
+``mavlink_direct``, taken on MAVSDK's own thread), stamped with their *measurement* time: the
 message's ``time_boot_ms`` mapped to the fleet clock by :class:`BootClock`. Why not the receipt
 time: a companion that was frozen (SIGSTOP, a stalled host) finds seconds of queued telemetry
 on resume; stamped on receipt, a 3 s old position would look fresh and be published and flown
@@ -14,6 +14,7 @@ them into the fleet's shared frame through the vehicle's global position.
 from __future__ import annotations
 
 import asyncio
+import contextvars
 import json
 import logging
 import math
@@ -148,6 +149,7 @@ class VehicleLink:
         #: The autopilot's MAVLink system id (from its first LOCAL_POSITION_NED).
         self.system_id: int | None = None
         self._tasks: list[asyncio.Task[None]] = []
+        self._position_handle: object | None = None
 
     @classmethod
     async def connect(cls, url: str, timeout_s: float) -> VehicleLink:
@@ -159,14 +161,30 @@ class VehicleLink:
             sdk.destroy()
             raise LinkError(f"no autopilot on {url} within {timeout_s:.0f} s")
         link = cls(sdk, system)
-        link._tasks = [asyncio.create_task(c) for c in
-                       (link._position(), link._armed(), link._in_air(), link._mode())]
+        link._subscribe_position()
+        link._tasks = [asyncio.create_task(c) for c in (link._armed(), link._in_air(), link._mode())]
         return link
 
-    async def _position(self) -> None:
-        async for message in self.direct.subscribe_message("LOCAL_POSITION_NED"):
+    def _subscribe_position(self) -> None:
+        """LOCAL_POSITION_NED straight on MAVSDK's thread, not through its asyncio wrapper: the
+        wrapper wakes the loop for every sample (30 a second per vehicle) only to queue it,
+        while the control loop reads just the newest at its tick. The callback keeps it (one
+        attribute set) in the daemon's logging context, and the receipt time is the arrival's,
+        not the loop's next turn. Unsubscribed by :meth:`close`."""
+        context = contextvars.copy_context()
+
+        def on_message(message: MavlinkMessage, _user_data: object) -> None:
+            context.run(self._on_position_message, message)
+
+        self._position_handle = self.direct._plugin.subscribe_message(  # noqa: SLF001
+            "LOCAL_POSITION_NED", on_message)
+
+    def _on_position_message(self, message: MavlinkMessage) -> None:
+        try:
             self.system_id = message.system_id
             self.on_local_position(message.fields_json, time.time())
+        except Exception as exc:  # noqa: BLE001  on MAVSDK's thread: said, and the next one comes
+            self.dropped.hit(why=f"{type(exc).__name__}: {exc}"[:200])
 
     def on_local_position(self, fields_json: str, receipt_s: float) -> None:
         """One LOCAL_POSITION_NED: keep it if it is finite and newer than what we have."""
@@ -305,6 +323,9 @@ class VehicleLink:
         await self.action.land()
 
     async def close(self) -> None:
+        if self._position_handle is not None:
+            self.direct._plugin.unsubscribe_message(self._position_handle)  # noqa: SLF001
+            self._position_handle = None
         for task in self._tasks:
             task.cancel()
         await asyncio.gather(*self._tasks, return_exceptions=True)

@@ -173,9 +173,9 @@ class FleetView:
         #: Why the last refused sample was refused, in detail.
         self.refused_why = ""
         #: Snapshots by time, kept until a state or track measured at or before that time
-        #: arrives: a snapshot is a pure function of the histories up to its time, and a member builds the
-        #: one it decides on one tick after it built it to plan its row ahead (and the daemons
-        #: sharing a view, :mod:`companion.pack`, build the same ones).
+        #: arrives: a snapshot is a pure function of the histories up to its time, and a member
+        #: builds the one it decides on one tick after it built it to plan its row ahead (and
+        #: the daemons sharing a view, :mod:`companion.pack`, build the same ones).
         self._snapshots: dict[float, Snapshot] = {}
         #: The sample object last taken (added, or held already). The daemons sharing a view
         #: are each offered every sample in turn; those after the first skip it by identity.

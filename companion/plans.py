@@ -15,7 +15,8 @@ row is computed on the snapshot as the member heard it ``lag - lead`` after the 
 so it may miss a state that was very late; that costs nothing in agreement (every member uses
 the row as published) and the fresh confirmation keeps each member safe. A row not received in
 time (lost, late) is computed by each member that lacks it, from its own snapshot: the same
-result whenever the snapshot is the same, which is the consensus's premise anyway.
+result whenever the snapshot is the same, which is the consensus's premise anyway (and once
+per process for a snapshot: :meth:`Combinations.row`).
 
 The combination is the same for every member of a formation that holds the same snapshot and
 rows. Daemons flying in one process (:mod:`companion.pack`) share a :class:`Combinations`: the
@@ -76,19 +77,19 @@ def decide_shared(planner: Planner, view: FleetView | None, snap: Snapshot, obst
     key = None if shared is None else _digest(planner, snap, heard, obstacles, strategy)
     result = shared.get(key) if shared is not None else None
     if result is None:
-        result = _combine(planner, snap, heard, obstacles, strategy)
+        result = _combine(planner, snap, heard, obstacles, strategy, shared)
         if shared is not None:
             shared.put(key, result)
     return result
 
 
 def _combine(planner: Planner, snap: Snapshot, heard: list[PlanRow | None], obstacles: Spheres,
-             strategy: Strategy) -> tuple[list[Decision], int]:
+             strategy: Strategy, shared: Combinations | None) -> tuple[list[Decision], int]:
     rows: list[PlanRow] = []
     for i, row in enumerate(heard):
         if row is None:
-            feasible, index, ok = evaluate_member(planner, snap.state, i, obstacles, strategy)
-            row = PlanRow(feasible, index, ok, pack(feasible))
+            row = (shared.row if shared is not None else _row)(planner, snap, i, obstacles,
+                                                                 strategy)
         rows.append(row)
     decisions = decide_formation_shared(planner, snap.state, np.array([r.feasible for r in rows]),
                                         [(r.index, r.ok) for r in rows], obstacles, strategy)
@@ -115,6 +116,13 @@ def _digest(planner: Planner, snap: Snapshot, heard: list[PlanRow | None], obsta
 _ROW = struct.Struct("<i?")
 
 
+def _row(planner: Planner, snap: Snapshot, i: int, obstacles: Spheres,
+         strategy: Strategy) -> PlanRow:
+    """Member ``i``'s row of ``snap``, evaluated here (it was not heard in time)."""
+    feasible, index, ok = evaluate_member(planner, snap.state, i, obstacles, strategy)
+    return PlanRow(feasible, index, ok, pack(feasible))
+
+
 class Combinations:
     """The combinations the members of one process computed lately, by the digest of their
     inputs (the newest ``keep``; a formation combines one snapshot per tick)."""
@@ -123,7 +131,33 @@ class Combinations:
         self.keep = keep
         #: Combinations taken from another member / computed (for benchmarks and tests).
         self.hits = self.misses = 0
+        #: Rows evaluated here for members not heard / taken from a process mate's evaluation.
+        self.rows_evaluated = self.rows_reused = 0
         self._kept: OrderedDict[bytes, tuple[list[Decision], int]] = OrderedDict()
+        self._rows: OrderedDict[tuple[bytes, int, int, str, int],
+                                tuple[Snapshot, Spheres, PlanRow]] = OrderedDict()
+
+    def row(self, planner: Planner, snap: Snapshot, i: int, obstacles: Spheres,
+            strategy: Strategy) -> PlanRow:
+        """Member ``i``'s row of ``snap`` (not heard in time), evaluated once per process.
+
+        Why: under load rows arrive while a process's daemons tick one after another, so each
+        daemon combines another set of heard rows (another digest) and, without this, each
+        evaluated the same missing rows again, which made the process later still. Kept by
+        the parameters and by the identity of the snapshot and obstacles: the entry holds
+        both, so their ids cannot be reused while it is kept, and they are never written into,
+        so the same objects are the same inputs."""
+        key = (planner.params_repr, id(snap), id(obstacles), strategy, i)
+        entry = self._rows.get(key)
+        if entry is not None:
+            self.rows_reused += 1
+            return entry[2]
+        self.rows_evaluated += 1
+        row = _row(planner, snap, i, obstacles, strategy)
+        self._rows[key] = (snap, obstacles, row)
+        while len(self._rows) > self.keep * 64:
+            self._rows.popitem(last=False)
+        return row
 
     def get(self, key: bytes) -> tuple[list[Decision], int] | None:
         result = self._kept.get(key)

@@ -91,6 +91,35 @@ def test_plan_rows_are_kept_per_member_and_snapshot_and_used_instead_of_recomput
         assert [d.accel_ned_mps2.tolist() for d in a] == [d.accel_ned_mps2.tolist() for d in b]
 
 
+def test_a_row_not_heard_is_evaluated_once_per_process_however_the_heard_rows_change() -> None:
+    """Rows arrive while a process's daemons tick in turn, so each combines another set of heard
+    rows (another digest); the rows still missing are evaluated once, by the first, and the
+    decisions are those of rows evaluated afresh."""
+    from companion.avoidance import Spheres
+    from companion.plans import Combinations
+
+    planner = Planner(AvoidanceParams(decision_dt_s=PERIOD_S, v_max_mps=8.0))
+    v = FleetView([0, 1, 2], 0, PERIOD_S, snapshot_lag_s=0.1, staleness_s=1.0, history_s=2.0,
+                  forget_s=10.0, fleet="blue", formation="a", candidates=1331)
+    for vid in (0, 1, 2):
+        v.add_state(state(vid, T - 0.01, 6.0 * vid, index=vid), T, "blue")
+    snap, obstacles = v.snapshot(T), Spheres.empty()
+    shared = Combinations()
+    first = decide_shared(planner, v, snap, obstacles, "keep", shared)
+    assert shared.rows_evaluated == 3 and first[1] == 3
+    row = own_row(planner, snap, 0, obstacles, "keep")
+    v.add_state(msgspec.structs.replace(state(0, T + 0.01, 0.0, index=0), plan_t_s=T,
+                                        plan_feasible=row.packed, plan_index=row.index,
+                                        plan_ok=row.ok), T + 0.02, "blue")
+    assert v.snapshot(T) is snap  # measured after T: the same snapshot
+    mate_planner = Planner(planner.params)  # a process mate has a planner of its own
+    mate = decide_shared(mate_planner, v, snap, obstacles, "keep", shared)
+    assert mate[1] == 2 and shared.rows_evaluated == 3 and shared.rows_reused == 2
+    afresh = decide_shared(planner, v, snap, obstacles, "keep")
+    assert [d.accel_ned_mps2.tolist() for d in mate[0]] == \
+        [d.accel_ned_mps2.tolist() for d in afresh[0]]
+
+
 def test_a_row_of_another_grid_is_refused_and_counted() -> None:
     v = view()
     v.add_state(msgspec.structs.replace(state(1, T, 6.0), plan_t_s=T, plan_feasible=b"\xff" * 3,

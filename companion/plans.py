@@ -61,8 +61,13 @@ def own_row(planner: Planner, snap: Snapshot, own_id: int, obstacles: Spheres,
     formation will not decide on that snapshot as it stands)."""
     if snap.missing or own_id not in snap.ids:
         return None
-    feasible, index, ok = evaluate_member(planner, snap.state, snap.ids.index(own_id),
-                                          obstacles, strategy)
+    return _row(planner, snap, snap.ids.index(own_id), obstacles, strategy)
+
+
+def _row(planner: Planner, snap: Snapshot, i: int, obstacles: Spheres,
+         strategy: Strategy) -> PlanRow:
+    """Member ``i``'s row of ``snap``, evaluated here (its own, or one not heard in time)."""
+    feasible, index, ok = evaluate_member(planner, snap.state, i, obstacles, strategy)
     return PlanRow(feasible, index, ok, pack(feasible))
 
 
@@ -114,13 +119,6 @@ def _digest(planner: Planner, snap: Snapshot, heard: list[PlanRow | None], obsta
 
 
 _ROW = struct.Struct("<i?")
-
-
-def _row(planner: Planner, snap: Snapshot, i: int, obstacles: Spheres,
-         strategy: Strategy) -> PlanRow:
-    """Member ``i``'s row of ``snap``, evaluated here (it was not heard in time)."""
-    feasible, index, ok = evaluate_member(planner, snap.state, i, obstacles, strategy)
-    return PlanRow(feasible, index, ok, pack(feasible))
 
 
 class Combinations:

@@ -100,7 +100,7 @@ class RunOptions:
     #: Keep every vehicle state and decision the runner hears in ``LiveRun.states`` and
     #: ``.decisions`` (for tests and fault schedules that read the flight as it goes). Off by
     #: default: mission control records the whole bus, and hearing it a second time here cost
-    #: the runner 8 % of a core at 16 vehicles (``bench_fleet_cpu.py``).
+    #: the runner 9 % of a core at 16 vehicles (``bench_fleet_cpu.py``).
     hear_vehicles: bool = False
 
     def check(self) -> None:
@@ -409,8 +409,9 @@ class LiveRun:
                 self.start_router()
             self.session = zenoh.open(zenoh_config(self.runner_bus(), None, self.keys.fleet,
                                                    self.ids))
-            for key in [self.keys.mission] + [self.keys.vehicles] * self.opt.hear_vehicles:
-                self.session.declare_subscriber(key, self._on_sample)
+            self.session.declare_subscriber(self.keys.mission, self._on_sample)
+            if self.opt.hear_vehicles:
+                self.session.declare_subscriber(self.keys.vehicles, self._on_sample)
             self.start_emulator()
             time.sleep(0.5)
             for ids in self.companion_groups().values():

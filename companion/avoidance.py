@@ -50,6 +50,7 @@ to the formation's slots (``shape_gain``) and the formation's release near its g
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from enum import IntEnum
 from typing import Literal
@@ -59,9 +60,9 @@ from numpy.typing import NDArray
 
 __all__ = ["WRONG_SIDE_RADII", "AvoidanceParams", "Decision", "Evaluation", "FormationState",
            "Part", "Planner", "Spheres", "Strategy", "acceleration_grid", "confirm",
-           "confirm_evaluated", "decide_formation", "engaged_obstacle", "extrapolate",
-           "formation_labels", "in_cone", "members_as_seen", "plan_formation", "split_part",
-           "time_to_collision"]
+           "confirm_evaluated", "decide_formation", "decide_formation_shared", "engaged_obstacle",
+           "evaluate_members", "extrapolate", "formation_labels", "in_cone", "members_as_seen",
+           "plan_formation", "split_part", "time_to_collision"]
 
 Vec = NDArray[np.float64]
 Strategy = Literal["keep", "split", "independent"]
@@ -635,6 +636,12 @@ class Planner:
                 index[row] = self.least_bad(ev, int(row))
         return index, ok
 
+    def nearest_feasible(self, feasible: NDArray[np.bool_], wanted: Vec, cost: Vec) -> int:
+        """The feasible candidate nearest the acceleration ``wanted``, ties to the least
+        ``cost``, then the lower index (:func:`kernels.nearest_feasible`); -1: none."""
+        return int(self._kernels.nearest_feasible(_c(feasible, bool), self.accels,
+                                                  _c(wanted), _c(cost)))
+
     def least_bad(self, evaluation: Evaluation, row: int) -> int:
         """No feasible candidate: the ground and ceiling first (the least altitude violation),
         then the latest predicted collision, the least speed-limit violation, the target."""
@@ -727,29 +734,32 @@ def decide_formation(planner: Planner, members: FormationState, obstacles: Spher
                           obstacles, strategy)
 
 
-def evaluate_member(planner: Planner, members: FormationState, i: int, obstacles: Spheres,
-                    strategy: Strategy = "keep") -> tuple[NDArray[np.bool_], int, bool]:
-    """Member ``i``'s row of :func:`decide_formation`'s evaluation: its feasible set on the
-    snapshot (K booleans) and its own choice (candidate index, feasible).
+def evaluate_members(planner: Planner, members: FormationState, rows: Sequence[int],
+                     obstacles: Spheres, strategy: Strategy = "keep"
+                     ) -> list[tuple[NDArray[np.bool_], int, bool]]:
+    """Members ``rows``' rows of :func:`decide_formation`'s evaluation, in one batch: each its
+    feasible set on the snapshot (K booleans) and its own choice (candidate index, feasible).
 
-    This is what a member shares with the others (see :func:`decide_formation_shared`), so that
-    no member evaluates every member's cones: the rows of a batch are independent, so the row
-    computed alone is the row the batch computes.
+    A row is what a member shares with the others (see :func:`decide_formation_shared`), so
+    that no member evaluates every member's cones. The rows of a batch are independent, so a
+    row is the same bits whether evaluated alone (``rows=[i]``) or with others; a batch pays
+    the Python around one evaluation once (16 rows at 32 members: ~1.2 times one row).
     """
     pos, vel = _extrapolated(planner, members)
     labels = formation_labels(len(pos), strategy)
-    spheres, visible = planner.scene(pos[i:i + 1], vel[i:i + 1], labels[i:i + 1],
-                                     members_as_seen(planner, members, pos, vel), labels,
-                                     np.array([i]), obstacles)
-    ev = planner.evaluate(pos[i], vel[i], members.target_ned_m[i], spheres, visible)
+    r = np.asarray(rows, dtype=np.intp)
+    spheres, visible = planner.scene(pos[r], vel[r], labels[r],
+                                     members_as_seen(planner, members, pos, vel), labels, r,
+                                     obstacles)
+    ev = planner.evaluate(pos[r], vel[r], members.target_ned_m[r], spheres, visible)
     index, ok = planner.choose(ev)
-    return ev.feasible[0], int(index[0]), bool(ok[0])
+    return [(ev.feasible[j], int(index[j]), bool(ok[j])) for j in range(len(r))]
 
 
 def decide_formation_shared(planner: Planner, members: FormationState,
                             feasible: NDArray[np.bool_], own: list[tuple[int, bool]],
                             obstacles: Spheres, strategy: Strategy) -> list[Decision]:
-    """:func:`decide_formation` from the members' shared rows (:func:`evaluate_member`):
+    """:func:`decide_formation` from the members' shared rows (:func:`evaluate_members`):
     ``feasible`` (M, K), ``own`` each member's (index, feasible). Only the target costs (no
     cones) are computed here, so it costs a fraction of one member's evaluation. Same common
     accelerations, groups and parts as :func:`decide_formation` on the same rows; the
@@ -840,22 +850,12 @@ def confirm_evaluated(planner: Planner, decision: Decision, ev: Evaluation, row:
             if decision.group_size == len(pos):  # the slots are the whole formation's
                 wanted = wanted + _slot_correction(planner.params.shape_gain, members, pos, vel, i,
                                                    ev.position[row], ev.velocity[row])
-            near = np.where(feasible, np.linalg.norm(planner.accels - wanted, axis=1), np.inf)
-            k = _first_min(near, cost)
+            k = planner.nearest_feasible(feasible, wanted, cost)
+            k = common if k < 0 else k  # wanted not finite: the common acceleration itself
             return planner.decision(ev, row, k, True, group=decision.group, part=decision.part,
                                     group_size=decision.group_size)
     return planner.decision(ev, row, own[0], own[1], group=decision.group, part=decision.part,
                             formation_broken=decision.group_size > 1 or decision.formation_broken)
-
-
-def _first_min(primary: Vec, secondary: Vec) -> int:
-    """The index ``np.lexsort((arange, secondary, primary))[0]`` picks (least ``primary``, then
-    least ``secondary``, then the first), without sorting K candidates to take one: NaN sorts
-    last, as there."""
-    best = np.flatnonzero(primary == np.min(primary))
-    tie = secondary[best]
-    return int(best[np.argmin(np.where(np.isnan(tie), np.inf, tie))]) if len(best) > 1 \
-        else int(best[0])
 
 
 def _slot_correction(gain: float, members: FormationState, pos: Vec, vel: Vec, i: int,

@@ -36,7 +36,7 @@ from .avoidance import Decision, Planner, Spheres, confirm
 from .bus import Bus
 from .buslink import DAEMON_POLL_S, BusLink
 from .config import CompanionConfig
-from .fleetview import Added, FleetView, PlanRow
+from .fleetview import Added, FleetView, PlanRow, as_obstacles
 from .keys import ALL_FLEETS_OBSTACLES, ALL_FLEETS_STATES, Keys, fleet_of
 from .link import FrameMap, LinkError, VehicleLink
 from .logs import RateLimited, event
@@ -73,6 +73,7 @@ class Daemon:
                                    config.limits.accel_max, config.fleet.name, config.formation,
                                    len(self.planner.accels), config.limits.v_max)
         self.view = views[key]
+        self.view.deciders.add(config.vehicle_id)
         #: Shared plan rows: each member evaluates its own row this far ahead (0: none shared,
         #: every member evaluates the whole formation's rows itself).
         self.plan_lead_s = plan_lead_s(c.snapshot_lag_s, config.period_s)
@@ -227,6 +228,7 @@ class Daemon:
                         "mission already under way" if going else "flying to the start point")
 
     async def _shutdown(self) -> None:
+        self.view.deciders.discard(self.cfg.vehicle_id)
         if self._land_task is not None and not self._land_task.done():
             self._land_task.cancel()
             event(log, "land_cancelled", logging.WARNING, why="shutting down while landing")
@@ -407,13 +409,11 @@ class Daemon:
         if self.phase in ("flying", "arrived"):
             snap = view.snapshot(snapshot_t_s)
             if not snap.missing and cfg.vehicle_id in snap.ids:
-                others = _as_obstacles(snap.others, d_safe)
-                obstacles = Spheres.concat(snap.obstacles, others)
                 plan, recomputed = decide_shared(self.planner, view if self.plan_lead_s else None,
-                                                 snap, obstacles, cfg.mission.strategy,
+                                                 snap, snap.avoid(d_safe), cfg.mission.strategy,
                                                  self.combinations)
                 i = snap.ids.index(cfg.vehicle_id)
-                fresh = Spheres.concat(view.obstacles_at(now), others)
+                fresh = Spheres.concat(view.obstacles_at(now), as_obstacles(snap.others, d_safe))
                 self._note_basis("formation", snap.missing)
                 # The snapshot is as of T; the own state it is checked against is as of t_meas.
                 at_own_time = replace(snap.state, age_s=snap.state.age_s + (t_meas - snap.time_s))
@@ -425,7 +425,7 @@ class Daemon:
             missing = []
         self._note_basis("individual", missing)
         me = cfg.vehicle_id
-        others = _as_obstacles(view.neighbours(now, members=False, own_id=me), d_safe)
+        others = as_obstacles(view.neighbours(now, members=False, own_id=me), d_safe)
         d = self.planner.decide(pos, vel, target, Spheres.concat(view.obstacles_at(now), others),
                                 view.neighbours(now, own_id=me))
         return d, "individual", missing, (d.accel_ned_mps2, snapshot_t_s, 1, 0)
@@ -437,9 +437,8 @@ class Daemon:
                 or not self.cfg.mission.avoidance:
             return
         snap = self.view.snapshot(self.view.snapshot_time(slot_s + self.plan_lead_s))
-        obstacles = Spheres.concat(snap.obstacles,
-                                   _as_obstacles(snap.others, self.cfg.limits.d_safe_m))
-        row = own_row(self.planner, snap, self.cfg.vehicle_id, obstacles, self.cfg.mission.strategy)
+        row = own_row(self.planner, snap, self.cfg.vehicle_id, snap.avoid(self.cfg.limits.d_safe_m),
+                      self.cfg.mission.strategy, self.combinations, self.view.deciders)
         if row is not None:
             self._plan = (snap.time_s, row)
 
@@ -497,13 +496,6 @@ def view_key(config: CompanionConfig) -> bytes:
 
 def _vec(x: np.ndarray) -> tuple[float, float, float]:
     return float(x[0]), float(x[1]), float(x[2])
-
-
-def _as_obstacles(others: Spheres, d_safe_m: float) -> Spheres:
-    """Vehicles outside the formation are avoided as spheres of ``d_safe``: reciprocally
-    (cooperative) while they are heard, fully once silent."""
-    return Spheres(others.centre_ned_m, others.velocity_ned_mps,
-                   np.full(len(others), d_safe_m), others.age_s, others.cooperative)
 
 
 async def run(config: CompanionConfig) -> int:

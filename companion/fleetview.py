@@ -38,7 +38,7 @@ import bisect
 import enum
 import math
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -105,6 +105,25 @@ class Snapshot:
     others: Spheres
     #: Every tracked obstacle as of ``time_s`` (:meth:`FleetView.obstacles_at`).
     obstacles: Spheres
+    _avoid: dict[float, Spheres] = field(default_factory=dict, repr=False, compare=False)
+
+    def avoid(self, d_safe_m: float) -> Spheres:
+        """Everything a member avoids at ``time_s``: the obstacles, and the :attr:`others` as
+        spheres of ``d_safe_m`` (:func:`as_obstacles`). Built once per snapshot: the daemons
+        sharing a view get the same object, by which :class:`companion.plans.Combinations`
+        keeps the rows it evaluated."""
+        spheres = self._avoid.get(d_safe_m)
+        if spheres is None:
+            spheres = self._avoid[d_safe_m] = Spheres.concat(
+                self.obstacles, as_obstacles(self.others, d_safe_m))
+        return spheres
+
+
+def as_obstacles(others: Spheres, d_safe_m: float) -> Spheres:
+    """Vehicles outside the formation are avoided as spheres of ``d_safe``: reciprocally
+    (cooperative) while they are heard, fully once silent."""
+    return Spheres(others.centre_ned_m, others.velocity_ned_mps,
+                   np.full(len(others), d_safe_m), others.age_s, others.cooperative)
 
 
 class _History:
@@ -180,6 +199,10 @@ class FleetView:
         #: The sample object last taken (added, or held already). The daemons sharing a view
         #: are each offered every sample in turn; those after the first skip it by identity.
         self.taken: VehicleState | ObstacleTrack | None = None
+        #: Members whose daemons decide on this view (its own member, or the daemons of one
+        #: process sharing it): their rows of a snapshot are evaluated in one batch
+        #: (:func:`companion.plans.own_row`).
+        self.deciders: set[int] = set()
 
     def is_member(self, state: VehicleState, fleet: str | None = None) -> bool:
         """Whether ``state`` is of a vehicle that flies in this daemon's formation."""

@@ -35,7 +35,8 @@ from numba.extending import intrinsic
 from numpy.typing import NDArray
 
 __all__ = ["choose_rows", "cone_coefficients", "cone_flags", "gather_pairs", "least_bad",
-           "min_time_to_collision", "own_grid", "vertical_violation", "visibility", "warm_up"]
+           "min_time_to_collision", "nearest_feasible", "own_grid", "vertical_violation",
+           "visibility", "warm_up"]
 
 _KIND_PLAIN, _KIND_SIDED = 0, 1
 #: numpy's float semantics (x/0 is inf or NaN, no exception), cached on disk.
@@ -342,6 +343,25 @@ def choose_rows(preferred: NDArray[np.bool_], feasible: NDArray[np.bool_],
 
 
 @_kernel
+def nearest_feasible(feasible: NDArray[np.bool_], accels: NDArray[np.float64],
+                     wanted: NDArray[np.float64], cost: NDArray[np.float64]) -> int:
+    """The feasible candidate nearest ``wanted``, ties to the least cost (NaN last), then the
+    lower index: ``np.lexsort((arange, cost, where(feasible, |accels - wanted|, inf)))[0]``
+    with the distance as ``np.linalg.norm(..., axis=1)`` rounds it (``sqrt((x² + y²) + z²)``).
+    -1 when no feasible candidate has a distance (none feasible, or ``wanted`` not finite)."""
+    best, best_d, best_c = -1, np.inf, np.inf
+    for k in range(accels.shape[0]):
+        if not feasible[k]:
+            continue
+        x, y, z = accels[k, 0] - wanted[0], accels[k, 1] - wanted[1], accels[k, 2] - wanted[2]
+        d = math.sqrt((x * x + y * y) + z * z)
+        c = cost[k] if cost[k] == cost[k] else np.inf
+        if d == d and (best < 0 or d < best_d or (d == best_d and c < best_c)):
+            best, best_d, best_c = k, d, c
+    return best
+
+
+@_kernel
 def gather_pairs(visible: NDArray[np.bool_], pos: NDArray[np.float64], vel: NDArray[np.float64],
                  centre: NDArray[np.float64], sphere_vel: NDArray[np.float64],
                  radius: NDArray[np.float64], cooperative: NDArray[np.bool_], reach_mps: float,
@@ -491,6 +511,7 @@ def warm_up() -> float:
     least_bad(np.zeros(3), np.zeros((8, 3)), 2, 1.0, 0.0, np.zeros(2), np.zeros(8), np.zeros(8))
     choose_rows(np.zeros((1, 2), bool), np.ones((1, 2), bool), np.zeros((1, 2)), np.zeros(2),
                 np.zeros(1, np.intp), np.zeros(1, bool))
+    nearest_feasible(np.ones(2, bool), np.zeros((2, 3)), np.zeros(3), np.zeros(2))
     gather_pairs(np.ones((1, 1), bool), three, three, three, three, one, no, 1.0, 2.0, math.inf,
                  math.inf, True)
     index = np.zeros(1, np.intp)

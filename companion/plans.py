@@ -16,7 +16,7 @@ so it may miss a state that was very late; that costs nothing in agreement (ever
 the row as published) and the fresh confirmation keeps each member safe. A row not received in
 time (lost, late) is computed by each member that lacks it, from its own snapshot: the same
 result whenever the snapshot is the same, which is the consensus's premise anyway (and once
-per process for a snapshot: :meth:`Combinations.row`).
+per process for a snapshot: :meth:`Combinations.rows`).
 
 The combination is the same for every member of a formation that holds the same snapshot and
 rows. Daemons flying in one process (:mod:`companion.pack`) share a :class:`Combinations`: the
@@ -25,7 +25,9 @@ computed from (the avoidance parameters, the strategy, the snapshot's states, th
 obstacles), and a member whose inputs have the same digest takes it instead of computing it
 again. Each member still builds its own snapshot from its own view and confirms its own row on
 its own fresh state; inputs that differ in any bit (a state heard late, another view) are a
-different digest and are combined on their own.
+different digest and are combined on their own. The daemons of a process also evaluate their
+own rows of a snapshot in one batch (:meth:`Combinations.rows`): the rows of a batch are the
+same bits as rows evaluated alone, and the batch costs little more than one row.
 """
 
 from __future__ import annotations
@@ -34,11 +36,12 @@ import hashlib
 import math
 import struct
 from collections import OrderedDict
+from collections.abc import Iterable
 
 import numpy as np
 
 from .avoidance import (Decision, Planner, Spheres, Strategy, decide_formation_shared,
-                        evaluate_member)
+                        evaluate_members)
 from .fleetview import FleetView, PlanRow, Snapshot
 
 __all__ = ["Combinations", "plan_lead_s", "own_row", "decide_shared", "pack"]
@@ -56,19 +59,27 @@ def pack(feasible: np.ndarray) -> bytes:
 
 
 def own_row(planner: Planner, snap: Snapshot, own_id: int, obstacles: Spheres,
-            strategy: Strategy) -> PlanRow | None:
+            strategy: Strategy, shared: Combinations | None = None,
+            mates: Iterable[int] = ()) -> PlanRow | None:
     """The member's own row of ``snap`` (None when it is not in it or a member is missing: the
-    formation will not decide on that snapshot as it stands)."""
+    formation will not decide on that snapshot as it stands). With ``shared``, the rows of
+    ``mates`` (members flying in this process) are evaluated with it in one batch, and each
+    mate takes its row from there (:meth:`Combinations.rows`)."""
     if snap.missing or own_id not in snap.ids:
         return None
-    return _row(planner, snap, snap.ids.index(own_id), obstacles, strategy)
+    i = snap.ids.index(own_id)
+    if shared is None:
+        return _rows(planner, snap, [i], obstacles, strategy)[0]
+    return shared.rows(planner, snap, [i], obstacles, strategy,
+                       also=[snap.ids.index(v) for v in mates if v in snap.ids])[0]
 
 
-def _row(planner: Planner, snap: Snapshot, i: int, obstacles: Spheres,
-         strategy: Strategy) -> PlanRow:
-    """Member ``i``'s row of ``snap``, evaluated here (its own, or one not heard in time)."""
-    feasible, index, ok = evaluate_member(planner, snap.state, i, obstacles, strategy)
-    return PlanRow(feasible, index, ok, pack(feasible))
+def _rows(planner: Planner, snap: Snapshot, rows: list[int], obstacles: Spheres,
+          strategy: Strategy) -> list[PlanRow]:
+    """Members ``rows``' rows of ``snap``, evaluated here in one batch (own rows, or rows not
+    heard in time)."""
+    return [PlanRow(feasible, index, ok, pack(feasible)) for feasible, index, ok in
+            evaluate_members(planner, snap.state, rows, obstacles, strategy)]
 
 
 def decide_shared(planner: Planner, view: FleetView | None, snap: Snapshot, obstacles: Spheres,
@@ -90,15 +101,16 @@ def decide_shared(planner: Planner, view: FleetView | None, snap: Snapshot, obst
 
 def _combine(planner: Planner, snap: Snapshot, heard: list[PlanRow | None], obstacles: Spheres,
              strategy: Strategy, shared: Combinations | None) -> tuple[list[Decision], int]:
-    rows: list[PlanRow] = []
-    for i, row in enumerate(heard):
-        if row is None:
-            row = (shared.row if shared is not None else _row)(planner, snap, i, obstacles,
-                                                                 strategy)
-        rows.append(row)
+    missing = [i for i, row in enumerate(heard) if row is None]
+    rows = list(heard)
+    if missing:
+        evaluated = (shared.rows if shared is not None else _rows)(planner, snap, missing,
+                                                                   obstacles, strategy)
+        for i, row in zip(missing, evaluated):
+            rows[i] = row
     decisions = decide_formation_shared(planner, snap.state, np.array([r.feasible for r in rows]),
                                         [(r.index, r.ok) for r in rows], obstacles, strategy)
-    return decisions, sum(row is None for row in heard)
+    return decisions, len(missing)
 
 
 def _digest(planner: Planner, snap: Snapshot, heard: list[PlanRow | None], obstacles: Spheres,
@@ -129,33 +141,39 @@ class Combinations:
         self.keep = keep
         #: Combinations taken from another member / computed (for benchmarks and tests).
         self.hits = self.misses = 0
-        #: Rows evaluated here for members not heard / taken from a process mate's evaluation.
+        #: Rows evaluated here (own rows and rows not heard) / taken from a mate's evaluation.
         self.rows_evaluated = self.rows_reused = 0
         self._kept: OrderedDict[bytes, tuple[list[Decision], int]] = OrderedDict()
         self._rows: OrderedDict[tuple[bytes, int, int, str, int],
                                 tuple[Snapshot, Spheres, PlanRow]] = OrderedDict()
 
-    def row(self, planner: Planner, snap: Snapshot, i: int, obstacles: Spheres,
-            strategy: Strategy) -> PlanRow:
-        """Member ``i``'s row of ``snap`` (not heard in time), evaluated once per process.
+    def rows(self, planner: Planner, snap: Snapshot, rows: list[int], obstacles: Spheres,
+             strategy: Strategy, also: list[int] | None = None) -> list[PlanRow]:
+        """Members ``rows``' rows of ``snap``, each evaluated once per process: those not kept
+        yet in one batch, with the rows of ``also`` not kept yet (kept, not returned).
 
-        Why: under load rows arrive while a process's daemons tick one after another, so each
-        daemon combines another set of heard rows (another digest) and, without this, each
-        evaluated the same missing rows again, which made the process later still. Kept by
-        the parameters and by the identity of the snapshot and obstacles: the entry holds
-        both, so their ids cannot be reused while it is kept, and they are never written into,
-        so the same objects are the same inputs."""
-        key = (planner.params_repr, id(snap), id(obstacles), strategy, i)
-        entry = self._rows.get(key)
-        if entry is not None:
-            self.rows_reused += 1
-            return entry[2]
-        self.rows_evaluated += 1
-        row = _row(planner, snap, i, obstacles, strategy)
-        self._rows[key] = (snap, obstacles, row)
+        Why: the daemons of a process tick one after another, each evaluating its own row of
+        the same snapshot; a batch pays the Python around one evaluation once (16 rows at 32
+        members: ~1.2 times one row), so the first to plan evaluates its mates' rows too
+        (:func:`own_row`). And under load rows arrive while the daemons tick, so each combines
+        another set of heard rows (another digest) and, without this, each evaluated the same
+        missing rows again. Kept by the parameters and by the identity of the snapshot and
+        obstacles: the entry holds both, so their ids cannot be reused while it is kept, and
+        they are never written into, so the same objects are the same inputs."""
+        def key(i: int) -> tuple[bytes, int, int, str, int]:
+            return planner.params_repr, id(snap), id(obstacles), strategy, i
+
+        todo = [i for i in rows if key(i) not in self._rows]
+        self.rows_reused += len(rows) - len(todo)
+        if todo:
+            todo += [i for i in also or () if i not in todo and key(i) not in self._rows]
+            self.rows_evaluated += len(todo)
+            for i, row in zip(todo, _rows(planner, snap, todo, obstacles, strategy)):
+                self._rows[key(i)] = (snap, obstacles, row)
+        result = [self._rows[key(i)][2] for i in rows]
         while len(self._rows) > self.keep * 64:
             self._rows.popitem(last=False)
-        return row
+        return result
 
     def get(self, key: bytes) -> tuple[list[Decision], int] | None:
         result = self._kept.get(key)

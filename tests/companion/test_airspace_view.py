@@ -120,6 +120,31 @@ def test_a_row_not_heard_is_evaluated_once_per_process_however_the_heard_rows_ch
         [d.accel_ned_mps2.tolist() for d in afresh[0]]
 
 
+def test_the_own_rows_of_a_process_are_evaluated_in_one_batch() -> None:
+    """The first daemon of a process to plan a snapshot evaluates its mates' rows with its own;
+    each mate then takes its row from there: the bits it would have evaluated alone."""
+    from companion.plans import Combinations
+
+    planner = Planner(AvoidanceParams(decision_dt_s=PERIOD_S, v_max_mps=8.0))
+    v = FleetView([0, 1, 2, 3], 0, PERIOD_S, snapshot_lag_s=0.1, staleness_s=1.0, history_s=2.0,
+                  forget_s=10.0, fleet="blue", formation="a", candidates=1331)
+    for vid in range(4):
+        v.add_state(state(vid, T - 0.01, 6.0 * vid, index=vid), T, "blue")
+    v.add_state(state(7, T - 0.01, 3.0), T, "red")  # another fleet's vehicle: avoided
+    snap, shared, mates = v.snapshot(T), Combinations(), {0, 1, 3}
+    assert snap.avoid(2.0) is snap.avoid(2.0) and len(snap.avoid(2.0)) == 1
+    first = own_row(planner, snap, 0, snap.avoid(2.0), "keep", shared, mates)
+    assert shared.rows_evaluated == 3 and shared.rows_reused == 0
+    rows = {vid: own_row(planner, snap, vid, snap.avoid(2.0), "keep", shared, mates)
+            for vid in (1, 3)}
+    assert shared.rows_evaluated == 3 and shared.rows_reused == 2
+    for vid, row in {0: first, **rows}.items():
+        alone = own_row(planner, snap, vid, snap.avoid(2.0), "keep")
+        assert row.packed == alone.packed and (row.index, row.ok) == (alone.index, alone.ok)
+    own_row(planner, snap, 2, snap.avoid(2.0), "keep", shared, mates)  # not a mate: its own
+    assert shared.rows_evaluated == 4
+
+
 def test_a_row_of_another_grid_is_refused_and_counted() -> None:
     v = view()
     v.add_state(msgspec.structs.replace(state(1, T, 6.0), plan_t_s=T, plan_feasible=b"\xff" * 3,

@@ -117,15 +117,23 @@ def test_a_non_finite_own_state_is_never_a_feasible_decision() -> None:
 
 
 @settings(max_examples=300, deadline=None)
-@given(values=st.lists(st.tuples(st.sampled_from([0.0, 1.0, 2.0, np.inf]),
-                                 st.sampled_from([0.0, 1.0, 2.5, np.nan])),
-                       min_size=1, max_size=40))
-def test_first_min_is_the_lexsort_choice(values) -> None:
-    """The confirmation's nearest-candidate pick takes what a full lexsort takes, ties included."""
-    from companion.avoidance import _first_min
-    primary, secondary = (np.array(v, dtype=float) for v in zip(*values))
-    expected = int(np.lexsort((np.arange(len(primary)), secondary, primary))[0])
-    assert _first_min(primary, secondary) == expected
+@given(wanted=st.tuples(*[st.sampled_from([0.0, 0.3, 0.6, -0.45, 1.5, 2.9]) for _ in range(3)]),
+       seed=st.integers(0, 2**32 - 1))
+def test_nearest_feasible_is_the_lexsort_choice(wanted, seed) -> None:
+    """The confirmation's nearest-candidate pick takes what a full lexsort of the distances
+    (``np.linalg.norm``) takes, ties included: ``wanted`` halfway between grid points makes
+    ties in distance, the costs are few values with NaN among them."""
+    rng = np.random.default_rng(seed)
+    k = len(PLANNER.accels)
+    feasible = rng.random(k) < rng.uniform(0.01, 1.0)
+    feasible[rng.integers(k)] = True
+    cost = rng.choice([0.0, 1.0, 2.5, np.nan], k)
+    w = np.array(wanted)
+    near = np.where(feasible, np.linalg.norm(PLANNER.accels - w, axis=1), np.inf)
+    expected = int(np.lexsort((np.arange(k), cost, near))[0])
+    assert PLANNER.nearest_feasible(feasible, w, cost) == expected
+    assert PLANNER.nearest_feasible(feasible, np.full(3, np.nan), cost) == -1
+    assert PLANNER.nearest_feasible(np.zeros(k, bool), w, cost) == -1
 
 
 def test_index_of_finds_grid_candidates_only() -> None:

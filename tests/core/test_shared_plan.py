@@ -1,6 +1,6 @@
 """The formation decided from the members' shared rows equals the formation decided whole.
 
-Every member evaluates only its own row of the snapshot (:func:`evaluate_member`) and shares
+Every member evaluates only its own row of the snapshot (:func:`evaluate_members`) and shares
 it; each member then combines the rows (:func:`decide_formation_shared`). This must give
 exactly what :func:`decide_formation` gives when one process evaluates every member, or the
 members of a live formation would not agree.
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from companion.avoidance import (AvoidanceParams, FormationState, Planner, Spheres,
-                                 decide_formation, decide_formation_shared, evaluate_member)
+                                 decide_formation, decide_formation_shared, evaluate_members)
 
 PLANNER = Planner(AvoidanceParams(decision_dt_s=0.05, v_max_mps=8.0, formation_release_m=5.0))
 
@@ -33,7 +33,7 @@ def crowded(seed: int, m: int) -> tuple[FormationState, Spheres]:
 def test_shared_rows_decide_what_the_whole_formation_decides(seed: int, strategy: str) -> None:
     members, obstacles = crowded(seed, 8)
     whole = decide_formation(PLANNER, members, obstacles, strategy)  # type: ignore[arg-type]
-    rows = [evaluate_member(PLANNER, members, i, obstacles, strategy)  # type: ignore[arg-type]
+    rows = [evaluate_members(PLANNER, members, [i], obstacles, strategy)[0]  # type: ignore[arg-type]
             for i in range(8)]
     shared = decide_formation_shared(PLANNER, members, np.array([r[0] for r in rows]),
                                      [(r[1], r[2]) for r in rows], obstacles, strategy)  # type: ignore[arg-type]
@@ -43,3 +43,15 @@ def test_shared_rows_decide_what_the_whole_formation_decides(seed: int, strategy
             (b.group, b.part, b.group_size, b.formation_broken, b.feasible)
     # the obstacle is in the way: not every member's feasible set is the whole grid
     assert min(int(r[0].sum()) for r in rows) < len(PLANNER.accels)
+
+
+@pytest.mark.parametrize("strategy", ["keep", "split"])
+@pytest.mark.parametrize("seed", range(4))
+def test_rows_evaluated_in_a_batch_are_the_rows_evaluated_alone(seed: int, strategy: str) -> None:
+    """A process evaluates its members' rows in one batch; each must be the same bits as the
+    row its member would evaluate alone, or members of two processes would disagree."""
+    members, obstacles = crowded(seed, 8)
+    batch = evaluate_members(PLANNER, members, [5, 0, 3, 7], obstacles, strategy)  # type: ignore[arg-type]
+    for i, (feasible, index, ok) in zip([5, 0, 3, 7], batch):
+        alone = evaluate_members(PLANNER, members, [i], obstacles, strategy)[0]  # type: ignore[arg-type]
+        assert np.array_equal(feasible, alone[0]) and (index, ok) == alone[1:]

@@ -51,7 +51,7 @@ to the formation's slots (``shape_gain``) and the formation's release near its g
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from enum import IntEnum
 from typing import Literal
 
@@ -787,10 +787,9 @@ def plan_formation(planner: Planner, ev: Evaluation, rows: NDArray[np.intp],
     states."""
     m = len(rows)
     own = [(int(choice[0][r]), bool(choice[1][r])) for r in rows]
-    own_decisions = [planner.decision(ev, int(r), k, ok, group=i)
-                     for i, (r, (k, ok)) in enumerate(zip(rows, own))]
     if strategy == "independent" or m == 1:
-        return own_decisions
+        return [planner.decision(ev, int(r), k, ok, group=i)
+                for i, (r, (k, ok)) in enumerate(zip(rows, own))]
 
     parts = [Part.NONE] * m
     groups: list[list[int]] = [list(range(m))]
@@ -803,14 +802,19 @@ def plan_formation(planner: Planner, ev: Evaluation, rows: NDArray[np.intp],
         if engaged is None:
             groups = [[i] for i in range(m)]
         else:
-            v_next = vel + np.array([d.accel_ned_mps2 for d in own_decisions]) * planner.params.decision_dt_s
+            v_next = vel + planner.accels[[k for k, _ in own]] * planner.params.decision_dt_s
             parts = [split_part(pos[i], v_next[i], pos.mean(axis=0), *engaged) for i in range(m)]
             groups = [[i for i in range(m) if parts[i] == part] for part in Part if part != Part.NONE]
     decided: dict[int, Decision] = {}
     for group in (g for g in groups if g):
-        for i, d in zip(group, _keep(planner, ev, rows, group, own, own_decisions)):
-            decided[i] = replace(d, group=min(group), part=parts[i],
-                                 group_size=1 if d.formation_broken else len(group))
+        common = _common(ev, rows, group, own) if len(group) > 1 else None
+        for i in group:
+            k, ok = own[i] if common is None else (common, True)
+            # No common acceleration for a group of several: each member avoids on its own.
+            decided[i] = planner.decision(
+                ev, int(rows[i]), k, ok, group=min(group), part=parts[i],
+                formation_broken=common is None and len(group) > 1,
+                group_size=1 if common is None else len(group))
     return [decided[i] for i in range(m)]
 
 
@@ -871,23 +875,20 @@ def _slot_correction(gain: float, members: FormationState, pos: Vec, vel: Vec, i
             + 2.0 * np.sqrt(gain) * (vel.mean(axis=0) - velocity))
 
 
-def _keep(planner: Planner, ev: Evaluation, rows: NDArray[np.intp], group: list[int],
-          own: list[tuple[int, bool]], own_decisions: list[Decision]) -> list[Decision]:
-    """Formation keeping inside one group: one common acceleration for all its members."""
-    if len(group) == 1:
-        return [own_decisions[group[0]]]
+def _common(ev: Evaluation, rows: NDArray[np.intp], group: list[int],
+            own: list[tuple[int, bool]]) -> int | None:
+    """Formation keeping inside one group: the one common acceleration of all its members
+    (None: there is none, and each avoids on its own)."""
     everyone = np.logical_and.reduce(ev.feasible[rows[group]], axis=0)
     total_cost = ev.cost[rows[group]].sum(axis=0)
     # The paper's rule: the common acceleration is one of the members' own best ones.
     proposals = sorted({own[i][0] for i in group if own[i][1]})
     accepted = [k for k in proposals if everyone[k]]
     if accepted:
-        k = min(accepted, key=lambda k: (total_cost[k], k))
-    elif everyone.any():  # fallback: the best of the whole grid that every member accepts
-        k = int(np.lexsort((np.arange(len(total_cost)), np.where(everyone, total_cost, np.inf)))[0])
-    else:  # no common acceleration: each member avoids on its own
-        return [replace(own_decisions[i], group=0, formation_broken=True) for i in group]
-    return [planner.decision(ev, int(rows[i]), k, True) for i in group]
+        return min(accepted, key=lambda k: (total_cost[k], k))
+    if everyone.any():  # fallback: the best of the whole grid that every member accepts
+        return int(np.lexsort((np.arange(len(total_cost)), np.where(everyone, total_cost, np.inf)))[0])
+    return None
 
 
 def engaged_obstacle(positions: Vec, velocities: Vec,

@@ -90,7 +90,8 @@ def decide_shared(planner: Planner, view: FleetView | None, snap: Snapshot, obst
     rows were not heard (computed here, or by the member of this process whose combination of
     the same inputs ``shared`` kept)."""
     heard = [view.plan(vid, snap.time_s) if view is not None else None for vid in snap.ids]
-    key = None if shared is None else _digest(planner, snap, heard, obstacles, strategy)
+    key = None if shared is None else _digest(
+        shared.snapshot_part(planner, snap, obstacles, strategy), heard)
     result = shared.get(key) if shared is not None else None
     if result is None:
         result = _combine(planner, snap, heard, obstacles, strategy, shared)
@@ -113,10 +114,20 @@ def _combine(planner: Planner, snap: Snapshot, heard: list[PlanRow | None], obst
     return decisions, len(missing)
 
 
-def _digest(planner: Planner, snap: Snapshot, heard: list[PlanRow | None], obstacles: Spheres,
-            strategy: Strategy) -> bytes:
-    """Everything a combination depends on, bit for bit (a row as it was shared: the packed
-    mask, 167 bytes, not the 1331 booleans; the parameters as :attr:`Planner.params_repr`)."""
+def _digest(snap_part: hashlib.blake2b, heard: list[PlanRow | None]) -> bytes:
+    """Everything a combination depends on, bit for bit: ``snap_part``
+    (:meth:`Combinations.snapshot_part`), then each row as it was shared (the packed mask, 167
+    bytes, not the 1331 booleans; its choice)."""
+    h = snap_part.copy()
+    h.update(b"".join(b"?" if row is None else row.packed + _ROW.pack(row.index, row.ok)
+                      for row in heard))
+    return h.digest()
+
+
+def _snapshot_part(planner: Planner, snap: Snapshot, obstacles: Spheres,
+                   strategy: Strategy) -> hashlib.blake2b:
+    """The digest's part that does not depend on the rows: the parameters (as
+    :attr:`Planner.params_repr`), the strategy, the snapshot's states, the obstacles."""
     h = hashlib.blake2b(planner.params_repr, digest_size=20)
     h.update(repr((strategy, snap.time_s, snap.ids)).encode())
     s = snap.state
@@ -125,9 +136,7 @@ def _digest(planner: Planner, snap: Snapshot, heard: list[PlanRow | None], obsta
                   obstacles.age_s, obstacles.cooperative):
         h.update(b"-" if array is None else np.ascontiguousarray(array).tobytes())
         h.update(b"|")
-    for row in heard:
-        h.update(b"?" if row is None else row.packed + _ROW.pack(row.index, row.ok))
-    return h.digest()
+    return h
 
 
 _ROW = struct.Struct("<i?")
@@ -146,6 +155,22 @@ class Combinations:
         self._kept: OrderedDict[bytes, tuple[list[Decision], int]] = OrderedDict()
         self._rows: OrderedDict[tuple[bytes, int, int, str, int],
                                 tuple[Snapshot, Spheres, PlanRow]] = OrderedDict()
+        self._parts: OrderedDict[tuple[bytes, int, int, str],
+                                 tuple[Snapshot, Spheres, hashlib.blake2b]] = OrderedDict()
+
+    def snapshot_part(self, planner: Planner, snap: Snapshot, obstacles: Spheres,
+                      strategy: Strategy) -> hashlib.blake2b:
+        """The digest of a snapshot and obstacles before the rows, hashed once per process
+        (every daemon of a process combines the same snapshot every tick, each with the rows
+        it heard); kept by identity as :meth:`rows` keeps rows."""
+        key = (planner.params_repr, id(snap), id(obstacles), strategy)
+        entry = self._parts.get(key)
+        if entry is None:
+            entry = self._parts[key] = (snap, obstacles,
+                                        _snapshot_part(planner, snap, obstacles, strategy))
+            while len(self._parts) > self.keep:
+                self._parts.popitem(last=False)
+        return entry[2]
 
     def rows(self, planner: Planner, snap: Snapshot, rows: list[int], obstacles: Spheres,
              strategy: Strategy, also: list[int] | None = None) -> list[PlanRow]:

@@ -145,6 +145,36 @@ def test_the_own_rows_of_a_process_are_evaluated_in_one_batch() -> None:
     assert shared.rows_evaluated == 4
 
 
+def test_a_combination_is_taken_only_for_the_same_snapshot_rows_and_obstacles() -> None:
+    """The digest's snapshot part is hashed once per snapshot; a row heard or not, another
+    snapshot or other obstacles is another digest, combined afresh."""
+    from companion.avoidance import Spheres
+    from companion.plans import Combinations
+
+    planner = Planner(AvoidanceParams(decision_dt_s=PERIOD_S, v_max_mps=8.0))
+    v = FleetView([0, 1], 0, PERIOD_S, snapshot_lag_s=0.1, staleness_s=1.0, history_s=2.0,
+                  forget_s=10.0, fleet="blue", formation="a", candidates=1331)
+    for vid in (0, 1):
+        v.add_state(state(vid, T - 0.01, 6.0 * vid, index=vid), T, "blue")
+    snap, shared = v.snapshot(T), Combinations()
+    none = Spheres.empty()
+    decide_shared(planner, v, snap, none, "keep", shared)
+    decide_shared(planner, v, snap, none, "keep", shared)
+    assert (shared.hits, shared.misses) == (1, 1)
+    row = own_row(planner, snap, 1, none, "keep")
+    v.add_state(msgspec.structs.replace(state(1, T + 0.01, 6.0, index=1), plan_t_s=T,
+                                        plan_feasible=row.packed, plan_index=row.index,
+                                        plan_ok=row.ok), T + 0.02, "blue")
+    assert v.snapshot(T) is snap
+    decide_shared(planner, v, snap, none, "keep", shared)  # a row heard now
+    obstacle = Spheres(np.array([[30.0, 3.0, -10.0]]), np.zeros((1, 3)), np.array([3.0]))
+    decide_shared(planner, v, snap, obstacle, "keep", shared)
+    decide_shared(planner, v, snap, none, "split", shared)
+    assert (shared.hits, shared.misses) == (1, 4)
+    decide_shared(planner, v, snap, obstacle, "keep", shared)
+    assert (shared.hits, shared.misses) == (2, 4)
+
+
 def test_a_row_of_another_grid_is_refused_and_counted() -> None:
     v = view()
     v.add_state(msgspec.structs.replace(state(1, T, 6.0), plan_t_s=T, plan_feasible=b"\xff" * 3,

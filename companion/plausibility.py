@@ -31,8 +31,11 @@ __all__ = ["ACCEL_FACTOR", "OBSTACLE_ACCEL_MAX_MPS2", "OBSTACLE_SPEED_MAX_MPS", 
            "REORDER_S", "SLACK_M", "SPEED_FACTOR"]
 
 SLACK_M = 1.0
-#: Real vehicles exceed the planner's limits a little (tracking error, wind): how much.
-SPEED_FACTOR = 1.5
+#: Real vehicles exceed the planner's limits (tracking error, wind, a loaded companion late
+#: with its setpoints): how much. 1.5 refused members of an overloaded 32-vehicle flight that
+#: overshot to 9-11 m/s at ``v_max`` 6 (1.9x), who were then avoided where they had last been
+#: accepted, not where they were.
+SPEED_FACTOR = 2.5
 ACCEL_FACTOR = 3.0
 REORDER_S = 1.0
 #: A tracked obstacle's limits (the fleet file has none for them): a fast intruding drone.

@@ -37,11 +37,21 @@ def _track(t: float, north: float) -> ObstacleTrack:
 def test_a_real_accelerating_trajectory_in_any_order_is_accepted():
     gate = Plausibility(10.0, (3.0, 3.0, 3.0))
     t = 100.0 + np.arange(0.0, 4.0, DT_S)
-    v = 3.0 * (t - t[0])  # 3 m/s² from rest to 12 m/s (within 1.5 x v_max)
+    v = 3.0 * (t - t[0])  # 3 m/s² from rest to 12 m/s (within 2.5 x v_max)
     north = 1.5 * (t - t[0]) ** 2
     order = np.arange(t.size).reshape(-1, 4)[:, ::-1].ravel()  # every 4 arrive reversed
     refused = [gate.check(_state(1, t[i], north[i], v[i])) for i in order]
     assert [r for r in refused if r] == [] and gate.refused == 0
+
+
+def test_a_member_overshooting_to_twice_its_speed_limit_is_still_accepted():
+    """A loaded companion late with its setpoints lets its vehicle overshoot; refused, that
+    vehicle would be avoided where it was last accepted, not where it is."""
+    gate = Plausibility(6.0, (3.0, 3.0, 3.0))
+    t = 100.0 + np.arange(0.0, 2.0, DT_S)
+    v = np.minimum(6.0 + 6.0 * (t - t[0]), 12.0)  # 6 -> 12 m/s at 6 m/s²: 2 x v_max
+    north = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * DT_S)])
+    assert [gate.check(_state(1, ti, ni, vi)) for ti, ni, vi in zip(t, north, v)] == [None] * t.size
 
 
 def test_a_forged_state_between_real_ones_is_refused_and_counted():
@@ -57,7 +67,7 @@ def test_a_forged_state_between_real_ones_is_refused_and_counted():
 def test_too_fast_is_refused_and_a_real_jump_is_accepted_again_within_a_second():
     gate = Plausibility(10.0, (3.0, 3.0, 3.0))
     assert gate.check(_state(1, 100.0, 0.0, v_north=0.0)) is None
-    assert "speed" in gate.check(_state(1, 100.05, 0.0, v_north=16.0))
+    assert "speed" in gate.check(_state(1, 100.05, 0.0, v_north=26.0))
     jumped = [gate.check(_state(1, 100.0 + k * DT_S, SLACK_M + 2.0, v_north=0.0)) is None
               for k in range(1, 21)]
     first = jumped.index(True)
@@ -147,10 +157,10 @@ def test_the_monitor_counts_forged_states_as_errors_and_shows_the_real_one():
 def test_one_id_in_two_fleets_is_two_vehicles_gated_by_their_own_limits():
     gate = Plausibility(4.0, (3.0, 3.0, 3.0), fleet="north")
     t0 = time.time()
-    for k in range(10):  # north's vehicle 0 at 4 m/s, south's 80 m away at 10 m/s, interleaved
+    for k in range(10):  # north's vehicle 0 at 4 m/s, south's 80 m away at 12 m/s, interleaved
         t = t0 + k * DT_S
         assert gate.check(_state(0, t, 4.0 * k * DT_S, 4.0)) is None
-        assert gate.check(_state(0, t, 80.0 - 10.0 * k * DT_S, -10.0), "south") is None
-    # 10 m/s is more than north's limits allow (1.5 x 4 m/s): refused for our own vehicle
-    assert gate.check(_state(1, t0, 0.0, 10.0)) is not None
+        assert gate.check(_state(0, t, 80.0 - 12.0 * k * DT_S, -12.0), "south") is None
+    # 12 m/s is more than north's limits allow (2.5 x 4 m/s): refused for our own vehicle
+    assert gate.check(_state(1, t0, 0.0, 12.0)) is not None
     assert gate.refused == 1

@@ -11,7 +11,8 @@ obstacle publisher, a Zenoh router). Printed per N: decisions taken / expected a
 latency (own telemetry received -> setpoint sent) median and p99, core compute p99, collisions,
 the agreement observed across processes (member ticks of a group flying the group's common
 acceleration), the ticks flown on individual avoidance, and the plan rows a member had to
-compute itself per tick (not received in time).
+compute itself per tick (not received in time), the load before the flight and the CPU time
+the hypervisor took from this machine during it (``/proc/stat``'s steal).
 A fleet "fits" while it takes >= 99 % of its ticks and its p99 latency stays under one period.
 """
 
@@ -24,6 +25,30 @@ from pathlib import Path
 
 from companion.scenario import (Limits, ObstacleSpec, Scenario, ScenarioInfo, VehicleSpec)
 from sim.runner import PACKED_VEHICLES_PER_PROCESS, RunOptions, run_live
+
+
+class Steal:
+    """The share of this machine's CPU time its hypervisor took (``/proc/stat``'s steal) while
+    a flight ran: on a shared host under load it was 0 % one hour and 45 % the next, which no
+    benchmark of ours can tell from its own code getting slower. None where not reported."""
+
+    def __init__(self) -> None:
+        self.start = self._read()
+
+    @staticmethod
+    def _read() -> list[int] | None:
+        try:
+            with open("/proc/stat") as f:
+                return [int(x) for x in f.readline().split()[1:]]
+        except (OSError, ValueError):
+            return None
+
+    def percent(self) -> float | None:
+        end = self._read()
+        if self.start is None or end is None or len(end) < 8:
+            return None
+        delta = [b - a for a, b in zip(self.start, end)]
+        return 100.0 * delta[7] / max(sum(delta), 1)
 
 
 def line_abreast(n: int) -> Scenario:
@@ -42,15 +67,18 @@ def main(counts: list[int], per_process: int = PACKED_VEHICLES_PER_PROCESS,
          insecure: bool = False) -> None:
     print(f"vehicles per companion process: {per_process}, bus: {'plain' if insecure else 'secured'}")
     print(" N  ticks taken  latency median  latency p99  compute p99  collisions  arrived"
-          "  agreement  individual  rows recomputed  load before")
+          "  agreement  individual  rows recomputed  load before  CPU stolen")
     for n in counts:
         load = os.getloadavg()[0]  # something else running would make the numbers worse
+        steal = Steal()
         with tempfile.TemporaryDirectory() as out:
             result = run_live(line_abreast(n), Path(out),
                               RunOptions(vehicles_per_process=per_process, insecure=insecure))
         live = result["live"]
+        stolen = steal.percent()
+        stolen_text = "-" if stolen is None else f"{stolen:.0f} %"
         if not live["decisions_expected"]:
-            print(f"{n:2d}  no flight: {result['faults']}", flush=True)
+            print(f"{n:2d}  no flight: {result['faults']}, CPU stolen {stolen_text}", flush=True)
             continue
         taken = live["decisions"] / live["decisions_expected"]
         agreed = live["agreement"]["fraction"]
@@ -60,7 +88,7 @@ def main(counts: list[int], per_process: int = PACKED_VEHICLES_PER_PROCESS,
               f"  {live['latency_ms']['p99']:8.1f} ms  {live['compute_ms']['p99']:8.1f} ms"
               f"  {result['collisions']:10d}  {result['all_arrived']!s:7}"
               f"  {'-' if agreed is None else f'{agreed:.2%}':>9}  {individual:10.1%}"
-              f"  {recomputed:9.2f}/tick  {load:5.2f}", flush=True)
+              f"  {recomputed:9.2f}/tick  {load:5.2f}  {stolen_text:>10}", flush=True)
 
 
 if __name__ == "__main__":

@@ -32,7 +32,7 @@ from collections import defaultdict
 from pathlib import Path
 import tempfile
 
-from bench_fleet import line_abreast
+from bench_fleet import Steal, line_abreast
 from sim.runner import LiveRun, RunOptions
 
 TICKS_S = os.sysconf("SC_CLK_TCK")
@@ -204,8 +204,9 @@ def main() -> None:
         run = LiveRun(line_abreast(args.n), Path(out), options)
         sampler = Sampler(run, args.profile_s, Path(out) / "companion_profile.txt")
         sampler.start()
-        started = time.time()
+        started, steal = time.time(), Steal()
         result = run.run()
+        stolen = steal.percent()
         sampler.stop.set()
         groups = sampler.profile_groups()
     live = result["live"]
@@ -216,7 +217,8 @@ def main() -> None:
     print(f"N = {args.n}, vehicles per process {options.vehicles_per_process}: ticks taken "
           f"{taken:.1%}, latency p99 {live.get('latency_ms', {}).get('p99')} ms, collisions "
           f"{result.get('collisions')}, arrived {result.get('all_arrived')}, load "
-          f"{os.getloadavg()[0]:.2f}" + ("" if run.t0_s else ", no go"))
+          f"{os.getloadavg()[0]:.2f}, CPU stolen "
+          f"{'-' if stolen is None else f'{stolen:.0f} %'}" + ("" if run.t0_s else ", no go"))
     print(f"{'kind':10s} {'window':8s} {'n':>3s} {'CPU % total':>11s} {'% per process':>13s}")
     for name, (a, b) in windows:
         for kind, (pct, n) in sorted(sampler.window(go + a, go + b).items()):

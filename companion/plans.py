@@ -103,12 +103,9 @@ def decide_shared(planner: Planner, view: FleetView | None, snap: Snapshot, obst
 def _combine(planner: Planner, snap: Snapshot, heard: list[PlanRow | None], obstacles: Spheres,
              strategy: Strategy, shared: Combinations | None) -> tuple[list[Decision], int]:
     missing = [i for i, row in enumerate(heard) if row is None]
-    rows = list(heard)
-    if missing:
-        evaluated = (shared.rows if shared is not None else _rows)(planner, snap, missing,
-                                                                   obstacles, strategy)
-        for i, row in zip(missing, evaluated):
-            rows[i] = row
+    evaluated = dict(zip(missing, (shared.rows if shared is not None else _rows)(
+        planner, snap, missing, obstacles, strategy))) if missing else {}
+    rows = [evaluated[i] if row is None else row for i, row in enumerate(heard)]
     decisions = decide_formation_shared(planner, snap.state, np.array([r.feasible for r in rows]),
                                         [(r.index, r.ok) for r in rows], obstacles, strategy)
     return decisions, len(missing)

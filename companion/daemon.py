@@ -413,7 +413,7 @@ class Daemon:
                                                  snap, snap.avoid(d_safe), cfg.mission.strategy,
                                                  self.combinations)
                 i = snap.ids.index(cfg.vehicle_id)
-                fresh = Spheres.concat(view.obstacles_at(now), as_obstacles(snap.others, d_safe))
+                fresh = Spheres.concat(view.obstacles_at(now), snap.others_avoided(d_safe))
                 self._note_basis("formation", snap.missing)
                 # The snapshot is as of T; the own state it is checked against is as of t_meas.
                 at_own_time = replace(snap.state, age_s=snap.state.age_s + (t_meas - snap.time_s))

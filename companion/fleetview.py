@@ -105,18 +105,25 @@ class Snapshot:
     others: Spheres
     #: Every tracked obstacle as of ``time_s`` (:meth:`FleetView.obstacles_at`).
     obstacles: Spheres
-    _avoid: dict[float, Spheres] = field(default_factory=dict, repr=False, compare=False)
+    _avoid: dict[float, tuple[Spheres, Spheres]] = field(default_factory=dict, repr=False,
+                                                         compare=False)
+
+    def others_avoided(self, d_safe_m: float) -> Spheres:
+        """The :attr:`others` as spheres of ``d_safe_m`` (:func:`as_obstacles`), built once."""
+        return self._avoided(d_safe_m)[0]
 
     def avoid(self, d_safe_m: float) -> Spheres:
-        """Everything a member avoids at ``time_s``: the obstacles, and the :attr:`others` as
-        spheres of ``d_safe_m`` (:func:`as_obstacles`). Built once per snapshot: the daemons
-        sharing a view get the same object, by which :class:`companion.plans.Combinations`
-        keeps the rows it evaluated."""
-        spheres = self._avoid.get(d_safe_m)
-        if spheres is None:
-            spheres = self._avoid[d_safe_m] = Spheres.concat(
-                self.obstacles, as_obstacles(self.others, d_safe_m))
-        return spheres
+        """Everything a member avoids at ``time_s``: the obstacles and
+        :meth:`others_avoided`. Built once per snapshot: the daemons sharing a view get the
+        same object, by which :class:`companion.plans.Combinations` keeps what it computed."""
+        return self._avoided(d_safe_m)[1]
+
+    def _avoided(self, d_safe_m: float) -> tuple[Spheres, Spheres]:
+        pair = self._avoid.get(d_safe_m)
+        if pair is None:
+            others = as_obstacles(self.others, d_safe_m)
+            pair = self._avoid[d_safe_m] = (others, Spheres.concat(self.obstacles, others))
+        return pair
 
 
 def as_obstacles(others: Spheres, d_safe_m: float) -> Spheres:

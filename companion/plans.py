@@ -37,6 +37,7 @@ import math
 import struct
 from collections import OrderedDict
 from collections.abc import Iterable
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -139,6 +140,16 @@ def _snapshot_part(planner: Planner, snap: Snapshot, obstacles: Spheres,
 _ROW = struct.Struct("<i?")
 
 
+@dataclass
+class _Inputs:
+    """A snapshot and what it avoids, held with what a process computed from them once."""
+
+    snap: Snapshot
+    obstacles: Spheres
+    rows: dict[int, PlanRow] = field(default_factory=dict)
+    part: hashlib.blake2b | None = None
+
+
 class Combinations:
     """The combinations the members of one process computed lately, by the digest of their
     inputs (the newest ``keep``; a formation combines one snapshot per tick)."""
@@ -150,24 +161,21 @@ class Combinations:
         #: Rows evaluated here (own rows and rows not heard) / taken from a mate's evaluation.
         self.rows_evaluated = self.rows_reused = 0
         self._kept: OrderedDict[bytes, tuple[list[Decision], int]] = OrderedDict()
-        self._rows: OrderedDict[tuple[bytes, int, int, str, int],
-                                tuple[Snapshot, Spheres, PlanRow]] = OrderedDict()
-        self._parts: OrderedDict[tuple[bytes, int, int, str],
-                                 tuple[Snapshot, Spheres, hashlib.blake2b]] = OrderedDict()
+        self._inputs: OrderedDict[tuple[bytes, int, int, str], _Inputs] = OrderedDict()
 
-    def snapshot_part(self, planner: Planner, snap: Snapshot, obstacles: Spheres,
-                      strategy: Strategy) -> hashlib.blake2b:
-        """The digest of a snapshot and obstacles before the rows, hashed once per process
-        (every daemon of a process combines the same snapshot every tick, each with the rows
-        it heard); kept by identity as :meth:`rows` keeps rows."""
+    def _entry(self, planner: Planner, snap: Snapshot, obstacles: Spheres,
+               strategy: Strategy) -> _Inputs:
+        """What this process computed for ``snap`` and ``obstacles``, kept by the parameters
+        and by the identity of the two: the entry holds both, so their ids cannot be reused
+        while it is kept, and they are never written into, so the same objects are the same
+        inputs."""
         key = (planner.params_repr, id(snap), id(obstacles), strategy)
-        entry = self._parts.get(key)
+        entry = self._inputs.get(key)
         if entry is None:
-            entry = self._parts[key] = (snap, obstacles,
-                                        _snapshot_part(planner, snap, obstacles, strategy))
-            while len(self._parts) > self.keep:
-                self._parts.popitem(last=False)
-        return entry[2]
+            entry = self._inputs[key] = _Inputs(snap, obstacles)
+            while len(self._inputs) > 4 * self.keep:
+                self._inputs.popitem(last=False)
+        return entry
 
     def rows(self, planner: Planner, snap: Snapshot, rows: list[int], obstacles: Spheres,
              strategy: Strategy, also: list[int] | None = None) -> list[PlanRow]:
@@ -179,23 +187,25 @@ class Combinations:
         members: ~1.2 times one row), so the first to plan evaluates its mates' rows too
         (:func:`own_row`). And under load rows arrive while the daemons tick, so each combines
         another set of heard rows (another digest) and, without this, each evaluated the same
-        missing rows again. Kept by the parameters and by the identity of the snapshot and
-        obstacles: the entry holds both, so their ids cannot be reused while it is kept, and
-        they are never written into, so the same objects are the same inputs."""
-        def key(i: int) -> tuple[bytes, int, int, str, int]:
-            return planner.params_repr, id(snap), id(obstacles), strategy, i
-
-        todo = [i for i in rows if key(i) not in self._rows]
+        missing rows again."""
+        kept = self._entry(planner, snap, obstacles, strategy).rows
+        todo = [i for i in rows if i not in kept]
         self.rows_reused += len(rows) - len(todo)
         if todo:
-            todo += [i for i in also or () if i not in todo and key(i) not in self._rows]
+            todo += [i for i in also or () if i not in todo and i not in kept]
             self.rows_evaluated += len(todo)
-            for i, row in zip(todo, _rows(planner, snap, todo, obstacles, strategy)):
-                self._rows[key(i)] = (snap, obstacles, row)
-        result = [self._rows[key(i)][2] for i in rows]
-        while len(self._rows) > self.keep * 64:
-            self._rows.popitem(last=False)
-        return result
+            kept.update(zip(todo, _rows(planner, snap, todo, obstacles, strategy)))
+        return [kept[i] for i in rows]
+
+    def snapshot_part(self, planner: Planner, snap: Snapshot, obstacles: Spheres,
+                      strategy: Strategy) -> hashlib.blake2b:
+        """The digest of a snapshot and obstacles before the rows, hashed once per process
+        (every daemon of a process combines the same snapshot every tick, each with the rows
+        it heard)."""
+        entry = self._entry(planner, snap, obstacles, strategy)
+        if entry.part is None:
+            entry.part = _snapshot_part(planner, snap, obstacles, strategy)
+        return entry.part
 
     def get(self, key: bytes) -> tuple[list[Decision], int] | None:
         result = self._kept.get(key)

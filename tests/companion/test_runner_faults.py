@@ -73,7 +73,11 @@ def test_a_stopped_or_killed_runner_leaves_no_orphans_and_a_summary_with_the_rea
     summary = json.loads((out / "summary.json").read_text())
     live = json.loads((out / "live.json").read_text())
     assert not summary["all_arrived"]  # cut short: nobody arrived, and it says why
-    assert any("stopped by SIGTERM" in f for f in summary["faults"]), summary["faults"]
+    # After SIGKILL, mission control stops on the kernel's SIGTERM or on seeing its parent gone,
+    # whichever comes first (the kernel signals while the runner's threads still die).
+    whys = ["stopped by SIGTERM"] + (["stopped by the runner's death"] if sig == signal.SIGKILL
+                                     else [])
+    assert any(w in f for f in summary["faults"] for w in whys), summary["faults"]
     assert summary["faults"] == live["faults"]
     if sig == signal.SIGTERM:  # the runner cleaned up itself and recorded every exit code
         assert runner.returncode == 1

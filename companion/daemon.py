@@ -5,7 +5,7 @@ Phases: connect -> health -> take off -> offboard -> *positioning* (fly to ``sta
 :mod:`companion.fleetview`) -> *arrived* (hold the slot, still avoiding) or *landing*.
 
 Every tick (wall-clock slots, so all members tick in the same slot): newest own telemetry in,
-decision, acceleration setpoint out, own state and decision published. Safety rules:
+decision, trajectory setpoint out, own state and decision published. Safety rules:
 
 - no own telemetry for ``telemetry_timeout_s``: stop streaming setpoints (PX4's offboard-loss
   failsafe or Hold takes over), status ``failsafe``; resume when telemetry returns;
@@ -268,6 +268,19 @@ class Daemon:
             self.buslink.poll()
             await self._tick(slot)
 
+    def _trajectory(self, pos_now: np.ndarray, vel_now: np.ndarray,
+                    accel: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The setpoint for ``accel`` decided on the state now (fleet frame): position and
+        velocity of the planned motion half a period ahead, in the vehicle's local frame, and
+        ``accel`` as feed-forward. PX4 holds a setpoint until the next one; taken mid-period,
+        its position and velocity errors over the period average out, so on time the vehicle
+        flies ``accel``; late, it brakes towards the planned point instead of accelerating on."""
+        h_s = 0.5 * self.cfg.period_s
+        a = np.asarray(accel, dtype=float)
+        assert self.frame is not None  # a tick has own fleet state only once the frame is known
+        return (pos_now + vel_now * h_s + 0.5 * a * h_s * h_s - self.frame.offset_ned_m,
+                vel_now + a * h_s, a)
+
     def _stalled(self, late_s: float) -> None:
         event(log, "stalled", logging.ERROR, late_s=round(late_s, 3),
               why="this process did not run (frozen or starved); PX4 has likely "
@@ -312,7 +325,8 @@ class Daemon:
         compute_s = time.perf_counter() - compute_start
         self._last_accel = np.array(decision.accel_ned_mps2) if self.streaming else np.zeros(3)
         if self.streaming:
-            await self.link.set_acceleration(decision.accel_ned_mps2)
+            await self.link.set_setpoint(*self._trajectory(pos_now, vel_now,
+                                                           decision.accel_ned_mps2))
         sent = time.time()
         self._plan_ahead(slot_s)  # after the setpoint: not on the tick's latency path
         self._publish_state(t_meas, decision.accel_ned_mps2, decision.group, pos, vel)

@@ -27,7 +27,8 @@ from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkError
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
 from mavsdk.plugins.mavlink_direct import MavlinkMessage
-from mavsdk.asyncio.plugins.offboard import AccelerationNed, OffboardAsync
+from mavsdk.asyncio.plugins.offboard import (AccelerationNed, OffboardAsync, PositionNedYaw,
+                                             VelocityNedYaw)
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from .logs import RateLimited, event
@@ -287,10 +288,12 @@ class VehicleLink:
             await asyncio.sleep(0.1)
 
     async def start_offboard(self, attempts: int = 5, backoff_s: float = 0.5) -> None:
-        """First setpoint (hover), then offboard; retries with doubling backoff, then raises."""
+        """First setpoint (hold here: the newest own position, at rest), then offboard; retries
+        with doubling backoff, then raises."""
         for attempt in range(1, attempts + 1):
             try:
-                await self.offboard.set_acceleration_ned(AccelerationNed(0.0, 0.0, 0.0))
+                here = self.own.position_ned_m if self.own is not None else np.full(3, math.nan)
+                await self.set_setpoint(here, np.zeros(3), np.zeros(3))
                 await self.offboard.start()
                 event(log, "offboard_started", attempt=attempt)
                 return
@@ -301,15 +304,26 @@ class VehicleLink:
                 backoff_s *= 2.0
         raise LinkError(f"offboard refused {attempts} times")
 
-    async def set_acceleration(self, accel_ned_mps2: np.ndarray) -> None:
-        """Stream one setpoint. Called on the loop, not through MAVSDK's asyncio wrapper: the
-        wrapper hands every call to a thread of the default executor (a future, a thread wake
-        and a loop wake per setpoint, 20 a second per vehicle), yet this one returns at once
-        (MAVSDK queues one SET_POSITION_TARGET_LOCAL_NED and waits for no ack). The wrapper's
-        own plugin is used, not a second one: a second Offboard plugin would keep its own
-        setpoint and resend it. Raises ``OffboardError`` (a ``MavsdkError``) as the wrapper."""
-        a = accel_ned_mps2
-        self.offboard._plugin.set_acceleration_ned(  # noqa: SLF001  see above
+    async def set_setpoint(self, position_ned_m: np.ndarray, velocity_ned_mps: np.ndarray,
+                           accel_ned_mps2: np.ndarray) -> None:
+        """Stream one trajectory setpoint, in the vehicle's local NED: where it should be, how
+        fast, and the acceleration as feed-forward (yaw NaN: PX4 holds the heading, as with an
+        acceleration-only setpoint). Why not the acceleration alone: MAVSDK repeats the last
+        setpoint at 20 Hz, and PX4 flies an acceleration-only one with no speed limit, so a
+        starved companion's vehicle accelerated on (18 m/s at a ``v_max`` of 6 in overloaded
+        flights); a late trajectory setpoint is a point to brake to instead.
+
+        Called on the loop, not through MAVSDK's asyncio wrapper: the wrapper hands every call
+        to a thread of the default executor (a future, a thread wake and a loop wake per
+        setpoint, 20 a second per vehicle), yet this one returns at once (MAVSDK queues one
+        SET_POSITION_TARGET_LOCAL_NED and waits for no ack). The wrapper's own plugin is used,
+        not a second one: a second Offboard plugin would keep its own setpoint and resend it.
+        Raises ``OffboardError`` (a ``MavsdkError``) as the wrapper."""
+        p, v, a = (np.asarray(x, dtype=float) for x in (position_ned_m, velocity_ned_mps,
+                                                         accel_ned_mps2))
+        self.offboard._plugin.set_position_velocity_acceleration_ned(  # noqa: SLF001  see above
+            PositionNedYaw(float(p[0]), float(p[1]), float(p[2]), math.nan),
+            VelocityNedYaw(float(v[0]), float(v[1]), float(v[2]), math.nan),
             AccelerationNed(float(a[0]), float(a[1]), float(a[2])))
 
     async def stop_offboard(self) -> None:

@@ -23,14 +23,17 @@ EXAMPLE = Path(__file__).resolve().parents[2] / "config" / "fleet" / "example.to
 class FakeLink:
     def __init__(self) -> None:
         self.own: OwnState | None = None
-        self.sent: list[np.ndarray] = []
+        self.sent: list[np.ndarray] = []  # the accelerations
+        self.trajectory: list[tuple[np.ndarray, np.ndarray]] = []  # their positions, velocities
         self.stops = 0
         self.starts = 0
         self.mode = "OFFBOARD"
         self.armed = True
 
-    async def set_acceleration(self, accel_ned_mps2: np.ndarray) -> None:
+    async def set_setpoint(self, position_ned_m: np.ndarray, velocity_ned_mps: np.ndarray,
+                           accel_ned_mps2: np.ndarray) -> None:
         self.sent.append(np.array(accel_ned_mps2))
+        self.trajectory.append((np.array(position_ned_m), np.array(velocity_ned_mps)))
 
     async def stop_offboard(self) -> None:
         self.stops += 1
@@ -98,6 +101,46 @@ async def test_every_tick_streams_the_decision_and_publishes_state_and_decision(
     decision = next(p for _, p in bus.put_log if isinstance(p, DecisionMsg))
     np.testing.assert_allclose(decision.accel_ned_mps2, link.sent[0])
     assert decision.latency_s >= 0.0 and decision.compute_s > 0.0
+
+
+async def test_the_setpoint_is_the_planned_motion_half_a_period_ahead_in_the_local_frame(
+        monkeypatch) -> None:
+    d, link, _ = daemon()
+    d.frame = FrameMap(np.array([100.0, -20.0, 1.5]))  # fleet = local + offset
+    now = time.time()
+    monkeypatch.setattr("companion.daemon.time.time", lambda: now)
+    link.own = OwnState(now, np.array([3.0, 4.0, -10.0]), np.array([2.0, -1.0, 0.5]))
+    await d._tick()
+    (pos, vel), a, h = link.trajectory[0], link.sent[0], 0.5 * d.cfg.period_s
+    np.testing.assert_allclose(vel, [2.0, -1.0, 0.5] + a * h)
+    np.testing.assert_allclose(pos, [3.0 + 2.0 * h, 4.0 - h, -10.0 + 0.5 * h] + 0.5 * a * h * h)
+
+
+def test_a_setpoint_flown_too_long_brakes_where_an_acceleration_flies_on() -> None:
+    """An overloaded companion's vehicle flies its last setpoint for as long as it comes late
+    (MAVSDK repeats it). Against the emulator's PX4 controller, held 2 s: the trajectory
+    setpoint keeps the speed within what it planned and then brakes; the acceleration alone
+    (what was streamed before) ran away to well above ``v_max``."""
+    from sim.emulator.dynamics import Body, Controller, Limits, Setpoint, step
+    from sim.emulator.params import Params
+
+    d, _, _ = daemon()
+    pos, vel, a = np.array([0.0, 0.0, -10.0]), np.array([5.0, 0.0, 0.0]), np.array([0.0, 4.0, 0.0])
+    p_sp, v_sp, a_ff = d._trajectory(pos, vel, a)
+    limits, dt_s = Limits.from_params(Params()), 0.004
+
+    def held(sp: Setpoint) -> tuple[float, float]:
+        body, ctl = Body(list(pos), list(vel), [0.0, 0.0, 0.0], on_ground=False, ground_d_m=0.0), Controller()
+        speeds = []
+        for _ in range(int(2.0 / dt_s)):
+            step(body, ctl, sp, limits, dt_s)
+            speeds.append(float(np.linalg.norm(body.vel_ned_mps)))
+        return max(speeds), speeds[-1]
+
+    top, last = held(Setpoint(tuple(p_sp), tuple(v_sp), tuple(a_ff)))
+    assert top <= np.linalg.norm(v_sp) + 0.5 and last < 1.0, (top, last)
+    top_acc, _ = held(Setpoint(acc_ned_mps2=tuple(a_ff)))
+    assert top_acc > 8.0, top_acc  # 9.2 m/s: 5 m/s plus 2 s of 4 m/s^2 across
 
 
 async def test_no_feasible_acceleration_flies_the_least_bad_one_flagged() -> None:
@@ -182,14 +225,15 @@ async def test_a_process_frozen_in_the_middle_of_a_tick_says_it_stalled(caplog,
     clock = [time.time()]
     monkeypatch.setattr("companion.daemon.time.time", lambda: clock[0])
 
-    async def frozen(accel_ned_mps2: np.ndarray) -> None:  # the process stops for 3 s here
+    async def frozen(position_ned_m: np.ndarray, velocity_ned_mps: np.ndarray,
+                     accel_ned_mps2: np.ndarray) -> None:  # the process stops for 3 s here
         link.sent.append(np.array(accel_ned_mps2))
         clock[0] += 3.0
 
     with caplog.at_level("ERROR"):
         await d._tick()
         assert not [r for r in caplog.records if r.getMessage() == "stalled"]  # a normal tick
-        link.set_acceleration = frozen  # type: ignore[method-assign]
+        link.set_setpoint = frozen  # type: ignore[method-assign]
         link.own = OwnState(clock[0], link.own.position_ned_m, link.own.velocity_ned_mps)
         await d._tick()
     assert [r.getMessage() for r in caplog.records] == ["stalled"]

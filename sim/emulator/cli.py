@@ -77,7 +77,9 @@ def build_arg_parser(parser: argparse.ArgumentParser) -> None:
                         help="run only vehicle I of the N (its sysid, ports, start and seed as "
                              "in the whole fleet; repeatable): one PX4 per host")
     parser.add_argument("--scenario", help="scenario TOML file: vehicle i stands below its start; its seed and "
-                        "[environment] (wind, gusts, noise) apply unless overridden below")
+                        "[environment] (wind, gusts, noise) apply unless overridden below, and PX4's speed "
+                        "limits (MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP/DN) are raised to its v_max "
+                        "within their ranges unless --param sets them")
     parser.add_argument("--home", type=_home, default=h,
                         help=f"world origin LAT,LON,ALT (default PX4 SITL home {h.lat_deg},{h.lon_deg},{h.alt_m})")
     parser.add_argument("--api-bind-base", type=int, default=d.api_bind, help="API link bind port base (14580)")
@@ -216,7 +218,8 @@ def main_from_args(args: argparse.Namespace) -> int:
         seed = args.seed if args.seed is not None else (setup.seed if setup else 0)
         ports = PortBases(args.api_bind_base, args.api_remote_base, None if args.no_gcs else args.gcs_bind_base,
                           args.gcs_remote_port)
-        fleet = Fleet(count, ports, starts, home=args.home, params=_params(args.param), wind=wind, noise=noise,
+        params = {**(setup.params if setup else {}), **_params(args.param)}  # --param wins
+        fleet = Fleet(count, ports, starts, home=args.home, params=params, wind=wind, noise=noise,
                       seed=seed, only=args.vehicle)
         for spec in args.fault:
             _check_fault(spec, _instances(fleet), "--fault")

@@ -38,9 +38,10 @@ class EmulatedFleet(Service):
 
     count: vehicles (default: the scenario's, else 1). scenario: a scenario TOML file; vehicle
     i stands on the ground below its start, in the scenario's shared NED frame, and the
-    scenario's seed and ``[environment]`` (wind, gusts, noise) apply; without one, vehicle i
+    scenario's seed, ``[environment]`` (wind, gusts, noise) and PX4 speed limits for its
+    ``v_max`` (:func:`sim.emulator.scenario.speed_limits`) apply; without one, vehicle i
     stands 3 m north of vehicle i-1, as PX4's multi-vehicle SITL spawns them. params: PX4
-    parameters for every vehicle (``{"COM_OBL_RC_ACT": 5}``). wind, noise, seed: override
+    parameters for every vehicle (``{"COM_OBL_RC_ACT": 5}``; they win over the scenario's). wind, noise, seed: override
     the scenario's. gcs: also open each vehicle's GCS link (to ``fleet[i].gcs_port``).
     log_dir: where the emulator's log goes (default: a temp dir).
     """
@@ -67,7 +68,7 @@ class EmulatedFleet(Service):
         self.count = count
         self._settings = {
             "count": count, "starts_ned_m": None if starts is None else starts[:count],
-            "params": dict(params or {}),
+            "params": {**(setup.params if setup is not None else {}), **dict(params or {})},
             "wind": None if wind is None else asdict(wind),
             "noise": None if noise is None else asdict(noise),
             "seed": seed or 0, "home": None if home is None else [home.lat_deg, home.lon_deg, home.alt_m],

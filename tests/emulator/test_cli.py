@@ -13,7 +13,7 @@ import pytest
 
 from sim.emulator.cli import build_arg_parser
 from companion.scenario import ScenarioError
-from sim.emulator.scenario import load_setup
+from sim.emulator.scenario import load_setup, speed_limits
 
 from sim.ports import free_udp_block
 
@@ -30,6 +30,20 @@ def test_scenario_places_instance_i_below_the_start_of_vehicle_i(tmp_path: Path)
     bad.write_text("name = 'x'\n")
     with pytest.raises(ScenarioError, match="bad.toml"):
         load_setup(bad)
+
+
+def test_a_scenario_raises_px4s_speed_limits_to_its_v_max_within_their_ranges(
+        tmp_path: Path) -> None:
+    """The companion's trajectory setpoints go through PX4's velocity limits: a scenario's
+    v_max above them is set up as one sets up SITL for it, never lowering a limit."""
+    assert speed_limits(2.0) == {"MPC_Z_VEL_MAX_DN": 2.0}  # 12 across and 3 up already allow it
+    assert speed_limits(8.0) == {"MPC_Z_VEL_MAX_UP": 8.0, "MPC_Z_VEL_MAX_DN": 4.0}
+    assert speed_limits(20.0) == {"MPC_XY_VEL_MAX": 20.0, "MPC_Z_VEL_MAX_UP": 8.0,
+                                  "MPC_Z_VEL_MAX_DN": 4.0}
+    toml = tmp_path / "s.toml"
+    toml.write_text('[scenario]\nname = "t"\nduration_s = 1.0\n[limits]\nv_max = 15.0\n'
+                    '[[vehicles]]\nid = 0\nstart = [0.0, 0.0, -20.0]\ntarget = [9.0, 0.0, -20.0]\n')
+    assert load_setup(toml).params["MPC_XY_VEL_MAX"] == 15.0
 
 
 def test_arguments_default_to_px4_sitl_layout() -> None:

@@ -57,6 +57,17 @@ MAX_GO_AHEAD_S = 60.0
 BASIS_TOLD_EVERY_S = 1.0
 
 
+def speed_limit_advice(limit_mps: float | None, v_max_mps: float) -> str | None:
+    """What to tell the user when PX4's MPC_XY_VEL_MAX (None: unread) is below ``v_max``:
+    PX4 caps the velocity of the trajectory setpoints there, so the vehicle flies slower than
+    the planner assumes. Advice only: flying slower is no reason not to fly."""
+    if limit_mps is None or limit_mps >= v_max_mps:
+        return None
+    return (f"PX4 caps the setpoints' speed across at {limit_mps:g} m/s, below v_max "
+            f"{v_max_mps:g}: the vehicle flies slower than planned; set MPC_XY_VEL_MAX >= "
+            f"{v_max_mps:g} on the vehicle (PX4 allows up to 20)")
+
+
 class Daemon:
     def __init__(self, config: CompanionConfig, combinations: Combinations | None = None,
                  views: dict[bytes, FleetView] | None = None) -> None:
@@ -218,6 +229,10 @@ class Daemon:
         self.frame = await self.link.frame_map(cfg.fleet.origin, timeout_s)
         event(log, "frame", offset_ned_m=self.frame.offset_ned_m.round(3).tolist(),
               why="vehicle local frame -> fleet frame from one global/local fix")
+        limit_mps = await self.link.horizontal_speed_limit()
+        if (why := speed_limit_advice(limit_mps, cfg.limits.v_max)) is not None:
+            event(log, "px4_speed_limit", logging.WARNING, mpc_xy_vel_max=limit_mps,
+                  v_max=cfg.limits.v_max, why=why)
         await self.link.quiet_streams()
         self._set_phase("takeoff", f"climbing to {cfg.mission.takeoff_alt_m} m")
         await self.link.take_off(cfg.mission.takeoff_alt_m, timeout_s)

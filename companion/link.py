@@ -26,6 +26,7 @@ from mavsdk import LogLevel, log_subscribe
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkError
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.plugins.mavlink_direct import MavlinkMessage
 from mavsdk.asyncio.plugins.offboard import (AccelerationNed, OffboardAsync, PositionNedYaw,
                                              VelocityNedYaw)
@@ -142,6 +143,7 @@ class VehicleLink:
         self.dropped = RateLimited(log, "telemetry_sample_dropped")
         self.action = ActionAsync(system)
         self.offboard = OffboardAsync(system)
+        self.param = ParamAsync(system)
         self.own: OwnState | None = None
         self.armed = False
         #: None until the first in-air report: a restarted daemon must not take off again.
@@ -247,6 +249,18 @@ class VehicleLink:
             raise LinkError("no global position")
         return FrameMap.from_fixes(origin, fix.latitude_deg, fix.longitude_deg,
                                    fix.absolute_altitude_m, local)
+
+    async def horizontal_speed_limit(self) -> float | None:
+        """PX4's MPC_XY_VEL_MAX (m/s), which caps the velocity of trajectory setpoints; None
+        when PX4 does not say (the check it serves is advice, never a reason not to fly)."""
+        try:
+            value = float(await asyncio.wait_for(self.param.get_param_float("MPC_XY_VEL_MAX"),
+                                                 3.0))
+        except (MavsdkError, asyncio.TimeoutError) as exc:
+            event(log, "param_unread", logging.WARNING, param="MPC_XY_VEL_MAX",
+                  why=str(exc) or "timeout")
+            return None
+        return value if math.isfinite(value) else None
 
     async def quiet_streams(self, quiet: bool = True) -> None:
         """Ask PX4 to stop (``quiet``; else to restore at their default rates) the onboard

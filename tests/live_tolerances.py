@@ -11,10 +11,9 @@ from sim.offline import run_offline
 
 
 def assert_like_offline(live: dict[str, Any], scenario: Scenario) -> None:
-    """Measured live vs offline: arrival 0.5-0.6 s later, paths 5 % longer (the emulated PX4
-    follows acceleration with a lag and drag, and the live run starts from a hover near, not
-    at, the start), clearance within 0.03 m, separation 6.1-6.8 m vs 9.7 m (lag bends the live
-    cross more)."""
+    """Measured live vs offline: arrival 0.2-0.5 s later, paths 5-6 % longer (the emulated PX4
+    follows setpoints with a lag and against drag, and the live run starts from a hover near,
+    not at, the start), clearance within 0.02 m, separation 8.2-9.4 m vs 9.7 m."""
     offline = summarize(run_offline(scenario).track, scenario.name, scenario.limits.d_safe_m,
                         scenario.scenario.arrival_radius_m)
     for vid, off in offline["vehicles"].items():

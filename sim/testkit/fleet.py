@@ -41,8 +41,9 @@ class EmulatedFleet(Service):
     scenario's seed, ``[environment]`` (wind, gusts, noise) and PX4 speed limits for its
     ``v_max`` (:func:`sim.emulator.scenario.speed_limits`) apply; without one, vehicle i
     stands 3 m north of vehicle i-1, as PX4's multi-vehicle SITL spawns them. params: PX4
-    parameters for every vehicle (``{"COM_OBL_RC_ACT": 5}``; they win over the scenario's). wind, noise, seed: override
-    the scenario's. gcs: also open each vehicle's GCS link (to ``fleet[i].gcs_port``).
+    parameters for every vehicle (``{"COM_OBL_RC_ACT": 5}``; they win over the scenario's).
+    wind, noise, seed: override the scenario's. gcs: also open each vehicle's GCS link (to
+    ``fleet[i].gcs_port``).
     log_dir: where the emulator's log goes (default: a temp dir).
     """
 

@@ -383,7 +383,7 @@ class Planner:
     def __init__(self, params: AvoidanceParams) -> None:
         # Imported here, not with this module: numba takes ~0.2 s to import, which every process
         # that never plans (router, mission control, monitor, --help) need not pay.
-        from . import kernels
+        from .. import kernels
         #: Seconds this process took to compile or load the kernels (before any decision).
         self.kernels_ready_s = kernels.warm_up()
         self._kernels = kernels

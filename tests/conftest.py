@@ -13,3 +13,39 @@ def pytest_sessionstart(session: object) -> None:
     from companion import kernels
 
     kernels.warm_up()
+
+
+# ---- real PX4 SITL (sim.px4sitl) ---------------------------------------------------------------
+import os  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import pytest  # noqa: E402
+
+#: Where a checkout next to ``../shared`` finds PX4 SITL when $PX4_SITL_DIR is not set.
+DEFAULT_PX4_SITL_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "px4-sitl"
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line("markers", "px4: needs real PX4 SITL (the px4_sitl_dir fixture; "
+                                       "skipped with the reason when it is absent)")
+
+
+@pytest.fixture(scope="session")
+def px4_sitl_dir() -> Path:
+    """The PX4 SITL folder for tests that fly real PX4: ``$PX4_SITL_DIR``, else
+    ``../shared/px4-sitl`` next to the repository. Absent: the test is skipped, saying so and
+    how to get PX4. ``$PX4_SITL_DIR`` set to something that is not PX4 SITL fails the test
+    (a CI that asks for PX4 must not pass without it)."""
+    from sim.px4sitl import HOW_TO_GET_PX4, PX4_SITL_ENV, Px4SitlError, find_px4_sitl
+
+    env = os.environ.get(PX4_SITL_ENV)
+    if env:
+        try:
+            return find_px4_sitl(env)
+        except Px4SitlError as exc:
+            pytest.fail(f"${PX4_SITL_ENV}={env}: {exc}")
+    try:
+        return find_px4_sitl(DEFAULT_PX4_SITL_DIR)
+    except Px4SitlError:
+        pytest.skip(f"real PX4 SITL absent: ${PX4_SITL_ENV} is not set and "
+                    f"{DEFAULT_PX4_SITL_DIR} is not a PX4 SITL folder. {HOW_TO_GET_PX4}")

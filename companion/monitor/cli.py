@@ -131,7 +131,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--wait-s", type=float, default=1.0,
                         help="with --once: listen this long before the snapshot (default 1)")
     parser.add_argument("--record", metavar="FILE.mcap", help="record the bus into an MCAP file")
-    parser.add_argument("--web", metavar="HOST:PORT", help="also serve the live page here")
+    parser.add_argument("--web", metavar="[HOST:]PORT",
+                        help="also serve the live page here (a bare PORT: loopback only; any "
+                             "other address warns and serves only with the printed token)")
     parser.add_argument("--no-table", action="store_true",
                         help="no terminal table (e.g. only --web or --record)")
     parser.add_argument("--refresh-hz", type=float, default=4.0, help="view refresh rate (default 4)")
@@ -252,6 +254,11 @@ async def _monitor(args: argparse.Namespace, fleet: str | None, settings: ZenohS
         loop.add_signal_handler(sig, stop.set)
     console = Console()
     if web is not None:
+        if not web.loopback:
+            print(f"monitor: warning: --web {args.web} serves the fleet's live positions beyond "
+                  "this machine; only requests with the token below are served (plain HTTP: "
+                  "anyone who can read the network's traffic can read the token; prefer "
+                  "loopback and an SSH tunnel)", file=sys.stderr, flush=True)
         print(f"monitor page: {web.url}", file=sys.stderr, flush=True)
     try:
         if args.once:

@@ -22,10 +22,11 @@ def companion(*args: str) -> subprocess.CompletedProcess[str]:
                           text=True, timeout=20)
 
 
-def test_a_bare_port_for_web_is_refused_before_anything_opens():
-    proc = companion("monitor", "--insecure", "--fleet", "x", "--connect", "tcp/127.0.0.1:9", "--web", "8080")
+def test_a_bad_web_address_is_refused_before_anything_opens():
+    proc = companion("monitor", "--insecure", "--fleet", "x", "--connect", "tcp/127.0.0.1:9", "--web", "host:http")
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
-    assert "--web expects HOST:PORT (e.g. 127.0.0.1:8080), got '8080'" in proc.stderr
+    assert "--web expects PORT (loopback) or HOST:PORT (e.g. 127.0.0.1:8080), got 'host:http'" \
+        in proc.stderr
 
 
 def test_a_taken_web_port_closes_everything_and_leaves_no_recording(tmp_path: Path):

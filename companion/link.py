@@ -98,30 +98,105 @@ class FrameMap:
         return cls(fleet - local_ned_m)
 
 
-class BootClock:
-    """PX4's boot time -> the fleet's wall clock.
+#: A sample whose receipt time advanced less than this share of its boot time since the
+#: previous one arrived in a burst (a drained backlog): it is mapped, never fitted.
+BURST_RATIO = 0.5
 
-    The offset is the smallest ``receipt - boot time`` seen: the sample that travelled fastest
-    (a queued backlog only ever has larger ones, so it cannot pull the offset). It may rise by
-    ``drift_per_s`` per second of vehicle time, so the two clocks' drift (ppm) is followed. A
-    boot time that jumps back (PX4 rebooted) starts over.
+
+class BootClock:
+    """PX4's boot time -> the fleet's wall clock, with the vehicle clock's rate as well as its
+    offset.
+
+    Each sample gives ``delay = receipt - boot``, which is the link delay plus the clocks'
+    offset. The offset is not constant: PX4 SITL stamps ``time_boot_ms`` in lockstep
+    simulation time, which runs a few per cent slower than the wall clock on a busy machine
+    (and a real board drifts by ppm), so the delay grows or shrinks along a line. The line is
+    the one under the delays that travelled fastest: the fastest delay of each ``bin_s`` of boot
+    time, over the last ``window_s``, and the lower convex hull of those minima; the slope is
+    the hull edge over the window's middle time (the line under all points that is closest to
+    them, as in Moon, Skelly and Towsley's skew estimation). A sample faster than the line
+    lowers it at once. A queued backlog (a frozen companion, a stalled host) arrives as a burst,
+    samples whose receipt times advance far less than their boot times: it is mapped through
+    the line but never fits it, so it can neither tilt the line nor pass for fresh. The rate is bounded by ``max_skew`` (a simulation at 0.8-1.2x).
+    A boot time that jumps back (PX4 rebooted) starts over.
     """
 
-    def __init__(self, drift_per_s: float = 1e-4) -> None:
-        self.drift_per_s = drift_per_s
-        self.offset_s: float | None = None
+    def __init__(self, window_s: float = 30.0, bin_s: float = 1.0, max_skew: float = 0.2) -> None:
+        self.window_s = window_s
+        self.bin_s = bin_s
+        self.max_skew = max_skew
+        self._reset()
+
+    def _reset(self) -> None:
+        #: Closed bins: (boot time of the fastest sample, its delay), oldest first.
+        self._bins: list[tuple[float, float]] = []
+        self._bin_index: int | None = None
+        self._bin_min: tuple[float, float] = (0.0, math.inf)
         self._last_boot_s = -math.inf
+        self._last_sample: tuple[float, float] | None = None  # (boot, receipt) of the previous
+        #: The line ``delay = intercept_s + skew * boot``.
+        self.skew = 0.0
+        self.intercept_s: float | None = None
+
+    @property
+    def rate(self) -> float:
+        """Vehicle seconds per wall second (1.0 for a clock that keeps time)."""
+        return 1.0 / (1.0 + self.skew)
 
     def to_wall(self, boot_s: float, receipt_s: float) -> float:
-        delta = receipt_s - boot_s
-        if self.offset_s is None or boot_s < self._last_boot_s - 1.0:
-            self.offset_s = delta
-            self._last_boot_s = boot_s
+        """The wall-clock time at which a sample stamped ``boot_s`` was measured."""
+        if boot_s < self._last_boot_s - 1.0:
+            self._reset()
+        self._last_boot_s = max(self._last_boot_s, boot_s)
+        delay_s = receipt_s - boot_s
+        previous, self._last_sample = self._last_sample, (boot_s, receipt_s)
+        if previous is None or receipt_s - previous[1] >= BURST_RATIO * (boot_s - previous[0]):
+            self._bin_sample(boot_s, delay_s)
+        if self.intercept_s is None or delay_s < self.intercept_s + self.skew * boot_s:
+            self.intercept_s = delay_s - self.skew * boot_s
+        return boot_s + self.intercept_s + self.skew * boot_s
+
+    def _bin_sample(self, boot_s: float, delay_s: float) -> None:
+        index = math.floor(boot_s / self.bin_s)
+        if self._bin_index is None:
+            self._bin_index = index
+        elif index > self._bin_index:
+            self._close_bin()
+            self._bin_index = index
+        if delay_s < self._bin_min[1]:
+            self._bin_min = (boot_s, delay_s)
+
+    def _close_bin(self) -> None:
+        if math.isfinite(self._bin_min[1]):
+            self._bins.append(self._bin_min)
+        self._bin_min = (0.0, math.inf)
+        newest_s = self._bins[-1][0] if self._bins else 0.0
+        while self._bins and self._bins[0][0] < newest_s - self.window_s:
+            self._bins.pop(0)
+        self._fit()
+
+    def _fit(self) -> None:
+        points = self._bins
+        if len(points) < 2:
+            return
+        hull: list[tuple[float, float]] = []  # lower hull, monotone chain (boot times rise)
+        for p in points:
+            while len(hull) >= 2 and _cross(hull[-2], hull[-1], p) <= 0.0:
+                hull.pop()
+            hull.append(p)
+        middle_s = 0.5 * (points[0][0] + points[-1][0])
+        for (b0, d0), (b1, d1) in zip(hull, hull[1:]):
+            if b1 >= middle_s and b1 > b0:
+                skew = (d1 - d0) / (b1 - b0)
+                break
         else:
-            elapsed_s = max(0.0, boot_s - self._last_boot_s)
-            self.offset_s = min(self.offset_s + self.drift_per_s * elapsed_s, delta)
-            self._last_boot_s = max(self._last_boot_s, boot_s)
-        return boot_s + self.offset_s
+            return
+        self.skew = min(self.max_skew, max(-self.max_skew, skew))
+        self.intercept_s = min(d - self.skew * b for b, d in points)
+
+
+def _cross(o: tuple[float, float], a: tuple[float, float], b: tuple[float, float]) -> float:
+    return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
 
 
 @dataclass(frozen=True)

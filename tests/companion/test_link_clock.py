@@ -7,6 +7,7 @@ import json
 import logging
 
 import numpy as np
+import pytest
 
 from companion.link import BootClock, VehicleLink
 from companion.logs import RateLimited
@@ -24,13 +25,47 @@ def _sample(boot_ms: int, north: float) -> str:
                        "vx": 8.0, "vy": 0.0, "vz": 0.0})
 
 
-def test_boot_clock_keeps_the_fastest_delay_and_follows_drift_slowly() -> None:
-    clock = BootClock(drift_per_s=1e-4)
+def test_boot_clock_keeps_the_fastest_delay_and_starts_over_on_reboot() -> None:
+    clock = BootClock()
     assert clock.to_wall(10.0, 1000.002) == 1000.002
-    assert clock.to_wall(10.1, 1000.101) == 1000.101  # faster sample: offset lowered
-    # A 3.3 s late one is not trusted: the offset only rises by the drift allowance (1e-4 * 0.1 s).
-    assert abs(clock.to_wall(10.2, 1003.5) - (1000.201 + 1e-5)) < 1e-9
+    assert clock.to_wall(10.1, 1000.101) == 1000.101  # faster sample: the line lowered
+    # A 3.3 s late one does not pull the line: stamped at its measurement time.
+    assert abs(clock.to_wall(10.2, 1003.5) - 1000.201) < 1e-9
     assert clock.to_wall(0.5, 2000.0) == 2000.0  # boot time went back: PX4 rebooted, start over
+
+
+def _fly_clock(rate: float, duration_s: float, seed: int = 1,
+               freeze: tuple[float, float] | None = None) -> np.ndarray:
+    """30 Hz samples of a vehicle clock running at ``rate`` x the wall clock, with loopback-like
+    delays (1 ms + exponential 3 ms, 2 % of them 200 ms late) and, optionally, the companion
+    frozen from ``freeze[0]`` for ``freeze[1]`` s (the backlog then arrives in a burst).
+    Rows: wall time since start, error of the mapped measurement time (s)."""
+    rng = np.random.default_rng(seed)
+    clock, rows, wall0 = BootClock(), [], 1000.0
+    for k in range(int(duration_s * 30)):
+        wall_s = k / 30
+        delay_s = 0.001 + rng.exponential(0.003) + (0.2 if rng.random() < 0.02 else 0.0)
+        receipt_s = wall_s + delay_s
+        if freeze is not None and freeze[0] <= receipt_s < freeze[0] + freeze[1]:
+            receipt_s = freeze[0] + freeze[1] + 1e-4 * (k % 100)
+        mapped_s = clock.to_wall(7.0 + wall_s * rate, wall0 + receipt_s)
+        rows.append((wall_s, mapped_s - (wall0 + wall_s)))
+    return np.array(rows)
+
+
+@pytest.mark.parametrize("rate", [0.9, 0.97, 1.0, 1.0 + 50e-6, 1.1])
+def test_the_clock_rate_is_estimated_so_measurement_times_stay_true(rate: float) -> None:
+    """PX4 SITL's lockstep time ran 0.97-0.99 x the wall clock here; a board drifts by ppm. With
+    the offset alone the stamps fell 30 ms behind per second and passed the telemetry timeout
+    (0.5 s) after ~17 s: the vehicle looked lost at offboard start."""
+    err = _fly_clock(rate, 60.0)
+    assert np.abs(err[:, 1]).max() < 0.25  # from the first sample on: under the timeout
+    assert np.abs(err[err[:, 0] > 5.0, 1]).max() < 0.015
+
+
+def test_a_backlog_does_not_tilt_the_estimated_rate() -> None:
+    err = _fly_clock(0.97, 40.0, freeze=(20.0, 3.0))
+    assert np.abs(err[err[:, 0] > 5.0, 1]).max() < 0.015
 
 
 def test_a_backlog_after_a_freeze_is_stamped_old_and_never_replaces_newer_data() -> None:

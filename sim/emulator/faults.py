@@ -38,6 +38,7 @@ class FaultTarget(Protocol):
     def apply_wind(self, config: WindConfig) -> None: ...
     def apply_param(self, name: str, value: float) -> None: ...
     def apply_reboot(self) -> bool: ...
+    def apply_clock_rate(self, rate: float) -> None: ...
 
 
 def _finite(name: str, value: float, low: float, high: float) -> float:
@@ -103,6 +104,13 @@ class Faults:
         if reason:
             raise ValueError(reason)
         self._pending.put(lambda: self._target.apply_param(name, float(value)))
+
+    def clock_rate(self, rate: float) -> None:
+        """From now on the vehicle's boot clock (time_boot_ms, time_usec, TIMESYNC) runs at
+        ``rate`` times the wall clock, as PX4 SITL's lockstep simulation time does on a busy
+        machine (0.97 measured here) or a drifting oscillator; the physics stays on the wall."""
+        rate = _finite("rate", rate, 0.5, 2.0)
+        self._pending.put(lambda: self._target.apply_clock_rate(rate))
 
     def reboot(self) -> None:
         """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN(1) as PX4 handles it: ignored while armed (PX4

@@ -78,6 +78,7 @@ class VehicleView(Protocol):
     def arming_check(self) -> str | None: ...
     def position_valid(self) -> bool: ...
     def global_position(self) -> tuple[float, float, float]: ...
+    def reported_boot_s(self) -> float: ...
     def home_global(self) -> tuple[float, float, float]: ...
     def relative_alt_m(self) -> float: ...
     def reported_pos_ned_m(self) -> list[float]: ...
@@ -174,10 +175,10 @@ class Telemetry:
 
     # ---- helpers -----------------------------------------------------------
     def _ms(self) -> int:
-        return int(self.v.time_s * 1000) & 0xFFFFFFFF
+        return int(self.v.reported_boot_s() * 1000) & 0xFFFFFFFF
 
     def _us(self) -> int:
-        return int(self.v.time_s * 1e6)
+        return int(self.v.reported_boot_s() * 1e6)
 
     def _attitude(self) -> tuple[float, float, float]:
         b = self.v.body
@@ -218,7 +219,7 @@ class Telemetry:
         return M.MAVLink_system_time_message(int(time.time() * 1e6), self._ms())
 
     def timesync_request(self) -> Message:
-        return M.MAVLink_timesync_message(0, int(self.v.time_s * 1e9))
+        return M.MAVLink_timesync_message(0, int(self.v.reported_boot_s() * 1e9))
 
     def gps_raw_int(self) -> Message:
         v = self.v

@@ -97,6 +97,11 @@ class Vehicle:
         self._clock = clock
         self._boot_s = 0.0  # clock() at the last boot: time_s is the time since boot
         self.time_s = clock()
+        #: The boot clock's rate against the wall clock (``clock_rate`` fault): PX4 SITL's
+        #: lockstep simulation time runs slower than the wall when the machine is busy, a real
+        #: board's oscillator drifts by ppm. The anchor keeps the reported time continuous.
+        self.boot_clock_rate = 1.0
+        self._rate_anchor_s = (0.0, 0.0)  # (time_s, reported boot time) when the rate was set
         overrides = {"MAV_SYS_ID": float(self.sysid), **config.params}
         self.params = Params(overrides)
         self.limits = Limits.from_params(self.params)
@@ -471,6 +476,16 @@ class Vehicle:
             for link in self.links:  # PX4 sends changed parameters to its ground stations
                 link.send(telemetry.param_value(self.params, name))
 
+    def apply_clock_rate(self, rate: float) -> None:
+        self._rate_anchor_s = (self.time_s, self.reported_boot_s())
+        self.boot_clock_rate = rate
+
+    def reported_boot_s(self) -> float:
+        """The boot time the vehicle stamps its messages with (time_boot_ms, time_usec,
+        TIMESYNC): ``time_s`` at the boot clock's rate."""
+        since_s, reported_s = self._rate_anchor_s
+        return reported_s + (self.time_s - since_s) * self.boot_clock_rate
+
     def apply_reboot(self) -> bool:
         """Commander's PREFLIGHT_REBOOT_SHUTDOWN(1): only disarmed, 400 ms after the ACK."""
         if self.armed:
@@ -485,6 +500,7 @@ class Vehicle:
             link.reset()
         self._boot_s = self._clock() + REBOOT_SILENCE_S
         self.time_s = self._clock() - self._boot_s
+        self._rate_anchor_s = (self.time_s, self.time_s)
         self.boots += 1
         self._reset_state()
 

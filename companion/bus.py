@@ -20,9 +20,9 @@ import msgspec
 import zenoh
 
 from . import security
-from .config import CompanionConfig, ZenohSettings
+from .config import CompanionConfig, ZenohSettings, listen_warnings
 from .keys import Keys
-from .logs import RateLimited
+from .logs import RateLimited, event
 from .schema import BadPayload, Payload, decode, encode
 
 __all__ = ["MAX_PENDING", "Bus", "Keys", "LoopBridge", "acl_members", "key_and_bytes", "listen_key",
@@ -46,6 +46,8 @@ def zenoh_config(settings: ZenohSettings, mode: str | None = None, fleet: str = 
     config.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast_scouting))
     config.insert_json5("connect/endpoints", json.dumps(settings.connect))
     config.insert_json5("listen/endpoints", json.dumps(settings.listen))
+    for why in listen_warnings(settings):
+        event(log, "listen_not_loopback", logging.WARNING, fleet=fleet, why=why)
     security.apply(config, settings, fleet, members)
     return config
 

@@ -15,24 +15,26 @@ import asyncio
 import sys
 
 from . import package_version
-from .config import ConfigError, Mission, load_config, read_fleet_file
+from .config import ConfigError, Mission, listen_warnings, load_config, read_fleet_file
 from .logs import event, setup
 from . import pki_cli
 from .monitor import cli as monitor_cli
 
 
-def _load(args: argparse.Namespace, vehicle: int) -> int:
-    load_config(args.config, vehicle)
-    return 0
-
-
 def _check(args: argparse.Namespace) -> int:
-    if args.vehicle is not None:
-        return _load(args, args.vehicle)
-    fleet = read_fleet_file(args.config)
-    for entry in fleet.vehicles:
-        _load(args, entry.id)
-    print(f"{args.config}: ok ({len(fleet.vehicles)} vehicles)")
+    """Exit 2 on the first problem; 0 otherwise, with a warning on stderr for each setting that
+    flies but exposes more than it may need to (a non-loopback listen on a secured bus)."""
+    ids = [args.vehicle] if args.vehicle is not None \
+        else [entry.id for entry in read_fleet_file(args.config).vehicles]
+    told: set[str] = set()
+    for vehicle in ids:
+        for warning in listen_warnings(load_config(args.config, vehicle).zenoh):
+            if warning not in told:
+                told.add(warning)
+                print(f"companion: warning: {args.config} (vehicle {vehicle}): {warning}",
+                      file=sys.stderr)
+    if args.vehicle is None:
+        print(f"{args.config}: ok ({len(ids)} vehicles" + (f", {len(told)} warnings)" if told else ")"))
     return 0
 
 

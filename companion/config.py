@@ -9,6 +9,8 @@ key path, e.g. ``fleet.toml (vehicle 2): Expected `float`, got `str` - at `$.mis
 
 from __future__ import annotations
 
+import ipaddress
+import re
 from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar
@@ -16,7 +18,7 @@ from typing import Annotated, Any, Literal, TypeVar
 import msgspec
 
 from .catalog import not_found, resolve
-from .scenario import KeyChunk, Limits, Triple, bound_hint, bounded
+from .scenario import KeyChunk, Limits, Triple, altitude_problems, bound_hint, bounded
 from .structs import Strict as _Strict  # the one strict base of every schema
 
 #: PX4 SITL's API link of instance i sends to this port + i.
@@ -163,7 +165,7 @@ def read_fleet_file(path: str | Path) -> FleetFile:
     :mod:`companion.catalog`); ConfigError saying what is wrong."""
     path = resolve(path, "fleet")
     try:
-        return msgspec.toml.decode(path.read_bytes(), type=FleetFile)
+        fleet = msgspec.toml.decode(path.read_bytes(), type=FleetFile)
     except FileNotFoundError as exc:
         raise ConfigError(not_found(path, "fleet")) from exc
     except IsADirectoryError as exc:
@@ -172,6 +174,10 @@ def read_fleet_file(path: str | Path) -> FleetFile:
         raise ConfigError(f"{path}: cannot read it ({exc.strerror})") from exc
     except (msgspec.ValidationError, msgspec.DecodeError) as exc:
         raise ConfigError(f"{path}: {exc}{_hint(exc)}") from exc
+    if not fleet.vehicles:
+        raise ConfigError(f"{path}: a fleet needs at least one [[vehicles]] entry (id, target), "
+                          f"got none - at `$.vehicles`")
+    return fleet
 
 
 def load_config(path: str | Path, vehicle_id: int) -> CompanionConfig:
@@ -269,8 +275,10 @@ def check(c: CompanionConfig) -> list[str]:
     if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
         problems.append(f"latitude must be in [-90, 90] and longitude in [-180, 180], got "
                         f"{lat}, {lon} - at `$.fleet.origin`")
-    if "://" not in c.mavlink_url:
-        problems.append(f"expected a URL like udpin://0.0.0.0:14540, got {c.mavlink_url!r} - at `$.mavlink_url`")
+    if (why := mavlink_url_problem(c.mavlink_url)) is not None:
+        problems.append(f"{why} - at `$.mavlink_url`")
+    problems += [f"{why} - at `$.{key}`" for key, why in altitude_problems(
+        {"start": c.start, "target": c.target}, c.limits.min_altitude_m, c.limits.max_altitude_m)]
     problems += check_zenoh(c.zenoh)
     if c.zenoh.mode == "client" and not c.zenoh.connect:
         problems.append("client mode needs at least one endpoint - at `$.zenoh.connect`")
@@ -279,3 +287,90 @@ def check(c: CompanionConfig) -> list[str]:
     except ValueError as exc:
         problems.append(f"{exc} - at `$.limits`")
     return problems
+
+
+#: MAVSDK's connection strings (``add_any_connection``): network links take a host and a port,
+#: serial links a device and, optionally, a baud rate.
+MAVLINK_URL_FORMS = ("udpin://HOST:PORT", "udpout://HOST:PORT", "tcpin://HOST:PORT",
+                     "tcpout://HOST:PORT", "serial://DEVICE[:BAUD]",
+                     "serial_flowcontrol://DEVICE[:BAUD]")
+_HOSTNAME = re.compile(r"^(?=.{1,253}$)[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?"
+                       r"(\.[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*$")
+_DEVICE = re.compile(r"^(/[A-Za-z0-9_.+-]+)+$|^COM[1-9][0-9]{0,2}$")
+_MAX_BAUD = 20_000_000
+
+
+def mavlink_url_problem(url: str) -> str | None:
+    """None when ``url`` is one of MAVSDK's connection strings, else what is wrong and the
+    accepted forms. Strict on purpose: the string reaches ``mavsdk_server``'s command line."""
+    forms = ", ".join(MAVLINK_URL_FORMS)
+
+    def bad(why: str) -> str:
+        return f"mavlink_url {url!r}: {why}; MAVSDK accepts {forms}"
+
+    scheme, sep, rest = url.partition("://")
+    if not sep:
+        return bad("no scheme")
+    if scheme in ("udpin", "udpout", "tcpin", "tcpout"):
+        host, colon, port = rest.rpartition(":")
+        if not colon or not port.isdigit() or not 1 <= int(port) <= 65535:
+            return bad("the port must be a number in 1..65535")
+        if host.startswith("[") and host.endswith("]"):
+            try:
+                ipaddress.IPv6Address(host[1:-1])
+            except ValueError:
+                return bad(f"{host} is no IPv6 address")
+            return None
+        try:
+            ipaddress.IPv4Address(host)
+            return None
+        except ValueError:
+            pass
+        if host.replace(".", "").isdigit() or not _HOSTNAME.match(host):
+            return bad(f"{host!r} is no IPv4 address, [IPv6] address or host name")
+        return None
+    if scheme in ("serial", "serial_flowcontrol"):
+        device, colon, baud = rest.rpartition(":")
+        if not colon:
+            device, baud = rest, ""
+        if baud and not (baud.isdigit() and 1 <= int(baud) <= _MAX_BAUD):
+            return bad(f"the baud rate must be a number in 1..{_MAX_BAUD}")
+        if not _DEVICE.match(device):
+            return bad(f"{device!r} is no device path (/dev/ttyUSB0) or COM port")
+        return None
+    return bad(f"unknown scheme {scheme!r}")
+
+
+_LOOPBACK_NAMES = ("localhost",)
+
+
+def endpoint_host(endpoint: str) -> str:
+    """The host of a Zenoh locator ``PROTOCOL/HOST:PORT[#...|?...]`` ("" if it has none)."""
+    address = endpoint.partition("/")[2].split("#")[0].split("?")[0]
+    host = address.rpartition(":")[0] if ":" in address else address
+    return host[1:-1] if host.startswith("[") and host.endswith("]") else host
+
+
+def listen_warnings(z: ZenohSettings) -> list[str]:
+    """What a secured bus's ``listen`` exposes: an endpoint that is not loopback is reachable
+    from the network (every interface for 0.0.0.0 or [::]). Mutual TLS still decides who
+    joins, but the port is open to anyone to probe; a companion whose peers and router run on
+    the same machine needs only 127.0.0.1. Advice, not an error: a router or a companion that
+    peers on other hosts connect to must listen on the network. (An insecure bus is warned
+    about as a whole.)"""
+    if z.insecure:
+        return []
+    warnings = []
+    for endpoint in z.listen:
+        host = endpoint_host(endpoint)
+        try:
+            loopback = ipaddress.ip_address(host).is_loopback
+        except ValueError:
+            loopback = host in _LOOPBACK_NAMES
+        if not loopback:
+            where = "every interface" if host in ("0.0.0.0", "::", "") else f"{host}"
+            warnings.append(f"listen {endpoint!r} is reachable from the network ({where}), "
+                            f"not loopback only: any host can reach the port (mutual TLS still "
+                            f"decides who joins); use 127.0.0.1 unless peers on other hosts "
+                            f"must connect here - at `$.zenoh.listen`")
+    return warnings

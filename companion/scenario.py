@@ -208,6 +208,28 @@ def cone_bytes(limits: Limits, objects: int) -> int:
     return limits.accel_samples_per_axis ** 3 * max(objects, 1) * BYTES_PER_CANDIDATE_OBJECT
 
 
+def altitude_problems(points: dict[str, tuple[float, float, float] | None],
+                      floor_m: float | None, ceiling_m: float | None) -> list[tuple[str, str]]:
+    """(key, why) of each start or target below the floor (``min_altitude_m``, metres up from
+    d = 0) or above the ceiling: the planner keeps every stopping path between them, so such a
+    point is never reached (the vehicle holds at the floor and the flight fails)."""
+    problems = []
+    for key, point in points.items():
+        if point is None:
+            continue
+        up_m = -point[2]
+        if floor_m is not None and up_m < floor_m:
+            problems.append((key, f"{key} {list(point)} is {up_m:g} m up (d = {point[2]:g}), "
+                                  f"below the floor min_altitude_m = {floor_m:g} m: the vehicle "
+                                  f"could never reach it; raise it (d <= {-floor_m:g}) or lower "
+                                  f"the floor"))
+        if ceiling_m is not None and up_m > ceiling_m:
+            problems.append((key, f"{key} {list(point)} is {up_m:g} m up (d = {point[2]:g}), "
+                                  f"above the ceiling max_altitude_m = {ceiling_m:g} m"))
+    return problems
+
+
+
 def _check(s: Scenario) -> list[str]:
     problems = []
     info = s.scenario
@@ -231,6 +253,10 @@ def _check(s: Scenario) -> list[str]:
     obstacle_ids = [o.id for o in s.obstacles]
     if len(set(obstacle_ids)) != len(obstacle_ids):
         problems.append(f"$.obstacles: ids must be unique, got {obstacle_ids}")
+    for i, v in enumerate(s.vehicles):
+        problems += [f"$.vehicles[{i}].{key}: {why}" for key, why in altitude_problems(
+            {"start": v.start, "target": v.target}, s.limits.min_altitude_m,
+            s.limits.max_altitude_m)]
     if any(v.formation is not None and not v.formation.strip() for v in s.vehicles):
         problems.append("$.vehicles: formation must be a non-empty name (or left out)")
     return problems

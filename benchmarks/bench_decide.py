@@ -12,7 +12,7 @@ import timeit
 
 import numpy as np
 
-from companion.avoidance import AvoidanceParams, FormationState, Planner, Spheres, decide_formation
+from companion.avoidance import AvoidanceParams, FormationState, Planner, Spheres, plan_formation
 
 
 ALTITUDE = np.array([0.0, 0.0, -100.0])
@@ -38,7 +38,7 @@ def main() -> None:
     for n in (1, 10, 100):
         obs = obstacles(n, rng)
         single = best_of(lambda: planner.decide(p, v, t, obs))
-        form = best_of(lambda: decide_formation(planner, members, obs, "keep"), number=10)
+        form = best_of(lambda: plan_formation(planner, members, obs, "keep"), number=10)
         print(f"{n:9d}  {single * 1e3:18.3f}  {form * 1e3:25.3f}")
 
 

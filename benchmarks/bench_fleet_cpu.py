@@ -39,7 +39,7 @@ TICKS_S = os.sysconf("SC_CLK_TCK")
 #: The windows, in scenario time (the go is t = 0); holding follows the 20 s scenario.
 FLYING_S, HOLDING_S, EXTRA_S = (1.0, 15.0), (21.0, 30.0), 10.0
 #: Stack frames (file path parts) by what they are, most specific first.
-GROUPS = [("decision", ("avoidance.py", "plans.py", "fleetview.py")),
+GROUPS = [("decision", ("avoidance/", "plans.py", "fleetview.py")),
           ("decoding", ("schema.py", "msgspec")),
           ("logging", ("logging/", "logs.py")),
           ("zenoh/bus", ("zenoh", "bus.py", "buslink.py")),

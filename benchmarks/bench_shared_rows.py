@@ -4,7 +4,7 @@ Run: .venv/bin/python benchmarks/bench_shared_rows.py [M ...]   (default 8 16 32
 
 A line abreast (6 m apart) at 5 m/s with one crossing obstacle, as ``bench_fleet.py`` flies it,
 held in a :class:`companion.fleetview.FleetView` as a companion holds it. Printed per M (best
-of 7, ms): the old tick (``decide_formation``: every member's row evaluated, then the own
+of 7, ms): the old tick (``plan_formation`` alone: every member's row evaluated, then the own
 confirmation) and the shared-rows tick (the own row of the next snapshot, the combination of
 the M shared rows, and the own confirmation), plus receiving one state with its plan row.
 """
@@ -17,7 +17,7 @@ from collections.abc import Callable
 
 import msgspec
 
-from companion.avoidance import AvoidanceParams, Planner, Spheres, confirm, decide_formation
+from companion.avoidance import AvoidanceParams, Planner, Spheres, confirm, plan_formation
 from companion.fleetview import FleetView
 from companion.plans import decide_shared, own_row, pack
 from companion.schema import SCHEMA_VERSION, ObstacleTrack, VehicleState
@@ -64,7 +64,7 @@ def main(counts: list[int]) -> None:
         own = snap.state.position_ned_m[0], snap.state.velocity_ned_mps[0]
 
         def whole() -> None:
-            plan = decide_formation(planner, snap.state, obstacles, "keep")
+            plan = plan_formation(planner, snap.state, obstacles, "keep")
             confirm(planner, plan[0], snap.state, 0, *own, obstacles)
 
         def shared() -> None:

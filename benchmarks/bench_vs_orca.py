@@ -13,7 +13,7 @@ it is holonomic, with no acceleration limit. Ours: the scenario defaults except 
     30 m ball with random velocities (<= 8 m/s); ours decides agent 0 with the others as
     cooperative vehicles, RVO2-3D steps all N + 1 agents (maxNeighbors = N) and the time is
     divided by N + 1. Best and median of 7 interleaved repeats.
-(b) A formation tick: ``decide_formation`` for M members in a square grid (6 m apart) flying
+(b) A formation tick: ``plan_formation`` for M members in a square grid (6 m apart) flying
     north at 6 m/s toward one obstacle, plus one member's ``confirm``.
 (c) Sphere swaps (N on a sphere fly to their antipodes, sim/sphere_swap.py), both systems:
     ms per step (deciding only), distinct pairs closer than 2 m (between steps too), the
@@ -35,7 +35,7 @@ import numpy as np  # noqa: E402
 import rvo23d  # noqa: E402
 
 from companion.avoidance import (AvoidanceParams, FormationState, Planner, Spheres,  # noqa: E402
-                                 confirm, decide_formation)
+                                 confirm, plan_formation)
 from sim.offline import run_offline  # noqa: E402
 from sim.sphere_swap import SwapMeasures, measure_crowd, sphere_swap  # noqa: E402
 
@@ -104,7 +104,7 @@ def formation_tick(m: int) -> Callable[[], float]:
     planner = Planner(OURS)
 
     def tick() -> None:
-        plan = decide_formation(planner, members, obstacle, "keep")
+        plan = plan_formation(planner, members, obstacle, "keep")
         confirm(planner, plan[0], members, 0, grid[0], vel[0], obstacle)
     return per_call(tick, 10)
 
@@ -153,7 +153,7 @@ def main(quick: bool) -> None:
         (ob, om), (rb, rm) = r["ours"], r["rvo"]
         print(f"{n:3d}   {ob * 1e3:.3f} / {om * 1e3:.3f}    {rb * 1e6:6.1f} / {rm * 1e6:6.1f}"
               f"     {ob / rb:8.0f}x     {kept:3d} of {n}", flush=True)
-    print("\n(b) formation tick: decide_formation + one confirm (best / median of 7)")
+    print("\n(b) formation tick: plan_formation + one confirm (best / median of 7)")
     for m in (5, 20, 50):
         (b, med) = interleaved({"tick": formation_tick(m)})["tick"]
         print(f"  {m:3d} members   {b * 1e3:7.2f} / {med * 1e3:7.2f} ms", flush=True)

@@ -22,7 +22,7 @@ import sys
 import numpy as np
 
 from companion.avoidance import (AvoidanceParams, FormationState, Planner, Spheres, confirm,
-                                 decide_formation)
+                                 plan_formation)
 from sim.offline import run_offline
 from sim.sphere_swap import sphere_swap
 
@@ -73,7 +73,7 @@ def scenes(count: int = 2000) -> np.ndarray:
                                  np.where(np.arange(m) == 0, 0.0, rng.uniform(0, 0.2, m)),
                                  rng.uniform(-2, 2, (m, 3)))
         strategy = ("keep", "split", "independent")[int(rng.integers(0, 3))]
-        plan = decide_formation(planner, members, obstacles, strategy)
+        plan = plan_formation(planner, members, obstacles, strategy)
         rows.extend(_row(d) for d in plan)
         i = int(rng.integers(0, m))
         rows.append(_row(confirm(planner, plan[i], members, i, members_pos[i] + rng.normal(0, 0.1, 3),

@@ -3,8 +3,9 @@ of the obstacle tracks, and the snapshots the cross-process consensus decides on
 
 The consensus needs no negotiation round: every member keeps the same history (the same
 messages, as published), so for one snapshot time ``T`` every member builds the same
-:class:`FormationState` and :func:`companion.avoidance.decide_formation` gives every member the
-same common acceleration. ``T`` is the tick's time minus a lag, floored to the control period,
+:class:`FormationState`, and :func:`companion.plans.decide_shared` (the members' shared rows
+combined by :func:`companion.avoidance.plan_formation`) gives every member the same common
+acceleration. ``T`` is the tick's time minus a lag, floored to the control period,
 so all members' ticks in one slot pick the same ``T``.
 
 Member classes at ``T``, by the age of a member's newest state with ``t_meas <= T``:

@@ -1,12 +1,12 @@
 """Shared plan rows: each member evaluates only its own row of a snapshot and shares it.
 
-Why: :func:`companion.avoidance.decide_formation` evaluates every member's candidates against
-every cone, so a formation of M members costs M evaluations in each of its M processes (M² on
-the machine). Instead, each member evaluates its own row (its feasible set, 1331 bits, and its
-own choice) on the snapshot one *lead* ahead of the one the formation decides on now, and
+Why: :func:`companion.avoidance.plan_formation` on its own evaluates every member's candidates
+against every cone, so a formation of M members costs M evaluations in each of its M
+processes (M² on the machine). Instead, each member evaluates its own row (its feasible set,
+1331 bits, and its own choice) on the snapshot one *lead* ahead of the one the formation decides on now, and
 publishes it in its state. When that snapshot's turn comes, every member has every row and
-combines them (:func:`companion.avoidance.decide_formation_shared`: the target costs only, no
-cones). So each tick costs a member two evaluations (its row ahead, and its confirmation on
+combines them (:func:`companion.avoidance.plan_formation` with the rows: the target costs
+only, no cones). So each tick costs a member two evaluations (its row ahead, and its confirmation on
 its fresh state), not M + 1, and no negotiation round is needed: the rows are published a
 lead before they are used, and each member combines the same rows in the same order.
 
@@ -41,8 +41,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .avoidance import (Decision, Planner, Spheres, Strategy, decide_formation_shared,
-                        evaluate_members)
+from .avoidance import (Decision, MemberRow, Planner, Spheres, Strategy, member_rows,
+                        plan_formation)
 from .fleetview import FleetView, PlanRow, Snapshot
 
 __all__ = ["Combinations", "plan_lead_s", "own_row", "decide_shared", "pack"]
@@ -80,7 +80,7 @@ def _rows(planner: Planner, snap: Snapshot, rows: list[int], obstacles: Spheres,
     """Members ``rows``' rows of ``snap``, evaluated here in one batch (own rows, or rows not
     heard in time)."""
     return [PlanRow(feasible, index, ok, pack(feasible)) for feasible, index, ok in
-            evaluate_members(planner, snap.state, rows, obstacles, strategy)]
+            member_rows(planner, snap.state, rows, obstacles, strategy)]
 
 
 def decide_shared(planner: Planner, view: FleetView | None, snap: Snapshot, obstacles: Spheres,
@@ -107,8 +107,8 @@ def _combine(planner: Planner, snap: Snapshot, heard: list[PlanRow | None], obst
     evaluated = dict(zip(missing, (shared.rows if shared is not None else _rows)(
         planner, snap, missing, obstacles, strategy))) if missing else {}
     rows = [evaluated[i] if row is None else row for i, row in enumerate(heard)]
-    decisions = decide_formation_shared(planner, snap.state, np.array([r.feasible for r in rows]),
-                                        [(r.index, r.ok) for r in rows], obstacles, strategy)
+    decisions = plan_formation(planner, snap.state, obstacles, strategy,
+                               rows=[MemberRow(r.feasible, r.index, r.ok) for r in rows])
     return decisions, len(missing)
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from companion.avoidance import AvoidanceParams, Planner, decide_formation
+from companion.avoidance import AvoidanceParams, Planner, plan_formation
 from companion.fleetview import Added, FleetView
 from companion.schema import SCHEMA_VERSION, ObstacleTrack, VehicleState
 
@@ -43,8 +43,8 @@ def test_members_in_any_arrival_order_decide_the_same():
     np.testing.assert_array_equal(sa.state.age_s, sb.state.age_s)
     assert np.all(sa.state.age_s <= 3 * PERIOD_S)
     planner = Planner(AvoidanceParams(decision_dt_s=PERIOD_S))
-    da = decide_formation(planner, sa.state, a.obstacles_at(ta), "keep")
-    db = decide_formation(planner, sb.state, b.obstacles_at(tb), "keep")
+    da = plan_formation(planner, sa.state, a.obstacles_at(ta), "keep")
+    db = plan_formation(planner, sb.state, b.obstacles_at(tb), "keep")
     for x, y in zip(da, db):
         np.testing.assert_array_equal(x.accel_ned_mps2, y.accel_ned_mps2)
 

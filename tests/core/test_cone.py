@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from companion.avoidance import (AvoidanceParams, Planner, Spheres, acceleration_grid, extrapolate,
-                                 in_cone, time_to_collision)
+from companion.avoidance import AvoidanceParams, Planner, Spheres
+from companion.avoidance._planner import acceleration_grid, extrapolate, in_cone, time_to_collision
 
 R = np.array([10.0])
 AHEAD = np.array([[100.0, 0.0, 0.0]])

@@ -4,7 +4,9 @@ import numpy as np
 import pytest
 
 from companion.avoidance import (AvoidanceParams, Decision, FormationState, Part, Planner, Spheres,
-                                 confirm, decide_formation, in_cone, split_part)
+                                 confirm, plan_formation)
+from companion.avoidance._planner import in_cone
+from companion.avoidance._splitting import split_part
 
 PARAMS = AvoidanceParams(accel_max_mps2=(3.0, 3.0, 3.0), decision_dt_s=0.1, radius_margin_m=0.0,
                          formation_release_m=5.0)
@@ -25,7 +27,7 @@ def outside_all_cones(members: FormationState, d: Decision, i: int, obstacles: S
 
 
 def test_keeping_in_free_space_flies_one_common_acceleration() -> None:
-    decisions = decide_formation(PLANNER, formation([10.0, 0, 0]), Spheres.empty(), "keep")
+    decisions = plan_formation(PLANNER, formation([10.0, 0, 0]), Spheres.empty(), "keep")
     accels = np.array([d.accel_ned_mps2 for d in decisions])
     assert np.ptp(accels, axis=0).max() == 0.0
     assert all(d.group == 0 and d.group_size == 5 and d.feasible for d in decisions)
@@ -37,7 +39,7 @@ def test_keeping_takes_the_members_acceleration_that_every_member_accepts() -> N
     # must fly an acceleration that keeps UAV3 out too.
     obstacle = Spheres(np.array([[400.0, 10.0, 0.0]]), np.zeros((1, 3)), np.array([5.0]))
     alone = PLANNER.decide(CROSS[0], members.velocity_ned_mps[0], members.target_ned_m[0], obstacle)
-    decisions = decide_formation(PLANNER, members, obstacle, "keep")
+    decisions = plan_formation(PLANNER, members, obstacle, "keep")
     common = decisions[0].accel_ned_mps2
     assert all(np.array_equal(d.accel_ned_mps2, common) for d in decisions)
     assert all(outside_all_cones(members, decisions[0], i, obstacle) for i in range(5))
@@ -53,7 +55,7 @@ def test_keeping_falls_back_to_the_grid_when_no_member_best_is_common() -> None:
     obstacles = Spheres(np.array([[368.0, 4.0, 2.0]]), np.zeros((1, 3)), np.array([5.0]))
     bests = [PLANNER.decide(CROSS[i], members.velocity_ned_mps[i], members.target_ned_m[i],
                             obstacles).accel_ned_mps2 for i in range(5)]
-    decisions = decide_formation(PLANNER, members, obstacles, "keep")
+    decisions = plan_formation(PLANNER, members, obstacles, "keep")
     common = decisions[0].accel_ned_mps2
     assert all(np.array_equal(d.accel_ned_mps2, common) for d in decisions)
     assert all(outside_all_cones(members, decisions[0], i, obstacles) for i in range(5))
@@ -66,7 +68,7 @@ def test_keeping_without_any_common_acceleration_flies_alone_flagged() -> None:
     # A wall of obstacles that no single acceleration clears for every member at once.
     centres = np.array([[40.0, y, z] for y in (-14.0, 0.0, 14.0) for z in (-14.0, 0.0, 14.0)])
     walls = Spheres(centres, np.zeros((9, 3)), np.full(9, 6.5))
-    decisions = decide_formation(PLANNER, members, walls, "keep")
+    decisions = plan_formation(PLANNER, members, walls, "keep")
     assert all(d.formation_broken and d.group_size == 1 for d in decisions)
 
 
@@ -99,7 +101,7 @@ def test_splitting_around_a_head_on_obstacle_uses_all_four_parts() -> None:
     pos, vel = _x_formation()
     members = FormationState(pos, vel, pos + [600.0, 0, 0], np.zeros(5))
     obstacle = Spheres(np.array([[60.0, 0.0, 0.0]]), np.array([[-5.0, 0, 0]]), np.array([10.0]))
-    decisions = decide_formation(Planner(AvoidanceParams(accel_max_mps2=(10.0, 10.0, 10.0))),
+    decisions = plan_formation(Planner(AvoidanceParams(accel_max_mps2=(10.0, 10.0, 10.0))),
                                  members, obstacle, "split")
     corners = {decisions[i].part for i in range(1, 5)}
     assert corners == {Part.I, Part.II, Part.III, Part.IV}
@@ -113,7 +115,7 @@ def test_split_without_an_engaged_obstacle_is_not_split() -> None:
     pos, vel = _x_formation()
     members = FormationState(pos, vel, pos + [600.0, 0, 0], np.zeros(5))
     behind = Spheres(np.array([[-60.0, 0.0, 0.0]]), np.zeros((1, 3)), np.array([10.0]))
-    assert all(d.part == Part.NONE for d in decide_formation(PLANNER, members, behind, "split"))
+    assert all(d.part == Part.NONE for d in plan_formation(PLANNER, members, behind, "split"))
 
 
 def test_neighbours_inside_d_th_are_obstacles_of_radius_d_safe() -> None:
@@ -132,13 +134,13 @@ def test_two_members_head_on_inside_d_th_avoid_each_other() -> None:
     planner = Planner(AvoidanceParams(d_safe_m=1.0, d_th_m=4.0, radius_margin_m=0.0,
                                       accel_max_mps2=(10.0, 10.0, 10.0), min_altitude_m=None))
     # One formation (released this near its goal): §2.4, each member avoids the other fully.
-    for d, i in zip(decide_formation(planner, members, Spheres.empty(), "keep"), (0, 1)):
+    for d, i in zip(plan_formation(planner, members, Spheres.empty(), "keep"), (0, 1)):
         assert d.feasible
         v_next = vel[i] + d.accel_ned_mps2 * 0.1
         other = vel[1 - i]
         assert not in_cone((v_next - other)[None], (pos[1 - i] - pos[i])[None], np.array([1.0]))[0, 0]
     # Independent: two formations, reciprocal cones; each does half, both together miss.
-    both = decide_formation(planner, members, Spheres.empty(), "independent")
+    both = plan_formation(planner, members, Spheres.empty(), "independent")
     v_next = vel + np.array([d.accel_ned_mps2 for d in both]) * 0.1
     assert all(d.feasible for d in both)
     assert not in_cone((v_next[0] - v_next[1])[None], (pos[1] - pos[0])[None], np.array([1.0]))[0, 0]
@@ -150,7 +152,7 @@ def test_two_members_head_on_inside_d_th_avoid_each_other() -> None:
 
 def test_confirm_keeps_the_common_acceleration_while_it_is_safe_and_breaks_when_not() -> None:
     members = formation([15.0, 0, 0])
-    decisions = decide_formation(PLANNER, members, Spheres.empty(), "keep")
+    decisions = plan_formation(PLANNER, members, Spheres.empty(), "keep")
     kept = confirm(PLANNER, decisions[1], members, 1, CROSS[1], members.velocity_ned_mps[1],
                    Spheres.empty())
     # In its slot, with the formation's velocity: no correction, the common acceleration itself.
@@ -170,8 +172,8 @@ def test_confirm_keeps_the_common_acceleration_while_it_is_safe_and_breaks_when_
 def test_identical_snapshots_give_identical_decisions() -> None:
     members = formation([12.0, 1.0, 0])
     obstacle = Spheres(np.array([[150.0, 5.0, 0.0]]), np.array([[0.0, -2.0, 0.0]]), np.array([10.0]))
-    a = decide_formation(PLANNER, members, obstacle, "keep")
-    b = decide_formation(Planner(PARAMS), members, obstacle, "keep")
+    a = plan_formation(PLANNER, members, obstacle, "keep")
+    b = plan_formation(Planner(PARAMS), members, obstacle, "keep")
     for x, y in zip(a, b):
         assert np.array_equal(x.accel_ned_mps2, y.accel_ned_mps2)
         assert (x.feasible, x.group, x.part, x.group_size) == (y.feasible, y.group, y.part, y.group_size)

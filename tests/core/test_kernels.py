@@ -9,7 +9,7 @@ import numpy as np
 
 from companion import kernels
 from companion.avoidance import (AvoidanceParams, FormationState, Planner, Spheres, confirm,
-                                 decide_formation)
+                                 plan_formation)
 
 
 def _signatures() -> dict[str, int]:
@@ -36,7 +36,7 @@ def test_every_kernel_is_compiled_once_whatever_the_inputs_layout() -> None:
         wall = Spheres(state[:1] + [10.0, 0.0, 0.0], np.zeros((1, 3)), np.array([30.0]))
         assert not p.decide(state[0], np.array([15.0, 0, 0]), state[0] + 100.0, wall).feasible
         members = FormationState(state, strided, state + 100.0, np.array([0.0, 0.1, 0.1, 0.1]))
-        plan = decide_formation(p, members, spheres, "split")
+        plan = plan_formation(p, members, spheres, "split")
         confirm(p, plan[1], members, 1, state[1], strided[1], spheres, "split")
     assert all(count == 1 for count in _signatures().values()), _signatures()
 

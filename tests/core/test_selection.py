@@ -3,7 +3,8 @@
 import numpy as np
 from hypothesis import given, settings, strategies as st
 
-from companion.avoidance import AvoidanceParams, Planner, Spheres, in_cone
+from companion.avoidance import AvoidanceParams, Planner, Spheres
+from companion.avoidance._planner import in_cone
 
 PARAMS = AvoidanceParams(v_min_mps=0.5, v_max_mps=15.0, accel_max_mps2=(4.0, 4.0, 2.0),
                          accel_samples_per_axis=7, decision_dt_s=0.1, radius_margin_m=0.0,
@@ -72,7 +73,7 @@ def test_no_feasible_acceleration_gives_the_least_bad_flagged() -> None:
     # Least bad: the latest collision, i.e. braking hard while turning away.
     assert d.accel_ned_mps2[0] == -1.0
     rel = np.array([15.0, 0, 0]) + planner.accels * 0.1
-    from companion.avoidance import time_to_collision
+    from companion.avoidance._planner import time_to_collision
     ttc = time_to_collision(rel, wall.centre_ned_m, wall.radius_m)[:, 0]
     assert d.time_to_collision_s == ttc.max()
 

@@ -1,16 +1,16 @@
 """The formation decided from the members' shared rows equals the formation decided whole.
 
-Every member evaluates only its own row of the snapshot (:func:`evaluate_members`) and shares
-it; each member then combines the rows (:func:`decide_formation_shared`). This must give
-exactly what :func:`decide_formation` gives when one process evaluates every member, or the
+Every member evaluates only its own row of the snapshot (:func:`member_rows`) and shares it;
+each member then combines the rows (:func:`plan_formation` with ``rows``). This must give
+exactly what :func:`plan_formation` gives when one process evaluates every member, or the
 members of a live formation would not agree.
 """
 
 import numpy as np
 import pytest
 
-from companion.avoidance import (AvoidanceParams, FormationState, Planner, Spheres,
-                                 decide_formation, decide_formation_shared, evaluate_members)
+from companion.avoidance import (AvoidanceParams, FormationState, Planner, Spheres, member_rows,
+                                 plan_formation)
 
 PLANNER = Planner(AvoidanceParams(decision_dt_s=0.05, v_max_mps=8.0, formation_release_m=5.0))
 
@@ -32,11 +32,10 @@ def crowded(seed: int, m: int) -> tuple[FormationState, Spheres]:
 @pytest.mark.parametrize("seed", range(6))
 def test_shared_rows_decide_what_the_whole_formation_decides(seed: int, strategy: str) -> None:
     members, obstacles = crowded(seed, 8)
-    whole = decide_formation(PLANNER, members, obstacles, strategy)  # type: ignore[arg-type]
-    rows = [evaluate_members(PLANNER, members, [i], obstacles, strategy)[0]  # type: ignore[arg-type]
+    whole = plan_formation(PLANNER, members, obstacles, strategy)  # type: ignore[arg-type]
+    rows = [member_rows(PLANNER, members, [i], obstacles, strategy)[0]  # type: ignore[arg-type]
             for i in range(8)]
-    shared = decide_formation_shared(PLANNER, members, np.array([r[0] for r in rows]),
-                                     [(r[1], r[2]) for r in rows], obstacles, strategy)  # type: ignore[arg-type]
+    shared = plan_formation(PLANNER, members, obstacles, strategy, rows)  # type: ignore[arg-type]
     for a, b in zip(whole, shared):
         assert np.array_equal(a.accel_ned_mps2, b.accel_ned_mps2)
         assert (a.group, a.part, a.group_size, a.formation_broken, a.feasible) == \
@@ -51,7 +50,7 @@ def test_rows_evaluated_in_a_batch_are_the_rows_evaluated_alone(seed: int, strat
     """A process evaluates its members' rows in one batch; each must be the same bits as the
     row its member would evaluate alone, or members of two processes would disagree."""
     members, obstacles = crowded(seed, 8)
-    batch = evaluate_members(PLANNER, members, [5, 0, 3, 7], obstacles, strategy)  # type: ignore[arg-type]
+    batch = member_rows(PLANNER, members, [5, 0, 3, 7], obstacles, strategy)  # type: ignore[arg-type]
     for i, (feasible, index, ok) in zip([5, 0, 3, 7], batch):
-        alone = evaluate_members(PLANNER, members, [i], obstacles, strategy)[0]  # type: ignore[arg-type]
+        alone = member_rows(PLANNER, members, [i], obstacles, strategy)[0]  # type: ignore[arg-type]
         assert np.array_equal(feasible, alone[0]) and (index, ok) == alone[1:]

@@ -114,6 +114,11 @@ class VehicleHandle:
         """Change a PX4 parameter as a GCS would (the vehicle announces the new value)."""
         self._fault("set_param", name=name, value=value)
 
+    def clock_rate(self, rate: float) -> None:
+        """Run the boot clock (time_boot_ms) at ``rate`` x the wall clock from now on, as PX4
+        SITL's lockstep time does on a busy machine."""
+        self._fault("clock_rate", rate=rate)
+
     def reboot(self) -> None:
         """Reboot as PX4 does on MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: ignored while armed."""
         self._fault("reboot")

@@ -248,7 +248,14 @@ class Bus:
                 history=True))
         self._alive_handlers.append((contextvars.copy_context(), on_change))
 
+    def counters(self) -> list[RateLimited]:
+        """What this session refused or dropped (and its listener's, which receives for it)."""
+        own = [self.bad, self.bridge.dropped, self.handler_failed]
+        return own + (self.listener.counters() if self.listener is not None else [])
+
     def close(self) -> None:
+        for counter in self.counters():
+            counter.flush()  # the last line of each count is its exact total
         self._tokens.clear()
         self._entities.clear()
         self._publishers.clear()

@@ -27,6 +27,7 @@ import logging
 import math
 import signal
 import time
+from collections.abc import Callable
 from dataclasses import replace
 
 import msgspec
@@ -39,7 +40,7 @@ from .config import CompanionConfig
 from .fleetview import Added, FleetView, PlanRow, as_obstacles
 from .keys import ALL_FLEETS_OBSTACLES, ALL_FLEETS_STATES, Keys, fleet_of
 from .link import FrameMap, LinkError, VehicleLink
-from .logs import RateLimited, event
+from .logs import RateLimited, event, num
 from .plans import Combinations, decide_shared, own_row, plan_lead_s
 from .schema import (SCHEMA_VERSION, DecisionMsg, MissionGo, ObstacleTrack, Payload, Status,
                      VehicleState)
@@ -161,8 +162,8 @@ class Daemon:
         if not isinstance(payload, MissionGo) or payload.t0_s == self.t0_s:
             return
         if self.t0_s is not None:
-            self.bus.bad.hit(key=key, why=f"refused: a second mission go (t0 {payload.t0_s:.3f}, "
-                                          f"the mission's is {self.t0_s:.3f})")
+            self.bus.bad.hit(key=key, why=f"refused: a second mission go (t0 {num(payload.t0_s, 3)}, "
+                                          f"the mission's is {num(self.t0_s, 3)})")
         elif payload.t0_s > time.time() + MAX_GO_AHEAD_S:
             self.bus.bad.hit(key=key, why=f"refused: a mission go more than {MAX_GO_AHEAD_S} s ahead")
         else:
@@ -242,7 +243,16 @@ class Daemon:
         self._set_phase("flying" if going else "positioning",
                         "mission already under way" if going else "flying to the start point")
 
+    def _tell_counts(self, tell: Callable[[RateLimited], None]) -> None:
+        """``tell`` (poll: when due; flush: now) every count of this daemon, its link and its
+        bus, so each count's last line is its exact total."""
+        for counter in (self.overruns, self.infeasible, self.not_member,
+                        *([self.link.dropped] if self.link is not None else []),
+                        *(self.bus.counters() if self.bus is not None else [])):
+            tell(counter)
+
     async def _shutdown(self) -> None:
+        self._tell_counts(RateLimited.flush)
         self.view.deciders.discard(self.cfg.vehicle_id)
         if self._land_task is not None and not self._land_task.done():
             self._land_task.cancel()
@@ -281,6 +291,7 @@ class Daemon:
             elif late_s > period:
                 self.overruns.hit(late_s=round(late_s, 3))
             self.buslink.poll()
+            self._tell_counts(RateLimited.poll)
             await self._tick(slot)
 
     def _trajectory(self, pos_now: np.ndarray, vel_now: np.ndarray,

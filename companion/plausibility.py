@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+from .logs import num
 from .schema import ObstacleTrack, VehicleState
 
 __all__ = ["ACCEL_FACTOR", "OBSTACLE_ACCEL_MAX_MPS2", "OBSTACLE_SPEED_MAX_MPS", "Plausibility",
@@ -59,17 +60,18 @@ class _Gate:
         p, v = tuple(map(float, position)), tuple(map(float, velocity))
         speed = math.hypot(*v)
         if speed > self.speed_max_mps:
-            return f"implausible: speed {speed:.1f} m/s > {self.speed_max_mps:.1f}"
+            return f"implausible: speed {num(speed, 1)} m/s > {self.speed_max_mps:.1f}"
         last = self.last.get(ident)
         if last is not None:
             t0, p0, v0 = last
             if t_s < t0 - REORDER_S:
-                return f"implausible: measured {t0 - t_s:.2f} s before the newest accepted"
+                return f"implausible: measured {num(t0 - t_s)} s before the newest accepted"
             dt = t_s - t0
             miss = math.dist(p, [a + b * dt for a, b in zip(p0, v0)])
             allowed = SLACK_M + 0.5 * self.accel_max_mps2 * dt * dt
             if miss > allowed:
-                return f"implausible: {miss:.2f} m from where it could be ({allowed:.2f} m allowed)"
+                return (f"implausible: {num(miss)} m from where it could be ({num(allowed)} m "
+                        f"allowed)")
             if t_s < t0:
                 return None  # plausible but older: keep the newest as the reference
         self.last[ident] = (t_s, p, v)

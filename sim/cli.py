@@ -102,14 +102,35 @@ def _run_options(args: argparse.Namespace) -> RunOptions:
                       avoidance=False if args.no_avoidance else None, show=args.show,
                       connect=getattr(args, "connect", None),
                       insecure=getattr(args, "insecure", False), pki=getattr(args, "pki", None),
-                      vehicles_per_process=getattr(args, "vehicles_per_process", 1))
+                      admit=list(getattr(args, "admit", None) or []),
+                      vehicles_per_process=getattr(args, "vehicles_per_process", 1),
+                      px4_sitl=getattr(args, "px4_sitl", None),
+                      emulator_params=dict(getattr(args, "px4_param", None) or []))
 
 
 def _run(args: argparse.Namespace) -> int:
-    from .runner import run_live
+    from .px4sitl import Px4SitlError
+    from .runner import LiveRun
 
-    return _judged(run_live(load_scenario(args.scenario), Path(args.out), _run_options(args)),
-                   args.out)
+    try:
+        run = LiveRun(load_scenario(args.scenario), Path(args.out), _run_options(args))
+    except Px4SitlError as exc:  # --px4-sitl names no runnable PX4 SITL
+        print(f"fleet-sim run: --px4-sitl: {exc}", file=sys.stderr)
+        return 2
+    return _judged(run.run(), args.out)
+
+
+def _px4_param(text: str) -> tuple[str, float]:
+    """``NAME=VALUE`` of --px4-param."""
+    name, sep, value = text.partition("=")
+    try:
+        number = float(value)
+    except ValueError:
+        number = float("nan")
+    if not sep or not name or number != number or number in (float("inf"), float("-inf")):
+        raise argparse.ArgumentTypeError(f"expected NAME=NUMBER (e.g. COM_OF_LOSS_T=1), "
+                                         f"got {text!r}")
+    return name, int(number) if number.is_integer() and "." not in value else number
 
 
 def _hosts(args: argparse.Namespace) -> int:
@@ -207,12 +228,24 @@ def build_parser() -> argparse.ArgumentParser:
                      help="with --connect: the airspace's authority (a `companion pki init` "
                           "folder with ca.pem and ca.key); this flight's credentials are issued "
                           "from it into OUT/pki/ (README \"Security\")")
+    run.add_argument("--admit", action="append", metavar="FLEET",
+                     help="another fleet of the airspace this flight hears and avoids "
+                          "(repeatable; written to OUT/fleet.toml as [fleet] admit); every "
+                          "other fleet's traffic is refused and counted in live.json")
     run.add_argument("--vehicles-per-process", type=_vehicles_per_process, metavar="K",
                      default=1,
                      help="vehicles each companion process flies (`companion run --vehicles`; "
                      "each its own daemon and MAVLink link); default 1, one process each as on "
                      f"airframes; {PACKED_VEHICLES_PER_PROCESS} flies most vehicles on 2 cores "
                      "(README \"How many vehicles fit\")")
+    run.add_argument("--px4-sitl", type=Path, metavar="DIR",
+                     help="fly real PX4 SITL (PX4's px4 with its SIH quadcopter) instead of the "
+                     "emulator: one instance per vehicle, vehicle i as instance i on PX4's ports "
+                     "14580+i / 14540+i, spawned below its start; DIR holds run-sih.sh and "
+                     "bin/px4 (e.g. ../shared/px4-sitl, see its README)")
+    run.add_argument("--px4-param", type=_px4_param, action="append", metavar="NAME=VALUE",
+                     help="a PX4 parameter for every vehicle (emulated or real PX4), e.g. "
+                     "SDLOG_MODE=-1; repeatable; wins over the scenario's speed limits")
     run.set_defaults(func=_run)
     hosts = sub.add_parser("hosts", help="fly a scenario live with every vehicle on a host of "
                            "its own (network namespaces, a router per host; root)")

@@ -134,7 +134,8 @@ class Px4Instance:
     sitl_dir: a PX4 SITL folder (:func:`find_px4_sitl` checks it). instance: 0-9 (the ports
     and ``MAV_SYS_ID`` = instance + 1). workdir: PX4's working folder (parameters, logs);
     give each instance its own, empty for a fresh start (PX4 keeps parameters there).
-    lat_deg, lon_deg: the spawn point (SIH_LOC_LAT0/LON0; default PX4's, 47.397742, 8.545594).
+    lat_deg, lon_deg: the spawn point (SIH_LOC_LAT0/LON0; default PX4's, 47.397742, 8.545594);
+    alt_m: the ground's altitude AMSL there (SIH_LOC_H0; default PX4's).
     params: PX4 parameters set at start (``{"COM_OF_LOSS_T": 1}``). log_path: PX4's console
     output (default ``workdir/px4.log``).
     """
@@ -142,7 +143,7 @@ class Px4Instance:
     def __init__(self, sitl_dir: str | os.PathLike[str], instance: int, workdir: Path,
                  lat_deg: float | None = None, lon_deg: float | None = None,
                  params: Mapping[str, float | int] | None = None,
-                 log_path: Path | None = None) -> None:
+                 log_path: Path | None = None, alt_m: float | None = None) -> None:
         if isinstance(instance, bool) or not isinstance(instance, int) or \
                 not 0 <= instance < MAX_INSTANCES:
             raise ValueError(f"PX4 SITL instance must be 0-{MAX_INSTANCES - 1}, got {instance!r} "
@@ -157,7 +158,10 @@ class Px4Instance:
         self.instance = instance
         self.workdir = Path(workdir)
         self.lat_deg, self.lon_deg = lat_deg, lon_deg
-        self.params = dict(params or {})
+        if alt_m is not None and not (math.isfinite(alt_m) and -500.0 <= alt_m <= 10_000.0):
+            raise ValueError(f"spawn altitude {alt_m} m AMSL is out of range")
+        self.alt_m = alt_m
+        self.params = {**({} if alt_m is None else {"SIH_LOC_H0": alt_m}), **dict(params or {})}
         self._env = param_env(self.params)  # checked now, not at start
         self.log_path = Path(log_path) if log_path is not None else self.workdir / "px4.log"
         self._proc: subprocess.Popen[bytes] | None = None
@@ -190,6 +194,11 @@ class Px4Instance:
     @property
     def pid(self) -> int | None:
         return None if self._proc is None else self._proc.pid
+
+    @property
+    def process(self) -> subprocess.Popen[bytes] | None:
+        """PX4's process once launched (the leader of its process group), for watchers."""
+        return self._proc
 
     @property
     def alive(self) -> bool:
@@ -312,10 +321,13 @@ class Px4Fleet:
     """N PX4 SITL instances started side by side (``with Px4Fleet(...) as fleet: fleet[0]``).
 
     instances: the instance numbers (default 0..count-1). workdir: a folder; instance i works
-    in ``workdir/px4_i``. spawns: one (lat, lon) or None per instance. params: for every
-    instance; per_instance_params: more for instance i (they win).
+    in ``workdir/px4_i``. spawns: one (lat, lon), (lat, lon, ground alt AMSL) or None per
+    instance. params: for every instance; per_instance_params: more for instance i (they win).
+    log_dir: instance i logs to ``log_dir/px4_i.log`` (default: in its workdir).
     All are launched from the calling thread at once and then waited for together (ready takes
-    5-10 s each here, so N take about as long as one); if any fails, all are stopped.
+    5-10 s each here, so N take about as long as one). If any fails, all are stopped and
+    Px4SitlError raised; with ``start(keep_going=True)`` the others run on and
+    :attr:`failed` says which failed and why.
     """
 
     def __init__(self, sitl_dir: str | os.PathLike[str], count: int | None = None, *,
@@ -334,30 +346,66 @@ class Px4Fleet:
             raise ValueError(f"{len(spawns)} spawn points for {len(instances)} instances")
         workdir = Path(workdir)
         extra = per_instance_params or {}
-        self.instances = [
-            Px4Instance(sitl_dir, i, workdir / f"px4_{i}",
-                        *(spawns[k] if spawns is not None and spawns[k] is not None else (None, None)),
-                        params={**(params or {}), **extra.get(i, {})},
-                        log_path=None if log_dir is None else Path(log_dir) / f"px4_{i}.log")
-            for k, i in enumerate(instances)]
+        self.instances: list[Px4Instance] = []
+        for k, i in enumerate(instances):
+            spawn = spawns[k] if spawns is not None else None
+            lat, lon, alt = (None, None, None) if spawn is None else \
+                (spawn[0], spawn[1], spawn[2] if len(spawn) > 2 else None)  # type: ignore[misc]
+            self.instances.append(Px4Instance(
+                sitl_dir, i, workdir / f"px4_{i}", lat, lon,
+                params={**(params or {}), **extra.get(i, {})}, alt_m=alt,
+                log_path=None if log_dir is None else Path(log_dir) / f"px4_{i}.log"))
+        #: Instance -> why it did not start (``start(keep_going=True)``).
+        self.failed: dict[int, str] = {}
 
-    def start(self, ready_timeout_s: float = 60.0) -> Self:
-        """Launch every instance, wait until all are ready; Px4SitlError (all stopped) if not."""
+    @property
+    def running(self) -> list[Px4Instance]:
+        """The instances that started (all of them, unless ``keep_going`` let some fail)."""
+        return [px4 for px4 in self.instances if px4.instance not in self.failed]
+
+    def start(self, ready_timeout_s: float = 60.0, keep_going: bool = False) -> Self:
+        """Launch every instance and wait until all are ready. An instance that cannot (a taken
+        port, an early exit, the timeout) raises Px4SitlError with every instance stopped, or
+        with ``keep_going`` is stopped and noted in :attr:`failed` while the others run on
+        (Px4SitlError only when none started)."""
+        self.failed = {}
         try:
-            for px4 in self.instances:
-                px4.check_ports()  # every taken port before anything starts
-            for px4 in self.instances:
+            for px4 in self.instances:  # every taken port before anything starts
+                try:
+                    px4.check_ports()
+                except Px4SitlError as exc:
+                    if not keep_going:
+                        raise
+                    self.failed[px4.instance] = str(exc)
+            for px4 in self.running:
                 px4.launch()
             deadline = time.monotonic() + ready_timeout_s
-            waiting = list(self.instances)
+            waiting = self.running
             while waiting:
-                waiting = [px4 for px4 in waiting if not px4.ready()]
+                still: list[Px4Instance] = []
+                for px4 in waiting:
+                    try:
+                        if not px4.ready():
+                            still.append(px4)
+                    except Px4SitlError as exc:
+                        if not keep_going:
+                            raise
+                        px4.stop()
+                        self.failed[px4.instance] = str(exc)
+                waiting = still
                 if waiting and time.monotonic() > deadline:
-                    raise Px4SitlError(
-                        f"PX4 instances {[p.instance for p in waiting]} were not ready within "
-                        f"{ready_timeout_s:g} s; a loaded machine needs a longer ready timeout"
-                        f"{waiting[0].log_tail()}")
+                    late = [p.instance for p in waiting]
+                    why = (f"PX4 instances {late} were not ready within {ready_timeout_s:g} s; a "
+                           f"loaded machine needs a longer ready timeout{waiting[0].log_tail()}")
+                    if not keep_going:
+                        raise Px4SitlError(why)
+                    for px4 in waiting:
+                        px4.stop()
+                        self.failed[px4.instance] = why
+                    waiting = []
                 time.sleep(0.1)
+            if not self.running:
+                raise Px4SitlError("no PX4 instance started: " + "; ".join(self.failed.values()))
         except BaseException:
             self.stop()
             raise

@@ -2,7 +2,9 @@
 
 Children, each started through :mod:`sim.tether` (it gets SIGTERM when this process dies, even
 by SIGKILL) and in its own process group: a Zenoh router (``fleet-sim router``), one emulator
-(every vehicle, placed on the ground below its scenario start), one ``companion run`` per
+(every vehicle, placed on the ground below its scenario start) or, with ``--px4-sitl DIR``,
+one real PX4 SITL instance per vehicle (:mod:`sim.px4sitl`: instance = vehicle id, spawned on
+the ground below its start, on PX4's own ports 14580+i / 14540+i), one ``companion run`` per
 vehicle, and mission control (``fleet-sim mission``: obstacle tracks, the mission go, the
 recording ``flight.mcap``, ``summary.json`` and ``live.json``). Nothing of the flight lives in
 this process, so killing or restarting any one part leaves the others flying: the companions
@@ -20,9 +22,11 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable
@@ -37,14 +41,18 @@ import zenoh
 
 from companion import pki
 from companion.bus import Keys, zenoh_config
-from companion.config import ConfigError, ZenohSettings
+from companion.config import ConfigError, FleetInfo, ZenohSettings
 from companion.plausibility import Plausibility
 from companion.security import role_settings
 from companion.scenario import Scenario, ScenarioError, save_scenario
 from companion.schema import BadPayload, DecisionMsg, MissionGo, VehicleState, decode
 
+from .emulator.geo import GeoPoint, LocalProjection
+from .emulator.scenario import speed_limits
+
 from .mission import READY_TIMEOUT_S
 from .ports import free_tcp_port, free_udp_block
+from .px4sitl import MAX_INSTANCES, Px4Fleet, Px4SitlError, find_px4_sitl
 from .router import STOP_SIGNALS
 from .tether import tethered
 
@@ -97,11 +105,20 @@ class RunOptions:
     #: With ``connect`` (secured): the airspace's authority (``ca.pem``, ``ca.key``); this
     #: flight's credentials are issued from it (one authority per airspace).
     pki: Path | None = None
+    #: The other fleets this flight hears and avoids (``[fleet] admit``; in an airspace also
+    #: let in by the access control); every other fleet's traffic is refused and counted.
+    admit: list[str] = field(default_factory=list)
     #: Keep every vehicle state and decision the runner hears in ``LiveRun.states`` and
     #: ``.decisions`` (for tests and fault schedules that read the flight as it goes). Off by
     #: default: mission control records the whole bus, and hearing it a second time here cost
     #: the runner 9 % of a core at 16 vehicles (``bench_fleet_cpu.py``).
     hear_vehicles: bool = False
+    #: A PX4 SITL folder (``sim.px4sitl.find_px4_sitl``): fly real PX4 SITL instances instead
+    #: of the emulator. ``emulator_params`` then go to every PX4 (``PX4_PARAM_<NAME>``).
+    px4_sitl: Path | None = None
+    #: How long the PX4 instances have to print "Ready for takeoff!" (5-10 s each idle here,
+    #: all started at once).
+    px4_ready_timeout_s: float = 90.0
 
     def check(self) -> None:
         """Joining another router secured needs that airspace's authority (ConfigError)."""
@@ -162,6 +179,12 @@ class LiveRun:
         #: States the runner refused as implausible (never the flight's truth).
         self.plausible = Plausibility(scenario.limits.v_max, scenario.limits.accel_max)
         self._lock = threading.Lock()
+        #: The real PX4 instances (``--px4-sitl``), one per vehicle; None with the emulator.
+        self.px4: Px4Fleet | None = None
+        #: Vehicles left out because their PX4 did not start -> why.
+        self.left_out: dict[int, str] = {}
+        if options.px4_sitl is not None:
+            self.px4 = self._px4_fleet(find_px4_sitl(options.px4_sitl))
 
     @property
     def duration_s(self) -> float:
@@ -169,7 +192,10 @@ class LiveRun:
 
     # ---- where the parts are (one machine here; sim.hosts puts each on a host of its own) ------
     def mavlink_url(self, vehicle: int) -> str:
-        """Where ``vehicle``'s companion hears its PX4 (SITL layout: base + i)."""
+        """Where ``vehicle``'s companion hears its PX4 (SITL layout: base + i; real PX4 SITL
+        on its own port 14540 + i)."""
+        if self.px4 is not None:
+            return next(p for p in self.px4 if p.instance == vehicle).mavsdk_url
         return f"udpin://127.0.0.1:{self._api_remote_base + vehicle}"
 
     def companion_zenoh(self) -> dict[str, Any]:
@@ -216,7 +242,7 @@ class LiveRun:
         lowest_start_alt_m = min(-v.start[2] for v in s.vehicles)
         avoidance = s.scenario.avoidance if self.opt.avoidance is None else self.opt.avoidance
         fleet = {
-            "fleet": {"name": self.keys.fleet},
+            "fleet": {"name": self.keys.fleet, **({"admit": self.opt.admit} if self.opt.admit else {})},
             "zenoh": self.companion_zenoh(),
             "control": {"rate_hz": 1.0 / s.scenario.dt_s, **self.opt.control},
             "mission": {"takeoff_alt_m": float(np.clip(lowest_start_alt_m / 2, 2.5, 10.0)),
@@ -235,19 +261,26 @@ class LiveRun:
 
     # ---- the bus's security ------------------------------------------------------------------
     def make_credentials(self) -> None:
-        """A new authority for this flight only (valid two days) and every role's credentials;
-        joining an airspace: this flight's roles issued by the airspace's authority (its key
-        stays where it is), no router or replay of its own."""
+        """A new authority for this flight only (valid two days) and every role's credentials
+        for this fleet; joining an airspace: this flight's roles issued by the airspace's
+        authority for this fleet (its key stays where it is), no router or replay of its own.
+
+        The flight's own authority is made in a private temporary folder outside OUT and its
+        key deleted once every credential is issued: OUT/pki/ holds what the processes need
+        (``ca.pem``, each role's certificate and key), never the key that could issue more."""
         if self.opt.pki is not None:
             try:
                 for role in (*AIRSPACE_ROLES, *(f"vehicle-{i}" for i in self.ids)):
-                    pki.issue(self.opt.pki, role, days=2.0, into=self.pki_dir)
+                    pki.issue(self.opt.pki, role, days=2.0, into=self.pki_dir,
+                              fleet=self.keys.fleet)
             except pki.PkiError as exc:
                 raise ConfigError(f"--pki {self.opt.pki}: {exc}") from exc
             return
-        pki.init_ca(self.pki_dir, self.keys.fleet, days=2.0, force=True)
-        for role in (*FLIGHT_ROLES, *(f"vehicle-{i}" for i in self.ids)):
-            pki.issue(self.pki_dir, role, days=2.0)
+        (self.pki_dir / pki.CA_KEY).unlink(missing_ok=True)  # an older run's, if any
+        with tempfile.TemporaryDirectory(prefix="flight-authority-") as authority:
+            pki.init_ca(Path(authority), self.keys.fleet, days=2.0)
+            for role in (*FLIGHT_ROLES, *(f"vehicle-{i}" for i in self.ids)):
+                pki.issue(Path(authority), role, days=2.0, into=self.pki_dir)
 
     @property
     def airspace(self) -> bool:
@@ -256,13 +289,16 @@ class LiveRun:
 
     @property
     def credential_args(self) -> list[str]:
+        admit = [arg for fleet in self.opt.admit for arg in ("--admit", fleet)]
         if self.opt.insecure:
-            return ["--insecure"]
-        return ["--credentials", str(self.pki_dir), *(["--airspace"] if self.airspace else [])]
+            return ["--insecure", *admit]
+        return ["--credentials", str(self.pki_dir), *(["--airspace"] if self.airspace else []),
+                *admit]
 
     def open_role(self, role: str) -> zenoh.Session:
         """A session as ``role`` on this flight's bus (tests: an intruder's credentials)."""
-        return zenoh.open(zenoh_config(self.role_bus(role), None, self.keys.fleet, self.ids))
+        return zenoh.open(zenoh_config(self.role_bus(role), None, self.keys.fleet, self.ids,
+                                       self.opt.admit))
 
     # ---- processes ---------------------------------------------------------------------------
     def _spawn(self, name: str, argv: list[str], stdout_to_terminal: bool = False) -> None:
@@ -303,6 +339,51 @@ class LiveRun:
                                  "--api-remote-base", str(self._api_remote_base),
                                  "--log-level", "WARNING",
                                  *(f"--param={k}={v}" for k, v in self.opt.emulator_params.items())])
+
+    # ---- real PX4 SITL (--px4-sitl) ------------------------------------------------------------
+    def _px4_fleet(self, sitl_dir: Path) -> Px4Fleet:
+        """Instance i for vehicle i, spawned on the ground below its start: the fleet origin
+        (the companions' ``[fleet] origin``, which the fleet file leaves at its default) moved
+        by the start's north/east through PX4's projection, as the emulator places its vehicles.
+        The scenario's speed limits as the emulator sets them, then ``emulator_params``."""
+        s = self.scenario
+        if max(self.ids) >= MAX_INSTANCES:
+            raise ScenarioError(f"{s.name}: --px4-sitl flies vehicle i as PX4 SITL instance i, "
+                                f"and only instances 0-{MAX_INSTANCES - 1} have ports of their "
+                                f"own; vehicle ids here go to {max(self.ids)} - at `$.vehicles`")
+        lat0, lon0, alt0 = FleetInfo(name=self.keys.fleet).origin
+        origin = LocalProjection(GeoPoint(lat0, lon0, alt0))
+        spawns = [(*origin.to_global(v.start[0], v.start[1]), alt0) for v in s.vehicles]
+        try:
+            return Px4Fleet(sitl_dir, instances=self.ids, workdir=self.out_dir / "px4",
+                            spawns=spawns, log_dir=self.log_dir,
+                            params={**speed_limits(s.limits.v_max), **self.opt.emulator_params})
+        except ValueError as exc:
+            raise ConfigError(f"PX4 parameters: {exc}") from exc
+
+    def start_px4(self) -> None:
+        """Start every vehicle's PX4 at once and wait until they are ready for takeoff. A
+        vehicle whose PX4 cannot start (a taken port, an early exit, the ready timeout) is left
+        out of the flight, with a fault saying why; the others fly (RuntimeError if none can)."""
+        assert self.px4 is not None
+        for px4 in self.px4:  # a fresh start: PX4 keeps its parameters in its work dir
+            shutil.rmtree(px4.workdir, ignore_errors=True)
+        try:
+            self.px4.start(self.opt.px4_ready_timeout_s, keep_going=True)
+        except Px4SitlError as exc:
+            raise RuntimeError(str(exc)) from None
+        for px4 in self.px4.running:
+            self.children[f"px4_{px4.instance}"] = px4.process  # type: ignore[assignment]
+        if self.px4.failed:
+            self.left_out = dict(self.px4.failed)
+            for vid, why in self.left_out.items():
+                self.faults.append(f"vehicle {vid} left out of the flight: its PX4 SITL "
+                                   f"instance did not start: {why.splitlines()[0]}")
+            self.scenario = msgspec.structs.replace(
+                self.scenario, vehicles=[v for v in self.scenario.vehicles
+                                         if v.id not in self.left_out])
+            self.ids = [v.id for v in self.scenario.vehicles]
+            self.write_files()  # what is flown: mission control and the companions read these
 
     def companion_groups(self) -> dict[str, list[int]]:
         """Companion process name -> the vehicles it flies: ``companion_ID`` one each, or with
@@ -348,6 +429,11 @@ class LiveRun:
 
     def thaw_companion(self, vehicle: int) -> None:
         _signal(self.children[self.companion_of(vehicle)], signal.SIGCONT)
+
+    def kill_px4(self, vehicle: int) -> None:
+        """SIGKILL ``vehicle``'s real PX4 (``--px4-sitl``), as a crash of the autopilot: the
+        runner notes it as a fault and the other vehicles fly on."""
+        _signal(self.children[f"px4_{vehicle}"], signal.SIGKILL)
 
     def _kill(self, name: str) -> None:
         child = self.children.pop(name)
@@ -405,15 +491,18 @@ class LiveRun:
         restore = _stop_on_signals()
         codes: dict[str, int | None] = {}
         try:
+            if self.px4 is not None:
+                self.start_px4()  # first: a vehicle whose PX4 cannot start is left out
             if self.opt.connect is None:
                 self.start_router()
             self.session = zenoh.open(zenoh_config(self.runner_bus(), None, self.keys.fleet,
-                                                   self.ids))
+                                                   self.ids, self.opt.admit))
             self.session.declare_subscriber(self.keys.mission, self._on_sample)
             if self.opt.hear_vehicles:
                 self.session.declare_subscriber(self.keys.vehicles, self._on_sample)
-            self.start_emulator()
-            time.sleep(0.5)
+            if self.px4 is None:
+                self.start_emulator()
+                time.sleep(0.5)
             for ids in self.companion_groups().values():
                 self.start_companion(ids[0])
             self.start_mission()
@@ -470,6 +559,19 @@ class LiveRun:
         live = json.loads(live_path.read_text()) if live_path.exists() else {"faults": []}
         summary["faults"] = summary.get("faults", []) + self.faults
         live["faults"] = live.get("faults", []) + self.faults
+        if self.px4 is not None:
+            live["px4_sitl"] = {
+                "dir": str(self.px4.instances[0].sitl_dir),
+                "instances": {str(p.instance): {"system_id": p.system_id,
+                                                "mavlink_url": p.mavsdk_url,
+                                                "spawn_lat_lon_deg": [p.lat_deg, p.lon_deg],
+                                                "params": p.params,
+                                                "log": f"logs/px4_{p.instance}.log"}
+                              for p in self.px4},
+                "left_out": {str(k): v for k, v in self.left_out.items()}}
+        if self.left_out:  # a vehicle that never flew did not arrive
+            summary["all_arrived"] = False
+            summary["left_out"] = sorted(self.left_out)
         live["exit_codes"] = codes
         live.update(self.live_extra())
         summary_path.write_text(json.dumps(summary, indent=2) + "\n")
@@ -478,9 +580,10 @@ class LiveRun:
 
 
 def _stop_order(name: str) -> int:
-    """Stopped in this order: mission control and companions, emulators, routers and links."""
+    """Stopped in this order: mission control and companions, emulators and PX4s, routers and
+    links."""
     part = name.split("_")[0]
-    return 1 if part == "emulator" else 2 if part in ("router", "proxy") else 0
+    return 1 if part in ("emulator", "px4") else 2 if part in ("router", "proxy") else 0
 
 
 def _signal(child: subprocess.Popen[bytes], sig: int) -> None:

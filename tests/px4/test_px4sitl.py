@@ -132,3 +132,35 @@ def test_real_px4_starts_sends_heartbeats_and_stops(px4_sitl_dir: Path, tmp_path
         link.close()
         code = px4.stop()
     assert code is not None and not px4.alive
+
+
+def test_px4_dies_with_the_process_that_started_it(tmp_path: Path) -> None:
+    """SIGKILL of the starter (no clean-up runs) still ends PX4: the tether's PDEATHSIG."""
+    import signal
+    import subprocess
+    import sys
+
+    root = fake_sitl(tmp_path / "sitl", 'echo "Ready for takeoff!"; exec sleep 1000')
+    instance = free_instances(1)[0]
+    code = (f"from pathlib import Path; from sim.px4sitl import Px4Instance; "
+            f"p = Px4Instance({str(root)!r}, {instance}, Path({str(tmp_path / 'w')!r})).start(10); "
+            f"print(p.pid, flush=True); import time; time.sleep(1000)")
+    starter = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
+                               cwd=Path(__file__).resolve().parents[2])
+    try:
+        pid = int(starter.stdout.readline())  # type: ignore[union-attr]
+        os.kill(pid, 0)
+        starter.send_signal(signal.SIGKILL)
+        starter.wait()
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline:
+            try:
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                break
+            time.sleep(0.05)
+        else:
+            os.kill(pid, signal.SIGKILL)
+            pytest.fail("PX4 outlived the process that started it")
+    finally:
+        starter.kill()

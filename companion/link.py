@@ -112,18 +112,25 @@ class BootClock:
     simulation time, which runs a few per cent slower than the wall clock on a busy machine
     (and a real board drifts by ppm), so the delay grows or shrinks along a line. The line is
     the one under the delays that travelled fastest: the fastest delay of each ``bin_s`` of boot
-    time, over the last ``window_s``, and the lower convex hull of those minima; the slope is
-    the hull edge over the window's middle time (the line under all points that is closest to
-    them, as in Moon, Skelly and Towsley's skew estimation). A sample faster than the line
+    time, over the last ``window_s``, and the lower convex hull of those minima (as in Moon,
+    Skelly and Towsley's skew estimation). The slope is the hull's over the last
+    ``lookback_s``: from the newest minimum back to the hull vertex at least that far before
+    it. Recent, it follows a rate that changes with the machine's load (lockstep SITL slows
+    when other processes take the CPU); seconds long, its noise stays at a few ms. The line is
+    then lowered to touch the lowest minimum of that span, so it lies under all of them (older
+    minima are not its to touch: after a slow spell they lie under a line of today's rate
+    and would pull it down by the whole spell). A sample faster than the line
     lowers it at once. A queued backlog (a frozen companion, a stalled host) arrives as a burst,
     samples whose receipt times advance far less than their boot times: it is mapped through
     the line but never fits it, so it can neither tilt the line nor pass for fresh. The rate is bounded by ``max_skew`` (a simulation at 0.8-1.2x).
     A boot time that jumps back (PX4 rebooted) starts over.
     """
 
-    def __init__(self, window_s: float = 30.0, bin_s: float = 1.0, max_skew: float = 0.2) -> None:
+    def __init__(self, window_s: float = 15.0, bin_s: float = 0.5, lookback_s: float = 2.0,
+                 max_skew: float = 0.2) -> None:
         self.window_s = window_s
         self.bin_s = bin_s
+        self.lookback_s = lookback_s
         self.max_skew = max_skew
         self._reset()
 
@@ -184,15 +191,13 @@ class BootClock:
             while len(hull) >= 2 and _cross(hull[-2], hull[-1], p) <= 0.0:
                 hull.pop()
             hull.append(p)
-        middle_s = 0.5 * (points[0][0] + points[-1][0])
-        for (b0, d0), (b1, d1) in zip(hull, hull[1:]):
-            if b1 >= middle_s and b1 > b0:
-                skew = (d1 - d0) / (b1 - b0)
-                break
-        else:
+        (b1, d1), at_s = hull[-1], hull[-1][0] - self.lookback_s
+        b0, d0 = next((p for p in reversed(hull) if p[0] <= at_s), hull[0])
+        if b1 <= b0:
             return
+        skew = (d1 - d0) / (b1 - b0)
         self.skew = min(self.max_skew, max(-self.max_skew, skew))
-        self.intercept_s = min(d - self.skew * b for b, d in points)
+        self.intercept_s = min(d - self.skew * b for b, d in points if b >= b0)
 
 
 def _cross(o: tuple[float, float], a: tuple[float, float], b: tuple[float, float]) -> float:

@@ -35,20 +35,23 @@ def test_boot_clock_keeps_the_fastest_delay_and_starts_over_on_reboot() -> None:
 
 
 def _fly_clock(rate: float, duration_s: float, seed: int = 1,
-               freeze: tuple[float, float] | None = None) -> np.ndarray:
+               freeze: tuple[float, float] | None = None,
+               rate_after: tuple[float, float] | None = None) -> np.ndarray:
     """30 Hz samples of a vehicle clock running at ``rate`` x the wall clock, with loopback-like
     delays (1 ms + exponential 3 ms, 2 % of them 200 ms late) and, optionally, the companion
-    frozen from ``freeze[0]`` for ``freeze[1]`` s (the backlog then arrives in a burst).
+    frozen from ``freeze[0]`` for ``freeze[1]`` s (the backlog then arrives in a burst), and
+    the rate changed to ``rate_after[1]`` at ``rate_after[0]`` s.
     Rows: wall time since start, error of the mapped measurement time (s)."""
     rng = np.random.default_rng(seed)
-    clock, rows, wall0 = BootClock(), [], 1000.0
+    clock, rows, wall0, boot_s = BootClock(), [], 1000.0, 7.0
     for k in range(int(duration_s * 30)):
         wall_s = k / 30
+        boot_s += (rate if rate_after is None or wall_s < rate_after[0] else rate_after[1]) / 30
         delay_s = 0.001 + rng.exponential(0.003) + (0.2 if rng.random() < 0.02 else 0.0)
         receipt_s = wall_s + delay_s
         if freeze is not None and freeze[0] <= receipt_s < freeze[0] + freeze[1]:
             receipt_s = freeze[0] + freeze[1] + 1e-4 * (k % 100)
-        mapped_s = clock.to_wall(7.0 + wall_s * rate, wall0 + receipt_s)
+        mapped_s = clock.to_wall(boot_s, wall0 + receipt_s)
         rows.append((wall_s, mapped_s - (wall0 + wall_s)))
     return np.array(rows)
 
@@ -61,6 +64,16 @@ def test_the_clock_rate_is_estimated_so_measurement_times_stay_true(rate: float)
     err = _fly_clock(rate, 60.0)
     assert np.abs(err[:, 1]).max() < 0.25  # from the first sample on: under the timeout
     assert np.abs(err[err[:, 0] > 5.0, 1]).max() < 0.015
+
+
+@pytest.mark.parametrize("before, after", [(1.0, 0.9), (0.9, 1.0), (0.97, 1.1)])
+def test_a_rate_that_changes_with_the_load_is_followed(before: float, after: float) -> None:
+    """Lockstep SITL slows when other processes take the CPU, and speeds up when they stop."""
+    err = _fly_clock(before, 60.0, rate_after=(25.0, after))
+    # A step of 10 % is followed within ~2 s (the lookback), lagging 0.18 s at worst: under the
+    # telemetry timeout (0.5 s).
+    assert np.abs(err[err[:, 0] > 5.0, 1]).max() < 0.25
+    assert np.abs(err[err[:, 0] > 32.0, 1]).max() < 0.015
 
 
 def test_a_backlog_does_not_tilt_the_estimated_rate() -> None:

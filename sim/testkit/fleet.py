@@ -1,4 +1,5 @@
-"""``EmulatedFleet``: N emulated PX4s on free ports in a child process, for tests and scripts.
+"""``EmulatedFleet``: N emulated PX4s on free ports in a child process, for tests and scripts;
+with ``backend="px4-sitl"``, N real PX4 SITL instances instead (:mod:`sim.testkit.px4_backend`).
 
 ::
 
@@ -10,6 +11,12 @@ Every port is free when chosen (``sim.ports``), so fleets run side by side, unde
 pytest-xdist and next to a ``fleet-sim`` on PX4's fixed ports. The vehicles run in their own
 process (no GIL or event loop shared with the code under test) which stops when the fleet is
 left, and also by itself when this process dies (see :mod:`sim.testkit.process`).
+
+The ``px4-sitl`` backend runs PX4's own ``px4`` (``sim.px4sitl``) on PX4's fixed ports: the
+first free instances i (others' PX4s keep theirs), sysid i + 1, ``mavsdk_url``
+``udpin://0.0.0.0:14540+i``. Its handles (:class:`~sim.testkit.px4_backend.Px4VehicleHandle`)
+offer the connection and ``kill()``; ``truth()``, ``param()`` and the fault switches raise
+``EmulatorOnly``, and wind, noise or a seed (PX4's SIH has its own) raise ValueError.
 """
 
 from __future__ import annotations
@@ -25,10 +32,16 @@ from sim.emulator import GeoPoint, NoiseConfig, WindConfig
 from sim.emulator.scenario import load_setup
 from sim.ports import free_udp_block
 
+from sim.emulator.fleet import SITL_SPACING_M
+
 from .handle import Vec3, VehicleHandle
 from .process import ChildError, ChildProcess, Service
+from .px4_backend import Px4SitlVehicles
 
-__all__ = ["EmulatedFleet"]
+__all__ = ["BACKENDS", "EmulatedFleet"]
+
+#: ``emulator``: our PX4 emulator (truth and fault injection); ``px4-sitl``: real PX4 SITL.
+BACKENDS = ("emulator", "px4-sitl")
 
 BIND_ATTEMPTS = 3  # a port chosen free can be taken before the child binds it: choose again
 
@@ -45,12 +58,22 @@ class EmulatedFleet(Service):
     wind, noise, seed: override the scenario's. gcs: also open each vehicle's GCS link (to
     ``fleet[i].gcs_port``).
     log_dir: where the emulator's log goes (default: a temp dir).
+    backend: ``"emulator"`` (default) or ``"px4-sitl"``: real PX4 SITL from ``px4_sitl_dir``
+    (default ``$PX4_SITL_DIR``; ``sim.px4sitl.Px4SitlError`` says how to get PX4 if absent),
+    one instance per vehicle on PX4's own ports, spawned below its start; the handles offer
+    the connection, truth and faults raise ``EmulatorOnly`` (see the module's docstring).
     """
 
     def __init__(self, count: int | None = None, scenario: str | Path | None = None,
                  params: Mapping[str, float] | None = None, wind: WindConfig | None = None,
                  noise: NoiseConfig | None = None, seed: int | None = None, gcs: bool = True,
-                 home: GeoPoint | None = None, log_dir: str | Path | None = None) -> None:
+                 home: GeoPoint | None = None, log_dir: str | Path | None = None,
+                 backend: str = "emulator", px4_sitl_dir: str | Path | None = None) -> None:
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+        if backend == "px4-sitl" and (wind is not None or noise is not None or seed is not None):
+            raise ValueError("wind, noise and seed are the emulator's; real PX4 SITL (SIH) has "
+                             "its own: use backend=\"emulator\" for them")
         setup = load_setup(scenario) if scenario is not None else None
         starts: list[Vec3] | None = setup.starts_ned_m if setup is not None else None
         if count is None:
@@ -62,6 +85,18 @@ class EmulatedFleet(Service):
         for name, value in (params or {}).items():
             if not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ValueError(f"params[{name!r}] must be a finite number, got {value!r}")
+        if backend == "px4-sitl" and setup is not None and (setup.wind or setup.noise):
+            raise ValueError(f"{scenario}: its [environment] (wind, noise) is the emulator's; "
+                             "real PX4 SITL (SIH) cannot fly it: use backend=\"emulator\"")
+        self.backend = backend
+        self._px4: Px4SitlVehicles | None = None
+        if backend == "px4-sitl":
+            self._px4 = Px4SitlVehicles(
+                count, px4_sitl_dir,
+                starts[:count] if starts is not None else
+                [(SITL_SPACING_M * i, 0.0, 0.0) for i in range(count)],
+                {**(setup.params if setup is not None else {}), **dict(params or {})},
+                home, Path(log_dir) if log_dir is not None else None)
         if setup is not None:
             wind = wind if wind is not None else setup.wind
             noise = noise if noise is not None else setup.noise
@@ -90,10 +125,15 @@ class EmulatedFleet(Service):
         return None if self._control is None else self._control.pid
 
     # ---- lifecycle --------------------------------------------------------------------
-    def start(self, timeout_s: float = 20.0) -> list[VehicleHandle]:
-        """Start the emulator; returns once every vehicle's links are bound."""
-        if self._control is not None:
+    def start(self, timeout_s: float | None = None) -> list[VehicleHandle]:
+        """Start the emulator (returns once every vehicle's links are bound; timeout 20 s), or
+        the real PX4s (once every one is ready for takeoff; 90 s, all at once)."""
+        if self._control is not None or (self._px4 is not None and self._px4.fleet is not None):
             raise RuntimeError("this EmulatedFleet is already running")
+        if self._px4 is not None:
+            self.vehicles = list(self._px4.start(90.0 if timeout_s is None else timeout_s))
+            return self.vehicles
+        timeout_s = 20.0 if timeout_s is None else timeout_s
         log_dir = self._log_dir or Path(tempfile.mkdtemp(prefix="emulated-fleet-"))
         error: ChildError | None = None
         for _ in range(BIND_ATTEMPTS):
@@ -117,7 +157,9 @@ class EmulatedFleet(Service):
         raise ChildError(f"no free ports after {BIND_ATTEMPTS} attempts: {error}")
 
     def stop(self) -> None:
-        """Stop the emulator (idempotent)."""
+        """Stop the emulator or the PX4s (idempotent)."""
+        if self._px4 is not None:
+            self._px4.stop()
         control, self._control = self._control, None
         if control is not None:
             control.stop()
@@ -139,5 +181,8 @@ class EmulatedFleet(Service):
         return len(self.vehicles)
 
     def __repr__(self) -> str:
+        if self._px4 is not None:
+            state = "running" if self._px4.fleet is not None else "stopped"
+            return f"EmulatedFleet(count={self.count}, backend='px4-sitl', {state})"
         state = f"pid {self.pid}" if self._control is not None else "stopped"
         return f"EmulatedFleet(count={self.count}, {state})"

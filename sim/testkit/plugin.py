@@ -6,7 +6,9 @@ test fails or the run is interrupted:
 
 - ``px4_vehicles(count=1, scenario=None, params=None, **settings)`` -> list of
   :class:`~sim.testkit.VehicleHandle` (settings: ``wind``, ``noise``, ``seed``, ``gcs``,
-  ``home``, as :class:`~sim.testkit.EmulatedFleet`). Call it more than once for separate fleets.
+  ``home``, ``backend``, ``px4_sitl_dir``, as :class:`~sim.testkit.EmulatedFleet`). Call it
+  more than once for separate fleets. ``backend="px4-sitl"``: real PX4 SITL
+  (``px4_sitl_dir`` or ``$PX4_SITL_DIR``).
 - ``zenoh_router`` -> a running :class:`~sim.testkit.ZenohRouter` (``.endpoint``).
 - ``fleet_flight(scenario, **run_options)`` -> :class:`~sim.testkit.FlightResult` of a whole
   live flight (``fleet-sim run``), written under the test's ``tmp_path``.
@@ -32,7 +34,8 @@ __all__ = ["fleet_flight", "px4_vehicles", "zenoh_router"]
 
 @pytest.fixture
 def px4_vehicles(tmp_path: Path) -> Iterator[Callable[..., list[VehicleHandle]]]:
-    """Factory: ``px4_vehicles(count=1, scenario=None, params=None)`` starts emulated PX4s."""
+    """Factory: ``px4_vehicles(count=1, scenario=None, params=None, backend="emulator")``
+    starts emulated PX4s (``backend="px4-sitl"``: real PX4 SITL instances)."""
     from .fleet import EmulatedFleet
 
     fleets: list[EmulatedFleet] = []

@@ -6,7 +6,8 @@ stayed at ~2x (20 spheres) and ~5x (100) its target, a 1000-vehicle swap step at
 (README, "Cost of a decision"). Here each loop is one pass: the visibility mask of a scene,
 the pairs that count (with the lossless pruning), every candidate's limits and target cost,
 the cones over the candidate grid, the choice, times to collision and the least-bad order.
-:mod:`companion.avoidance` keeps the algorithm and its public API and calls these.
+:mod:`companion.avoidance` keeps the algorithm and its public API, and its planner
+(:class:`companion.avoidance.Planner`) calls these.
 
 The same bits as numpy gave (benchmarks/check_same_choice.py compares every choice):
 
@@ -77,7 +78,7 @@ def cone_flags(vehicle: NDArray[np.intp], kind: NDArray[np.int8], coeff: NDArray
 
     ``coeff`` (3P, 5): pair p's rows 3p, 3p+1, 3p+2. A plain pair (kind 0): closing ``w·l`` and
     ``|w|²·max(|l|² - r², 0)``; inside when ``(w·l)|w·l|`` exceeds the second. A sided pair
-    (kind 1, :meth:`companion.avoidance.Planner._sided_rows`): ``w_l·tan β``, ``w_right``,
+    (kind 1, :func:`cone_coefficients`): ``w_l·tan β``, ``w_right``,
     credited ``w_up``; inside when ``(w_l tan β)|w_l tan β| > w_right² + max(w_up, 0)²``, on
     the wrong side when also ``w_right <= 0`` and that holds with the cone widened by
     ``widen[p]``. The candidate loops have no branch, so they run on SIMD lanes.
@@ -185,7 +186,7 @@ def min_time_to_collision(offset: NDArray[np.float64], rel: NDArray[np.float64],
                           a_dt: NDArray[np.float64], horizon_s: float) -> NDArray[np.float64]:
     """Smallest time to collision over the pairs, per candidate ``rel + a_dt[k]``: (K,).
 
-    :func:`companion.avoidance.time_to_collision` per pair, times ``factor`` (0.5 for a
+    :func:`companion.avoidance._planner.time_to_collision` per pair, times ``factor`` (0.5 for a
     cooperative pair), inf beyond ``horizon_s`` (inf: no horizon). Sums as ``(x + z) + y``,
     numpy's order over three axes. Branch free in the candidate loop (SIMD).
     """
@@ -238,7 +239,7 @@ def own_grid(pos: NDArray[np.float64], vel: NDArray[np.float64], tgt: NDArray[np
              stopping: bool, v_max: float, v_min: float, reach: float, brake_d: float,
              floor_d: float, ceiling_d: float, ok: NDArray[np.bool_],
              cost: NDArray[np.float64]) -> None:
-    """:meth:`companion.avoidance.Planner._own` on the tensor grid (north slowest): fills
+    """:meth:`companion.avoidance.Planner.limits_and_cost` on the tensor grid (north slowest): fills
     ``cost`` and ``ok`` (V, n³) from per-axis terms, with numpy's order of operations (the
     costs' bits decide ties)."""
     n = ax_dt.shape[1]

@@ -3,12 +3,13 @@
 Why: :func:`companion.avoidance.plan_formation` on its own evaluates every member's candidates
 against every cone, so a formation of M members costs M evaluations in each of its M
 processes (M² on the machine). Instead, each member evaluates its own row (its feasible set,
-1331 bits, and its own choice) on the snapshot one *lead* ahead of the one the formation decides on now, and
-publishes it in its state. When that snapshot's turn comes, every member has every row and
-combines them (:func:`companion.avoidance.plan_formation` with the rows: the target costs
-only, no cones). So each tick costs a member two evaluations (its row ahead, and its confirmation on
-its fresh state), not M + 1, and no negotiation round is needed: the rows are published a
-lead before they are used, and each member combines the same rows in the same order.
+1331 bits, and its own choice) on the snapshot one *lead* ahead of the one the formation
+decides on now, and publishes it in its state. When that snapshot's turn comes, every member
+has every row and combines them (:func:`companion.avoidance.plan_formation` with the rows:
+the target costs only, no cones). So each tick costs a member two evaluations (its row ahead,
+and its confirmation on its fresh state), not M + 1, and no negotiation round is needed: the
+rows are published a lead before they are used, and each member combines the same rows in
+the same order.
 
 The lead is half the snapshot lag, in whole periods (``lag 0.1 s`` at 20 Hz: one period). A
 row is computed on the snapshot as the member heard it ``lag - lead`` after the snapshot time,

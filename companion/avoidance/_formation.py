@@ -114,8 +114,8 @@ def fleet_step(planner: Planner, snapshot: FormationState, position_ned_m: Vec,
     ``formation`` (V,): each vehicle's formation label. Each vehicle is evaluated once on its
     fresh state, and the members of formations once more on the snapshot when it is older.
     Each formation then plans as :func:`plan_formation` on its evaluated rows and each member
-    confirms as :func:`confirm` on its fresh row; a vehicle alone (or every vehicle, ``independent``)
-    takes its fresh choice. Other formations' vehicles are cooperative cones.
+    confirms as :func:`confirm` on its fresh row; a vehicle alone (or every vehicle,
+    ``independent``) takes its fresh choice. Other formations' vehicles are cooperative cones.
     """
     own_pos, own_vel, labels = position_ned_m, velocity_ned_mps, formation
     m = len(own_pos)

@@ -149,6 +149,12 @@ class Planner:
     Stateless between calls: the same inputs give the same :class:`Decision` in every process,
     which is what lets the members of a formation agree without a negotiation round.
 
+    The way in for one vehicle is :meth:`decide`. The other methods are the pipeline's stages,
+    in its order, for the formation layer and the simulators: which spheres count
+    (:meth:`constraints` for one vehicle, :meth:`scene` for many at once: the two agree, see
+    tests/core/test_spheres_agree.py), every candidate's feasibility and cost
+    (:meth:`evaluate`), the choice (:meth:`choose`) and its report (:meth:`decision`).
+
     Speed: A_u is a tensor product of three axes, so every per-axis term (next velocity, the
     stopping point) is computed on 3 x n samples and combined over the grid; a cone is two or
     three linear forms on the basis ``[a·Δt, 1, |a·Δt|²]``; spheres that no candidate's

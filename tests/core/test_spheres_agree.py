@@ -9,12 +9,13 @@ different things. So, for random scenes: every member of a formation evaluated o
 and the obstacles as obstacles) has the same feasible set, preferred set, target cost and
 choice, bit for bit, as its row of one :meth:`Planner.scene` evaluation.
 
-Where they differ by design, the scenes leave it out: at the edge of ``detection_range_m``,
-:meth:`Planner.relevant` measures the range to the sphere's surface before the margin
-(``radius_margin_m``) is added and ``scene``'s mask after it, so a sphere whose surface is
-within ``[range, range + margin]`` of a vehicle counts in a scene and not in ``constraints``.
-Such spheres are dropped from the inputs. Radii, margins and ages are multiples of 1/16, so
-that the two ways' sums of them (taken in different orders) are exact.
+They differ in one band, which the scenes leave out (a known difference, not a choice: which
+of the two is right is open): at the edge of ``detection_range_m``, :meth:`Planner.relevant`
+measures the range to the sphere's surface before the margin (``radius_margin_m``) is added
+and ``scene``'s mask after it, so a sphere whose surface is within ``[range, range + margin]``
+of a vehicle counts in a scene and not in ``constraints``. Such spheres are dropped from the
+inputs. Radii, margins and ages are multiples of 1/16, so that the two ways' sums of them
+(taken in different orders) are exact.
 """
 
 import numpy as np
@@ -69,7 +70,7 @@ def scenes(draw: st.DrawFn) -> tuple[AvoidanceParams, dict[str, np.ndarray]]:
 
 def out_of_band(params: AvoidanceParams, spheres: Spheres, deciders: np.ndarray) -> np.ndarray:
     """Spheres whose surface, as both ways extrapolate it, is not in the band at the edge of
-    the range where the two ways differ by design (see the module's docstring)."""
+    the range where the two ways differ (see the module's docstring)."""
     moved = extrapolate(spheres, params)
     surface = (np.linalg.norm(moved.centre_ned_m[None] - deciders[:, None], axis=-1)
                - moved.radius_m[None])

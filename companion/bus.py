@@ -37,10 +37,11 @@ _Handlers = list[tuple[contextvars.Context, Callable[..., None]]]
 
 
 def zenoh_config(settings: ZenohSettings, mode: str | None = None, fleet: str = "",
-                 members: Sequence[int] | None = None) -> zenoh.Config:
+                 members: Sequence[int] | None = None, admit: Sequence[str] = ()) -> zenoh.Config:
     """A session config with explicit endpoints (none to listen on is none: Zenoh's own default
     would listen on every interface); multicast scouting off unless asked for; mutual TLS and
-    the access control of fleet ``fleet`` with these ``members`` (:mod:`companion.security`)."""
+    the access control of fleet ``fleet`` with these ``members`` and, in an airspace, the
+    fleets it admits (:mod:`companion.security`)."""
     config = zenoh.Config()
     config.insert_json5("mode", json.dumps(mode or settings.mode))
     config.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast_scouting))
@@ -48,7 +49,7 @@ def zenoh_config(settings: ZenohSettings, mode: str | None = None, fleet: str = 
     config.insert_json5("listen/endpoints", json.dumps(settings.listen))
     for why in listen_warnings(settings):
         event(log, "listen_not_loopback", logging.WARNING, fleet=fleet, why=why)
-    security.apply(config, settings, fleet, members)
+    security.apply(config, settings, fleet, members, admit)
     return config
 
 
@@ -153,9 +154,9 @@ class Bus:
     @classmethod
     def open(cls, settings: ZenohSettings, fleet: str, loop: asyncio.AbstractEventLoop,
              mode: str | None = None, members: Sequence[int] | None = None,
-             listener: Bus | None = None) -> Bus:
-        return cls(zenoh.open(zenoh_config(settings, mode, fleet, members)), Keys(fleet), loop,
-                   listener)
+             listener: Bus | None = None, admit: Sequence[str] = ()) -> Bus:
+        return cls(zenoh.open(zenoh_config(settings, mode, fleet, members, admit)), Keys(fleet),
+                   loop, listener)
 
     @classmethod
     def open_for(cls, config: CompanionConfig, loop: asyncio.AbstractEventLoop,
@@ -164,7 +165,7 @@ class Bus:
         (vehicles flown by one process share it when :func:`session_key` is the same, and
         receive through ``listener`` when only their :func:`listen_key` is)."""
         return cls.open(config.zenoh, config.fleet.name, loop, members=acl_members(config),
-                        listener=listener)
+                        listener=listener, admit=config.fleet.admit)
 
     def put(self, key: str, payload: Payload) -> None:
         publisher = self._publishers.get(key)

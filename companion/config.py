@@ -21,6 +21,10 @@ from .catalog import not_found, resolve
 from .scenario import KeyChunk, Limits, Triple, altitude_problems, bound_hint, bounded
 from .structs import Strict as _Strict  # the one strict base of every schema
 
+#: A replay's fleet names start with this; the access control lets the ``replay`` role publish
+#: only under them (:mod:`companion.security`), so no live fleet may fly as or admit one.
+REPLAY_PREFIX = "replay-"
+
 #: PX4 SITL's API link of instance i sends to this port + i.
 MAVLINK_BASE_PORT = 14540
 
@@ -36,6 +40,10 @@ class FleetInfo(_Strict):
     #: Each PX4 reports positions in its own local frame (anchored where it booted); the daemon
     #: maps them into this one frame through the vehicle's home position. Default: PX4 SITL home.
     origin: Triple = (47.397742, 8.545594, 488.0)
+    #: The other fleets whose vehicles and obstacle tracks this fleet hears and avoids (an
+    #: airspace shared by several fleets); every other fleet's traffic is not subscribed to
+    #: (and, with ``[zenoh] airspace``, not let in by the access control). README "Security".
+    admit: list[KeyChunk] = []
 
 
 #: A Zenoh locator, ``PROTOCOL/ADDRESS`` (``tcp/127.0.0.1:7447``, ``udp/[::1]:7447``).
@@ -271,6 +279,11 @@ def check(c: CompanionConfig) -> list[str]:
     if ctl.telemetry_timeout_s < 1.0 / ctl.rate_hz:
         problems.append(f"need telemetry_timeout_s ({ctl.telemetry_timeout_s}) >= one tick "
                         f"(1/rate_hz = {1.0 / ctl.rate_hz:g} s) - at `$.control.telemetry_timeout_s`")
+    for i, name in enumerate([c.fleet.name, *c.fleet.admit]):
+        if name.startswith(REPLAY_PREFIX):
+            where = "$.fleet.name" if i == 0 else f"$.fleet.admit[{i - 1}]"
+            problems.append(f"{name!r}: fleet names starting with {REPLAY_PREFIX!r} are a "
+                            f"replay's, which no live fleet may fly as or admit - at `{where}`")
     lat, lon, _ = c.fleet.origin
     if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
         problems.append(f"latitude must be in [-90, 90] and longitude in [-180, 180], got "

@@ -38,7 +38,7 @@ from .bus import Bus
 from .buslink import DAEMON_POLL_S, BusLink
 from .config import CompanionConfig
 from .fleetview import Added, FleetView, PlanRow, as_obstacles
-from .keys import ALL_FLEETS_OBSTACLES, ALL_FLEETS_STATES, Keys, fleet_of
+from .keys import Keys, fleet_of
 from .link import FrameMap, LinkError, VehicleLink
 from .logs import RateLimited, event, num
 from .plans import Combinations, decide_shared, own_row, plan_lead_s
@@ -129,7 +129,7 @@ class Daemon:
             return
         if fleet not in self.fleets_heard:
             self.fleets_heard.add(fleet)
-            event(log, "fleet_heard", fleet=fleet, why="another fleet on the network: its "
+            event(log, "fleet_heard", fleet=fleet, why="a fleet admitted by [fleet] admit: its "
                   "vehicles are avoided (reciprocally), never flown with, whatever their ids")
         elif fleet == self.cfg.fleet.name and payload.id != self.cfg.vehicle_id:
             expected = self.cfg.fleet_formations.get(payload.id)
@@ -196,8 +196,9 @@ class Daemon:
             self.bus, self.buslink = shared
         keys = self.bus.keys
         self.bus.declare_alive(cfg.vehicle_id)
-        self.bus.subscribe(ALL_FLEETS_STATES, self._on_state)
-        self.bus.subscribe(ALL_FLEETS_OBSTACLES, self._on_obstacle)
+        for fleet in dict.fromkeys((cfg.fleet.name, *cfg.fleet.admit)):  # nothing else is heard
+            self.bus.subscribe(Keys(fleet).all_states, self._on_state)
+            self.bus.subscribe(Keys(fleet).all_obstacles, self._on_obstacle)
         self.bus.subscribe(keys.mission, self._on_mission)
         self.bus.subscribe_alive(self._on_alive)
         event(log, "started", vehicle=cfg.vehicle_id, fleet=cfg.fleet.name, members=cfg.members,

@@ -78,6 +78,15 @@ class Keys:
         return f"{self.prefix}vehicles/*/*"
 
     @property
+    def all_states(self) -> str:
+        """Every vehicle's state (what a companion avoids, of an admitted fleet)."""
+        return f"{self.prefix}vehicles/*/state"
+
+    @property
+    def all_obstacles(self) -> str:
+        return f"{self.prefix}obstacles/*"
+
+    @property
     def alive_all(self) -> str:
         return self.alive("*")
 

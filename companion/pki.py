@@ -1,10 +1,14 @@
 """The fleet's certificate authority and per-role credentials for mutual TLS on the bus.
 
-Why per role: Zenoh's access control matches a link's peer by the common name (CN) of the
-certificate it showed, so the CN *is* the role: ``vehicle-<id>``, ``mission`` (mission
+Why per role and fleet: Zenoh's access control matches a link's peer by the common name (CN)
+of the certificate it showed, and by nothing else of it (not the OU, not a SAN), so the CN
+*is* the identity: ``<role>@<fleet>``. The role: ``vehicle-<id>``, ``mission`` (mission
 control: the go), ``tracker`` (obstacle tracks), ``monitor`` (read only), ``replay``
-(re-publishes recordings under another fleet name) and ``router`` (relays; trusted to forward
-what its own access control let in). One directory holds one authority:
+(re-publishes recordings, only under a ``replay-`` fleet name: see :mod:`companion.security`)
+and ``router`` (relays; trusted to forward what its own access control let in). The fleet:
+the fleet whose keys the role may publish; a fleet's own authority issues for its own name,
+an airspace's authority for any fleet of the airspace (``issue(..., fleet=...)``), so vehicle
+3 of fleet north cannot speak as vehicle 3 of fleet south. One directory holds one authority:
 
     pki/ca.pem  ca.key            the authority (keep ca.key offline on a real fleet)
     pki/<role>.pem  <role>.key    one process's certificate and private key
@@ -28,13 +32,15 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-__all__ = ["CA_CERT", "CA_KEY", "Credentials", "PkiError", "check_role", "credentials",
-           "init_ca", "issue", "role_of"]
+__all__ = ["CA_CERT", "CA_KEY", "Credentials", "PkiError", "authority_of", "check_role",
+           "common_name", "credentials", "fleet_of", "init_ca", "issue", "role_of"]
 
 CA_CERT = "ca.pem"
 CA_KEY = "ca.key"
 _ROLE = re.compile(r"^(vehicle-(0|[1-9][0-9]{0,5})|mission|tracker|monitor|replay|router)$")
 _DEFAULT_HOSTS = ("localhost", "127.0.0.1")
+#: A fleet name is a key chunk (:data:`companion.scenario.KEY_CHUNK_PATTERN`).
+_FLEET = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.\-]{0,63}$")
 
 
 class PkiError(ValueError):
@@ -61,11 +67,33 @@ def check_role(role: str) -> str:
     return role
 
 
-def role_of(certificate_pem: Path) -> str:
-    """The role a certificate was issued for (its subject's common name)."""
+def common_name(role: str, fleet: str) -> str:
+    """The CN of ``role``'s certificate for ``fleet``: what the access control matches."""
+    return f"{role}@{fleet}"
+
+
+def _cn(certificate_pem: Path) -> str:
     cert = x509.load_pem_x509_certificate(Path(certificate_pem).read_bytes())
     names = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)
     return str(names[0].value) if names else ""
+
+
+def role_of(certificate_pem: Path) -> str:
+    """The role a certificate was issued for (its common name's part before ``@``)."""
+    return _cn(certificate_pem).partition("@")[0]
+
+
+def fleet_of(certificate_pem: Path) -> str:
+    """The fleet a certificate was issued for (its common name's part after ``@``; "" for a
+    certificate made before certificates carried the fleet: re-issue it)."""
+    return _cn(certificate_pem).partition("@")[2]
+
+
+def authority_of(ca_pem: Path) -> str:
+    """The name an authority was made with (``pki init --fleet``): its router's fleet."""
+    cert = x509.load_pem_x509_certificate(Path(ca_pem).read_bytes())
+    org = cert.subject.get_attributes_for_oid(NameOID.ORGANIZATION_NAME)
+    return str(org[0].value).removeprefix("formation-companion ") if org else ""
 
 
 def _new_key() -> ec.EllipticCurvePrivateKey:
@@ -122,9 +150,11 @@ def _san(hosts: tuple[str, ...]) -> x509.SubjectAlternativeName:
 
 
 def issue(directory: Path, role: str, days: float = 365.0, hosts: tuple[str, ...] = (),
-          not_before: dt.datetime | None = None, into: Path | None = None) -> Credentials:
-    """Issue ``role``'s certificate and key, signed by the authority in ``directory``, into
-    ``into`` (default: ``directory``; the authority's ``ca.pem`` is copied along, never its key).
+          not_before: dt.datetime | None = None, into: Path | None = None,
+          fleet: str | None = None) -> Credentials:
+    """Issue ``role``'s certificate and key for ``fleet`` (default: the authority's own name),
+    signed by the authority in ``directory``, into ``into`` (default: ``directory``; the
+    authority's ``ca.pem`` is copied along, never its key).
 
     ``not_before`` (default: now) with ``days`` sets the validity window; tests back-date it
     to make an expired certificate."""
@@ -141,9 +171,12 @@ def issue(directory: Path, role: str, days: float = 365.0, hosts: tuple[str, ...
         raise PkiError(f"{directory / CA_KEY}: not an ECDSA key made by `companion pki init`")
     start = not_before or dt.datetime.now(dt.timezone.utc) - dt.timedelta(minutes=5)
     org = ca_cert.subject.get_attributes_for_oid(NameOID.ORGANIZATION_NAME)[0].value
-    fleet = str(org).removeprefix("formation-companion ")
+    authority = str(org).removeprefix("formation-companion ")
+    fleet = authority if fleet is None else fleet
+    if not _FLEET.match(fleet):
+        raise PkiError(f"fleet {fleet!r} is not a fleet name (letters, digits, _ . -; at most 64)")
     key = _new_key()
-    cert = (x509.CertificateBuilder().subject_name(_name(role, fleet))
+    cert = (x509.CertificateBuilder().subject_name(_name(common_name(role, fleet), authority))
             .issuer_name(ca_cert.subject).public_key(key.public_key())
             .serial_number(x509.random_serial_number())
             .not_valid_before(start).not_valid_after(start + dt.timedelta(days=days))

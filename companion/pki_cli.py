@@ -1,8 +1,9 @@
 """``companion pki``: make a fleet's certificate authority and its processes' credentials.
 
 ``companion pki init --dir pki --fleet NAME`` makes the authority; ``companion pki issue ROLE
---dir pki [--host ADDRESS]`` one role's certificate and key (``vehicle-<id>``, ``mission``,
-``tracker``, ``monitor``, ``replay``, ``router``). Step by step: README, "Security".
+--dir pki [--fleet FLEET] [--host ADDRESS]`` one role's certificate and key (``vehicle-<id>``,
+``mission``, ``tracker``, ``monitor``, ``replay``, ``router``) for one fleet (default: the
+authority's name). Step by step: README, "Security".
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import math
 from pathlib import Path
 
 from .config import ConfigError
+from . import pki
 from .pki import PkiError, init_ca, issue
 
 __all__ = ["add_arguments"]
@@ -36,10 +38,12 @@ def _init(args: argparse.Namespace) -> int:
 
 def _issue(args: argparse.Namespace) -> int:
     try:
-        creds = issue(Path(args.dir), args.role, args.days, tuple(args.host or ()))
+        creds = issue(Path(args.dir), args.role, args.days, tuple(args.host or ()),
+                      fleet=args.fleet)
     except PkiError as exc:
         raise ConfigError(str(exc)) from exc
-    print(f"{creds.certificate_pem}, {creds.private_key_pem}: {args.role}. In its fleet file: "
+    print(f"{creds.certificate_pem}, {creds.private_key_pem}: {args.role} of fleet "
+          f"{pki.fleet_of(creds.certificate_pem)!r}. In its fleet file: "
           f"[zenoh] tls_ca = \"{creds.ca_pem}\", tls_certificate = \"{creds.certificate_pem}\", "
           f"tls_private_key = \"{creds.private_key_pem}\"")
     return 0
@@ -57,6 +61,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     iss.add_argument("role", help="vehicle-<id>, mission, tracker, monitor, replay or router")
     iss.add_argument("--dir", required=True, help="the authority's folder (pki init --dir)")
     iss.add_argument("--days", type=_days, default=365.0, help="validity (default 365)")
+    iss.add_argument("--fleet", help="the fleet whose keys it may publish (default: the "
+                     "authority's name; an airspace's authority issues for each fleet in it)")
     iss.add_argument("--host", action="append", metavar="ADDRESS",
                      help="a name or IP others reach this process by, when it listens "
                           "(repeatable; localhost and 127.0.0.1 are always in)")

@@ -9,20 +9,22 @@ What Zenoh itself enforces (the Python package runs the full Zenoh runtime, so i
   can neither publish nor receive;
 - *who publishes what*: every session (router and peers alike) applies the same ACL to what
   comes in on each link, matched by the common name of the certificate the link's far end
-  showed (``cert_common_names``). ``vehicle-<id>`` may put only ``fleet/<f>/vehicles/<id>/*``
-  and declare only the token ``fleet/<f>/alive/<id>``; ``mission`` only ``fleet/<f>/mission``;
-  ``tracker`` only ``fleet/<f>/obstacles/*``; ``monitor`` nothing; ``replay`` anything under
-  ``fleet/**`` except the secured fleet's own keys (it replays under another fleet name);
-  ``router`` relays what its own ACL let in, so it is trusted with the fleet's keys.
-  Every role may subscribe to (and receive) any ``fleet/**`` key. Anything else is denied.
+  showed (``cert_common_names``, ``<role>@<fleet>``: :mod:`companion.pki`). ``vehicle-<id>@<f>``
+  may put only ``fleet/<f>/vehicles/<id>/*`` and declare only the token ``fleet/<f>/alive/<id>``;
+  ``mission@<f>`` only ``fleet/<f>/mission``; ``tracker@<f>`` only ``fleet/<f>/obstacles/*``;
+  ``monitor@<f>`` nothing; ``replay@<f>`` only under ``fleet/replay-*/`` (a fleet name no live
+  fleet may admit, so a replay is seen by monitors, never avoided by companions);
+  ``router@<f>`` (the fleet's router, or the authority's: an airspace's) relays what its own
+  ACL let in, so it is trusted with every key. Every role may subscribe to (and receive) any
+  ``fleet/**`` key. Anything else is denied. So the key's fleet is checked against the
+  certificate's in the ACL, on every receiving session, before any payload is decoded: the
+  one place that knows which certificate a sample came over.
 
-In an airspace several fleets share (``airspace``: one authority, one router, the same ids in
-each fleet) the peers of different fleets link directly, so every session's ACL admits any
-fleet's roles: ``vehicle-<id>`` may put ``fleet/*/vehicles/<id>/*`` for every id up to
-:data:`AIRSPACE_MAX_ID`, ``mission`` any fleet's go, ``tracker`` any fleet's tracks, and
-``replay`` nothing. A certificate binds the role and the id, not the fleet: within one
-airspace's authority, vehicle 3 still cannot speak as vehicle 1, but it can as vehicle 3 of
-another fleet (the receivers' plausibility gate is what remains against that).
+In an airspace several fleets share (``airspace``: one authority, one router) the peers of
+different fleets link directly, so every session's ACL names the fleets it admits (its own and
+``[fleet] admit``): their roles, each bound to its own fleet's keys, for every vehicle id up to
+:data:`AIRSPACE_MAX_ID` (Zenoh matches names exactly: one rule per fleet and id). A fleet not
+admitted cannot publish to this session at all, and the companion does not subscribe to it.
 
 What it cannot do: a subscriber in Python is not told which certificate a sample came over, so
 "the id in the payload is the certificate's" is enforced in two steps: the ACL binds the key to
@@ -42,10 +44,11 @@ from typing import Any
 import zenoh
 
 from . import pki
-from .config import ConfigError, ZenohSettings
+from .pki import common_name
+from .config import REPLAY_PREFIX, ConfigError, ZenohSettings
 from .logs import event
 
-__all__ = ["AIRSPACE_MAX_ID", "ROUTER_ROLE", "acl", "add_credential_arguments", "apply", "role_settings", "roles"]
+__all__ = ["AIRSPACE_MAX_ID", "REPLAY_PREFIX", "ROUTER_ROLE", "acl", "is_replay_name", "add_credential_arguments", "apply", "role_settings", "roles"]
 
 log = logging.getLogger("companion.security")
 
@@ -53,6 +56,9 @@ ROUTER_ROLE = "router"
 #: The vehicle ids a shared airspace's access control knows (a live flight's ids are <= 254:
 #: vehicle i is MAVLink system i + 1). Zenoh matches certificate names exactly, one rule each.
 AIRSPACE_MAX_ID = 254
+#: A replay publishes only under a fleet name with this prefix, which no live fleet admits
+#: (:func:`companion.config.check` refuses it in ``[fleet] name`` and ``admit``).
+REPLAY_KEYS = f"fleet/{REPLAY_PREFIX}$*/**"
 #: Every message kind a subscriber needs to send, and a receiver to be sent.
 _SUBSCRIBE = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
 _DELIVER = ["put", "delete", "reply", "liveliness_token", *_SUBSCRIBE]
@@ -60,9 +66,14 @@ _PUBLISH = ["put", "liveliness_token"]
 
 
 def roles(members: Iterable[int]) -> list[str]:
-    """Every role of a fleet with these vehicle ids (the CNs its ACL knows)."""
+    """Every role of a fleet with these vehicle ids (its certificates' CNs, before ``@fleet``)."""
     return [*(f"vehicle-{m}" for m in sorted(members)), "mission", "tracker", "monitor", "replay",
             ROUTER_ROLE]
+
+
+def is_replay_name(fleet: str) -> bool:
+    """Whether ``fleet`` is a replay's name (``replay-...``): no live fleet may admit one."""
+    return fleet.startswith(REPLAY_PREFIX)
 
 
 def _rule(rule_id: str, flow: str, messages: list[str], key_exprs: list[str],
@@ -71,39 +82,55 @@ def _rule(rule_id: str, flow: str, messages: list[str], key_exprs: list[str],
             "key_exprs": key_exprs}
 
 
-def acl(fleet: str, members: Iterable[int], airspace: bool = False) -> dict[str, Any]:
-    """The ``access_control`` config of every session of fleet ``fleet`` (see the module doc);
-    ``airspace``: of every fleet sharing the bus."""
-    # no fleet named (a bare router, a monitor of every fleet): any fleet's vehicles, as airspace
-    members = sorted(set(members) | set(range(AIRSPACE_MAX_ID + 1) if airspace or not fleet else ()))
-    f = f"fleet/{'*' if airspace else fleet or '*'}"  # no fleet named (a bare router): any fleet
-    not_here = "fleet/**" if airspace else f"{f}/**" if fleet else "not/a/fleet/key"
+def acl(fleet: str, members: Iterable[int], airspace: bool = False, admit: Iterable[str] = (),
+        authority: str = "") -> dict[str, Any]:
+    """The ``access_control`` config of every session of fleet ``fleet`` (see the module doc).
+
+    ``airspace``: the bus is shared with the fleets in ``admit``, each of whose roles may
+    publish its own fleet's keys (vehicle ids 0..:data:`AIRSPACE_MAX_ID`); without it only
+    ``fleet``'s roles publish. ``authority``: the name the certificate authority was made with,
+    whose ``router`` is trusted to relay (an airspace's router); ``fleet`` "" (a bare router):
+    the fleets in ``admit`` only."""
+    own = sorted(set(members))
+    fleets = list(dict.fromkeys(f for f in (fleet, *(admit if airspace or not fleet else ()))
+                                if f))
+    ids = {f: own if f == fleet and own else list(range(AIRSPACE_MAX_ID + 1)) for f in fleets}
+    routers = [common_name(ROUTER_ROLE, f) for f in dict.fromkeys((fleet, authority)) if f]
     rules = [_rule("deliver", "egress", _DELIVER, ["fleet/**"]),
              _rule("subscribe", "ingress", _SUBSCRIBE, ["fleet/**"]),
              _rule("relay", "ingress", ["put", "delete", "reply", "liveliness_token"], ["fleet/**"]),
-             _rule("mission", "ingress", ["put"], [f"{f}/mission"]),
-             _rule("tracker", "ingress", ["put"], [f"{f}/obstacles/*"]),
-             _rule("replay", "ingress", _PUBLISH, ["fleet/**"]),
-             _rule("replay-not-here", "ingress", _PUBLISH + ["delete", "reply"],
-                   [not_here], "deny"),
-             _rule("liveliness-replies", "ingress", ["reply"], [f"{f}/alive/*"])]
-    subjects: list[dict[str, Any]] = [{"id": "everyone", "cert_common_names": roles(members)}]
+             _rule("replay", "ingress", _PUBLISH, [REPLAY_KEYS])]
+    everyone = [*routers, *(common_name(r, f) for f in fleets for r in roles(ids[f]))]
+    subjects: list[dict[str, Any]] = [{"id": "everyone", "cert_common_names": everyone},
+                                      {"id": ROUTER_ROLE, "cert_common_names": routers}]
     policies: list[dict[str, Any]] = [{"id": "everyone", "rules": ["deliver", "subscribe"],
                                        "subjects": ["everyone"]}]
-    for role in ("mission", "tracker", ROUTER_ROLE, "replay"):
-        subjects.append({"id": role, "cert_common_names": [role]})
-        policies.append({"id": role, "rules": {"router": ["relay", "liveliness-replies"],
-                                               "replay": ["replay", "replay-not-here"]}.get(role, [role]),
-                         "subjects": [role]})
-    if members:  # Zenoh refuses an empty list of names
-        subjects.append({"id": "vehicles", "cert_common_names": [f"vehicle-{m}" for m in members]})
-        policies.append({"id": "vehicles", "rules": ["liveliness-replies"], "subjects": ["vehicles"]})
-    for m in members:
-        rules.append(_rule(f"vehicle-{m}", "ingress", ["put"], [f"{f}/vehicles/{m}/*"]))
-        rules.append(_rule(f"vehicle-{m}-alive", "ingress", ["liveliness_token"], [f"{f}/alive/{m}"]))
-        subjects.append({"id": f"vehicle-{m}", "cert_common_names": [f"vehicle-{m}"]})
-        policies.append({"id": f"vehicle-{m}", "rules": [f"vehicle-{m}", f"vehicle-{m}-alive"],
-                         "subjects": [f"vehicle-{m}"]})
+    if fleets:  # Zenoh refuses an empty list of names
+        rules.append(_rule("liveliness-replies", "ingress", ["reply"],
+                           [f"fleet/{f}/alive/*" for f in fleets]))
+        subjects.append({"id": "replay", "cert_common_names": [common_name("replay", f)
+                                                               for f in fleets]})
+        policies.append({"id": "replay", "rules": ["replay"], "subjects": ["replay"]})
+    policies.append({"id": ROUTER_ROLE, "rules": ["relay", *(["liveliness-replies"] if fleets
+                                                              else [])],
+                     "subjects": [ROUTER_ROLE]})
+    for f in fleets:
+        for role, keys in (("mission", [f"fleet/{f}/mission"]),
+                           ("tracker", [f"fleet/{f}/obstacles/*"])):
+            name = common_name(role, f)
+            rules.append(_rule(name, "ingress", ["put"], keys))
+            subjects.append({"id": name, "cert_common_names": [name]})
+            policies.append({"id": name, "rules": [name], "subjects": [name]})
+        vehicles = [common_name(f"vehicle-{m}", f) for m in ids[f]]
+        subjects.append({"id": f"vehicles@{f}", "cert_common_names": vehicles})
+        policies.append({"id": f"vehicles@{f}", "rules": ["liveliness-replies"],
+                         "subjects": [f"vehicles@{f}"]})
+        for m, name in zip(ids[f], vehicles):
+            rules.append(_rule(name, "ingress", ["put"], [f"fleet/{f}/vehicles/{m}/*"]))
+            rules.append(_rule(f"{name}-alive", "ingress", ["liveliness_token"],
+                               [f"fleet/{f}/alive/{m}"]))
+            subjects.append({"id": name, "cert_common_names": [name]})
+            policies.append({"id": name, "rules": [name, f"{name}-alive"], "subjects": [name]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}
 
@@ -129,8 +156,11 @@ def add_credential_arguments(parser: argparse.ArgumentParser) -> None:
                        help="plain TCP without credentials or access control (warned)")
     parser.add_argument("--airspace", action="store_true",
                         help="the bus is an airspace shared by several fleets of one authority: "
-                             "admit every fleet's vehicle-<id> on its id's keys (README "
-                             "\"Security\")")
+                             "let in the --admit fleets' roles, each on its own fleet's keys "
+                             "(README \"Security\")")
+    parser.add_argument("--admit", action="append", default=[], metavar="FLEET",
+                        help="another fleet of the airspace to hear (repeatable); any other "
+                             "fleet's traffic is refused")
 
 
 def _existing(path: str, key: str) -> str:
@@ -144,7 +174,7 @@ def _existing(path: str, key: str) -> str:
 
 
 def apply(config: zenoh.Config, settings: ZenohSettings, fleet: str,
-          members: Iterable[int] | None) -> None:
+          members: Iterable[int] | None, admit: Iterable[str] = ()) -> None:
     """Mutual TLS and the fleet's ACL on ``config`` (or, with ``insecure``, a warning)."""
     if not (settings.insecure or settings.tls_ca or settings.tls_certificate
             or settings.tls_private_key):
@@ -165,4 +195,5 @@ def apply(config: zenoh.Config, settings: ZenohSettings, fleet: str,
         tls[f"{side}_private_key"] = private_key
     config.insert_json5("transport/link/tls", json.dumps(tls))
     config.insert_json5("transport/link/protocols", json.dumps(["tls"]))
-    config.insert_json5("access_control", json.dumps(acl(fleet, members or [], settings.airspace)))
+    config.insert_json5("access_control", json.dumps(acl(
+        fleet, members or [], settings.airspace, admit, pki.authority_of(Path(tls["root_ca_certificate"])))))

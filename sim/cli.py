@@ -159,7 +159,9 @@ def _judged(summary: dict[str, Any], out: str) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
-    from .report import ReportError, report
+    """Exit 0: a whole recording, no collision, all arrived; 1: otherwise (a truncated one is
+    never a pass: its end is unknown); 2: no recording to judge."""
+    from .report import TRUNCATED, ReportError, report
 
     try:
         summary = report(Path(args.recording), Path(args.out), args.name, args.d_safe_m,
@@ -174,7 +176,8 @@ def _report(args: argparse.Namespace) -> int:
         print(f"fleet-sim report: {args.recording}: {fault}", file=sys.stderr)
     _print_wrote(args.out, "summary.json, trajectory.csv and figures",
                  "summary.json and trajectory.csv")
-    return 0 if summary["collisions"] == 0 and summary["all_arrived"] else 1
+    truncated = any(f.startswith(TRUNCATED) for f in summary["faults"])
+    return 0 if summary["collisions"] == 0 and summary["all_arrived"] and not truncated else 1
 
 
 def _scenarios(args: argparse.Namespace) -> int:

@@ -34,7 +34,8 @@ from companion.logs import event, setup
 from companion.plausibility import Plausibility
 from companion.scenario import Scenario
 from companion.security import add_credential_arguments
-from companion.monitor.codec import BadSample
+from companion.keys import fleet_of
+from companion.monitor.codec import NOT_ADMITTED, BadSample
 from companion.schema import SCHEMA_VERSION, DecisionMsg, MissionGo, VehicleState, encode
 
 from .metrics import Timing
@@ -71,6 +72,9 @@ class _Heard:
     decisions: list[DecisionMsg] = field(default_factory=list)
     latest: dict[int, VehicleState] = field(default_factory=dict)
     bad_payloads: int = 0
+    #: Samples of each fleet that is neither this one nor admitted: refused (never heard by a
+    #: companion, which does not subscribe to them) and recorded as refused.
+    refused_fleets: dict[str, int] = field(default_factory=dict)
 
 
 class Mission:
@@ -79,7 +83,7 @@ class Mission:
     def __init__(self, scenario: Scenario, out_dir: Path, fleet: str, connect: list[str],
                  options: MissionOptions = MissionOptions(), listen: list[str] | None = None,
                  credentials: Path | None = None, airspace: bool = False,
-                 mode: Literal["peer", "client"] = "peer") -> None:
+                 mode: Literal["peer", "client"] = "peer", admit: list[str] = ()) -> None:
         self.scenario, self.out_dir, self.opt = scenario, Path(out_dir), options
         self.keys = Keys(fleet)
         self.connect, self.listen, self.mode = connect, listen or [], mode
@@ -88,6 +92,9 @@ class Mission:
         self.credentials = credentials
         #: The bus is an airspace shared with other fleets (their access control admits them).
         self.airspace = airspace
+        #: The other fleets this fleet admits (``[fleet] admit``): every other fleet's traffic
+        #: is counted in ``live.json`` (``refused_fleets``) and named in the faults.
+        self.admit = list(admit)
         self.ids = [v.id for v in scenario.vehicles]
         self.heard = _Heard()
         self.t0_s: float | None = None
@@ -110,6 +117,9 @@ class Mission:
                 self.heard.latest[record.id] = record
             elif isinstance(record, DecisionMsg):
                 self.heard.decisions.append(record)
+            elif isinstance(record, BadSample) and record.reason.startswith(NOT_ADMITTED):
+                fleet = str(fleet_of(record.key))
+                self.heard.refused_fleets[fleet] = self.heard.refused_fleets.get(fleet, 0) + 1
             elif isinstance(record, BadSample):
                 self.heard.bad_payloads += 1
 
@@ -126,13 +136,13 @@ class Mission:
         s = self.scenario
         sessions = {role: zenoh.open(zenoh_config(
             settings(self.listen, self.connect, self.credentials, role, self.airspace), self.mode,
-            self.keys.fleet, self.ids)) for role in ("mission", "tracker", "monitor")}
+            self.keys.fleet, self.ids, self.admit)) for role in ("mission", "tracker", "monitor")}
         session = sessions["monitor"]
         # The states the summary is built from pass the recorder's plausibility gate (never
         # forged truth); mission control hears what the recorder wrote.
         recorder = Recorder(self.out_dir / "flight.mcap", self.keys.fleet, self.flight_metadata(),
                             plausibility=Plausibility(s.limits.v_max, s.limits.accel_max),
-                            on_record=self._on_record).attach(session)
+                            on_record=self._on_record, admitted=self.admit).attach(session)
         link = BusLink(session, self.log)
         delay = s.scenario.comm_delay_s if self.opt.obstacle_delay_s is None \
             else self.opt.obstacle_delay_s
@@ -258,12 +268,22 @@ class Mission:
             "agreement": agreement(flying, {v.id: v.formation or "" for v in self.scenario.vehicles}),
             "rows_recomputed": sum(d.rows_recomputed for d in flying),
             "bad_payloads": self.heard.bad_payloads,
+            "refused_fleets": dict(self.heard.refused_fleets),
             "unready": self.unready,
             "faults": self.faults,
         }
 
     def write_outputs(self) -> dict[str, Any]:
         s = self.scenario
+        with self._lock:
+            refused = dict(self.heard.refused_fleets)
+        if refused:
+            self.faults.append(
+                "traffic under fleet names this fleet does not admit was refused (not heard by "
+                "any companion; recorded on monitor/bad_samples): " + ", ".join(
+                    f"{fleet!r} {n} samples" for fleet, n in sorted(refused.items()))
+                + ". A replay, a misconfigured fleet on this bus, or forgery under another "
+                  "fleet's name")
         if self.t0_s is None:
             summary = unflown_summary(self.out_dir, s.name, self.ids, self.faults, self.unready)
         else:
@@ -343,7 +363,7 @@ def main_from_args(args: argparse.Namespace) -> int:
                           "listen; it reaches everyone through its router)")
     mission = Mission(scenario, Path(args.out), fleet, endpoints.connect, MissionOptions(
         args.obstacle_rate_hz, args.obstacle_delay_s, args.extra_time_s, args.ready_timeout_s,
-        args.show), endpoints.listen, args.credentials, args.airspace, args.mode)
+        args.show), endpoints.listen, args.credentials, args.airspace, args.mode, args.admit)
     stop = threading.Event()
 
     def note(signum: int) -> None:

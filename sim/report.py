@@ -40,14 +40,24 @@ class ReportError(ValueError):
     """A recording that cannot be judged (no mission go, no vehicle)."""
 
 
+#: How every fault and error about a cut-off recording begins (``fleet-sim report`` exits 1 on it).
+TRUNCATED = "recording truncated"
+
+
+def _cut(rec: Recording) -> str:
+    return "" if rec.complete else (f"{TRUNCATED} (no MCAP footer: the recorder was killed or "
+                                    f"the file cut; {len(rec.messages)} whole messages before "
+                                    f"the cut): ")
+
+
 def recording_track(rec: Recording, duration_s: float | None = None) -> Track:
     states = [m.record for m in rec.messages if isinstance(m.record, VehicleState)]
     tracks = [m.record for m in rec.messages if isinstance(m.record, ObstacleTrack)]
     go = next((m.record for m in rec.messages if isinstance(m.record, MissionGo)), None)
     if go is None:
-        raise ReportError("no MissionGo in the recording: scenario t=0 is unknown")
+        raise ReportError(f"{_cut(rec)}no MissionGo in the recording: scenario t=0 is unknown")
     if not states:
-        raise ReportError("no vehicle state in the recording")
+        raise ReportError(f"{_cut(rec)}no vehicle state in the recording")
     fleets = sorted({fleet_of(m.topic) or "" for m in rec.messages
                      if isinstance(m.record, VehicleState)})
     if len(fleets) > 1:  # a monitor's recording of the airspace: ids of fleets may clash
@@ -80,8 +90,9 @@ def recording_faults(rec: Recording, t0_s: float | None) -> list[str]:
         faults.append(f"recorder lost the bus at {at(lost_s)} and never got it back")
     if not rec.complete:
         last_s = rec.messages[-1].recv_s if rec.messages else None
-        faults.append("recording truncated (no MCAP footer: the recorder was killed); judged "
-                      "up to its last whole chunk" + (f", at {at(last_s)}" if last_s else ""))
+        faults.append(f"{TRUNCATED} (no MCAP footer: the recorder was killed or the file cut); "
+                      "judged up to its last whole chunk" + (f", at {at(last_s)}" if last_s else "")
+                      + ": not a whole flight, so not a pass")
     return faults
 
 

@@ -75,15 +75,15 @@ def settings(listen: list[str], connect: list[str], credentials: Path | None = N
 
 def serve(listen: list[str], connect: list[str], stop: threading.Event | None = None,
           credentials: Path | None = None, fleet: str = "", members: list[int] = (),
-          airspace: bool = False) -> int:
+          airspace: bool = False, admit: list[str] = ()) -> int:
     """Run a router on ``listen`` (chained to ``connect``) until a stop signal or ``stop``;
     secured with ``credentials`` and the access control of ``fleet`` with these ``members``
-    (``airspace``: of every fleet sharing it)."""
+    (``airspace``: and of the fleets in ``admit``, which share it)."""
     checked = settings(listen, connect, credentials, airspace=airspace)  # bad endpoints: exit 2 before anything starts
     log = setup("fleet-sim.router")
     stop = stop or threading.Event()
     set_on_signals(stop)
-    session = zenoh.open(zenoh_config(checked, "router", fleet, members))
+    session = zenoh.open(zenoh_config(checked, "router", fleet, members, admit))
     event(log, "router_started", listen=listen, connect=connect, zid=str(session.info.zid()))
     why = "signal"
     try:
@@ -109,7 +109,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                         help="another router to chain to (repeatable)")
     parser.add_argument("--fleet", default="", help="the fleet whose keys its access control "
-                        "guards (default: any fleet)")
+                        "guards (default: none but the --admit fleets': an airspace's router)")
     parser.add_argument("--vehicles", type=_ids, default=[], metavar="ID,ID,...",
                         help="the fleet's vehicle ids (each vehicle-<id> may publish its own keys)")
     add_credential_arguments(parser)
@@ -127,4 +127,4 @@ def _ids(text: str) -> list[int]:
 
 def main_from_args(args: argparse.Namespace) -> int:
     return serve(args.listen, args.connect, credentials=args.credentials, fleet=args.fleet,
-                 members=args.vehicles, airspace=args.airspace)
+                 members=args.vehicles, airspace=args.airspace, admit=args.admit)

@@ -42,6 +42,10 @@ class Liveliness(msgspec.Struct):
     alive: bool
 
 
+#: How the ``reason`` of a refused sample of a fleet nobody admitted starts (``record``).
+NOT_ADMITTED = "fleet not admitted"
+
+
 class BadSample(msgspec.Struct):
     """A sample the bus schema rejects, kept with its bytes so a replay can send it again."""
 

@@ -5,7 +5,10 @@ schema per payload type (``codec``), so Foxglove and the ``mcap`` tools open a r
 as it is. ``log_time`` is the receive time, ``publish_time`` the measurement time where the
 payload has one. Liveliness tokens appearing/vanishing are recorded on their key
 (``fleet/<fleet>/alive/<id>``, ``Liveliness``); samples the schema rejects on
-``monitor/bad_samples`` (``BadSample``, bytes kept), so nothing heard is lost.
+``monitor/bad_samples`` (``BadSample``, bytes kept), so nothing heard is lost. A fleet's
+recorder given the fleets it admits (``admitted``) also hears every other fleet's samples and
+records them there as refused ("not admitted"): traffic under a fleet name nobody admits (a
+replay, or an attacker speaking as another fleet) is named in the recording, not lost.
 
 Why a writer thread: Zenoh callbacks must not block, and encoding plus file I/O is tens of
 microseconds. Callbacks only stamp and enqueue. The thread closes a chunk at least every
@@ -23,7 +26,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Callable
+from typing import IO, Callable, Collection
 
 import zenoh
 from mcap.exceptions import EndOfFile, McapError
@@ -31,7 +34,7 @@ from mcap.records import Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import IndexType, Writer
 
-from companion.keys import parse_any, watched_keys
+from companion.keys import ALL_FLEETS, fleet_of, parse_any, watched_keys
 from companion.plausibility import Plausibility
 from companion.schema import BadPayload, DecisionMsg, ObstacleTrack, VehicleState, decode
 
@@ -41,6 +44,8 @@ BAD_TOPIC = "monitor/bad_samples"
 #: The recorder's own bus link going down / coming back (``BusLink``): the recording's gaps.
 BUS_TOPIC = "monitor/bus"
 _STOP = object()
+#: Queued in place of a liveliness flag: a sample of a fleet that is not admitted.
+_NOT_ADMITTED = object()
 
 
 def _publish_ns(payload: object, recv_ns: int) -> int:
@@ -58,8 +63,13 @@ class Recorder:
 
     def __init__(self, path: Path, fleet: str | None, metadata: dict[str, str] | None = None,
                  flush_every_s: float = 1.0, plausibility: Plausibility | None = None,
-                 on_record: Callable[[str, object], None] | None = None) -> None:
+                 on_record: Callable[[str, object], None] | None = None,
+                 admitted: Collection[str] | None = None) -> None:
         self.path, self.fleet, self.flush_every_s = Path(path), fleet, flush_every_s
+        #: With ``fleet``: the other fleets it admits (their samples are theirs to record);
+        #: every fleet's samples are then heard and those of the fleets not admitted recorded
+        #: as refused. None: ``fleet``'s samples only.
+        self.admitted = None if admitted is None or fleet is None else frozenset(admitted)
         #: States/tracks it refuses are recorded as refused (bad samples), never as the truth.
         self.plausibility = plausibility
         #: Called on the writer thread with each record's topic and the record as written (bus
@@ -98,13 +108,20 @@ class Recorder:
 
     def attach(self, session: zenoh.Session) -> Recorder:
         """Start hearing the fleet on ``session`` (liveliness with history: who is already up)."""
+        own = f"fleet/{self.fleet}/"
+
         def on_sample(sample: zenoh.Sample) -> None:
-            self.record_sample(str(sample.key_expr), sample.payload.to_bytes())
+            key = str(sample.key_expr)
+            if self.admitted is None or key.startswith(own):
+                self.record_sample(key, sample.payload.to_bytes())
+            elif fleet_of(key) not in self.admitted:
+                self._queue.put((time.time_ns(), key, sample.payload.to_bytes(), _NOT_ADMITTED))
 
         def on_alive(sample: zenoh.Sample) -> None:
             self.record_alive(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
 
         samples, tokens = watched_keys(self.fleet)
+        samples = samples if self.admitted is None else ALL_FLEETS
         self._entities += [
             session.declare_subscriber(samples, on_sample),
             session.liveliness().declare_subscriber(tokens, on_alive, history=True)]
@@ -170,6 +187,11 @@ class Recorder:
         record: object
         if isinstance(alive, codec.BusLink):
             record, topic = alive, key
+        elif alive is _NOT_ADMITTED:
+            record = codec.BadSample(key, f"{codec.NOT_ADMITTED}: fleet {fleet_of(key)!r} is not "
+                                          f"{self.fleet!r} and not in its [fleet] admit: "
+                                          "refused, never avoided", len(data), data.hex())
+            topic = BAD_TOPIC
         elif alive is not None:
             record, topic = codec.Liveliness(alive), key
         else:
@@ -212,7 +234,8 @@ class Recorded:
 class Recording:
     messages: list[Recorded]  # in receive order
     metadata: dict[str, dict[str, str]]
-    #: False: the file ends early (the recorder was killed); what is here is every whole chunk.
+    #: False: the file ends early (the recorder was killed, or the file was cut): what is here
+    #: is every whole record before the cut. True only with the footer and the closing magic.
     complete: bool
 
 
@@ -232,7 +255,7 @@ def read_recording(path: Path) -> Recording:
     channels: dict[int, tuple[str, str]] = {}
     messages: list[Recorded] = []
     metadata: dict[str, dict[str, str]] = {}
-    complete = False
+    footer = complete = False
     try:
         f = Path(path).open("rb")
     except FileNotFoundError as exc:
@@ -257,7 +280,8 @@ def read_recording(path: Path) -> Recording:
                 elif isinstance(rec, Metadata):
                     metadata[rec.name] = dict(rec.metadata)
                 elif isinstance(rec, Footer):
-                    complete = True
+                    footer = True
+            complete = footer  # the footer and the closing magic after it: the whole file
         except (EndOfFile, struct.error):  # truncated: keep every whole record before the cut
             pass
         except McapError as exc:

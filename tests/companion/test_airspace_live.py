@@ -1,8 +1,9 @@
 """Two fleets in one airspace, live: their own names, mission controls and go signals, one Zenoh
 router, the same vehicle ids, flying the same line head-on (config/scenarios/airspace/). Each
 fleet avoids the other's vehicles. Secured as README "Security" says: one authority for the
-airspace, its router `--airspace`, each flight `--connect ... --pki` with credentials issued from
-it. ~90 s of wall time (both flights at once)."""
+airspace, its router `--airspace --admit` both fleets, each flight `--connect ... --pki --admit`
+the other, with credentials issued from it for its own fleet. ~90 s of wall time (both flights
+at once)."""
 
 from __future__ import annotations
 
@@ -59,14 +60,17 @@ def test_two_fleets_on_one_router_fly_through_each_other_without_collision(tmp_p
     pki.issue(authority, "router", days=1.0)
     endpoint = f"tls/127.0.0.1:{free_tcp_port()}"
     router = subprocess.Popen([sys.executable, "-m", "sim.cli", "router", "--listen", endpoint,
-                               "--airspace", "--credentials", str(authority)],
+                               "--airspace", "--credentials", str(authority),
+                               "--admit", "north", "--admit", "south"],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         time.sleep(2.0)
         runs = {name: subprocess.Popen(
             [sys.executable, "-m", "sim.cli", "run", str(AIRSPACE / f"{name}.toml"),
-             "--out", str(tmp_path / name), "--connect", endpoint, "--pki", str(authority)],
-            stdout=subprocess.PIPE, stderr=subprocess.STDOUT) for name in ("north", "south")}
+             "--out", str(tmp_path / name), "--connect", endpoint, "--pki", str(authority),
+             "--admit", other],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+            for name, other in (("north", "south"), ("south", "north"))}
         outputs = {name: p.communicate(timeout=280)[0].decode() for name, p in runs.items()}
     finally:
         router.terminate()
@@ -80,6 +84,9 @@ def test_two_fleets_on_one_router_fly_through_each_other_without_collision(tmp_p
         assert '"event": "fleet_heard"' in logs  # it heard the other fleet
         assert '"event": "insecure_bus"' not in logs
         assert pki.role_of(tmp_path / name / "pki" / "vehicle-0.pem") == "vehicle-0"
+        assert pki.fleet_of(tmp_path / name / "pki" / "vehicle-0.pem") == name
+        live = json.loads((tmp_path / name / "live.json").read_text())
+        assert live["refused_fleets"] == {}  # the other fleet is admitted: heard, not refused
         # agreement observed across processes: the pair flew one common acceleration
         agreement = json.loads((tmp_path / name / "live.json").read_text())["agreement"]
         assert agreement["ticks"] >= 200 and agreement["fraction"] >= 0.99, agreement

@@ -6,7 +6,7 @@ from __future__ import annotations
 import datetime as dt
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import pytest
@@ -30,6 +30,18 @@ def authority(tmp_path_factory: pytest.TempPathFactory) -> Path:
     for role in ROLES:
         pki.issue(directory, role, days=1.0)
     return directory
+
+
+@pytest.fixture(scope="session")
+def airspace_fleets(tmp_path_factory: pytest.TempPathFactory, authority: Path) -> dict[str, Path]:
+    """Credentials the fleet authority issued for two more fleets of its airspace: ``other``
+    (admitted by the tests' fleet) and ``intruder`` (not admitted), each a vehicle 3."""
+    folders = {}
+    for fleet in ("other", "intruder"):
+        folders[fleet] = tmp_path_factory.mktemp(fleet)
+        for role in ("vehicle-3", "mission"):
+            pki.issue(authority, role, days=1.0, fleet=fleet, into=folders[fleet])
+    return folders
 
 
 @pytest.fixture(scope="session")
@@ -73,9 +85,13 @@ class Sessions:
         self.opened.append(session)
         return session
 
-    def role(self, directory: Path, role: str, **kwargs: object) -> zenoh.Session:
+    def role(self, directory: Path, role: str, fleet: str = FLEET, admit: Sequence[str] = (),
+             **kwargs: object) -> zenoh.Session:
+        """A session as ``role`` (credentials in ``directory``) whose access control is fleet
+        ``fleet``'s, admitting ``admit`` in an airspace."""
         mode = str(kwargs.get("mode", "client"))
-        return self.open(zenoh_config(settings(directory, role, **kwargs), mode, FLEET, MEMBERS))
+        return self.open(zenoh_config(settings(directory, role, **kwargs), mode, fleet, MEMBERS,
+                                      admit))
 
     def close(self) -> None:
         for session in self.opened:

@@ -58,33 +58,48 @@ def test_vehicle_3_cannot_publish_or_declare_itself_as_vehicle_1(sessions: Sessi
 
 
 @pytest.mark.parametrize("path", ["through the router", "straight to a peer"])
-def test_in_an_airspace_fleets_hear_each_other_and_ids_stay_bound(sessions: Sessions,
-                                                                  authority: Path,
-                                                                  path: str) -> None:
-    """Two fleets of one authority (README "Security", airspace): vehicle 3 of fleet ``other``
-    reaches fleet ``sec``'s vehicle 0 as itself, but never as vehicle 1 of either fleet, never
-    as mission control or tracker; replay publishes nothing in an airspace."""
+def test_in_an_airspace_admitted_fleets_hear_each_other_and_ids_and_fleets_stay_bound(
+        sessions: Sessions, authority: Path, airspace_fleets: dict[str, Path], path: str) -> None:
+    """Three fleets of one authority (README "Security", airspace): vehicle 3 of fleet
+    ``other`` (admitted) reaches fleet ``sec``'s vehicle 0 as itself, but never as vehicle 1 of
+    either fleet, never as vehicle 3 of ``sec`` (its certificate's fleet is ``other``), never as
+    mission control or tracker; vehicle 3 of fleet ``intruder`` (same authority, not admitted)
+    gets nothing through, and replay only under a ``replay-`` name."""
     router = f"tls/127.0.0.1:{free_tcp_port()}"
-    sessions.role(authority, "router", mode="router", listen=[router], airspace=True)
+    sessions.role(authority, "router", mode="router", listen=[router], airspace=True,
+                  admit=["other"])
     peer_endpoint = f"tls/127.0.0.1:{free_tcp_port()}"
     rx = sessions.role(authority, "vehicle-0", mode="peer", listen=[peer_endpoint], airspace=True,
-                       connect=[router] if path == "through the router" else [])
+                       connect=[router] if path == "through the router" else [], admit=["other"])
     inbox = Inbox(rx, "fleet/**")
     via = router if path == "through the router" else peer_endpoint
-    v3 = sessions.role(authority, "vehicle-3", mode="client" if via == router else "peer",
-                       connect=[via], airspace=True)
+    mode = "client" if via == router else "peer"
+
+    def as_fleet(fleet: str, role: str) -> zenoh.Session:
+        return sessions.role(airspace_fleets[fleet], role, mode=mode, connect=[via],
+                             airspace=True, fleet=fleet, admit=["sec"], ca_from=authority)
+
+    v3 = as_fleet("other", "vehicle-3")
     _no_forged(inbox, v3, ("fleet/other/vehicles/3/state", b"own"),
                [("fleet/other/vehicles/1/state", b"forged"), (f"{F}/vehicles/1/state", b"forged"),
+                (f"{F}/vehicles/3/state", b"forged as sec's vehicle 3"),
                 ("fleet/other/mission", b"forged"), (f"{F}/obstacles/ghost", b"forged")])
-    replay = sessions.role(authority, "replay", mode="client" if via == router else "peer",
-                           connect=[via], airspace=True)
-    replayed = [("fleet/replayed/vehicles/1/state", b"old"), (f"{F}/vehicles/1/state", b"old")]
+    intruder = [as_fleet("intruder", "vehicle-3"), as_fleet("intruder", "mission")]
+    replay = sessions.role(authority, "replay", mode=mode, connect=[via], airspace=True,
+                           admit=["other"])
+    refused = [(intruder[0], ("fleet/intruder/vehicles/3/state", b"not admitted")),
+               (intruder[1], ("fleet/intruder/mission", b"not admitted")),
+               (replay, ("fleet/replayed/vehicles/1/state", b"old")),
+               (replay, ("fleet/other/vehicles/1/state", b"old")),
+               (replay, (f"{F}/vehicles/1/state", b"old"))]
+    replayed = ("fleet/replay-old/vehicles/1/state", b"old")
+    assert inbox.wait_for(replayed, lambda: replay.put(*replayed))
     for _ in range(10):
-        for key, data in replayed:
-            replay.put(key, data)
+        for session, (key, data) in refused:
+            session.put(key, data)
     marker = ("fleet/other/vehicles/3/state", b"marker 2")
     assert inbox.wait_for(marker, lambda: v3.put(*marker))
-    assert [item for item in inbox.got if item in replayed] == []
+    assert [item for item in inbox.got if item in [r for _, r in refused]] == []
 
 
 def test_monitor_receives_everything_and_publishes_nothing(sessions: Sessions, authority: Path,
@@ -118,13 +133,19 @@ def test_tracker_cannot_send_a_mission_go_and_mission_control_can(sessions: Sess
     assert inbox.wait_for(go, lambda: mission.put(*go))
 
 
-def test_replay_publishes_only_under_another_fleet_name(sessions: Sessions, authority: Path,
-                                                       router: str) -> None:
+def test_replay_publishes_only_under_a_replay_name(sessions: Sessions, authority: Path,
+                                                  router: str) -> None:
+    """Only under ``fleet/replay-*/``, which no live fleet may admit: not into the live fleet,
+    and not as another fleet either (the probe of issue 24: forged states and a ghost
+    obstacle as ``fleet/other/...``, which companions avoided)."""
     inbox = Inbox(sessions.role(authority, "monitor", connect=[router]), "fleet/**")
     replay = sessions.role(authority, "replay", connect=[router])
-    _no_forged(inbox, replay, ("fleet/replayed/vehicles/1/state", b"old"),
+    _no_forged(inbox, replay, ("fleet/replay-sec/vehicles/1/state", b"old"),
                [(f"{F}/vehicles/1/state", b"replayed into the live fleet"),
-                (f"{F}/mission", b"replayed go")])
+                (f"{F}/mission", b"replayed go"),
+                ("fleet/other/vehicles/1/state", b"forged as another fleet"),
+                ("fleet/other/obstacles/ghost", b"ghost as another fleet"),
+                ("fleet/replayed/vehicles/1/state", b"not a replay- name")])
 
 
 def _tls_without_certificate(authority: Path, router: str) -> zenoh.Config:

@@ -120,3 +120,78 @@ def test_joining_with_a_folder_that_holds_no_authority_says_what_to_run(tmp_path
                                                           pki=tmp_path))
     with pytest.raises(ConfigError, match="companion pki init --dir"):
         run.make_credentials()
+
+
+def test_a_certificate_carries_its_fleet_and_an_airspace_issues_for_each_fleet(
+        tmp_path: Path) -> None:
+    pki.init_ca(tmp_path / "airspace", "airspace", days=1.0)
+    own = pki.issue(tmp_path / "airspace", "router", days=1.0)
+    north = pki.issue(tmp_path / "airspace", "vehicle-3", days=1.0, fleet="north",
+                      into=tmp_path / "north")
+    assert (pki.role_of(own.certificate_pem), pki.fleet_of(own.certificate_pem)) == \
+        ("router", "airspace")
+    assert (north.role, pki.fleet_of(north.certificate_pem)) == ("vehicle-3", "north")
+    assert pki.authority_of(north.ca_pem) == "airspace"
+    with pytest.raises(pki.PkiError, match="not a fleet name"):
+        pki.issue(tmp_path / "airspace", "vehicle-3", fleet="no/slash")
+
+
+def test_the_access_control_binds_each_role_to_its_certificates_fleet() -> None:
+    from companion.security import acl
+
+    def puts(config: dict) -> dict[str, list[str]]:
+        """CN -> key expressions it may put (or declare a token on)."""
+        rules = {r["id"]: r for r in config["rules"]}
+        names = {s["id"]: s["cert_common_names"] for s in config["subjects"]}
+        out: dict[str, list[str]] = {}
+        for p in config["policies"]:
+            for rule in (rules[r] for r in p["rules"]):
+                if rule["flows"] == ["ingress"] and {"put", "liveliness_token"} & set(rule["messages"]):
+                    for cn in (cn for s in p["subjects"] for cn in names[s]):
+                        out.setdefault(cn, []).extend(rule["key_exprs"])
+        return out
+
+    own = puts(acl("sec", [0, 1], authority="sec"))
+    assert own["vehicle-1@sec"] == ["fleet/sec/vehicles/1/*", "fleet/sec/alive/1"]
+    assert own["replay@sec"] == ["fleet/replay-$*/**"]  # never the fleet's, nor another's
+    assert own["router@sec"] == ["fleet/**"]
+    assert "monitor@sec" not in own and not [cn for cn in own if not cn.endswith("@sec")]
+    shared = puts(acl("north", [0], airspace=True, admit=["south"], authority="airspace"))
+    assert shared["vehicle-3@south"] == ["fleet/south/vehicles/3/*", "fleet/south/alive/3"]
+    assert shared["mission@south"] == ["fleet/south/mission"]
+    assert "vehicle-3@north" not in shared  # north's own ids are its fleet file's: 0 only
+    assert shared["router@airspace"] == ["fleet/**"]
+    assert {cn.split("@")[1] for cn in shared} == {"north", "south", "airspace"}
+    # not in an airspace, an admitted fleet cannot publish to this bus anyway
+    assert not [cn for cn in puts(acl("north", [0], admit=["south"])) if "south" in cn]
+
+
+def test_a_fleet_file_admits_fleets_but_never_a_replays_name(tmp_path: Path) -> None:
+    base = ('[fleet]\nname = "north"\n{admit}[zenoh]\ninsecure = true\n'
+            '[[vehicles]]\nid = 0\ntarget = [10.0, 0.0, -10.0]\n')
+    path = tmp_path / "fleet.toml"
+    path.write_text(base.format(admit='admit = ["south"]\n'))
+    assert load_config(path, 0).fleet.admit == ["south"]
+    path.write_text(base.format(admit='admit = ["south", "replay-north"]\n'))
+    with pytest.raises(ConfigError, match=r"'replay-north'.*replay's.*\$\.fleet\.admit\[1\]"):
+        load_config(path, 0)
+    path.write_text(base.format(admit="").replace('"north"', '"replay-x"'))
+    with pytest.raises(ConfigError, match=r"\$\.fleet\.name"):
+        load_config(path, 0)
+    from sim.runner import RunOptions
+
+    with pytest.raises(ConfigError, match="a replay's name"):
+        RunOptions(admit=["replay-north"]).check()
+
+
+def test_a_flights_own_authority_key_is_not_left_in_its_output(tmp_path: Path) -> None:
+    from companion.scenario import load_scenario
+    from sim.runner import LiveRun, RunOptions
+
+    scenario = load_scenario(EXAMPLE.parents[1] / "scenarios" / "airspace" / "north.toml")
+    run = LiveRun(scenario, tmp_path / "out", RunOptions())
+    run.make_credentials()
+    names = sorted(p.name for p in run.pki_dir.iterdir())
+    assert pki.CA_KEY not in names and "ca.pem" in names and "vehicle-1.key" in names
+    assert pki.fleet_of(run.pki_dir / "vehicle-1.pem") == "north"
+    assert pki.fleet_of(run.pki_dir / "replay.pem") == "north"

@@ -16,7 +16,8 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from companion.monitor.codec import BadSample
+from companion.keys import Keys
+from companion.monitor.codec import NOT_ADMITTED, BadSample
 from companion.monitor.record import read_recording
 from companion.scenario import load_scenario
 from companion.schema import SCHEMA_VERSION, MissionGo, ObstacleTrack, VehicleState, encode
@@ -102,3 +103,97 @@ def test_spoofing_during_a_secured_flight_changes_nothing(tmp_path: Path) -> Non
     assert all(code == 0 for code in live["live"]["exit_codes"].values())
     assert live["live"]["basis"]["formation"] >= 0.9 * live["live"]["decisions"]
     assert_like_offline(live, scenario)
+
+
+#: Issue 24's probe, on a baseline flight of short_keeping: 1 infeasible decision and 9.0 m
+#: separation; under the probe's attack before the fix: 79 and 5.4 m (and the go 23 s late).
+#: The README's live runs: separation 8.2-9.4 m. Bounds between the two.
+INFEASIBLE_MAX = 10
+SEPARATION_MIN_M = 7.5
+#: A replay's name (the only one the replay role may publish under) that no fleet admits.
+REPLAY_NAME = "replay-probe"
+
+
+class ReplayProbe:
+    """The probe of issue 24 with the flight's own ``replay`` credential: forged states of
+    every vehicle id three metres ahead of vehicle 0 and a ghost obstacle in its path, as
+    another fleet (``fleet/other/...``: the access control refuses it) and under a replay's
+    name (``fleet/replay-probe/...``: let in, not admitted by anyone), at 50 Hz from vehicle
+    0's first state (before the go, while it positions) until 8 s into the flight."""
+
+    def __init__(self, run: LiveRun) -> None:
+        self.run, self.sent = run, 0
+        self.first_state_s: float | None = None
+        self.thread = threading.Thread(target=self._attack, daemon=True)
+
+    def _lead(self) -> VehicleState | None:
+        with self.run._lock:
+            return next((s for s in reversed(self.run.states) if s.id == 0), None)
+
+    def _attack(self) -> None:
+        deadline = time.time() + 120.0
+        while self._lead() is None and time.time() < deadline:
+            time.sleep(0.05)
+        self.first_state_s = time.time()
+        session = self.run.open_role("replay")
+        try:
+            while time.time() < deadline and not (
+                    self.run.t0_s is not None and time.time() > self.run.t0_s + 8.0):
+                lead, now = self._lead(), time.time()
+                ahead = (lead.position_ned_m[0] + 3.0, *lead.position_ned_m[1:])
+                ghost = ObstacleTrack(SCHEMA_VERSION, "ghost", now,
+                                      (lead.position_ned_m[0] + 15.0, *lead.position_ned_m[1:]),
+                                      (0.0, 0.0, 0.0), 5.0, "intruder")
+                for fleet in ("other", REPLAY_NAME):
+                    keys = Keys(fleet)
+                    for vid in self.run.ids:
+                        forged = VehicleState(SCHEMA_VERSION, vid, now, ahead,
+                                              lead.velocity_ned_mps, (0.0, 0.0, 0.0),
+                                              (0.0, 0.0, 0.0), 0, "FORGED", True, 0, "flying")
+                        session.put(keys.state(vid), encode(forged))
+                    session.put(keys.obstacle("ghost"), encode(ghost))
+                    self.sent += len(self.run.ids) + 1
+                time.sleep(0.02)
+        finally:
+            session.close()
+
+
+def test_the_replay_credential_under_another_fleet_name_changes_nothing_and_is_counted(
+        tmp_path: Path) -> None:
+    scenario = load_scenario(SHORT)
+    run = LiveRun(scenario, tmp_path, RunOptions(hear_vehicles=True))
+    probe = ReplayProbe(run)
+    probe.thread.start()
+    live = run.run()
+    probe.thread.join(timeout=10.0)
+    assert probe.sent >= 2 * (len(run.ids) + 1) * 200, probe.sent  # it really tried, for seconds
+    stats = live["live"]
+    print(f"sent {probe.sent}; infeasible {stats['infeasible']}, separation "
+          f"{live['min_separation_m']:.2f} m, go {run.t0_s - probe.first_state_s:.1f} s after "
+          f"vehicle 0's first state; refused {stats['refused_fleets']}")
+
+    # No companion heard either name, and the flight is a baseline flight.
+    logs = "".join((tmp_path / "logs" / f"companion_{i}.log").read_text() for i in run.ids)
+    assert '"event": "fleet_heard"' not in logs
+    assert live["collisions"] == 0 and live["all_arrived"], json.dumps(live, indent=1)
+    assert all(code == 0 for code in stats["exit_codes"].values())
+    assert stats["infeasible"] <= INFEASIBLE_MAX, stats
+    assert live["min_separation_m"] >= SEPARATION_MIN_M
+    assert_like_offline(live, scenario)
+
+    # The replay name's traffic reached mission control, refused: counted, named, recorded.
+    # (fleet/other/... never reached anyone: the access control drops it on arrival.)
+    assert set(stats["refused_fleets"]) == {REPLAY_NAME}
+    assert stats["refused_fleets"][REPLAY_NAME] >= 100
+    assert stats["bad_payloads"] == 0
+    assert any(REPLAY_NAME in f and "refused" in f for f in live["faults"]), live["faults"]
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert any(REPLAY_NAME in f for f in summary["faults"])
+    records = [m.record for m in read_recording(tmp_path / "flight.mcap").messages]
+    refused = [r for r in records if isinstance(r, BadSample)]
+    assert len(refused) == stats["refused_fleets"][REPLAY_NAME]
+    assert all(r.key.startswith(f"fleet/{REPLAY_NAME}/") and r.reason.startswith(NOT_ADMITTED)
+               for r in refused)
+    assert not [r for r in records if isinstance(r, VehicleState) and r.mode == "FORGED"]
+    assert not [r for r in records if isinstance(r, ObstacleTrack) and r.id == "ghost"]
+    assert not (tmp_path / "pki" / "ca.key").exists()

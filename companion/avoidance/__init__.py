@@ -10,17 +10,17 @@ The public face is this module's ``__all__``, one way in for each job:
 
 - **one vehicle:** ``Planner(params).decide(position, velocity, target, obstacles,
   neighbours)``;
-- **a formation's step:** :func:`plan_formation` on a snapshot of every member (every member's row
-  evaluated here, or combined from the rows the members shared, :func:`member_rows`), then
-  :func:`confirm` on the member's fresh state;
+- **a formation's step:** :func:`plan_formation` on a snapshot of every member (every
+  member's row evaluated here, or combined from the rows the members shared,
+  :func:`member_rows`), then :func:`confirm` on the member's fresh state;
 - **a whole fleet in one process** (a simulator): :func:`fleet_step`;
 - **the data types:** :class:`AvoidanceParams`, :class:`Spheres`, :class:`FormationState`,
   :class:`MemberRow`, :class:`Decision`, :class:`Part`, ``Strategy``.
 
 The layers live in modules of their own: ``_types`` (the data types), ``_planner`` (the cones,
-A_u and one vehicle's selection: :class:`Planner`), ``_formation`` (the consensus of 5 and 7)
-and ``_splitting`` (6). Their other names are the pipeline's stages, for the core's own use
-and its tests; they may change without notice.
+A_u, the spheres of 7 to 9 and one vehicle's selection: :class:`Planner`), ``_formation``
+(formation keeping, 5) and ``_splitting`` (6). Their other names are the pipeline's stages,
+for the core's own use and its tests; they may change without notice.
 
 The algorithm, in the order the paper gives it:
 
@@ -47,8 +47,8 @@ The algorithm, in the order the paper gives it:
    ``formation_broken``), never no avoidance.
 6. **Formation splitting (§2.3, Table 1).** Members are grouped by the part (I-IV) of the engaged
    obstacle they pass through, then each group keeps formation as in 5. See
-   :func:`~companion.avoidance._splitting.split_part`
-   for the reconstruction of the missing Table 1.
+   :func:`~companion.avoidance._splitting.split_part` for the reconstruction of the missing
+   Table 1.
 7. **Avoidance inside the formation (§2.4).** A neighbour nearer than ``d_th`` is one more
    sphere of radius ``d_safe`` moving with the neighbour's velocity.
 
@@ -62,11 +62,9 @@ Beyond the paper, each a switch in :class:`AvoidanceParams`: a time horizon on t
 (``horizon_s``), radius inflation for sensing error and for the age of an observation
 (``radius_margin_m``, ``radius_growth_mps``), extrapolation of observations by their age
 (:func:`~companion.avoidance._planner.extrapolate`), a braking-aware target point
-(``target_point="stopping"``), a pull back
-to the formation's slots (``shape_gain``) and the formation's release near its goal
-(``formation_release_m``).
+(``target_point="stopping"``), a pull back to the formation's slots (``shape_gain``) and the
+formation's release near its goal (``formation_release_m``).
 """
-
 
 from __future__ import annotations
 

@@ -259,6 +259,7 @@ def _common(ev: Evaluation, rows: NDArray[np.intp], group: list[int],
     if accepted:
         return min(accepted, key=lambda k: (total_cost[k], k))
     if everyone.any():  # fallback: the best of the whole grid that every member accepts
-        return int(np.lexsort((np.arange(len(total_cost)), np.where(everyone, total_cost, np.inf)))[0])
+        return int(np.lexsort((np.arange(len(total_cost)),
+                               np.where(everyone, total_cost, np.inf)))[0])
     return None
 

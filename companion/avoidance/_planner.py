@@ -181,7 +181,8 @@ class Planner:
         self._basis = np.ascontiguousarray(np.vstack([a_dt.T, np.ones(len(a_dt)), np.einsum(
             "kj,kj->k", a_dt, a_dt)]), dtype=np.float32)  # (5, K), rows contiguous for SIMD
         self._half_inv_brake = 0.5 / self._brake_mps2
-        self._altitude_limited = params.min_altitude_m is not None or params.max_altitude_m is not None
+        self._altitude_limited = (params.min_altitude_m is not None
+                                  or params.max_altitude_m is not None)
         #: d of the floor and of the ceiling (+inf, -inf: none), as the kernels take them.
         self._limits_d = (np.inf if params.min_altitude_m is None else -params.min_altitude_m,
                           -np.inf if params.max_altitude_m is None else -params.max_altitude_m)
@@ -260,7 +261,8 @@ class Planner:
         """Obstacles extrapolated and inflated, for every position (range is tested per pair)."""
         obstacles = extrapolate(obstacles, self.params)
         return Spheres(obstacles.centre_ned_m, obstacles.velocity_ned_mps,
-                       obstacles.radius_m + self.params.radius_margin_m, None, obstacles.cooperative)
+                       obstacles.radius_m + self.params.radius_margin_m, None,
+                       obstacles.cooperative)
 
     # -- the candidates ------------------------------------------------------------------------
 

@@ -84,7 +84,8 @@ class AvoidanceParams:
         if min(self.radius_margin_m, self.radius_growth_mps, self.shape_gain) < 0.0:
             problems.append("radius_margin_m, radius_growth_mps and shape_gain must be >= 0")
         if self.target_point not in ("paper", "stopping"):
-            problems.append(f"target_point must be 'paper' or 'stopping', got {self.target_point!r}")
+            problems.append("target_point must be 'paper' or 'stopping', "
+                            f"got {self.target_point!r}")
         floor, ceiling = self.min_altitude_m, self.max_altitude_m
         if floor is not None and ceiling is not None and not floor < ceiling:
             problems.append(f"need min_altitude_m ({floor}) < max_altitude_m ({ceiling})")

@@ -9,10 +9,19 @@ $(VENV)/.installed: pyproject.toml
 	$(VENV)/bin/pip install --quiet -e '.[test]'
 	touch $@
 
-.PHONY: demo test offline bench chromium containers image fleet clean
+.PHONY: demo demo-px4 test offline bench chromium containers image fleet clean
 # The full emulated flight of the paper's §3.2 scenario: emulator, 5 companions, obstacles, Zenoh.
 demo: $(VENV)/.installed
 	$(VENV)/bin/fleet-sim run config/scenarios/paper_keeping.toml --out $(OUT)/paper_keeping_live --show
+
+# The same flight shape on real PX4 SITL (one PX4 with its SIH quadcopter per vehicle, from
+# PX4_SITL_DIR, default ../shared/px4-sitl): short_keeping, 5 vehicles for 25 s at v_max 8 (within
+# PX4's default speed limits). Not paper_keeping: its 20 m/s needs PX4's speed limits at their
+# maximum and its 50 s double the flight, while 5 PX4s and 5 companions already take about
+# 110 % of this 2-core machine's 200 % (benchmarks/bench_px4_cpu.out.txt).
+PX4_SITL_DIR ?= ../shared/px4-sitl
+demo-px4: $(VENV)/.installed
+	$(VENV)/bin/fleet-sim run config/scenarios/short_keeping.toml --px4-sitl $(PX4_SITL_DIR) --out $(OUT)/short_keeping_px4 --show
 
 offline: $(VENV)/.installed
 	$(VENV)/bin/fleet-sim offline config/scenarios/paper_keeping.toml --out $(OUT)/paper_keeping

@@ -263,7 +263,11 @@ def read_recording(path: Path) -> Recording:
     except OSError as exc:
         raise RecordingError(f"cannot read it ({exc.strerror})") from exc
     with f:
-        if f.read(len(_MAGIC)) != _MAGIC:
+        head = f.read(len(_MAGIC))
+        if len(head) < len(_MAGIC) and _MAGIC.startswith(head):
+            raise RecordingError(f"recording truncated before MCAP's header ({len(head)} bytes): "
+                                 f"the recorder was killed before it wrote anything")
+        if head != _MAGIC:
             raise RecordingError("not a readable MCAP file (it does not start with MCAP's magic)")
         f.seek(0)
         try:

@@ -62,12 +62,13 @@ def test_a_recording_cut_after_the_arrivals_says_truncated_and_exits_1(tmp_path,
     assert "recording truncated" in cut.stderr, cut.stderr
 
 
-@pytest.mark.parametrize("size", [310, "1 %"])
+@pytest.mark.parametrize("size", [0, 5, 310, "1 %"])
 def test_a_recording_cut_before_the_go_says_truncated(tmp_path, flight, size):
     n = int(len(flight) * 0.01) if size == "1 %" else size
     cut = _report(tmp_path, flight[:n])
     assert cut.returncode == 2, (cut.stdout, cut.stderr)
-    assert "recording truncated" in cut.stderr and "no MissionGo" in cut.stderr, cut.stderr
+    assert "recording truncated" in cut.stderr, cut.stderr
+    assert "no MissionGo" in cut.stderr or size in (0, 5), cut.stderr
 
 
 def test_a_file_without_its_closing_magic_is_not_whole(tmp_path, flight):

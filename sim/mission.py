@@ -42,7 +42,7 @@ from .metrics import Timing
 from .obstacles import ObstaclePublisher
 from .outputs import unflown_summary, write_outputs
 from .router import settings
-from .tether import parent_gone
+from .tether import parent_died, parent_gone
 from .track import Track, scenario_obstacles, time_grid, track_from_states
 
 __all__ = ["MissionOptions", "Mission", "READY_TIMEOUT_S", "agreement"]
@@ -52,6 +52,12 @@ READY_TIMEOUT_S = 90.0
 POLL_S, GO_EVERY_S = 0.05, 1.0
 #: Listen this long past the end, so the states of the last grid point have arrived.
 TAIL_S = 0.3
+#: Why the flight stopped when the runner died without stopping it (SIGKILL, a crash): the
+#: kernel's SIGTERM (the tether), or its pid gone.
+RUNNER_KILLED = "the runner's death (killed: it never stopped the flight)"
+#: After a SIGTERM the runner did not announce, how long its lifeline may take to end: the
+#: kernel closes it when the runner's last thread is gone.
+LIFELINE_WAIT_S = 5.0
 
 
 @dataclass
@@ -171,7 +177,7 @@ class Mission:
 
     def _watch(self, now: float, link: BusLink, recorder: Any, stop: threading.Event) -> None:
         if parent_gone():  # the runner died and its SIGTERM did not arrive: stop the same way
-            self.stopped_by = "the runner's death"
+            self.stopped_by = RUNNER_KILLED
             stop.set()
         change = link.poll(now)
         if change is not None:
@@ -197,7 +203,7 @@ class Mission:
                                    + "; no mission go was sent")
                 event(self.log, "not_ready", vehicles=self.unready, why=self.faults[-1])
                 return False
-        self.faults.append(f"stopped by {self.stopped_by} before the mission go")
+        self.faults.append(f"stopped by {self.stop_reason()} before the mission go")
         return False
 
     def _fly(self, stop: threading.Event, session: zenoh.Session, link: BusLink,
@@ -213,9 +219,16 @@ class Mission:
                 self._show(now)
                 next_show_s = now + 1.0
             if stop.wait(POLL_S):
-                self.faults.append(f"stopped by {self.stopped_by} at t = {now - self.t0_s:.1f} s "
+                self.faults.append(f"stopped by {self.stop_reason()} at t = {now - self.t0_s:.1f} s "
                                    f"of {self.duration_s:g} s")
                 return
+
+    def stop_reason(self) -> str:
+        """Who stopped the flight. A SIGTERM the runner did not announce on the lifeline,
+        which then ends, is the kernel's for the runner's death: the runner was killed."""
+        if self.stopped_by == "SIGTERM" and parent_died(LIFELINE_WAIT_S):
+            self.stopped_by = RUNNER_KILLED
+        return self.stopped_by
 
     def _show(self, now: float) -> None:
         with self._lock:
@@ -284,6 +297,10 @@ class Mission:
                     f"{fleet!r} {n} samples" for fleet, n in sorted(refused.items()))
                 + ". A replay, a misconfigured fleet on this bus, or forgery under another "
                   "fleet's name")
+        if self.stopped_by == RUNNER_KILLED:
+            self.faults.append("the runner was killed, so no process waited for the flight's "
+                               "others: exit_codes in live.json holds mission control's alone "
+                               "(each other part got SIGTERM from the kernel; see logs/)")
         if self.t0_s is None:
             summary = unflown_summary(self.out_dir, s.name, self.ids, self.faults, self.unready)
         else:
@@ -293,7 +310,11 @@ class Mission:
             summary = write_outputs(self.track(), self.out_dir, s.name, s.limits.d_safe_m,
                                     s.scenario.arrival_radius_m, timing, faults=self.faults,
                                     unready=self.unready)
-        (self.out_dir / "live.json").write_text(json.dumps(self.live_stats(), indent=2) + "\n")
+        live = self.live_stats()
+        if self.stopped_by == RUNNER_KILLED:  # the runner adds everyone's when it lives
+            live["exit_codes"] = {"mission": 0 if summary["collisions"] == 0
+                                  and summary["all_arrived"] else 1}
+        (self.out_dir / "live.json").write_text(json.dumps(live, indent=2) + "\n")
         return summary
 
 

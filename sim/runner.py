@@ -54,7 +54,7 @@ from .mission import READY_TIMEOUT_S
 from .ports import free_tcp_port, free_udp_block
 from .px4sitl import MAX_INSTANCES, Px4Fleet, Px4SitlError, find_px4_sitl
 from .router import STOP_SIGNALS
-from .tether import tethered
+from .tether import Lifeline, tethered
 
 __all__ = ["PACKED_VEHICLES_PER_PROCESS", "RunOptions", "LiveRun", "run_live", "RunnerStopped"]
 
@@ -168,6 +168,9 @@ class LiveRun:
         self.fleet_file = self.out_dir / "fleet.toml"
         self.scenario_path = self.out_dir / "scenario.toml"
         self.children: dict[str, subprocess.Popen[bytes]] = {}
+        #: Children told on a pipe when they are stopped on purpose (``sim.tether.Lifeline``):
+        #: mission control, so a SIGTERM from the kernel for our death reads as a kill.
+        self._lifelines: dict[str, Lifeline] = {}
         #: What the runner heard on the bus (with ``hear_vehicles``: for the fault schedule
         #: and for tests).
         self.states: list[VehicleState] = []
@@ -301,14 +304,29 @@ class LiveRun:
                                        self.opt.admit))
 
     # ---- processes ---------------------------------------------------------------------------
-    def _spawn(self, name: str, argv: list[str], stdout_to_terminal: bool = False) -> None:
-        """Start ``argv`` tethered to this process, in its own group, logging to logs/NAME.log."""
+    def _spawn(self, name: str, argv: list[str], stdout_to_terminal: bool = False,
+               lifeline: bool = False) -> None:
+        """Start ``argv`` tethered to this process, in its own group, logging to logs/NAME.log
+        (``lifeline``: with one, see :meth:`_stop_child`)."""
         log = open(self.log_dir / f"{name}.log", "ab")
+        line = Lifeline() if lifeline else None
         self.children[name] = subprocess.Popen(
             tethered(self.command(name, argv)), stdout=None if stdout_to_terminal else log,
             stderr=log if stdout_to_terminal else subprocess.STDOUT, stdin=subprocess.DEVNULL,
-            start_new_session=True)
+            start_new_session=True, pass_fds=(line.read_fd,) if line else (),
+            env=line.env() if line else None)
         log.close()
+        if line is not None:
+            line.started()
+            if name in self._lifelines:
+                self._lifelines.pop(name).close()
+            self._lifelines[name] = line
+
+    def _stop_child(self, name: str) -> None:
+        """SIGTERM child ``name``'s group on purpose, announced on its lifeline first."""
+        if name in self._lifelines:
+            self._lifelines[name].announce_stop()
+        _signal(self.children[name], signal.SIGTERM)
 
     def start_router(self) -> None:
         """The fleet's router on ``router_endpoint`` (again, after :meth:`kill_router`)."""
@@ -416,7 +434,7 @@ class LiveRun:
             "--extra-time-s", repr(o.extra_time_s), "--ready-timeout-s", repr(o.ready_timeout_s),
             *(["--obstacle-delay-s", repr(o.obstacle_delay_s)] if o.obstacle_delay_s is not None
               else []),
-            *(["--show"] if o.show else [])], stdout_to_terminal=o.show)
+            *(["--show"] if o.show else [])], stdout_to_terminal=o.show, lifeline=True)
 
     def kill_companion(self, vehicle: int) -> None:
         """SIGKILL, as a crash: no offboard stop, so the vehicle's PX4 must fail over (packed:
@@ -449,7 +467,7 @@ class LiveRun:
             group = [n for n in self.children if _stop_order(n) == order]
             for name in group:
                 _signal(self.children[name], signal.SIGCONT)  # a frozen child must hear the TERM
-                _signal(self.children[name], signal.SIGTERM)
+                self._stop_child(name)
             deadline = time.time() + max(STOP_GRACE_S, MISSION_GRACE_S * ("mission" in group))
             for name in group:
                 child = self.children[name]
@@ -460,6 +478,9 @@ class LiveRun:
                     child.wait()
                     codes[name] = None
         self.children.clear()
+        for line in self._lifelines.values():
+            line.close()
+        self._lifelines.clear()
         return codes
 
     # ---- bus (the runner only listens, and tests put garbage through its session) -----------
@@ -537,7 +558,7 @@ class LiveRun:
                     self.faults.append(f"{name} exited with code {child.returncode} at {when}; "
                                        f"see logs/{name}.log")
                     if self.t0_s is None:  # the go can never come: end the flight now
-                        _signal(self.children["mission"], signal.SIGTERM)
+                        self._stop_child("mission")
             while self.t0_s is not None and schedule and now - self.t0_s >= schedule[0][0]:
                 schedule.pop(0)[1](self)
             end = self.t0_s + self.duration_s + MISSION_SLACK_S if self.t0_s else go_deadline

@@ -73,16 +73,17 @@ def test_a_stopped_or_killed_runner_leaves_no_orphans_and_a_summary_with_the_rea
     summary = json.loads((out / "summary.json").read_text())
     live = json.loads((out / "live.json").read_text())
     assert not summary["all_arrived"]  # cut short: nobody arrived, and it says why
-    # After SIGKILL, mission control stops on the kernel's SIGTERM or on seeing its parent gone,
-    # whichever comes first (the kernel signals while the runner's threads still die).
-    whys = ["stopped by SIGTERM"] + (["stopped by the runner's death"] if sig == signal.SIGKILL
-                                     else [])
-    assert any(w in f for f in summary["faults"] for w in whys), summary["faults"]
     assert summary["faults"] == live["faults"]
     if sig == signal.SIGTERM:  # the runner cleaned up itself and recorded every exit code
+        assert any("stopped by SIGTERM" in f for f in summary["faults"]), summary["faults"]
         assert runner.returncode == 1
         assert all(live["exit_codes"][f"companion_{i}"] == 0 for i in range(5)), live
         assert any("runner stopped by SIGTERM" in f for f in summary["faults"])
+    else:  # the kernel's SIGTERM (the tether) is told apart by the runner's lifeline ending
+        assert not any("stopped by SIGTERM" in f for f in summary["faults"]), summary["faults"]
+        assert any("stopped by the runner's death (killed" in f for f in summary["faults"]), \
+            summary["faults"]
+        assert live["exit_codes"] == {"mission": 1}, live  # the only one anyone waited for
     for i in range(5):  # every companion stopped offboard (PX4 holds) before exiting
         assert '"offboard_stop"' in (out / "logs" / f"companion_{i}.log").read_text()
 

@@ -210,8 +210,10 @@ class Px4Instance:
         return None if self._proc is None else self._proc.poll()
 
     # ---- lifecycle -----------------------------------------------------------------------------
-    def check_ports(self) -> None:
-        """Px4SitlError naming the first of this instance's UDP ports that is taken."""
+    def check_ports(self, api_port: bool = False) -> None:
+        """Px4SitlError naming the first of this instance's UDP ports that is taken; with
+        ``api_port`` also where its client is to listen (14540+i), for a caller that starts
+        that client after PX4 (a port held there would leave the client deaf)."""
         taken = _taken(self.instance)
         if taken is not None:
             link, port = taken
@@ -220,6 +222,18 @@ class Px4Instance:
                 f"udp {port} (PX4 instance {self.instance}'s {link} link) is taken"
                 f"{f' by {owner}' if owner else ''}: another PX4 or emulator instance "
                 f"{self.instance} runs. Stop it, or use another instance number")
+        if api_port:
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+                try:
+                    probe.bind(("0.0.0.0", self.api_port))
+                except OSError:
+                    owner = _port_owner(self.api_port)
+                    raise Px4SitlError(
+                        f"udp {self.api_port} (where PX4 instance {self.instance}'s client, "
+                        f"e.g. a companion or MAVSDK, listens) is taken"
+                        f"{f' by {owner}' if owner else ''}: another client of instance "
+                        f"{self.instance} runs. Stop it, or use another instance number"
+                    ) from None
 
     def launch(self) -> None:
         """Check the ports and start PX4 (returns at once; :meth:`wait_ready` waits)."""
@@ -363,16 +377,18 @@ class Px4Fleet:
         """The instances that started (all of them, unless ``keep_going`` let some fail)."""
         return [px4 for px4 in self.instances if px4.instance not in self.failed]
 
-    def start(self, ready_timeout_s: float = 60.0, keep_going: bool = False) -> Self:
+    def start(self, ready_timeout_s: float = 60.0, keep_going: bool = False,
+              api_ports: bool = False) -> Self:
         """Launch every instance and wait until all are ready. An instance that cannot (a taken
         port, an early exit, the timeout) raises Px4SitlError with every instance stopped, or
         with ``keep_going`` is stopped and noted in :attr:`failed` while the others run on
-        (Px4SitlError only when none started)."""
+        (Px4SitlError only when none started). ``api_ports``: also check each instance's
+        client port is free (:meth:`Px4Instance.check_ports`)."""
         self.failed = {}
         try:
             for px4 in self.instances:  # every taken port before anything starts
                 try:
-                    px4.check_ports()
+                    px4.check_ports(api_ports)
                 except Px4SitlError as exc:
                     if not keep_going:
                         raise

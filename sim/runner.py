@@ -387,7 +387,7 @@ class LiveRun:
         for px4 in self.px4:  # a fresh start: PX4 keeps its parameters in its work dir
             shutil.rmtree(px4.workdir, ignore_errors=True)
         try:
-            self.px4.start(self.opt.px4_ready_timeout_s, keep_going=True)
+            self.px4.start(self.opt.px4_ready_timeout_s, keep_going=True, api_ports=True)
         except Px4SitlError as exc:
             raise RuntimeError(str(exc)) from None
         for px4 in self.px4.running:

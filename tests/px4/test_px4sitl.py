@@ -86,9 +86,15 @@ def test_ready_stop_and_group_kill_with_a_fake_px4(tmp_path: Path) -> None:
     assert f"args {instance} {(tmp_path / 'work').resolve()} 47.5 8.5 lat 2" in log
     group = os.getpgid(px4.pid)  # type: ignore[arg-type]
     assert px4.stop() is not None and not px4.alive
-    time.sleep(0.2)
-    with pytest.raises(ProcessLookupError):
-        os.killpg(group, 0)
+    deadline = time.monotonic() + 5.0  # the orphaned sleep is a zombie until init reaps it
+    while time.monotonic() < deadline:
+        try:
+            os.killpg(group, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.05)
+    else:
+        pytest.fail(f"process group {group} outlived stop()")
 
 
 def test_early_exit_and_timeout_quote_the_log(tmp_path: Path) -> None:
@@ -164,3 +170,20 @@ def test_px4_dies_with_the_process_that_started_it(tmp_path: Path) -> None:
             pytest.fail("PX4 outlived the process that started it")
     finally:
         starter.kill()
+
+
+def test_a_taken_client_port_is_named_when_asked(tmp_path: Path) -> None:
+    """The runner starts each companion after its PX4: a port held where the companion is to
+    listen is named before PX4 starts (and ignored unless asked: a test's client may bind it
+    first)."""
+    root = fake_sitl(tmp_path / "sitl", 'echo "Ready for takeoff!"; exec sleep 1000')
+    instance = free_instances(1)[0]
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as holder:
+        holder.bind(("0.0.0.0", 14540 + instance))
+        fleet = Px4Fleet(root, instances=[instance], workdir=tmp_path / "w")
+        with pytest.raises(Px4SitlError, match=rf"udp {14540 + instance} \(where PX4 instance "
+                                               rf"{instance}'s client.*is taken by pid {os.getpid()}"):
+            fleet.start(5.0, api_ports=True)
+        fleet.start(5.0)
+        assert fleet[0].alive
+        fleet.stop()

@@ -398,6 +398,9 @@ class Daemon:
                 self._land_task = asyncio.create_task(self._land())
             else:
                 self._set_phase("arrived", "target reached; holding the slot, still avoiding")
+        elif self.phase == "arrived" and np.linalg.norm(pos - cfg.target) > cfg.mission.arrival_radius_m:
+            # "arrived" says the vehicle is at its target now, not that it once passed it.
+            self._set_phase("flying", "outside the arrival radius; flying back to the target")
 
     async def _land(self) -> None:
         self.streaming = False

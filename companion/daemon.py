@@ -23,6 +23,7 @@ decision, trajectory setpoint out, own state and decision published. Safety rule
 from __future__ import annotations
 
 import asyncio
+import contextvars
 import logging
 import math
 import signal
@@ -246,11 +247,13 @@ class Daemon:
 
     def _tell_counts(self, tell: Callable[[RateLimited], None]) -> None:
         """``tell`` (poll: when due; flush: now) every count of this daemon, its link and its
-        bus, so each count's last line is its exact total."""
+        bus, so each count's last line is its exact total. The bus's counts are its session's
+        (shared by the daemons of a process, :mod:`companion.pack`): told without a vehicle."""
         for counter in (self.overruns, self.infeasible, self.not_member,
-                        *([self.link.dropped] if self.link is not None else []),
-                        *(self.bus.counters() if self.bus is not None else [])):
+                        *([self.link.dropped] if self.link is not None else [])):
             tell(counter)
+        for counter in self.bus.counters() if self.bus is not None else []:
+            contextvars.Context().run(tell, counter)
 
     async def _shutdown(self) -> None:
         self._tell_counts(RateLimited.flush)

@@ -90,3 +90,45 @@ def test_a_refusal_of_a_far_away_position_is_a_short_line():
     assert len(gate.check(fast) or "") < 100
     assert num(1.2345) == "1.23" and num(1766000000.1234, 3) == "1766000000.123"
     assert num(float("inf")) == "inf" and num(-1e300) == "-1e+300"
+
+
+def test_a_shared_sessions_counts_are_told_as_the_processes_not_as_one_vehicles(caplog):
+    """Daemons of one process (companion.pack) share a session: its counts belong to no one
+    vehicle, so their lines carry none, while the daemon's own counts carry its vehicle."""
+    import json
+    from pathlib import Path
+
+    from companion.config import load_config
+    from companion.daemon import Daemon
+    from companion.logs import VEHICLE, _JsonFormatter
+
+    class SharedBus:
+        def __init__(self) -> None:
+            self.bad = RateLimited(logging.getLogger("companion.bus"), "bad_payload_ignored")
+
+        def counters(self) -> list[RateLimited]:
+            return [self.bad]
+
+    formatted: list[dict] = []
+
+    class Lines(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:  # formatted where it is logged
+            formatted.append(json.loads(_JsonFormatter().format(record)))
+
+    handler = Lines(logging.WARNING)
+    logging.getLogger().addHandler(handler)
+    d = Daemon(load_config(Path(__file__).resolve().parents[2] / "config" / "fleet" / "example.toml", 1))
+    d.bus = SharedBus()  # type: ignore[assignment]
+    token = VEHICLE.set(1)
+    try:
+        for _ in range(2):  # the first hits are told at once, the second ones are due
+            d.bus.bad.hit(4)
+            d.infeasible.hit(1)
+        formatted.clear()
+        d._tell_counts(RateLimited.flush)
+    finally:
+        VEHICLE.reset(token)
+        logging.getLogger().removeHandler(handler)
+    lines = {line["event"]: line for line in formatted}
+    assert lines["bad_payload_ignored"]["count"] == 8 and "vehicle" not in lines["bad_payload_ignored"]
+    assert lines["infeasible"]["count"] == 2 and lines["infeasible"]["vehicle"] == 1

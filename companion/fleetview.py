@@ -22,7 +22,8 @@ Member classes at ``T``, by the age of a member's newest state with ``t_meas <= 
 Obstacle tracks are avoided until ``forget_s`` too: a silent obstacle is predicted from its
 last track (it keeps moving; no braking) with a radius growing with its age.
 
-The view holds every vehicle the daemon hears, of every fleet on the network, keyed by
+The view holds every vehicle the daemon hears, of its own fleet and the fleets it admits
+(``[fleet] admit``: it subscribes to no other), keyed by
 ``(fleet, id)`` (ids of different fleets may clash; they are different vehicles). Members are
 the vehicles of the daemon's own fleet that name its own formation; every other vehicle is
 avoided, cooperatively (it avoids too: a reciprocal cone) while it is heard, and as a

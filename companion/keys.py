@@ -17,9 +17,10 @@ __all__ = ["ALL_FLEETS", "ALL_FLEETS_ALIVE", "ALL_FLEETS_OBSTACLES", "ALL_FLEETS
 #: empty (mission).
 KeyKind = Literal["state", "decision", "obstacle", "mission", "alive"]
 _ROOT = "fleet"
-#: Every vehicle state of every fleet on the network: what a companion avoids.
+#: Every vehicle state of every fleet on the network (a companion hears only the fleets it
+#: admits: :attr:`Keys.all_states` of each).
 ALL_FLEETS_STATES = f"{_ROOT}/*/vehicles/*/state"
-#: Every obstacle track of every fleet: an obstacle one fleet tracks is avoided by all.
+#: Every obstacle track of every fleet (an admitted fleet's tracks are avoided too).
 ALL_FLEETS_OBSTACLES = f"{_ROOT}/*/obstacles/*"
 #: Every sample of every fleet, and every fleet's liveliness tokens: what a monitor of the whole
 #: airspace hears.

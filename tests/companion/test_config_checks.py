@@ -5,14 +5,17 @@ take (or that smuggles a shell command), a secured bus listening beyond loopback
 from __future__ import annotations
 
 import json
+import logging
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
+from companion.bus import zenoh_config
 from companion.cli import main
-from companion.config import ConfigError, listen_warnings, load_config, mavlink_url_problem, ZenohSettings
+from companion.config import (ConfigError, ZenohSettings, listen_warnings, load_config,
+                              mavlink_url_problem)
 from companion.scenario import ScenarioError, load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -99,16 +102,12 @@ def test_companion_check_and_start_warn_on_a_network_listen(tmp_path):
     assert "warning" in check.stderr and "tls/0.0.0.0:7450" in check.stderr, check.stderr
     assert "1 warnings" in check.stdout
     # At start: every session opened with such settings logs it (the daemon's, the monitor's).
-    from companion.bus import zenoh_config
-    import logging
-
     records: list[logging.LogRecord] = []
     handler = logging.Handler()
-    handler.emit = records.append
+    handler.emit = records.append  # type: ignore[method-assign]
     logging.getLogger("companion.bus").addHandler(handler)
     try:
-        zenoh_config(load_config(path, 0).zenoh.__class__(
-            listen=["tls/0.0.0.0:7450"], insecure=True))
+        zenoh_config(ZenohSettings(listen=["tcp/0.0.0.0:7450"], insecure=True))
         assert not records  # an insecure bus is warned about as a whole (insecure_bus)
         try:
             zenoh_config(_secured(["tls/0.0.0.0:7450"]))

@@ -11,7 +11,7 @@ from companion.bus import Bus
 from companion.config import ZenohSettings
 from companion.logs import RateLimited, num
 from companion.plausibility import Plausibility
-from companion.schema import SCHEMA_VERSION, VehicleState, encode
+from companion.schema import SCHEMA_VERSION, VehicleState
 from sim.ports import free_tcp_port
 
 BURST = 10_000

@@ -34,6 +34,7 @@ from dataclasses import replace
 import msgspec
 import numpy as np
 
+from . import kernels
 from .avoidance import Decision, Planner, Spheres, confirm
 from .bus import Bus
 from .buslink import DAEMON_POLL_S, BusLink
@@ -204,7 +205,8 @@ class Daemon:
         self.bus.subscribe_alive(self._on_alive)
         event(log, "started", vehicle=cfg.vehicle_id, fleet=cfg.fleet.name, members=cfg.members,
               mavlink=cfg.mavlink_url, rate_hz=cfg.control.rate_hz,
-              kernels_ready_s=round(self.planner.kernels_ready_s, 3))
+              kernels_ready_s=round(self.planner.kernels_ready_s, 3),
+              kernels_compiled=kernels.compiled())
         setup = asyncio.create_task(self._setup())
         stopper = asyncio.create_task(stop.wait())
         try:

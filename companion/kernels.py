@@ -32,12 +32,13 @@ import time
 
 import numpy as np
 from numba import njit, types
+from numba.core.registry import CPUDispatcher as Dispatcher
 from numba.extending import intrinsic
 from numpy.typing import NDArray
 
 __all__ = ["choose_rows", "cone_coefficients", "cone_flags", "gather_pairs", "least_bad",
            "min_time_to_collision", "nearest_feasible", "own_grid", "vertical_violation",
-           "visibility", "warm_up"]
+           "visibility", "warm_up", "compiled"]
 
 _KIND_PLAIN, _KIND_SIDED = 0, 1
 #: numpy's float semantics (x/0 is inf or NaN, no exception), cached on disk.
@@ -519,3 +520,11 @@ def warm_up() -> float:
     visibility(three, three, index, index, three, one, three, three, one, index, 1.0, 1.0, 1.0, 1.0)
     _warm_s = time.perf_counter() - start
     return _warm_s
+
+
+def compiled() -> int:
+    """How many kernel signatures this process compiled instead of loading them from numba's
+    cache (0 after :func:`warm_up` when the cache was found: the image's build checks it, as
+    numba keys the cache on each kernel's file path and a second copy of the code is cold)."""
+    return sum(sum(f.stats.cache_misses.values()) for f in globals().values()
+               if isinstance(f, Dispatcher))

@@ -32,7 +32,8 @@ from companion.monitor.record import read_recording
 from companion.schema import VehicleState
 
 ROOT = Path(__file__).resolve().parents[2]
-ENGINE, BUILD, COMPOSE = (str(ROOT / "docker" / n) for n in ("engine.sh", "build.sh", "compose.sh"))
+ENGINE, BUILD, COMPOSE, INPUTS = (str(ROOT / "docker" / n)
+                                  for n in ("engine.sh", "build.sh", "compose.sh", "inputs.sh"))
 SCENARIO = "short_keeping"
 FLEET_FILE = f"config/fleet/compose_{SCENARIO}.toml"
 IDS = [0, 1, 2, 3, 4]
@@ -55,11 +56,16 @@ def _run(argv: list[str], env: dict[str, str], timeout_s: float,
 
 
 def _busy_ports() -> list[str]:
+    """Ports another process holds. TCP binds as the router's listener does, with
+    SO_REUSEADDR: a previous run's connections linger in TIME_WAIT for a minute, which the
+    router's bind ignores, while a listening socket still makes the bind fail."""
     busy = []
     for kind, ports in ((socket.SOCK_STREAM, [7447]),
                         (socket.SOCK_DGRAM, [*range(14540, 14545), *range(14580, 14585)])):
         for port in ports:
             with socket.socket(socket.AF_INET, kind) as s:
+                if kind == socket.SOCK_STREAM:
+                    s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
                 try:
                     s.bind(("127.0.0.1", port))
                 except OSError:
@@ -89,6 +95,8 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]
     state: dict[str, Any] = {"env": env, "tmp": tmp, "out": tmp / "out" / SCENARIO, "up": False}
     try:
         timings = {}
+        # The tree under test, as it is when its image is built (docker/build.sh labels it).
+        state["inputs"] = _run([INPUTS], env, 60, "docker/inputs.sh").stdout.strip()
         t = time.monotonic()
         _run([BUILD], env, 1200, "docker/build.sh")
         timings["build_s"] = time.monotonic() - t
@@ -161,6 +169,29 @@ def test_one_image_every_service_up_no_restarts(flight: dict[str, Any]) -> None:
         assert c["RestartCount"] == 0, f"{service} restarted {c['RestartCount']} times"
         assert c["State"]["Running"] is (service != "mission"), (service, c["State"])
         assert c["HostConfig"]["NetworkMode"] == "host" and c["HostConfig"]["Init"] is True
+
+
+def test_image_is_the_tree_under_test_and_companions_load_its_kernels(
+        flight: dict[str, Any]) -> None:
+    """The image flown was built from this tree (the hash of its inputs, docker/inputs.sh,
+    which docker/build.sh labels it with), and every companion loaded the kernels the image
+    warmed rather than compiling them (five compiling at once took ~17 s each)."""
+    env = flight["env"]
+    image = _container(env, "companion-0")["Image"]
+    labels = json.loads(_run(["docker", "image", "inspect", image], env, 60,
+                             "docker image inspect").stdout)[0]["Config"]["Labels"] or {}
+    assert labels.get("formation-companion.inputs") == flight["inputs"], \
+        f"the image flown was not built from the tree under test: {labels}"
+    ready_s = {}
+    for i in IDS:
+        cid = _container(env, f"companion-{i}")["Id"]
+        logs = _run(["docker", "logs", cid], env, 60, f"docker logs companion-{i}")
+        started = [json.loads(line) for line in (logs.stdout + logs.stderr).splitlines()
+                   if '"event": "started"' in line]
+        assert len(started) == 1, started
+        assert started[0]["kernels_compiled"] == 0, started[0]
+        ready_s[i] = started[0]["kernels_ready_s"]
+    (flight["tmp"] / "kernels_ready_s.json").write_text(json.dumps(ready_s))
 
 
 def test_down_stops_companions_first_and_everything_exits_0(flight: dict[str, Any]) -> None:

@@ -87,6 +87,15 @@ class Control(_Strict):
     history_s: bounded(0.0, 3600.0, above=True) = 2.0
     #: No own telemetry for longer than this: stop streaming setpoints (PX4 fails over).
     telemetry_timeout_s: bounded(0.0, 60.0, above=True) = 0.5
+    #: The setpoints fly a reference: the motion the decisions planned, which PX4 tracks this
+    #: far behind (real PX4 SITL: ~0.4 s, 2 m at 5 m/s). Decisions are taken for the reference
+    #: against the world this much later, where the vehicle will be when it gets there. None:
+    #: measured in flight (the reference's lead over the vehicle, along its velocity).
+    tracking_lag_s: bounded(0.0, 2.0) | None = None
+    #: A reference this far from the measured state, extrapolated by ``tracking_lag_s``
+    #: (position, m; velocity, m/s), starts again from that state.
+    reference_reset_m: bounded(0.0, 100.0, above=True) = 3.0
+    reference_reset_mps: bounded(0.0, 100.0, above=True) = 2.5
 
 
 class Mission(_Strict):

@@ -12,7 +12,7 @@ from msgspec.structs import replace
 
 from companion.bus import Keys
 from companion.config import load_config
-from companion.daemon import Daemon
+from companion.daemon import Daemon, TrackingLag
 from companion.link import FrameMap, OwnState
 from companion.logs import RateLimited
 from companion.schema import DecisionMsg, ObstacleTrack, SCHEMA_VERSION, VehicleState
@@ -105,15 +105,65 @@ async def test_every_tick_streams_the_decision_and_publishes_state_and_decision(
 
 async def test_the_setpoint_is_the_planned_motion_half_a_period_ahead_in_the_local_frame(
         monkeypatch) -> None:
+    """The first setpoint starts the reference from the measured state, extrapolated by the
+    vehicle's tracking lag (where it will be when it gets there)."""
     d, link, _ = daemon()
     d.frame = FrameMap(np.array([100.0, -20.0, 1.5]))  # fleet = local + offset
     now = time.time()
     monkeypatch.setattr("companion.daemon.time.time", lambda: now)
     link.own = OwnState(now, np.array([3.0, 4.0, -10.0]), np.array([2.0, -1.0, 0.5]))
+    lag = 0.4
+    d.tracking_lag = TrackingLag(lag, d.cfg.period_s)
     await d._tick()
-    (pos, vel), a, h = link.trajectory[0], link.sent[0], 0.5 * d.cfg.period_s
+    (pos, vel), a = link.trajectory[0], link.sent[0]
+    h = 0.5 * d.cfg.period_s
     np.testing.assert_allclose(vel, [2.0, -1.0, 0.5] + a * h)
-    np.testing.assert_allclose(pos, [3.0 + 2.0 * h, 4.0 - h, -10.0 + 0.5 * h] + 0.5 * a * h * h)
+    ahead = lag + h
+    np.testing.assert_allclose(pos, [3.0 + 2.0 * ahead, 4.0 - ahead, -10.0 + 0.5 * ahead]
+                               + 0.5 * a * h * h)
+
+
+async def test_the_reference_leads_a_lagging_vehicle_and_restarts_when_it_is_left_behind(
+        monkeypatch) -> None:
+    """A vehicle that lags its setpoints (PX4: ~0.4 s) is driven by the reference, which
+    integrates the decided accelerations; one left farther behind than the reset bounds
+    starts the reference again from the measurement, said and counted."""
+    d, link, _ = daemon()
+    d.frame = FrameMap(np.zeros(3))
+    clock = [time.time()]
+    monkeypatch.setattr("companion.daemon.time.time", lambda: clock[0])
+    link.own = OwnState(clock[0], np.array([0.0, 0.0, -10.0]), np.zeros(3))
+    await d._tick()
+    ref_p, ref_v = (np.array(x) for x in d._reference)
+    clock[0] += d.cfg.period_s  # the vehicle has not moved yet (own state unchanged)
+    link.own = OwnState(clock[0], np.array([0.0, 0.0, -10.0]), np.zeros(3))
+    await d._tick()
+    (pos, vel), a, h = link.trajectory[1], link.sent[1], 0.5 * d.cfg.period_s
+    np.testing.assert_allclose(vel, ref_v + a * h)
+    np.testing.assert_allclose(pos, ref_p + ref_v * h + 0.5 * a * h * h)
+    assert d.reference_resets.count == 0
+    clock[0] += d.cfg.period_s  # now the vehicle is 5 m away from the reference: restart
+    link.own = OwnState(clock[0], np.array([5.0, 0.0, -10.0]), np.zeros(3))
+    await d._tick()
+    assert d.reference_resets.count == 1
+    (pos, _), a = link.trajectory[2], link.sent[2]
+    np.testing.assert_allclose(pos, [5.0, 0.0, -10.0] + 0.5 * a * h * h)
+
+
+def test_the_tracking_lag_is_measured_as_the_references_lead_along_the_velocity() -> None:
+    lag = TrackingLag(None, period_s=0.05)
+    assert lag.lag_s == 0.0
+    vel = np.array([5.0, 0.0, 0.0])
+    told = [lag.observe(np.array([2.0, 0.3, 0.0]), vel) for _ in range(200)]  # 2 m ahead at 5
+    assert abs(lag.lag_s - 0.4) < 0.01 and 1 <= sum(told) <= 5
+    lag.observe(np.array([50.0, 0.0, 0.0]), vel)  # one wild sample moves it a little, bounded
+    assert lag.lag_s < 0.45
+    before = lag.lag_s
+    lag.observe(np.array([2.0, 0.0, 0.0]), np.array([0.3, 0.0, 0.0]))  # too slow to tell
+    assert lag.lag_s == before
+    fixed = TrackingLag(0.25, period_s=0.05)
+    fixed.observe(np.array([2.0, 0.0, 0.0]), vel)
+    assert fixed.lag_s == 0.25
 
 
 def test_a_setpoint_flown_too_long_brakes_where_an_acceleration_flies_on() -> None:

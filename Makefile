@@ -9,7 +9,7 @@ $(VENV)/.installed: pyproject.toml
 	$(VENV)/bin/pip install --quiet -e '.[test]'
 	touch $@
 
-.PHONY: demo demo-px4 test offline bench chromium containers image fleet clean
+.PHONY: demo demo-px4 test test-fresh offline bench chromium containers image fleet clean
 # The full emulated flight of the paper's §3.2 scenario: emulator, 5 companions, obstacles, Zenoh.
 demo: $(VENV)/.installed
 	$(VENV)/bin/fleet-sim run config/scenarios/paper_keeping.toml --out $(OUT)/paper_keeping_live --show
@@ -29,6 +29,11 @@ offline: $(VENV)/.installed
 
 test: $(VENV)/.installed chromium containers
 	$(PY) -m pytest -q
+
+# make test in a clone of the committed HEAD, with this machine's image, .venv, pip, numba and
+# npm caches set aside (moved or redirected, never deleted; .ci/test-fresh says how).
+test-fresh:
+	.ci/test-fresh
 
 # The monitor's page is tested in a real headless browser: Debian's chromium.
 chromium:

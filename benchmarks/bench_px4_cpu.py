@@ -168,7 +168,8 @@ def flight(what: str, params: dict[str, float], out: str | None) -> None:
         watcher.join(1.0)
     live = result["live"]
     taken = live["decisions"] / live["decisions_expected"] if live.get("decisions_expected") else 0
-    print(f"flight {scenario.name} on real PX4, N = {len(scenario.vehicles)}, params "
+    print(f"flight {scenario.name} on real PX4, N = {len(run.ids)} flown of "
+          f"{len(scenario.vehicles)}, params "
           f"{params or 'none'}: ticks taken {taken:.1%}, latency median "
           f"{live.get('latency_ms', {}).get('median')} / p99 {live.get('latency_ms', {}).get('p99')} "
           f"ms, collisions {result.get('collisions')}, arrived {result.get('all_arrived')}, min "

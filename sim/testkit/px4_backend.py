@@ -99,10 +99,11 @@ class Px4SitlVehicles:
         origin = LocalProjection(self.home)
         spawns = [(*origin.to_global(n, e), self.home.alt_m) for n, e, _ in self.starts_ned_m]
         root = self.log_dir or Path(tempfile.mkdtemp(prefix="px4-sitl-fleet-"))
-        self.fleet = Px4Fleet(self.sitl_dir, instances=instances, workdir=root / "px4",
-                              spawns=spawns, params=self.params, log_dir=root)
-        self.fleet.start(timeout_s)
-        return [Px4VehicleHandle(px4, start) for px4, start in zip(self.fleet, self.starts_ned_m)]
+        fleet = Px4Fleet(self.sitl_dir, instances=instances, workdir=root / "px4",
+                         spawns=spawns, params=self.params, log_dir=root)
+        fleet.start(timeout_s)  # all stopped if one fails: the fleet can be started again
+        self.fleet = fleet
+        return [Px4VehicleHandle(px4, start) for px4, start in zip(fleet, self.starts_ned_m)]
 
     def stop(self) -> None:
         fleet, self.fleet = self.fleet, None

@@ -80,6 +80,12 @@ def _container(env: dict[str, str], service: str) -> dict[str, Any]:
     return json.loads(out)[0]
 
 
+def _save_logs(env: dict[str, str], path: Path) -> None:
+    logs = subprocess.run([COMPOSE, "logs", "--no-color"], env=env, cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)
+    path.write_text(logs.stdout + logs.stderr)
+
+
 @pytest.fixture(scope="module")
 def flight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
     """Engine, image, ``up -d``, and mission control's verdict; always ``down`` at the end."""
@@ -116,14 +122,13 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]
                         f"(the containers' logs: {tmp / 'compose.log'})")
         timings["flight_s"] = time.monotonic() - t
         state["mission_exit"] = int(waited.stdout.strip())
+        _save_logs(env, tmp / "flight.log")  # the flight's, whatever the later tests do
         state["timings"] = timings
         (tmp / "timings.json").write_text(json.dumps(timings))
         yield state
     finally:
         if state["up"]:
-            logs = subprocess.run([COMPOSE, "logs", "--no-color"], env=env, cwd=ROOT,
-                                  capture_output=True, text=True, timeout=120)
-            (tmp / "compose.log").write_text(logs.stdout + logs.stderr)
+            _save_logs(env, tmp / "compose.log")
             subprocess.run([COMPOSE, "down", "--timeout", "15"], env=env, cwd=ROOT,
                            capture_output=True, timeout=300)
         if started_engine:
@@ -135,12 +140,15 @@ def test_mission_flies_the_scenario(flight: dict[str, Any]) -> None:
     summary = json.loads((out / "summary.json").read_text())
     assert summary["scenario"] == SCENARIO
     assert summary["collisions"] == 0, summary["collisions"]
-    assert summary["all_arrived"] is True
+    paths = {vid: (v["arrived"], round(v["path_length_m"], 1))
+             for vid, v in summary["vehicles"].items()}
+    assert summary["all_arrived"] is True, \
+        f"(arrived, path m) per vehicle: {paths}; logs: {flight['tmp'] / 'flight.log'}"
     assert sorted(int(i) for i in summary["vehicles"]) == IDS
     assert all(v["arrived"] for v in summary["vehicles"].values())
     assert summary["min_obstacle_clearance_m"] > 0.0
     assert flight["mission_exit"] == 0, \
-        f"mission control exited {flight['mission_exit']} (logs: {flight['tmp'] / 'compose.log'})"
+        f"mission control exited {flight['mission_exit']} (logs: {flight['tmp'] / 'flight.log'})"
     rec = read_recording(out / "flight.mcap")
     assert rec.complete
     heard = {m.record.id for m in rec.messages if isinstance(m.record, VehicleState)}

@@ -48,7 +48,8 @@ from .pki import common_name
 from .config import REPLAY_PREFIX, ConfigError, ZenohSettings
 from .logs import event
 
-__all__ = ["AIRSPACE_MAX_ID", "REPLAY_PREFIX", "ROUTER_ROLE", "acl", "is_replay_name", "add_credential_arguments", "apply", "role_settings", "roles"]
+__all__ = ["AIRSPACE_MAX_ID", "REPLAY_PREFIX", "ROUTER_ROLE", "acl", "add_credential_arguments",
+           "apply", "is_replay_name", "role_settings", "roles"]
 
 log = logging.getLogger("companion.security")
 
@@ -195,5 +196,6 @@ def apply(config: zenoh.Config, settings: ZenohSettings, fleet: str,
         tls[f"{side}_private_key"] = private_key
     config.insert_json5("transport/link/tls", json.dumps(tls))
     config.insert_json5("transport/link/protocols", json.dumps(["tls"]))
+    authority = pki.authority_of(Path(tls["root_ca_certificate"]))
     config.insert_json5("access_control", json.dumps(acl(
-        fleet, members or [], settings.airspace, admit, pki.authority_of(Path(tls["root_ca_certificate"])))))
+        fleet, members or [], settings.airspace, admit, authority)))

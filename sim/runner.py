@@ -41,7 +41,7 @@ import zenoh
 
 from companion import pki
 from companion.bus import Keys, zenoh_config
-from companion.config import ConfigError, FleetInfo, ZenohSettings
+from companion.config import REPLAY_PREFIX, ConfigError, FleetInfo, ZenohSettings
 from companion.plausibility import Plausibility
 from companion.security import role_settings
 from companion.scenario import Scenario, ScenarioError, save_scenario
@@ -129,6 +129,14 @@ class RunOptions:
             raise ConfigError(f"--connect {self.connect}: a secured airspace admits only "
                               "credentials of its authority; give --pki DIR (its `companion pki "
                               "init` folder) or fly --insecure on a plain one")
+        for name in self.admit:
+            try:
+                msgspec.convert({"name": name}, FleetInfo)
+            except msgspec.ValidationError as exc:
+                raise ConfigError(f"--admit {name!r}: {exc}; fleet names are Zenoh key chunks "
+                                  "(letters, digits, '_', '.', '-')") from exc
+            if name.startswith(REPLAY_PREFIX):
+                raise ConfigError(f"--admit {name!r}: a replay's name; no live fleet admits one")
         if self.connect is not None and self.connect.startswith("tcp/") != self.insecure:
             raise ConfigError(f"--connect {self.connect}: a secured flight connects to a tls/ "
                               "endpoint, an --insecure one to a tcp/ endpoint")
@@ -245,7 +253,8 @@ class LiveRun:
         lowest_start_alt_m = min(-v.start[2] for v in s.vehicles)
         avoidance = s.scenario.avoidance if self.opt.avoidance is None else self.opt.avoidance
         fleet = {
-            "fleet": {"name": self.keys.fleet, **({"admit": self.opt.admit} if self.opt.admit else {})},
+            "fleet": {"name": self.keys.fleet,
+                      **({"admit": self.opt.admit} if self.opt.admit else {})},
             "zenoh": self.companion_zenoh(),
             "control": {"rate_hz": 1.0 / s.scenario.dt_s, **self.opt.control},
             "mission": {"takeoff_alt_m": float(np.clip(lowest_start_alt_m / 2, 2.5, 10.0)),

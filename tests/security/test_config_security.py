@@ -146,7 +146,8 @@ def test_the_access_control_binds_each_role_to_its_certificates_fleet() -> None:
         out: dict[str, list[str]] = {}
         for p in config["policies"]:
             for rule in (rules[r] for r in p["rules"]):
-                if rule["flows"] == ["ingress"] and {"put", "liveliness_token"} & set(rule["messages"]):
+                publishes = {"put", "liveliness_token"} & set(rule["messages"])
+                if rule["flows"] == ["ingress"] and publishes:
                     for cn in (cn for s in p["subjects"] for cn in names[s]):
                         out.setdefault(cn, []).extend(rule["key_exprs"])
         return out
@@ -158,7 +159,7 @@ def test_the_access_control_binds_each_role_to_its_certificates_fleet() -> None:
     assert "monitor@sec" not in own and not [cn for cn in own if not cn.endswith("@sec")]
     shared = puts(acl("north", [0], airspace=True, admit=["south"], authority="airspace"))
     assert shared["vehicle-3@south"] == ["fleet/south/vehicles/3/*", "fleet/south/alive/3"]
-    assert shared["mission@south"] == ["fleet/south/mission"]
+    assert shared["mission@south"] == ["fleet/south/mission", "fleet/south/command"]
     assert "vehicle-3@north" not in shared  # north's own ids are its fleet file's: 0 only
     assert shared["router@airspace"] == ["fleet/**"]
     assert {cn.split("@")[1] for cn in shared} == {"north", "south", "airspace"}

@@ -92,8 +92,8 @@ class Control(_Strict):
     #: against the world this much later, where the vehicle will be when it gets there. None:
     #: measured in flight (the reference's lead over the vehicle, along its velocity).
     tracking_lag_s: bounded(0.0, 2.0) | None = None
-    #: A reference this far from the measured state, extrapolated by ``tracking_lag_s``
-    #: (position, m; velocity, m/s), starts again from that state.
+    #: A reference farther than this from the vehicle (position, m, from the stretch it flies
+    #: in ``tracking_lag_s``; velocity, m/s) is pulled back to this distance.
     reference_reset_m: bounded(0.0, 100.0, above=True) = 3.0
     reference_reset_mps: bounded(0.0, 100.0, above=True) = 2.5
 

@@ -318,19 +318,26 @@ class Daemon:
         overshoots every stop (a 6 s limit cycle of +-1.8 m around the target on real PX4).
 
         The reference starts from the measured state extrapolated by the lag at the first
-        setpoint, and again whenever it has left the vehicle by more than the
-        ``reference_reset_*`` bounds (said, counted). The position bound is counted from the
+        setpoint. One that has left the vehicle by more than the ``reference_reset_*`` bounds
+        (said, counted) is pulled back onto them, not restarted: a vehicle at its own limits
+        (PX4's SIH quadcopter tops out near 10 m/s) is then driven at them, where a restart
+        each time lost the lead and the speed with it. The position bound is counted from the
         stretch between where the vehicle is and where it will be: a vehicle that tracks
-        better than the lag says is not reset for it."""
+        better than the lag says is not pulled for it."""
         control, ref = self.cfg.control, self._reference
         ahead_m = vel_now * lag_s
-        if ref is not None:
-            off_m = _distance_to_segment(ref[0], pos_now, pos_now + ahead_m)
-            off_mps = float(np.linalg.norm(ref[1] - vel_now))
-            if off_m <= control.reference_reset_m and off_mps <= control.reference_reset_mps:
-                return ref
-            self.reference_resets.hit(off_m=round(off_m, 2), off_mps=round(off_mps, 2))
-        return pos_now + ahead_m, vel_now
+        if ref is None:
+            return pos_now + ahead_m, vel_now
+        nearest_m = _nearest_on_segment(ref[0], pos_now, pos_now + ahead_m)
+        off_m = float(np.linalg.norm(ref[0] - nearest_m))
+        off_mps = float(np.linalg.norm(ref[1] - vel_now))
+        if off_m <= control.reference_reset_m and off_mps <= control.reference_reset_mps:
+            return ref
+        self.reference_resets.hit(off_m=round(off_m, 2), off_mps=round(off_mps, 2))
+        keep_m = min(1.0, control.reference_reset_m / off_m) if off_m > 0.0 else 1.0
+        keep_mps = min(1.0, control.reference_reset_mps / off_mps) if off_mps > 0.0 else 1.0
+        return (nearest_m + (ref[0] - nearest_m) * keep_m,
+                vel_now + (ref[1] - vel_now) * keep_mps)
 
     def _trajectory(self, pos_plan: np.ndarray, vel_plan: np.ndarray,
                     accel: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -614,11 +621,11 @@ class TrackingLag:
         return True
 
 
-def _distance_to_segment(point: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+def _nearest_on_segment(point: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     ab = b - a
     length2 = float(ab @ ab)
     t = 0.0 if length2 == 0.0 else min(1.0, max(0.0, float((point - a) @ ab) / length2))
-    return float(np.linalg.norm(point - (a + t * ab)))
+    return a + t * ab
 
 
 def _speed_capped(velocity_mps: np.ndarray, v_max_mps: float) -> np.ndarray:

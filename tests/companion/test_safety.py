@@ -126,8 +126,8 @@ async def test_the_setpoint_is_the_planned_motion_half_a_period_ahead_in_the_loc
 async def test_the_reference_leads_a_lagging_vehicle_and_restarts_when_it_is_left_behind(
         monkeypatch) -> None:
     """A vehicle that lags its setpoints (PX4: ~0.4 s) is driven by the reference, which
-    integrates the decided accelerations; one left farther behind than the reset bounds
-    starts the reference again from the measurement, said and counted."""
+    integrates the decided accelerations; one left farther behind than the bounds pulls the
+    reference back onto them, said and counted."""
     d, link, _ = daemon()
     d.frame = FrameMap(np.zeros(3))
     clock = [time.time()]
@@ -142,12 +142,13 @@ async def test_the_reference_leads_a_lagging_vehicle_and_restarts_when_it_is_lef
     np.testing.assert_allclose(vel, ref_v + a * h)
     np.testing.assert_allclose(pos, ref_p + ref_v * h + 0.5 * a * h * h)
     assert d.reference_resets.count == 0
-    clock[0] += d.cfg.period_s  # now the vehicle is 5 m away from the reference: restart
+    clock[0] += d.cfg.period_s  # now the vehicle is 5 m away from the reference: pulled
     link.own = OwnState(clock[0], np.array([5.0, 0.0, -10.0]), np.zeros(3))
     await d._tick()
     assert d.reference_resets.count == 1
-    (pos, _), a = link.trajectory[2], link.sent[2]
-    np.testing.assert_allclose(pos, [5.0, 0.0, -10.0] + 0.5 * a * h * h)
+    (pos, vel), a = link.trajectory[2], link.sent[2]
+    planned = pos - vel * h + 0.5 * a * h * h  # the planned state the setpoint was made from
+    assert abs(np.linalg.norm(planned - [5.0, 0.0, -10.0]) - d.cfg.control.reference_reset_m) < 0.05
 
 
 def test_the_tracking_lag_is_measured_as_the_references_lead_along_the_velocity() -> None:

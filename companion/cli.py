@@ -5,6 +5,7 @@
 ``companion check --config FLEET.toml [--vehicle ID]`` only validates the config.
 ``companion monitor --fleet NAME`` watches a fleet (table, ``--once --json``, ``--record``, ``--web``).
 ``companion pki init|issue ROLE --dir DIR`` makes the bus's credentials (README "Security").
+``companion mission go|hold|resume|land|abort --config FLEET.toml`` commands a live flight.
 Exit codes: 0 clean stop, 1 the vehicle could not be set up, 2 a bad config (nothing flew).
 """
 
@@ -18,6 +19,7 @@ from . import package_version
 from .config import ConfigError, Mission, listen_warnings, load_config, read_fleet_file
 from .logs import event, setup
 from . import pki_cli
+from . import mission_cli
 from .monitor import cli as monitor_cli
 
 
@@ -106,6 +108,11 @@ def build_parser() -> argparse.ArgumentParser:
                                          "listens). Exit 2: bad arguments or setup.")
     monitor_cli.add_arguments(monitor)
     monitor.set_defaults(func=monitor_cli.main_from_args)
+    mission = sub.add_parser("mission", help="command a live flight: go, hold, resume, land, abort",
+                             description=mission_cli.__doc__.split("\n\n", 1)[1],
+                             formatter_class=argparse.RawDescriptionHelpFormatter)
+    mission_cli.add_arguments(mission)
+    mission.set_defaults(func=mission_cli.main_from_args)
     pki = sub.add_parser("pki", help="credentials for the fleet bus: an authority, role certificates")
     pki_cli.add_arguments(pki)
     return parser

@@ -128,10 +128,19 @@ class Overrides(_Strict):
     limits: dict[str, Any] = {}
 
 
+class Operator(_Strict):
+    """``[operator]``: how ``companion mission`` (the ``mission`` role) joins the bus."""
+
+    #: Keys of ``[zenoh]`` that differ for the operator: its credentials, e.g.
+    #: ``{ tls_certificate = "pki/mission.pem", tls_private_key = "pki/mission.key" }``.
+    zenoh: dict[str, Any] = {}
+
+
 class FleetFile(_Strict):
     fleet: FleetInfo
     vehicles: list[Overrides]
     zenoh: dict[str, Any] = {}
+    operator: Operator = Operator()
     control: dict[str, Any] = {}
     mission: dict[str, Any] = {}
     limits: dict[str, Any] = {}
@@ -247,6 +256,16 @@ def load_fleet_zenoh(path: str | Path) -> ZenohSettings:
     table = dict(read_fleet_file(path).zenoh)
     _resolve_tls_paths(table, path.parent)
     return _checked(table, ZenohSettings, check_zenoh, str(path))
+
+
+def load_operator_zenoh(path: str | Path) -> ZenohSettings:
+    """The bus as ``companion mission`` joins it: the top-level [zenoh] with ``[operator]
+    zenoh`` over it (the mission role's credentials)."""
+    path = Path(path)
+    fleet = read_fleet_file(path)
+    table = {**fleet.zenoh, **fleet.operator.zenoh}
+    _resolve_tls_paths(table, path.parent)
+    return _checked(table, ZenohSettings, check_zenoh, f"{path} [operator]")
 
 
 def _resolve_tls_paths(zenoh: dict[str, Any], folder: Path) -> None:

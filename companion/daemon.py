@@ -38,14 +38,15 @@ from . import kernels
 from .avoidance import Decision, Planner, Spheres, confirm
 from .bus import Bus
 from .buslink import DAEMON_POLL_S, BusLink
+from .commands import CommandBook
 from .config import CompanionConfig
 from .fleetview import Added, FleetView, PlanRow, as_obstacles
 from .keys import Keys, fleet_of
 from .link import FrameMap, LinkError, VehicleLink
 from .logs import RateLimited, event, num
 from .plans import Combinations, decide_shared, own_row, plan_lead_s
-from .schema import (SCHEMA_VERSION, DecisionMsg, MissionGo, ObstacleTrack, Payload, Status,
-                     VehicleState)
+from .schema import (SCHEMA_VERSION, CommandAck, DecisionMsg, MissionCommand, MissionGo,
+                     ObstacleTrack, Payload, Status, VehicleState)
 
 log = logging.getLogger("companion.daemon")
 #: Offboard retry backoff bounds, seconds.
@@ -56,6 +57,8 @@ OFFBOARD_LOST_S = 1.5
 READY_SPEED_MPS = 1.0
 #: A mission go for further ahead than this is refused (a mistaken or hostile clock).
 MAX_GO_AHEAD_S = 60.0
+#: Phases that fly the formation's consensus (a holding formation still decides together).
+FORMATION_PHASES = ("flying", "arrived", "holding")
 #: A decision basis that keeps changing is told at most this often (see ``_note_basis``).
 BASIS_TOLD_EVERY_S = 1.0
 
@@ -121,6 +124,12 @@ class Daemon:
         self.overruns = RateLimited(log, "tick_overrun")
         self.infeasible = RateLimited(log, "infeasible")
         self.not_member = RateLimited(log, "formation_mismatch")
+        #: Operator commands (``companion mission``): sequence numbers seen, the pending one.
+        self.commands = CommandBook(config.vehicle_id, config.formation, config.fleet_formations)
+        #: Where a ``hold`` keeps the vehicle (fleet frame); None unless holding.
+        self._hold_at: tuple[float, float, float] | None = None
+        #: An ``abort`` stopped offboard: never restarted by this daemon (PX4 holds).
+        self._aborted = False
 
     # ---- bus input (runs on the loop, never blocks) -------------------------------------
     def _on_state(self, key: str, payload: Payload) -> None:
@@ -177,6 +186,60 @@ class Daemon:
             self.t0_s = payload.t0_s
             event(log, "mission_go_received", t0_s=payload.t0_s)
 
+    def _on_command(self, key: str, payload: Payload) -> None:
+        """An operator command (only the mission role may put one: the access control):
+        answered at once on this vehicle's ack key, accepted or refused with the reason;
+        an accepted one acts at the first tick at or after its effective time."""
+        if not isinstance(payload, MissionCommand):
+            self.bus.bad.hit(key=key, why="payload does not match its key")
+            return
+        if not self.commands.is_for_me(payload):
+            return
+        now = time.time()
+        ok, why = self.commands.receive(payload, self.phase, self.t0_s is not None, now)
+        if ok and payload.action == "go":
+            self.t0_s = payload.t_effective_s
+            event(log, "mission_go_received", t0_s=payload.t_effective_s, seq=payload.seq)
+        event(log, "command_accepted" if ok else "command_refused",
+              logging.INFO if ok else logging.WARNING, seq=payload.seq, action=payload.action,
+              t_effective_s=round(payload.t_effective_s, 3), why=why)
+        self.bus.put(self.bus.keys.ack(self.cfg.vehicle_id), CommandAck(
+            SCHEMA_VERSION, self.cfg.vehicle_id, payload.seq, payload.action, ok, why, now,
+            self.phase))
+
+    async def _apply_command(self, slot_s: float, pos: np.ndarray) -> None:
+        """Act on the pending command whose effective time has come (at this tick)."""
+        command = self.commands.due(slot_s)
+        if command is None:
+            return
+        action, phase = command.action, self.phase
+        if action == "hold" and phase in ("flying", "arrived"):
+            self._hold_at = _vec(pos)
+            self._set_phase("holding", f"command {command.seq}: hold here, still avoiding")
+        elif action == "resume" and phase == "holding":
+            self._hold_at = None
+            self._set_phase("flying", f"command {command.seq}: resume the targets")
+        elif action == "land" and phase not in ("landing", "stopped"):
+            self._hold_at = None
+            self._set_phase("landing", f"command {command.seq}: land")
+            self._land_task = asyncio.create_task(self._land())
+        elif action == "abort" and phase != "stopped":
+            self._aborted, self._hold_at = True, None
+            self._set_phase("aborted", f"command {command.seq}: abort; PX4 Hold, no avoidance")
+            if self._land_task is not None and not self._land_task.done():
+                self._land_task.cancel()
+            self.streaming = False
+            try:
+                await self.link.stop_offboard()
+                if phase == "landing":
+                    await self.link.action.hold()
+            except Exception as exc:  # noqa: BLE001  (MAVSDK's errors): said, flight goes on
+                event(log, "abort_failed", logging.ERROR, why=f"{type(exc).__name__}: {exc}")
+        elif (action, phase) not in (("hold", "holding"), ("land", "landing"),
+                                     ("abort", "aborted")):
+            event(log, "command_not_applied", logging.WARNING, seq=command.seq, action=action,
+                  phase=phase, why="the phase changed between the answer and the effective time")
+
     def _on_alive(self, vehicle: str, alive: bool) -> None:
         if vehicle == str(self.cfg.vehicle_id):
             return  # our own token
@@ -207,6 +270,7 @@ class Daemon:
             self.bus.subscribe(Keys(fleet).all_states, self._on_state)
             self.bus.subscribe(Keys(fleet).all_obstacles, self._on_obstacle)
         self.bus.subscribe(keys.mission, self._on_mission)
+        self.bus.subscribe(keys.command, self._on_command)
         self.bus.subscribe_alive(self._on_alive)
         event(log, "started", vehicle=cfg.vehicle_id, fleet=cfg.fleet.name, members=cfg.members,
               mavlink=cfg.mavlink_url, rate_hz=cfg.control.rate_hz,
@@ -382,8 +446,9 @@ class Daemon:
             self.telemetry_lost = False
             event(log, "telemetry_back", why="own telemetry fresh again; resuming offboard")
         t_meas, pos, vel = own
+        await self._apply_command(slot_s, pos)
         self._advance_phase(tick_start, pos, vel)
-        if self.phase == "landing":
+        if self.phase in ("landing", "aborted"):
             self._publish_state(t_meas, np.zeros(3), 0)
             return
         self._keep_offboard(tick_start)
@@ -478,7 +543,8 @@ class Daemon:
         elif mode_ok:
             self._not_offboard_since_s = None
             self._retry_backoff_s = RETRY_FIRST_S
-        if self.streaming or now < self._retry_at_s or (self._retry_task and not self._retry_task.done()):
+        if self.streaming or self._aborted or now < self._retry_at_s \
+                or (self._retry_task and not self._retry_task.done()):
             return
         self._retry_at_s = now + self._retry_backoff_s
         self._retry_backoff_s = min(2.0 * self._retry_backoff_s, RETRY_MAX_S)
@@ -505,7 +571,7 @@ class Daemon:
             d = self.planner.decide(pos, vel, target, Spheres.empty())
             return d, "none", [], (d.accel_ned_mps2, snapshot_t_s, 1, 0)
         d_safe = cfg.limits.d_safe_m
-        if self.phase in ("flying", "arrived"):
+        if self.phase in FORMATION_PHASES:
             snap = view.snapshot(snapshot_t_s)
             if not snap.missing and cfg.vehicle_id in snap.ids:
                 plan, recomputed = decide_shared(self.planner, view if self.plan_lead_s else None,
@@ -532,7 +598,7 @@ class Daemon:
     def _plan_ahead(self, slot_s: float) -> None:
         """Evaluate the own row of the snapshot one lead ahead; it goes out with the state."""
         self._plan = None
-        if self.plan_lead_s <= 0.0 or self.phase not in ("flying", "arrived") \
+        if self.plan_lead_s <= 0.0 or self.phase not in FORMATION_PHASES \
                 or not self.cfg.mission.avoidance:
             return
         snap = self.view.snapshot(self.view.snapshot_time(slot_s + self.plan_lead_s))
@@ -559,6 +625,8 @@ class Daemon:
             self._basis_told_s, self._basis_changes = now, 0
 
     def _target(self) -> tuple[float, float, float]:
+        if self.phase == "holding" and self._hold_at is not None:
+            return self._hold_at
         if self.phase in ("positioning", "ready") and self.cfg.start is not None:
             return self.cfg.start
         if self.phase in ("positioning", "ready") and self.link.own is not None:

@@ -53,7 +53,7 @@ from .schema import ObstacleTrack, VehicleState
 FUTURE_TOLERANCE_S = 0.05
 #: Statuses of a member that flies the formation's common acceleration; a member in another
 #: status (positioning, failsafe, landing, ...) is only avoided, as a sphere of ``d_safe``.
-FORMATION_STATUSES = frozenset({"flying", "arrived"})
+FORMATION_STATUSES = frozenset({"flying", "arrived", "holding"})
 #: A silent vehicle's radius stops growing after this age (it is braked and hovering by then).
 SILENT_GROWTH_CAP_S = 3.0
 

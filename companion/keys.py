@@ -2,7 +2,8 @@
 
 A public interface (documented in README.md, "The fleet bus"): every key of a fleet lives under
 ``fleet/<fleet>/``: ``vehicles/<id>/state``, ``vehicles/<id>/decision``, ``obstacles/<id>``,
-``mission`` and the liveliness tokens ``alive/<id>``.
+``mission``, ``command`` (an operator's :class:`~companion.schema.MissionCommand`),
+``vehicles/<id>/ack`` (each vehicle's answer) and the liveliness tokens ``alive/<id>``.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ __all__ = ["ALL_FLEETS", "ALL_FLEETS_ALIVE", "ALL_FLEETS_OBSTACLES", "ALL_FLEETS
 
 #: What a fleet key carries; the id is a vehicle's (state, decision, alive), an obstacle's, or
 #: empty (mission).
-KeyKind = Literal["state", "decision", "obstacle", "mission", "alive"]
+KeyKind = Literal["state", "decision", "ack", "obstacle", "mission", "command", "alive"]
 _ROOT = "fleet"
 #: Every vehicle state of every fleet on the network (a companion hears only the fleets it
 #: admits: :attr:`Keys.all_states` of each).
@@ -63,9 +64,20 @@ class Keys:
     def alive(self, vehicle: int | str) -> str:
         return f"{self.prefix}alive/{vehicle}"
 
+    def ack(self, vehicle: int | str) -> str:
+        return f"{self.prefix}vehicles/{vehicle}/ack"
+
     @property
     def mission(self) -> str:
         return f"{self.prefix}mission"
+
+    @property
+    def command(self) -> str:
+        return f"{self.prefix}command"
+
+    @property
+    def all_acks(self) -> str:
+        return self.ack("*")
 
     # ---- wildcard subscriptions ------------------------------------------------------------
     @property
@@ -97,7 +109,7 @@ class Keys:
         if not key.startswith(self.prefix):
             return None
         parts = key[len(self.prefix):].split("/")
-        if len(parts) == 3 and parts[0] == "vehicles" and parts[2] in ("state", "decision"):
+        if len(parts) == 3 and parts[0] == "vehicles" and parts[2] in ("state", "decision", "ack"):
             return parts[2], parts[1]  # type: ignore[return-value]
         if len(parts) == 2 and parts[0] == "obstacles":
             return "obstacle", parts[1]
@@ -105,6 +117,8 @@ class Keys:
             return "alive", parts[1]
         if parts == ["mission"]:
             return "mission", ""
+        if parts == ["command"]:
+            return "command", ""
         return None
 
     def rename(self, key: str) -> str:

@@ -26,8 +26,10 @@ from .structs import Vec3
 #: flying with it would break the agreement.
 SCHEMA_VERSION = 2
 #: What a daemon is doing (``status`` of a state).
+#: ``holding``: a ``hold`` command keeps the formation where it was, still avoiding;
+#: ``aborted``: an ``abort`` command stopped offboard (PX4 holds on its own, no avoidance).
 Status = Literal["starting", "takeoff", "positioning", "ready", "flying", "arrived", "landing",
-                 "failsafe", "stopped"]
+                 "failsafe", "stopped", "holding", "aborted"]
 
 
 class _Payload(msgspec.Struct, array_like=True, frozen=True, forbid_unknown_fields=True):
@@ -110,7 +112,46 @@ class MissionGo(_Payload, tag="mission"):
     t0_s: float
 
 
-Payload = VehicleState | DecisionMsg | ObstacleTrack | MissionGo
+#: What a :class:`MissionCommand` asks for (README "Commanding a flight").
+Action = Literal["go", "hold", "resume", "land", "abort"]
+
+
+class MissionCommand(_Payload, tag="command"):
+    """``fleet/<fleet>/command``: an operator's command (only the ``mission`` role may put it).
+
+    Every addressed vehicle answers on its :class:`CommandAck` key at once and, if it accepts,
+    acts at the first control tick at or after ``t_effective_s``: the members tick in the same
+    wall-clock slots, so they all switch on the same tick."""
+
+    #: Strictly increasing per fleet: a vehicle refuses a sequence number it has seen, or one
+    #: below the last it saw (a duplicate, a replay, a stale sender). The CLI uses microseconds
+    #: of the wall clock, so separate invocations need no shared counter.
+    seq: int
+    action: Action
+    #: Wall-clock time (s) the addressed vehicles act at; for ``go``, the mission's t0.
+    t_effective_s: float
+    #: The formations addressed; empty: every formation of the fleet. A formation the fleet
+    #: file does not name is refused by every vehicle.
+    formations: tuple[str, ...] = ()
+    #: When the sender issued it (wall clock, s).
+    sent_s: float = 0.0
+
+
+class CommandAck(_Payload, tag="ack"):
+    """``fleet/<fleet>/vehicles/<id>/ack``: one vehicle's answer to one command."""
+
+    id: int
+    seq: int
+    action: Action
+    accepted: bool
+    #: Why it was refused, or what accepting means here (e.g. "already holding").
+    reason: str
+    t_s: float
+    #: The vehicle's phase when it answered.
+    status: Status
+
+
+Payload = VehicleState | DecisionMsg | ObstacleTrack | MissionGo | MissionCommand | CommandAck
 
 _encoder = msgspec.msgpack.Encoder()
 _decoder = msgspec.msgpack.Decoder(Payload)
@@ -144,6 +185,7 @@ def _finite(payload: Payload) -> bool:
             continue
         if isinstance(value, float) and not math.isfinite(value):
             return False
-        if isinstance(value, tuple) and not all(math.isfinite(x) for x in value):
+        if isinstance(value, tuple) and not all(math.isfinite(x) for x in value
+                                                if isinstance(x, float)):
             return False
     return True

@@ -11,7 +11,8 @@ What Zenoh itself enforces (the Python package runs the full Zenoh runtime, so i
   comes in on each link, matched by the common name of the certificate the link's far end
   showed (``cert_common_names``, ``<role>@<fleet>``: :mod:`companion.pki`). ``vehicle-<id>@<f>``
   may put only ``fleet/<f>/vehicles/<id>/*`` and declare only the token ``fleet/<f>/alive/<id>``;
-  ``mission@<f>`` only ``fleet/<f>/mission``; ``tracker@<f>`` only ``fleet/<f>/obstacles/*``;
+  ``mission@<f>`` only ``fleet/<f>/mission`` and ``fleet/<f>/command`` (so only it may command
+  the fleet; a vehicle's answer goes on its own ``vehicles/<id>/ack``); ``tracker@<f>`` only ``fleet/<f>/obstacles/*``;
   ``monitor@<f>`` nothing; ``replay@<f>`` only under ``fleet/replay-*/`` (a fleet name no live
   fleet may admit, so a replay is seen by monitors, never avoided by companions);
   ``router@<f>`` (the fleet's router, or the authority's: an airspace's) relays what its own
@@ -116,7 +117,7 @@ def acl(fleet: str, members: Iterable[int], airspace: bool = False, admit: Itera
                                                               else [])],
                      "subjects": [ROUTER_ROLE]})
     for f in fleets:
-        for role, keys in (("mission", [f"fleet/{f}/mission"]),
+        for role, keys in (("mission", [f"fleet/{f}/mission", f"fleet/{f}/command"]),
                            ("tracker", [f"fleet/{f}/obstacles/*"])):
             name = common_name(role, f)
             rules.append(_rule(name, "ingress", ["put"], keys))

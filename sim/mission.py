@@ -30,6 +30,7 @@ import zenoh
 
 from companion.bus import Keys, zenoh_config
 from companion.buslink import BusLink
+from companion.commands import Answer, Commander
 from companion.logs import event, setup
 from companion.plausibility import Plausibility
 from companion.scenario import Scenario
@@ -106,6 +107,8 @@ class Mission:
         self.t0_s: float | None = None
         self.faults: list[str] = []
         self.unready: list[int] = []
+        #: Each vehicle's answer to the go command (``companion.commands``).
+        self.go_answers: dict[int, str] = {}
         self.log = setup("fleet-sim.mission")
         #: Named in the faults when a stop signal ends the flight.
         self.stopped_by = "a signal"
@@ -150,6 +153,8 @@ class Mission:
                             plausibility=Plausibility(s.limits.v_max, s.limits.accel_max),
                             on_record=self._on_record, admitted=self.admit).attach(session)
         link = BusLink(session, self.log)
+        commander = Commander(sessions["mission"], self.keys,
+                              {v.id: v.formation or "" for v in s.vehicles})
         delay = s.scenario.comm_delay_s if self.opt.obstacle_delay_s is None \
             else self.opt.obstacle_delay_s
         obstacles = ObstaclePublisher(sessions["tracker"], self.keys, s, self.opt.obstacle_rate_hz,
@@ -162,9 +167,11 @@ class Mission:
                 self.t0_s = time.time() + 1.0
                 obstacles.t0_s = self.t0_s
                 event(self.log, "mission_go", t0_s=self.t0_s)
+                self._go(commander)
                 self._fly(stop, sessions["mission"], link, recorder)
         finally:
             obstacles.stop()
+            commander.close()
             recorder.close()
             for role_session in sessions.values():
                 role_session.close()
@@ -205,6 +212,17 @@ class Mission:
                 return False
         self.faults.append(f"stopped by {self.stop_reason()} before the mission go")
         return False
+
+    def _go(self, commander: Commander) -> None:
+        """The go as ``companion mission go`` sends it (every vehicle answers within its 1 s,
+        before t0); the MissionGo repeated at 1 Hz in flight then tells a restarted companion
+        the same t0. A refusal is a fault; a missing answer is said in ``live.json``."""
+        _, answers = commander.command("go", t_effective_s=self.t0_s)
+        self.go_answers = {a.vehicle: _answer_text(a) for a in answers}
+        event(self.log, "mission_go_answers", answers=self.go_answers)
+        for a in answers:
+            if a.ack is not None and not a.ack.accepted:
+                self.faults.append(f"vehicle {a.vehicle} refused the go: {a.ack.reason}")
 
     def _fly(self, stop: threading.Event, session: zenoh.Session, link: BusLink,
              recorder: Any) -> None:
@@ -283,6 +301,7 @@ class Mission:
             "bad_payloads": self.heard.bad_payloads,
             "refused_fleets": dict(self.heard.refused_fleets),
             "unready": self.unready,
+            "go_answers": {str(v): text for v, text in self.go_answers.items()},
             "faults": self.faults,
         }
 
@@ -316,6 +335,12 @@ class Mission:
                                   and summary["all_arrived"] else 1}
         (self.out_dir / "live.json").write_text(json.dumps(live, indent=2) + "\n")
         return summary
+
+
+def _answer_text(answer: Answer) -> str:
+    if answer.ack is None:
+        return "no answer"
+    return ("accepted" if answer.ack.accepted else "refused") + f": {answer.ack.reason}"
 
 
 def agreement(decisions: list[DecisionMsg], formation_of: dict[int, str]) -> dict[str, Any]:

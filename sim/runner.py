@@ -256,6 +256,8 @@ class LiveRun:
             "fleet": {"name": self.keys.fleet,
                       **({"admit": self.opt.admit} if self.opt.admit else {})},
             "zenoh": self.companion_zenoh(),
+            # `companion mission --config OUT/fleet.toml` speaks as the mission role
+            **({} if self.opt.insecure else {"operator": {"zenoh": _credentials("mission")}}),
             "control": {"rate_hz": 1.0 / s.scenario.dt_s, **self.opt.control},
             "mission": {"takeoff_alt_m": float(np.clip(lowest_start_alt_m / 2, 2.5, 10.0)),
                         "arrival_radius_m": s.scenario.arrival_radius_m,

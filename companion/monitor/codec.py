@@ -27,7 +27,8 @@ from typing import Any
 import msgspec
 from msgspec import inspect
 
-from companion.schema import DecisionMsg, MissionGo, ObstacleTrack, Payload, VehicleState
+from companion.schema import (CommandAck, DecisionMsg, MissionCommand, MissionGo, ObstacleTrack,
+                              Payload, VehicleState)
 
 __all__ = ["BadSample", "Liveliness", "PAYLOAD_TYPES", "RECORD_TYPES", "from_json",
            "json_schema", "to_json"]
@@ -74,7 +75,8 @@ def _reader(cls: type[msgspec.Struct]) -> type[msgspec.Struct]:
 
 
 PAYLOAD_TYPES: dict[str, type[Payload]] = {
-    cls.__name__: cls for cls in (VehicleState, DecisionMsg, ObstacleTrack, MissionGo)}
+    cls.__name__: cls for cls in (VehicleState, DecisionMsg, ObstacleTrack, MissionGo,
+                                  MissionCommand, CommandAck)}
 #: Every type a recording may hold, by schema name: the bus payloads and the monitor's own.
 RECORD_TYPES: dict[str, type[msgspec.Struct]] = {**PAYLOAD_TYPES, "Liveliness": Liveliness,
                                                  "BadSample": BadSample, "BusLink": BusLink}

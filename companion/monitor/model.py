@@ -24,8 +24,8 @@ from typing import Any
 
 from companion.keys import parse_any
 from companion.plausibility import Plausibility
-from companion.schema import (BadPayload, DecisionMsg, MissionGo, ObstacleTrack, Payload,
-                              VehicleState, decode)
+from companion.schema import (BadPayload, CommandAck, DecisionMsg, MissionCommand, MissionGo,
+                              ObstacleTrack, Payload, VehicleState, decode)
 
 #: Receive times kept per vehicle for its message rate.
 RATE_WINDOW_S = 2.0
@@ -73,7 +73,8 @@ def _reason(exc: BadPayload) -> str:
 
 
 _EXPECTED: dict[str, type[Payload]] = {"state": VehicleState, "decision": DecisionMsg,
-                                       "obstacle": ObstacleTrack, "mission": MissionGo}
+                                       "obstacle": ObstacleTrack, "mission": MissionGo,
+                                       "command": MissionCommand, "ack": CommandAck}
 
 
 class FleetModel:
@@ -90,6 +91,9 @@ class FleetModel:
         self.obstacles: dict[tuple[str, str], ObstacleEntry] = {}
         #: Each fleet's mission go (wall clock of scenario t = 0).
         self.t0_s: dict[str, float] = {}
+        #: Each fleet's last operator command, and each vehicle's last answer.
+        self.last_command: dict[str, MissionCommand] = {}
+        self.acks: dict[tuple[str, int], CommandAck] = {}
         self.messages = 0
         self.errors: Counter[tuple[str, str]] = Counter()
         self.last_error: str | None = None
@@ -130,6 +134,13 @@ class FleetModel:
             return
         if isinstance(payload, MissionGo):
             self.t0_s[fleet] = payload.t0_s
+        elif isinstance(payload, MissionCommand):
+            self.last_command[fleet] = payload
+        elif isinstance(payload, CommandAck):
+            if str(payload.id) != ident:
+                self.error(key, "id does not match key", str(payload.id))
+                return
+            self.acks[(fleet, payload.id)] = payload
         elif isinstance(payload, ObstacleTrack):
             if payload.id != ident:
                 self.error(key, "id does not match key", payload.id)

@@ -36,7 +36,8 @@ from mcap.writer import IndexType, Writer
 
 from companion.keys import ALL_FLEETS, fleet_of, parse_any, watched_keys
 from companion.plausibility import Plausibility
-from companion.schema import BadPayload, DecisionMsg, ObstacleTrack, VehicleState, decode
+from companion.schema import (BadPayload, CommandAck, DecisionMsg, ObstacleTrack, VehicleState,
+                              decode)
 
 from . import codec
 
@@ -137,7 +138,7 @@ class Recorder:
         """Why ``record`` heard on ``key`` is no truth: its id is not its key's (it speaks for
         another vehicle than the one whose key it may publish), or it is implausible."""
         where = parse_any(key)
-        if isinstance(record, (VehicleState, DecisionMsg, ObstacleTrack)):
+        if isinstance(record, (VehicleState, DecisionMsg, ObstacleTrack, CommandAck)):
             if where is not None and where[2] != str(record.id):
                 return f"id {record.id} does not match its key"
         if self.plausibility is not None and isinstance(record, (VehicleState, ObstacleTrack)):

@@ -159,7 +159,7 @@ def test_the_access_control_binds_each_role_to_its_certificates_fleet() -> None:
     assert "monitor@sec" not in own and not [cn for cn in own if not cn.endswith("@sec")]
     shared = puts(acl("north", [0], airspace=True, admit=["south"], authority="airspace"))
     assert shared["vehicle-3@south"] == ["fleet/south/vehicles/3/*", "fleet/south/alive/3"]
-    assert shared["mission@south"] == ["fleet/south/mission"]
+    assert shared["mission@south"] == ["fleet/south/mission", "fleet/south/command"]
     assert "vehicle-3@north" not in shared  # north's own ids are its fleet file's: 0 only
     assert shared["router@airspace"] == ["fleet/**"]
     assert {cn.split("@")[1] for cn in shared} == {"north", "south", "airspace"}

@@ -1,0 +1,170 @@
+"""``companion mission ACTION --config FLEET.toml [--formation NAME]``: command a live flight.
+
+ACTION is ``go``, ``hold``, ``resume``, ``land`` or ``abort`` (README "Commanding a flight").
+It joins the bus as the fleet file's ``[operator]`` (the ``mission`` role: only it may put
+``fleet/<f>/command``), waits until it hears the addressed vehicles (so the command reaches
+them: peers link directly), sends one :class:`~companion.schema.MissionCommand` and prints every
+addressed vehicle's answer. Exit 0: every addressed vehicle accepted; 1: one refused or did not
+answer within ``--timeout-s`` (default 1 s); 2: bad arguments or config (nothing sent).
+"""
+
+from __future__ import annotations
+
+import argparse
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import msgspec
+
+from .commands import ACTIONS, ANSWER_TIMEOUT_S, Answer, Commander, addressed, unknown_formations
+from .config import ConfigError, ZenohSettings, load_config, load_operator_zenoh, read_fleet_file
+from .keys import Keys
+from .schema import Action, MissionCommand
+
+__all__ = ["FleetTarget", "add_arguments", "fleet_target", "main_from_args", "open_commander",
+           "send_command"]
+
+#: How long to wait to hear the addressed vehicles before sending anyway.
+HEAR_TIMEOUT_S = 5.0
+
+
+@dataclass(frozen=True)
+class FleetTarget:
+    """What a command needs from the fleet file: the fleet, its formations, the operator's bus."""
+
+    fleet: str
+    fleet_formations: dict[int, str]
+    admit: list[str]
+    zenoh: ZenohSettings
+
+
+def fleet_target(path: str | Path, credentials: Path | None = None,
+                 connect: list[str] | None = None) -> FleetTarget:
+    """The fleet file's fleet and ``[operator]`` bus; ``credentials``: a `companion pki`
+    folder whose ``mission`` credentials replace the file's; ``connect``: other endpoints."""
+    entries = read_fleet_file(path).vehicles
+    config = load_config(path, min(v.id for v in entries))
+    settings = load_operator_zenoh(path)
+    if credentials is not None:
+        from . import pki
+
+        c = pki.credentials(credentials, "mission")
+        settings = msgspec.structs.replace(settings, tls_ca=str(c.ca_pem), insecure=False,
+                                           tls_certificate=str(c.certificate_pem),
+                                           tls_private_key=str(c.private_key_pem))
+    if connect:
+        settings = msgspec.structs.replace(settings, connect=list(connect))
+    return FleetTarget(config.fleet.name, dict(config.fleet_formations), list(config.fleet.admit),
+                       settings)
+
+
+def open_commander(target: FleetTarget) -> Commander:
+    import zenoh
+
+    from .bus import zenoh_config
+
+    session = zenoh.open(zenoh_config(target.zenoh, None, target.fleet,
+                                      sorted(target.fleet_formations), target.admit))
+    return Commander(session, Keys(target.fleet), target.fleet_formations)
+
+
+def wait_to_hear(commander: Commander, vehicles: list[int], timeout_s: float) -> set[int]:
+    """Block until a state of each of ``vehicles`` arrived (at most ``timeout_s``): the sign
+    that the links to them are up, so a command put now reaches them. The ones heard."""
+    heard: set[int] = set()
+    done = threading.Event()
+    keys = commander.keys
+
+    def on_state(sample: object) -> None:
+        key = str(sample.key_expr)  # type: ignore[attr-defined]
+        where = keys.parse(key)
+        if where is not None and where[0] == "state" and where[1].isdigit():
+            heard.add(int(where[1]))
+            if heard.issuperset(vehicles):
+                done.set()
+
+    subscriber = commander.session.declare_subscriber(keys.all_states, on_state)
+    try:
+        done.wait(timeout_s)
+    finally:
+        subscriber.undeclare()
+    return heard & set(vehicles)
+
+
+def send_command(commander: Commander, action: Action, formations: list[str],
+                 lead_s: float = 0.5, timeout_s: float = ANSWER_TIMEOUT_S,
+                 hear_timeout_s: float = HEAR_TIMEOUT_S, t_effective_s: float | None = None
+                 ) -> tuple[MissionCommand, list[Answer]]:
+    """The CLI's path: refuse an unknown formation (ConfigError, nothing sent), wait to hear
+    the addressed vehicles, send, and collect every addressed vehicle's answer."""
+    unknown = unknown_formations(formations, commander.fleet_formations)
+    if unknown:
+        names = sorted(set(commander.fleet_formations.values()))
+        raise ConfigError(f"--formation {', '.join(map(repr, unknown))}: not a formation of fleet "
+                          f"{commander.keys.fleet!r} (its formations: "
+                          f"{', '.join(repr(n) for n in names)}; '' is the unnamed one)")
+    wait_to_hear(commander, addressed(formations, commander.fleet_formations), hear_timeout_s)
+    return commander.command(action, formations, lead_s, timeout_s, t_effective_s)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from .argtypes import bounded_float
+
+    parser.add_argument("action", choices=ACTIONS,
+                        help="go: start the mission; hold: hold position in offboard, still "
+                             "avoiding; resume: fly the targets again; land: PX4 Land; "
+                             "abort: PX4 Hold at once (offboard stopped, no avoidance)")
+    parser.add_argument("--config", required=True, metavar="FLEET_FILE",
+                        help="fleet file: fleet, formations, [zenoh] and [operator] (the "
+                             "mission role's credentials), e.g. OUT/fleet.toml of fleet-sim run")
+    parser.add_argument("--formation", action="append", default=[], metavar="NAME",
+                        help="address this formation only (repeatable; default: every "
+                             "formation of the fleet; '' is the unnamed one)")
+    parser.add_argument("--credentials", type=Path, metavar="DIR",
+                        help="a `companion pki` folder: use its mission.pem/.key and ca.pem "
+                             "instead of the fleet file's [operator] credentials")
+    parser.add_argument("--connect", action="append", metavar="ENDPOINT",
+                        help="endpoint to connect to instead of the fleet file's (repeatable)")
+    parser.add_argument("--lead-s", type=bounded_float(0.05, 60.0), default=0.5,
+                        help="the command acts this long after it is sent, on the same tick "
+                             "for every member (default 0.5)")
+    parser.add_argument("--timeout-s", type=bounded_float(0.0, 60.0, above=True),
+                        default=ANSWER_TIMEOUT_S,
+                        help=f"wait this long for the answers (default {ANSWER_TIMEOUT_S:g})")
+
+
+def main_from_args(args: argparse.Namespace) -> int:
+    target = fleet_target(args.config, args.credentials, args.connect)
+    unknown = unknown_formations(args.formation, target.fleet_formations)
+    if unknown:  # before joining the bus: nothing is sent
+        names = sorted(set(target.fleet_formations.values()))
+        raise ConfigError(f"--formation {', '.join(map(repr, unknown))}: not a formation of "
+                          f"{args.config} (its formations: {', '.join(repr(n) for n in names)}; "
+                          "'' is the unnamed one)")
+    try:
+        commander = open_commander(target)
+    except Exception as exc:  # zenoh.ZError and OSError: tell the user, exit 2
+        raise ConfigError(f"cannot join the fleet's bus ({target.zenoh.connect or '-'}): "
+                          f"{exc}") from exc
+    try:
+        command, answers = send_command(commander, args.action, args.formation, args.lead_s,
+                                        args.timeout_s)
+    finally:
+        commander.close()
+        commander.session.close()
+    scope = ", ".join(repr(f) for f in args.formation) or "every formation"
+    print(f"{command.action} (seq {command.seq}, {scope}, effective "
+          f"{time.strftime('%H:%M:%S', time.localtime(command.t_effective_s))}"
+          f".{int(command.t_effective_s % 1 * 1000):03d}):")
+    for answer in answers:
+        print(f"  {answer.line()}")
+    missing = [a.vehicle for a in answers if a.ack is None]
+    refused = [a.vehicle for a in answers if a.ack is not None and not a.ack.accepted]
+    if missing:
+        print(f"no answer within {args.timeout_s:g} s from {missing}: not reached, or the "
+              "credentials are not the mission role's (the access control drops its commands)")
+    if refused:
+        print(f"refused by {refused}")
+    return 0 if not missing and not refused else 1

@@ -11,7 +11,8 @@ import msgspec
 import pytest
 
 from companion.monitor import codec
-from companion.schema import SCHEMA_VERSION, DecisionMsg, MissionGo, ObstacleTrack, VehicleState
+from companion.schema import (SCHEMA_VERSION, CommandAck, DecisionMsg, MissionCommand, MissionGo,
+                              ObstacleTrack, VehicleState)
 
 from .foxglove_rules import foxglove_problems
 
@@ -22,7 +23,11 @@ DECISION = DecisionMsg(SCHEMA_VERSION, 3, 1.7e9, (0.0, 0.1, 0.0), True, 0, 1, 7,
 RECORDS = {"VehicleState": STATE, "DecisionMsg": DECISION,
            "ObstacleTrack": ObstacleTrack(SCHEMA_VERSION, "crosser", 1.7e9, (10.0, 5.0, -8.0),
                                           (0.0, -3.0, 0.0), 6.0, "truth"),
-           "MissionGo": MissionGo(SCHEMA_VERSION, 1.7e9), "Liveliness": codec.Liveliness(True),
+           "MissionGo": MissionGo(SCHEMA_VERSION, 1.7e9),
+           "MissionCommand": MissionCommand(SCHEMA_VERSION, 17, "hold", 1.7e9, ("a",), 1.7e9),
+           "CommandAck": CommandAck(SCHEMA_VERSION, 3, 17, "hold", True, "holding", 1.7e9,
+                                    "holding"),
+           "Liveliness": codec.Liveliness(True),
            "BadSample": codec.BadSample("fleet/f/vehicles/1/state", "undecodable", 2, "c1c2"),
            "BusLink": codec.BusLink(False, 0, 4)}
 
@@ -79,7 +84,7 @@ def test_a_wrong_vector_length_or_status_fails_validation():
 
 
 def test_a_recording_of_every_record_type_reads_in_every_reader(tmp_path):
-    """Every schema the recorder writes (all seven record types, garbage and a bus outage included) passes
+    """Every schema the recorder writes (all nine record types, garbage and a bus outage included) passes
     Foxglove's rules as read back from the file by the TypeScript reader, every message
     validates, and pymcap-cli doctor finds no error or warning."""
     from companion.monitor.record import BAD_TOPIC, BUS_TOPIC, Recorder, read_recording
@@ -97,14 +102,17 @@ def test_a_recording_of_every_record_type_reads_in_every_reader(tmp_path):
             msgspec.structs.replace(DECISION, time_to_collision_s=math.inf if i else 2.5)), t_ns + i)
     recorder.record_sample("fleet/f/obstacles/crosser", encode(RECORDS["ObstacleTrack"]), t_ns)
     recorder.record_sample("fleet/f/mission", encode(RECORDS["MissionGo"]), t_ns)
+    recorder.record_sample("fleet/f/command", encode(RECORDS["MissionCommand"]), t_ns)
+    recorder.record_sample("fleet/f/vehicles/3/ack", encode(RECORDS["CommandAck"]), t_ns)
     recorder.record_sample("fleet/f/vehicles/3/state", b"\x00garbage", t_ns)
     recorder.record_alive("fleet/f/alive/3", False, t_ns + 5)
     recorder.mark_bus(False, 0, 4, t_ns + 6)
     recorder.close()
     seen = check_recording(path)
-    assert seen["messages"] == 12 and seen["topics"] == {
+    assert seen["messages"] == 14 and seen["topics"] == {
         "fleet/f/alive/3": 2, "fleet/f/vehicles/3/state": 3, "fleet/f/vehicles/3/decision": 3,
-        "fleet/f/obstacles/crosser": 1, "fleet/f/mission": 1, BAD_TOPIC: 1, BUS_TOPIC: 1}
+        "fleet/f/obstacles/crosser": 1, "fleet/f/mission": 1, "fleet/f/command": 1,
+        "fleet/f/vehicles/3/ack": 1, BAD_TOPIC: 1, BUS_TOPIC: 1}
     rec = read_recording(path)
     assert {type(m.record).__name__ for m in rec.messages} == set(codec.RECORD_TYPES)
     assert [m.record.time_to_collision_s for m in rec.messages

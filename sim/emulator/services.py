@@ -1,12 +1,9 @@
-"""The mission and MAVLink FTP micro-services, answered as PX4 answers a vehicle with nothing
-stored, so a ground station finishes its start-up sequence at once instead of timing out.
+"""The MAVLink FTP micro-service, answered as PX4 answers a vehicle with no files, so a ground
+station finishes its start-up sequence at once instead of timing out.
 
-PX4's mavlink_mission.cpp answers MISSION_REQUEST_LIST with MISSION_COUNT for the requested
-plan type (mission, geofence, rally), 0 when empty; QGroundControl and MAVProxy download all
-three when they connect.  PX4's mavlink_ftp.cpp answers every request; a NAK (here
-FileNotFound for @PARAM/param.pck and friends) makes MAVProxy and QGroundControl fall back to
-the PARAM_REQUEST_LIST stream at once.  The emulator stores no missions and has no file
-system; uploads are refused with MISSION_ACK UNSUPPORTED (PX4 would store them).
+PX4's mavlink_ftp.cpp answers every request; a NAK (here FileNotFound for @PARAM/param.pck and
+friends) makes MAVProxy and QGroundControl fall back to the PARAM_REQUEST_LIST stream at once.
+The mission protocol is mission.py.
 """
 
 from __future__ import annotations
@@ -16,7 +13,7 @@ import struct
 from pymavlink.dialects.v20 import common as mavlink2
 
 __all__ = ["FTP_ERR_FILE_NOT_FOUND", "FTP_ERR_INVALID_SESSION", "FTP_ERR_UNKNOWN_COMMAND", "FTP_NAK",
-           "ftp_reply", "mission_reply"]
+           "ftp_reply"]
 
 M = mavlink2
 Message = mavlink2.MAVLink_message
@@ -31,23 +28,6 @@ FTP_ERR_UNKNOWN_COMMAND = 7
 FTP_ERR_FILE_NOT_FOUND = 10
 _HEADER = struct.Struct("<HBBBBBBI")  # seq, session, opcode, size, req_opcode, burst_complete, padding, offset
 _PAYLOAD_LEN = 251
-
-
-def mission_reply(msg: Message) -> Message | None:
-    """The answer to a mission-protocol message, None for the ones PX4 would not answer here."""
-    src_sys, src_comp = msg.get_srcSystem(), msg.get_srcComponent()
-    mission_type = getattr(msg, "mission_type", M.MAV_MISSION_TYPE_MISSION)
-    msg_id = msg.get_msgId()
-    if msg_id == M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST:
-        return M.MAVLink_mission_count_message(src_sys, src_comp, 0, mission_type)
-    if msg_id == M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL:
-        return M.MAVLink_mission_ack_message(src_sys, src_comp, M.MAV_MISSION_ACCEPTED, mission_type)
-    if msg_id == M.MAVLINK_MSG_ID_MISSION_COUNT:
-        result = M.MAV_MISSION_ACCEPTED if msg.count == 0 else M.MAV_MISSION_UNSUPPORTED
-        return M.MAVLink_mission_ack_message(src_sys, src_comp, result, mission_type)
-    if msg_id in (M.MAVLINK_MSG_ID_MISSION_REQUEST_INT, M.MAVLINK_MSG_ID_MISSION_REQUEST):
-        return M.MAVLink_mission_ack_message(src_sys, src_comp, M.MAV_MISSION_INVALID_SEQUENCE, mission_type)
-    return None
 
 
 def ftp_reply(msg: Message) -> Message:

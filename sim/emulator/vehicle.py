@@ -4,7 +4,7 @@ The rules follow PX4's Commander / UserModeIntention / Failsafe and
 mavlink_receiver.cpp (see README.md for the source references and where the
 emulator simplifies).  Physics is delegated to dynamics.py, autonomous modes
 to navigator.py, failsafe decisions to failsafe.py, message building to
-telemetry.py and services.py, and transport to link.py.  Faults are injected
+telemetry.py, services.py and mission.py, and transport to link.py.  Faults are injected
 through ``vehicle.faults`` (faults.py), applied here on the vehicle's own clock.
 """
 
@@ -30,6 +30,7 @@ from .failsafe import (BATTERY_WARNING_CRITICAL, BATTERY_WARNING_NONE, DISARM, T
 from .faults import Faults
 from .geo import PX4_SITL_HOME, GeoPoint, LocalProjection
 from .link import NORMAL_RATES_HZ, ONBOARD_RATES_HZ, Addr, Link
+from .mission import MissionManager, MissionStore
 from .modes import FlightMode, ModeRequest, decode_custom_mode, parse_set_mode
 from .navigator import Navigator
 from .offboard import setpoint_from_global, setpoint_from_local
@@ -51,7 +52,9 @@ REBOOT_DELAY_S = 0.4  # Commander: px4_reboot_request(..., 400_ms) after the ACK
 REBOOT_SILENCE_S = 3.0  # no MAVLink while "booting"
 _MISSION_MSGS = {M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST, M.MAVLINK_MSG_ID_MISSION_COUNT,
                  M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL, M.MAVLINK_MSG_ID_MISSION_REQUEST_INT,
-                 M.MAVLINK_MSG_ID_MISSION_REQUEST}
+                 M.MAVLINK_MSG_ID_MISSION_REQUEST, M.MAVLINK_MSG_ID_MISSION_ITEM,
+                 M.MAVLINK_MSG_ID_MISSION_ITEM_INT, M.MAVLINK_MSG_ID_MISSION_ACK,
+                 M.MAVLINK_MSG_ID_MISSION_SET_CURRENT}
 _PARAM_MSGS = {M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST, M.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
                M.MAVLINK_MSG_ID_PARAM_SET}
 _REQUESTED_BY = {M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
@@ -136,6 +139,19 @@ class Vehicle:
             self.gcs_link = Link(f"vehicle{config.instance}/gcs", self.sysid, 1, config.gcs_remote,
                                  NORMAL_RATES_HZ, self.handle, self.log)
             self.links.append(self.gcs_link)
+        #: The stored mission, geofence and rally points (kept across reboots, as dataman keeps
+        #: them); each link runs its own transfers (mission.py).
+        self.missions = MissionStore()
+        self._mission_peer: dict[str, Addr] = {}
+        self._mission_managers = {link.name: self._mission_manager(link) for link in self.links}
+
+    def _mission_manager(self, link: Link) -> MissionManager:
+        def send(msg: "mavlink2.MAVLink_message") -> None:
+            link.send(msg, also_to=self._mission_peer.get(link.name))
+
+        def note(severity: int, text: str) -> None:  # PX4 sends these as events, not STATUSTEXT
+            self.log.info("vehicle%d: %s", self.config.instance, text)
+        return MissionManager(self.missions, self.sysid, send, note)
 
     def _reset_state(self) -> None:
         """Commander state at boot (parameters, battery and the environment persist)."""
@@ -271,6 +287,8 @@ class Vehicle:
         self.time_s = now_s - self._boot_s
         for link in self.links:
             link.service(self.time_s, self.telemetry.build)
+            if not link.is_down:
+                self._mission_managers[link.name].service(self.time_s)
 
     def _current_setpoint(self) -> Setpoint:
         if self.mode is FlightMode.OFFBOARD and self._offboard_sp is not None:
@@ -523,10 +541,8 @@ class Vehicle:
         elif msg_id in _PARAM_MSGS:
             self._handle_param(msg, link, addr)
         elif msg_id in _MISSION_MSGS:
-            if msg.target_component in (0, 1, M.MAV_COMP_ID_MISSIONPLANNER):
-                reply = services.mission_reply(msg)
-                if reply is not None:
-                    link.send(reply, also_to=addr)
+            self._mission_peer[link.name] = addr
+            self._mission_managers[link.name].handle(msg, self.time_s)
         elif msg_id == M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL:
             if msg.target_component in (0, 1):
                 link.send(services.ftp_reply(msg), also_to=addr)

@@ -30,6 +30,7 @@ async def test_mission_download_of_every_plan_type_gets_count_zero(client: Clien
         count = await client.arecv("MISSION_COUNT", 1.0, cond=lambda c: c.mission_type == mission_type)
         assert count is not None and count.count == 0
         assert (count.target_system, count.target_component) == (245, 190)
+        client.mav.mission_ack_send(1, 1, m.MAV_MISSION_ACCEPTED, mission_type)  # ends the download
     client.mav.mission_clear_all_send(1, 1, m.MAV_MISSION_TYPE_ALL)
     ack = await client.arecv("MISSION_ACK", 1.0)
     assert ack is not None and ack.type == m.MAV_MISSION_ACCEPTED

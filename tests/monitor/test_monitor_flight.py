@@ -67,20 +67,21 @@ def test_a_recorded_flight_and_its_replay_report_the_same_as_the_live_summary(pr
     assert_same(live, report(live_dir / "flight.mcap", tmp_path / "report"))
     assert (tmp_path / "report" / "trajectories.png").exists()
 
-    # Replay onto a fresh router (secured by the flight's authority: a bench of another fleet
-    # name, so the replay role may publish the recorded fleet's keys on it), recorded again by
-    # the monitor as an operator would.
+    # Replay onto a fresh router (secured by the flight's authority) under a replay's name (the
+    # only keys the replay role may publish: fleet/replay-*/), recorded again by the monitor
+    # watching that name, as an operator would.
     endpoint = f"tls/127.0.0.1:{free_tcp_port()}"
     pki = live_dir / "pki"
     bench = ZenohSettings(listen=[endpoint], tls_ca=str(pki / "ca.pem"),
                           tls_certificate=str(pki / "router.pem"),
                           tls_private_key=str(pki / "router.key"))
-    router = zenoh.open(zenoh_config(bench, mode="router", fleet="replay-bench"))
+    router = zenoh.open(zenoh_config(bench, mode="router", fleet="short_keeping"))
     second = tmp_path / "replayed.mcap"
     try:
         # The run's fleet file names the fleet; the flags point it at the replay's router.
         monitor = procs.spawn([sys.executable, "-m", "companion.cli", "monitor", "--config",
-                               str(live_dir / "fleet.toml"), "--mode", "client", "--connect",
+                               str(live_dir / "fleet.toml"), "--fleet", "replay-bench",
+                               "--mode", "client", "--connect",
                                endpoint, "--no-table", "--record", str(second)],
                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         time.sleep(2.0)
@@ -89,7 +90,8 @@ def test_a_recorded_flight_and_its_replay_report_the_same_as_the_live_summary(pr
                                  endpoint, "--speed", "8", "--wait-s", "0.5",
                                  "--config", str(live_dir / "fleet.toml"),
                                  "--tls-certificate", str(pki / "replay.pem"),
-                                 "--tls-private-key", str(pki / "replay.key")],
+                                 "--tls-private-key", str(pki / "replay.key"),
+                                 "--fleet", "replay-bench"],
                                 capture_output=True, text=True, timeout=120)
         assert replay.returncode == 0, replay.stderr
         time.sleep(0.5)

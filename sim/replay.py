@@ -6,7 +6,8 @@ rejected samples as their original bytes, and liveliness tokens declared and und
 they were seen, so a monitor discovers the replayed vehicles as it would live ones.
 Payload times are left as recorded (the monitor ages samples by receive time). ``--fleet``
 replays under another fleet name, so a replay never mixes into a flying fleet of the same
-name.
+name; on a secured bus the replay role publishes only under a ``replay-`` name, which no
+fleet may fly as or admit.
 
 Zenoh drops what a bus's access control denies without telling the publisher, so the replay
 hears itself: a second session (the witness, with the same credentials, as a client of the
@@ -255,8 +256,8 @@ def main_from_args(args: argparse.Namespace) -> int:
           + ("" if heard else " - no subscriber was there at the end"))
     if done.heard == 0 and done.puts:
         print(f"fleet-sim replay: the bus refused every sample: a replay credential may publish "
-              f"only under a fleet name no live fleet uses (give --fleet NAME); check the "
-              f"router's access control and the credentials", file=sys.stderr)
+              f"only under a replay's name, fleet/replay-*/ (give --fleet replay-NAME); "
+              f"check the router's access control and the credentials", file=sys.stderr)
         return 1
     if done.refused:
         print(f"fleet-sim replay: warning: {done.refused} of {done.puts} samples did not come "

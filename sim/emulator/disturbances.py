@@ -1,8 +1,9 @@
 """Air drag with optional seeded wind, and optional sensor noise (no I/O).
 
-The air always drags the vehicle linearly towards the air velocity: still air
-by default, so a velocity setpoint needs a small steady tilt and acceleration
-setpoints lose a little to drag, as on a real airframe.  Wind adds a mean and
+The air always drags the vehicle linearly towards the air velocity, as PX4's SIH
+quadcopter does (drag force SIH_KDV x air-relative velocity on SIH_MASS: 1/s by
+default): still air by default, so a velocity setpoint needs a steady tilt and the
+velocity integrator to reach its speed, and acceleration setpoints lose to drag.  Wind adds a mean and
 an Ornstein-Uhlenbeck gust, which PX4's velocity integrator then fights.  Sensor noise perturbs only what is
 reported, never the true state the dynamics integrate.
 """
@@ -26,7 +27,6 @@ class WindConfig:
     mean_ned_mps: Vec3 = (0.0, 0.0, 0.0)
     gust_std_mps: float = 0.0
     gust_time_constant_s: float = 2.0
-    drag_per_s: float = 0.1  # acceleration per m/s of air-relative speed
 
 
 class Wind:
@@ -43,16 +43,17 @@ class Wind:
         """New wind from now on; the gust state and the seeded random stream carry on."""
         self._cfg = config
 
-    def acceleration(self, vel_ned_mps: list[float], dt_s: float) -> Vec3:
+    def acceleration(self, vel_ned_mps: list[float], dt_s: float, drag_per_s: float) -> Vec3:
+        """Drag towards the air velocity; drag_per_s is acceleration per m/s of air-relative speed."""
         cfg = self._cfg
         if cfg.gust_std_mps > 0.0:
             a = math.exp(-dt_s / cfg.gust_time_constant_s)
             b = cfg.gust_std_mps * math.sqrt(1.0 - a * a)
             self._gust = [a * g + b * self._rng.gauss(0.0, 1.0) for g in self._gust]
         return (
-            cfg.drag_per_s * (cfg.mean_ned_mps[0] + self._gust[0] - vel_ned_mps[0]),
-            cfg.drag_per_s * (cfg.mean_ned_mps[1] + self._gust[1] - vel_ned_mps[1]),
-            cfg.drag_per_s * (cfg.mean_ned_mps[2] + self._gust[2] * 0.3 - vel_ned_mps[2]),
+            drag_per_s * (cfg.mean_ned_mps[0] + self._gust[0] - vel_ned_mps[0]),
+            drag_per_s * (cfg.mean_ned_mps[1] + self._gust[1] - vel_ned_mps[1]),
+            drag_per_s * (cfg.mean_ned_mps[2] + self._gust[2] * 0.3 - vel_ned_mps[2]),
         )
 
 

@@ -5,8 +5,13 @@ produces a velocity setpoint (plus feed-forward), velocities are clamped to
 MPC_XY_VEL_MAX / MPC_Z_VEL_MAX_*, a velocity PID produces an acceleration
 setpoint (plus feed-forward), and the acceleration is limited by thrust and by
 MPC_TILTMAX_AIR with vertical priority.  The achieved acceleration follows the
-command with a short first-order lag standing in for the attitude loop.  NaN
-means "not set" per axis, exactly as in PX4's trajectory_setpoint.
+command with first-order lags: horizontally the attitude loop's (the vehicle
+must tilt first), vertically the motors' (SIH_T_TAU).  The caller adds the
+air's drag (SIH_KDV / SIH_MASS, see disturbances.py).  NaN means "not set" per
+axis, exactly as in PX4's trajectory_setpoint.
+
+The lags and the drag were fitted to real PX4 SITL (SIH quadcopter, PX4's
+defaults) with benchmarks/px4_step_response.py; tests/conformance compares.
 
 Local frame is NED in metres with the origin at the vehicle's own start.
 """
@@ -23,7 +28,10 @@ from .params import Params
 
 GRAVITY_M_S2 = 9.80665
 NAN = float("nan")
-ACC_LAG_S = 0.08  # attitude/thrust response time constant
+# Horizontal acceleration response time constant: PX4's attitude and rate loops (MC_ROLL_P 4 on
+# the SIH airframe) tilting the body, fitted to PX4 SITL's 3 m/s velocity step (vn 0.99 m/s
+# at 0.5 s; 0.08 s gave 1.31).
+TILT_LAG_S = 0.3
 LANDED_ACC_EPS_M_S2 = 0.05
 
 NAN3: Vec3 = (NAN, NAN, NAN)
@@ -59,6 +67,8 @@ class Limits:
     thrust_acc_dn_mps2: float
     yaw_p: float
     yaw_rate_auto_max_rad_s: float
+    drag_per_s: float
+    thrust_lag_s: float
 
     @classmethod
     def from_params(cls, p: Params) -> "Limits":
@@ -82,6 +92,8 @@ class Limits:
             thrust_acc_dn_mps2=GRAVITY_M_S2 * (1.0 - p["MPC_THR_MIN"] / hover),
             yaw_p=p["MC_YAW_P"],
             yaw_rate_auto_max_rad_s=math.radians(p["MPC_YAWRAUTO_MAX"]),
+            drag_per_s=p["SIH_KDV"] / p["SIH_MASS"],
+            thrust_lag_s=p["SIH_T_TAU"],
         )
 
 
@@ -234,10 +246,12 @@ def step(
         cmd = _acceleration_setpoint(body, ctl, sp, vel_sp, lim, dt_s)
         ctl.vel_sp_mps = (vel_sp[0], vel_sp[1], vel_sp[2])
         ctl.acc_sp_mps2 = (cmd[0], cmd[1], cmd[2])
-        alpha = dt_s / (ACC_LAG_S + dt_s)
+        a_xy = dt_s / (TILT_LAG_S + dt_s)
+        a_z = dt_s / (lim.thrust_lag_s + dt_s)
         acc = body.acc_ned_mps2
-        for i in range(3):
-            acc[i] += alpha * (cmd[i] - acc[i])
+        acc[0] += a_xy * (cmd[0] - acc[0])
+        acc[1] += a_xy * (cmd[1] - acc[1])
+        acc[2] += a_z * (cmd[2] - acc[2])
         body.yaw_rate_rad_s = _yaw_rate(body, sp, lim)
 
     acc = [body.acc_ned_mps2[i] + ext_acc_mps2[i] for i in range(3)]

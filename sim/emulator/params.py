@@ -3,10 +3,15 @@
 Clients read and write these over the MAVLink parameter protocol (MAVSDK's
 ``set_takeoff_altitude`` is a PARAM_SET of MIS_TAKEOFF_ALT), and the dynamics
 and commander read them on every step, so a write changes behaviour at once.
-That is why a value outside the range PX4's parameter metadata gives (@min /
-@max), or not finite, is refused here: PX4 itself stores whatever PARAM_SET
-carries (only QGroundControl enforces the metadata), and a NaN takeoff altitude
-or a 1e38 enum would otherwise break the vehicle for the rest of the run.
+
+PX4 stores whatever a PARAM_SET of the right type carries, NaN and values outside
+its metadata's @min/@max included, and reports it back (measured on PX4 SITL
+v1.17: MIS_TAKEOFF_ALT NaN, -5 and 1e6, COM_OBL_RC_ACT 99 all echoed and read
+back; a takeoff with MIS_TAKEOFF_ALT NaN then wedged PX4 SITL, no more
+MAVLink). So does this table (:meth:`Params.set`, :meth:`Params.reported`), but
+a value that is not finite, outside the range or not an integer for INT32 is
+not *used*: the vehicle flies on with the last usable value, so a bad write
+cannot break the emulator, and the caller says so.
 """
 
 from __future__ import annotations
@@ -86,6 +91,13 @@ PX4_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("NAV_ACC_RAD", _F, 10.0, 0.05, 200.0),
     ParamSpec("NAV_MC_ALT_RAD", _F, 0.8, 0.05, 200.0),
     ParamSpec("RTL_RETURN_ALT", _F, 30.0, 0.0, 150.0),
+    # PX4's SIH quadcopter (sih_params.yaml), the airframe real PX4 SITL flies here: linear drag
+    # force SIH_KDV x air-relative velocity on a SIH_MASS body, motor time constant SIH_T_TAU.
+    # PX4 gives only min 0 (none for SIH_T_TAU); the maxima, and SIH_MASS's 0.1 (it divides),
+    # are ours.
+    ParamSpec("SIH_KDV", _F, 1.0, 0.0, 10.0),
+    ParamSpec("SIH_MASS", _F, 1.0, 0.1, 100.0),
+    ParamSpec("SIH_T_TAU", _F, 0.05, 0.0, 1.0),
 )
 
 
@@ -111,6 +123,7 @@ class Params:
         self._specs = {s.name: s for s in sorted(PX4_PARAMS, key=lambda s: s.name)}
         self._index = {name: i for i, name in enumerate(self._specs)}
         self._values = {s.name: float(s.default) for s in self._specs.values()}
+        self._reported: dict[str, float] = {}  # stored as PX4 does but not used (see set)
         for name, value in (overrides or {}).items():
             if name not in self._specs:
                 raise KeyError(f"unknown PX4 parameter {name!r}")
@@ -120,7 +133,12 @@ class Params:
             self._values[name] = float(value)
 
     def __getitem__(self, name: str) -> float:
+        """The value the vehicle uses (the last usable one written)."""
         return self._values[name]
+
+    def reported(self, name: str) -> float:
+        """The value PARAM_VALUE reports: the last one written, as PX4 stores it."""
+        return self._reported.get(name, self._values[name])
 
     def __contains__(self, name: object) -> bool:
         return name in self._values
@@ -142,12 +160,16 @@ class Params:
         return names[index] if 0 <= index < len(names) else None
 
     def set(self, name: str, value: float) -> str | None:
-        """Store value; the reason it was refused (unknown name, not finite, out of range,
-        not an integer for INT32) or None.  A refused value leaves the old one in place."""
+        """Store value as PX4 does; None if it is also used, else why not (not finite, out of
+        range, not an integer for INT32: the vehicle keeps using the old value, and reports the
+        new one, as PX4 would). An unknown name stores nothing."""
         spec = self._specs.get(name)
         if spec is None:
             return f"unknown parameter {name!r}"
         reason = spec.refusal(value)
         if reason is None:
             self._values[name] = float(value)
+            self._reported.pop(name, None)
+        else:
+            self._reported[name] = float(value)
         return reason

@@ -103,7 +103,7 @@ def statustext(severity: int, text: str) -> Message:
 def param_value(params: Params, name: str) -> Message:
     """PARAM_VALUE as PX4's send_param fills it (INT32 values bytewise)."""
     spec = params.spec(name)
-    return M.MAVLink_param_value_message(name.encode(), encode_wire_value(params[name], spec.type),
+    return M.MAVLink_param_value_message(name.encode(), encode_wire_value(params.reported(name), spec.type),
                                          spec.type, len(params), params.index(name))
 
 

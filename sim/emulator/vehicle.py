@@ -125,7 +125,7 @@ class Vehicle:
         self._gps_lost_at_s = -math.inf
         self.boots = 1
         self.command_errors = 0  # commands whose handler raised (answered FAILED)
-        self.param_refusals = 0  # PARAM_SETs refused (not finite, out of range, wrong type)
+        self.param_refusals = 0  # PARAM_SETs not used (not finite, out of range, wrong type)
         self.flight_uuid = 0
         self._reset_state()
 
@@ -274,7 +274,8 @@ class Vehicle:
             self._run_failsafe_action()
         sp = self._current_setpoint() if self.armed else None
         self.active_setpoint = sp
-        ext = (0.0, 0.0, 0.0) if self.body.on_ground else self._air.acceleration(self.body.vel_ned_mps, dt_s)
+        ext = ((0.0, 0.0, 0.0) if self.body.on_ground
+               else self._air.acceleration(self.body.vel_ned_mps, dt_s, self.limits.drag_per_s))
         dynamics.step(self.body, self.controller, sp, self.limits, dt_s,
                       smooth=self.mode is not FlightMode.OFFBOARD, ext_acc_mps2=ext)
         self.battery.drain(self.thrust_ratio(), dt_s)
@@ -366,7 +367,11 @@ class Vehicle:
     def _arm(self, force: bool) -> int:
         if self.armed:
             return ACCEPTED
-        reason = None if force else self.arming_check()
+        reason = self.arming_check()
+        if force and not self.user_mode.prevents_arming:
+            # 21196 skips the checks, but not the mode's mode_req_prevent_arming: PX4 SITL refused
+            # a forced arm in AUTO.LAND (measured), so Land and Return stay unarmable.
+            reason = None
         if reason:
             self.statustext(M.MAV_SEVERITY_CRITICAL, reason)
             return TEMPORARILY_REJECTED
@@ -401,10 +406,11 @@ class Vehicle:
         self._fs_cause = None
         self._fs_action = None
 
-    def _trigger_failsafe(self, cause: str, action: Action, text: str) -> None:
-        """Act now for Hold/Disarm, else hold for COM_FAIL_ACT_T first so the user can take over."""
+    def _trigger_failsafe(self, cause: str, action: Action, text: str, hold_first: bool = True) -> None:
+        """Act now for Hold/Disarm (or without hold_first), else hold for COM_FAIL_ACT_T first so
+        the user can take over."""
         self.failsafe, self._fs_cause = True, cause
-        delay_s = self.params["COM_FAIL_ACT_T"]
+        delay_s = self.params["COM_FAIL_ACT_T"] if hold_first else 0.0
         if action in (FlightMode.AUTO_LOITER, DISARM) or delay_s <= 0 or not self._mode_can_run(FlightMode.AUTO_LOITER):
             self._fs_action, self._fs_action_at_s = action, self.time_s
         else:
@@ -436,7 +442,10 @@ class Vehicle:
         if not self.failsafe:
             action = offboard_loss_action(int(self.params["COM_OBL_RC_ACT"]))
             name = action if isinstance(action, str) else action.name
-            self._trigger_failsafe("offboard", action, f"Failsafe activated: no offboard signal, {name}")
+            # A mode fallback (Failsafe::checkModeFallback), not a delayed action: PX4 SITL went from
+            # OFFBOARD straight to Return (COM_OBL_RC_ACT 0) or Land (4), no Hold between (measured).
+            self._trigger_failsafe("offboard", action, f"Failsafe activated: no offboard signal, {name}",
+                                   hold_first=False)
 
     def _check_position(self) -> None:
         """A mode that needs a position cannot run once the estimator has none: fall back
@@ -630,7 +639,13 @@ class Vehicle:
         if mode is None:
             return ACCEPTED
         force = mode is FlightMode.AUTO_LAND
-        return ACCEPTED if self._change_user_mode(mode, force=force) else TEMPORARILY_REJECTED
+        if self._change_user_mode(mode, force=force):
+            return ACCEPTED
+        if mode is FlightMode.OFFBOARD:
+            # PX4 SITL acked OFFBOARD without a setpoint stream ACCEPTED while armed, stayed in its
+            # mode and did not enter OFFBOARD when a stream began (measured): nothing changes.
+            return ACCEPTED
+        return TEMPORARILY_REJECTED
 
     def _takeoff(self, alt_amsl_m: float) -> int:
         """Commander accepts; navigator's takeoff never descends ("Already higher than takeoff
@@ -701,9 +716,11 @@ class Vehicle:
                 self.log.warning("vehicle%d: param types mismatch param: %s", self.config.instance, name)
                 return
             reason = self.params.set(name, decode_wire_value(msg.param_value, spec.type))
-            if reason:  # refused: keep the old value and echo it
+            if reason:  # stored and echoed as PX4 does, but not used: the old value flies on
                 self.param_refusals += 1
-                self.log.warning("vehicle%d: PARAM_SET refused: %s", self.config.instance, reason)
+                self.log.warning("vehicle%d: PARAM_SET stored but not used: %s", self.config.instance, reason)
+                self.statustext(M.MAV_SEVERITY_WARNING, f"{name} not used (kept {self.params[name]:g})",
+                                rate_limit_key=f"param:{name}")
             else:
                 self.limits = Limits.from_params(self.params)
         link.send(telemetry.param_value(self.params, name), also_to=addr)

@@ -59,7 +59,7 @@ async def example_offboard_velocity_ned(system_address: str) -> list[str]:
         pv = await telemetry.position_velocity_ned()
         log.append(f"north {pv.position.north_m:.1f} down {pv.position.down_m:.1f}")
         assert await telemetry.flight_mode() == FlightMode.OFFBOARD
-        assert pv.position.down_m < -2.5 and pv.position.north_m > 2.0
+        assert pv.position.down_m < -2.5 and pv.position.north_m > 1.5  # 2 s at 2 m/s against drag
         heading = (await telemetry.heading()).heading_deg
         log.append(f"heading {heading:.0f}")
 

@@ -28,25 +28,31 @@ async def _param_list(client: Client) -> dict[str, object]:
     return values
 
 
-async def test_bad_param_values_are_refused_and_the_old_value_echoed(client: Client, fleet1: Fleet) -> None:
+async def test_bad_param_values_are_stored_and_echoed_as_px4_does_but_not_used(client: Client,
+                                                                             fleet1: Fleet) -> None:
+    """PX4 stores and echoes any value of the right type (measured on PX4 SITL: NaN, -5, 1e6);
+    the emulator reports it the same way but flies on with the last usable value."""
     v = fleet1.vehicles[0]
     for bad in (NAN, INF, -INF, 1e38, -1.0, 81.0):
         client.mav.param_set_send(1, 1, b"MIS_TAKEOFF_ALT", bad, m.MAV_PARAM_TYPE_REAL32)
         echo = await client.arecv("PARAM_VALUE", cond=lambda p: p.param_id == "MIS_TAKEOFF_ALT")
-        assert echo is not None and echo.param_value == pytest.approx(2.5), bad
+        assert echo is not None, bad
+        assert (math.isnan(echo.param_value) if math.isnan(bad) else echo.param_value == pytest.approx(bad)), bad
     for bad in (99, -1, 8):  # COM_OBL_RC_ACT is an enum 0..7
         client.mav.param_set_send(1, 1, b"COM_OBL_RC_ACT", _int_wire(bad), m.MAV_PARAM_TYPE_INT32)
         echo = await client.arecv("PARAM_VALUE", cond=lambda p: p.param_id == "COM_OBL_RC_ACT")
-        assert echo is not None and struct.unpack("<i", struct.pack("<f", echo.param_value))[0] == 0
+        assert echo is not None and struct.unpack("<i", struct.pack("<f", echo.param_value))[0] == bad
     # The wrong wire type is PX4's "param types mismatch": nothing set, nothing sent.
     client.mav.param_set_send(1, 1, b"COM_OBL_RC_ACT", 1e38, m.MAV_PARAM_TYPE_REAL32)
     assert await client.arecv("PARAM_VALUE", 0.5, cond=lambda p: p.param_id == "COM_OBL_RC_ACT") is None
-    assert v.params["MIS_TAKEOFF_ALT"] == 2.5 and v.params["COM_OBL_RC_ACT"] == 0
+    assert v.params["MIS_TAKEOFF_ALT"] == 2.5 and v.params["COM_OBL_RC_ACT"] == 0  # what it flies with
     assert v.param_refusals == 10
-    # The table is intact: every parameter still comes back, each once.
+    assert any("MIS_TAKEOFF_ALT not used (kept 2.5)" in t for t in client.texts)
+    # The table is intact: every parameter still comes back, each once, the last write reported.
     values = await _param_list(client)
     assert len(values) == len(v.params) == values["MIS_TAKEOFF_ALT"].param_count
-    # A good value still goes through.
+    assert values["MIS_TAKEOFF_ALT"].param_value == pytest.approx(81.0)
+    # A good value still goes through, and is used.
     client.mav.param_set_send(1, 1, b"MIS_TAKEOFF_ALT", 4.0, m.MAV_PARAM_TYPE_REAL32)
     echo = await client.arecv("PARAM_VALUE", cond=lambda p: p.param_id == "MIS_TAKEOFF_ALT")
     assert echo.param_value == pytest.approx(4.0) and v.params["MIS_TAKEOFF_ALT"] == 4.0

@@ -74,7 +74,7 @@ async def test_invalid_setpoints_are_ignored_like_px4(client: Client, fleet1: Fl
     ack = await client.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     assert ack.result == m.MAV_RESULT_ACCEPTED
     ack = await client.command(m.MAV_CMD_DO_SET_MODE, 1, 6)
-    assert ack.result == m.MAV_RESULT_TEMPORARILY_REJECTED
+    assert ack.result == m.MAV_RESULT_ACCEPTED and v.mode.name != "OFFBOARD"  # as PX4: acked, not entered
     assert any("invalid" in t for t in client.texts) and any("force" in t for t in client.texts)
     # Position x without y is PX4-invalid but still proof of life (see the next test).
     client.mav.set_position_target_local_ned_send(0, 1, 1, m.MAV_FRAME_LOCAL_NED, 0b110111111110, 5.0,
@@ -102,16 +102,18 @@ async def test_invalid_setpoint_is_proof_of_life_and_flown_as_px4s_failsafe_brak
         assert (await client.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1)).result == m.MAV_RESULT_ACCEPTED
         assert (await client.command(m.MAV_CMD_DO_SET_MODE, 1, 6)).result == m.MAV_RESULT_ACCEPTED
         await asyncio.sleep(2.5)
-        assert v.body.vel_ned_mps[0] > 1.2 and v.body.pos_ned_m[2] < -1.0  # flying north and up
+        assert v.body.vel_ned_mps[0] > 0.9 and v.body.pos_ned_m[2] < -1.0  # flying north and up
         north_at_switch, down_at_switch = v.body.pos_ned_m[0], v.body.pos_ned_m[2]
         current[0] = x_only
-        await asyncio.sleep(2.0)
+        await asyncio.sleep(3.0)  # PX4's tilt response (0.3 s) and SIH drag: ~2.5 s to a stop
         assert v.mode.name == "OFFBOARD" and not v.failsafe
         sp = v.active_setpoint
         assert sp is not None and sp.pos_ned_m[0] == 50.0 and math.isnan(sp.pos_ned_m[1])
         assert v.controller.vel_sp_mps == (0.0, 0.0, 0.0)  # the brake, not a flight to x = 50
-        assert math.hypot(*v.body.vel_ned_mps) < 0.1
-        assert 0.2 < v.body.pos_ned_m[0] - north_at_switch < 1.5  # stopped within braking distance
+        # Nearly stopped: the velocity integrator that held 1.5 m/s against SIH's drag unwinds
+        # slowly (MPC_XY_VEL_I_ACC 0.4), as on PX4.
+        assert math.hypot(*v.body.vel_ned_mps) < 0.2
+        assert 0.2 < v.body.pos_ned_m[0] - north_at_switch < 2.0  # stopped within braking distance
         assert abs(v.body.pos_ned_m[2] - down_at_switch) < 0.6
     finally:
         streamer.cancel()

@@ -50,7 +50,8 @@ async def test_offboard_needs_fresh_setpoints_when_armed(client: Client, fleet1:
     ack = await client.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     assert ack.result == m.MAV_RESULT_ACCEPTED
     ack = await client.command(m.MAV_CMD_DO_SET_MODE, m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6)
-    assert ack.result == m.MAV_RESULT_TEMPORARILY_REJECTED
+    # PX4 SITL acks it ACCEPTED and stays in its mode (measured): nothing changes.
+    assert ack.result == m.MAV_RESULT_ACCEPTED and fleet1.vehicles[0].mode.name == "AUTO_LOITER"
     client.mav.set_position_target_local_ned_send(0, 1, 1, m.MAV_FRAME_LOCAL_NED, 3576, 0, 0, -1, 0, 0, 0,
                                                    0, 0, 0, 0, 0)
     ack = await client.command(m.MAV_CMD_DO_SET_MODE, m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6, use_int=True)
@@ -64,10 +65,12 @@ async def test_arm_rules(client: Client, fleet1: Fleet) -> None:
     v = fleet1.vehicles[0]
     assert (await client.command(m.MAV_CMD_NAV_LAND)).result == m.MAV_RESULT_ACCEPTED
     assert (await client.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1)).result == m.MAV_RESULT_TEMPORARILY_REJECTED
-    assert (await client.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196)).result == m.MAV_RESULT_ACCEPTED
-    assert v.armed
-    assert (await client.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 0)).result == m.MAV_RESULT_ACCEPTED
+    # Forcing (21196) does not arm into Land either: PX4 SITL refused it (measured).
+    assert (await client.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196)).result == m.MAV_RESULT_TEMPORARILY_REJECTED
+    assert not v.armed
     assert (await client.command(m.MAV_CMD_DO_SET_MODE, 1, 4, 3)).result == m.MAV_RESULT_ACCEPTED
+    assert (await client.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1)).result == m.MAV_RESULT_ACCEPTED
+    assert (await client.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 0)).result == m.MAV_RESULT_ACCEPTED
     assert (await client.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1)).result == m.MAV_RESULT_ACCEPTED
     assert (await client.command(m.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
             ).result == m.MAV_RESULT_ACCEPTED

@@ -19,13 +19,14 @@ from dataclasses import dataclass, field
 import zenoh
 
 from .keys import Keys
+from .scenario import altitude_problems
 from .schema import (SCHEMA_VERSION, Action, BadPayload, CommandAck, MissionCommand, Status,
                      decode, encode)
 
 __all__ = ["ACTIONS", "ANSWER_TIMEOUT_S", "MAX_AHEAD_S", "MAX_LATE_S", "Answer", "CommandBook",
            "Commander", "addressed", "new_seq", "verdict"]
 
-ACTIONS: tuple[Action, ...] = ("go", "hold", "resume", "land", "abort")
+ACTIONS: tuple[Action, ...] = ("go", "hold", "resume", "land", "abort", "goto")
 #: The CLI's wait for every addressed vehicle's answer, seconds.
 ANSWER_TIMEOUT_S = 1.0
 #: A command to act further ahead than this is refused (a mistaken or hostile clock).
@@ -91,6 +92,11 @@ def verdict(action: Action, phase: Status, go_set: bool) -> tuple[bool, str]:
             return False, f"still setting up ({phase}): not in offboard yet; stop the companion " \
                           "to abort the setup"
         return True, "landing (PX4 Land)"
+    if action == "goto":
+        if phase in _FLYING or phase in _BEFORE_GO:
+            return True, "flying to the new target" if phase in _FLYING else \
+                "the new target is flown after the go"
+        return False, f"cannot move the target while {phase}"
     # abort
     if phase in ("starting", "takeoff"):
         return False, f"still setting up ({phase}): stop the companion to abort the setup"
@@ -107,6 +113,11 @@ class CommandBook:
     vehicle: int
     formation: str
     fleet_formations: Mapping[int, str]
+    #: The vehicle's fleet-file target (a ``goto`` offsets it) and the altitude limits a new
+    #: target must keep (``min_altitude_m``/``max_altitude_m``; None: none).
+    target: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    floor_m: float | None = None
+    ceiling_m: float | None = None
     #: The highest sequence number seen (accepted or refused): a repeat or an older one is
     #: refused, so a replay can never act, and neither can a command overtaken by a newer one.
     last_seq: int = -1
@@ -139,9 +150,23 @@ class CommandBook:
             return False, (f"command {self.pending.seq} ({self.pending.action}) is still pending "
                            f"until t = {self.pending.t_effective_s:.3f}")
         ok, why = verdict(command.action, phase, go_set)
+        if ok and command.action == "goto":
+            new = self.goto_target(command)
+            problems = [why for _, why in altitude_problems({"target": new}, self.floor_m,
+                                                             self.ceiling_m)]
+            if new[2] >= 0.0:
+                problems.insert(0, f"target {list(new)} is not above the fleet origin's "
+                                   f"altitude (d = {new[2]:g} >= 0): on or under the ground")
+            if problems:
+                return False, "; ".join(problems)
         if ok and command.action != "go":  # a go only sets the mission's t0
             self.pending = command
         return ok, why
+
+    def goto_target(self, command: MissionCommand) -> tuple[float, float, float]:
+        """This vehicle's target after ``command`` (a ``goto``)."""
+        t, d = self.target, command.offset_ned_m
+        return t[0] + d[0], t[1] + d[1], t[2] + d[2]
 
     def due(self, slot_s: float) -> MissionCommand | None:
         """The pending command if its effective time has come at the tick of ``slot_s``."""
@@ -200,12 +225,13 @@ class Commander:
             self._cond.notify_all()
 
     def send(self, action: Action, formations: Iterable[str] = (), lead_s: float = 0.5,
-             t_effective_s: float | None = None, seq: int | None = None) -> MissionCommand:
+             t_effective_s: float | None = None, seq: int | None = None,
+             offset_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> MissionCommand:
         """Publish a command acting ``lead_s`` from now (or at ``t_effective_s``)."""
         now = time.time()
         command = MissionCommand(SCHEMA_VERSION, new_seq(now) if seq is None else seq, action,
                                  now + lead_s if t_effective_s is None else t_effective_s,
-                                 tuple(formations), now)
+                                 tuple(formations), now, offset_ned_m)
         self.session.put(self.keys.command, encode(command))
         return command
 
@@ -228,10 +254,11 @@ class Commander:
                 self._cond.wait(left)
 
     def command(self, action: Action, formations: Iterable[str] = (), lead_s: float = 0.5,
-                timeout_s: float = ANSWER_TIMEOUT_S, t_effective_s: float | None = None
+                timeout_s: float = ANSWER_TIMEOUT_S, t_effective_s: float | None = None,
+                offset_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
                 ) -> tuple[MissionCommand, list[Answer]]:
         """Send a command and wait for its answers (what ``companion mission`` does)."""
-        command = self.send(action, formations, lead_s, t_effective_s)
+        command = self.send(action, formations, lead_s, t_effective_s, offset_ned_m=offset_ned_m)
         return command, self.answers(command, timeout_s)
 
     def close(self) -> None:

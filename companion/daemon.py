@@ -125,7 +125,9 @@ class Daemon:
         self.infeasible = RateLimited(log, "infeasible")
         self.not_member = RateLimited(log, "formation_mismatch")
         #: Operator commands (``companion mission``): sequence numbers seen, the pending one.
-        self.commands = CommandBook(config.vehicle_id, config.formation, config.fleet_formations)
+        self.commands = CommandBook(config.vehicle_id, config.formation, config.fleet_formations,
+                                    config.target, config.limits.min_altitude_m,
+                                    config.limits.max_altitude_m)
         #: Where a ``hold`` keeps the vehicle (fleet frame); None unless holding.
         self._hold_at: tuple[float, float, float] | None = None
         #: An ``abort`` stopped offboard: never restarted by this daemon (PX4 holds).
@@ -219,6 +221,13 @@ class Daemon:
         elif action == "resume" and phase == "holding":
             self._hold_at = None
             self._set_phase("flying", f"command {command.seq}: resume the targets")
+        elif action == "goto" and phase not in ("landing", "aborted", "stopped"):
+            # The config's target is what every phase flies to and arrives at.
+            self.cfg = msgspec.structs.replace(self.cfg, target=self.commands.goto_target(command))
+            event(log, "target_moved", target=list(self.cfg.target), seq=command.seq)
+            if phase == "holding":
+                self._hold_at = None
+                self._set_phase("flying", f"command {command.seq}: goto")
         elif action == "land" and phase not in ("landing", "stopped"):
             self._hold_at = None
             self._set_phase("landing", f"command {command.seq}: land")

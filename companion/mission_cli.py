@@ -1,6 +1,8 @@
 """``companion mission ACTION --config FLEET.toml [--formation NAME]``: command a live flight.
 
-ACTION is ``go``, ``hold``, ``resume``, ``land`` or ``abort`` (README "Commanding a flight").
+ACTION is ``go``, ``hold``, ``resume``, ``land``, ``abort`` or ``goto N E D`` (README
+"Commanding a flight"); ``goto`` moves the formation's reference point (the centroid of its
+members' fleet-file targets) to N E D, every member's target by the same offset.
 It joins the bus as the fleet file's ``[operator]`` (the ``mission`` role: only it may put
 ``fleet/<f>/command``), waits until it hears the addressed vehicles (so the command reaches
 them: peers link directly), sends one :class:`~companion.schema.MissionCommand` and prints every
@@ -11,6 +13,7 @@ answer within ``--timeout-s`` (default 1 s); 2: bad arguments or config (nothing
 from __future__ import annotations
 
 import argparse
+import math
 import threading
 import time
 from dataclasses import dataclass
@@ -36,6 +39,8 @@ class FleetTarget:
 
     fleet: str
     fleet_formations: dict[int, str]
+    #: Each vehicle's fleet-file target.
+    targets: dict[int, tuple[float, float, float]]
     admit: list[str]
     zenoh: ZenohSettings
 
@@ -56,8 +61,29 @@ def fleet_target(path: str | Path, credentials: Path | None = None,
                                            tls_private_key=str(c.private_key_pem))
     if connect:
         settings = msgspec.structs.replace(settings, connect=list(connect))
-    return FleetTarget(config.fleet.name, dict(config.fleet_formations), list(config.fleet.admit),
-                       settings)
+    return FleetTarget(config.fleet.name, dict(config.fleet_formations),
+                       {v.id: tuple(v.target) for v in entries},  # type: ignore[misc]
+                       list(config.fleet.admit), settings)
+
+
+def goto_offset(target: FleetTarget, formations: list[str], point_ned_m: list[float]
+                ) -> tuple[float, float, float]:
+    """The offset that puts the centroid of the formation's fleet-file targets at ``point``.
+    Needs one formation: by ``formations`` or, if the fleet has one, that one (ConfigError)."""
+    names = sorted(set(target.fleet_formations.values()))
+    if len(point_ned_m) != 3 or not all(map(math.isfinite, point_ned_m)):
+        raise ConfigError(f"goto needs a point N E D (three finite numbers, metres in the fleet "
+                          f"frame), got {point_ned_m}")
+    if len(formations) > 1 or (not formations and len(names) > 1):
+        raise ConfigError(f"goto moves one formation: give --formation NAME (the fleet's: "
+                          f"{', '.join(map(repr, names))})")
+    formation = formations[0] if formations else names[0]
+    members = addressed([formation], target.fleet_formations)
+    if not members:
+        raise ConfigError(f"--formation {formation!r}: not a formation of fleet {target.fleet!r}")
+    centroid = [sum(target.targets[m][k] for m in members) / len(members) for k in range(3)]
+    return (point_ned_m[0] - centroid[0], point_ned_m[1] - centroid[1],
+            point_ned_m[2] - centroid[2])
 
 
 def open_commander(target: FleetTarget) -> Commander:
@@ -95,7 +121,8 @@ def wait_to_hear(commander: Commander, vehicles: list[int], timeout_s: float) ->
 
 def send_command(commander: Commander, action: Action, formations: list[str],
                  lead_s: float = 0.5, timeout_s: float = ANSWER_TIMEOUT_S,
-                 hear_timeout_s: float = HEAR_TIMEOUT_S, t_effective_s: float | None = None
+                 hear_timeout_s: float = HEAR_TIMEOUT_S, t_effective_s: float | None = None,
+                 offset_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
                  ) -> tuple[MissionCommand, list[Answer]]:
     """The CLI's path: refuse an unknown formation (ConfigError, nothing sent), wait to hear
     the addressed vehicles, send, and collect every addressed vehicle's answer."""
@@ -106,7 +133,7 @@ def send_command(commander: Commander, action: Action, formations: list[str],
                           f"{commander.keys.fleet!r} (its formations: "
                           f"{', '.join(repr(n) for n in names)}; '' is the unnamed one)")
     wait_to_hear(commander, addressed(formations, commander.fleet_formations), hear_timeout_s)
-    return commander.command(action, formations, lead_s, timeout_s, t_effective_s)
+    return commander.command(action, formations, lead_s, timeout_s, t_effective_s, offset_ned_m)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -115,7 +142,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("action", choices=ACTIONS,
                         help="go: start the mission; hold: hold position in offboard, still "
                              "avoiding; resume: fly the targets again; land: PX4 Land; "
-                             "abort: PX4 Hold at once (offboard stopped, no avoidance)")
+                             "abort: PX4 Hold at once (offboard stopped, no avoidance); goto N E D: "
+                             "move the formation's reference point there")
+    parser.add_argument("point", nargs="*", type=float, metavar="N E D",
+                        help="goto only: the reference point, metres (fleet frame, NED)")
     parser.add_argument("--config", required=True, metavar="FLEET_FILE",
                         help="fleet file: fleet, formations, [zenoh] and [operator] (the "
                              "mission role's credentials), e.g. OUT/fleet.toml of fleet-sim run")
@@ -137,6 +167,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main_from_args(args: argparse.Namespace) -> int:
     target = fleet_target(args.config, args.credentials, args.connect)
+    offset = (0.0, 0.0, 0.0)
+    if args.action == "goto":
+        offset = goto_offset(target, args.formation, args.point)
+    elif args.point:
+        raise ConfigError(f"{args.action} takes no point (only goto N E D does)")
     unknown = unknown_formations(args.formation, target.fleet_formations)
     if unknown:  # before joining the bus: nothing is sent
         names = sorted(set(target.fleet_formations.values()))
@@ -150,7 +185,7 @@ def main_from_args(args: argparse.Namespace) -> int:
                           f"{exc}") from exc
     try:
         command, answers = send_command(commander, args.action, args.formation, args.lead_s,
-                                        args.timeout_s)
+                                        args.timeout_s, offset_ned_m=offset)
     finally:
         commander.close()
         commander.session.close()

@@ -113,7 +113,7 @@ class MissionGo(_Payload, tag="mission"):
 
 
 #: What a :class:`MissionCommand` asks for (README "Commanding a flight").
-Action = Literal["go", "hold", "resume", "land", "abort"]
+Action = Literal["go", "hold", "resume", "land", "abort", "goto"]
 
 
 class MissionCommand(_Payload, tag="command"):
@@ -135,6 +135,9 @@ class MissionCommand(_Payload, tag="command"):
     formations: tuple[str, ...] = ()
     #: When the sender issued it (wall clock, s).
     sent_s: float = 0.0
+    #: ``goto``: each addressed member's new target is its fleet-file target plus this (the
+    #: same for every member, so the formation keeps its shape), m.
+    offset_ned_m: Vec3 = (0.0, 0.0, 0.0)
 
 
 class CommandAck(_Payload, tag="ack"):

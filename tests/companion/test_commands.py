@@ -126,3 +126,30 @@ def test_the_cli_refuses_an_unknown_formation_before_joining_the_bus(
     assert cli.main(["mission", "hold", "--config", str(fleet), "--formation", "nope"]) == 2
     err = capsys.readouterr().err
     assert "'nope': not a formation" in err and "'a'" in err
+
+
+def test_goto_moves_every_target_by_the_same_offset_and_refuses_underground() -> None:
+    b = CommandBook(0, "a", FORMATIONS, (10.0, 0.0, -10.0), floor_m=2.0)
+    move = MissionCommand(SCHEMA_VERSION, 1, "goto", NOW + 0.5, ("a",), NOW, (5.0, -3.0, 1.0))
+    assert b.receive(move, "holding", True, NOW) == (True, "flying to the new target")
+    assert b.goto_target(b.due(NOW + 1.0)) == (15.0, -3.0, -9.0)
+    deep = MissionCommand(SCHEMA_VERSION, 2, "goto", NOW + 0.5, ("a",), NOW, (0.0, 0.0, 10.5))
+    ok, why = b.receive(deep, "flying", True, NOW)
+    assert not ok and "on or under the ground" in why and "below the floor" in why
+    low = MissionCommand(SCHEMA_VERSION, 3, "goto", NOW + 0.5, ("a",), NOW, (0.0, 0.0, 9.0))
+    ok, why = b.receive(low, "flying", True, NOW)  # 1 m up: above ground, below the 2 m floor
+    assert not ok and "below the floor" in why and "ground" not in why
+    assert not verdict("goto", "landing", True)[0] and not verdict("goto", "aborted", True)[0]
+
+
+def test_goto_puts_the_centroid_of_the_formations_targets_at_the_point() -> None:
+    from companion.config import ConfigError, ZenohSettings
+    from companion.mission_cli import FleetTarget, goto_offset
+
+    target = FleetTarget("f", FORMATIONS, {0: (0.0, 0.0, -10.0), 1: (10.0, 0.0, -10.0),
+                                           2: (99.0, 99.0, -5.0)}, [], ZenohSettings())
+    assert goto_offset(target, ["a"], [105.0, 20.0, -12.0]) == (100.0, 20.0, -2.0)
+    with pytest.raises(ConfigError, match="give --formation"):  # two formations: which one?
+        goto_offset(target, [], [0.0, 0.0, -10.0])
+    with pytest.raises(ConfigError, match="three finite numbers"):
+        goto_offset(target, ["a"], [0.0, float("nan"), -10.0])

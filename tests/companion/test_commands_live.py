@@ -2,12 +2,13 @@
 processes), sent as ``companion mission --config OUT/fleet.toml`` sends them: go while flying
 (refused by every vehicle, with the reason), hold, a replayed hold (refused: duplicate), a land
 put with a vehicle's credential (dropped by the access control: no vehicle answers, nothing
-changes), resume, land. Every vehicle's answer is checked, and the flight has no collision.
+changes), resume, goto (every target moved by the same offset), land. Every vehicle's answer is checked, and the flight has no collision.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import threading
 import time
 from pathlib import Path
@@ -17,7 +18,7 @@ import pytest
 
 from companion import cli
 from companion.commands import Answer, Commander, new_seq
-from companion.mission_cli import fleet_target, open_commander, send_command
+from companion.mission_cli import fleet_target, goto_offset, open_commander, send_command
 from companion.scenario import load_scenario
 from companion.schema import SCHEMA_VERSION, MissionCommand, encode
 from sim.runner import LiveRun, RunOptions
@@ -35,6 +36,8 @@ class Operator:
         self.answers: dict[str, list[Answer]] = {}
         self.statuses: dict[str, dict[int, str]] = {}
         self.cli_codes: dict[str, int] = {}
+        self.targets: dict[int, tuple[float, float, float]] = {}
+        self.offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.error: BaseException | None = None
 
     def start(self, run: LiveRun) -> None:
@@ -60,7 +63,7 @@ class Operator:
         try:
             self.answers["go"] = send_command(commander, "go", [])[1]
             hold, self.answers["hold"] = send_command(commander, "hold", [])
-            time.sleep(1.5)
+            time.sleep(2.5)
             self.statuses["hold"] = self._status(run)
             # The same bytes again: a replay.
             listener = Commander(commander.session, commander.keys, commander.fleet_formations)
@@ -80,6 +83,14 @@ class Operator:
             self.answers["resume"] = send_command(commander, "resume", [])[1]
             time.sleep(1.0)
             self.statuses["resume"] = self._status(run)
+            target = fleet_target(run.fleet_file)
+            centroid = [sum(t[k] for t in target.targets.values()) / 3 for k in range(3)]
+            self.offset = goto_offset(target, [], [centroid[0], centroid[1] + 10.0, -12.0])
+            self.answers["goto"] = send_command(commander, "goto", [],
+                                                offset_ned_m=self.offset)[1]
+            time.sleep(1.0)
+            with run._lock:
+                self.targets = {s.id: s.target_ned_m for s in run.states}
             self.answers["land"] = send_command(commander, "land", [])[1]
             time.sleep(1.5)
             self.statuses["land"] = self._status(run)
@@ -120,6 +131,29 @@ def test_hold_resume_land_on_a_live_flight_every_vehicle_answers(tmp_path: Path)
     assert operator.statuses["forged"] == {i: "holding" for i in ids}  # and changed nothing
     assert all(a["resume"][i] is not None and a["resume"][i][0] for i in ids), a["resume"]
     assert set(operator.statuses["resume"].values()) <= {"flying", "arrived"}
+    assert all(a["goto"][i] is not None and a["goto"][i][0] for i in ids), a["goto"]
+    file_targets = {v.id: v.target for v in scenario.vehicles}
+    assert operator.offset == pytest.approx((0.0, 10.0, -2.0))
+    for i in ids:  # the shape is kept: every target moved by the same offset
+        moved = [file_targets[i][k] + operator.offset[k] for k in range(3)]
+        assert operator.targets[i] == pytest.approx(moved), (i, operator.targets[i])
+    # Holding: it braked and stayed at the hold point (the position at the switch).
+    ends = {}
+    for i in ids:
+        held = [s for s in run.states if s.id == i and s.status == "holding"]
+        speed_at_switch = math.hypot(*held[0].velocity_ned_mps)
+        ends[i] = (round(speed_at_switch, 2),
+                   round(max(math.dist(s.position_ned_m, s.target_ned_m) for s in held), 2),
+                   round(math.dist(held[-1].position_ned_m, held[-1].target_ned_m), 2),
+                   round(math.hypot(*held[-1].velocity_ned_mps), 2))
+    print(f"hold (speed at the switch, farthest, last distance, last speed): {ends}")
+    # Measured in two runs (load average 20-25 on 2 cores): 2.0-2.5 m/s at the switch, farthest
+    # 1.6-2.6 m, last 0.42-0.78 m (<= 0.3 of the farthest) at 0.07-0.38 m/s (<= 0.19 of the
+    # speed at the switch). A vehicle that flew on would be > 6 m off, still at speed.
+    for i, (v, farthest, last, last_speed) in ends.items():
+        braking_m = v * v / (2 * scenario.limits.accel_max[0]) + v * 0.5  # + PX4's lag
+        assert farthest <= 2.0 * braking_m, (i, ends[i])
+        assert last <= 0.5 * farthest and last_speed <= 0.5 * v, (i, ends[i])
     assert all(a["land"][i] is not None and a["land"][i][0] for i in ids), a["land"]
     assert operator.statuses["land"] == {i: "landing" for i in ids}
     assert live["collisions"] == 0, json.dumps(live, indent=1)

@@ -147,9 +147,10 @@ def test_hold_resume_land_on_a_live_flight_every_vehicle_answers(tmp_path: Path)
                    round(math.dist(held[-1].position_ned_m, held[-1].target_ned_m), 2),
                    round(math.hypot(*held[-1].velocity_ned_mps), 2))
     print(f"hold (speed at the switch, farthest, last distance, last speed): {ends}")
-    # Measured in two runs (load average 20-25 on 2 cores): 2.0-2.5 m/s at the switch, farthest
-    # 1.6-2.6 m, last 0.42-0.78 m (<= 0.3 of the farthest) at 0.07-0.38 m/s (<= 0.19 of the
-    # speed at the switch). A vehicle that flew on would be > 6 m off, still at speed.
+    # Measured in three runs (load average 20-25 on 2 cores): 2.0-2.9 m/s at the switch,
+    # farthest 1.6-3.5 m (<= 0.62 of the bound below), last 0.42-1.11 m (<= 0.32 of the
+    # farthest) at 0.07-0.55 m/s (<= 0.19 of the speed at the switch). A vehicle that flew on
+    # would be > 6 m off, still at speed.
     for i, (v, farthest, last, last_speed) in ends.items():
         braking_m = v * v / (2 * scenario.limits.accel_max[0]) + v * 0.5  # + PX4's lag
         assert farthest <= 2.0 * braking_m, (i, ends[i])

@@ -63,7 +63,7 @@ async def one_run(backend: str, sitl_dir: str) -> dict[str, Any]:
 def median_of(runs: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
     out: dict[str, dict[str, float]] = {}
     for flight in ("velocity_step", "acceleration_step", "trajectory_track"):
-        keys = runs[0][flight].keys()
+        keys = [k for k in runs[0][flight] if all(k in r[flight] for r in runs)]
         out[flight] = {k: round(statistics.median(r[flight][k] for r in runs), 3) for k in keys}
         out[flight].update({f"{k}_spread": round(max(r[flight][k] for r in runs) - min(r[flight][k] for r in runs), 3)
                             for k in keys})
@@ -75,7 +75,17 @@ def main() -> int:
     ap.add_argument("--backend", choices=("px4-sitl", "emulator", "both"), default="both")
     ap.add_argument("--px4-sitl", default=os.environ.get("PX4_SITL_DIR", "/work/shared/px4-sitl"))
     ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--reference-from", nargs="+", metavar="OUT_TXT",
+                    help="do not fly: write the reference JSON (stdout) from the PX4 runs in these outputs")
     args = ap.parse_args()
+    if args.reference_from:
+        runs = [r for path in args.reference_from for line in Path(path).read_text().splitlines()
+                if line.startswith("{") and (r := json.loads(line)).get("backend") == "px4-sitl"
+                and "velocity_step" in r]
+        print(json.dumps({"measured_with": "benchmarks/px4_step_response.py --backend px4-sitl --repeat 3",
+                          "outputs": args.reference_from, "runs": len(runs), "params": runs[0]["params"],
+                          **median_of(runs)}, indent=1))
+        return 0
     backends = ("px4-sitl", "emulator") if args.backend == "both" else (args.backend,)
     print("#", time.strftime("%Y-%m-%d %H:%M:%S"), " ".join(sys.argv))
     for backend in backends:

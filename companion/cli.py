@@ -16,7 +16,8 @@ import asyncio
 import sys
 
 from . import package_version
-from .config import ConfigError, Mission, listen_warnings, load_config, read_fleet_file
+from .config import (ConfigError, Mission, listen_warnings, load_config, load_operator_zenoh,
+                     read_fleet_file)
 from .logs import event, setup
 from . import pki_cli
 from . import mission_cli
@@ -35,6 +36,8 @@ def _check(args: argparse.Namespace) -> int:
                 told.add(warning)
                 print(f"companion: warning: {args.config} (vehicle {vehicle}): {warning}",
                       file=sys.stderr)
+    if args.vehicle is None and read_fleet_file(args.config).operator.zenoh:
+        load_operator_zenoh(args.config)  # `companion mission`'s bus: checked as well
     if args.vehicle is None:
         print(f"{args.config}: ok ({len(ids)} vehicles" + (f", {len(told)} warnings)" if told else ")"))
     return 0

@@ -153,3 +153,15 @@ def test_goto_puts_the_centroid_of_the_formations_targets_at_the_point() -> None
         goto_offset(target, [], [0.0, 0.0, -10.0])
     with pytest.raises(ConfigError, match="three finite numbers"):
         goto_offset(target, ["a"], [0.0, float("nan"), -10.0])
+
+
+def test_companion_check_checks_the_operators_bus_too(tmp_path: Path,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    fleet = tmp_path / "fleet.toml"
+    body = ('[fleet]\nname = "f"\n[zenoh]\ninsecure = true\nconnect = ["tcp/127.0.0.1:9"]\n'
+            '[[vehicles]]\nid = 0\ntarget = [0.0, 0.0, -5.0]\n')
+    fleet.write_text(body + '[operator]\nzenoh = { mode = "bogus" }\n')
+    assert cli.main(["check", "--config", str(fleet)]) == 2
+    assert "[operator]" in capsys.readouterr().err
+    fleet.write_text(body + '[operator]\nzenoh = { mode = "client" }\n')
+    assert cli.main(["check", "--config", str(fleet)]) == 0

@@ -13,7 +13,13 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import logging
+import os
 import sys
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any, Coroutine
 
 from . import package_version
 from .config import (ConfigError, Mission, listen_warnings, load_config, load_operator_zenoh,
@@ -59,13 +65,60 @@ def _run(args: argparse.Namespace) -> int:
         config = load_config(args.config, args.vehicle)
         log = setup(f"companion.{args.vehicle}")
         event(log, "config_loaded", path=args.config, vehicle=args.vehicle)
-        return asyncio.run(run(config))
+        return _fly(run(config), log)
     from .pack import run_pack
 
     configs = [load_config(args.config, vehicle) for vehicle in args.vehicles]
     log = setup("companion.pack")
     event(log, "config_loaded", path=args.config, vehicles=args.vehicles)
-    return asyncio.run(run_pack(configs))
+    return _fly(run_pack(configs), log)
+
+
+#: How long the exit waits for MAVSDK calls still running in threads.
+EXIT_GRACE_S = 3.0
+
+
+def _fly(main: Coroutine[Any, Any, int], log: logging.Logger) -> int:
+    """Run the daemon(s) to their end, then exit even if a MAVSDK call is stuck in a thread.
+
+    MAVSDK's asyncio wrapper runs its blocking calls (offboard start, commands) in the loop's
+    default executor, and one whose vehicle vanished mid-call may never return: asyncio.run,
+    and the interpreter's exit after it, would wait for that thread for good, a companion that
+    never exits on SIGTERM. So the executor is not waited for; a thread still running
+    ``EXIT_GRACE_S`` after the daemons stopped is named and the process exits anyway."""
+    executor = ThreadPoolExecutor(thread_name_prefix="companion-mavsdk")
+    loop = asyncio.new_event_loop()
+    asyncio.set_event_loop(loop)
+    loop.set_default_executor(executor)
+    try:
+        code = loop.run_until_complete(main)
+    finally:
+        try:
+            tasks = asyncio.all_tasks(loop)
+            for task in tasks:
+                task.cancel()
+            if tasks:
+                loop.run_until_complete(asyncio.gather(*tasks, return_exceptions=True))
+            loop.run_until_complete(loop.shutdown_asyncgens())
+        finally:
+            executor.shutdown(wait=False, cancel_futures=True)
+            asyncio.set_event_loop(None)
+            loop.close()
+    deadline = time.monotonic() + EXIT_GRACE_S
+    for thread in threading.enumerate():
+        if thread is not threading.main_thread() and not thread.daemon:
+            thread.join(max(0.0, deadline - time.monotonic()))
+    stuck = [t.name for t in threading.enumerate()
+             if t is not threading.main_thread() and not t.daemon and t.is_alive()]
+    if stuck:
+        event(log, "exit_forced", logging.WARNING, threads=stuck, code=code,
+              why=f"MAVSDK calls still blocked {EXIT_GRACE_S:g} s after the daemons stopped "
+              "(a vehicle gone mid-command); exiting without them")
+        logging.shutdown()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    return code
 
 
 _RUN_EPILOG = f"""\

@@ -100,6 +100,18 @@ def _f32(x: float) -> float:
         return math.copysign(math.inf, x)
 
 
+def _c_int(x: float) -> int:
+    """A C cast of a float to an integer; NaN and infinities (undefined in C) give 0, so bad
+    input from the network can never raise here."""
+    return int(x) if math.isfinite(x) else 0
+
+
+def _int32(x: float) -> int:
+    """round() into MISSION_ITEM_INT's int32 x/y: NaN gives 0, out of range is clamped, so a
+    value a float client sent can always be packed again."""
+    return min(max(round(x), -2**31), 2**31 - 1) if math.isfinite(x) else 0
+
+
 def _yaw_deg(param_deg: float) -> float:
     """math::degrees(wrap_2pi(math::radians(p))): yaw as PX4 gives it back (0-360, NaN kept)."""
     if not math.isfinite(param_deg):
@@ -451,7 +463,7 @@ class MissionManager:
         if frame in _GLOBAL_FRAMES or (self._int_mode and frame in _GLOBAL_INT_FRAMES):
             if cmd not in _GLOBAL_COMMANDS:
                 return None, M.MAV_MISSION_UNSUPPORTED
-            if cmd in _ROI_ANY_FRAME and int(p1) not in (M.MAV_ROI_LOCATION, M.MAV_ROI_NONE):
+            if cmd in _ROI_ANY_FRAME and _c_int(p1) not in (M.MAV_ROI_LOCATION, M.MAV_ROI_NONE):
                 return None, M.MAV_MISSION_INVALID_PARAM1
             scale = 1e-7 if self._int_mode else 1.0
             lat, lon = msg.x * scale, msg.y * scale
@@ -460,10 +472,10 @@ class MissionManager:
         if frame == M.MAV_FRAME_MISSION:
             if cmd not in _MISSION_FRAME_COMMANDS:
                 return None, M.MAV_MISSION_UNSUPPORTED
-            if cmd in _ROI_ANY_FRAME and int(p1) not in (M.MAV_ROI_NONE, M.MAV_ROI_WPNEXT, M.MAV_ROI_WPINDEX):
+            if cmd in _ROI_ANY_FRAME and _c_int(p1) not in (M.MAV_ROI_NONE, M.MAV_ROI_WPNEXT, M.MAV_ROI_WPINDEX):
                 return None, M.MAV_MISSION_INVALID_PARAM1
             if cmd == M.MAV_CMD_DO_JUMP:  # int16 index, uint16 repeat count
-                p1, p2 = float(int(p1)), float(int(p2) & 0xFFFF)
+                p1, p2 = float(_c_int(p1)), float(_c_int(p2) & 0xFFFF)
             return MissionItem(cmd, False, False, msg.autocontinue, (p1, p2, p3, p4),
                                _f32(msg.x), _f32(msg.y), z), M.MAV_MISSION_ACCEPTED
         return None, M.MAV_MISSION_UNSUPPORTED_FRAME
@@ -472,7 +484,7 @@ class MissionManager:
         """The params format_mavlink_mission_item gives back for a global item."""
         if self.mission_type == FENCE:  # mission_fence_point_s: a vertex count or a radius only
             if cmd in _POLYGONS:
-                return (float(int(p1 + 0.5) & 0xFFFF), 0.0, 0.0, 0.0)
+                return (float(_c_int(p1 + 0.5) & 0xFFFF), 0.0, 0.0, 0.0)
             return (p1, 0.0, 0.0, 0.0)
         if cmd == M.MAV_CMD_NAV_WAYPOINT:
             return (p1, p2, 0.0, _yaw_deg(p4))
@@ -481,13 +493,13 @@ class MissionManager:
         if cmd == M.MAV_CMD_NAV_LOITER_TIME:
             return (p1, 1.0 if p2 > 0 else 0.0, p3, 1.0 if p4 > 0 else 0.0)
         if cmd == M.MAV_CMD_NAV_LAND:
-            return (0.0, float(int(p2) & 0xFFFF) if math.isfinite(p2) else 0.0, 0.0, _yaw_deg(p4))
+            return (0.0, float(_c_int(p2) & 0xFFFF), 0.0, _yaw_deg(p4))
         if cmd in (M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_VTOL_TAKEOFF, M.MAV_CMD_NAV_VTOL_LAND):
             return (0.0, 0.0, 0.0, _yaw_deg(p4))
         if cmd == M.MAV_CMD_NAV_LOITER_TO_ALT:
             return (1.0 if p1 > 0 else 0.0, p2, 0.0, 1.0 if p4 > 0 else 0.0)
         if cmd in _POLYGONS:
-            return (float(int(p1 + 0.5) & 0xFFFF), 0.0, 0.0, 0.0)
+            return (float(_c_int(p1 + 0.5) & 0xFFFF), 0.0, 0.0, 0.0)
         if cmd in _CIRCLES:
             return (p1, 0.0, 0.0, 0.0)
         return (0.0, 0.0, 0.0, 0.0)
@@ -500,13 +512,13 @@ class MissionManager:
             relative = item.relative_alt and self.mission_type != FENCE
             if self._int_mode:
                 frame = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT if relative else M.MAV_FRAME_GLOBAL_INT
-                x, y = round(item.x * 1e7), round(item.y * 1e7)
+                x, y = _int32(item.x * 1e7), _int32(item.y * 1e7)
             else:
                 frame = M.MAV_FRAME_GLOBAL_RELATIVE_ALT if relative else M.MAV_FRAME_GLOBAL
                 x, y = _f32(item.x), _f32(item.y)
         else:
             frame = M.MAV_FRAME_MISSION
-            x, y = (round(item.x), round(item.y)) if self._int_mode else (item.x, item.y)
+            x, y = (_int32(item.x), _int32(item.y)) if self._int_mode else (item.x, item.y)
         cls = M.MAVLink_mission_item_int_message if self._int_mode else M.MAVLink_mission_item_message
         return cls(sysid, compid, seq, frame, item.command, current, autocontinue, *item.params, x, y, item.z,
                    self.mission_type)

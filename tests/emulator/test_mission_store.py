@@ -134,3 +134,58 @@ def test_idle_service_costs_about_a_function_call() -> None:
         t2 = time.perf_counter()
         ratios.append((t2 - t1) / (t1 - t0))
     assert min(ratios) < 2.5, ratios  # measured 1.0-1.5 (0.8 us a call)
+
+
+def test_random_mission_messages_never_raise_and_every_answer_packs() -> None:
+    """Bad input from the network never crashes the vehicle: NaN, infinities, huge values,
+    unknown plan types and commands, in any order, on two links sharing one store."""
+    import random
+
+    rng = random.Random(26)
+    store = MissionStore()
+    wires = [Wire(store), Wire(store, (1, 191))]
+    mav = M.MAVLink(None, srcSystem=1, srcComponent=1)
+    odd = [math.nan, math.inf, -math.inf, 3e38, -1.0, 0.0, 2.0, 4.0, 65535.5]
+    frames = [0, 1, 2, 3, 5, 6, 10, 255]
+    commands = [16, 19, 20, 21, 22, 80, 177, 178, 201, 5001, 5003, 5100, 9999]
+    types = [0, 1, 2, 7, 255]
+
+    def f() -> float:
+        return rng.choice(odd) if rng.random() < 0.5 else rng.uniform(-1e3, 1e3)
+
+    for _ in range(20_000):
+        w = rng.choice(wires)
+        w.now_s += rng.choice([0.0] * 5 + [0.004, 0.3, 6.0])
+        # mostly what the transfer expects, so the items get as far as the parser
+        seq = w.mgr._seq if rng.random() < 0.7 else rng.choice([0, 1, 63, 64, 9999, 65535])
+        t = w.mgr.mission_type if rng.random() < 0.7 else rng.choice(types)
+        kind = rng.choice([0, 1, 1, 1, 2, 2, 3, 3, 4, 5, 6, 7, 8])
+        if kind == 0:
+            msg = M.MAVLink_mission_count_message(1, 1, rng.choice([0, 1, 2, 3, 33, 65, 10001, 65535]), t)
+        elif kind in (1, 2):
+            msg = M.MAVLink_mission_item_int_message(1, 1, seq, rng.choice(frames), rng.choice(commands),
+                                                     rng.randrange(2), rng.randrange(2), f(), f(), f(), f(),
+                                                     rng.randrange(-2**31, 2**31), rng.randrange(-2**31, 2**31),
+                                                     f(), t)
+        elif kind == 3:
+            msg = M.MAVLink_mission_item_message(1, 1, seq, rng.choice(frames), rng.choice(commands),
+                                                 rng.randrange(2), rng.randrange(2), f(), f(), f(), f(), f(), f(),
+                                                 f(), t)
+        elif kind == 4:
+            msg = M.MAVLink_mission_request_list_message(1, 1, t)
+        elif kind == 5:
+            msg = rng.choice([M.MAVLink_mission_request_int_message, M.MAVLink_mission_request_message])(
+                1, 1, seq, t)
+        elif kind == 6:
+            msg = M.MAVLink_mission_ack_message(1, 1, rng.randrange(16), t)
+        elif kind == 7:
+            msg = M.MAVLink_mission_set_current_message(1, 1, seq)
+        else:
+            msg = M.MAVLink_mission_clear_all_message(1, 1, t)
+        for reply in w.feed(msg):
+            reply.pack(mav)
+        w.mgr.service(w.now_s)
+        for m in w.out:
+            m.pack(mav)
+    for plan in store.plans.values():
+        assert len(plan) <= max(MAX_COUNT.values())

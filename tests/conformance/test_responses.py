@@ -2,9 +2,9 @@
 setpoint for 3 s, and trajectory-setpoint tracking (MAVSDK's
 set_position_velocity_acceleration_ned), flown with sim.step_response over MAVSDK.
 
-The reference is px4_reference.json: medians and spreads (max - min) of 6 runs on PX4 SITL
+The reference is px4_reference.json: medians and spreads (max - min) of 9 runs on PX4 SITL
 (v1.17, SIH quadcopter, PX4's defaults), measured with
-``benchmarks/px4_step_response.py --backend px4-sitl --repeat 3`` (twice) and written with
+``benchmarks/px4_step_response.py --backend px4-sitl --repeat 3`` (three times) and written with
 ``--reference-from benchmarks/px4_step_response.out.txt``. A backend passes a number within 10 %
 of PX4's median, or within PX4's own run-to-run spread where that is wider (PX4 cannot be held
 to a band it does not keep itself; the test prints which applied)."""

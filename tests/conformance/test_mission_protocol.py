@@ -5,28 +5,18 @@ bad sequence, capacity, refusal codes, timeout), and MAVSDK 4's ``mission_raw`` 
 (upload, download, clear, set current, geofence, a QGroundControl .plan import). The expected
 values are what PX4 SITL v1.17.0-alpha1 answered (measured; see sim/emulator/README.md).
 
-Backends: one vehicle per module and backend, its tests run in file order. The PX4 instance
-is numbered 30-39 so it never takes the low numbers the runner, the testkit and the other
-conformance modules use. Instances above 9 have no API port of their own (PX4's
-px4-rc.mavlink sends them all to 14549), so the clients use its GCS link (18570 + i): PX4's
-UDP link sends to the first peer it hears, so a datagram from a port of ours turns the link
-towards us, and each client then listens there, as MAVSDK's ``udpin`` does.
+Backends: the suite's ``vehicle`` fixture (conftest.py), one vehicle per module and backend
+on its onboard (API) link, as the companion uses it; the tests run in file order.
 """
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
 import math
 import os
-import signal
-import socket
 import struct
-import subprocess
-import tempfile
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
@@ -37,13 +27,11 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
 from sim.emulator.mission import mission_crc32  # noqa: E402
-from sim.ports import free_udp_block  # noqa: E402
+
+from .backends import Vehicle, mavsdk_configuration  # noqa: E402
 
 pytestmark = pytest.mark.timeout(120)
 
-PX4_INSTANCES = range(30, 40)
-PX4_READY_TIMEOUT_S = 60.0
-READY_LINE = b"Ready for takeoff!"
 G = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
 LAT0, LON0 = 473977420, 85455940  # PX4 SITL's home, 1e-7 deg
 NAN = math.nan
@@ -75,94 +63,11 @@ MISSION_STATE_NO_MISSION, MISSION_STATE_NOT_STARTED = 1, 2
 REQUESTS = {"MISSION_REQUEST_INT", "MISSION_REQUEST"}
 
 
-# ---- backends -------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class Target:
-    backend: str
-    sysid: int
-    port: int  # where the vehicle sends: clients listen here (one at a time)
-
-    @property
-    def pymavlink_url(self) -> str:
-        return f"udpin:127.0.0.1:{self.port}"
-
-    @property
-    def mavsdk_url(self) -> str:
-        return f"udpin://127.0.0.1:{self.port}"
-
-
-def _udp_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind(("0.0.0.0", port))
-        except OSError:
-            return False
-    return True
-
-
-def _turn_link_towards(local_port: int, px4_port: int) -> None:
-    """One HEARTBEAT from local_port: PX4's UDP link then sends to local_port."""
-    mav = M.MAVLink(None, srcSystem=245, srcComponent=190)
-    buf = M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3).pack(mav)
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", local_port))
-        s.sendto(buf, ("127.0.0.1", px4_port))
-
-
-@contextlib.contextmanager
-def _px4(sitl_dir: Path) -> Iterator[Target]:
-    instance = next((i for i in PX4_INSTANCES if _udp_free(18570 + i) and _udp_free(14580 + i)), None)
-    if instance is None:
-        pytest.fail(f"no PX4 SITL instance {PX4_INSTANCES.start}-{PX4_INSTANCES.stop - 1} has free ports")
-    work = Path(tempfile.mkdtemp(prefix=f"mission-px4-{instance}-"))
-    log_path = work / "px4.log"
-    with open(log_path, "wb") as log:
-        proc = subprocess.Popen([str(sitl_dir / "run-sih.sh"), str(instance), str(work / "w")],
-                                stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
-    try:
-        deadline = time.monotonic() + PX4_READY_TIMEOUT_S
-        while READY_LINE not in log_path.read_bytes():
-            if proc.poll() is not None or time.monotonic() > deadline:
-                pytest.fail(f"PX4 SITL instance {instance} not ready ({proc.poll()=}); see {log_path}")
-            time.sleep(0.2)
-        port = free_udp_block(1)
-        _turn_link_towards(port, 18570 + instance)
-        yield Target("px4-sitl", instance + 1, port)
-    finally:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(proc.pid, signal.SIGTERM)
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-
-
-@contextlib.contextmanager
-def _emulator() -> Iterator[Target]:
-    from sim.testkit import EmulatedFleet
-
-    with EmulatedFleet(count=1, gcs=False) as fleet:
-        yield Target("emulator", 1, int(fleet[0].pymavlink_url.rsplit(":", 1)[1]))
-
-
-@pytest.fixture(scope="module", params=[pytest.param("emulator"),
-                                        pytest.param("px4-sitl", marks=pytest.mark.px4)])
-def target(request: pytest.FixtureRequest) -> Iterator[Target]:
-    if request.param == "px4-sitl":
-        with _px4(request.getfixturevalue("px4_sitl_dir")) as t:
-            yield t
-    else:
-        with _emulator() as t:
-            yield t
-
-
 # ---- a pymavlink ground station -------------------------------------------------------------
 class Gcs:
-    def __init__(self, target: Target) -> None:
-        self.target = target.sysid
-        self.conn = mavutil.mavlink_connection(target.pymavlink_url, source_system=245, source_component=190,
+    def __init__(self, vehicle: Vehicle) -> None:
+        self.target = vehicle.sysid
+        self.conn = mavutil.mavlink_connection(vehicle.pymavlink_url, source_system=245, source_component=190,
                                                dialect="common")
         self.mav: M.MAVLink = self.conn.mav
 
@@ -217,9 +122,9 @@ class Gcs:
 
 
 @pytest.fixture
-def gcs(target: Target) -> Iterator[Gcs]:
-    g = Gcs(target)
-    assert g.recv("HEARTBEAT", 10.0) is not None, f"no HEARTBEAT from {target}"
+def gcs(vehicle: Vehicle) -> Iterator[Gcs]:
+    g = Gcs(vehicle)
+    assert g.recv("HEARTBEAT", 10.0) is not None, f"no HEARTBEAT from {vehicle}"
     g.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
     yield g
     g.conn.close()
@@ -438,14 +343,14 @@ QGC_PLAN = {
 }
 
 
-async def _mavsdk(target: Target) -> Any:
-    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+async def _mavsdk(vehicle: Vehicle) -> Any:
+    from mavsdk.asyncio import Mavsdk
 
-    sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    sdk = Mavsdk(mavsdk_configuration())
     await sdk.__aenter__()
-    await sdk.add_any_connection(target.mavsdk_url)
+    await sdk.add_any_connection(vehicle.mavsdk_url)
     drone = await sdk.first_autopilot(timeout_s=10.0)
-    assert drone is not None, f"MAVSDK found no autopilot at {target.mavsdk_url}"
+    assert drone is not None, f"MAVSDK found no autopilot at {vehicle.mavsdk_url}"
     return sdk, drone
 
 
@@ -456,10 +361,11 @@ def _sdk_item(seq: int, it: tuple, mission_type: int = 0) -> Any:
     return MissionItem(seq, frame, cmd, 1 if seq == 0 else 0, 1, p1, p2, p3, p4, x, y, z, mission_type)
 
 
-async def test_mavsdk_mission_raw_uploads_downloads_sets_current_and_clears(target: Target, tmp_path: Path) -> None:
+async def test_mavsdk_mission_raw_uploads_downloads_sets_current_and_clears(vehicle: Vehicle,
+                                                                           tmp_path: Path) -> None:
     from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync, MissionRawError
 
-    sdk, drone = await _mavsdk(target)
+    sdk, drone = await _mavsdk(vehicle)
     try:
         mission = MissionRawAsync(drone)
         t0 = time.monotonic()

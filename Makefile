@@ -27,8 +27,11 @@ offline: $(VENV)/.installed
 	$(VENV)/bin/fleet-sim offline config/scenarios/paper_keeping.toml --out $(OUT)/paper_keeping
 	$(VENV)/bin/fleet-sim offline config/scenarios/paper_splitting.toml --out $(OUT)/paper_splitting
 
+# The conformance suite (emulator and real PX4 side by side) runs on two workers, one backend
+# each; everything else runs in one process, as the live flights' timing needs the cores.
 test: $(VENV)/.installed chromium containers
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=15 --ignore=tests/conformance
+	$(PY) -m pytest -q --durations=5 -n 2 --dist loadgroup tests/conformance
 
 # make test in a clone of the committed HEAD, with this machine's image, .venv, pip, numba and
 # npm caches set aside (moved or redirected, never deleted; .ci/test-fresh says how).

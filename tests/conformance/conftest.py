@@ -14,8 +14,13 @@ import pytest
 
 from .backends import Vehicle, start_backend
 
-BACKEND_PARAMS = [pytest.param("emulator", id="emulator"),
-                  pytest.param("px4-sitl", id="px4-sitl", marks=pytest.mark.px4)]
+#: Each backend's half runs on one pytest-xdist worker of its own (``make test`` runs the suite
+#: with ``-n 2 --dist loadgroup``): both halves mostly wait on real time, so side by side they
+#: take the time of the longer one, and only the PX4 worker starts PX4 instances.
+BACKEND_PARAMS = [pytest.param("emulator", id="emulator",
+                               marks=pytest.mark.xdist_group("conformance-emulator")),
+                  pytest.param("px4-sitl", id="px4-sitl",
+                               marks=[pytest.mark.px4, pytest.mark.xdist_group("conformance-px4")])]
 
 
 @pytest.fixture(scope="module", params=BACKEND_PARAMS)

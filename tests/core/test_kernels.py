@@ -14,7 +14,7 @@ from companion.avoidance import (AvoidanceParams, FormationState, Planner, Spher
 
 def _signatures() -> dict[str, int]:
     return {name: len(getattr(kernels, name).signatures)
-            for name in kernels.__all__ if name != "warm_up"}
+            for name in kernels.__all__ if name not in ("warm_up", "compiled")}
 
 
 def test_every_kernel_is_compiled_once_whatever_the_inputs_layout() -> None:

@@ -11,8 +11,9 @@ from sim.offline import run_offline
 
 
 def assert_like_offline(live: dict[str, Any], scenario: Scenario) -> None:
-    """Bounds from 8 flights of short_keeping on the emulator calibrated to PX4 SITL
-    (benchmarks/bench_live_vs_offline.out.txt): arrival 0.45-0.95 s later, paths 3.6-7.4 %
+    """Bounds from 8 flights of short_keeping on the emulator flying PX4 SIH's fitted airframe
+    (benchmarks/bench_live_vs_offline.out.txt; on its default crisper airframe 0.35-0.5 s and
+    2-6 % in the flights measured): arrival 0.45-0.95 s later, paths 3.6-7.4 %
     longer (the vehicle trails its setpoints' reference, and its different state makes the
     avoidance take other, mostly vertical, swerves than offline), clearance 0.99-1.15 m vs
     1.10 m, separation 6.6-9.1 m vs 9.7 m. Setpoints pinned to the measured state (the broken

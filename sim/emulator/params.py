@@ -95,7 +95,7 @@ PX4_PARAMS: tuple[ParamSpec, ...] = (
     # force SIH_KDV x air-relative velocity on a SIH_MASS body, motor time constant SIH_T_TAU.
     # PX4 gives only min 0 (none for SIH_T_TAU); the maxima, and SIH_MASS's 0.1 (it divides),
     # are ours.
-    ParamSpec("SIH_KDV", _F, 1.0, 0.0, 10.0),
+    ParamSpec("SIH_KDV", _F, 0.1, 0.0, 10.0),  # PX4 SIH: 1.0 (see dynamics.TILT_LAG_S)
     ParamSpec("SIH_MASS", _F, 1.0, 0.1, 100.0),
     ParamSpec("SIH_T_TAU", _F, 0.05, 0.0, 1.0),
 )

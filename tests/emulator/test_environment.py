@@ -49,17 +49,17 @@ def test_steady_wind_pushes_a_hovering_vehicle_then_hold_wins() -> None:
     bench.hover()
     v = bench.v
     start = list(v.body.pos_ned_m)
-    v.faults.wind((0.0, 2.0, 0.0))
+    v.faults.wind((0.0, 6.0, 0.0))
     east: list[float] = []
     bench.run(25.0, every=lambda: east.append(v.body.pos_ned_m[1] - start[1]))
     peak = max(east)
-    # Drag 1/s (PX4 SIH's SIH_KDV / SIH_MASS) on 2 m/s is 2 m/s^2 of push; the P/PI loops let
-    # it in only briefly (1.0 m at 2.5 s here).
-    assert 0.3 < peak < 1.5
+    # Drag 0.1/s (SIH_KDV / SIH_MASS) on 6 m/s is 0.6 m/s^2 of push; the P/PI loops let it in
+    # only briefly.
+    assert 0.05 < peak < 1.5
     assert east.index(peak) * Bench.DT_S < 10.0  # pushed early, then recovered
     assert abs(east[-1]) < 0.1 and min(east) > -0.5
-    # Holding against the wind takes a steady lean upwind: -2 m/s^2 east.
-    assert v.controller.acc_sp_mps2[1] == pytest.approx(-2.0, abs=0.1)
+    # Holding against the wind takes a steady lean upwind: -0.6 m/s^2 east.
+    assert v.controller.acc_sp_mps2[1] == pytest.approx(-0.6, abs=0.05)
     assert abs(v.body.vel_ned_mps[1]) < 0.05
 
 

@@ -41,10 +41,10 @@ async def test_gps_loss_health_fix_descend_drift_and_recovery(flying: tuple[Flee
     assert await wait_for(lambda: _mode_is(drone, FlightMode.LAND), 3.0, period_s=0.05)
     assert 0.9 < time.monotonic() - t_lost < 2.6
     assert v.failsafe and not v.position_valid()
-    # Descend holds no position: the 5 m/s wind carries it east (drag 1/s) while it sinks.
+    # Descend holds no position: the 5 m/s wind carries it east (drag 0.1/s) while it sinks.
     await asyncio.sleep(1.0)
     pv = await drone.telemetry.position_velocity_ned()
-    assert 2.0 < pv.velocity.east_m_s < 5.0 and pv.velocity.down_m_s == pytest.approx(0.7, abs=0.15)
+    assert 0.3 < pv.velocity.east_m_s < 2.0 and pv.velocity.down_m_s == pytest.approx(0.7, abs=0.15)
     v.faults.gps_loss(False)
 
     async def recovered() -> bool:

@@ -35,13 +35,11 @@ async def test_offboard_velocity_tracks(flying: tuple[Fleet, Drone]) -> None:
     await asyncio.sleep(3.0)
     pv = await drone.telemetry.position_velocity_ned()
     assert await drone.telemetry.flight_mode() == FlightMode.OFFBOARD
-    # PX4 SITL's SIH drag (1/s) holds it below the setpoint while the integrator catches up:
-    # real PX4 was at 2.34 of 3 m/s after 3 s (78 %), so 1.56 of 2 m/s here.
-    assert 1.35 < pv.velocity.north_m_s < 1.75
+    assert pv.velocity.north_m_s == pytest.approx(2.0, abs=0.2)
     assert abs(pv.velocity.east_m_s) < 0.1 and abs(pv.velocity.down_m_s) < 0.1
     advanced = pv.position.north_m - start.position.north_m
-    assert 2.6 < advanced < 3.8
-    assert pv.position.down_m == pytest.approx(-2.5, abs=0.2)  # holds MIS_TAKEOFF_ALT
+    assert 4.0 < advanced < 5.6  # 2 m/s for 3 s minus the ~0.6 s rise, tilt-limited
+    assert pv.position.down_m == pytest.approx(start.position.down_m, abs=0.15)
 
 
 async def test_offboard_acceleration_tracks(flying: tuple[Fleet, Drone]) -> None:
@@ -55,10 +53,10 @@ async def test_offboard_acceleration_tracks(flying: tuple[Fleet, Drone]) -> None
     pv = await drone.telemetry.position_velocity_ned()
     dt = time.monotonic() - t0
     assert await drone.telemetry.flight_mode() == FlightMode.OFFBOARD
-    # 1 m/s^2 east for ~2 s through the tilt lag against SIH's 1/s drag: real PX4 gained
-    # 0.63-0.96 m/s in 2 s (median 0.90, 3 runs).
+    # 1 m/s^2 east for ~2 s through a 0.08 s lag and 0.1/s still-air drag: about 1.8-2.0 m/s
+    # (real PX4's SIH quadcopter gained 0.63-0.96 m/s: tests/conformance lists the difference).
     gained = pv.velocity.east_m_s - v0.east_m_s
-    assert 0.6 <= gained <= 1.0, (gained, dt)
+    assert 0.85 * dt <= gained <= 1.02 * dt, (gained, dt)
     assert abs(pv.velocity.north_m_s) < 0.1
     sp = fleet.vehicles[0].active_setpoint
     assert sp is not None and sp.acc_ned_mps2 == (0.0, 1.0, 0.0)

@@ -13,6 +13,7 @@ from typing import Iterator
 import pytest
 
 from .backends import Vehicle, start_backend
+from .gcs import Gcs
 
 #: Each backend's half runs on one pytest-xdist worker of its own (``make test`` runs the suite
 #: with ``-n 2 --dist loadgroup``): both halves mostly wait on real time, so side by side they
@@ -30,3 +31,12 @@ def vehicle(request: pytest.FixtureRequest) -> Iterator[Vehicle]:
     params = getattr(request.module, "VEHICLE_PARAMS", {})
     with start_backend(request.param, sitl, params) as v:
         yield v
+
+
+@pytest.fixture
+def gcs(vehicle: Vehicle) -> Iterator[Gcs]:
+    """A pymavlink ground station on the module's vehicle, heard from before the test starts."""
+    g = Gcs(vehicle.pymavlink_url, vehicle.sysid)
+    g.wait_heartbeat()
+    yield g
+    g.close()

@@ -18,14 +18,6 @@ ARM, FORCE = M.MAV_CMD_COMPONENT_ARM_DISARM, 21196
 PREARM_OK = M.MAV_SYS_STATUS_PREARM_CHECK
 
 
-@pytest.fixture
-def gcs(vehicle: Vehicle) -> Gcs:
-    g = Gcs(vehicle.pymavlink_url, vehicle.sysid)
-    g.wait_heartbeat()
-    yield g
-    g.close()
-
-
 def wait_armable(gcs: Gcs, timeout_s: float = 30.0) -> None:
     m = gcs.recv("SYS_STATUS", timeout_s, cond=lambda m: m.onboard_control_sensors_health & PREARM_OK)
     assert m is not None, f"SYS_STATUS never showed the pre-arm checks passing within {timeout_s} s"

@@ -25,14 +25,6 @@ LOSS_T_S = 1.0  # COM_OF_LOSS_T, PX4's default
 HEARTBEAT_PERIOD_S = 1.0
 
 
-@pytest.fixture
-def gcs(vehicle: Vehicle) -> Gcs:
-    g = Gcs(vehicle.pymavlink_url, vehicle.sysid)
-    g.wait_heartbeat()
-    yield g
-    g.close()
-
-
 def _int_wire(value: int) -> float:
     return struct.unpack("<f", struct.pack("<i", value))[0]
 

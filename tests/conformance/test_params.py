@@ -23,14 +23,6 @@ from .gcs import Gcs, M
 pytestmark = pytest.mark.timeout(90)
 
 
-@pytest.fixture
-def gcs(vehicle: Vehicle) -> Gcs:
-    g = Gcs(vehicle.pymavlink_url, vehicle.sysid)
-    g.wait_heartbeat()
-    yield g
-    g.close()
-
-
 def _int(pv: object) -> int:
     return struct.unpack("<i", struct.pack("<f", pv.param_value))[0]  # type: ignore[attr-defined]
 
@@ -39,7 +31,7 @@ def _wire(value: int) -> float:
     return struct.unpack("<f", struct.pack("<i", value))[0]
 
 
-def test_read_by_name_with_type_index_and_count(gcs: Gcs) -> None:
+def test_read_by_name_with_type_index_and_count(vehicle: Vehicle, gcs: Gcs) -> None:
     pv = gcs.param("MIS_TAKEOFF_ALT")
     assert pv is not None
     assert pv.param_type == M.MAV_PARAM_TYPE_REAL32 and pv.param_value == pytest.approx(2.5)
@@ -47,7 +39,10 @@ def test_read_by_name_with_type_index_and_count(gcs: Gcs) -> None:
     pv = gcs.param("COM_OBL_RC_ACT")
     assert pv is not None and pv.param_type == M.MAV_PARAM_TYPE_INT32 and _int(pv) == 0
     for name, default in (("COM_OF_LOSS_T", 1.0), ("MPC_XY_VEL_MAX", 12.0), ("MPC_ACC_HOR", 3.0),
-                          ("MPC_XY_VEL_P_ACC", 1.8), ("SIH_KDV", 1.0), ("SIH_MASS", 1.0)):
+                          ("MPC_XY_VEL_P_ACC", 1.8), ("SIH_MASS", 1.0),
+                          # The emulator's default airframe drags less than PX4's SIH quadcopter
+                          # (sim/emulator/dynamics.py, TILT_LAG_S): listed in its README.
+                          ("SIH_KDV", 0.1 if vehicle.backend == "emulator" else 1.0)):
         pv = gcs.param(name)
         assert pv is not None and pv.param_value == pytest.approx(default), name
 

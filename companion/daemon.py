@@ -128,7 +128,8 @@ class Daemon:
         self.commands = CommandBook(config.vehicle_id, config.formation, config.fleet_formations,
                                     config.target, config.limits.min_altitude_m,
                                     config.limits.max_altitude_m)
-        #: Where a ``hold`` keeps the vehicle (fleet frame); None unless holding.
+        #: Where a ``hold`` keeps the vehicle (fleet frame): the stopping point at the switch,
+        #: as PX4's Hold brakes and holds where it stops; None unless holding.
         self._hold_at: tuple[float, float, float] | None = None
         #: An ``abort`` stopped offboard: never restarted by this daemon (PX4 holds).
         self._aborted = False
@@ -209,14 +210,17 @@ class Daemon:
             SCHEMA_VERSION, self.cfg.vehicle_id, payload.seq, payload.action, ok, why, now,
             self.phase))
 
-    async def _apply_command(self, slot_s: float, pos: np.ndarray) -> None:
+    async def _apply_command(self, slot_s: float, pos: np.ndarray, vel: np.ndarray) -> None:
         """Act on the pending command whose effective time has come (at this tick)."""
         command = self.commands.due(slot_s)
         if command is None:
             return
         action, phase = command.action, self.phase
         if action == "hold" and phase in ("flying", "arrived"):
-            self._hold_at = _vec(pos)
+            # Not the position at the switch: a vehicle at speed can only reach that by
+            # braking past it and flying back, so a hold would swing through it.
+            brake = np.asarray(self.cfg.limits.accel_max, dtype=float)
+            self._hold_at = _vec(pos + vel * np.abs(vel) / (2.0 * brake))
             self._set_phase("holding", f"command {command.seq}: hold here, still avoiding")
         elif action == "resume" and phase == "holding":
             self._hold_at = None
@@ -455,7 +459,7 @@ class Daemon:
             self.telemetry_lost = False
             event(log, "telemetry_back", why="own telemetry fresh again; resuming offboard")
         t_meas, pos, vel = own
-        await self._apply_command(slot_s, pos)
+        await self._apply_command(slot_s, pos, vel)
         self._advance_phase(tick_start, pos, vel)
         if self.phase in ("landing", "aborted"):
             self._publish_state(t_meas, np.zeros(3), 0)

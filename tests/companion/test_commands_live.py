@@ -137,7 +137,7 @@ def test_hold_resume_land_on_a_live_flight_every_vehicle_answers(tmp_path: Path)
     for i in ids:  # the shape is kept: every target moved by the same offset
         moved = [file_targets[i][k] + operator.offset[k] for k in range(3)]
         assert operator.targets[i] == pytest.approx(moved), (i, operator.targets[i])
-    # Holding: it braked and stayed at the hold point (the position at the switch).
+    # Holding: it braked and stayed at the hold point (the stopping point at the switch).
     ends = {}
     for i in ids:
         held = [s for s in run.states if s.id == i and s.status == "holding"]
@@ -147,14 +147,14 @@ def test_hold_resume_land_on_a_live_flight_every_vehicle_answers(tmp_path: Path)
                    round(math.dist(held[-1].position_ned_m, held[-1].target_ned_m), 2),
                    round(math.hypot(*held[-1].velocity_ned_mps), 2))
     print(f"hold (speed at the switch, farthest, last distance, last speed): {ends}")
-    # Measured in three runs (load average 20-25 on 2 cores): 2.0-2.9 m/s at the switch,
-    # farthest 1.6-3.5 m (<= 0.62 of the bound below), last 0.42-1.11 m (<= 0.32 of the
-    # farthest) at 0.07-0.55 m/s (<= 0.19 of the speed at the switch). A vehicle that flew on
-    # would be > 6 m off, still at speed.
+    # The hold point is the stopping point at the switch, so the farthest is the distance at
+    # the switch, within the braking distance and PX4's lag; the last is near the point, near
+    # rest. The old hold point (the position at the switch) swung through it: 4.4-5.7 m/s at
+    # the switch, 1.1-4.2 m off at 2.7-4.9 m/s at the end.
     for i, (v, farthest, last, last_speed) in ends.items():
         braking_m = v * v / (2 * scenario.limits.accel_max[0]) + v * 0.5  # + PX4's lag
         assert farthest <= 2.0 * braking_m, (i, ends[i])
-        assert last <= 0.5 * farthest and last_speed <= 0.5 * v, (i, ends[i])
+        assert last <= 0.5 * farthest and last_speed <= 0.25 * v, (i, ends[i])
     assert all(a["land"][i] is not None and a["land"][i][0] for i in ids), a["land"]
     assert operator.statuses["land"] == {i: "landing" for i in ids}
     assert live["collisions"] == 0, json.dumps(live, indent=1)

@@ -45,6 +45,7 @@ from .keys import Keys, fleet_of
 from .link import FrameMap, LinkError, VehicleLink
 from .logs import RateLimited, event, num
 from .plans import Combinations, decide_shared, own_row, plan_lead_s
+from .reference import ReferenceLaw, TrackingLag
 from .schema import (SCHEMA_VERSION, CommandAck, DecisionMsg, MissionCommand, MissionGo,
                      ObstacleTrack, Payload, Status, VehicleState)
 
@@ -102,6 +103,8 @@ class Daemon:
         self._reference: tuple[np.ndarray, np.ndarray] | None = None
         self.reference_resets = RateLimited(log, "reference_reset")
         self.tracking_lag = TrackingLag(config.control.tracking_lag_s, config.period_s)
+        self.reference_law = ReferenceLaw(config.period_s, config.limits.v_max,
+                                          c.reference_reset_m, c.reference_reset_mps)
         self.fleets_heard: set[str] = {config.fleet.name}
         self.phase: Status = "starting"
         self.t0_s: float | None = None
@@ -384,53 +387,24 @@ class Daemon:
 
     def _planned_state(self, pos_now: np.ndarray, vel_now: np.ndarray, lag_s: float
                        ) -> tuple[np.ndarray, np.ndarray]:
-        """The state this tick decides for (fleet frame): the reference the setpoints fly.
-
-        PX4 tracks a trajectory setpoint with a lag (real PX4: about 0.4 s). A setpoint a small
-        step ahead of the measured state is one PX4 already lags behind, and its position loop
-        holds the vehicle back: real PX4 settled at 1.8 m/s for a v_max of 5. The reference
-        integrates the decided accelerations instead, so it leads the vehicle by its lag: it is
-        where the vehicle will be ``lag_s`` from now, which is why decisions for it look at the
-        world that much later. Deciding on the measured state instead, a lagging vehicle
-        overshoots every stop (a 6 s limit cycle of +-1.8 m around the target on real PX4).
-
-        The reference starts from the measured state extrapolated by the lag at the first
-        setpoint. One that has left the vehicle by more than the ``reference_reset_*`` bounds
-        (said, counted) is pulled back onto them, not restarted: a vehicle at its own limits
-        (PX4's SIH quadcopter tops out near 10 m/s) is then driven at them, where a restart
-        each time lost the lead and the speed with it. The position bound is counted from the
-        stretch between where the vehicle is and where it will be: a vehicle that tracks
-        better than the lag says is not pulled for it."""
-        control, ref = self.cfg.control, self._reference
-        ahead_m = vel_now * lag_s
-        if ref is None:
-            return pos_now + ahead_m, vel_now
-        nearest_m = _nearest_on_segment(ref[0], pos_now, pos_now + ahead_m)
-        off_m = float(np.linalg.norm(ref[0] - nearest_m))
-        off_mps = float(np.linalg.norm(ref[1] - vel_now))
-        if off_m <= control.reference_reset_m and off_mps <= control.reference_reset_mps:
-            return ref
-        self.reference_resets.hit(off_m=round(off_m, 2), off_mps=round(off_mps, 2))
-        keep_m = min(1.0, control.reference_reset_m / off_m) if off_m > 0.0 else 1.0
-        keep_mps = min(1.0, control.reference_reset_mps / off_mps) if off_mps > 0.0 else 1.0
-        return (nearest_m + (ref[0] - nearest_m) * keep_m,
-                vel_now + (ref[1] - vel_now) * keep_mps)
+        """The state this tick decides for (fleet frame): the reference the setpoints fly
+        (:meth:`companion.reference.ReferenceLaw.planned_state`); a pull-back is said and
+        counted."""
+        pos, vel, off = self.reference_law.planned_state(self._reference, pos_now, vel_now, lag_s)
+        if off is not None:
+            self.reference_resets.hit(off_m=round(off[0], 2), off_mps=round(off[1], 2))
+        return pos, vel
 
     def _trajectory(self, pos_plan: np.ndarray, vel_plan: np.ndarray,
                     accel: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The setpoint for ``accel`` decided on the planned state (fleet frame): position and
-        velocity of the reference half a period ahead, in the vehicle's local frame, and
-        ``accel`` as feed-forward; the reference moves on by one period, its speed within
-        ``v_max``. PX4 holds a setpoint until the next one; taken mid-period, its errors over
-        the period average out; late, it brakes towards the planned point instead of
-        accelerating on."""
-        h_s, dt_s, v_max = 0.5 * self.cfg.period_s, self.cfg.period_s, self.cfg.limits.v_max
-        a = np.asarray(accel, dtype=float)
-        self._reference = (pos_plan + vel_plan * dt_s + 0.5 * a * dt_s * dt_s,
-                           _speed_capped(vel_plan + a * dt_s, v_max))
+        """The setpoint for ``accel`` decided on the planned state, in the vehicle's local
+        frame (:meth:`companion.reference.ReferenceLaw.setpoint`); the reference moves on by
+        one period."""
+        law = self.reference_law
+        self._reference = law.advance(pos_plan, vel_plan, accel)
         assert self.frame is not None  # a tick has own fleet state only once the frame is known
-        return (pos_plan + vel_plan * h_s + 0.5 * a * h_s * h_s - self.frame.offset_ned_m,
-                _speed_capped(vel_plan + a * h_s, v_max), a)
+        pos_sp, vel_sp, a = law.setpoint(pos_plan, vel_plan, accel)
+        return pos_sp - self.frame.offset_ned_m, vel_sp, a
 
     def _stalled(self, late_s: float) -> None:
         event(log, "stalled", logging.ERROR, late_s=round(late_s, 3),
@@ -672,46 +646,6 @@ def view_key(config: CompanionConfig) -> bytes:
     members and fleet, the timing, the limits the plausibility gate and the plan rows use."""
     return msgspec.json.encode((config.fleet.name, config.formation, config.members,
                                 config.period_s, config.control, config.limits))
-
-
-class TrackingLag:
-    """How far (s) the vehicle trails the reference its setpoints fly: given, or measured as
-    the reference's lead along the vehicle's velocity, ``(ref - pos) . v / |v|^2``, averaged
-    over ``window_s`` of flight faster than ``MIN_SPEED_MPS`` (slower, the ratio is noise)."""
-
-    MIN_SPEED_MPS = 1.0
-    MAX_LAG_S = 1.0
-    TOLD_STEP_S = 0.1
-
-    def __init__(self, fixed_s: float | None, period_s: float, window_s: float = 2.0) -> None:
-        self.fixed = fixed_s is not None
-        self.lag_s = fixed_s if fixed_s is not None else 0.0
-        self._alpha = min(1.0, period_s / window_s)
-        self._told_s = self.lag_s
-
-    def observe(self, lead_m: np.ndarray, vel_mps: np.ndarray) -> bool:
-        """One tick's lead; True when the estimate moved ``TOLD_STEP_S`` from the last told."""
-        speed2 = float(vel_mps @ vel_mps)
-        if self.fixed or speed2 < self.MIN_SPEED_MPS ** 2:
-            return False
-        sample_s = min(self.MAX_LAG_S, max(0.0, float(lead_m @ vel_mps) / speed2))
-        self.lag_s += self._alpha * (sample_s - self.lag_s)
-        if abs(self.lag_s - self._told_s) < self.TOLD_STEP_S:
-            return False
-        self._told_s = self.lag_s
-        return True
-
-
-def _nearest_on_segment(point: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    ab = b - a
-    length2 = float(ab @ ab)
-    t = 0.0 if length2 == 0.0 else min(1.0, max(0.0, float((point - a) @ ab) / length2))
-    return a + t * ab
-
-
-def _speed_capped(velocity_mps: np.ndarray, v_max_mps: float) -> np.ndarray:
-    speed = float(np.linalg.norm(velocity_mps))
-    return velocity_mps * (v_max_mps / speed) if speed > v_max_mps else velocity_mps
 
 
 def _vec(x: np.ndarray) -> tuple[float, float, float]:

@@ -17,8 +17,12 @@ from typing import Annotated, Any, Literal, TypeVar
 
 import msgspec
 
+from .adsb import AdsbSettings
+from .gcsreport import GcsSettings
+from .vehicleclock import ClockSettings
 from .catalog import not_found, resolve
-from .scenario import KeyChunk, Limits, Triple, altitude_problems, bound_hint, bounded
+from .scenario import (KeyChunk, Limits, RouteSpec, Triple, WaypointSpec, altitude_problems,
+                       bound_hint, bounded)
 from .structs import Strict as _Strict  # the one strict base of every schema
 
 #: A replay's fleet names start with this; the access control lets the ``replay`` role publish
@@ -101,6 +105,8 @@ class Control(_Strict):
 class Mission(_Strict):
     takeoff_alt_m: bounded(0.0, 1000.0, above=True) = 5.0
     on_arrival: Literal["hold", "land"] = "hold"
+    #: After a ``return`` command has brought the formation back to its start slots.
+    on_return: Literal["hold", "land"] = "land"
     arrival_radius_m: bounded(0.0, 1000.0, above=True) = 2.0
     strategy: Literal["keep", "split", "independent"] = "keep"
     #: False: fly straight at the target with no avoidance (demonstrates a collision).
@@ -116,16 +122,24 @@ class Overrides(_Strict):
 
     #: Vehicle i is MAVLink system id i+1 (1..255).
     id: Annotated[int, msgspec.Meta(ge=0, le=254)]
-    target: Triple
+    #: Required unless the vehicle's formation has a ``[[routes]]`` entry (its last waypoint
+    #: plus the vehicle's slot is the target then).
+    target: Triple | None = None
     #: Where the vehicle hovers, ready, before the go (fleet frame); default: above its home.
     start: Triple | None = None
     #: The formation this vehicle flies in; vehicles without one form one unnamed formation.
     formation: KeyChunk | None = None
     mavlink_url: str | None = None
+    #: This vehicle's own ADS-B Out, if it has one: never an obstacle to the fleet.
+    icao_address: Annotated[int, msgspec.Meta(ge=1, le=0xFFFFFF)] | None = None
+    callsign: Annotated[str, msgspec.Meta(min_length=1, max_length=8)] | None = None
     zenoh: dict[str, Any] = {}
     control: dict[str, Any] = {}
     mission: dict[str, Any] = {}
     limits: dict[str, Any] = {}
+    adsb: dict[str, Any] = {}
+    clock: dict[str, Any] = {}
+    gcs: dict[str, Any] = {}
 
 
 class Operator(_Strict):
@@ -144,6 +158,16 @@ class FleetFile(_Strict):
     control: dict[str, Any] = {}
     mission: dict[str, Any] = {}
     limits: dict[str, Any] = {}
+    #: Each formation's route and shape (docs/operations.md); a formation without one flies
+    #: to its members' targets (a one-leg route).
+    routes: list[RouteSpec] = []
+    #: ``[adsb]``: ADS-B traffic heard through PX4 (:class:`companion.adsb.AdsbSettings`).
+    adsb: dict[str, Any] = {}
+    #: ``[clock]``: the host clock against the vehicle's GPS time
+    #: (:class:`companion.vehicleclock.ClockSettings`).
+    clock: dict[str, Any] = {}
+    #: ``[gcs]``: threats told to the ground station (:class:`companion.gcsreport.GcsSettings`).
+    gcs: dict[str, Any] = {}
 
 
 class CompanionConfig(_Strict):
@@ -166,6 +190,17 @@ class CompanionConfig(_Strict):
     control: Control
     mission: Mission
     limits: Limits
+    #: The fleet's own ADS-B Out (every ``[[vehicles]]`` entry's) is in ``ignore_icao`` and
+    #: ``ignore_callsigns``.
+    adsb: AdsbSettings = AdsbSettings()
+    clock: ClockSettings = ClockSettings()
+    gcs: GcsSettings = GcsSettings()
+    #: The formation's route (:mod:`companion.routes`): its waypoints, every member's slot
+    #: (id -> offset from the reference point, NED m) and every member's start (for
+    #: ``return``). Empty: a one-leg route to ``target`` whose other slots are unknown.
+    waypoints: list[WaypointSpec] = []
+    slots: dict[int, Triple] = {}
+    member_starts: dict[int, Triple] = {}
 
     @property
     def index(self) -> int:
@@ -217,20 +252,54 @@ def load_config(path: str | Path, vehicle_id: int) -> CompanionConfig:
     entry = next((v for v in fleet.vehicles if v.id == vehicle_id), None)
     if entry is None:
         raise ConfigError(f"{path}: vehicle {vehicle_id} is not in the fleet {ids} - at `$.vehicles`")
+    route = formation_route(fleet, entry.formation or "", str(path))
     merged = {
         "fleet": msgspec.to_builtins(fleet.fleet),
         "vehicle_id": vehicle_id,
         "formation": entry.formation or "",
         "members": sorted(v.id for v in fleet.vehicles if v.formation == entry.formation),
         "fleet_formations": {v.id: v.formation or "" for v in fleet.vehicles},
-        "target": entry.target,
+        "target": route.final_target(vehicle_id),
         "start": entry.start,
+        "waypoints": msgspec.to_builtins(list(route.waypoints)),
+        "slots": {v: list(slot) for v, slot in route.slots.items()},
+        "member_starts": {v.id: list(v.start) for v in fleet.vehicles
+                          if v.start is not None and v.id in route.members},
         "mavlink_url": entry.mavlink_url or default_mavlink_url(vehicle_id),
         **{table: {**getattr(fleet, table), **getattr(entry, table)}
-           for table in ("zenoh", "control", "mission", "limits")},
+           for table in ("zenoh", "control", "mission", "limits", "adsb", "clock", "gcs")},
     }
+    adsb = merged["adsb"]  # the fleet's own ADS-B Out is never an obstacle
+    for key, own in (("ignore_icao", [v.icao_address for v in fleet.vehicles]),
+                     ("ignore_callsigns", [v.callsign for v in fleet.vehicles])):
+        given = adsb.get(key, [])
+        if isinstance(given, list):  # else left for the check to name
+            adsb[key] = [*given, *(x for x in own if x is not None)]
     _resolve_tls_paths(merged["zenoh"], path.parent)
     return _checked(merged, CompanionConfig, check, where)
+
+
+def formation_route(fleet: FleetFile, formation: str, where: str):  # type: ignore[no-untyped-def]
+    """The route of ``formation`` ("" the unnamed one) in a fleet file (a
+    :class:`companion.routes.Route`); ConfigError naming the key."""
+    from .routes import RouteError, build_route
+
+    names = {v.formation or "" for v in fleet.vehicles}
+    for i, r in enumerate(fleet.routes):
+        if r.formation not in names:
+            raise ConfigError(f"{where}: no vehicle flies in formation {r.formation!r} (the "
+                              f"fleet's: {sorted(names)}) - at `$.routes[{i}].formation`")
+    found = [(i, r) for i, r in enumerate(fleet.routes) if r.formation == formation]
+    if len(found) > 1:
+        raise ConfigError(f"{where}: two routes for formation {formation!r} - at `$.routes`")
+    members = [v for v in fleet.vehicles if (v.formation or "") == formation]
+    key = f"$.routes[{found[0][0]}]" if found else "$.vehicles"
+    try:
+        return build_route(found[0][1] if found else None, [v.id for v in members],
+                           {v.id: v.target for v in members}, {v.id: v.start for v in members},
+                           key)
+    except RouteError as exc:
+        raise ConfigError(f"{where}: {exc}") from exc
 
 
 _T = TypeVar("_T")
@@ -320,6 +389,12 @@ def check(c: CompanionConfig) -> list[str]:
         problems.append(f"{why} - at `$.mavlink_url`")
     problems += [f"{why} - at `$.{key}`" for key, why in altitude_problems(
         {"start": c.start, "target": c.target}, c.limits.min_altitude_m, c.limits.max_altitude_m)]
+    if c.waypoints:
+        from .routes import Route, route_problems
+
+        route = Route(tuple(sorted(c.slots)), tuple(c.waypoints), c.slots)
+        problems += [f"{why} - at `$.routes`" for why in route_problems(
+            route, c.limits.min_altitude_m, c.limits.max_altitude_m)]
     problems += check_zenoh(c.zenoh)
     if c.zenoh.mode == "client" and not c.zenoh.connect:
         problems.append("client mode needs at least one endpoint - at `$.zenoh.connect`")

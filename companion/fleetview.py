@@ -54,6 +54,10 @@ FUTURE_TOLERANCE_S = 0.05
 #: Statuses of a member that flies the formation's common acceleration; a member in another
 #: status (positioning, failsafe, landing, ...) is only avoided, as a sphere of ``d_safe``.
 FORMATION_STATUSES = frozenset({"flying", "arrived", "holding"})
+#: Tracks of one obstacle closer in measurement time than this are refused (counted): a tracker
+#: flooding the bus (10 kHz) costs every view at most 100 tracks a second per obstacle, and a
+#: history of ``history_s`` holds at most ``100 * history_s`` of them.
+OBSTACLE_MIN_INTERVAL_S = 0.01
 #: A silent vehicle's radius stops growing after this age (it is braked and hovering by then).
 SILENT_GROWTH_CAP_S = 3.0
 
@@ -69,6 +73,7 @@ class Added(enum.Enum):
     WRONG_INDEX = "member disagrees on the member order"
     BAD_RADIUS = "radius not positive"
     IMPLAUSIBLE = "moved further than its limits allow"
+    TOO_SOON = f"tracked more often than {1.0 / OBSTACLE_MIN_INTERVAL_S:g} Hz"
 
     def __bool__(self) -> bool:
         return self is Added.ADDED
@@ -275,6 +280,9 @@ class FleetView:
         if history is not None and history.holds_newest(track):
             self.taken = track
             return Added.DUPLICATE
+        if history is not None and history.times and \
+                abs(track.t_meas_s - history.times[-1]) < OBSTACLE_MIN_INTERVAL_S:
+            return self._refuse(Added.TOO_SOON)
         if (why := self.plausible.check(track, fleet)) is not None:
             return self._refuse(Added.IMPLAUSIBLE, why)
         self.taken = track

@@ -11,7 +11,9 @@ with ``dt = t - t0``; and a sample measured more than ``REORDER_S`` before the n
 accepted one is refused too (late beyond any reordering; the consensus no longer uses it).
 ``SLACK_M`` covers an estimator reset of the real vehicle; a real jump bigger than that is
 accepted again within about a second, as the allowance grows with ``dt²``. Obstacles get
-the same test with :data:`OBSTACLE_SPEED_MAX_MPS` and :data:`OBSTACLE_ACCEL_MAX_MPS2`, and
+the same test with :data:`OBSTACLE_SPEED_MAX_MPS` and :data:`OBSTACLE_ACCEL_MAX_MPS2` (tracks
+from ADS-B, source ``adsb``, with :data:`ADSB_SPEED_MAX_MPS` and :data:`ADSB_SLACK_M`: crewed
+traffic flies far faster than a drone, and its reported position is only good to metres), and
 so do the vehicles of another fleet in a shared airspace (their limits are not in our fleet file;
 gating them by ours would refuse a faster fleet, and a refused vehicle is not avoided). Ids are
 per fleet: vehicle 0 of two fleets are two vehicles.
@@ -28,8 +30,8 @@ from collections.abc import Sequence
 from .logs import num
 from .schema import ObstacleTrack, VehicleState
 
-__all__ = ["ACCEL_FACTOR", "OBSTACLE_ACCEL_MAX_MPS2", "OBSTACLE_SPEED_MAX_MPS", "Plausibility",
-           "REORDER_S", "SLACK_M", "SPEED_FACTOR"]
+__all__ = ["ACCEL_FACTOR", "ADSB_SLACK_M", "ADSB_SPEED_MAX_MPS", "OBSTACLE_ACCEL_MAX_MPS2",
+           "OBSTACLE_SPEED_MAX_MPS", "Plausibility", "REORDER_S", "SLACK_M", "SPEED_FACTOR"]
 
 SLACK_M = 1.0
 #: Real vehicles exceed the planner's limits (tracking error, wind, a loaded companion late
@@ -42,14 +44,21 @@ REORDER_S = 1.0
 #: A tracked obstacle's limits (the fleet file has none for them): a fast intruding drone.
 OBSTACLE_SPEED_MAX_MPS = 40.0
 OBSTACLE_ACCEL_MAX_MPS2 = 20.0
+#: ADS-B tracks (:mod:`companion.adsb`): up to a jet near Mach 1, and positions a few metres
+#: off each report (5 m of noise gives ~15 m between two reports; a refused report of a real
+#: aircraft would be one it is not avoided by).
+ADSB_SPEED_MAX_MPS = 350.0
+ADSB_SLACK_M = 50.0
 
 
 class _Gate:
-    def __init__(self, speed_max_mps: float, accel_max_mps2: float) -> None:
+    def __init__(self, speed_max_mps: float, accel_max_mps2: float,
+                 slack_m: float = SLACK_M) -> None:
         if not (math.isfinite(speed_max_mps) and speed_max_mps > 0
                 and math.isfinite(accel_max_mps2) and accel_max_mps2 > 0):
             raise ValueError("plausibility limits must be positive and finite")
         self.speed_max_mps, self.accel_max_mps2 = speed_max_mps, accel_max_mps2
+        self.slack_m = slack_m
         self.last: dict[object, tuple[float, tuple[float, ...], tuple[float, ...]]] = {}
 
     def check(self, ident: object, t_s: float, position: Sequence[float],
@@ -68,7 +77,7 @@ class _Gate:
                 return f"implausible: measured {num(t0 - t_s)} s before the newest accepted"
             dt = t_s - t0
             miss = math.dist(p, [a + b * dt for a, b in zip(p0, v0)])
-            allowed = SLACK_M + 0.5 * self.accel_max_mps2 * dt * dt
+            allowed = self.slack_m + 0.5 * self.accel_max_mps2 * dt * dt
             if miss > allowed:
                 return (f"implausible: {num(miss)} m from where it could be ({num(allowed)} m "
                         f"allowed)")
@@ -88,6 +97,7 @@ class Plausibility:
                               ACCEL_FACTOR * math.hypot(*accel_max_mps2))
         self.obstacles = _Gate(OBSTACLE_SPEED_MAX_MPS, OBSTACLE_ACCEL_MAX_MPS2)
         self.others = _Gate(OBSTACLE_SPEED_MAX_MPS, OBSTACLE_ACCEL_MAX_MPS2)
+        self.adsb = _Gate(ADSB_SPEED_MAX_MPS, OBSTACLE_ACCEL_MAX_MPS2, ADSB_SLACK_M)
         self.refused = 0
 
     def check(self, payload: VehicleState | ObstacleTrack, fleet: str | None = None) -> str | None:
@@ -99,7 +109,8 @@ class Plausibility:
             why = gate.check((fleet, payload.id), payload.t_meas_s, payload.position_ned_m,
                              payload.velocity_ned_mps)
         else:
-            why = self.obstacles.check((fleet, payload.id), payload.t_meas_s,
+            gate = self.adsb if payload.source == "adsb" else self.obstacles
+            why = gate.check((fleet, payload.id), payload.t_meas_s,
                                        payload.centre_ned_m, payload.velocity_ned_mps)
         self.refused += why is not None
         return why

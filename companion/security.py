@@ -10,7 +10,8 @@ What Zenoh itself enforces (the Python package runs the full Zenoh runtime, so i
 - *who publishes what*: every session (router and peers alike) applies the same ACL to what
   comes in on each link, matched by the common name of the certificate the link's far end
   showed (``cert_common_names``, ``<role>@<fleet>``: :mod:`companion.pki`). ``vehicle-<id>@<f>``
-  may put only ``fleet/<f>/vehicles/<id>/*`` and declare only the token ``fleet/<f>/alive/<id>``;
+  may put only ``fleet/<f>/vehicles/<id>/*`` and the ADS-B traffic its PX4 hears,
+  ``fleet/<f>/obstacles/adsb-*``, and declare only the token ``fleet/<f>/alive/<id>``;
   ``mission@<f>`` only ``fleet/<f>/mission`` and ``fleet/<f>/command`` (so only it may command
   the fleet; a vehicle's answer goes on its own ``vehicles/<id>/ack``); ``tracker@<f>`` only ``fleet/<f>/obstacles/*``;
   ``monitor@<f>`` nothing; ``replay@<f>`` only under ``fleet/replay-*/`` (a fleet name no live
@@ -61,6 +62,9 @@ AIRSPACE_MAX_ID = 254
 #: A replay publishes only under a fleet name with this prefix, which no live fleet admits
 #: (:func:`companion.config.check` refuses it in ``[fleet] name`` and ``admit``).
 REPLAY_KEYS = f"fleet/{REPLAY_PREFIX}$*/**"
+#: The obstacle ids a vehicle may publish: the ADS-B traffic its PX4 hears
+#: (:func:`companion.adsb.obstacle_id`), never a tracker's tracks.
+ADSB_KEYS = "adsb-$*"
 #: Every message kind a subscriber needs to send, and a receiver to be sent.
 _SUBSCRIBE = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
 _DELIVER = ["put", "delete", "reply", "liveliness_token", *_SUBSCRIBE]
@@ -128,7 +132,8 @@ def acl(fleet: str, members: Iterable[int], airspace: bool = False, admit: Itera
         policies.append({"id": f"vehicles@{f}", "rules": ["liveliness-replies"],
                          "subjects": [f"vehicles@{f}"]})
         for m, name in zip(ids[f], vehicles):
-            rules.append(_rule(name, "ingress", ["put"], [f"fleet/{f}/vehicles/{m}/*"]))
+            rules.append(_rule(name, "ingress", ["put"], [f"fleet/{f}/vehicles/{m}/*",
+                                                          f"fleet/{f}/obstacles/{ADSB_KEYS}"]))
             rules.append(_rule(f"{name}-alive", "ingress", ["liveliness_token"],
                                [f"fleet/{f}/alive/{m}"]))
             subjects.append({"id": name, "cert_common_names": [name]})

@@ -104,7 +104,7 @@ def test_add_says_why_and_counts_only_refusals():
     track = ObstacleTrack(SCHEMA_VERSION, "o", 1000.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, "t")
     assert view.add_obstacle(track, now_s=1000.0) is Added.BAD_RADIUS
     assert view.refused == 2
-    assert [r.refused for r in Added] == [False, False, True, True, True, True]
+    assert [r.refused for r in Added] == [False, False, True, True, True, True, True]
 
 
 def test_a_silent_obstacle_is_still_avoided_until_forget_s_with_its_age():

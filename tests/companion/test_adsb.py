@@ -1,0 +1,245 @@
+"""ADS-B reports into obstacle tracks (companion.adsb, companion.traffic): the conversion, the
+merge rule between receivers, and every bad input the issue names (pure, no processes)."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+
+import pytest
+
+from companion.adsb import (ALT_MAX_M, AdsbSettings, AdsbTraffic, Flags, obstacle_id,
+                            parse_fields, radius_for, to_fleet_ned)
+from companion.config import load_config
+from companion.fleetview import Added, FleetView
+from companion.schema import SCHEMA_VERSION, ObstacleTrack
+from companion.traffic import PER_TICK_MAX, QUEUE_MAX, AdsbFeed
+
+ORIGIN = (47.397742, 8.545594, 488.0)
+ALL_VALID = (Flags.VALID_COORDS | Flags.VALID_ALTITUDE | Flags.VALID_HEADING
+             | Flags.VALID_VELOCITY | Flags.VALID_CALLSIGN)
+
+
+def adsb(icao: int = 0xABC123, north_m: float = 100.0, east_m: float = 50.0,
+         alt_m: float = 538.0, heading_deg: float = 90.0, speed_mps: float = 45.0,
+         climb_mps: float = 1.0, emitter: int = 14, flags: int = ALL_VALID, tslc: int = 0,
+         callsign: str = "INTRUDR", altitude_type: int = 1) -> dict[str, object]:
+    """ADSB_VEHICLE's fields, as MAVLink carries them, for a position in the fleet frame."""
+    lat = ORIGIN[0] + math.degrees(north_m / 6371000.0)
+    lon = ORIGIN[1] + math.degrees(east_m / (6371000.0 * math.cos(math.radians(ORIGIN[0]))))
+    return {"ICAO_address": icao, "lat": round(lat * 1e7), "lon": round(lon * 1e7),
+            "altitude_type": altitude_type, "altitude": round(alt_m * 1e3),
+            "heading": round(heading_deg * 100), "hor_velocity": round(speed_mps * 100),
+            "ver_velocity": round(climb_mps * 100), "callsign": callsign,
+            "emitter_type": emitter, "tslc": tslc, "flags": flags, "squawk": 0}
+
+
+def test_a_report_becomes_a_track_in_the_fleet_frame() -> None:
+    traffic = AdsbTraffic(AdsbSettings(), ORIGIN)
+    track = traffic.offer(adsb(), receipt_s=1000.0)
+    assert track is not None and track.id == "adsb-abc123" and track.source == "adsb"
+    n, e, d = track.centre_ned_m
+    assert abs(n - 100.0) < 0.02 and abs(e - 50.0) < 0.02 and abs(d - (-50.0)) < 1e-6
+    vn, ve, vd = track.velocity_ned_mps
+    assert abs(vn) < 1e-9 and abs(ve - 45.0) < 1e-9 and vd == -1.0  # climbing: up is -down
+    assert track.t_meas_s == 1000.0 and track.radius_m == 15.0  # a UAV
+    assert traffic.counts["published"] == 1
+
+
+def test_heading_north_is_north_and_tslc_ages_the_measurement() -> None:
+    track = AdsbTraffic(AdsbSettings(), ORIGIN).offer(adsb(heading_deg=0.0, tslc=1), 50.0)
+    assert track is not None and track.velocity_ned_mps[:2] == (45.0, 0.0)
+    assert track.t_meas_s == 49.0
+
+
+def test_radius_by_emitter_type_and_the_margins() -> None:
+    s = AdsbSettings()
+    assert radius_for(parse_fields(adsb(emitter=14)), s) == s.radius_unmanned_m
+    assert radius_for(parse_fields(adsb(emitter=1)), s) == s.radius_manned_m  # light aircraft
+    assert radius_for(parse_fields(adsb(emitter=0)), s) == s.radius_unknown_m
+    no_velocity = adsb(flags=Flags.VALID_COORDS | Flags.VALID_ALTITUDE)
+    assert radius_for(parse_fields(no_velocity), s) == s.radius_unmanned_m + s.no_velocity_margin_m
+    baro = adsb(altitude_type=0)
+    assert radius_for(parse_fields(baro), s) == s.radius_unmanned_m + s.pressure_altitude_margin_m
+
+
+def test_without_valid_velocity_the_aircraft_is_kept_at_rest() -> None:
+    track = AdsbTraffic(AdsbSettings(), ORIGIN).offer(
+        adsb(flags=Flags.VALID_COORDS | Flags.VALID_ALTITUDE, heading_deg=400.0), 1.0)
+    assert track is not None and track.velocity_ned_mps == (0.0, 0.0, 0.0)
+
+
+@pytest.mark.parametrize(("fields", "reason"), [
+    (adsb(north_m=1e9), "out_of_range"),  # latitude far beyond 90 degrees
+    ({**adsb(), "lat": 91 * 10 ** 7}, "out_of_range"),
+    ({**adsb(), "lon": -181 * 10 ** 7}, "out_of_range"),
+    (adsb(alt_m=-10000.0), "out_of_range"),
+    (adsb(alt_m=ALT_MAX_M + 1.0), "out_of_range"),
+    (adsb(heading_deg=400.0), "out_of_range"),
+    (adsb(speed_mps=600.0), "out_of_range"),
+    (adsb(icao=0), "out_of_range"),
+    (adsb(icao=0x1000000), "out_of_range"),
+    (adsb(flags=Flags.VALID_ALTITUDE), "invalid_flags"),
+    (adsb(flags=Flags.VALID_COORDS), "invalid_flags"),
+    (adsb(tslc=5), "stale"),
+    ({k: v for k, v in adsb().items() if k != "lat"}, "missing_field"),
+    ({**adsb(), "altitude": None}, "missing_field"),
+    ({**adsb(), "heading": "north"}, "missing_field"),
+    ({**adsb(), "hor_velocity": float("nan")}, "out_of_range"),
+    ({}, "missing_field"),
+])
+def test_bad_reports_are_refused_and_counted(fields: dict[str, object], reason: str) -> None:
+    traffic = AdsbTraffic(AdsbSettings(), ORIGIN)
+    assert traffic.offer(fields, 10.0) is None
+    assert traffic.counts == {reason: 1} and traffic.last_refused
+
+
+def test_the_fleets_own_adsb_out_is_never_an_obstacle() -> None:
+    traffic = AdsbTraffic(AdsbSettings(ignore_icao=[0x111111], ignore_callsigns=["FLEET2"]),
+                          ORIGIN)
+    assert traffic.offer(adsb(icao=0x111111), 1.0) is None
+    assert traffic.offer(adsb(icao=0x222222, callsign="fleet2 "), 1.0) is None
+    assert traffic.offer(adsb(icao=0x333333), 1.0) is not None
+    assert traffic.counts["own_fleet"] == 2
+
+
+def test_the_fleet_file_declares_its_own_adsb_out(tmp_path) -> None:
+    (tmp_path / "fleet.toml").write_text("""
+[fleet]
+name = "f"
+[zenoh]
+insecure = true
+[adsb]
+ignore_icao = [0x00ABCD]
+[[vehicles]]
+id = 0
+target = [0.0, 0.0, -10.0]
+icao_address = 0xA00001
+callsign = "UAV0"
+[[vehicles]]
+id = 1
+target = [5.0, 0.0, -10.0]
+icao_address = 0xA00002
+""")
+    cfg = load_config(tmp_path / "fleet.toml", 1)
+    assert sorted(cfg.adsb.ignore_icao) == [0x00ABCD, 0xA00001, 0xA00002]
+    assert cfg.adsb.ignore_callsigns == ["UAV0"]
+
+
+def test_an_address_flipping_between_two_positions_1km_apart_keeps_its_first_track() -> None:
+    traffic = AdsbTraffic(AdsbSettings(), ORIGIN)
+    kept = []
+    for k in range(20):  # 2 Hz, alternating A (on its track) and B (1 km east of it)
+        east = 45.0 * 0.5 * k + (1000.0 if k % 2 else 0.0)
+        track = traffic.offer(adsb(east_m=east, heading_deg=90.0), 100.0 + 0.5 * k)
+        if track is not None:
+            kept.append(track.centre_ned_m[1])
+    assert traffic.counts["position_jump"] == 10
+    assert all(abs(e - 45.0 * 0.5 * 2 * i) < 1.0 for i, e in enumerate(kept))
+    # B alone for longer than reacquire_s: a real change, taken afresh.
+    late = traffic.offer(adsb(east_m=5000.0 - 4500.0), 100.0 + 0.5 * 19 + 3.5)
+    assert late is not None
+
+
+def test_five_metres_of_noise_is_not_a_jump() -> None:
+    import random
+    rng = random.Random(1)
+    traffic = AdsbTraffic(AdsbSettings(publish_hz=50.0), ORIGIN)
+    for k in range(100):  # 1 Hz, 5 m per axis, out to 4.5 km
+        traffic.offer(adsb(north_m=rng.gauss(0, 5), east_m=45.0 * k + rng.gauss(0, 5),
+                           alt_m=538.0 + rng.gauss(0, 5)), 100.0 + k)
+    assert traffic.counts["published"] == 100
+
+
+def test_500_aircraft_at_once_keep_the_nearest_within_the_bound() -> None:
+    s = AdsbSettings()
+    traffic = AdsbTraffic(s, ORIGIN)
+    start = time.perf_counter()
+    for rounds in range(2):
+        for k in range(500):  # a ring of aircraft 100 m to 5 km away
+            traffic.offer(adsb(icao=0x100000 + k, north_m=100.0 + 9.8 * k, east_m=0.0,
+                               heading_deg=0.0, speed_mps=0.0), 10.0 + rounds + k * 1e-4)
+    per_report_s = (time.perf_counter() - start) / 1000
+    assert len(traffic.aircraft) == s.max_aircraft
+    assert max(a.centre[0] for a in traffic.aircraft.values()) < 100.0 + 9.8 * s.max_aircraft
+    assert traffic.counts["too_many"] > 0
+    # The CPU bound the docs state (20 us a report, measured ~10 us here on a loaded machine):
+    # generous by 10x, as this machine is shared.
+    assert per_report_s < 200e-6, per_report_s
+
+
+def test_two_receivers_of_one_aircraft_put_one_track_on_the_bus() -> None:
+    """Vehicles 0 and 1 both hear aircraft 0xABC123 (owner: 0xABC123 % 2 = 1): only vehicle 1
+    publishes while its tracks arrive; when they stop, vehicle 0 takes over."""
+    receivers = [AdsbTraffic(AdsbSettings(), ORIGIN, (i, 2)) for i in (0, 1)]
+    bus: dict[str, float] = {}
+    published: list[int] = []
+    for k in range(20):
+        for i, traffic in enumerate(receivers):
+            if i == 1 and k >= 10:
+                continue  # vehicle 1 stops hearing it
+            t = 100.0 + 0.5 * k + 0.0001 * i
+            track = traffic.offer(adsb(east_m=22.5 * k), t, newest_on_bus=bus.get)
+            if track is not None:
+                bus[track.id] = track.t_meas_s
+                published.append(i)
+    assert published[:10] == [1] * 10
+    assert set(published[10:]) == {0} and len(published[10:]) >= 4
+
+
+def test_the_feed_bounds_a_flood_and_drains_in_ticks() -> None:
+    feed = AdsbFeed(AdsbSettings(), ORIGIN, forget_s=10.0)
+    report = json.dumps(adsb())
+    for k in range(10_000):  # 10 kHz of reports before one tick
+        feed.on_message(report, 100.0 + k * 1e-4)
+    assert len(feed.queue) == QUEUE_MAX and feed.dropped == 10_000 - QUEUE_MAX
+    out: list[ObstacleTrack] = []
+    feed.drain(None, lambda _id: None, out.append)
+    assert len(feed.queue) == QUEUE_MAX - PER_TICK_MAX
+    assert len(out) == 1 and feed.traffic.counts["rate_limited"] == PER_TICK_MAX - 1
+    assert feed.counters["dropped"].count == 10_000 - QUEUE_MAX
+
+
+def test_garbage_json_from_the_link_is_counted_not_raised() -> None:
+    feed = AdsbFeed(AdsbSettings(), ORIGIN, forget_s=10.0)
+    for junk in ("{", "[]", "null", '{"ICAO_address": 1}'):
+        feed.on_message(junk, 1.0)
+    assert feed.drain(None, lambda _id: None, lambda _t: None) == 0
+    assert feed.traffic.counts["missing_field"] == 4 and feed.counters["refused"].count == 4
+
+
+def _track(t: float, north: float = 0.0) -> ObstacleTrack:
+    return ObstacleTrack(SCHEMA_VERSION, "radar-1", t, (north, 0.0, -10.0), (0.0, 0.0, 0.0),
+                         5.0, "radar")
+
+
+def test_a_tracker_at_10khz_is_kept_at_100hz_per_obstacle() -> None:
+    view = FleetView([0], 0, 0.05, 0.1, 1.5, 2.0)
+    base = time.time() - 2.0
+    results = [view.add_obstacle(_track(base + k * 1e-4), now_s=base + 1.0) for k in range(10_000)]
+    assert results.count(Added.ADDED) == 100
+    assert results.count(Added.TOO_SOON) == 9_900 and view.refused == 9_900
+    assert len(view.obstacles["/radar-1"].times) <= 100 * 2.0 + 1
+
+
+def test_the_bus_gate_lets_a_45mps_adsb_track_with_5m_noise_through() -> None:
+    import random
+    rng = random.Random(2)
+    view = FleetView([0], 0, 0.05, 0.1, 1.5, 2.0)
+    base = time.time() - 60.0
+    refused = 0
+    for k in range(50):
+        t = base + k
+        track = ObstacleTrack(SCHEMA_VERSION, obstacle_id(0xABC123), t,
+                              (rng.gauss(0, 5), 45.0 * k + rng.gauss(0, 5), -50 + rng.gauss(0, 5)),
+                              (0.0, 45.0, 0.0), 15.0, "adsb")
+        refused += view.add_obstacle(track, now_s=t + 0.01).refused
+    assert refused == 0
+
+
+def test_to_fleet_ned_is_the_frame_maps_projection() -> None:
+    from companion.link import FrameMap
+    import numpy as np
+    fm = FrameMap.from_fixes(ORIGIN, 47.4, 8.55, 500.0, np.zeros(3))
+    assert np.allclose(fm.offset_ned_m, to_fleet_ned(ORIGIN, 47.4, 8.55, 500.0))

@@ -9,7 +9,7 @@ $(VENV)/.installed: pyproject.toml
 	$(VENV)/bin/pip install --quiet -e '.[test]'
 	touch $@
 
-.PHONY: demo demo-px4 test test-fresh offline bench chromium containers image fleet clean
+.PHONY: demo demo-px4 test test-fresh docs offline bench chromium containers image fleet clean
 # The full emulated flight of the paper's §3.2 scenario: emulator, 5 companions, obstacles, Zenoh.
 demo: $(VENV)/.installed
 	$(VENV)/bin/fleet-sim run config/scenarios/paper_keeping.toml --out $(OUT)/paper_keeping_live --show
@@ -64,9 +64,14 @@ SCENARIO ?= paper_keeping
 fleet:
 	SCENARIO=$(SCENARIO) OUT_DIR=$(abspath $(OUT))/compose docker/engine.sh run docker/fly.sh
 
+# The documentation site into site/, strictly: any warning, or a link to a page or an anchor
+# that does not exist, fails the build (a few seconds; `make test` builds it in tests/docs).
+docs: $(VENV)/.installed
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict
+
 bench: $(VENV)/.installed
 	$(PY) benchmarks/bench_decide.py
 	$(PY) benchmarks/bench_fleet.py
 
 clean:
-	rm -rf $(OUT) .pytest_cache
+	rm -rf $(OUT) site .pytest_cache

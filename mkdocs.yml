@@ -1,0 +1,77 @@
+# The documentation site: `make docs` builds it strictly (every warning, and every broken
+# internal link or anchor, fails the build) into site/; `make test` builds it too.
+site_name: formation-companion
+site_description: A flight companion for PX4 multicopters that flies a formation collision-free
+docs_dir: docs
+site_dir: site
+strict: true
+exclude_docs: |
+  hooks/
+
+
+validation:
+  omitted_files: warn
+  absolute_links: warn
+  unrecognized_links: warn
+  anchors: warn
+  not_found: warn
+
+hooks:
+  - docs/hooks/config_reference.py
+
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - navigation.top
+    - content.code.copy
+    - search.suggest
+
+markdown_extensions:
+  - admonition
+  - attr_list
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.details
+  - pymdownx.superfences:
+      custom_fences:
+        - name: mermaid
+          class: mermaid
+          format: !!python/name:pymdownx.superfences.fence_code_format
+
+plugins:
+  - search
+  - mkdocstrings:
+      default_handler: python
+      handlers:
+        python:
+          paths: [.]
+          options:
+            docstring_style: sphinx
+            show_source: false
+            show_root_heading: true
+            members_order: source
+            filters: ["!^_"]
+            heading_level: 2
+
+nav:
+  - Home: index.md
+  - Getting started: getting-started.md
+  - The algorithm: algorithm.md
+  - Configuration reference: configuration.md
+  - Fleet bus interface: bus.md
+  - The companion daemon: daemon.md
+  - Security: security.md
+  - Simulation:
+      - Offline, emulator, runner: simulation.md
+      - Real PX4 SITL: px4.md
+      - Testing your flight code: testing.md
+  - Airspace and separate hosts: airspace.md
+  - The monitor: monitor.md
+  - Deployment:
+      - Containers and packages: deployment.md
+      - On a real airframe: airframe.md
+  - Benchmarks: benchmarks.md
+  - Development: development.md
+  - API reference: api.md

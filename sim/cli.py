@@ -217,6 +217,9 @@ def build_parser() -> argparse.ArgumentParser:
     offline.add_argument("--no-figures", action="store_true",
                          help="write summary.json and trajectory.csv only (faster for big fleets)")
     offline.set_defaults(func=_offline)
+    from .encounters.cli import add_parser as _add_encounters
+
+    _add_encounters(sub)
     run = sub.add_parser("run", help="fly a scenario live: emulator, companions, Zenoh")
     _live_arguments(run)
     run.add_argument("--insecure", action="store_true",

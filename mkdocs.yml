@@ -34,6 +34,10 @@ markdown_extensions:
   - toc:
       permalink: true
   - pymdownx.details
+  # docs/emulator.md is sim/emulator/README.md, included where it stands (one copy of it).
+  - pymdownx.snippets:
+      base_path: [.]
+      check_paths: true
   - pymdownx.superfences:
       custom_fences:
         - name: mermaid
@@ -65,6 +69,7 @@ nav:
   - Security: security.md
   - Simulation:
       - Offline, emulator, runner: simulation.md
+      - The PX4 emulator: emulator.md
       - Real PX4 SITL: px4.md
       - Testing your flight code: testing.md
   - Airspace and separate hosts: airspace.md

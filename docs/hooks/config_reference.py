@@ -1,7 +1,8 @@
-"""MkDocs hook: the configuration reference, generated from the msgspec schemas.
+"""MkDocs hook: the configuration and bus references, generated from the msgspec schemas.
 
 A page that holds ``<!-- config-reference: scenario -->`` or ``<!-- config-reference: fleet -->``
-gets one table per TOML table in its place. Types, bounds and defaults are read from the
+gets one table per TOML table in its place; ``<!-- config-reference: bus -->`` gets the bus
+payloads of ``companion/schema.py``, field by field in wire order, with the schema version. Types, bounds and defaults are read from the
 schema classes (``companion/scenario.py``, ``companion/config.py``), the meaning of a key from
 the ``#:`` comment above its field there, else from :data:`MEANINGS` below. A field with no
 meaning fails the build, and the fleet file's tables are found from
@@ -18,7 +19,7 @@ import msgspec
 import msgspec.inspect as mi
 from mkdocs.exceptions import PluginError
 
-from companion import config, scenario
+from companion import config, scenario, schema
 
 #: Meanings of the fields whose schema carries no ``#:`` comment ("Class.field").
 MEANINGS: dict[str, str] = {
@@ -149,6 +150,8 @@ def _type(t: mi.Type) -> str:
         return " or ".join(_type(u) for u in t.types)
     if isinstance(t, mi.StructType):
         return "table"
+    if isinstance(t, mi.BytesType):
+        return "bytes"
     if isinstance(t, mi.AnyType):
         return "any"
     raise PluginError(f"config reference: no rendering for {t!r}; add one to "
@@ -171,8 +174,8 @@ def _default(field: mi.Field) -> str:
         return _number(value)
     if isinstance(value, tuple):
         return "[" + ", ".join(_number(v) for v in value) + "]"
-    if isinstance(value, str):
-        return f'"{value}"'
+    if isinstance(value, (str, bytes)):
+        return f'"{value.decode() if isinstance(value, bytes) else value}"'
     return str(value)
 
 
@@ -229,7 +232,50 @@ def table(title: str, cls: type) -> str:
     return "\n".join(rows) + "\n"
 
 
+def _payload_table(cls: type) -> str:
+    own = comments(cls)
+    base = comments(schema._Payload)
+    info = mi.type_info(cls)
+    rows = [f"### `{cls.__name__}` (tag `{info.tag}`)", ""]
+    if cls.__doc__:
+        rows += [_rst_to_md(" ".join(cls.__doc__.split())), ""]
+    rows += ["| # | field | type | default | meaning |", "|---|---|---|---|---|"]
+    for i, field in enumerate(info.fields, start=1):
+        meaning = own.get(field.name) or base.get(field.name) or ""
+        rows.append(f"| {i} | `{field.name}` | {_type(field.type)} | {_default(field)} | "
+                    f"{_rst_to_md(meaning).replace('|', '&#124;')} |")
+    return "\n".join(rows) + "\n"
+
+
+def bus_reference() -> str:
+    """Every payload of the bus's union, in the order of ``companion.schema.Payload``."""
+    payloads = [t.cls for t in mi.type_info(schema.Payload).types]
+    head = (f"Schema version **{schema.SCHEMA_VERSION}** (`SCHEMA_VERSION`, the field `v` of "
+            f"every payload). A payload is a MessagePack array `[tag, v, fields...]` in the "
+            f"order below. Fields with a default may be missing from the end of the array: the "
+            f"decoder fills in their defaults.\n")
+    versions = _module_comment(schema, "SCHEMA_VERSION")
+    if versions:
+        head += f"\nWhat each version changed, and what a mixed fleet does: {_rst_to_md(versions)}\n"
+    return head + "\n" + "\n".join(_payload_table(cls) for cls in payloads)
+
+
+def _module_comment(module: object, name: str) -> str:
+    """The ``#:`` comment block right above ``name = ...`` in ``module``'s source."""
+    block: list[str] = []
+    for line in inspect.getsource(module).splitlines():  # type: ignore[arg-type]
+        if line.startswith("#:"):
+            block.append(line[2:].strip())
+        elif line.startswith(f"{name} ="):
+            return " ".join(block)
+        else:
+            block = []
+    return ""
+
+
 def reference(which: str) -> str:
+    if which == "bus":
+        return bus_reference()
     tables = _tables()
     if which not in tables:
         raise PluginError(f"config reference: unknown '{which}' (one of {', '.join(tables)})")

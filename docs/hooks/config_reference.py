@@ -284,3 +284,12 @@ def reference(which: str) -> str:
 
 def on_page_markdown(markdown: str, **_: Any) -> str:
     return MARKER.sub(lambda m: reference(m.group(1)), markdown)
+
+
+#: A Sphinx role in a docstring (``:class:`X```), as Markdown renders it in the API reference.
+SPHINX_ROLE = re.compile(r":(?:class|func|mod|data|meth|attr|exc|obj):<code>~?")
+
+
+def on_page_content(html: str, **_: Any) -> str:
+    """The docstrings cite with Sphinx roles; on this site the name in code is the citation."""
+    return SPHINX_ROLE.sub("<code>", html)

@@ -39,7 +39,9 @@ def test_the_site_builds_strictly(tmp_path: Path) -> None:
         for field in mi.type_info(cls).fields:
             assert f"<code>{field.name}</code>" in page, (
                 f"the configuration reference lacks {cls.__name__}.{field.name}")
-    assert (tmp_path / "site" / "api" / "index.html").read_text().count("doc-heading") > 10
+    api = (tmp_path / "site" / "api" / "index.html").read_text()
+    assert api.count("doc-heading") > 10, "the API reference rendered no objects"
+    assert ":class:" not in api, "a Sphinx role reached the API reference as text"
 
 
 def test_a_broken_internal_link_fails_the_build(tmp_path: Path) -> None:

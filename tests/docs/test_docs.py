@@ -7,6 +7,7 @@ The build also runs the hook that generates the configuration reference from the
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import time
@@ -26,7 +27,7 @@ def build(config_file: Path, site: Path) -> subprocess.CompletedProcess[str]:
         [sys.executable, "-m", "mkdocs", "build", "--strict", "--config-file", str(config_file),
          "--site-dir", str(site)],
         cwd=ROOT, capture_output=True, text=True, timeout=BUILD_TIMEOUT_S,
-        env={"NO_MKDOCS_2_WARNING": "1", "PATH": "/usr/bin:/bin"})
+        env={**os.environ, "NO_MKDOCS_2_WARNING": "1"})
 
 
 def test_the_site_builds_strictly(tmp_path: Path) -> None:

@@ -59,6 +59,10 @@ plugins:
             filters: ["!^_"]
             heading_level: 2
 
+# Every page must be in nav (validation.omitted_files: a page left out fails the build).
+# Where the pages being written alongside go, once each exists: adsb.md and encounters.md
+# after airspace.md; clocks-and-gcs.md and operations.md under Deployment, after airframe.md;
+# scale.md after benchmarks.md.
 nav:
   - Home: index.md
   - Getting started: getting-started.md

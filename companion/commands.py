@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 
 import zenoh
@@ -21,12 +21,15 @@ import zenoh
 from .keys import Keys
 from .scenario import altitude_problems
 from .schema import (SCHEMA_VERSION, Action, BadPayload, CommandAck, MissionCommand, Status,
-                     decode, encode)
+                     Vec3, WaypointRow, decode, encode)
 
 __all__ = ["ACTIONS", "ANSWER_TIMEOUT_S", "MAX_AHEAD_S", "MAX_LATE_S", "Answer", "CommandBook",
            "Commander", "addressed", "new_seq", "verdict"]
 
-ACTIONS: tuple[Action, ...] = ("go", "hold", "resume", "land", "abort", "goto")
+ACTIONS: tuple[Action, ...] = ("go", "hold", "resume", "land", "abort", "goto", "route", "shape",
+                               "return")
+#: Commands that give the formation new targets (checked by the route rules as well).
+RETASKS: frozenset[Action] = frozenset({"goto", "route", "shape", "return"})
 #: The CLI's wait for every addressed vehicle's answer, seconds.
 ANSWER_TIMEOUT_S = 1.0
 #: A command to act further ahead than this is refused (a mistaken or hostile clock).
@@ -92,11 +95,17 @@ def verdict(action: Action, phase: Status, go_set: bool) -> tuple[bool, str]:
             return False, f"still setting up ({phase}): not in offboard yet; stop the companion " \
                           "to abort the setup"
         return True, "landing (PX4 Land)"
-    if action == "goto":
+    if action in ("goto", "route", "shape"):
+        what = {"goto": "target", "route": "route", "shape": "shape"}[action]
         if phase in _FLYING or phase in _BEFORE_GO:
-            return True, "flying to the new target" if phase in _FLYING else \
-                "the new target is flown after the go"
-        return False, f"cannot move the target while {phase}"
+            return True, ("flying to the new target" if action == "goto" else
+                          f"flying the new {what}") if phase in _FLYING else \
+                f"the new {what} is flown after the go"
+        return False, f"cannot change the {what} while {phase}"
+    if action == "return":
+        if phase in _FLYING:
+            return True, "flying back to the start slots, still avoiding"
+        return False, f"not flying the mission ({phase}): nothing to return from"
     # abort
     if phase in ("starting", "takeoff"):
         return False, f"still setting up ({phase}): stop the companion to abort the setup"
@@ -122,6 +131,9 @@ class CommandBook:
     #: refused, so a replay can never act, and neither can a command overtaken by a newer one.
     last_seq: int = -1
     pending: MissionCommand | None = None
+    #: More reasons to refuse a command that retasks the formation (goto, route, shape,
+    #: return): the route rules (:mod:`companion.routes`), the same for every member.
+    retask_problems: Callable[[MissionCommand], list[str]] | None = None
 
     def is_for_me(self, command: MissionCommand) -> bool:
         """Whether the command addresses this vehicle's formation; a command naming a
@@ -157,6 +169,10 @@ class CommandBook:
             if new[2] >= 0.0:
                 problems.insert(0, f"target {list(new)} is not above the fleet origin's "
                                    f"altitude (d = {new[2]:g} >= 0): on or under the ground")
+            if problems:
+                return False, "; ".join(problems)
+        if ok and command.action in RETASKS and self.retask_problems is not None:
+            problems = self.retask_problems(command)
             if problems:
                 return False, "; ".join(problems)
         if ok and command.action != "go":  # a go only sets the mission's t0
@@ -226,12 +242,15 @@ class Commander:
 
     def send(self, action: Action, formations: Iterable[str] = (), lead_s: float = 0.5,
              t_effective_s: float | None = None, seq: int | None = None,
-             offset_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> MissionCommand:
+             offset_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
+             waypoints: Iterable[WaypointRow] = (), slots: Iterable[Vec3] = ()
+             ) -> MissionCommand:
         """Publish a command acting ``lead_s`` from now (or at ``t_effective_s``)."""
         now = time.time()
         command = MissionCommand(SCHEMA_VERSION, new_seq(now) if seq is None else seq, action,
                                  now + lead_s if t_effective_s is None else t_effective_s,
-                                 tuple(formations), now, offset_ned_m)
+                                 tuple(formations), now, offset_ned_m, tuple(waypoints),
+                                 tuple(slots))
         self.session.put(self.keys.command, encode(command))
         return command
 
@@ -255,10 +274,12 @@ class Commander:
 
     def command(self, action: Action, formations: Iterable[str] = (), lead_s: float = 0.5,
                 timeout_s: float = ANSWER_TIMEOUT_S, t_effective_s: float | None = None,
-                offset_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+                offset_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                waypoints: Iterable[WaypointRow] = (), slots: Iterable[Vec3] = ()
                 ) -> tuple[MissionCommand, list[Answer]]:
         """Send a command and wait for its answers (what ``companion mission`` does)."""
-        command = self.send(action, formations, lead_s, t_effective_s, offset_ned_m=offset_ned_m)
+        command = self.send(action, formations, lead_s, t_effective_s, offset_ned_m=offset_ned_m,
+                            waypoints=waypoints, slots=slots)
         return command, self.answers(command, timeout_s)
 
     def close(self) -> None:

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import asyncio
 import contextvars
+import json
 import logging
 import math
 import signal
@@ -38,14 +39,18 @@ from . import kernels
 from .avoidance import Decision, Planner, Spheres, confirm
 from .bus import Bus
 from .buslink import DAEMON_POLL_S, BusLink
-from .commands import CommandBook
+from .commands import RETASKS, CommandBook
 from .config import CompanionConfig
 from .fleetview import Added, FleetView, PlanRow, as_obstacles
 from .keys import Keys, fleet_of
 from .link import FrameMap, LinkError, VehicleLink
 from .logs import RateLimited, event, num
 from .plans import Combinations, decide_shared, own_row, plan_lead_s
+from .routes import FormationRoute, retarget
 from .reference import ReferenceLaw, TrackingLag
+from .traffic import AdsbFeed
+from .gcsreport import GcsReport
+from .vehicleclock import ClockWatch, clock_refusal
 from .schema import (SCHEMA_VERSION, CommandAck, DecisionMsg, MissionCommand, MissionGo,
                      ObstacleTrack, Payload, Status, VehicleState)
 
@@ -106,6 +111,15 @@ class Daemon:
         self.reference_law = ReferenceLaw(config.period_s, config.limits.v_max,
                                           c.reference_reset_m, c.reference_reset_mps)
         self.fleets_heard: set[str] = {config.fleet.name}
+        #: ADS-B traffic from PX4 (``[adsb]``), once the frame is known.
+        self.adsb: AdsbFeed | None = None
+        #: The host clock against the vehicle's GPS time, and threats told to the ground
+        #: station (docs/clocks-and-gcs.md); both once the link is up.
+        self.clock: ClockWatch | None = None
+        self.gcs: GcsReport | None = None
+        #: What the daemon's time is behind the host's: 0 (``[clock] time_base = "host"``), or
+        #: the measured host - GPS offset (``"gps"``): every stamp, tick and age is on it.
+        self.time_offset_s = 0.0
         self.phase: Status = "starting"
         self.t0_s: float | None = None
         self.frame: FrameMap | None = None
@@ -136,6 +150,13 @@ class Daemon:
         self._hold_at: tuple[float, float, float] | None = None
         #: An ``abort`` stopped offboard: never restarted by this daemon (PX4 holds).
         self._aborted = False
+        #: The formation's route and the progress along it (:mod:`companion.routes`), and a
+        #: planner per leg speed (``v_max`` at the waypoint's ``speed_mps``).
+        self.route = FormationRoute.from_config(config)
+        self.commands.retask_problems = self.route.problems
+        self._planners: dict[float | None, Planner] = {None: self.planner}
+        if len(self.route.route.waypoints) > 1:  # a one-leg route's target is the config's
+            self._route_changed()
 
     # ---- bus input (runs on the loop, never blocks) -------------------------------------
     def _on_state(self, key: str, payload: Payload) -> None:
@@ -160,7 +181,7 @@ class Daemon:
                                     expected=expected, why="a vehicle of our fleet names a "
                                     "formation the fleet file does not give it (or is not in "
                                     "the fleet file): avoided, not flown with")
-        self._count_refused(key, self.view.add_state(payload, time.time(), fleet))
+        self._count_refused(key, self.view.add_state(payload, self._now(), fleet))
 
     def _on_obstacle(self, key: str, payload: Payload) -> None:
         """An obstacle track of any fleet's tracker: every tracked obstacle is avoided."""
@@ -169,7 +190,7 @@ class Daemon:
         fleet = fleet_of(key)
         if isinstance(payload, ObstacleTrack) and fleet is not None \
                 and key == Keys(fleet).obstacle(payload.id):
-            self._count_refused(key, self.view.add_obstacle(payload, time.time(), fleet))
+            self._count_refused(key, self.view.add_obstacle(payload, self._now(), fleet))
         else:
             self.bus.bad.hit(key=key, why="payload does not match its key")
 
@@ -186,7 +207,7 @@ class Daemon:
         if self.t0_s is not None:
             self.bus.bad.hit(key=key, why=f"refused: a second mission go (t0 {num(payload.t0_s, 3)}, "
                                           f"the mission's is {num(self.t0_s, 3)})")
-        elif payload.t0_s > time.time() + MAX_GO_AHEAD_S:
+        elif payload.t0_s > self._now() + MAX_GO_AHEAD_S:
             self.bus.bad.hit(key=key, why=f"refused: a mission go more than {MAX_GO_AHEAD_S} s ahead")
         else:
             self.t0_s = payload.t0_s
@@ -201,7 +222,7 @@ class Daemon:
             return
         if not self.commands.is_for_me(payload):
             return
-        now = time.time()
+        now = self._now()
         ok, why = self.commands.receive(payload, self.phase, self.t0_s is not None, now)
         if ok and payload.action == "go":
             self.t0_s = payload.t_effective_s
@@ -228,13 +249,14 @@ class Daemon:
         elif action == "resume" and phase == "holding":
             self._hold_at = None
             self._set_phase("flying", f"command {command.seq}: resume the targets")
-        elif action == "goto" and phase not in ("landing", "aborted", "stopped"):
-            # The config's target is what every phase flies to and arrives at.
-            self.cfg = msgspec.structs.replace(self.cfg, target=self.commands.goto_target(command))
-            event(log, "target_moved", target=list(self.cfg.target), seq=command.seq)
+        elif action in RETASKS and phase not in ("landing", "aborted", "stopped"):
+            route = self.route.apply(command)
+            self._route_changed()
+            event(log, "route_set", seq=command.seq, action=action,
+                  waypoints=len(route.waypoints), target=list(self.cfg.target))
             if phase == "holding":
                 self._hold_at = None
-                self._set_phase("flying", f"command {command.seq}: goto")
+                self._set_phase("flying", f"command {command.seq}: {action}")
         elif action == "land" and phase not in ("landing", "stopped"):
             self._hold_at = None
             self._set_phase("landing", f"command {command.seq}: land")
@@ -255,6 +277,32 @@ class Daemon:
                                      ("abort", "aborted")):
             event(log, "command_not_applied", logging.WARNING, seq=command.seq, action=action,
                   phase=phase, why="the phase changed between the answer and the effective time")
+
+    def _route_changed(self) -> None:
+        """The target (the config's: what every phase flies to and arrives at) and the leg's
+        planner after the route or its waypoint changed."""
+        p = self.route.progress
+        self.cfg = msgspec.structs.replace(self.cfg, target=p.target(self.cfg.vehicle_id))
+        speed = p.route.speed_mps(p.index)
+        if speed not in self._planners:
+            base = self._planners[None].params
+            self._planners[speed] = Planner(replace(base, v_max_mps=min(speed, base.v_max_mps)))
+        self.planner = self._planners[speed]
+
+    def _agreed(self, snap):  # type: ignore[no-untyped-def]
+        """The snapshot the formation decides on, with every member's target from the route's
+        progress (flying: advanced on this snapshot, or caught up from the members' keys)."""
+        if self.phase not in ("flying", "arrived"):
+            return snap  # holding: the members' hold points, as published
+        p = self.route.progress
+        if self.phase == "flying" and (p.merge(self.route.heard(self.view, snap)) | p.observe(
+                snap.time_s, snap.ids, snap.state.position_ned_m,
+                self.cfg.mission.arrival_radius_m)):
+            self._route_changed()
+            event(log, "waypoint", index=p.index, of=len(p.route.waypoints),
+                  route_id=p.route.route_id, snapshot_t_s=round(snap.time_s, 3),
+                  target=list(self.cfg.target))
+        return retarget(snap, p)
 
     def _on_alive(self, vehicle: str, alive: bool) -> None:
         if vehicle == str(self.cfg.vehicle_id):
@@ -317,8 +365,14 @@ class Daemon:
         self.link = await VehicleLink.connect(cfg.mavlink_url, timeout_s)
         await self.link.wait_healthy(timeout_s)
         self.frame = await self.link.frame_map(cfg.fleet.origin, timeout_s)
+        if cfg.adsb.enabled:
+            fleet_ids = sorted(cfg.fleet_formations)
+            self.adsb = AdsbFeed(cfg.adsb, cfg.fleet.origin, cfg.control.forget_s,
+                                 (fleet_ids.index(cfg.vehicle_id), len(fleet_ids)))
+            self.adsb.attach(self.link.direct._plugin)  # noqa: SLF001  (see companion.traffic)
         event(log, "frame", offset_ned_m=self.frame.offset_ned_m.round(3).tolist(),
               why="vehicle local frame -> fleet frame from one global/local fix")
+        await self._check_clock()
         limit_mps = await self.link.horizontal_speed_limit()
         if (why := speed_limit_advice(limit_mps, cfg.limits.v_max)) is not None:
             event(log, "px4_speed_limit", logging.WARNING, mpc_xy_vel_max=limit_mps,
@@ -337,7 +391,8 @@ class Daemon:
         bus, so each count's last line is its exact total. The bus's counts are its session's
         (shared by the daemons of a process, :mod:`companion.pack`): told without a vehicle."""
         for counter in (self.overruns, self.infeasible, self.not_member,
-                        *([self.link.dropped] if self.link is not None else [])):
+                        *([self.link.dropped] if self.link is not None else []),
+                        *(self.adsb.counters.values() if self.adsb is not None else [])):
             tell(counter)
         for counter in self.bus.counters() if self.bus is not None else []:
             contextvars.Context().run(tell, counter)
@@ -356,7 +411,14 @@ class Daemon:
                 await self.link.stop_offboard()
                 self.streaming = False
             self._set_phase("stopped", "daemon exiting")
-            self._publish_state(time.time(), np.zeros(3), 0)
+            self._publish_state(self._now(), np.zeros(3), 0)
+            if self.gcs is not None:
+                self.gcs.close()
+            if self.clock is not None:
+                self.clock.close()
+            if self.adsb is not None:
+                self.adsb.close()
+                event(log, "adsb_summary", **self.adsb.summary())
             await self.link.close()
         if self.bus is not None and self._owns_bus:
             self.bus.close()
@@ -367,7 +429,7 @@ class Daemon:
     async def _control(self, stop: asyncio.Event) -> None:
         period = self.cfg.period_s
         while not stop.is_set():
-            now = time.time()
+            now = self._now()
             slot = math.floor(now / period) * period + 0.5 * period  # mid-slot: robust to jitter
             if slot <= now:
                 slot += period
@@ -376,14 +438,76 @@ class Daemon:
             await asyncio.sleep(slot - now)
             if stop.is_set():
                 break
-            late_s = time.time() - slot
+            late_s = self._now() - slot
             if late_s > self.cfg.control.telemetry_timeout_s:
                 self._stalled(late_s)
             elif late_s > period:
                 self.overruns.hit(late_s=round(late_s, 3))
             self.buslink.poll()
             self._tell_counts(RateLimited.poll)
+            self._drain_adsb()
+            self._poll_clock()
             await self._tick(slot)
+
+    def _now(self) -> float:
+        """The daemon's time: the host's, or the vehicle's GPS time (``[clock] time_base``)."""
+        return time.time() - self.time_offset_s
+
+    def _send_direct(self, name: str, fields: dict[str, object]) -> None:
+        """One MAVLink message to the vehicle through MAVSDK's ``mavlink_direct`` (queued by
+        MAVSDK; returns at once)."""
+        from mavsdk.plugins.mavlink_direct import MavlinkMessage
+
+        self.link.direct._plugin.send_message(  # noqa: SLF001  as the link's own streams
+            MavlinkMessage(name, 0, 0, self.link.system_id or 1, 1, json.dumps(fields)))
+
+    async def _check_clock(self) -> None:
+        """Measure the host clock against the vehicle's GPS time and refuse to fly (before
+        take-off, so before offboard) when it is off by more than ``[clock] max_offset_s``;
+        start telling the ground station about threats (:mod:`companion.gcsreport`)."""
+        cfg = self.cfg
+        self.clock = ClockWatch(cfg.clock, self.link.system_id)
+        self.clock.attach(self.link.direct._plugin)  # noqa: SLF001  (see companion.vehicleclock)
+        offset_s = await self.clock.wait_known(self._send_direct)
+        if (why := clock_refusal(offset_s, cfg.clock)) is not None:
+            raise LinkError(f"offboard refused: {why}")
+        self._poll_clock()
+        self.gcs = GcsReport.start(cfg.gcs, self.link.direct._plugin,  # noqa: SLF001
+                                   self.link.system_id)
+
+    def _poll_clock(self) -> None:
+        """Once a tick: TIMESYNC, the offset's log line, and the GPS time base's offset."""
+        if self.clock is None:
+            return
+        self.clock.poll(self._send_direct)
+        if self.cfg.clock.time_base == "gps" and self.clock.clock.base_offset_s is not None:
+            self.time_offset_s = self.clock.clock.base_offset_s
+
+    def _clock_fields(self) -> tuple[float, bool, str]:
+        """``clock_offset_s``, ``clock_known``, ``time_base`` of a published state."""
+        offset = self.clock.clock.offset_s if self.clock is not None else None
+        return (0.0 if offset is None else offset, offset is not None, self.cfg.clock.time_base)
+
+    def _drain_adsb(self) -> None:
+        """The ADS-B reports PX4 forwarded since the last tick: each aircraft into this
+        view and onto the bus (:mod:`companion.traffic`), unless the view already holds as
+        recent a measurement of it (another vehicle heard it) or refuses it."""
+        if self.adsb is None:
+            return
+        own, fleet = self._own_fleet_state(), self.cfg.fleet.name
+
+        def newest(ident: str) -> float | None:
+            history = self.view.obstacles.get(f"{fleet}/{ident}")
+            return history.times[-1] if history is not None and history.times else None
+
+        def publish(track: ObstacleTrack) -> None:
+            added = self.view.add_obstacle(track, self._now())
+            if added.refused:
+                self._count_refused(self.bus.keys.obstacle(track.id), added)
+                return
+            self.bus.put(self.bus.keys.obstacle(track.id), track)
+
+        self.adsb.drain(None if own is None else _vec(own[1]), newest, publish)
 
     def _planned_state(self, pos_now: np.ndarray, vel_now: np.ndarray, lag_s: float
                        ) -> tuple[np.ndarray, np.ndarray]:
@@ -415,7 +539,8 @@ class Daemon:
         own = self.link.own
         if own is None or self.frame is None:  # stopped during setup, before the frame map
             return None
-        return own.t_s, own.position_ned_m + self.frame.offset_ned_m, own.velocity_ned_mps
+        return (own.t_s - self.time_offset_s, own.position_ned_m + self.frame.offset_ned_m,
+                own.velocity_ned_mps)
 
     async def _tick(self, slot_s: float | None = None) -> None:
         """One control tick, scheduled for ``slot_s`` (default: now). The snapshot it decides
@@ -423,7 +548,7 @@ class Daemon:
         daemons of a process tick one after another, and the last of 16 ran 25 ms and more
         after the slot, where its own wake-up time picked the next slot's snapshot (another
         snapshot than its mates decided on, and its row filed under a slot nobody combined)."""
-        tick_start = time.time()
+        tick_start = self._now()
         slot_s = tick_start if slot_s is None else slot_s
         own = self._own_fleet_state()
         if own is None or tick_start - own[0] > self.cfg.control.telemetry_timeout_s:
@@ -461,7 +586,7 @@ class Daemon:
                                                            decision.accel_ned_mps2))
         else:
             self._reference = None
-        sent = time.time()
+        sent = self._now()
         self._plan_ahead(slot_s)  # after the setpoint: not on the tick's latency path
         self._publish_state(t_meas, decision.accel_ned_mps2, decision.group, pos, vel)
         common, snapshot_t_s, group_size, recomputed = agreed
@@ -476,13 +601,16 @@ class Daemon:
         # Nothing above waits (the setpoint is sent on the loop): a tick this long was frozen
         # or starved in the middle, which the control loop's wake-up, on time for the next
         # slot, cannot see.
-        if (took_s := time.time() - tick_start) > self.cfg.control.telemetry_timeout_s:
+        if self.gcs is not None:
+            self.gcs.tick(tick_start, pos_now, vel_now, decision.accel_ned_mps2, self.view,
+                          self.cfg.limits.d_safe_m, self.cfg.control.forget_s)
+        if (took_s := self._now() - tick_start) > self.cfg.control.telemetry_timeout_s:
             self._stalled(took_s)
 
     async def _telemetry_lost(self, own: tuple[float, np.ndarray, np.ndarray] | None) -> None:
         if not self.telemetry_lost:
             self.telemetry_lost = True
-            age = None if own is None else round(time.time() - own[0], 3)
+            age = None if own is None else round(self._now() - own[0], 3)
             event(log, "telemetry_lost", logging.ERROR, age_s=age,
                   why="no own telemetry; stop streaming setpoints so PX4 fails over")
         if self.streaming:
@@ -499,15 +627,22 @@ class Daemon:
                 self._set_phase("ready", "at the start point; waiting for the mission go")
         elif self.phase == "positioning":
             self._set_phase("ready", "no start point; waiting for the mission go here")
-        elif self.phase == "flying" and np.linalg.norm(pos - cfg.target) <= cfg.mission.arrival_radius_m:
-            if cfg.mission.on_arrival == "land":
-                self._set_phase("landing", "target reached; on_arrival = land")
+        elif self.phase == "flying" and self.route.progress.at_last and np.linalg.norm(
+                pos - cfg.target) <= self._arrival_radius_m():
+            on = cfg.mission.on_return if self.route.returning else cfg.mission.on_arrival
+            key = "on_return" if self.route.returning else "on_arrival"
+            if on == "land":
+                self._set_phase("landing", f"target reached; {key} = land")
                 self._land_task = asyncio.create_task(self._land())
             else:
                 self._set_phase("arrived", "target reached; holding the slot, still avoiding")
-        elif self.phase == "arrived" and np.linalg.norm(pos - cfg.target) > cfg.mission.arrival_radius_m:
+        elif self.phase == "arrived" and np.linalg.norm(pos - cfg.target) > self._arrival_radius_m():
             # "arrived" says the vehicle is at its target now, not that it once passed it.
             self._set_phase("flying", "outside the arrival radius; flying back to the target")
+
+    def _arrival_radius_m(self) -> float:
+        p = self.route.progress
+        return p.route.radius_m(p.index, self.cfg.mission.arrival_radius_m)
 
     async def _land(self) -> None:
         self.streaming = False
@@ -561,6 +696,7 @@ class Daemon:
         if self.phase in FORMATION_PHASES:
             snap = view.snapshot(snapshot_t_s)
             if not snap.missing and cfg.vehicle_id in snap.ids:
+                snap = self._agreed(snap)
                 plan, recomputed = decide_shared(self.planner, view if self.plan_lead_s else None,
                                                  snap, snap.avoid(d_safe), cfg.mission.strategy,
                                                  self.combinations)
@@ -589,6 +725,8 @@ class Daemon:
                 or not self.cfg.mission.avoidance:
             return
         snap = self.view.snapshot(self.view.snapshot_time(slot_s + self.plan_lead_s))
+        if self.phase in ("flying", "arrived"):
+            snap = retarget(snap, self.route.progress)
         row = own_row(self.planner, snap, self.cfg.vehicle_id, snap.avoid(self.cfg.limits.d_safe_m),
                       self.cfg.mission.strategy, self.combinations, self.view.deciders)
         if row is not None:
@@ -633,8 +771,9 @@ class Daemon:
                              _vec(accel), self._target(), self.cfg.index, self.link.mode,
                              self.link.armed, group, status, self.cfg.formation, plan_t_s,
                              row.packed if row else b"", row.index if row else -1,
-                             row.ok if row else False)
-        self.view.add_state(state, time.time())
+                             row.ok if row else False, *self.route.progress.key,
+                             *self._clock_fields())
+        self.view.add_state(state, self._now())
         self.bus.put(self.bus.keys.state(self.cfg.vehicle_id), state)
 
 

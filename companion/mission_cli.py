@@ -1,8 +1,12 @@
 """``companion mission ACTION --config FLEET.toml [--formation NAME]``: command a live flight.
 
-ACTION is ``go``, ``hold``, ``resume``, ``land``, ``abort`` or ``goto N E D`` (README
-"Commanding a flight"); ``goto`` moves the formation's reference point (the centroid of its
-members' fleet-file targets) to N E D, every member's target by the same offset.
+ACTION is ``go``, ``hold``, ``resume``, ``land``, ``abort``, ``goto N E D``, ``route FILE``,
+``shape FILE`` or ``return`` (docs/operations.md); ``goto`` moves the formation's reference
+point (its route's last waypoint; without a route the centroid of its members' fleet-file
+targets) to N E D, every member's target by the same offset; ``route`` flies the waypoints of
+FILE (the project's TOML, or a QGroundControl .plan) in the shape in force; ``shape`` re-forms
+into FILE's slots (``slots = [[n, e, d], ...]``, each member to the slot that makes the total
+travel least); ``return`` flies back to the start slots, then lands or holds (``on_return``).
 It joins the bus as the fleet file's ``[operator]`` (the ``mission`` role: only it may put
 ``fleet/<f>/command``), waits until it hears the addressed vehicles (so the command reaches
 them: peers link directly), sends one :class:`~companion.schema.MissionCommand` and prints every
@@ -16,15 +20,16 @@ import argparse
 import math
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import msgspec
 
 from .commands import ACTIONS, ANSWER_TIMEOUT_S, Answer, Commander, addressed, unknown_formations
-from .config import ConfigError, ZenohSettings, load_config, load_operator_zenoh, read_fleet_file
+from .config import (ConfigError, ZenohSettings, formation_route, load_config,
+                     load_operator_zenoh, read_fleet_file)
 from .keys import Keys
-from .schema import Action, MissionCommand
+from .schema import Action, MissionCommand, Vec3, WaypointRow
 
 __all__ = ["FleetTarget", "add_arguments", "fleet_target", "main_from_args", "open_commander",
            "send_command"]
@@ -43,14 +48,27 @@ class FleetTarget:
     targets: dict[int, tuple[float, float, float]]
     admit: list[str]
     zenoh: ZenohSettings
+    #: Each formation's reference point at the end of its fleet-file route (what ``goto``
+    #: moves; without one: the centroid of the targets) and its members' slots.
+    references: dict[str, Vec3] = field(default_factory=dict)
+    slots: dict[str, dict[int, Vec3]] = field(default_factory=dict)
+    #: The fleet frame's geodetic origin (a .plan's waypoints are mapped into the frame by it).
+    origin: Vec3 = (0.0, 0.0, 0.0)
 
 
 def fleet_target(path: str | Path, credentials: Path | None = None,
                  connect: list[str] | None = None) -> FleetTarget:
     """The fleet file's fleet and ``[operator]`` bus; ``credentials``: a `companion pki`
     folder whose ``mission`` credentials replace the file's; ``connect``: other endpoints."""
-    entries = read_fleet_file(path).vehicles
+    fleet = read_fleet_file(path)
+    entries = fleet.vehicles
     config = load_config(path, min(v.id for v in entries))
+    references, slots, targets = {}, {}, {}
+    for name in sorted({v.formation or "" for v in entries}):
+        route = formation_route(fleet, name, str(path))
+        references[name] = route.reference(len(route.waypoints) - 1)
+        slots[name] = dict(route.slots)
+        targets.update({v: route.final_target(v) for v in route.members})
     settings = load_operator_zenoh(path)
     if credentials is not None:
         from . import pki
@@ -61,15 +79,16 @@ def fleet_target(path: str | Path, credentials: Path | None = None,
                                            tls_private_key=str(c.private_key_pem))
     if connect:
         settings = msgspec.structs.replace(settings, connect=list(connect))
-    return FleetTarget(config.fleet.name, dict(config.fleet_formations),
-                       {v.id: tuple(v.target) for v in entries},  # type: ignore[misc]
-                       list(config.fleet.admit), settings)
+    return FleetTarget(config.fleet.name, dict(config.fleet_formations), targets,
+                       list(config.fleet.admit), settings, references, slots,
+                       tuple(config.fleet.origin))  # type: ignore[arg-type]
 
 
 def goto_offset(target: FleetTarget, formations: list[str], point_ned_m: list[float]
                 ) -> tuple[float, float, float]:
-    """The offset that puts the centroid of the formation's fleet-file targets at ``point``.
-    Needs one formation: by ``formations`` or, if the fleet has one, that one (ConfigError)."""
+    """The offset that puts the formation's reference point at ``point``: its fleet-file
+    route's last waypoint, or (no route) the centroid of its members' targets; every member's
+    target moves by it (the vehicles add it to the same point). Needs one formation: by ``formations`` or, if the fleet has one, that one (ConfigError)."""
     names = sorted(set(target.fleet_formations.values()))
     if len(point_ned_m) != 3 or not all(map(math.isfinite, point_ned_m)):
         raise ConfigError(f"goto needs a point N E D (three finite numbers, metres in the fleet "
@@ -77,13 +96,53 @@ def goto_offset(target: FleetTarget, formations: list[str], point_ned_m: list[fl
     if len(formations) > 1 or (not formations and len(names) > 1):
         raise ConfigError(f"goto moves one formation: give --formation NAME (the fleet's: "
                           f"{', '.join(map(repr, names))})")
-    formation = formations[0] if formations else names[0]
+    formation = one_formation(target, formations, "goto")
     members = addressed([formation], target.fleet_formations)
-    if not members:
-        raise ConfigError(f"--formation {formation!r}: not a formation of fleet {target.fleet!r}")
-    centroid = [sum(target.targets[m][k] for m in members) / len(members) for k in range(3)]
+    centroid = target.references.get(formation) or [
+        sum(target.targets[m][k] for m in members) / len(members) for k in range(3)]
     return (point_ned_m[0] - centroid[0], point_ned_m[1] - centroid[1],
             point_ned_m[2] - centroid[2])
+
+
+def one_formation(target: FleetTarget, formations: list[str], action: str) -> str:
+    """The one formation ``action`` addresses: by ``formations`` or, if the fleet has one,
+    that one (ConfigError otherwise)."""
+    names = sorted(set(target.fleet_formations.values()))
+    if len(formations) > 1 or (not formations and len(names) > 1):
+        raise ConfigError(f"{action} addresses one formation: give --formation NAME (the "
+                          f"fleet's: {', '.join(map(repr, names))})")
+    formation = formations[0] if formations else names[0]
+    if not addressed([formation], target.fleet_formations):
+        raise ConfigError(f"--formation {formation!r}: not a formation of fleet {target.fleet!r} "
+                          f"(its formations: {', '.join(map(repr, names))})")
+    return formation
+
+
+def route_rows(target: FleetTarget, path: str) -> list[WaypointRow]:
+    """The waypoints of a route file as a ``route`` command carries them (ConfigError)."""
+    from .routes import RouteError, load_route_file, waypoint_row
+
+    try:
+        return [waypoint_row(w) for w in load_route_file(path, target.origin)]
+    except RouteError as exc:
+        raise ConfigError(str(exc)) from exc
+
+
+def shape_slots(target: FleetTarget, formation: str, path: str) -> list[Vec3]:
+    """The slots of a shape file, refused here (nothing sent) when there are fewer than the
+    formation's members (ConfigError)."""
+    from .routes import RouteError, load_shape_file
+
+    try:
+        slots = load_shape_file(path)
+    except RouteError as exc:
+        raise ConfigError(str(exc)) from exc
+    members = addressed([formation], target.fleet_formations)
+    if len(slots) < len(members):
+        raise ConfigError(f"{path}: {len(slots)} slots for the {len(members)} members "
+                          f"{members} of formation {formation!r}: a shape needs a slot for "
+                          f"every member")
+    return slots
 
 
 def open_commander(target: FleetTarget) -> Commander:
@@ -122,7 +181,8 @@ def wait_to_hear(commander: Commander, vehicles: list[int], timeout_s: float) ->
 def send_command(commander: Commander, action: Action, formations: list[str],
                  lead_s: float = 0.5, timeout_s: float = ANSWER_TIMEOUT_S,
                  hear_timeout_s: float = HEAR_TIMEOUT_S, t_effective_s: float | None = None,
-                 offset_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+                 offset_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                 waypoints: list[WaypointRow] | None = None, slots: list[Vec3] | None = None
                  ) -> tuple[MissionCommand, list[Answer]]:
     """The CLI's path: refuse an unknown formation (ConfigError, nothing sent), wait to hear
     the addressed vehicles, send, and collect every addressed vehicle's answer."""
@@ -133,7 +193,8 @@ def send_command(commander: Commander, action: Action, formations: list[str],
                           f"{commander.keys.fleet!r} (its formations: "
                           f"{', '.join(repr(n) for n in names)}; '' is the unnamed one)")
     wait_to_hear(commander, addressed(formations, commander.fleet_formations), hear_timeout_s)
-    return commander.command(action, formations, lead_s, timeout_s, t_effective_s, offset_ned_m)
+    return commander.command(action, formations, lead_s, timeout_s, t_effective_s, offset_ned_m,
+                             waypoints or (), slots or ())
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -143,9 +204,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="go: start the mission; hold: hold position in offboard, still "
                              "avoiding; resume: fly the targets again; land: PX4 Land; "
                              "abort: PX4 Hold at once (offboard stopped, no avoidance); goto N E D: "
-                             "move the formation's reference point there")
-    parser.add_argument("point", nargs="*", type=float, metavar="N E D",
-                        help="goto only: the reference point, metres (fleet frame, NED)")
+                             "move the formation's reference point there; route FILE: fly "
+                             "FILE's waypoints (TOML or QGroundControl .plan); shape FILE: "
+                             "re-form into FILE's slots; return: back to the start slots, "
+                             "then land or hold (on_return)")
+    parser.add_argument("point", nargs="*", metavar="N E D | FILE",
+                        help="goto: the reference point, metres (fleet frame, NED); route, "
+                             "shape: the file")
     parser.add_argument("--config", required=True, metavar="FLEET_FILE",
                         help="fleet file: fleet, formations, [zenoh] and [operator] (the "
                              "mission role's credentials), e.g. OUT/fleet.toml of fleet-sim run")
@@ -168,10 +233,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main_from_args(args: argparse.Namespace) -> int:
     target = fleet_target(args.config, args.credentials, args.connect)
     offset = (0.0, 0.0, 0.0)
+    waypoints: list[WaypointRow] = []
+    slots: list[Vec3] = []
     if args.action == "goto":
-        offset = goto_offset(target, args.formation, args.point)
+        try:
+            point = [float(x) for x in args.point]
+        except ValueError as exc:
+            raise ConfigError(f"goto needs a point N E D (three numbers), got {args.point}") \
+                from exc
+        offset = goto_offset(target, args.formation, point)
+    elif args.action in ("route", "shape"):
+        if len(args.point) != 1:
+            raise ConfigError(f"{args.action} takes one FILE, got {args.point or 'none'}")
+        formation = one_formation(target, args.formation, args.action)
+        if args.action == "route":
+            waypoints = route_rows(target, args.point[0])
+        else:
+            slots = shape_slots(target, formation, args.point[0])
     elif args.point:
-        raise ConfigError(f"{args.action} takes no point (only goto N E D does)")
+        raise ConfigError(f"{args.action} takes no point or file (goto N E D, route FILE and "
+                          f"shape FILE do)")
     unknown = unknown_formations(args.formation, target.fleet_formations)
     if unknown:  # before joining the bus: nothing is sent
         names = sorted(set(target.fleet_formations.values()))
@@ -185,7 +266,8 @@ def main_from_args(args: argparse.Namespace) -> int:
                           f"{exc}") from exc
     try:
         command, answers = send_command(commander, args.action, args.formation, args.lead_s,
-                                        args.timeout_s, offset_ned_m=offset)
+                                        args.timeout_s, offset_ned_m=offset,
+                                        waypoints=waypoints, slots=slots)
     finally:
         commander.close()
         commander.session.close()

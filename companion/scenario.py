@@ -72,6 +72,11 @@ class Limits(_Strict):
     v_min: bounded(0.0, 100.0) = _DEFAULT.v_min_mps
     v_max: bounded(0.0, 100.0, above=True) = _DEFAULT.v_max_mps
     accel_max: Positive = _DEFAULT.accel_max_mps2
+    #: Ours: the acceleration (per axis, m/s^2) the airframe tracks closely enough for the
+    #: margins, identified from its response (docs/airframe-response.md); the selection samples
+    #: within the smaller of this and ``accel_max``. None: ``accel_max`` (a vehicle that flies
+    #: what it is told, as the offline point mass does).
+    accel_tracked: Positive | None = None
     accel_samples_per_axis: Annotated[int, msgspec.Meta(ge=2, le=MAX_SAMPLES_PER_AXIS)] = \
         _DEFAULT.accel_samples_per_axis
     detection_range_m: bounded(0.0, 1e5, above=True) = _DEFAULT.detection_range_m
@@ -90,9 +95,16 @@ class Limits(_Strict):
     min_altitude_m: bounded(-1e4, 1e5) | None = _DEFAULT.min_altitude_m
     max_altitude_m: bounded(-1e4, 1e5) | None = _DEFAULT.max_altitude_m
 
+    @property
+    def selected_accel_max(self) -> tuple[float, float, float]:
+        """The acceleration box the selection samples: ``accel_max`` within ``accel_tracked``."""
+        if self.accel_tracked is None:
+            return self.accel_max
+        return tuple(min(a, t) for a, t in zip(self.accel_max, self.accel_tracked))  # type: ignore[return-value]
+
     def to_params(self, decision_dt_s: float) -> AvoidanceParams:
         return AvoidanceParams(
-            v_min_mps=self.v_min, v_max_mps=self.v_max, accel_max_mps2=self.accel_max,
+            v_min_mps=self.v_min, v_max_mps=self.v_max, accel_max_mps2=self.selected_accel_max,
             accel_samples_per_axis=self.accel_samples_per_axis,
             detection_range_m=self.detection_range_m, d_safe_m=self.d_safe_m,
             d_th_m=self.d_th_m, decision_dt_s=decision_dt_s, horizon_s=self.horizon_s,
@@ -106,7 +118,9 @@ class Limits(_Strict):
 class VehicleSpec(_Strict):
     id: Annotated[int, msgspec.Meta(ge=0, le=10**6)]
     start: Triple
-    target: Triple
+    #: Required unless the vehicle's formation has a ``[[routes]]`` entry; then it is filled
+    #: in on load as the route's last waypoint plus the vehicle's slot (given: must equal it).
+    target: Triple | None = None
     velocity: Triple = (0.0, 0.0, 0.0)
     #: Ours: the formation this vehicle flies in (default: all unnamed vehicles are one).
     formation: str | None = None
@@ -121,6 +135,38 @@ class ObstacleSpec(_Strict):
 
 
 Speed = bounded(-100.0, 100.0)  # m/s, per axis
+
+#: Most waypoints in one route (a route travels in one bus payload).
+MAX_WAYPOINTS = 1000
+#: Most slots in one shape.
+MAX_SLOTS = 1000
+
+
+class WaypointSpec(_Strict):
+    """One waypoint of a route: where the formation's reference point goes (fleet frame,
+    local NED m), and how (:mod:`companion.routes`)."""
+
+    ned_m: Triple
+    #: The leg to this waypoint is flown at most this fast (default: ``v_max``; not above it).
+    speed_mps: bounded(0.0, 100.0, above=True) | None = None
+    #: Once every member is within its acceptance radius, the formation stays this long.
+    hold_s: bounded(0.0, 3600.0) = 0.0
+    #: A member is at this waypoint within this distance of its slot (default: the
+    #: arrival radius, ``arrival_radius_m``).
+    acceptance_radius_m: bounded(0.0, 1000.0, above=True) | None = None
+
+
+class RouteSpec(_Strict):
+    """``[[routes]]``: the route of one formation and its shape (docs/operations.md)."""
+
+    #: The formation flying it ("" or left out: the unnamed one).
+    formation: str = ""
+    waypoints: Annotated[list[WaypointSpec], msgspec.Meta(min_length=1,
+                                                          max_length=MAX_WAYPOINTS)] = []
+    #: Each member's slot: its offset from the reference point, NED m (not turned with the
+    #: leg), in member order (sorted ids). Default: the members' targets' offsets from their
+    #: centroid, or (no targets) their starts' offsets from theirs.
+    shape: Annotated[list[Triple], msgspec.Meta(max_length=MAX_SLOTS)] | None = None
 
 
 class Environment(_Strict):
@@ -141,6 +187,7 @@ class Scenario(_Strict):
     vehicles: list[VehicleSpec] = []
     obstacles: list[ObstacleSpec] = []
     environment: Environment = Environment()
+    routes: list[RouteSpec] = []
 
     @property
     def name(self) -> str:
@@ -189,7 +236,25 @@ def load_scenario(path: str | Path) -> Scenario:
     problems = _check(scenario)
     if problems:
         raise ScenarioError(f"{path}: " + "; ".join(problems))
-    return scenario
+    return with_routes(scenario)
+
+
+def with_routes(scenario: Scenario) -> Scenario:
+    """``scenario`` with every routed vehicle's ``target`` filled in (the route's last
+    waypoint plus its slot) and every route's shape written out, so what is saved reads back
+    as the same flight; ScenarioError saying what to fix."""
+    from .routes import RouteError, scenario_routes
+
+    try:
+        routes = scenario_routes(scenario)
+    except RouteError as exc:
+        raise ScenarioError(str(exc)) from exc
+    vehicles = [msgspec.structs.replace(v, target=routes[v.formation or ""].final_target(v.id))
+                if v.target is None else v for v in scenario.vehicles]
+    specs = [msgspec.structs.replace(r, shape=[routes[r.formation].slots[v]
+                                               for v in routes[r.formation].members])
+             for r in scenario.routes]
+    return msgspec.structs.replace(scenario, vehicles=vehicles, routes=specs)
 
 
 def bound_hint(exc: Exception) -> str:
@@ -253,10 +318,18 @@ def _check(s: Scenario) -> list[str]:
     obstacle_ids = [o.id for o in s.obstacles]
     if len(set(obstacle_ids)) != len(obstacle_ids):
         problems.append(f"$.obstacles: ids must be unique, got {obstacle_ids}")
+    routed = {r.formation for r in s.routes}
+    names = {v.formation or "" for v in s.vehicles}
+    problems += [f"$.routes[{i}].formation: no vehicle flies in formation {r.formation!r} (the "
+                 f"scenario's: {sorted(names)})" for i, r in enumerate(s.routes)
+                 if r.formation not in names]
     for i, v in enumerate(s.vehicles):
         problems += [f"$.vehicles[{i}].{key}: {why}" for key, why in altitude_problems(
             {"start": v.start, "target": v.target}, s.limits.min_altitude_m,
             s.limits.max_altitude_m)]
+        if v.target is None and (v.formation or "") not in routed:
+            problems.append(f"$.vehicles[{i}].target: needed (or a [[routes]] entry for its "
+                            f"formation {v.formation or ''!r})")
     if any(v.formation is not None and not v.formation.strip() for v in s.vehicles):
         problems.append("$.vehicles: formation must be a non-empty name (or left out)")
     return problems

@@ -24,7 +24,11 @@ from .structs import Vec3
 #: common acceleration and the snapshot time. Version-1 payloads are refused and counted
 #: ("other schema version"): a version-1 member shares no plan row and names no formation, so
 #: flying with it would break the agreement.
-SCHEMA_VERSION = 2
+#: 3: states carry the host's clock offset against the vehicle's GPS time and the time base
+#: their stamps are on (docs/clocks-and-gcs.md). Version 2 and 3 readers refuse each other's
+#: states alike (a v2 reader fails to decode the longer state; a v3 reader refuses version 2),
+#: so a mixed fleet sees the other side as missing on both sides, and both avoid individually.
+SCHEMA_VERSION = 3
 #: What a daemon is doing (``status`` of a state).
 #: ``holding``: a ``hold`` command keeps the formation where it was, still avoiding;
 #: ``aborted``: an ``abort`` command stopped offboard (PX4 holds on its own, no avoidance).
@@ -63,6 +67,17 @@ class VehicleState(_Payload, tag="state"):
     plan_feasible: bytes = b""
     plan_index: int = -1
     plan_ok: bool = False
+    #: The member's progress on its formation's route (:mod:`companion.routes`): the route's
+    #: id (0: the fleet file's; else the sequence number of the command that set it) and the
+    #: waypoint index it flies to. Members that missed an advance catch up from it.
+    route_id: int = 0
+    waypoint: int = 0
+    #: The sender's host clock minus its vehicle's GPS time (SYSTEM_TIME), seconds (positive:
+    #: ahead); meaningful only when ``clock_known``.
+    clock_offset_s: float = 0.0
+    clock_known: bool = False
+    #: What ``t_meas_s`` is on: the host's clock, or the vehicle's GPS time (``[clock] time_base``).
+    time_base: Literal["host", "gps"] = "host"
 
 
 class DecisionMsg(_Payload, tag="decision"):
@@ -113,7 +128,13 @@ class MissionGo(_Payload, tag="mission"):
 
 
 #: What a :class:`MissionCommand` asks for (README "Commanding a flight").
-Action = Literal["go", "hold", "resume", "land", "abort", "goto"]
+Action = Literal["go", "hold", "resume", "land", "abort", "goto", "route", "shape", "return"]
+
+
+#: One waypoint of a ``route`` command, flat (recordings keep plain arrays): the reference
+#: point n, e, d (fleet frame, m), the leg's speed (m/s; 0: ``v_max``), the hold (s) and the
+#: acceptance radius (m; 0: the arrival radius).
+WaypointRow = tuple[float, float, float, float, float, float]
 
 
 class MissionCommand(_Payload, tag="command"):
@@ -138,6 +159,13 @@ class MissionCommand(_Payload, tag="command"):
     #: ``goto``: each addressed member's new target is its fleet-file target plus this (the
     #: same for every member, so the formation keeps its shape), m.
     offset_ned_m: Vec3 = (0.0, 0.0, 0.0)
+    #: ``route``: the new route of the reference point (flown from its first waypoint, in the
+    #: shape in force). Checked by every addressed member alike (finite, above the ground,
+    #: within the altitude limits for every slot), so all accept or all refuse.
+    waypoints: tuple[WaypointRow, ...] = ()
+    #: ``shape``: the new shape's slots (offsets from the reference point, NED m, at least one
+    #: per member); every member assigns them alike for the least total travel.
+    slots: tuple[Vec3, ...] = ()
 
 
 class CommandAck(_Payload, tag="ack"):

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -69,8 +70,15 @@ def _offline(args: argparse.Namespace) -> int:
 
         scenario = msgspec.structs.replace(
             scenario, scenario=msgspec.structs.replace(scenario.scenario, avoidance=False))
+    airframe = None
+    if args.airframe != "point-mass":
+        from .airframe import AIRFRAMES, with_tracked_accel
+
+        airframe = AIRFRAMES[args.airframe]
+        if not args.no_response_model:
+            scenario = with_tracked_accel(scenario, airframe)
     with progress_bar(scenario) as progress:
-        result = run_offline(scenario, progress)
+        result = run_offline(scenario, progress, airframe)
     summary = write_outputs(result.track, Path(args.out), scenario.name,
                             scenario.limits.d_safe_m, scenario.scenario.arrival_radius_m,
                             result.timing, figures=not args.no_figures)
@@ -105,7 +113,42 @@ def _run_options(args: argparse.Namespace) -> RunOptions:
                       admit=list(getattr(args, "admit", None) or []),
                       vehicles_per_process=getattr(args, "vehicles_per_process", 1),
                       px4_sitl=getattr(args, "px4_sitl", None),
-                      emulator_params=dict(getattr(args, "px4_param", None) or []))
+                      emulator_params=dict(getattr(args, "px4_param", None) or []),
+                      obstacles=getattr(args, "obstacles", "scenario"),
+                      adsb_rate_hz=getattr(args, "adsb_rate_hz", 1.0),
+                      adsb_noise_m=getattr(args, "adsb_noise_m", 0.0),
+                      adsb_drop=getattr(args, "adsb_drop", 0.0))
+
+
+def _hold_options(hold_s: float, duration_s: float) -> dict[str, object]:
+    """``--hold-s S``: S more seconds of flight after the scenario's duration, the fleet told
+    to ``hold`` (offboard, still avoiding) when the duration ends, and no vehicle landing on
+    arrival meanwhile, so ``companion mission ... --config OUT/fleet.toml`` can be tried."""
+    if not hold_s:
+        return {}
+    from .runner import LiveRun
+
+    def hold(run: LiveRun) -> None:
+        from companion.mission_cli import fleet_target, open_commander, send_command
+
+        try:
+            commander = open_commander(fleet_target(run.fleet_file))
+        except Exception as exc:  # noqa: BLE001  (config or bus) said; the flight goes on
+            print(f"fleet-sim run: --hold-s: could not command the hold: {exc}", file=sys.stderr)
+            return
+        try:
+            _, answers = send_command(commander, "hold", [])
+        finally:
+            commander.close()
+            commander.session.close()
+        print(f"fleet-sim run: the scenario's part is over; the fleet holds {hold_s:g} s more "
+              f"(still avoiding): companion mission ACTION --config {run.fleet_file}",
+              file=sys.stderr)
+        for answer in answers:
+            print(f"  {answer.line()}", file=sys.stderr)
+
+    return {"extra_time_s": hold_s, "mission": {"on_arrival": "hold"},
+            "schedule": [(duration_s, hold)]}
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -113,7 +156,10 @@ def _run(args: argparse.Namespace) -> int:
     from .runner import LiveRun
 
     try:
-        run = LiveRun(load_scenario(args.scenario), Path(args.out), _run_options(args))
+        scenario = load_scenario(args.scenario)
+        options = replace(_run_options(args),
+                          **_hold_options(args.hold_s, scenario.scenario.duration_s))
+        run = LiveRun(scenario, Path(args.out), options)
     except Px4SitlError as exc:  # --px4-sitl names no runnable PX4 SITL
         print(f"fleet-sim run: --px4-sitl: {exc}", file=sys.stderr)
         return 2
@@ -216,11 +262,32 @@ def build_parser() -> argparse.ArgumentParser:
                          help="fly straight at the targets (shows the scenario really collides)")
     offline.add_argument("--no-figures", action="store_true",
                          help="write summary.json and trajectory.csv only (faster for big fleets)")
+    offline.add_argument("--airframe", choices=("point-mass", "sih-fit", "crisp"),
+                         default="point-mass",
+                         help="point-mass (default): each vehicle flies the decided acceleration "
+                         "exactly; sih-fit, crisp: it flies the companion's setpoints through "
+                         "the emulator's PX4 dynamics on PX4 SIH's fitted airframe or on a "
+                         "crisper one (docs/airframe-response.md)")
+    offline.add_argument("--no-response-model", action="store_true",
+                         help="with --airframe: leave the selection's acceleration box at "
+                         "accel_max instead of the airframe's identified accel_tracked")
     offline.set_defaults(func=_offline)
     from .encounters.cli import add_parser as _add_encounters
 
     _add_encounters(sub)
     run = sub.add_parser("run", help="fly a scenario live: emulator, companions, Zenoh")
+    run.add_argument("--obstacles", choices=("scenario", "adsb"), default="scenario",
+                     help="scenario (default): mission control publishes the obstacles' tracks; "
+                     "adsb: the fleet hears them only as ADS-B traffic, which every emulated "
+                     "PX4 forwards from its receiver (docs/adsb.md)")
+    run.add_argument("--adsb-rate-hz", type=bounded_float(0.1, 10.0), default=1.0, metavar="HZ",
+                     help="with --obstacles adsb: broadcasts per second of each aircraft (1)")
+    run.add_argument("--adsb-noise-m", type=bounded_float(0.0, 1000.0), default=0.0,
+                     metavar="STD_M", help="with --obstacles adsb: position noise of each "
+                     "broadcast, std per axis (0)")
+    run.add_argument("--adsb-drop", type=bounded_float(0.0, 0.99), default=0.0, metavar="P",
+                     help="with --obstacles adsb: probability that a receiver misses a "
+                     "broadcast (0)")
     _live_arguments(run)
     run.add_argument("--insecure", action="store_true",
                      help="plain TCP bus without credentials or access control (warned); "
@@ -252,6 +319,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--px4-param", type=_px4_param, action="append", metavar="NAME=VALUE",
                      help="a PX4 parameter for every vehicle (emulated or real PX4), e.g. "
                      "SDLOG_MODE=-1; repeatable; wins over the scenario's speed limits")
+    run.add_argument("--hold-s", type=bounded_float(0.0, 3600.0), default=0.0, metavar="S",
+                     help="after the scenario's duration, command the fleet to hold (offboard, "
+                          "still avoiding) and keep it in the air S seconds more, so that "
+                          "`companion mission ... --config OUT/fleet.toml` can be tried live; "
+                          "no vehicle lands on arrival meanwhile (default 0: none)")
     run.set_defaults(func=_run)
     hosts = sub.add_parser("hosts", help="fly a scenario live with every vehicle on a host of "
                            "its own (network namespaces, a router per host; root)")

@@ -9,6 +9,11 @@ of a formation plan on one snapshot and confirm on their own fresh state, and a 
 decides once on its fresh state; every vehicle of a step is evaluated in one vectorised batch
 (once on the fresh states, and once more on the snapshot for the members of formations when
 there is a delay).
+
+Routes (:mod:`companion.routes`) are flown as the companions fly them: each formation's
+members advance to the next waypoint together, on the step whose delayed snapshot has every
+member within the waypoint's acceptance radius of its slot (after its hold); a leg with its own
+speed is planned with ``v_max`` at that speed.
 """
 
 from __future__ import annotations
@@ -19,9 +24,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dataclasses import replace
+
 from companion.avoidance import Decision, FormationState, Planner, Spheres, fleet_step
+from companion.routes import RouteProgress, scenario_routes
 from companion.scenario import Scenario
 
+from .airframe import Airframe, AirframeRun, fly_airframe
 from .metrics import Timing
 from .track import Track, scenario_obstacles
 
@@ -34,15 +43,29 @@ class OfflineResult:
     #: decisions[k][i]: vehicle i's decision at step k.
     decisions: list[list[Decision]]
     timing: Timing
+    #: The airframe's flight (tracking lags and errors), None on the point mass.
+    airframe: AirframeRun | None = None
 
 
 def run_offline(scenario: Scenario,
-                progress: Callable[[int, int], None] | None = None) -> OfflineResult:
+                progress: Callable[[int, int], None] | None = None,
+                airframe: Airframe | None = None) -> OfflineResult:
     """Fly ``scenario`` and return the track on the step grid; ``progress(done, steps)`` is
-    called before the first step and after each one."""
+    called before the first step and after each one. ``airframe`` None: the point mass (the
+    planner's own prediction); else each vehicle flies the companion's reference law through
+    that PX4-like airframe (:mod:`sim.airframe`)."""
     wall_start = time.perf_counter()
     info = scenario.scenario
     planner = Planner(scenario.params())
+    if airframe is not None and info.avoidance:
+        flown = fly_airframe(scenario, planner, airframe, progress)
+        times = np.arange(len(flown.pos)) * info.dt_s
+        target = np.array([v.target for v in scenario.vehicles], dtype=float).reshape(-1, 3)
+        track = Track(times, [v.id for v in scenario.vehicles], flown.pos, flown.vel, target,
+                      *scenario_obstacles(scenario, times))
+        return OfflineResult(track, flown.decisions,
+                             Timing(len(flown.decisions), flown.decide_s,
+                                    time.perf_counter() - wall_start), flown)
     dt = info.dt_s
     steps = int(round(info.duration_s / dt))
     delay_steps = int(round(info.comm_delay_s / dt))
@@ -50,6 +73,10 @@ def run_offline(scenario: Scenario,
     m = len(ids)
     labels = scenario.formation_labels()
     target = np.array([v.target for v in scenario.vehicles], dtype=float).reshape(m, 3)
+    names = [v.formation or "" for v in scenario.vehicles]
+    along = {name: RouteProgress(route) for name, route in scenario_routes(scenario).items()}
+    rows_of = {name: [i for i, n in enumerate(names) if n == name] for name in along}
+    planners = {None: planner}
     pos = np.zeros((steps + 1, m, 3))
     vel = np.zeros((steps + 1, m, 3))
     pos[0] = [v.start for v in scenario.vehicles]
@@ -68,13 +95,33 @@ def run_offline(scenario: Scenario,
         delayed = Spheres(seen_now.centre_ned_m, seen_now.velocity_ned_mps, seen_now.radius_m,
                           np.full(len(seen_now), age))
         tick = time.perf_counter()
-        if info.avoidance:
-            snapshot = FormationState(pos[seen], vel[seen], target, np.full(m, age), accel[seen])
-            row = fleet_step(planner, snapshot, pos[k], vel[k], labels, delayed, info.strategy)
-        else:
-            ev = planner.evaluate(pos[k], vel[k], target, Spheres.empty())
-            index, ok = planner.choose(ev)
-            row = [planner.decision(ev, i, int(index[i]), bool(ok[i])) for i in range(m)]
+        speed = {}
+        for name, p in along.items():
+            rows = rows_of[name]
+            p.observe(times[seen], [ids[i] for i in rows], pos[seen][rows],
+                      info.arrival_radius_m)
+            target[rows] = [p.target(ids[i]) for i in rows]
+            speed[name] = p.route.speed_mps(p.index)
+        for v in set(speed.values()):
+            if v not in planners:
+                planners[v] = Planner(replace(planner.params,
+                                              v_max_mps=min(v, planner.params.v_max_mps)))
+        row: list[Decision] = [None] * m  # type: ignore[list-item]
+        for v in set(speed.values()):
+            leg = planners[v]
+            if info.avoidance:
+                snapshot = FormationState(pos[seen], vel[seen], target, np.full(m, age),
+                                          accel[seen])
+                decided = fleet_step(leg, snapshot, pos[k], vel[k], labels, delayed,
+                                     info.strategy)
+            else:
+                ev = leg.evaluate(pos[k], vel[k], target, Spheres.empty())
+                index, ok = leg.choose(ev)
+                decided = [leg.decision(ev, i, int(index[i]), bool(ok[i])) for i in range(m)]
+            for name in along:
+                if speed[name] == v:
+                    for i in rows_of[name]:
+                        row[i] = decided[i]
         decide_s += time.perf_counter() - tick
         decisions.append(row)
         accel[k] = np.clip(np.array([d.accel_ned_mps2 for d in row]), -a_box, a_box)
@@ -82,7 +129,8 @@ def run_offline(scenario: Scenario,
         pos[k + 1] = pos[k] + 0.5 * (vel[k] + vel[k + 1]) * dt
     if progress is not None:
         progress(steps, steps)
-    track = Track(times, ids, pos, vel, target, *scenario_obstacles(scenario, times))
+    final = np.array([v.target for v in scenario.vehicles], dtype=float).reshape(m, 3)
+    track = Track(times, ids, pos, vel, final, *scenario_obstacles(scenario, times))
     return OfflineResult(track, decisions,
                          Timing(steps, decide_s, time.perf_counter() - wall_start))
 

@@ -45,8 +45,10 @@ from companion.config import REPLAY_PREFIX, ConfigError, FleetInfo, ZenohSetting
 from companion.plausibility import Plausibility
 from companion.security import role_settings
 from companion.scenario import Scenario, ScenarioError, save_scenario
-from companion.schema import BadPayload, DecisionMsg, MissionGo, VehicleState, decode
+from companion.schema import (BadPayload, DecisionMsg, MissionCommand, MissionGo, VehicleState,
+                              decode)
 
+from .airframe import AIRFRAMES, airframe_of, with_tracked_accel
 from .emulator.geo import GeoPoint, LocalProjection
 from .emulator.scenario import speed_limits
 
@@ -119,9 +121,21 @@ class RunOptions:
     #: How long the PX4 instances have to print "Ready for takeoff!" (5-10 s each idle here,
     #: all started at once).
     px4_ready_timeout_s: float = 90.0
+    #: How the fleet learns of the scenario's obstacles: ``scenario``, mission control's tracks
+    #: on the bus; ``adsb``, only as ADS-B traffic every emulated vehicle's receiver hears
+    #: (mission control publishes none; docs/adsb.md), with the ``adsb_*`` settings below.
+    obstacles: str = "scenario"
+    adsb_rate_hz: float = 1.0
+    adsb_noise_m: float = 0.0
+    adsb_drop: float = 0.0
 
     def check(self) -> None:
         """Joining another router secured needs that airspace's authority (ConfigError)."""
+        if self.obstacles not in ("scenario", "adsb"):
+            raise ConfigError(f"obstacles must be 'scenario' or 'adsb', got {self.obstacles!r}")
+        if self.obstacles == "adsb" and self.px4_sitl is not None:
+            raise ConfigError("--obstacles adsb: the simulated ADS-B traffic is the emulator's; "
+                              "real PX4 SITL has no receiver to hear it")
         if self.pki is not None and (self.connect is None or self.insecure):
             raise ConfigError("--pki names the authority of an airspace to join: it goes with "
                               "--connect ENDPOINT, not with --insecure or a flight's own router")
@@ -245,6 +259,16 @@ class LiveRun:
         return {}
 
     # ---- files -------------------------------------------------------------------------
+    def flown_limits(self) -> Any:
+        """The scenario's limits, with the identified ``accel_tracked`` of the airframe the
+        vehicles fly (real PX4 SITL: its SIH quadcopter; the emulator: the airframe its
+        parameters make) unless the scenario sets one (docs/airframe-response.md)."""
+        airframe = (AIRFRAMES["sih-fit"] if self.opt.px4_sitl is not None
+                    else airframe_of(self.opt.emulator_params))
+        if airframe is None:
+            return self.scenario.limits
+        return with_tracked_accel(self.scenario, airframe).limits
+
     def write_files(self) -> None:
         s = self.scenario
         self.out_dir.mkdir(parents=True, exist_ok=True)
@@ -263,13 +287,19 @@ class LiveRun:
                         "arrival_radius_m": s.scenario.arrival_radius_m,
                         "strategy": s.scenario.strategy, "avoidance": avoidance,
                         **self.opt.mission},
-            "limits": {k: v for k, v in msgspec.to_builtins(s.limits).items() if v is not None},
+            "limits": {k: v for k, v in msgspec.to_builtins(self.flown_limits()).items()
+                       if v is not None},
+            # ADS-B carries no size: the operator's radius for a UAV is the scenario's largest
+            **({"adsb": {"radius_unmanned_m": max(o.radius_m for o in s.obstacles)}}
+               if self.opt.obstacles == "adsb" and s.obstacles else {}),
             "vehicles": [{"id": v.id, "start": list(v.start), "target": list(v.target),
                           "mavlink_url": self.mavlink_url(v.id),
                           **({"formation": v.formation} if v.formation else {}),
                           **({} if self.opt.insecure else
                              {"zenoh": _credentials(f"vehicle-{v.id}")})}
                          for v in s.vehicles],
+            # the scenario's routes (shapes written out on load): the companions fly them
+            **({"routes": msgspec.to_builtins(s.routes)} if s.routes else {}),
         }
         self.fleet_file.write_bytes(msgspec.toml.encode(fleet))
 
@@ -316,14 +346,15 @@ class LiveRun:
 
     # ---- processes ---------------------------------------------------------------------------
     def _spawn(self, name: str, argv: list[str], stdout_to_terminal: bool = False,
-               lifeline: bool = False) -> None:
+               lifeline: bool = False, stdin_pipe: bool = False) -> None:
         """Start ``argv`` tethered to this process, in its own group, logging to logs/NAME.log
         (``lifeline``: with one, see :meth:`_stop_child`)."""
         log = open(self.log_dir / f"{name}.log", "ab")
         line = Lifeline() if lifeline else None
         self.children[name] = subprocess.Popen(
             tethered(self.command(name, argv)), stdout=None if stdout_to_terminal else log,
-            stderr=log if stdout_to_terminal else subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            stderr=log if stdout_to_terminal else subprocess.STDOUT,
+            stdin=subprocess.PIPE if stdin_pipe else subprocess.DEVNULL,
             start_new_session=True, pass_fds=(line.read_fd,) if line else (),
             env=line.env() if line else None)
         log.close()
@@ -366,8 +397,29 @@ class LiveRun:
                                  "--scenario", str(self.scenario_path), "--no-gcs",
                                  "--api-bind-base", str(self._api_bind_base),
                                  "--api-remote-base", str(self._api_remote_base),
-                                 "--log-level", "WARNING",
-                                 *(f"--param={k}={v}" for k, v in self.opt.emulator_params.items())])
+                                 "--log-level", "WARNING", *self.adsb_args(),
+                                 *(f"--param={k}={v}" for k, v in self.opt.emulator_params.items())],
+                    stdin_pipe=self.opt.obstacles == "adsb")
+
+    def adsb_args(self) -> list[str]:
+        """The emulator's options for ``--obstacles adsb``: the traffic waits for the go,
+        which :meth:`start_traffic` tells it on its standard input."""
+        o = self.opt
+        if o.obstacles != "adsb":
+            return []
+        return ["--obstacles", "adsb", "--adsb-rate-hz", repr(o.adsb_rate_hz), "--adsb-noise-m",
+                repr(o.adsb_noise_m), "--adsb-drop", repr(o.adsb_drop), "--adsb-wait-go",
+                "--control-stdin"]
+
+    def start_traffic(self, t0_s: float) -> None:
+        """Tell every emulator the mission's t0: the ADS-B traffic moves from then on."""
+        for name, child in self.children.items():
+            if name.startswith("emulator") and child.stdin is not None:
+                try:
+                    child.stdin.write(f"traffic:t0={t0_s!r}\n".encode())
+                    child.stdin.flush()
+                except OSError as exc:
+                    self.faults.append(f"{name}: could not start the ADS-B traffic: {exc}")
 
     # ---- real PX4 SITL (--px4-sitl) ------------------------------------------------------------
     def _px4_fleet(self, sitl_dir: Path) -> Px4Fleet:
@@ -445,6 +497,7 @@ class LiveRun:
             "--extra-time-s", repr(o.extra_time_s), "--ready-timeout-s", repr(o.ready_timeout_s),
             *(["--obstacle-delay-s", repr(o.obstacle_delay_s)] if o.obstacle_delay_s is not None
               else []),
+            *(["--no-obstacle-tracks"] if o.obstacles == "adsb" else []),
             *(["--show"] if o.show else [])], stdout_to_terminal=o.show, lifeline=True)
 
     def kill_companion(self, vehicle: int) -> None:
@@ -509,6 +562,9 @@ class LiveRun:
                 self.decisions.append(payload)
             elif isinstance(payload, MissionGo) and self.t0_s is None:
                 self.t0_s = payload.t0_s
+            elif isinstance(payload, MissionCommand) and payload.action == "go" \
+                    and self.t0_s is None:  # the go command comes before t0, its MissionGo after
+                self.t0_s = payload.t_effective_s
 
     # ---- the flight ------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
@@ -530,6 +586,8 @@ class LiveRun:
             self.session = zenoh.open(zenoh_config(self.runner_bus(), None, self.keys.fleet,
                                                    self.ids, self.opt.admit))
             self.session.declare_subscriber(self.keys.mission, self._on_sample)
+            if self.opt.obstacles == "adsb":  # the traffic's clock starts at the go's t0
+                self.session.declare_subscriber(self.keys.command, self._on_sample)
             if self.opt.hear_vehicles:
                 self.session.declare_subscriber(self.keys.vehicles, self._on_sample)
             if self.px4 is None:
@@ -560,6 +618,7 @@ class LiveRun:
         schedule = sorted(self.opt.schedule, key=lambda item: item[0])
         reported: set[int] = set()
         go_deadline = time.time() + self.opt.ready_timeout_s + MISSION_SLACK_S
+        traffic_started = self.opt.obstacles != "adsb"
         while self.children["mission"].poll() is None:
             now = time.time()
             for name, child in self.children.items():
@@ -570,6 +629,9 @@ class LiveRun:
                                        f"see logs/{name}.log")
                     if self.t0_s is None:  # the go can never come: end the flight now
                         self._stop_child("mission")
+            if not traffic_started and self.t0_s is not None:
+                traffic_started = True
+                self.start_traffic(self.t0_s)
             while self.t0_s is not None and schedule and now - self.t0_s >= schedule[0][0]:
                 schedule.pop(0)[1](self)
             end = self.t0_s + self.duration_s + MISSION_SLACK_S if self.t0_s else go_deadline

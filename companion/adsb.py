@@ -21,9 +21,12 @@ raises. The rules (docs/adsb.md):
   refused when full); each published at most ``publish_hz``.
 - *One track per aircraft on the bus*: of the vehicles that hear an aircraft, its *owner*
   (the vehicle whose index among the fleet's is its ICAO address modulo the fleet's size)
-  publishes it; any other publishes it only when the bus has had no track of it for
-  ``1.5 / publish_hz`` since it first heard it (the owner does not hear it, or is gone), so one vehicle publishes at a
-  time and the tracks of one aircraft never alternate between receivers.
+  publishes it; the vehicle ``r`` places after the owner publishes it only when the bus has
+  had no track of it for ``r * backup_after_s`` since it first heard it (the owner misses
+  it, or is gone), and goes on while the newest track is its own; so one vehicle publishes at
+  a time. Measurement times are the receipt
+  floored to :data:`T_QUANTUM_S`: two vehicles that still publish one broadcast at once (a
+  hand-over) publish the same track, which every view takes once (a duplicate, not counted).
 
 The radius comes from the emitter type (ADSB_VEHICLE carries no NIC/NACp): ``radius_manned_m``
 for crewed categories, ``radius_unmanned_m`` for UAVs, ``radius_unknown_m`` for the rest.
@@ -54,9 +57,9 @@ ALT_MIN_M, ALT_MAX_M = -500.0, 25000.0
 #: Ground speed across (a jet near Mach 1 at altitude) and climb/descent beyond which a report
 #: is garbage.
 SPEED_MAX_MPS, CLIMB_MAX_MPS = 350.0, 100.0
-#: A vehicle that does not own an aircraft publishes it after this many publishing periods
-#: without a track of it on the bus.
-BACKUP_AFTER_PERIODS = 1.5
+#: Measurement times are floored to this (s): one broadcast heard by several vehicles within
+#: it is one identical track (it ages a report by at most this: 0.9 m at 45 m/s).
+T_QUANTUM_S = 0.02
 #: How hard an aircraft may manoeuvre between two reports (2 g), for the jump test.
 MANOEUVRE_MPS2 = 20.0
 
@@ -115,6 +118,10 @@ class AdsbSettings(Strict):
     max_aircraft: Annotated[int, msgspec.Meta(ge=1, le=10000)] = 50
     #: Each aircraft is published at most this often (by this vehicle, or any: see the doc).
     publish_hz: Annotated[float, msgspec.Meta(gt=0.0, le=50.0)] = 2.0
+    #: A vehicle ``r`` places after an aircraft's owner publishes it when the bus has had no
+    #: track of it for ``r`` times this: longer than the receiver's interval between two
+    #: reports of one aircraft (1 s at 1 Hz), shorter than two of them.
+    backup_after_s: Annotated[float, msgspec.Meta(gt=0.0, le=60.0)] = 1.5
     #: ICAO addresses and callsigns that are the fleet's own ADS-B Out (besides those the
     #: ``[[vehicles]]`` entries declare): never obstacles.
     ignore_icao: list[Annotated[int, msgspec.Meta(ge=0, le=0xFFFFFF)]] = []
@@ -279,7 +286,7 @@ class AdsbTraffic:
             return None
         if report.tslc_s > s.max_tslc_s:
             return self._refuse("stale", f"tslc {report.tslc_s:g} s > {s.max_tslc_s:g}")
-        t_meas = receipt_s - report.tslc_s
+        t_meas = math.floor((receipt_s - report.tslc_s) / T_QUANTUM_S) * T_QUANTUM_S
         centre = to_fleet_ned(self.origin, report.lat_deg, report.lon_deg, report.alt_m)
         velocity: Vec3 = (0.0, 0.0, 0.0)
         if report.flags & Flags.VALID_HEADING and report.flags & Flags.VALID_VELOCITY:
@@ -315,8 +322,9 @@ class AdsbTraffic:
             return None
         heard = newest_on_bus(ident)
         since_s = known.first_s if heard is None else max(heard, known.first_s)
-        if report.icao % self.vehicles != self.index \
-                and t_meas - since_s < BACKUP_AFTER_PERIODS / s.publish_hz:
+        rank = (self.index - report.icao) % self.vehicles  # 0: the owner
+        took_over = heard is not None and heard == known.published_s  # the newest is ours
+        if rank and not took_over and t_meas - since_s < rank * s.backup_after_s:
             self.counts["skipped_heard"] += 1
             return None
         known.published_s = t_meas

@@ -71,6 +71,9 @@ class MissionOptions:
     ready_timeout_s: float = READY_TIMEOUT_S
     #: Print the fleet once a second on stdout.
     show: bool = False
+    #: Publish the scenario's obstacle tracks; False: the fleet hears of the obstacles some
+    #: other way (``fleet-sim run --obstacles adsb``), and the flight is still judged on them.
+    publish_obstacles: bool = True
 
 
 @dataclass
@@ -161,7 +164,12 @@ class Mission:
                                       delay)
         event(self.log, "mission_started", fleet=self.keys.fleet, connect=self.connect,
               vehicles=self.ids)
-        obstacles.start()
+        if self.opt.publish_obstacles:
+            obstacles.start()
+        else:
+            event(self.log, "obstacle_tracks_off", obstacles=[o.id for o in s.obstacles],
+                  why="--no-obstacle-tracks: the fleet learns of them otherwise (ADS-B); the "
+                  "flight is judged on them all the same")
         try:
             if self._wait_ready(stop, link, recorder):
                 self.t0_s = time.time() + 1.0
@@ -170,7 +178,8 @@ class Mission:
                 self._go(commander)
                 self._fly(stop, sessions["mission"], link, recorder)
         finally:
-            obstacles.stop()
+            if self.opt.publish_obstacles:
+                obstacles.stop()
             commander.close()
             recorder.close()
             for role_session in sessions.values():
@@ -385,6 +394,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         default=READY_TIMEOUT_S, help="give up waiting for every vehicle to be "
                         f"ready after this long (default {READY_TIMEOUT_S:g})")
     parser.add_argument("--show", action="store_true", help="print the fleet once a second")
+    parser.add_argument("--no-obstacle-tracks", action="store_true",
+                        help="publish no obstacle tracks (the fleet hears of the scenario's "
+                        "obstacles otherwise, e.g. as ADS-B); the flight is judged on them")
     add_credential_arguments(parser)
 
 
@@ -409,7 +421,7 @@ def main_from_args(args: argparse.Namespace) -> int:
                           "listen; it reaches everyone through its router)")
     mission = Mission(scenario, Path(args.out), fleet, endpoints.connect, MissionOptions(
         args.obstacle_rate_hz, args.obstacle_delay_s, args.extra_time_s, args.ready_timeout_s,
-        args.show), endpoints.listen, args.credentials, args.airspace, args.mode, args.admit)
+        args.show, not args.no_obstacle_tracks), endpoints.listen, args.credentials, args.airspace, args.mode, args.admit)
     stop = threading.Event()
 
     def note(signum: int) -> None:

@@ -14,6 +14,7 @@ import logging
 import math
 import signal
 import sys
+import time
 
 from companion.scenario import ScenarioError
 
@@ -24,6 +25,7 @@ from .fleet import Fleet, PortBases
 from .geo import PX4_SITL_HOME, GeoPoint
 from .params import Params
 from .scenario import load_setup
+from .traffic import Traffic, TrafficConfig
 
 __all__ = ["build_arg_parser", "main", "main_from_args"]
 
@@ -106,6 +108,23 @@ def build_arg_parser(parser: argparse.ArgumentParser) -> None:
                              "param=NAME,VALUE, reboot, clock_rate=RATE; VEHICLE is a number or 'all'")
     parser.add_argument("--control-stdin", action="store_true",
                         help="read VEHICLE:KIND[=ARGS] fault lines from standard input while running")
+    parser.add_argument("--obstacles", choices=("none", "adsb"), default="none",
+                        help="adsb: every vehicle's receiver hears the --scenario's obstacles as "
+                             "ADS-B aircraft, forwarded as ADSB_VEHICLE like PX4 (docs/adsb.md)")
+    parser.add_argument("--adsb-rate-hz", type=_positive, default=1.0, metavar="HZ",
+                        help="broadcasts per second of each aircraft (default 1; 0.1-10)")
+    parser.add_argument("--adsb-noise-m", type=_non_negative, default=0.0, metavar="STD_M",
+                        help="position noise of each broadcast, std per axis (default 0)")
+    parser.add_argument("--adsb-drop", type=_non_negative, default=0.0, metavar="P",
+                        help="probability that a receiver misses a broadcast (default 0)")
+    parser.add_argument("--adsb-emitter-type", type=int, default=14, metavar="N",
+                        help="ADSB_EMITTER_TYPE of the aircraft (default 14, UAV; 1 light aircraft)")
+    parser.add_argument("--adsb-t0", type=float, default=None, metavar="WALL_S",
+                        help="wall-clock time of scenario t = 0 (default: the emulator's start); "
+                             "with --control-stdin a line 'traffic:t0=WALL_S' sets it later")
+    parser.add_argument("--adsb-wait-go", action="store_true",
+                        help="the aircraft sit at their starts until --adsb-t0 or a "
+                             "'traffic:t0=WALL_S' line (needs --control-stdin)")
     parser.add_argument("--log-level", default="INFO", type=str.upper,
                         choices=("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL"),
                         help="logging level (default INFO)")
@@ -172,6 +191,9 @@ def _stdin_line(fleet: Fleet) -> None:
         return
     if not line.strip():
         return
+    if line.startswith("traffic:"):
+        _traffic_line(fleet, line)
+        return
     try:
         spec = parse_fault(line)
         _check_fault(spec, _instances(fleet), "stdin")
@@ -180,6 +202,37 @@ def _stdin_line(fleet: Fleet) -> None:
         return
     _inject(fleet, spec)
     print(f"ok {line.strip()}", flush=True)
+
+
+def _traffic_line(fleet: Fleet, line: str) -> None:
+    """``traffic:t0=WALL_S``: the simulated ADS-B traffic's scenario clock starts then."""
+    key, _, value = line.strip().partition(":")[2].partition("=")
+    try:
+        if fleet.traffic is None or key != "t0":
+            raise ValueError("expected traffic:t0=WALL_S, with --obstacles adsb")
+        fleet.traffic.go(float(value))
+    except ValueError as exc:
+        print(f"fleet-sim vehicles: ignored {line.strip()!r}: {exc}", file=sys.stderr, flush=True)
+        return
+    print(f"ok {line.strip()}", flush=True)
+
+
+def _traffic(args: argparse.Namespace, seed: int) -> Traffic | None:
+    """The --obstacles adsb traffic of the --scenario (ValueError naming what is wrong)."""
+    if args.obstacles != "adsb":
+        return None
+    if not args.scenario:
+        raise ValueError("--obstacles adsb needs --scenario (its obstacles are the aircraft)")
+    if args.adsb_wait_go and not args.control_stdin and args.adsb_t0 is None:
+        raise ValueError("--adsb-wait-go needs --control-stdin (or --adsb-t0): nothing else "
+                         "can start the traffic's clock")
+    from companion.scenario import load_scenario
+
+    traffic = Traffic(load_scenario(args.scenario), args.home, TrafficConfig(
+        args.adsb_rate_hz, args.adsb_noise_m, args.adsb_drop, args.adsb_emitter_type, seed))
+    if args.adsb_t0 is not None or not args.adsb_wait_go:
+        traffic.go(args.adsb_t0 if args.adsb_t0 is not None else time.time())
+    return traffic
 
 
 async def _serve(fleet: Fleet, faults: list[FaultSpec], control_stdin: bool) -> None:
@@ -220,7 +273,7 @@ def main_from_args(args: argparse.Namespace) -> int:
                           args.gcs_remote_port)
         params = {**(setup.params if setup else {}), **_params(args.param)}  # --param wins
         fleet = Fleet(count, ports, starts, home=args.home, params=params, wind=wind, noise=noise,
-                      seed=seed, only=args.vehicle)
+                      seed=seed, only=args.vehicle, traffic=_traffic(args, seed))
         for spec in args.fault:
             _check_fault(spec, _instances(fleet), "--fault")
     except KeyError as exc:  # str() of a KeyError quotes its message once more

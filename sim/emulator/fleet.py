@@ -24,6 +24,7 @@ from companion.structs import Vec3
 
 from .disturbances import NoiseConfig, WindConfig
 from .geo import PX4_SITL_HOME, GeoPoint
+from .traffic import Traffic
 from .vehicle import Vehicle, VehicleConfig
 
 __all__ = ["SITL_SPACING_M", "Fleet", "PortBases", "start_fleet"]
@@ -64,6 +65,7 @@ class Fleet:
         seed: int = 0,
         physics_rate_hz: float = 250.0,
         only: Sequence[int] | None = None,
+        traffic: Traffic | None = None,
     ) -> None:
         if count < 1:
             raise ValueError("count must be at least 1")
@@ -72,6 +74,8 @@ class Fleet:
         if starts_ned_m is not None and len(starts_ned_m) < count:
             raise ValueError(f"{count} vehicles but only {len(starts_ned_m)} starts")
         self.ports = ports
+        #: Simulated ADS-B traffic every vehicle's receiver hears (sim.emulator.traffic).
+        self.traffic = traffic
         self.physics_dt_s = 1.0 / physics_rate_hz
         self.steps = 0
         self.overruns = 0
@@ -171,7 +175,13 @@ class Fleet:
             t = self.clock()
             for v in self.vehicles:
                 self._guarded(v.service_links, t)
+            if self.traffic is not None:
+                self._guarded(self._broadcast, time.time())
             await asyncio.sleep(max(0.0, next_s - time.monotonic()))
+
+    def _broadcast(self, now_s: float) -> None:
+        assert self.traffic is not None
+        self.traffic.service(now_s, self.vehicles)
 
     def _guarded(self, fn: Callable[[float], None], arg: float) -> None:
         try:

@@ -30,6 +30,7 @@ from pathlib import Path
 
 from sim.emulator import GeoPoint, NoiseConfig, WindConfig
 from sim.emulator.scenario import load_setup
+from sim.emulator.traffic import TrafficConfig
 from sim.ports import free_udp_block
 
 from sim.emulator.fleet import SITL_SPACING_M
@@ -58,6 +59,9 @@ class EmulatedFleet(Service):
     wind, noise, seed: override the scenario's. gcs: also open each vehicle's GCS link (to
     ``fleet[i].gcs_port``).
     log_dir: where the emulator's log goes (default: a temp dir).
+    adsb: every vehicle's receiver hears the scenario's obstacles as ADS-B aircraft (PX4's
+    ADSB_VEHICLE on its links; docs/adsb.md) with these settings; they sit at their starts
+    until :meth:`start_traffic` gives scenario t = 0 (emulator only; needs ``scenario``).
     backend: ``"emulator"`` (default) or ``"px4-sitl"``: real PX4 SITL from ``px4_sitl_dir``
     (default ``$PX4_SITL_DIR``; ``sim.px4sitl.Px4SitlError`` says how to get PX4 if absent),
     one instance per vehicle on PX4's own ports, spawned below its start; the handles offer
@@ -68,7 +72,8 @@ class EmulatedFleet(Service):
                  params: Mapping[str, float] | None = None, wind: WindConfig | None = None,
                  noise: NoiseConfig | None = None, seed: int | None = None, gcs: bool = True,
                  home: GeoPoint | None = None, log_dir: str | Path | None = None,
-                 backend: str = "emulator", px4_sitl_dir: str | Path | None = None) -> None:
+                 backend: str = "emulator", px4_sitl_dir: str | Path | None = None,
+                 adsb: TrafficConfig | None = None) -> None:
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
         if backend == "px4-sitl" and (wind is not None or noise is not None or seed is not None):
@@ -88,6 +93,11 @@ class EmulatedFleet(Service):
         if backend == "px4-sitl" and setup is not None and (setup.wind or setup.noise):
             raise ValueError(f"{scenario}: its [environment] (wind, noise) is the emulator's; "
                              "real PX4 SITL (SIH) cannot fly it: use backend=\"emulator\"")
+        if adsb is not None and (backend != "emulator" or scenario is None):
+            raise ValueError("adsb traffic is the emulator's and flies a scenario's obstacles: "
+                             "give scenario= and backend=\"emulator\"")
+        if adsb is not None:
+            adsb.check()
         self.backend = backend
         self._px4: Px4SitlVehicles | None = None
         if backend == "px4-sitl":
@@ -108,6 +118,7 @@ class EmulatedFleet(Service):
             "wind": None if wind is None else asdict(wind),
             "noise": None if noise is None else asdict(noise),
             "seed": seed or 0, "home": None if home is None else [home.lat_deg, home.lon_deg, home.alt_m],
+            "adsb": None if adsb is None else {**asdict(adsb), "scenario": str(scenario)},
         }
         self._gcs = gcs
         self._log_dir = Path(log_dir) if log_dir is not None else None
@@ -169,6 +180,12 @@ class EmulatedFleet(Service):
         return {"api_bind": free_udp_block(n), "api_remote": free_udp_block(n),
                 "gcs_bind": free_udp_block(n) if self._gcs else None,
                 "gcs_remote": free_udp_block(1) if self._gcs else 0}
+
+    def start_traffic(self, t0_s: float) -> None:
+        """The ADS-B traffic's scenario clock: t = 0 at wall-clock ``t0_s`` (your mission's go)."""
+        if self._control is None or self._settings.get("adsb") is None:
+            raise RuntimeError("start_traffic needs a running EmulatedFleet made with adsb=")
+        self._control.request(op="traffic_go", t0_s=float(t0_s))
 
     # ---- the vehicles -------------------------------------------------------------------
     def __getitem__(self, index: int) -> VehicleHandle:

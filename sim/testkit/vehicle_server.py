@@ -24,6 +24,7 @@ import sys
 from typing import Any
 
 from sim.emulator import Fleet, GeoPoint, NoiseConfig, PortBases, Vehicle, WindConfig
+from sim.emulator.geo import PX4_SITL_HOME
 from sim.emulator.faults import Faults
 
 from .child import reply_line, serve
@@ -43,6 +44,13 @@ def build_fleet(config: dict[str, Any]) -> Fleet:
     kwargs: dict[str, Any] = {}
     if home is not None:
         kwargs["home"] = GeoPoint(*home)
+    if config.get("adsb") is not None:
+        from companion.scenario import load_scenario
+        from sim.emulator.traffic import Traffic, TrafficConfig
+
+        adsb = dict(config["adsb"])
+        kwargs["traffic"] = Traffic(load_scenario(adsb.pop("scenario")),
+                                    kwargs.get("home", PX4_SITL_HOME), TrafficConfig(**adsb))
     return Fleet(int(config["count"]),
                  PortBases(ports["api_bind"], ports["api_remote"], ports.get("gcs_bind"),
                            ports["gcs_remote"]),
@@ -82,6 +90,11 @@ class Requests:
 
     def __call__(self, request: dict[str, Any]) -> Any:
         op = request.get("op")
+        if op == "traffic_go":
+            if self.fleet.traffic is None:
+                raise ValueError("this fleet has no ADS-B traffic (EmulatedFleet(adsb=...))")
+            self.fleet.traffic.go(float(request.get("t0_s")))  # type: ignore[arg-type]
+            return None
         vehicle = self._vehicle(request.get("vehicle"))
         if op == "state":
             return vehicle_state(vehicle)

@@ -171,7 +171,8 @@ def test_500_aircraft_at_once_keep_the_nearest_within_the_bound() -> None:
 
 def test_two_receivers_of_one_aircraft_put_one_track_on_the_bus() -> None:
     """Vehicles 0 and 1 both hear aircraft 0xABC123 (owner: 0xABC123 % 2 = 1): only vehicle 1
-    publishes while its tracks arrive; when they stop, vehicle 0 takes over."""
+    publishes while its tracks arrive; when they stop, vehicle 0 takes over after
+    backup_after_s (1.5 s) and goes on at publish_hz."""
     receivers = [AdsbTraffic(AdsbSettings(), ORIGIN, (i, 2)) for i in (0, 1)]
     bus: dict[str, float] = {}
     published: list[int] = []
@@ -185,7 +186,7 @@ def test_two_receivers_of_one_aircraft_put_one_track_on_the_bus() -> None:
                 bus[track.id] = track.t_meas_s
                 published.append(i)
     assert published[:10] == [1] * 10
-    assert set(published[10:]) == {0} and len(published[10:]) >= 4
+    assert published[10:] == [0] * 8  # k = 12..19: from 1.5 s after vehicle 1's last, at 2 Hz
 
 
 def test_the_feed_bounds_a_flood_and_drains_in_ticks() -> None:
@@ -243,3 +244,15 @@ def test_to_fleet_ned_is_the_frame_maps_projection() -> None:
     import numpy as np
     fm = FrameMap.from_fixes(ORIGIN, 47.4, 8.55, 500.0, np.zeros(3))
     assert np.allclose(fm.offset_ned_m, to_fleet_ned(ORIGIN, 47.4, 8.55, 500.0))
+
+
+def test_one_broadcast_published_by_two_vehicles_at_once_is_one_track_in_every_view() -> None:
+    """A hand-over race: two vehicles each publishing (here: each alone in its rank) the same
+    broadcast, received 0.5 ms apart."""
+    tracks = [AdsbTraffic(AdsbSettings(), ORIGIN).offer(adsb(icao=0xABC124), receipt)
+              for receipt in (100.0013, 100.0018)]
+    assert tracks[0] is not None and tracks[0] == tracks[1]
+    view = FleetView([0], 0, 0.05, 0.1, 1.5, 2.0)
+    now = tracks[0].t_meas_s + 0.01
+    assert [view.add_obstacle(t, now) for t in tracks] == [Added.ADDED, Added.DUPLICATE]
+    assert view.refused == 0

@@ -39,6 +39,7 @@ class FaultTarget(Protocol):
     def apply_param(self, name: str, value: float) -> None: ...
     def apply_reboot(self) -> bool: ...
     def apply_clock_rate(self, rate: float) -> None: ...
+    def apply_clock_skew(self, skew_s: float) -> None: ...
 
 
 def _finite(name: str, value: float, low: float, high: float) -> float:
@@ -111,6 +112,14 @@ class Faults:
         machine (0.97 measured here) or a drifting oscillator; the physics stays on the wall."""
         rate = _finite("rate", rate, 0.5, 2.0)
         self._pending.put(lambda: self._target.apply_clock_rate(rate))
+
+    def clock_skew(self, skew_s: float) -> None:
+        """From now on the vehicle's GPS time (SYSTEM_TIME ``time_unix_usec``) is the wall
+        clock plus ``skew_s``: seen from a companion on this host, its host clock is off by
+        ``-skew_s`` against the vehicle's GPS time. A step, as a GPS time correction or a
+        spoofer would make it (``-3600``: GPS time jumps back an hour). Range +-7200 s."""
+        skew_s = _finite("skew_s", skew_s, -7200.0, 7200.0)
+        self._pending.put(lambda: self._target.apply_clock_skew(skew_s))
 
     def reboot(self) -> None:
         """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN(1) as PX4 handles it: ignored while armed (PX4

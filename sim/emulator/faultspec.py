@@ -6,6 +6,7 @@ comma-separated; ``--fault`` prefixes the time since start, ``T_S@VEHICLE:KIND[=
     link_loss=DURATION_S        gps_loss[=on|off]          battery=REMAINING_PCT
     low_battery[=low|critical|emergency]                   wind=N,E,D[,GUST_STD[,GUST_TAU_S]]
     param=NAME,VALUE            reboot                     clock_rate=RATE
+    clock_skew=SKEW_S
 
 Each maps onto one call of :class:`sim.emulator.faults.Faults`; parsing errors are
 ValueErrors that say what to write instead.
@@ -21,7 +22,7 @@ from .faults import Faults
 __all__ = ["FaultSpec", "parse_fault", "parse_timed_fault"]
 
 _USAGE = ("expected VEHICLE:KIND[=ARGS] with VEHICLE a number or 'all' and KIND one of link_loss, gps_loss, "
-          "battery, low_battery, wind, param, reboot, clock_rate")
+          "battery, low_battery, wind, param, reboot, clock_rate, clock_skew")
 
 
 @dataclass(frozen=True)
@@ -70,6 +71,9 @@ def _action(kind: str, args: list[str]) -> Callable[[Faults], None]:
     if kind == "clock_rate":
         (rate,) = _floats(args, 1, 1, kind)
         return lambda f: f.clock_rate(rate)
+    if kind == "clock_skew":
+        (skew,) = _floats(args, 1, 1, kind)
+        return lambda f: f.clock_skew(skew)
     if kind == "reboot":
         if args:
             raise ValueError("reboot takes no arguments")

@@ -192,6 +192,17 @@ class Link(asyncio.DatagramProtocol):
             self._transport.sendto(buf, also_to)
         self.sent += 1
 
+    def send_raw(self, buf: bytes) -> None:
+        """Pass on a message as it came (another component's: its ids and sequence kept), as
+        PX4's ``Mavlink::pass_message`` does for forwarded messages."""
+        if self._transport is None:
+            return
+        if self.is_down:
+            self.lost_out += 1
+            return
+        self._transport.sendto(bytes(buf), self.partner)
+        self.sent += 1
+
     def service(self, now_s: float, build: MessageBuilder) -> None:
         """Send every stream that is due at now_s (called at the physics rate, 250 Hz, and
         most calls find nothing due: they return on the soonest due time alone)."""

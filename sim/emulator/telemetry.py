@@ -71,6 +71,7 @@ class VehicleView(Protocol):
     params: Params
     gps_ok: bool
     battery_warning: int
+    gps_skew_s: float
     flight_uuid: int
     armed_utc_us: int
     takeoff_utc_us: int
@@ -216,7 +217,9 @@ class Telemetry:
             int(bat.remaining * 100), 0, 0, 0, 0, 0, 0)
 
     def system_time(self) -> Message:
-        return M.MAVLink_system_time_message(int(time.time() * 1e6), self._ms())
+        """PX4's SYSTEM_TIME: the realtime clock (GPS-set on a board, the host's in SITL),
+        here the wall clock plus the ``clock_skew`` fault."""
+        return M.MAVLink_system_time_message(int((time.time() + self.v.gps_skew_s) * 1e6), self._ms())
 
     def timesync_request(self) -> Message:
         return M.MAVLink_timesync_message(0, int(self.v.reported_boot_s() * 1e9))

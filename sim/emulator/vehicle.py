@@ -28,6 +28,7 @@ from .dynamics import Body, Controller, Limits, Setpoint
 from .failsafe import (BATTERY_WARNING_CRITICAL, BATTERY_WARNING_NONE, DISARM, TERMINATE, Action,
                        battery_level_name, battery_warning, low_battery_action, offboard_loss_action)
 from .faults import Faults
+from .forwarding import forwarded
 from .geo import PX4_SITL_HOME, GeoPoint, LocalProjection
 from .link import NORMAL_RATES_HZ, ONBOARD_RATES_HZ, Addr, Link
 from .mission import MissionManager, MissionStore
@@ -105,6 +106,8 @@ class Vehicle:
         #: board's oscillator drifts by ppm. The anchor keeps the reported time continuous.
         self.boot_clock_rate = 1.0
         self._rate_anchor_s = (0.0, 0.0)  # (time_s, reported boot time) when the rate was set
+        #: The vehicle's GPS time minus the wall clock (``clock_skew`` fault), seconds.
+        self.gps_skew_s = 0.0
         overrides = {"MAV_SYS_ID": float(self.sysid), **config.params}
         self.params = Params(overrides)
         self.limits = Limits.from_params(self.params)
@@ -507,6 +510,9 @@ class Vehicle:
         self._rate_anchor_s = (self.time_s, self.reported_boot_s())
         self.boot_clock_rate = rate
 
+    def apply_clock_skew(self, skew_s: float) -> None:
+        self.gps_skew_s = skew_s
+
     def reported_boot_s(self) -> float:
         """The boot time the vehicle stamps its messages with (time_boot_ms, time_usec,
         TIMESYNC): ``time_s`` at the boot clock's rate."""
@@ -535,6 +541,10 @@ class Vehicle:
     def handle(self, msg: "mavlink2.MAVLink_message", link: Link, addr: Addr) -> None:
         self.time_s = self._clock() - self._boot_s
         msg_id = msg.get_msgId()
+        if forwarded(msg, self.sysid):
+            for other in self.links:
+                if other is not link:
+                    other.send_raw(msg.get_msgbuf())
         if msg_id in (M.MAVLINK_MSG_ID_COMMAND_LONG, M.MAVLINK_MSG_ID_COMMAND_INT):
             self._handle_command(msg, link, addr)
         elif msg_id == M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED:
@@ -542,8 +552,9 @@ class Vehicle:
         elif msg_id == M.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT:
             self._accept_setpoint(setpoint_from_global(msg, self._proj, self.origin.alt_m, self.home_global()[2]))
         elif msg_id == M.MAVLINK_MSG_ID_TIMESYNC:
-            if msg.tc1 == 0:
-                link.send(telemetry.timesync_reply(int(self.time_s * 1e9), msg.ts1), also_to=addr)
+            if msg.tc1 == 0:  # PX4's Timesync: tc1 its boot time (ns), ts1 the request's
+                link.send(telemetry.timesync_reply(int(self.reported_boot_s() * 1e9), msg.ts1),
+                          also_to=addr)
         elif msg_id == M.MAVLINK_MSG_ID_SET_MODE:
             result = self._set_mode(msg.base_mode, *decode_custom_mode(msg.custom_mode))
             self._ack(link, addr, msg, M.MAV_CMD_DO_SET_MODE, result)

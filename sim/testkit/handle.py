@@ -119,6 +119,11 @@ class VehicleHandle:
         SITL's lockstep time does on a busy machine."""
         self._fault("clock_rate", rate=rate)
 
+    def clock_skew(self, skew_s: float) -> None:
+        """Step the vehicle's GPS time (SYSTEM_TIME) to the wall clock plus ``skew_s``: a
+        companion on this host then measures its clock ``-skew_s`` off the vehicle's."""
+        self._fault("clock_skew", skew_s=skew_s)
+
     def reboot(self) -> None:
         """Reboot as PX4 does on MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: ignored while armed."""
         self._fault("reboot")

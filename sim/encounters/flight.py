@@ -215,7 +215,8 @@ def _min_separation(model: EncounterModel, b: _Batch, pos: np.ndarray, n: int) -
     if len(i):
         rel = pos[:, i] - pos[:, j]
         d = np.fmin(np.linalg.norm(rel, axis=-1)[:-1], segment_min_distance(rel)).min(axis=0)
-        np.minimum.at(best, owner[i], d)
+        with np.errstate(invalid="ignore"):  # NaN: vehicles RVO2-3D does not fly
+            np.minimum.at(best, owner[i], d)
     if len(b.obs_start):
         t = (np.arange(len(pos)) * model.dt_s)[:, None, None]
         centre = b.obs_start[None] + b.obs_velocity[None] * t  # (T+1, O, 3)

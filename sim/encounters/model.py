@@ -94,7 +94,8 @@ class EncounterModel(Strict):
     position_noise_std_m: _f(0.0, 100.0) = 0.0
     #: Encounters whose intruder closes slower than this are redrawn (they never meet).
     min_closing_speed_mps: _f(0.0, 100.0) = 2.0
-    #: Encounters that start with two aircraft nearer than this are redrawn.
+    #: Encounters that start with an intruder nearer than this to a member or another
+    #: intruder (judged on straight lines) are redrawn.
     min_start_separation_m: _f(0.0, 1e4) = 20.0
     altitude_m: _f(0.0, 1e4) = 100.0
     #: A collision: separation under this (the vehicles' own size); an NMAC is under d_safe_m.
@@ -269,9 +270,9 @@ def _plan(m: EncounterModel, seed: int, index: int) -> _Plan:
             offset = h_off * e1 + v_off * np.cross(u, e1)
             intruders.append((coop, angle, speed, v_i, offset, radius))
         else:
-            starts = [*members, *(centre0 + (v_own - x[3]) * t + x[4] for x in intruders)]
-            radii = [0.0] * len(members) + [x[5] for x in intruders]
-            if _apart(np.array(starts), np.array(radii), m.min_start_separation_m):
+            starts = [centre0 + (v_own - x[3]) * t + x[4] for x in intruders]
+            if _apart(members, np.array(starts), np.array([x[5] for x in intruders]),
+                      m.min_start_separation_m):
                 return _Plan(index, delay, v_own, intruders)
     raise EncounterModelError(
         f"encounter model: no encounter in {MAX_TRIES} draws meets min_closing_speed_mps "
@@ -362,10 +363,14 @@ def unequipped(model: EncounterModel, velocity: np.ndarray) -> tuple[np.ndarray,
     return pos - start, vel
 
 
-def _apart(starts: np.ndarray, radii: np.ndarray, min_m: float) -> bool:
-    d = np.linalg.norm(starts[:, None] - starts[None], axis=-1) - radii[:, None] - radii[None]
-    np.fill_diagonal(d, np.inf)
-    return bool(d.min() >= min_m) if len(starts) > 1 else True
+def _apart(members: np.ndarray, intruders: np.ndarray, radii: np.ndarray, min_m: float) -> bool:
+    """Every intruder at least ``min_m`` from every member and every other intruder."""
+    d = np.linalg.norm(intruders[:, None] - members[None], axis=-1) - radii[:, None]
+    if d.min() < min_m:
+        return False
+    between = np.linalg.norm(intruders[:, None] - intruders[None], axis=-1) - radii[:, None] - radii[None]
+    np.fill_diagonal(between, np.inf)
+    return bool(between.min() >= min_m)
 
 
 def encounter_radius_m(model: EncounterModel) -> float:

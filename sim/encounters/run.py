@@ -29,7 +29,7 @@ from .stats import rate, risk_ratio
 __all__ = ["MAX_BATCH", "SCHEDULER_TIMEOUT_S", "check_count", "run_encounters"]
 
 #: Seconds to wait for a scheduler given by ``--scheduler`` before giving up (exit 2).
-SCHEDULER_TIMEOUT_S = 8.0
+SCHEDULER_TIMEOUT_S = 5.0
 MAX_BATCH = 2000
 
 
@@ -102,6 +102,7 @@ def run_encounters(model: EncounterModel, *, seed: int, count: int, out: Path,
     check_count(count, batch_size)
     if with_rvo and not rvo_available():
         with_rvo = False
+    draw(model, seed, 0)  # a model that cannot give an encounter fails here, not on a worker
     out.mkdir(parents=True, exist_ok=True)
     client, cluster = _client(scheduler, workers)
     results: dict[int, BatchResult] = {}
@@ -135,6 +136,7 @@ def run_encounters(model: EncounterModel, *, seed: int, count: int, out: Path,
 def _write(model: EncounterModel, seed: int, count: int, batch_size: int, n_workers: int,
            wall_s: float, worst: int, with_rvo: bool, batches: list[BatchResult],
            out: Path) -> dict[str, object]:
+    out.mkdir(parents=True, exist_ok=True)
     index = np.array([i for b in batches for i in b.indices])
     if len(index) != count or np.any(index != np.arange(count)):
         raise RuntimeError(f"{len(index)} encounters came back for {count}: a batch was lost")

@@ -94,14 +94,21 @@ class AdsbSettings(Strict):
     enabled: bool = True
     #: Sphere radius by emitter type. PX4's NAV_TRAFF_A_RADM (500 m) and NAV_TRAFF_A_RADU (10 m)
     #: are distances at which PX4 *warns or returns*; these are spheres the planner keeps out
-    #: of (plus ``d_safe``), so they are the aircraft's size plus its position error: a UAV
-    #: (~1 m, ADS-B error ~10 m at NACp 10) 15 m; a crewed aircraft 150 m (500 ft, the
+    #: of (plus ``d_safe``), with ``position_error_m`` added: a UAV 5 m (a large drone and its
+    #: own position error), 15 m in all by default; a crewed aircraft 150 m (500 ft, the
     #: near-mid-air-collision distance; it cannot see a small drone and will not give way).
     radius_manned_m: Annotated[float, msgspec.Meta(gt=0.0, le=1e4)] = 150.0
-    radius_unmanned_m: Annotated[float, msgspec.Meta(gt=0.0, le=1e4)] = 15.0
+    radius_unmanned_m: Annotated[float, msgspec.Meta(gt=0.0, le=1e4)] = 5.0
     #: No emitter type, or one that is neither (surface vehicles, obstacles, unassigned): as
     #: crewed, the safe side.
     radius_unknown_m: Annotated[float, msgspec.Meta(gt=0.0, le=1e4)] = 150.0
+    #: The reported position's error (ADSB_VEHICLE carries no NACp; 10 m is NACp 10's bound,
+    #: 95 %), added to every radius.
+    position_error_m: Metres = 10.0
+    #: Each report moves the track this share of the way from its prediction to the reported
+    #: position (1: the raw report). 0.3 keeps ~0.4 of a report's noise (a constant-velocity
+    #: alpha filter on the reported velocity); a report that jumps is refused, not smoothed.
+    position_gain: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 0.3
     no_velocity_margin_m: Metres = 30.0
     pressure_altitude_margin_m: Metres = 30.0
     #: Reports whose time since last communication (tslc) exceeds this are stale.
@@ -223,6 +230,7 @@ def radius_for(report: Report, settings: AdsbSettings) -> float:
         radius = settings.radius_manned_m
     else:
         radius = settings.radius_unknown_m
+    radius += settings.position_error_m
     if not report.flags & Flags.VALID_HEADING or not report.flags & Flags.VALID_VELOCITY:
         radius += settings.no_velocity_margin_m
     if report.altitude_type == PRESSURE_ALTITUDE:
@@ -266,6 +274,8 @@ class AdsbTraffic:
         self.counts: Counter[str] = Counter()
         #: The last refusal's reason and detail (for the log line).
         self.last_refused = ""
+        #: The farthest tracked aircraft and its distance, while known (see _make_room).
+        self._farthest: tuple[int, float] | None = None
 
     def offer(self, fields: Mapping[str, Any], receipt_s: float,
               reference_ned_m: Vec3 | None = None,
@@ -299,11 +309,12 @@ class AdsbTraffic:
             self.counts["too_far"] += 1
             return None
         known = self.aircraft.get(report.icao)
+        predicted: Vec3 | None = None
         if known is not None and t_meas - known.t_s <= s.reacquire_s:
             dt = t_meas - known.t_s
             if dt < 0.0:
                 return self._refuse("out_of_order", f"{-dt:.2f} s older than the last report")
-            predicted = tuple(p + v * dt for p, v in zip(known.centre, known.velocity))
+            predicted = tuple(p + v * dt for p, v in zip(known.centre, known.velocity))  # type: ignore[assignment]
             miss = math.dist(centre, predicted)
             allowed = s.jump_m + 0.5 * MANOEUVRE_MPS2 * dt * dt
             if miss > allowed:
@@ -315,6 +326,9 @@ class AdsbTraffic:
                 return None
             known = self.aircraft[report.icao] = _Aircraft(t_meas, centre, velocity, t_meas)
         else:
+            if predicted is not None:  # else silent for reacquire_s: started afresh
+                g = s.position_gain
+                centre = tuple(p + g * (c - p) for p, c in zip(predicted, centre))  # type: ignore[assignment]
             known.t_s, known.centre, known.velocity = t_meas, centre, velocity
         ident = obstacle_id(report.icao)
         if t_meas - known.published_s < 1.0 / s.publish_hz:
@@ -333,17 +347,25 @@ class AdsbTraffic:
                              radius_for(report, s), ADSB_SOURCE)
 
     def _make_room(self, across_m: float, ref: Vec3) -> bool:
-        """Full: drop the farthest tracked aircraft for a nearer newcomer (True), else False."""
-        def distance(a: _Aircraft) -> float:
-            return math.hypot(a.centre[0] - ref[0], a.centre[1] - ref[1])
-        farthest = max(self.aircraft, key=lambda icao: distance(self.aircraft[icao]))
-        if distance(self.aircraft[farthest]) <= across_m:
+        """Full: drop the farthest tracked aircraft for a nearer newcomer (True), else False.
+        The farthest is found once and kept until it is dropped or :meth:`forget` runs (each
+        tick): with 500 aircraft heard and 50 kept, 450 newcomers a broadcast would otherwise
+        each scan all 50."""
+        if self._farthest is None:
+            icao = max(self.aircraft, key=lambda i: math.hypot(
+                self.aircraft[i].centre[0] - ref[0], self.aircraft[i].centre[1] - ref[1]))
+            a = self.aircraft[icao]
+            self._farthest = (icao, math.hypot(a.centre[0] - ref[0], a.centre[1] - ref[1]))
+        icao, distance_m = self._farthest
+        if distance_m <= across_m:
             return False
-        del self.aircraft[farthest]
+        del self.aircraft[icao]
+        self._farthest = None
         return True
 
     def forget(self, now_s: float, older_than_s: float) -> None:
         """Drop aircraft not heard for ``older_than_s`` (the fleet's ``forget_s``)."""
+        self._farthest = None
         for icao in [i for i, a in self.aircraft.items() if now_s - a.t_s > older_than_s]:
             del self.aircraft[icao]
 

@@ -282,6 +282,9 @@ class FleetView:
             return Added.DUPLICATE
         if history is not None and history.times and \
                 abs(track.t_meas_s - history.times[-1]) < OBSTACLE_MIN_INTERVAL_S:
+            if track.t_meas_s == history.times[-1]:  # one measurement published twice (two
+                self.taken = track                   # receivers of one ADS-B broadcast)
+                return Added.DUPLICATE
             return self._refuse(Added.TOO_SOON)
         if (why := self.plausible.check(track, fleet)) is not None:
             return self._refuse(Added.IMPLAUSIBLE, why)

@@ -37,8 +37,11 @@ log = logging.getLogger("companion.adsb")
 QUEUE_MAX = 1000
 #: Reports handled per tick at most: the CPU bound of a tick (~20 µs each: 10 ms).
 PER_TICK_MAX = 500
+#: A queued report older than this when the control loop gets to it (a daemon in its setup,
+#: or stalled) is dropped, counted as ``late``: a track published now must be fresh.
+MAX_QUEUED_AGE_S = 0.5
 #: Counters told as log lines (each a RateLimited event ``adsb_<name>``).
-TOLD = ("refused", "own_fleet", "too_far", "too_many", "dropped")
+TOLD = ("refused", "own_fleet", "too_far", "too_many", "dropped", "late")
 
 
 class AdsbFeed:
@@ -77,11 +80,20 @@ class AdsbFeed:
 
     def drain(self, reference_ned_m: tuple[float, float, float] | None,
               newest_on_bus: Callable[[str], float | None],
-              publish: Callable[[ObstacleTrack], None]) -> int:
-        """Handle what was queued (at most :data:`PER_TICK_MAX`); returns tracks published."""
+              publish: Callable[[ObstacleTrack], None], now_s: float | None = None) -> int:
+        """Handle what was queued (at most :data:`PER_TICK_MAX`; older than
+        :data:`MAX_QUEUED_AGE_S` at ``now_s``, default now: dropped); returns tracks published."""
         published = 0
+        newest_s = None
+        now_s = time.time() if now_s is None else now_s
         for _ in range(min(len(self.queue), PER_TICK_MAX)):
             fields_json, receipt_s = self.queue.popleft()
+            newest_s = receipt_s
+            if now_s - receipt_s > MAX_QUEUED_AGE_S:
+                self.traffic.counts["late"] += 1
+                self.counters["late"].hit(age_s=round(now_s - receipt_s, 2), why="an ADS-B "
+                                          "report queued longer than the control loop allows")
+                continue
             try:
                 fields = json.loads(fields_json)
             except ValueError:
@@ -102,7 +114,8 @@ class AdsbFeed:
             self.counters["dropped"].hit(n=self.dropped, why=f"more than {QUEUE_MAX} ADS-B "
                                          "reports between two ticks: the oldest were dropped")
             self.dropped = 0
-        self.traffic.forget(time.time(), self.forget_s)
+        if newest_s is not None:  # on the reports' clock: what was not heard since forget_s
+            self.traffic.forget(newest_s, self.forget_s)
         return published
 
     def _tell(self, before: dict[str, int]) -> None:

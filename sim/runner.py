@@ -48,7 +48,7 @@ from companion.scenario import Scenario, ScenarioError, save_scenario
 from companion.schema import (BadPayload, DecisionMsg, MissionCommand, MissionGo, VehicleState,
                               decode)
 
-from .airframe import AIRFRAMES, airframe_of, with_tracked_accel
+from .airframe import AIRFRAMES, airframe_of, with_response_model
 from .emulator.geo import GeoPoint, LocalProjection
 from .emulator.scenario import speed_limits
 
@@ -260,14 +260,14 @@ class LiveRun:
 
     # ---- files -------------------------------------------------------------------------
     def flown_limits(self) -> Any:
-        """The scenario's limits, with the identified ``accel_tracked`` of the airframe the
-        vehicles fly (real PX4 SITL: its SIH quadcopter; the emulator: the airframe its
+        """The scenario's limits, with the selection's model of the response of the airframe
+        the vehicles fly (real PX4 SITL: its SIH quadcopter; the emulator: the airframe its
         parameters make) unless the scenario sets one (docs/airframe-response.md)."""
         airframe = (AIRFRAMES["sih-fit"] if self.opt.px4_sitl is not None
                     else airframe_of(self.opt.emulator_params))
         if airframe is None:
             return self.scenario.limits
-        return with_tracked_accel(self.scenario, airframe).limits
+        return with_response_model(self.scenario, airframe).limits
 
     def write_files(self) -> None:
         s = self.scenario
@@ -289,8 +289,10 @@ class LiveRun:
                         **self.opt.mission},
             "limits": {k: v for k, v in msgspec.to_builtins(self.flown_limits()).items()
                        if v is not None},
-            # ADS-B carries no size: the operator's radius for a UAV is the scenario's largest
-            **({"adsb": {"radius_unmanned_m": max(o.radius_m for o in s.obstacles)}}
+            # ADS-B carries no size and no accuracy: the operator's radius for a UAV is the
+            # scenario's largest, its position error twice the broadcasts' noise per axis
+            **({"adsb": {"radius_unmanned_m": max(o.radius_m for o in s.obstacles),
+                         "position_error_m": 2.0 * self.opt.adsb_noise_m}}
                if self.opt.obstacles == "adsb" and s.obstacles else {}),
             "vehicles": [{"id": v.id, "start": list(v.start), "target": list(v.target),
                           "mavlink_url": self.mavlink_url(v.id),

@@ -43,7 +43,7 @@ def test_a_report_becomes_a_track_in_the_fleet_frame() -> None:
     assert abs(n - 100.0) < 0.02 and abs(e - 50.0) < 0.02 and abs(d - (-50.0)) < 1e-6
     vn, ve, vd = track.velocity_ned_mps
     assert abs(vn) < 1e-9 and abs(ve - 45.0) < 1e-9 and vd == -1.0  # climbing: up is -down
-    assert track.t_meas_s == 1000.0 and track.radius_m == 15.0  # a UAV
+    assert track.t_meas_s == 1000.0 and track.radius_m == 5.0 + 10.0  # a UAV, its error
     assert traffic.counts["published"] == 1
 
 
@@ -55,13 +55,16 @@ def test_heading_north_is_north_and_tslc_ages_the_measurement() -> None:
 
 def test_radius_by_emitter_type_and_the_margins() -> None:
     s = AdsbSettings()
-    assert radius_for(parse_fields(adsb(emitter=14)), s) == s.radius_unmanned_m
-    assert radius_for(parse_fields(adsb(emitter=1)), s) == s.radius_manned_m  # light aircraft
-    assert radius_for(parse_fields(adsb(emitter=0)), s) == s.radius_unknown_m
+    e = s.position_error_m
+    assert radius_for(parse_fields(adsb(emitter=14)), s) == s.radius_unmanned_m + e
+    assert radius_for(parse_fields(adsb(emitter=1)), s) == s.radius_manned_m + e  # light aircraft
+    assert radius_for(parse_fields(adsb(emitter=0)), s) == s.radius_unknown_m + e
     no_velocity = adsb(flags=Flags.VALID_COORDS | Flags.VALID_ALTITUDE)
-    assert radius_for(parse_fields(no_velocity), s) == s.radius_unmanned_m + s.no_velocity_margin_m
+    assert radius_for(parse_fields(no_velocity), s) == \
+        s.radius_unmanned_m + e + s.no_velocity_margin_m
     baro = adsb(altitude_type=0)
-    assert radius_for(parse_fields(baro), s) == s.radius_unmanned_m + s.pressure_altitude_margin_m
+    assert radius_for(parse_fields(baro), s) == \
+        s.radius_unmanned_m + e + s.pressure_altitude_margin_m
 
 
 def test_without_valid_velocity_the_aircraft_is_kept_at_rest() -> None:
@@ -196,7 +199,7 @@ def test_the_feed_bounds_a_flood_and_drains_in_ticks() -> None:
         feed.on_message(report, 100.0 + k * 1e-4)
     assert len(feed.queue) == QUEUE_MAX and feed.dropped == 10_000 - QUEUE_MAX
     out: list[ObstacleTrack] = []
-    feed.drain(None, lambda _id: None, out.append)
+    feed.drain(None, lambda _id: None, out.append, now_s=101.0)
     assert len(feed.queue) == QUEUE_MAX - PER_TICK_MAX
     assert len(out) == 1 and feed.traffic.counts["rate_limited"] == PER_TICK_MAX - 1
     assert feed.counters["dropped"].count == 10_000 - QUEUE_MAX
@@ -206,8 +209,31 @@ def test_garbage_json_from_the_link_is_counted_not_raised() -> None:
     feed = AdsbFeed(AdsbSettings(), ORIGIN, forget_s=10.0)
     for junk in ("{", "[]", "null", '{"ICAO_address": 1}'):
         feed.on_message(junk, 1.0)
-    assert feed.drain(None, lambda _id: None, lambda _t: None) == 0
+    assert feed.drain(None, lambda _id: None, lambda _t: None, now_s=1.0) == 0
     assert feed.traffic.counts["missing_field"] == 4 and feed.counters["refused"].count == 4
+
+
+def test_reports_queued_while_the_daemon_did_not_tick_are_dropped_not_published() -> None:
+    feed = AdsbFeed(AdsbSettings(), ORIGIN, forget_s=10.0)
+    for k in range(20):  # 10 s of 2 Hz reports queued during the takeoff
+        feed.on_message(json.dumps(adsb(east_m=22.5 * k)), 100.0 + 0.5 * k)
+    out: list[ObstacleTrack] = []
+    feed.drain(None, lambda _id: None, out.append, now_s=100.0 + 9.5 + 0.1)
+    assert [t.t_meas_s for t in out] == [109.5] and feed.traffic.counts["late"] == 19
+
+
+def test_the_filter_keeps_less_than_half_the_noise_of_a_straight_track() -> None:
+    import random
+    import numpy as np
+    rng = random.Random(5)
+    traffic = AdsbTraffic(AdsbSettings(publish_hz=50.0), ORIGIN)
+    errors = []
+    for k in range(90):  # 1 Hz, 45 m/s east, 5 m per axis
+        track = traffic.offer(adsb(north_m=rng.gauss(0, 5), east_m=45.0 * k + rng.gauss(0, 5),
+                                   alt_m=538.0 + rng.gauss(0, 5)), 100.0 + k)
+        errors.append(track.centre_ned_m[0])  # the truth is north = 0
+    ratio = float(np.std(errors[10:])) / 5.0
+    assert ratio < 0.55, ratio  # theory sqrt(0.3 / 1.7) = 0.42; 80 samples
 
 
 def _track(t: float, north: float = 0.0) -> ObstacleTrack:

@@ -73,7 +73,8 @@ def test_noise_is_one_per_broadcast_and_drops_per_receiver() -> None:
 
 def test_the_noise_has_the_asked_spread() -> None:
     traffic = Traffic(SCENARIO, PX4_SITL_HOME, TrafficConfig(noise_m=5.0, seed=1))
-    reader = AdsbTraffic(AdsbSettings(publish_hz=50.0, jump_m=1e4), FleetInfo(name="f").origin)
+    reader = AdsbTraffic(AdsbSettings(publish_hz=50.0, jump_m=1e4, position_gain=1.0),
+                         FleetInfo(name="f").origin)
     north = []
     for k in range(300):
         track = reader.offer(_fields(traffic.messages(0.0)[0]), 10.0 + k)
@@ -93,3 +94,18 @@ def test_a_link_that_is_down_gets_nothing() -> None:
 def test_bad_settings_are_refused(config: TrafficConfig) -> None:
     with pytest.raises(ValueError):
         Traffic(SCENARIO, PX4_SITL_HOME, config)
+
+
+@pytest.mark.parametrize(("argv", "says"), [
+    (["--obstacles", "adsb"], "needs --scenario"),
+    (["--obstacles", "adsb", "--scenario", "config/scenarios/short_keeping.toml",
+      "--adsb-wait-go"], "needs --control-stdin"),
+    (["--obstacles", "adsb", "--scenario", "config/scenarios/short_keeping.toml",
+      "--adsb-drop", "1"], "drop"),
+])
+def test_the_emulator_cli_refuses_traffic_it_cannot_fly(argv: list[str], says: str,
+                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    from sim.emulator.cli import main
+
+    assert main(argv) == 2
+    assert says in capsys.readouterr().err

@@ -61,8 +61,8 @@ plugins:
 
 # Every page must be in nav (validation.omitted_files: a page left out fails the build).
 # Where the pages being written alongside go, once each exists: adsb.md and encounters.md
-# after airspace.md; clocks-and-gcs.md and operations.md under Deployment, after airframe.md;
-# scale.md after benchmarks.md.
+# after airspace.md; clocks-and-gcs.md under Deployment, after operations.md; scale.md after
+# benchmarks.md.
 nav:
   - Home: index.md
   - Getting started: getting-started.md
@@ -81,6 +81,7 @@ nav:
   - Deployment:
       - Containers and packages: deployment.md
       - On a real airframe: airframe.md
+      - "Operating the fleet: routes, shapes": operations.md
   - Benchmarks: benchmarks.md
   - Development: development.md
   - API reference: api.md

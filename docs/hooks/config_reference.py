@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import inspect
 import re
+from pathlib import Path
 from typing import Any
 
 import msgspec
@@ -64,6 +65,8 @@ MEANINGS: dict[str, str] = {
     "Environment.gust_time_constant_s": "time constant of the gusts",
     "Environment.position_noise_std_m": "noise on the reported position",
     "Environment.velocity_noise_std_mps": "noise on the reported velocity",
+    "WaypointSpec.ned_m": "where the reference point goes, fleet frame, local NED m",
+    "RouteSpec.waypoints": "the reference point's waypoints, in order (`[[routes.waypoints]]`)",
     "ZenohSettings.mode": "a Zenoh peer, or a client of the router it connects to (client "
                           "mode needs `connect`)",
     "ZenohSettings.tls_certificate": "this process's certificate (PEM)",
@@ -94,24 +97,54 @@ MEANINGS: dict[str, str] = {
     "GcsSettings.component_id": "the MAVLink component id of that second component",
 }
 
-def _struct_fields(cls: type) -> list[tuple[str, type]]:
-    """``cls``'s fields whose type is a strict table of its own, as ``("[name]", class)``."""
-    return [(f"[{f.name}]", f.type.cls) for f in mi.type_info(cls).fields
-            if isinstance(f.type, mi.StructType)]
+def _table_class(t: mi.Type) -> tuple[str, type] | None:
+    """``("[", cls)`` for a table, ``("[[", cls)`` for a list of tables, else None."""
+    if isinstance(t, mi.StructType):
+        return "[", t.cls
+    if isinstance(t, (mi.ListType, mi.VarTupleType)) and isinstance(t.item_type, mi.StructType):
+        return "[[", t.item_type.cls
+    return None
+
+
+def _nested(bracket: str, name: str, cls: type) -> list[tuple[str, type]]:
+    """``cls`` as the table ``name`` (``[name]`` or ``[[name]]``), then its own fields that
+    are tables (``[[routes.waypoints]]``), depth first."""
+    found = [(f"{bracket}{name}{']' * len(bracket)}", cls)]
+    for f in mi.type_info(cls).fields:
+        kind = _table_class(f.type)
+        if kind:
+            found += _nested(kind[0], f"{name}.{f.name}", kind[1])
+    return found
 
 
 def _tables() -> dict[str, list[tuple[str, type]]]:
-    """The TOML tables of each file and the schema class that checks each. A fleet file's
-    tables are those of the config one daemon is built from (``[limits]`` is the scenario's,
-    shown there), then the per-vehicle entries and the operator."""
-    fleet = [t for t in _struct_fields(config.CompanionConfig) if t[1] is not scenario.Limits]
-    return {
-        "scenario": [("[scenario]", scenario.ScenarioInfo), ("[limits]", scenario.Limits),
-                     ("[[vehicles]]", scenario.VehicleSpec),
-                     ("[[obstacles]]", scenario.ObstacleSpec),
-                     ("[environment]", scenario.Environment)],
-        "fleet": fleet + [("[[vehicles]]", config.Overrides), ("[operator]", config.Operator)],
-    }
+    """The TOML tables of each file and the schema class that checks each, found from the
+    schemas themselves. A scenario's are :class:`Scenario`'s fields. A fleet file's are
+    :class:`FleetFile`'s; its free-form tables (``[control]`` and the like, merged with each
+    vehicle's overrides) are checked as the same-named table of :class:`CompanionConfig`.
+    A table both files share (``[limits]``, ``[[routes]]``) is shown once, with the scenario."""
+    scenario_tables: list[tuple[str, type]] = []
+    for f in mi.type_info(scenario.Scenario).fields:
+        kind = _table_class(f.type)
+        if kind:
+            scenario_tables += _nested(kind[0], f.name, kind[1])
+    shared = {cls for _, cls in scenario_tables}
+    checked = {f.name: f.type.cls for f in mi.type_info(config.CompanionConfig).fields
+               if isinstance(f.type, mi.StructType)}
+    fleet_tables: list[tuple[str, type]] = []
+    for f in mi.type_info(config.FleetFile).fields:
+        kind = _table_class(f.type)
+        if kind is None and isinstance(f.type, mi.DictType):
+            if f.name not in checked:
+                raise PluginError(f"config reference: the fleet file's [{f.name}] is checked by "
+                                  f"no table of CompanionConfig; say in docs/hooks what checks it")
+            kind = ("[", checked[f.name])
+        if kind is None:
+            raise PluginError(f"config reference: FleetFile.{f.name} is no table; add a rendering")
+        if kind[1] not in shared:
+            fleet_tables += _nested(kind[0], f.name, kind[1])
+    return {"scenario": scenario_tables, "fleet": fleet_tables}
+
 
 MARKER = re.compile(r"<!--\s*config-reference:\s*(\w+)\s*-->")
 
@@ -141,7 +174,11 @@ def _type(t: mi.Type) -> str:
         return f"[{len(t.item_types)} × {items.pop()}]" if len(items) == 1 else \
             "[" + ", ".join(_type(i) for i in t.item_types) + "]"
     if isinstance(t, (mi.ListType, mi.VarTupleType)):
-        return f"list of {_type(t.item_type)}"
+        lo, hi = getattr(t, "min_length", None), getattr(t, "max_length", None)
+        size = (f" ({lo or 0}-{hi})" if hi is not None else
+                f" (at least {lo})" if lo else "")
+        item = "tables" if isinstance(t.item_type, mi.StructType) else _type(t.item_type)
+        return f"list{size} of {item}"
     if isinstance(t, mi.DictType):
         return "table"
     if isinstance(t, mi.NoneType):
@@ -195,8 +232,17 @@ def comments(cls: type) -> dict[str, str]:
     return found
 
 
+DOCS = Path(__file__).resolve().parents[1]
+
+
+def _page_link(m: re.Match[str]) -> str:
+    """``docs/page.md`` in a comment: a link to the page, while the page exists."""
+    return f"[{m.group(1)}]({m.group(1)})" if (DOCS / m.group(1)).exists() else f"`docs/{m.group(1)}`"
+
+
 def _rst_to_md(text: str) -> str:
     text = re.sub(r":\w+:`~?([^`]+)`", r"`\1`", text)
+    text = re.sub(r"`*\bdocs/([\w-]+\.md)\b`*", _page_link, text)
     return text.replace("``", "`").replace('README "Security"', "[Security](security.md)")
 
 

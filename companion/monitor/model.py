@@ -24,6 +24,7 @@ from typing import Any
 
 from companion.keys import parse_any
 from companion.plausibility import Plausibility
+from companion.vehicleclock import DEFAULT_MAX_OFFSET_S
 from companion.schema import (BadPayload, CommandAck, DecisionMsg, MissionCommand, MissionGo,
                               ObstacleTrack, Payload, VehicleState, decode)
 
@@ -275,6 +276,7 @@ class FleetModel:
                 "latency_ms": _r(d.latency_s * 1e3),
                 "time_to_collision_s": _r(d.time_to_collision_s)},
             "age_s": _r(now_s - entry.last_recv_s) if entry.messages else None,
+            "clock": _clock(s),
             "link": {"health": health, "alive": entry.alive, "messages": entry.messages,
                      "rate_hz": _r(sum(t > now_s - RATE_WINDOW_S for t in entry.recv_s)
                                    / RATE_WINDOW_S)},
@@ -284,6 +286,8 @@ class FleetModel:
             alarms.append("infeasible")
         if s is not None and s.status == "failsafe":
             alarms.append("failsafe")
+        if row["clock"] is not None and row["clock"]["beyond_bound"]:
+            alarms.append("clock offset")
         for what in ("nearest_obstacle", "nearest_neighbour"):
             near = row[what]
             if near is not None and near["clearance_m"] < 0.0:
@@ -336,3 +340,14 @@ def _r(x: float, digits: int = 3) -> float | None:
 
 def _rv(v: tuple[float, ...]) -> list[float]:
     return [round(x, 3) for x in v]
+
+
+def _clock(s: VehicleState | None) -> dict[str, Any] | None:
+    """The sender's host clock against its vehicle's GPS time (:mod:`companion.vehicleclock`):
+    the offset in ms (None: not measured yet), its time base, and whether it is beyond the
+    default bound the consensus tolerates (a vehicle refuses to take off beyond its own)."""
+    if s is None:
+        return None
+    offset_ms = _r(s.clock_offset_s * 1e3) if s.clock_known else None
+    return {"offset_ms": offset_ms, "time_base": s.time_base,
+            "beyond_bound": s.clock_known and abs(s.clock_offset_s) > DEFAULT_MAX_OFFSET_S}

@@ -16,8 +16,8 @@ from rich.table import Table
 from rich.text import Text
 
 COLUMNS = ("id", "status", "mode", "arm", "N E D m", "v m/s", "to tgt m", "obstacle d/clr m",
-           "neighbour d/clr m", "decision g/p", "cpu ms", "age s", "link", "alarms")
-NUMERIC = {"N E D m", "v m/s", "to tgt m", "cpu ms", "age s"}
+           "neighbour d/clr m", "decision g/p", "cpu ms", "age s", "clock ms", "link", "alarms")
+NUMERIC = {"N E D m", "v m/s", "to tgt m", "cpu ms", "age s", "clock ms"}
 
 
 def _num(x: float | None, fmt: str = "{:.1f}") -> str:
@@ -51,9 +51,16 @@ def _row(v: dict[str, Any]) -> list[str]:
         _near(v["nearest_obstacle"], v["fleet"]), _near(v["nearest_neighbour"], v["fleet"]),
         "-" if d is None else f"{'ok' if d['feasible'] else 'INFEASIBLE'} {d['group']}/{d['part']}",
         "-" if d is None else _num(d["compute_ms"], "{:.2f}"),
-        _num(v["age_s"]), f"{link['health']} {link['rate_hz']:.0f} Hz",
+        _num(v["age_s"]), _clock_cell(v["clock"]), f"{link['health']} {link['rate_hz']:.0f} Hz",
         ", ".join(v["alarms"]),
     ]
+
+
+def _clock_cell(clock: dict[str, Any] | None) -> str:
+    """Host minus GPS time, ms (``-``: not measured); ``gps`` when stamps are on GPS time."""
+    if clock is None or clock["offset_ms"] is None:
+        return "-"
+    return f"{clock['offset_ms']:+.1f}" + (" gps" if clock["time_base"] == "gps" else "")
 
 
 def _clock(mission: dict[str, Any] | None) -> str:

@@ -33,7 +33,7 @@ pytestmark = pytest.mark.timeout(60)
 
 ROW_FIELDS = {"fleet", "id", "formation", "status", "last_status", "mode", "armed", "position_ned_m", "speed_mps", "target_ned_m",
               "distance_to_target_m", "nearest_obstacle", "nearest_neighbour", "decision",
-              "age_s", "link", "alarms"}
+              "age_s", "clock", "link", "alarms"}
 
 
 async def until(predicate, timeout_s: float, what: str) -> None:

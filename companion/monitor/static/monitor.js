@@ -110,6 +110,11 @@ function fleets(snap) {
   }));
 }
 
+function clockCell(c) {
+  if (!c || c.offset_ms === null) return "-";
+  return `${c.offset_ms >= 0 ? "+" : ""}${c.offset_ms.toFixed(1)}${c.time_base === "gps" ? " gps" : ""}`;
+}
+
 function row(v) {
   const d = v.decision, p = v.position_ned_m;
   const status = v.link.health === "gone" && v.last_status ? `gone (was ${v.last_status})` : v.status || "-";
@@ -117,7 +122,7 @@ function row(v) {
     p ? p.map((x) => fmt(x)).join(" ") : "-", fmt(v.speed_mps), fmt(v.distance_to_target_m),
     near(v.nearest_obstacle, v), near(v.nearest_neighbour, v),
     d ? `${d.feasible ? "ok" : "INFEASIBLE"} ${d.group}/${d.part}` : "-",
-    d ? fmt(d.compute_ms, 2) : "-", fmt(v.age_s), `${v.link.health} ${fmt(v.link.rate_hz, 0)} Hz`,
+    d ? fmt(d.compute_ms, 2) : "-", fmt(v.age_s), clockCell(v.clock), `${v.link.health} ${fmt(v.link.rate_hz, 0)} Hz`,
     v.alarms.join(", ")];
 }
 

@@ -84,6 +84,9 @@ class Limits(_Strict):
     d_th_m: bounded(0.0, 1000.0, above=True) = _DEFAULT.d_th_m
     horizon_s: bounded(0.0, 1e5, above=True) | None = _DEFAULT.horizon_s
     radius_margin_m: bounded(0.0, 100.0) = _DEFAULT.radius_margin_m
+    #: Ours: added to ``radius_margin_m``: how far the airframe misses the reference its
+    #: setpoints fly, identified from its response (docs/airframe-response.md).
+    tracking_margin_m: bounded(0.0, 100.0) = 0.0
     radius_growth_mps: bounded(0.0, 100.0) = _DEFAULT.radius_growth_mps
     target_point: Literal["paper", "stopping"] = _DEFAULT.target_point
     extrapolate: bool = _DEFAULT.extrapolate
@@ -108,7 +111,8 @@ class Limits(_Strict):
             accel_samples_per_axis=self.accel_samples_per_axis,
             detection_range_m=self.detection_range_m, d_safe_m=self.d_safe_m,
             d_th_m=self.d_th_m, decision_dt_s=decision_dt_s, horizon_s=self.horizon_s,
-            radius_margin_m=self.radius_margin_m, radius_growth_mps=self.radius_growth_mps,
+            radius_margin_m=self.radius_margin_m + self.tracking_margin_m,
+            radius_growth_mps=self.radius_growth_mps,
             target_point=self.target_point, extrapolate=self.extrapolate,
             formation_release_m=self.formation_release_m, shape_gain=self.shape_gain,
             vehicle_horizon_s=self.vehicle_horizon_s, min_altitude_m=self.min_altitude_m,

@@ -72,11 +72,11 @@ def _offline(args: argparse.Namespace) -> int:
             scenario, scenario=msgspec.structs.replace(scenario.scenario, avoidance=False))
     airframe = None
     if args.airframe != "point-mass":
-        from .airframe import AIRFRAMES, with_tracked_accel
+        from .airframe import AIRFRAMES, with_response_model
 
         airframe = AIRFRAMES[args.airframe]
         if not args.no_response_model:
-            scenario = with_tracked_accel(scenario, airframe)
+            scenario = with_response_model(scenario, airframe)
     with progress_bar(scenario) as progress:
         result = run_offline(scenario, progress, airframe)
     summary = write_outputs(result.track, Path(args.out), scenario.name,
@@ -269,8 +269,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "the emulator's PX4 dynamics on PX4 SIH's fitted airframe or on a "
                          "crisper one (docs/airframe-response.md)")
     offline.add_argument("--no-response-model", action="store_true",
-                         help="with --airframe: leave the selection's acceleration box at "
-                         "accel_max instead of the airframe's identified accel_tracked")
+                         help="with --airframe: fly the scenario's own limits, without the "
+                         "selection's model of the airframe's response (accel_tracked, "
+                         "tracking_margin_m)")
     offline.set_defaults(func=_offline)
     from .encounters.cli import add_parser as _add_encounters
 

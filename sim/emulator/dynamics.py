@@ -28,11 +28,10 @@ from .params import Params
 
 GRAVITY_M_S2 = 9.80665
 NAN = float("nan")
-# Horizontal acceleration response time constant of the emulator's airframe. PX4 SITL's SIH
-# quadcopter was fitted at 0.3 s (with SIH_KDV 1: benchmarks/px4_step_response.out.txt), but on
-# that airframe the avoidance's margins did not hold (3 of 12 live multi-vehicle crossings
-# collided: README, "Flying real PX4"), so the emulator keeps its crisper one until the
-# selection models the lag; tests/conformance lists the difference as an expected failure.
+# Horizontal acceleration response time constant of the emulator's default airframe (the
+# parameter EMU_TILT_TAU, the emulator's own: PX4 has none, its attitude loop makes the lag).
+# PX4 SITL's SIH quadcopter was fitted at 0.3 s with SIH_KDV 1 (benchmarks/px4_step_response.out.txt;
+# params.SIH_FIT sets both); docs/airframe-response.md says which one the emulator flies and why.
 TILT_LAG_S = 0.08
 LANDED_ACC_EPS_M_S2 = 0.05
 
@@ -71,6 +70,7 @@ class Limits:
     yaw_rate_auto_max_rad_s: float
     drag_per_s: float
     thrust_lag_s: float
+    tilt_lag_s: float = TILT_LAG_S
 
     @classmethod
     def from_params(cls, p: Params) -> "Limits":
@@ -96,6 +96,7 @@ class Limits:
             yaw_rate_auto_max_rad_s=math.radians(p["MPC_YAWRAUTO_MAX"]),
             drag_per_s=p["SIH_KDV"] / p["SIH_MASS"],
             thrust_lag_s=p["SIH_T_TAU"],
+            tilt_lag_s=p["EMU_TILT_TAU"],
         )
 
 
@@ -248,7 +249,7 @@ def step(
         cmd = _acceleration_setpoint(body, ctl, sp, vel_sp, lim, dt_s)
         ctl.vel_sp_mps = (vel_sp[0], vel_sp[1], vel_sp[2])
         ctl.acc_sp_mps2 = (cmd[0], cmd[1], cmd[2])
-        a_xy = dt_s / (TILT_LAG_S + dt_s)
+        a_xy = dt_s / (lim.tilt_lag_s + dt_s)
         a_z = dt_s / (lim.thrust_lag_s + dt_s)
         acc = body.acc_ned_mps2
         acc[0] += a_xy * (cmd[0] - acc[0])

@@ -98,7 +98,14 @@ PX4_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("SIH_KDV", _F, 0.1, 0.0, 10.0),  # PX4 SIH: 1.0 (see dynamics.TILT_LAG_S)
     ParamSpec("SIH_MASS", _F, 1.0, 0.1, 100.0),
     ParamSpec("SIH_T_TAU", _F, 0.05, 0.0, 1.0),
+    # The emulator's own (PX4 has no such parameter: its attitude loop tilts the body): the
+    # time constant (s) of the horizontal acceleration's first-order response (dynamics.py).
+    ParamSpec("EMU_TILT_TAU", _F, 0.08, 0.0, 2.0),
 )
+
+#: PX4 SITL's SIH quadcopter as fitted to its step responses (benchmarks/px4_step_response.py):
+#: drag 1 N/(m/s) on 1 kg and a 0.3 s tilt lag. ``--px4-param`` takes these.
+SIH_FIT: dict[str, float] = {"SIH_KDV": 1.0, "EMU_TILT_TAU": 0.3}
 
 
 def encode_wire_value(value: float, ptype: ParamType) -> float:

@@ -27,6 +27,10 @@ def _run(args: argparse.Namespace) -> int:
 
     model = load_model(args.model)
     check_count(args.count, args.batch_size)
+    if args.workers is not None and not 1 <= args.workers <= 4096:
+        raise EncounterModelError(f"--workers: must be in [1, 4096], got {args.workers}")
+    if not 0 <= args.worst <= 1000:
+        raise EncounterModelError(f"--worst: must be in [0, 1000], got {args.worst}")
     summary = run_encounters(model, seed=args.seed, count=args.count, out=Path(args.out),
                              batch_size=args.batch_size, scheduler=args.scheduler,
                              workers=args.workers, worst=args.worst, with_rvo=not args.no_rvo,

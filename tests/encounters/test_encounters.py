@@ -89,7 +89,7 @@ def cluster():  # type: ignore[no-untyped-def]
     """A local cluster of two worker processes, started by the test."""
     from distributed import Client, LocalCluster
 
-    c = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+    c = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
                      silence_logs=logging.ERROR)
     client = Client(c)
     yield c, client
@@ -161,6 +161,15 @@ def test_count_out_of_bounds_exits_2_with_the_bound(tmp_path: Path,
     assert main(["encounters", "--count", count, "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
     assert "--count" in err and "10,000,000" in err
+
+
+@pytest.mark.parametrize("args, key", [(["--workers", "0"], "--workers"),
+                                       (["--batch-size", "0"], "--batch-size"),
+                                       (["--worst", "-1"], "--worst")])
+def test_bad_options_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                            args: list[str], key: str) -> None:
+    assert main(["encounters", "--count", "4", *args, "--out", str(tmp_path / "out")]) == 2
+    assert key in capsys.readouterr().err
 
 
 def test_scheduler_that_does_not_answer_exits_2_within_10_s(

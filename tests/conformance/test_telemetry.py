@@ -19,7 +19,8 @@ RATE_WINDOW_S = 6.0
 # (message, PX4's onboard rate in Hz, relative tolerance)
 RATES = [("ATTITUDE", 100.0, 0.2), ("ATTITUDE_QUATERNION", 50.0, 0.2), ("GLOBAL_POSITION_INT", 50.0, 0.2),
          ("LOCAL_POSITION_NED", 30.0, 0.2), ("ODOMETRY", 30.0, 0.2), ("ALTITUDE", 10.0, 0.25),
-         ("SYS_STATUS", 5.0, 0.3), ("EXTENDED_SYS_STATE", 5.0, 0.3), ("HEARTBEAT", 1.0, 0.35)]
+         ("SYS_STATUS", 5.0, 0.3), ("EXTENDED_SYS_STATE", 5.0, 0.3), ("HEARTBEAT", 1.0, 0.35),
+         ("SYSTEM_TIME", 1.0, 0.35), ("TIMESYNC", 10.0, 0.25)]
 
 
 @pytest.fixture(scope="module")
@@ -72,3 +73,20 @@ def test_time_boot_ms_runs_with_the_wall_clock(counts: tuple[dict[str, int], flo
     print(f"time_boot_ms rate {rate:.4f} of the wall clock over {stamps[-1][0] - stamps[0][0]:.1f} s")
     record_property("time_boot_rate", round(rate, 4))  # type: ignore[operator]
     assert 0.85 <= rate <= 1.15
+
+
+def test_system_time_is_the_realtime_clock_and_timesync_is_answered_with_the_boot_time(
+        gcs: Gcs) -> None:
+    """What the companion's clock check reads (companion.vehicleclock): SYSTEM_TIME's
+    time_unix_usec is PX4's realtime clock, the host's in SITL (1-7 ms from receipt measured
+    on PX4 SITL here; 50 ms allows a loaded machine), and a TIMESYNC request (tc1 0) is
+    answered with tc1 = the boot time in ns and ts1 echoed."""
+    st = gcs.recv("SYSTEM_TIME", 3.0)
+    receipt_s = time.time()
+    assert st is not None, "no SYSTEM_TIME within 3 s"
+    assert abs(receipt_s - st.time_unix_usec / 1e6) < 0.05, receipt_s - st.time_unix_usec / 1e6
+    lp = gcs.recv("LOCAL_POSITION_NED", 1.0)
+    gcs.send(gcs.mav.timesync_send, 0, 987654321)
+    reply = gcs.recv("TIMESYNC", 2.0, cond=lambda m: m.tc1 != 0 and m.ts1 == 987654321)
+    assert reply is not None, "TIMESYNC request not answered"
+    assert abs(reply.tc1 / 1e6 - lp.time_boot_ms) < 250, (reply.tc1, lp.time_boot_ms)

@@ -60,9 +60,8 @@ plugins:
             heading_level: 2
 
 # Every page must be in nav (validation.omitted_files: a page left out fails the build).
-# Where the pages being written alongside go, once each exists: adsb.md and encounters.md
-# after airspace.md; clocks-and-gcs.md under Deployment, after operations.md; scale.md after
-# benchmarks.md.
+# Where the pages being written alongside go, once each exists: clocks-and-gcs.md under
+# Deployment, after operations.md; scale.md after benchmarks.md.
 nav:
   - Home: index.md
   - Getting started: getting-started.md
@@ -76,7 +75,10 @@ nav:
       - The PX4 emulator: emulator.md
       - Real PX4 SITL: px4.md
       - Testing your flight code: testing.md
-  - Airspace and separate hosts: airspace.md
+  - Airspace and traffic:
+      - Airspace and separate hosts: airspace.md
+      - "Traffic: ADS-B, external trackers": adsb.md
+      - "Safety over many encounters": encounters.md
   - The monitor: monitor.md
   - Deployment:
       - Containers and packages: deployment.md

@@ -36,8 +36,8 @@ from numba.core.registry import CPUDispatcher as Dispatcher
 from numba.extending import intrinsic
 from numpy.typing import NDArray
 
-__all__ = ["choose_rows", "cone_coefficients", "cone_flags", "gather_pairs", "least_bad",
-           "min_time_to_collision", "nearest_feasible", "own_grid", "vertical_violation",
+__all__ = ["choose_rows", "cone_coefficients", "cone_feasible", "cone_flags", "gather_pairs",
+           "least_bad", "least_bad_rows", "min_time_to_collision", "nearest_feasible", "own_grid", "vertical_violation",
            "visibility", "warm_up", "compiled"]
 
 _KIND_PLAIN, _KIND_SIDED = 0, 1
@@ -103,6 +103,121 @@ def cone_flags(vehicle: NDArray[np.intp], kind: NDArray[np.int8], coeff: NDArray
                 perp = w_right * w_right + w_up * w_up
                 out[k] |= signed > perp
                 side[k] |= (w_right <= zero) & (signed * w > perp)
+
+
+@_kernel
+def cone_feasible(starts: NDArray[np.intp], kind: NDArray[np.int8], coeff: NDArray[np.float32],
+                  widen: NDArray[np.float32], basis: NDArray[np.float32],
+                  feasible: NDArray[np.bool_], preferred: NDArray[np.bool_]) -> None:
+    """:func:`cone_flags` applied to the candidates (V, K): ``feasible`` cleared where a
+    candidate is inside some cone, ``preferred`` where it is inside one or on the wrong side of
+    a sided one (``preferred`` implies ``feasible`` on entry). Row v's pairs are
+    ``starts[v]:starts[v + 1]`` (their coefficients as for :func:`cone_flags`).
+
+    The same bits as ``feasible &= ~blocked; preferred &= ~blocked & ~wrong``, with less work:
+    a candidate that is already infeasible (its limits, or a cone before) stays so whatever the
+    other cones say, and then whether it is preferred does not matter either. So once enough
+    of the candidates a row still tests are out, the rest are packed (their basis columns
+    copied, contiguous, for SIMD) and only they meet the next cones; a row stops when none is
+    left. At a 1000-vehicle swap's centre (119 pairs a row) that leaves about a tenth
+    of :func:`cone_flags`' candidate tests.
+    """
+    k_count = basis.shape[1]
+    full = (basis[0], basis[1], basis[2], basis[3], basis[4])
+    packed = (np.empty(k_count, np.float32), np.empty(k_count, np.float32),
+              np.empty(k_count, np.float32), np.empty(k_count, np.float32),
+              np.empty(k_count, np.float32))
+    index = np.empty(k_count, dtype=np.intp)
+    side = np.empty(k_count, dtype=np.bool_)
+    out = np.empty(k_count, dtype=np.bool_)
+    for v in range(starts.shape[0] - 1):
+        lo, hi = starts[v], starts[v + 1]
+        if hi == lo:
+            continue
+        b, n, is_packed, dead = full, k_count, False, 0
+        for k in range(k_count):
+            out[k] = not feasible[v, k]
+            side[k] = False
+            dead += out[k]
+        for p in range(lo, hi):
+            if dead == n:
+                break
+            c0, c1, c2 = coeff[3 * p].copy(), coeff[3 * p + 1].copy(), coeff[3 * p + 2].copy()
+            if kind[p] == _KIND_PLAIN:
+                dead = _plain_pass(c0, c1, b[0], b[1], b[2], b[3], b[4], out, n)
+            else:
+                dead = _sided_pass(c0, c1, c2, widen[p], b[0], b[1], b[2], b[3], b[4], out,
+                                   side, n)
+            # Pack the candidates still feasible when the pairs left would test enough of the
+            # others to repay the copy (a copy costs about eight tests of a candidate).
+            if dead < n and (hi - 1 - p) * dead >= 8 * n:
+                m = 0
+                for j in range(n):
+                    if not out[j]:
+                        index[m] = index[j] if is_packed else j
+                        for row in range(5):
+                            packed[row][m] = b[row][j]
+                        side[m] = side[j]
+                        out[m] = False
+                        m += 1
+                b, n, is_packed, dead = packed, m, True, 0
+        if not is_packed:
+            for k in range(k_count):  # & and not, no branch: SIMD
+                ok = feasible[v, k] & (not out[k])
+                preferred[v, k] = preferred[v, k] & ok & (not side[k])
+                feasible[v, k] = ok
+            continue
+        for j in range(n):  # out[j] False: feasible; True: inside a cone met since packing
+            side[j] = preferred[v, index[j]] & (not out[j]) & (not side[j])
+            out[j] = not out[j]
+        feasible[v, :] = False
+        preferred[v, :] = False
+        for j in range(n):
+            feasible[v, index[j]] = out[j]
+            preferred[v, index[j]] = side[j]
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="never")
+def _plain_pass(c0: NDArray[np.float32], c1: NDArray[np.float32], b0: NDArray[np.float32],
+                b1: NDArray[np.float32], b2: NDArray[np.float32], b3: NDArray[np.float32],
+                b4: NDArray[np.float32], out: NDArray[np.bool_], n: int) -> int:
+    """One plain cone on candidates ``0:n`` of the basis columns ``b0..b4``: ``out`` |= inside;
+    returns how many are out. A function of its own, so that its loop compiles to SIMD
+    whichever arrays it is given (checked in its assembly: ymm FMAs)."""
+    b = (b0, b1, b2, b3, b4)
+    for j in range(n):
+        closing = _form(c0, b, j)
+        out[j] |= abs(closing) * closing > _form(c1, b, j)
+    return _count(out, n)
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="never")
+def _sided_pass(c0: NDArray[np.float32], c1: NDArray[np.float32], c2: NDArray[np.float32],
+                w: float, b0: NDArray[np.float32], b1: NDArray[np.float32],
+                b2: NDArray[np.float32], b3: NDArray[np.float32], b4: NDArray[np.float32],
+                out: NDArray[np.bool_], side: NDArray[np.bool_], n: int) -> int:
+    """:func:`_plain_pass` for a sided cone, with ``side`` |= on the wrong side."""
+    b = (b0, b1, b2, b3, b4)
+    zero = np.float32(0.0)
+    for j in range(n):
+        along = _form(c0, b, j)
+        w_right = _form(c1, b, j)
+        w_up = max(_form(c2, b, j), zero)
+        signed = abs(along) * along
+        perp = w_right * w_right + w_up * w_up
+        out[j] |= signed > perp
+        side[j] |= (w_right <= zero) & (signed * w > perp)
+    return _count(out, n)
+
+
+@_inline
+def _count(flags: NDArray[np.bool_], n: int) -> int:
+    """How many of ``flags[:n]`` are set (a loop of its own: counting in the cone loop would
+    keep that loop off SIMD)."""
+    total = 0
+    for j in range(n):
+        total += flags[j]
+    return total
 
 
 @_kernel
@@ -188,18 +303,50 @@ def min_time_to_collision(offset: NDArray[np.float64], rel: NDArray[np.float64],
     """Smallest time to collision over the pairs, per candidate ``rel + a_dt[k]``: (K,).
 
     :func:`companion.avoidance._planner.time_to_collision` per pair, times ``factor`` (0.5 for a
-    cooperative pair), inf beyond ``horizon_s`` (inf: no horizon). Sums as ``(x + z) + y``,
-    numpy's order over three axes. Branch free in the candidate loop (SIMD).
+    cooperative pair), inf beyond ``horizon_s`` (inf: no horizon). See :func:`_min_ttc_into`.
     """
-    k_count = a_dt.shape[0]
-    out = np.full(k_count, np.inf)
+    out = np.full(a_dt.shape[0], np.inf)
     ax, ay, az = a_dt[:, 0].copy(), a_dt[:, 1].copy(), a_dt[:, 2].copy()
-    for p in range(offset.shape[0]):
+    _min_ttc_into(out, offset, rel, radius, factor, 0, offset.shape[0], ax, ay, az,
+                  _largest_norm(ax, ay, az), horizon_s)
+    return out
+
+
+@_inline
+def _largest_norm(ax: NDArray[np.float64], ay: NDArray[np.float64],
+                  az: NDArray[np.float64]) -> float:
+    """The largest |a_dt[k]|: the radius of the ball every candidate's velocity change is in."""
+    biggest = 0.0
+    for k in range(ax.shape[0]):
+        biggest = max(biggest, math.sqrt(ax[k] * ax[k] + ay[k] * ay[k] + az[k] * az[k]))
+    return biggest
+
+
+@_inline
+def _min_ttc_into(out: NDArray[np.float64], offset: NDArray[np.float64],
+                  rel: NDArray[np.float64], radius: NDArray[np.float64],
+                  factor: NDArray[np.float64], lo: int, hi: int, ax: NDArray[np.float64],
+                  ay: NDArray[np.float64], az: NDArray[np.float64], reach: float,
+                  horizon_s: float) -> None:
+    """``out[k] = min(out[k], t_p(k))`` over the pairs ``lo:hi``; ``reach`` bounds every
+    ``|a_dt[k]|``. Sums as ``(x + z) + y``, numpy's order over three axes; branch free in the
+    candidate loop (SIMD).
+
+    A pair whose plain cone (radius r about the line of sight, the cone of ``rel``) no candidate
+    reaches is skipped: every one of its times is inf, which changes no minimum. The test is
+    :func:`_reachable`'s, whose slack (1e-9 relative) is far wider than the rounding of the
+    hit test here (closing > 0 and a positive discriminant); in a crowd most pairs hit none of
+    the candidates (0.6 % of pair-candidates at a 1000-vehicle swap's centre).
+    """
+    for p in range(lo, hi):
         lx, ly, lz = offset[p, 0], offset[p, 1], offset[p, 2]
         cx, cy, cz = rel[p, 0], rel[p, 1], rel[p, 2]
-        clearance_sq = (lx * lx + lz * lz) + ly * ly - radius[p] * radius[p]
+        l_sq = (lx * lx + lz * lz) + ly * ly
+        if not _reachable(lx, ly, lz, cx, cy, cz, l_sq, radius[p], False, reach, 1.0):
+            continue
+        clearance_sq = l_sq - radius[p] * radius[p]
         f = factor[p]
-        for k in range(k_count):
+        for k in range(out.shape[0]):
             wx, wy, wz = cx + ax[k], cy + ay[k], cz + az[k]
             closing = (wx * lx + wz * lz) + wy * ly
             speed_sq = (wx * wx + wz * wz) + wy * wy
@@ -208,7 +355,6 @@ def min_time_to_collision(offset: NDArray[np.float64], rel: NDArray[np.float64],
             t = max((closing - math.sqrt(disc if hit else 0.0)) / speed_sq, 0.0) * f
             t = t if hit & (t <= horizon_s) else np.inf
             out[k] = min(out[k], t)
-    return out
 
 
 @_inline
@@ -294,6 +440,43 @@ def least_bad(vel: NDArray[np.float64], a_dt: NDArray[np.float64], samples: int,
     least altitude violation (``vertical`` per vertical sample, the zero of an even grid
     last), the latest collision (capped at 1e9 s), the least speed-limit excess, the target
     cost, the index."""
+    return _least_bad_of(vel, a_dt, samples, v_max, v_min, vertical, ttc, cost)
+
+
+@_kernel
+def least_bad_rows(rows: NDArray[np.intp], starts: NDArray[np.intp],
+                   offset: NDArray[np.float64], rel: NDArray[np.float64],
+                   radius: NDArray[np.float64], factor: NDArray[np.float64],
+                   vel: NDArray[np.float64], a_dt: NDArray[np.float64], samples: int,
+                   v_max: float, v_min: float, vertical: NDArray[np.float64], horizon_s: float,
+                   cost: NDArray[np.float64]) -> NDArray[np.intp]:
+    """:func:`least_bad` of each row in ``rows`` at once: row ``rows[i]``'s pairs are
+    ``starts[row]:starts[row + 1]``, its vertical violations ``vertical[i]``; times to
+    collision as :meth:`companion.avoidance.Planner.time_to_collision` gives them (the pairs'
+    smallest, inf beyond ``horizon_s``; inf: none). One call for every row without a feasible
+    candidate (a crowd's centre has hundreds), not one per row."""
+    out = np.empty(rows.shape[0], dtype=np.intp)
+    ax, ay, az = a_dt[:, 0].copy(), a_dt[:, 1].copy(), a_dt[:, 2].copy()
+    reach = _largest_norm(ax, ay, az)
+    ttc = np.empty(a_dt.shape[0])
+    for i in range(rows.shape[0]):
+        row = rows[i]
+        ttc[:] = np.inf
+        _min_ttc_into(ttc, offset, rel, radius, factor, starts[row], starts[row + 1], ax, ay, az,
+                      reach, np.inf)
+        for k in range(ttc.shape[0]):
+            if ttc[k] > horizon_s:
+                ttc[k] = np.inf
+        out[i] = _least_bad_of(vel[row], a_dt, samples, v_max, v_min, vertical[i], ttc,
+                               cost[row])
+    return out
+
+
+@_inline
+def _least_bad_of(vel: NDArray[np.float64], a_dt: NDArray[np.float64], samples: int,
+                  v_max: float, v_min: float, vertical: NDArray[np.float64],
+                  ttc: NDArray[np.float64], cost: NDArray[np.float64]) -> int:
+    """:func:`least_bad`'s order, for one row."""
     tensor = samples ** 3
     best = 0
     best_key = (np.inf, np.inf, np.inf, np.inf)
@@ -467,7 +650,12 @@ def visibility(pos: NDArray[np.float64], vel: NDArray[np.float64], formation: ND
                vehicle_horizon_s: float, reach_mps: float) -> NDArray[np.bool_]:
     """:meth:`companion.avoidance.Planner.scene`'s mask (V, N + 2W): obstacles in range,
     members of one's own formation nearer than ``d_th_m``, vehicles of other formations in
-    range and (``vehicle_horizon_s``, inf: none) reachable within it, a little wide."""
+    range and (``vehicle_horizon_s``, inf: none) reachable within it, a little wide.
+
+    Among many vehicles, who sees whom goes through a uniform grid of the seen vehicles: a
+    decider tests only the vehicles in the cells within its reach, by the same test, so the
+    mask is the same bits as testing every pair (the cells cover more than any pair can pass,
+    see :func:`_reach_bound`); a crowd's step costs its neighbourhoods, not V x W."""
     v_count, n, w = pos.shape[0], obs_centre.shape[0], seen_centre.shape[0]
     out = np.zeros((v_count, n + 2 * w), dtype=np.bool_)
     gram_obs, gram_seen = v_count * n > 4096, v_count * w > 4096
@@ -475,20 +663,116 @@ def visibility(pos: NDArray[np.float64], vel: NDArray[np.float64], formation: ND
         for s in range(n):
             sq = _distance_sq(pos, obs_centre, v, s, gram_obs)
             out[v, s] = sq <= (range_m + obs_radius[s]) ** 2
-        for s in range(w):
-            if s == self_index[v]:
-                continue
-            sq = _distance_sq(pos, seen_centre, v, s, gram_seen)
-            if formation[v] == seen_formation[s]:
-                out[v, n + s] = sq < d_th_m ** 2
-                continue
-            reach_m = range_m
-            if vehicle_horizon_s < np.inf:
-                rel_speed = math.sqrt(_distance_sq(vel, seen_vel, v, s, gram_seen))
-                reach_m = min(reach_m, (rel_speed + 2.0 * reach_mps) * vehicle_horizon_s
-                              * (1.0 + 1e-6) + 1e-3)
-            out[v, n + w + s] = sq <= (reach_m + seen_radius[s]) ** 2
+    if w == 0:
+        return out
+    if (w <= 64 or v_count <= 8 or not np.all(np.isfinite(seen_centre))
+            or not np.all(np.isfinite(pos))):  # every pair (a grid needs finite positions)
+        for v in range(v_count):
+            for s in range(w):
+                _see(out, v, s, n, w, pos, vel, formation, self_index, seen_centre, seen_vel,
+                     seen_radius, seen_formation, range_m, d_th_m, vehicle_horizon_s,
+                     reach_mps, gram_seen)
+        return out
+    bound = _reach_bound(pos, vel, seen_centre, seen_vel, seen_radius, range_m, d_th_m,
+                         vehicle_horizon_s, reach_mps)
+    lo = np.empty(3)
+    extent = 0.0
+    for a in range(3):
+        lo[a] = seen_centre[:, a].min()
+        extent = max(extent, seen_centre[:, a].max() - lo[a])
+    # Cells of the reach bound, or coarser so that there are at most 64 a side.
+    cell = max(bound, extent / 64.0, 1e-9)
+    dims = np.empty(3, dtype=np.intp)
+    for a in range(3):
+        dims[a] = int((seen_centre[:, a].max() - lo[a]) / cell) + 1
+    key = np.empty(w, dtype=np.intp)
+    for s in range(w):
+        key[s] = _cell_key(seen_centre[s], lo, cell, dims)
+    order = np.argsort(key, kind="mergesort")
+    starts = np.zeros(dims[0] * dims[1] * dims[2] + 1, dtype=np.intp)
+    for s in range(w):
+        starts[key[s] + 1] += 1
+    for c in range(starts.shape[0] - 1):
+        starts[c + 1] += starts[c]
+    first, last = np.empty(3, dtype=np.intp), np.empty(3, dtype=np.intp)
+    for v in range(v_count):
+        for a in range(3):  # the cells within the bound of v, clamped to the grid
+            first[a] = int(min(max(math.floor((pos[v, a] - bound - lo[a]) / cell), 0.0),
+                               float(dims[a])))
+            last[a] = int(min(max(math.floor((pos[v, a] + bound - lo[a]) / cell), -1.0),
+                              float(dims[a] - 1)))
+        for i in range(first[0], last[0] + 1):
+            for j in range(first[1], last[1] + 1):
+                for k in range(first[2], last[2] + 1):
+                    c = (i * dims[1] + j) * dims[2] + k
+                    for q in range(starts[c], starts[c + 1]):
+                        _see(out, v, order[q], n, w, pos, vel, formation, self_index,
+                             seen_centre, seen_vel, seen_radius, seen_formation, range_m,
+                             d_th_m, vehicle_horizon_s, reach_mps, gram_seen)
     return out
+
+
+@_inline
+def _cell_key(p: NDArray[np.float64], lo: NDArray[np.float64], cell: float,
+              dims: NDArray[np.intp]) -> int:
+    i = min(int((p[0] - lo[0]) / cell), dims[0] - 1)
+    j = min(int((p[1] - lo[1]) / cell), dims[1] - 1)
+    k = min(int((p[2] - lo[2]) / cell), dims[2] - 1)
+    return (i * dims[1] + j) * dims[2] + k
+
+
+@_inline
+def _reach_bound(pos: NDArray[np.float64], vel: NDArray[np.float64],
+                 seen_centre: NDArray[np.float64], seen_vel: NDArray[np.float64],
+                 seen_radius: NDArray[np.float64], range_m: float, d_th_m: float,
+                 vehicle_horizon_s: float, reach_mps: float) -> float:
+    """A distance no pair :func:`_see` marks is farther apart than: a cell of the grid.
+
+    :func:`_see` marks a pair at most ``reach_m + radius`` apart (or ``d_th``), where
+    ``reach_m`` is at most ``range_m`` and at most ``(|v_v - v_s| + 2 reach) h`` (times
+    1 + 1e-6, plus 1 mm), and ``|v_v - v_s| <= |v_v| + |v_s|``. The bound takes the fastest of
+    each side and the largest radius, then 1e-6 relative and 1 mm more, and 1e-9 of the
+    coordinates' largest magnitude: far more than the rounding of the test's squared distance
+    (whose Gram form errs by ~1e-16 of |p|² + |c|²) and of its speeds can move a pair across.
+    """
+    fastest_own, fastest_seen, widest, biggest = 0.0, 0.0, 0.0, 0.0
+    for v in range(pos.shape[0]):
+        fastest_own = max(fastest_own, math.sqrt(vel[v, 0] ** 2 + vel[v, 1] ** 2 + vel[v, 2] ** 2))
+        biggest = max(biggest, abs(pos[v, 0]), abs(pos[v, 1]), abs(pos[v, 2]))
+    for s in range(seen_centre.shape[0]):
+        fastest_seen = max(fastest_seen, math.sqrt(seen_vel[s, 0] ** 2 + seen_vel[s, 1] ** 2
+                                                   + seen_vel[s, 2] ** 2))
+        widest = max(widest, seen_radius[s])
+        biggest = max(biggest, abs(seen_centre[s, 0]), abs(seen_centre[s, 1]),
+                      abs(seen_centre[s, 2]))
+    reach_m = range_m
+    if vehicle_horizon_s < np.inf:
+        reach_m = min(reach_m, (fastest_own + fastest_seen + 2.0 * reach_mps) * vehicle_horizon_s
+                      * (1.0 + 1e-6) + 1e-3)
+    bound = max(reach_m + widest, d_th_m)
+    return bound * (1.0 + 1e-6) + 1e-3 + 1e-9 * biggest
+
+
+@_inline
+def _see(out: NDArray[np.bool_], v: int, s: int, n: int, w: int, pos: NDArray[np.float64],
+         vel: NDArray[np.float64], formation: NDArray[np.intp], self_index: NDArray[np.intp],
+         seen_centre: NDArray[np.float64], seen_vel: NDArray[np.float64],
+         seen_radius: NDArray[np.float64], seen_formation: NDArray[np.intp], range_m: float,
+         d_th_m: float, vehicle_horizon_s: float, reach_mps: float, gram_seen: bool) -> None:
+    """The mask's test for decider v and seen vehicle s (its plain column n + s, its
+    cooperative one n + w + s)."""
+    if s == self_index[v]:
+        return
+    sq = _distance_sq(pos, seen_centre, v, s, gram_seen)
+    if formation[v] == seen_formation[s]:
+        out[v, n + s] = sq < d_th_m ** 2
+        return
+    reach_m = range_m
+    if vehicle_horizon_s < np.inf:
+        rel_speed = math.sqrt(_distance_sq(vel, seen_vel, v, s, gram_seen))
+        reach_m = min(reach_m, (rel_speed + 2.0 * reach_mps) * vehicle_horizon_s
+                      * (1.0 + 1e-6) + 1e-3)
+    out[v, n + w + s] = sq <= (reach_m + seen_radius[s]) ** 2
 
 
 def warm_up() -> float:
@@ -511,6 +795,11 @@ def warm_up() -> float:
              math.inf, -math.inf, np.zeros((1, 8), bool), np.zeros((1, 8)))
     vertical_violation(one, one, np.zeros((1, 2)), 0.1, 1.0, math.inf, -math.inf)
     least_bad(np.zeros(3), np.zeros((8, 3)), 2, 1.0, 0.0, np.zeros(2), np.zeros(8), np.zeros(8))
+    rows = np.zeros(1, np.intp)
+    least_bad_rows(rows, np.array([0, 1]), three, three, one, one, three, np.zeros((8, 3)), 2,
+                   1.0, 0.0, np.zeros((1, 2)), math.inf, np.zeros((1, 8)))
+    cone_feasible(np.array([0, 1]), kind, coeff, widen, np.zeros((5, 2), np.float32),
+                  np.ones((1, 2), bool), np.ones((1, 2), bool))
     choose_rows(np.zeros((1, 2), bool), np.ones((1, 2), bool), np.zeros((1, 2)), np.zeros(2),
                 np.zeros(1, np.intp), np.zeros(1, bool))
     nearest_feasible(np.ones(2, bool), np.zeros((2, 3)), np.zeros(3), np.zeros(2))

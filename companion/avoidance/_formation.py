@@ -121,7 +121,7 @@ def fleet_step(planner: Planner, snapshot: FormationState, position_ned_m: Vec,
     m = len(own_pos)
     seen_pos, seen_vel = _extrapolated(planner, snapshot)
     seen = _members_as_seen(planner, snapshot, seen_pos, seen_vel)
-    formations = [np.flatnonzero(labels == f) for f in np.unique(labels)]
+    formations = _formations(labels)
     spheres, visible = planner.scene(own_pos, own_vel, labels, seen, labels, np.arange(m),
                                      obstacles)
     fresh = planner.evaluate(own_pos, own_vel, snapshot.target_ned_m, spheres, visible)
@@ -157,6 +157,16 @@ def fleet_step(planner: Planner, snapshot: FormationState, position_ned_m: Vec,
             out[int(i)] = _confirm_evaluated(planner, decided[j], fresh, int(i), own, state,
                                              seen_pos[f], seen_vel[f], j)
     return [out[i] for i in range(m)]
+
+
+def _formations(labels: NDArray[np.intp]) -> list[NDArray[np.intp]]:
+    """Each formation's vehicles (ascending), formations by label: ``flatnonzero(labels == f)``
+    for each ``f`` in ``unique(labels)``, by one stable sort (V vehicles alone: not V²)."""
+    if len(labels) == 0:
+        return []
+    order = np.argsort(labels, kind="stable")
+    cuts = np.flatnonzero(np.diff(labels[order])) + 1
+    return np.split(order, cuts)
 
 
 def _extrapolated(planner: Planner, members: FormationState) -> tuple[Vec, Vec]:

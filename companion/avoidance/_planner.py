@@ -291,7 +291,11 @@ class Planner:
         feasible, cost = self.limits_and_cost(pos, vel, tgt)
         pairs, starts = self._pairs(pos, vel, spheres, visible, prune)
         preferred = feasible.copy()
-        if len(pairs):
+        if len(pairs) and p.horizon_s is None:  # the cones, on the candidates still feasible
+            coeff, kind, widen = self._cone_coefficients(pairs)
+            self._kernels.cone_feasible(_c(starts, np.intp), kind, coeff, widen, self._basis,
+                                        feasible, preferred)
+        elif len(pairs):
             blocked, wrong = self._cones(pairs, starts)
             feasible &= ~blocked
             preferred &= ~blocked & ~wrong
@@ -416,8 +420,7 @@ class Planner:
         self._kernels.choose_rows(_c(ev.preferred, bool), _c(ev.feasible, bool), _c(ev.cost),
                             self._accel_norm, index, ok)
         if not ok.all():
-            for row in np.flatnonzero(~ok):
-                index[row] = self.least_bad(ev, int(row))
+            index[~ok] = self.least_bad_rows(ev, np.flatnonzero(~ok))
         return index, ok
 
     def nearest_feasible(self, feasible: NDArray[np.bool_], wanted: Vec, cost: Vec) -> int:
@@ -437,6 +440,20 @@ class Planner:
                                        p.v_max_mps, p.v_min_mps, vertical,
                                        self.time_to_collision(evaluation, row),
                                        _c(evaluation.cost[row]))
+
+    def least_bad_rows(self, evaluation: Evaluation, rows: NDArray[np.intp]) -> NDArray[np.intp]:
+        """:meth:`least_bad` of each of ``rows``, in one compiled call."""
+        p = self.params
+        ev = evaluation
+        pos, vel = ev.position[rows], ev.velocity[rows]
+        vertical = (self._vertical_violation(pos, vel) if self._altitude_limited
+                    else np.zeros((len(rows), p.accel_samples_per_axis + self._extra_zero)))
+        pairs = ev.pairs
+        return self._kernels.least_bad_rows(
+            _c(rows, np.intp), _c(ev.starts, np.intp), _c(pairs.offset), _c(pairs.rel),
+            _c(pairs.radius), np.where(pairs.cooperative, 0.5, 1.0), ev.velocity, self._a_dt,
+            p.accel_samples_per_axis, p.v_max_mps, p.v_min_mps, _c(vertical),
+            np.inf if p.horizon_s is None else p.horizon_s, _c(ev.cost))
 
     def decision(self, evaluation: Evaluation, row: int, index: int, ok: bool,
                  **fields: object) -> Decision:

@@ -292,3 +292,136 @@ def test_a_route_flown_offline_reaches_every_waypoint_together(tmp_path: Path) -
     separation = min(np.linalg.norm(pos[:, i] - pos[:, j], axis=1).min()
                      for i, j in itertools.combinations(range(3), 2))
     assert separation > 2.0
+
+
+def test_the_cli_refuses_bad_files_before_sending(tmp_path: Path,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    from companion import cli
+
+    fleet = tmp_path / "fleet.toml"
+    fleet.write_text(FLEET + '[operator]\nzenoh = { connect = ["tcp/127.0.0.1:9"] }\n')
+    config = ["--config", str(fleet)]
+    shape = tmp_path / "shape.toml"
+    shape.write_text("slots = [[0.0, 0.0, 0.0]]\n")
+    route = tmp_path / "route.toml"
+    route.write_text("[[waypoints]]\nned_m = [1.0, nan, -10.0]\n")
+    # nothing is sent: a bus at tcp/127.0.0.1:9 could not be joined, which would say so
+    assert cli.main(["mission", "shape", str(shape), *config, "--formation", "a"]) == 2
+    assert "1 slots for the 2 members [0, 1]" in capsys.readouterr().err
+    assert cli.main(["mission", "route", str(route), *config, "--formation", "a"]) == 2
+    assert "finite" in capsys.readouterr().err
+    assert cli.main(["mission", "route", str(route), *config]) == 2  # two formations: which?
+    assert "give --formation" in capsys.readouterr().err
+    assert cli.main(["mission", "shape", str(shape), *config, "--formation", "zz"]) == 2
+    assert "not a formation" in capsys.readouterr().err
+    assert cli.main(["mission", "return", "x", *config]) == 2
+    assert "takes no point or file" in capsys.readouterr().err
+
+
+def test_hold_s_holds_the_fleet_after_the_scenario() -> None:
+    from sim.cli import _hold_options
+
+    assert _hold_options(0.0, 20.0) == {}
+    options = _hold_options(30.0, 20.0)
+    assert options["extra_time_s"] == 30.0 and options["mission"] == {"on_arrival": "hold"}
+    ((at_s, _),) = options["schedule"]  # type: ignore[misc]
+    assert at_s == 20.0  # when the scenario's duration ends (scenario seconds from the go)
+
+
+DAEMON_FLEET = """
+[fleet]
+name = "f"
+[zenoh]
+insecure = true
+[control]
+rate_hz = 20.0
+[[vehicles]]
+id = 0
+start = [0.0, 0.0, -10.0]
+[[vehicles]]
+id = 1
+start = [0.0, 6.0, -10.0]
+[[routes]]
+waypoints = [{ ned_m = [0.0, 3.0, -10.0] }, { ned_m = [20.0, 3.0, -10.0] }]
+"""
+
+
+class _Link:
+    def __init__(self) -> None:
+        self.own = None
+        self.mode, self.armed = "OFFBOARD", True
+        self.calls: list[str] = []
+
+    async def set_setpoint(self, *_: object) -> None:
+        pass
+
+    async def stop_offboard(self) -> None:
+        self.calls.append("stop_offboard")
+
+    async def land(self) -> None:
+        self.calls.append("land")
+
+
+class _Bus:
+    def __init__(self, fleet: str) -> None:
+        from companion.keys import Keys
+        from companion.logs import RateLimited
+        import logging
+
+        self.keys = Keys(fleet)
+        self.puts: list[tuple[str, object]] = []
+        self.bad = RateLimited(logging.getLogger("test.bus"), "bus_bad_payload")
+
+    def put(self, key: str, payload: object) -> None:
+        self.puts.append((key, payload))
+
+    def last(self, kind: type) -> object:
+        return next(p for _, p in reversed(self.puts) if isinstance(p, kind))
+
+
+async def test_a_daemon_advances_with_its_mate_and_retasks_on_commands(tmp_path: Path) -> None:
+    import asyncio
+
+    from companion.daemon import Daemon
+    from companion.link import FrameMap, OwnState
+    from companion.schema import CommandAck, VehicleState
+
+    path = tmp_path / "fleet.toml"
+    path.write_text(DAEMON_FLEET)
+    d = Daemon(load_config(path, 0))
+    link, bus = _Link(), _Bus("f")
+    d.link, d.bus = link, bus  # type: ignore[assignment]
+    d.frame = FrameMap(np.zeros(3))
+    d.streaming, d.phase, d.t0_s = True, "flying", time.time() - 1.0
+    assert d.cfg.target == (0.0, 0.0, -10.0)  # waypoint 0 plus its slot (0, -3, 0)
+
+    async def tick(own: tuple[float, float, float], mate: tuple[float, float, float]) -> None:
+        now = time.time()
+        d.view.add_state(VehicleState(SCHEMA_VERSION, 1, now - 0.06, mate, (0.0,) * 3, (0.0,) * 3,
+                                      mate, 1, "OFFBOARD", True, 0, "flying"), now)
+        link.own = OwnState(now, np.array(own), np.zeros(3))
+        await d._tick()
+        await asyncio.sleep(0.05)
+
+    for _ in range(6):  # both in their slots at waypoint 0: the formation goes on together
+        await tick((0.0, 0.0, -10.0), (0.0, 6.0, -10.0))
+    assert d.route.progress.index == 1 and d.cfg.target == (20.0, 0.0, -10.0)
+    assert bus.last(VehicleState).waypoint == 1
+    under = _command("route", 1, waypoints=((5.0, 0.0, 1.0, 0, 0, 0),))
+    d._on_command(bus.keys.command, under)
+    assert not bus.last(CommandAck).accepted and "under the ground" in bus.last(CommandAck).reason
+    now = time.time()
+    route = MissionCommand(SCHEMA_VERSION, 2, "route", now, (), now,
+                           waypoints=((5.0, 5.0, -12.0, 0, 0, 0),))
+    d._on_command(bus.keys.command, route)
+    assert bus.last(CommandAck).accepted
+    await tick((0.0, 0.0, -10.0), (0.0, 6.0, -10.0))
+    assert d.cfg.target == (5.0, 2.0, -12.0)  # the new waypoint plus its slot
+    assert (bus.last(VehicleState).route_id, bus.last(VehicleState).waypoint) == (2, 0)
+    now = time.time()
+    d._on_command(bus.keys.command, MissionCommand(SCHEMA_VERSION, 3, "return", now, (), now))
+    assert bus.last(CommandAck).accepted
+    await tick((0.0, 0.0, -10.0), (0.0, 6.0, -10.0))  # it is at its start slot: lands
+    assert d.cfg.target == (0.0, 0.0, -10.0) and d.phase == "landing"
+    await asyncio.sleep(0)
+    assert link.calls == ["stop_offboard", "land"]

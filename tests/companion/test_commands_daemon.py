@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from companion.bus import Keys
 from companion.config import load_config
@@ -71,7 +72,7 @@ def _command(seq: int, action: str) -> MissionCommand:
     return MissionCommand(SCHEMA_VERSION, seq, action, now, (), now)  # type: ignore[arg-type]
 
 
-async def test_hold_answers_on_the_ack_key_and_holds_where_the_tick_found_it() -> None:
+async def test_hold_answers_on_the_ack_key_and_holds_at_the_stopping_point_the_tick_found() -> None:
     d, link, bus = _flying()
     d._on_command(bus.keys.command, _command(5, "hold"))
     key, ack = bus.puts[-1]
@@ -79,7 +80,10 @@ async def test_hold_answers_on_the_ack_key_and_holds_where_the_tick_found_it() -
     assert (ack.id, ack.seq, ack.accepted, ack.status) == (0, 5, True, "flying")
     await _tick_at(d, link, (3.0, 1.0, -10.0))
     state = bus.last(VehicleState)
-    assert state.status == "holding" and state.target_ned_m == (3.0, 1.0, -10.0)
+    # 2 m/s north braking at accel_max: v^2 / (2 a) = 4 / 6 m past where the tick found it.
+    brake_n_mps2 = d.cfg.limits.accel_max[0]
+    assert state.status == "holding"
+    assert state.target_ned_m == pytest.approx((3.0 + 4.0 / (2 * brake_n_mps2), 1.0, -10.0))
     assert link.setpoints == 1  # still in offboard, still deciding
     d._on_command(bus.keys.command, _command(6, "resume"))
     await _tick_at(d, link, (3.5, 1.0, -10.0))

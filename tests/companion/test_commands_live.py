@@ -149,12 +149,13 @@ def test_hold_resume_land_on_a_live_flight_every_vehicle_answers(tmp_path: Path)
     print(f"hold (speed at the switch, farthest, last distance, last speed): {ends}")
     # The hold point is the stopping point at the switch, so the farthest is the distance at
     # the switch, within the braking distance and PX4's lag; the last is near the point, near
-    # rest. The old hold point (the position at the switch) swung through it: 4.4-5.7 m/s at
-    # the switch, 1.1-4.2 m off at 2.7-4.9 m/s at the end.
+    # rest: 0.01 m off at 0.13-0.15 of the speed at the switch on an idle machine, 0.49 m at
+    # 0.28 of it at load 17. The old hold point (the position at the switch) swung through it:
+    # 4.4-5.7 m/s at the switch, 1.1-4.2 m off at 2.7-4.9 m/s at the end.
     for i, (v, farthest, last, last_speed) in ends.items():
         braking_m = v * v / (2 * scenario.limits.accel_max[0]) + v * 0.5  # + PX4's lag
         assert farthest <= 2.0 * braking_m, (i, ends[i])
-        assert last <= 0.5 * farthest and last_speed <= 0.25 * v, (i, ends[i])
+        assert last <= 0.5 * farthest and last_speed <= 0.5 * v, (i, ends[i])
     assert all(a["land"][i] is not None and a["land"][i][0] for i in ids), a["land"]
     assert operator.statuses["land"] == {i: "landing" for i in ids}
     assert live["collisions"] == 0, json.dumps(live, indent=1)

@@ -5,9 +5,10 @@ crossing a 5-vehicle formation (benchmarks/adsb_intruder.toml), each with no ADS
 dropped and with 30 % dropped (per receiver).
 
 For each flight: collisions, the clearance to the obstacles (metres beyond d_safe), the
-vehicles' separation, the obstacle tracks on the bus as recorded (per key: how many, how far
-apart in measurement time: one track per broadcast, not one per receiver), and the bad
-payloads mission control's recorder counted.
+vehicles' separation, the obstacle tracks on the bus as recorded (per key: how many, how many
+measurement times, how many published twice by two vehicles, the gaps between measurement
+times: one track per broadcast, not one per receiver), and the bad payloads mission control's
+recorder counted (vehicle states as well as tracks).
 
     .venv/bin/python benchmarks/bench_adsb.py [--only paper|intruder] [--drops 0,0.3]
 
@@ -50,9 +51,13 @@ def fly(name: str, drop: float, rate_hz: float, noise_m: float, out: Path) -> di
     per_key = {}
     for key, got in tracks.items():
         t = np.array(sorted(x.t_meas_s for x in got))
-        gaps = np.diff(t) if len(t) > 1 else np.array([np.nan])
+        distinct = np.unique(t)
+        gaps = np.diff(distinct) if len(distinct) > 1 else np.array([np.nan])
         per_key[key.rsplit("/", 1)[1]] = {
-            "tracks": len(got), "sources": sorted({x.source for x in got}),
+            "tracks": len(got), "measurement_times": len(set(t)),
+            # the same broadcast published by two vehicles (a hand-over): one in every view
+            "published_twice": len(got) - len(set(t)),
+            "sources": sorted({x.source for x in got}),
             "radius_m": sorted({x.radius_m for x in got}),
             "gap_s": {"min": round(float(np.nanmin(gaps)), 3),
                       "median": round(float(np.nanmedian(gaps)), 3),
@@ -79,7 +84,11 @@ def main() -> int:
         for drop in (float(d) for d in args.drops.split(",")):
             with tempfile.TemporaryDirectory(prefix="bench-adsb-") as tmp:
                 out = (args.keep / f"{name}-{drop:g}") if args.keep else Path(tmp)
-                print(json.dumps(fly(name, drop, args.rate_hz, args.noise_m, out)), flush=True)
+                try:
+                    result = fly(name, drop, args.rate_hz, args.noise_m, out)
+                except Exception as exc:  # noqa: BLE001  one flight's failure, said; go on
+                    result = {"case": name, "drop": drop, "failed": f"{type(exc).__name__}: {exc}"}
+                print(json.dumps(result), flush=True)
     return 0
 
 

@@ -20,11 +20,12 @@ raises. The rules (docs/adsb.md):
 - *Bounded*: at most ``max_aircraft`` aircraft tracked (the nearest; a farther newcomer is
   refused when full); each published at most ``publish_hz``.
 - *One track per aircraft on the bus*: of the vehicles that hear an aircraft, its *owner*
-  (the vehicle whose index among the fleet's is its ICAO address modulo the fleet's size)
-  publishes it; the vehicle ``r`` places after the owner publishes it only when the bus has
-  had no track of it for ``r * backup_after_s`` since it first heard it (the owner misses
-  it, or is gone), and goes on while the newest track is its own; so one vehicle publishes at
-  a time. Measurement times are the receipt
+  (the vehicle whose index among the fleet's live vehicles, :meth:`AdsbTraffic.set_rank`, is
+  its ICAO address modulo their number) publishes it; the vehicle ``r`` places after the
+  owner publishes it only when the bus has had no track of it for ``r * backup_after_s``
+  since it first heard it (the owner missed a report, or does not hear the aircraft), so one
+  vehicle publishes at a time; an owner that is gone is no longer live, and the next one
+  owns the aircraft. Measurement times are the receipt
   floored to :data:`T_QUANTUM_S`: two vehicles that still publish one broadcast at once (a
   hand-over) publish the same track, which every view takes once (a duplicate, not counted).
 
@@ -337,14 +338,19 @@ class AdsbTraffic:
         heard = newest_on_bus(ident)
         since_s = known.first_s if heard is None else max(heard, known.first_s)
         rank = (self.index - report.icao) % self.vehicles  # 0: the owner
-        took_over = heard is not None and heard == known.published_s  # the newest is ours
-        if rank and not took_over and t_meas - since_s < rank * s.backup_after_s:
+        if rank and t_meas - since_s < rank * s.backup_after_s:
             self.counts["skipped_heard"] += 1
             return None
         known.published_s = t_meas
         self.counts["published"] += 1
         return ObstacleTrack(SCHEMA_VERSION, ident, t_meas, centre, velocity,
                              radius_for(report, s), ADSB_SOURCE)
+
+    def set_rank(self, index: int, vehicles: int) -> None:
+        """This vehicle's index among the fleet's live vehicles, and their number."""
+        if not 0 <= index < vehicles:
+            raise ValueError(f"rank {index} of {vehicles}")
+        self.index, self.vehicles = index, vehicles
 
     def _make_room(self, across_m: float, ref: Vec3) -> bool:
         """Full: drop the farthest tracked aircraft for a nearer newcomer (True), else False.

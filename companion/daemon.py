@@ -495,6 +495,11 @@ class Daemon:
         if self.adsb is None:
             return
         own, fleet = self._own_fleet_state(), self.cfg.fleet.name
+        now, me, fresh_s = time.time(), self.cfg.vehicle_id, self.cfg.control.staleness_s
+        live = sorted({me} | {v for (f, v), h in self.view.vehicles.items() if f == fleet and
+                              v in self.cfg.fleet_formations and h.times
+                              and now - h.times[-1] <= fresh_s})
+        self.adsb.traffic.set_rank(live.index(me), len(live))  # who owns which aircraft
 
         def newest(ident: str) -> float | None:
             history = self.view.obstacles.get(f"{fleet}/{ident}")

@@ -174,12 +174,14 @@ def test_500_aircraft_at_once_keep_the_nearest_within_the_bound() -> None:
 
 def test_two_receivers_of_one_aircraft_put_one_track_on_the_bus() -> None:
     """Vehicles 0 and 1 both hear aircraft 0xABC123 (owner: 0xABC123 % 2 = 1): only vehicle 1
-    publishes while its tracks arrive; when they stop, vehicle 0 takes over after
-    backup_after_s (1.5 s) and goes on at publish_hz."""
+    publishes while its tracks arrive; when vehicle 1 stops hearing it, vehicle 0 fills the
+    gaps of backup_after_s (1.5 s); once vehicle 1 is gone (not live), vehicle 0 owns it."""
     receivers = [AdsbTraffic(AdsbSettings(), ORIGIN, (i, 2)) for i in (0, 1)]
     bus: dict[str, float] = {}
     published: list[int] = []
-    for k in range(20):
+    for k in range(30):
+        if k == 20:
+            receivers[0].set_rank(0, 1)  # vehicle 1 gone: vehicle 0 alone is live
         for i, traffic in enumerate(receivers):
             if i == 1 and k >= 10:
                 continue  # vehicle 1 stops hearing it
@@ -189,7 +191,8 @@ def test_two_receivers_of_one_aircraft_put_one_track_on_the_bus() -> None:
                 bus[track.id] = track.t_meas_s
                 published.append(i)
     assert published[:10] == [1] * 10
-    assert published[10:] == [0] * 8  # k = 12..19: from 1.5 s after vehicle 1's last, at 2 Hz
+    # k = 12, 15, 18: each 1.5 s after the last track; then (owner) every report, k = 20..29
+    assert published[10:] == [0] * (3 + 10)
 
 
 def test_the_feed_bounds_a_flood_and_drains_in_ticks() -> None:

@@ -27,7 +27,8 @@ raises. The rules (docs/adsb.md):
   vehicle publishes at a time; an owner that is gone is no longer live, and the next one
   owns the aircraft. Measurement times are the receipt
   floored to :data:`T_QUANTUM_S`: two vehicles that still publish one broadcast at once (a
-  hand-over) publish the same track, which every view takes once (a duplicate, not counted).
+  gap filled while the owner was only late) publish tracks of the same measurement time, of
+  which every view keeps the first (a duplicate, not counted).
 
 The radius comes from the emitter type (ADSB_VEHICLE carries no NIC/NACp): ``radius_manned_m``
 for crewed categories, ``radius_unmanned_m`` for UAVs, ``radius_unknown_m`` for the rest.
@@ -59,7 +60,7 @@ ALT_MIN_M, ALT_MAX_M = -500.0, 25000.0
 #: is garbage.
 SPEED_MAX_MPS, CLIMB_MAX_MPS = 350.0, 100.0
 #: Measurement times are floored to this (s): one broadcast heard by several vehicles within
-#: it is one identical track (it ages a report by at most this: 0.9 m at 45 m/s).
+#: it has one measurement time (it ages a report by at most this: 0.9 m at 45 m/s).
 T_QUANTUM_S = 0.02
 #: How hard an aircraft may manoeuvre between two reports (2 g), for the jump test.
 MANOEUVRE_MPS2 = 20.0

@@ -203,3 +203,14 @@ def test_risk_ratio_and_wilson() -> None:
     lo, hi = rr["ci95"]
     assert lo < 0.1 < hi and math.isfinite(hi)
     assert risk_ratio(3, 0, 100)["value"] is None
+
+
+def test_comm_loss_and_noise_are_seeded_and_change_the_flight() -> None:
+    impaired = msgspec.structs.replace(SMALL, comm_loss=0.5, position_noise_std_m=0.3,
+                                       cooperative_fraction=1.0)
+    clean = msgspec.structs.replace(SMALL, cooperative_fraction=1.0)
+    a = flight.fly_batch(impaired, 2, 0, 3, 3, with_rvo=False).min_separation_m["method"]
+    b = flight.fly_batch(impaired, 2, 0, 3, 3, with_rvo=False).min_separation_m["method"]
+    c = flight.fly_batch(clean, 2, 0, 3, 3, with_rvo=False).min_separation_m["method"]
+    assert a == b
+    assert a != c

@@ -9,7 +9,7 @@ $(VENV)/.installed: pyproject.toml
 	$(VENV)/bin/pip install --quiet -e '.[test]'
 	touch $@
 
-.PHONY: demo demo-px4 test test-fresh docs offline bench chromium containers image fleet clean
+.PHONY: demo demo-px4 test test-all test-fresh docs offline bench chromium containers image fleet clean
 # The full emulated flight of the paper's §3.2 scenario: emulator, 5 companions, obstacles, Zenoh.
 demo: $(VENV)/.installed
 	$(VENV)/bin/fleet-sim run config/scenarios/paper_keeping.toml --out $(OUT)/paper_keeping_live --show
@@ -27,11 +27,16 @@ offline: $(VENV)/.installed
 	$(VENV)/bin/fleet-sim offline config/scenarios/paper_keeping.toml --out $(OUT)/paper_keeping
 	$(VENV)/bin/fleet-sim offline config/scenarios/paper_splitting.toml --out $(OUT)/paper_splitting
 
-# The conformance suite (emulator and real PX4 side by side) runs on two workers, one backend
-# each; everything else runs in one process, as the live flights' timing needs the cores.
+# Two pytest-xdist workers: one flies the real-time formation flights one after another (the
+# "flights" group of tests/conftest.py: their tolerances were measured with the machine to
+# themselves), the other runs everything else beside it: unit tests, single-emulator tests and
+# the conformance suite (emulator and real PX4). `make test-all` adds the soak runs (-m slow).
+PYTEST_WORKERS := -n 2 --dist loadgroup
 test: $(VENV)/.installed chromium containers
-	$(PY) -m pytest -q --durations=15 --ignore=tests/conformance
-	$(PY) -m pytest -q --durations=5 -n 2 --dist loadgroup tests/conformance
+	$(PY) -m pytest -q --durations=25 $(PYTEST_WORKERS)
+
+test-all: $(VENV)/.installed chromium containers
+	$(PY) -m pytest -q --durations=25 $(PYTEST_WORKERS) -m ''
 
 # make test in a clone of the committed HEAD, with this machine's image, .venv, pip, numba and
 # npm caches set aside (moved or redirected, never deleted; .ci/test-fresh says how).

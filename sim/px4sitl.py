@@ -102,13 +102,15 @@ def _taken(instance: int) -> tuple[str, int] | None:
 
 
 def free_instances(count: int) -> list[int]:
-    """The first ``count`` instance numbers whose ports are all free now (tests and the
-    testkit, beside other PX4s on this machine); Px4SitlError if fewer are free."""
-    free = [i for i in range(MAX_INSTANCES) if _taken(i) is None]
+    """``count`` instance numbers whose ports are all free now, from the highest down (tests
+    and the testkit, beside other PX4s on this machine): ``fleet-sim run --px4-sitl`` flies
+    vehicle i as instance i, so the low numbers are left to it. Px4SitlError if fewer are
+    free."""
+    free = [i for i in range(MAX_INSTANCES - 1, -1, -1) if _taken(i) is None]
     if len(free) < count:
         raise Px4SitlError(f"{count} PX4 SITL instances wanted but only {len(free)} of "
-                           f"0-{MAX_INSTANCES - 1} have free ports ({free}): other PX4 or "
-                           "emulator instances run here; stop some or ask for fewer")
+                           f"0-{MAX_INSTANCES - 1} have free ports ({sorted(free)}): other PX4 "
+                           "or emulator instances run here; stop some or ask for fewer")
     return free[:count]
 
 

@@ -122,8 +122,13 @@ def test_hosts_are_namespaces_on_a_bridge_and_lose_what_the_rule_drops() -> None
     assert 0.07 <= dropped["ground"] / sent <= 0.13, dropped
 
 
-@pytest.mark.parametrize("delay_ms, loss", [(50.0, 0.0), (0.0, 0.05), (100.0, 0.05)],
-                         ids=["50ms", "5pct", "100ms-5pct"])
+#: The delay and the loss each alone are soak runs (``-m slow``, ``make test-all``): the default
+#: run flies their combination, which has both impairments (and 44 s a flight is what the
+#: 20-minute ``make test`` cannot spend three times).
+@pytest.mark.parametrize("delay_ms, loss", [
+    pytest.param(50.0, 0.0, id="50ms", marks=pytest.mark.slow),
+    pytest.param(0.0, 0.05, id="5pct", marks=pytest.mark.slow),
+    pytest.param(100.0, 0.05, id="100ms-5pct")])
 def test_a_crossing_on_separate_hosts_through_impaired_links_has_no_collision(
         tmp_path: Path, delay_ms: float, loss: float) -> None:
     summary, out = _fly(tmp_path, HostsOptions(delay_ms, loss, _tag()))

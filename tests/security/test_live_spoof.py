@@ -3,7 +3,9 @@ wall): for 6 s from t = 2 s, three intruders publish at 50 Hz a forged state for
 three metres ahead of vehicle 0, a ghost obstacle in the formation's path and mission gos an
 hour ahead and ten seconds early: one with vehicle 3's real credentials (a leaked key), one
 with the monitor's, one with none (plain TCP). None of it reaches a companion or the
-recorder, and the flight is judged as an unattacked one (the tolerances of
+recorder. In the same flight, the flight's own ``replay`` credential publishes under another
+fleet's name and a replay's name (issue 24's probe): counted and recorded as refused, heard by
+no companion. The flight is judged as an unattacked one (the tolerances of
 tests/companion/test_live.py against the offline simulator)."""
 
 from __future__ import annotations
@@ -75,36 +77,6 @@ class Intruders:
                 session.close()
 
 
-def test_spoofing_during_a_secured_flight_changes_nothing(tmp_path: Path) -> None:
-    scenario = load_scenario(SHORT)
-    intruders = Intruders()
-    run = LiveRun(scenario, tmp_path, RunOptions(schedule=[(2.0, intruders.start)],
-                                                  hear_vehicles=True))
-    live = run.run()
-    assert intruders.thread is not None
-    intruders.thread.join(timeout=10.0)
-    assert intruders.sent >= 3 * 4 * 100  # it really tried, for seconds
-
-    # Nobody heard it: not the runner, not the recorder, not a companion.
-    assert run.states and not [s for s in run.states if s.mode == "FORGED"]
-    rec = read_recording(tmp_path / "flight.mcap")
-    records = [m.record for m in rec.messages]
-    assert not [r for r in records if isinstance(r, VehicleState) and r.mode == "FORGED"]
-    assert not [r for r in records if isinstance(r, ObstacleTrack) and r.id == "ghost"]
-    assert {r.t0_s for r in records if isinstance(r, MissionGo)} == {run.t0_s}
-    assert not [r for r in records if isinstance(r, BadSample)]
-    logs = "".join((tmp_path / "logs" / f"companion_{i}.log").read_text() for i in run.ids)
-    assert "refused: a second mission go" not in logs  # none refused by a companion: none came
-    assert "refused: a mission go more than" not in logs
-    assert logs.count("mission_go_received") == len(run.ids)
-
-    # And the flight is the flight it would have been.
-    assert live["collisions"] == 0 and live["all_arrived"], json.dumps(live, indent=1)
-    assert all(code == 0 for code in live["live"]["exit_codes"].values())
-    assert live["live"]["basis"]["formation"] >= 0.9 * live["live"]["decisions"]
-    assert_like_offline(live, scenario)
-
-
 #: Issue 24's probe, on a baseline flight of short_keeping: 1 infeasible decision and 9.0 m
 #: separation; under the probe's attack before the fix: 79 and 5.4 m (and the go 23 s late).
 #: The README's live runs: separation 8.2-9.4 m. Bounds between the two.
@@ -158,42 +130,59 @@ class ReplayProbe:
             session.close()
 
 
-def test_the_replay_credential_under_another_fleet_name_changes_nothing_and_is_counted(
+def test_a_secured_flight_under_spoofing_and_the_replay_credential_changes_nothing(
         tmp_path: Path) -> None:
+    """Both attacks in one flight (one flight costs the suite 40 s): the intruders (a
+    vehicle's, the monitor's and no credential) from t = 2 s, and the replay probe from
+    vehicle 0's first state."""
     scenario = load_scenario(SHORT)
-    run = LiveRun(scenario, tmp_path, RunOptions(hear_vehicles=True))
+    intruders = Intruders()
+    run = LiveRun(scenario, tmp_path, RunOptions(schedule=[(2.0, intruders.start)],
+                                                  hear_vehicles=True))
     probe = ReplayProbe(run)
     probe.thread.start()
     live = run.run()
+    assert intruders.thread is not None
+    intruders.thread.join(timeout=10.0)
     probe.thread.join(timeout=10.0)
-    assert probe.sent >= 2 * (len(run.ids) + 1) * 200, probe.sent  # it really tried, for seconds
+    assert intruders.sent >= 3 * 4 * 100  # it really tried, for seconds
+    assert probe.sent >= 2 * (len(run.ids) + 1) * 200, probe.sent
     stats = live["live"]
-    print(f"sent {probe.sent}; infeasible {stats['infeasible']}, separation "
+    print(f"sent {intruders.sent} + {probe.sent}; infeasible {stats['infeasible']}, separation "
           f"{live['min_separation_m']:.2f} m, go {run.t0_s - probe.first_state_s:.1f} s after "
           f"vehicle 0's first state; refused {stats['refused_fleets']}")
 
-    # No companion heard either name, and the flight is a baseline flight.
+    # Nobody heard the intruders: not the runner, not the recorder, not a companion.
+    assert run.states and not [s for s in run.states if s.mode == "FORGED"]
+    records = [m.record for m in read_recording(tmp_path / "flight.mcap").messages]
+    assert not [r for r in records if isinstance(r, VehicleState) and r.mode == "FORGED"]
+    assert not [r for r in records if isinstance(r, ObstacleTrack) and r.id == "ghost"]
+    assert {r.t0_s for r in records if isinstance(r, MissionGo)} == {run.t0_s}
     logs = "".join((tmp_path / "logs" / f"companion_{i}.log").read_text() for i in run.ids)
-    assert '"event": "fleet_heard"' not in logs
-    assert live["collisions"] == 0 and live["all_arrived"], json.dumps(live, indent=1)
-    assert all(code == 0 for code in stats["exit_codes"].values())
-    assert stats["infeasible"] <= INFEASIBLE_MAX, stats
-    assert live["min_separation_m"] >= SEPARATION_MIN_M
-    assert_like_offline(live, scenario)
+    assert "refused: a second mission go" not in logs  # none refused by a companion: none came
+    assert "refused: a mission go more than" not in logs
+    assert logs.count("mission_go_received") == len(run.ids)
+    assert '"event": "fleet_heard"' not in logs  # no companion heard the probe's names
 
-    # The replay name's traffic reached mission control, refused: counted, named, recorded.
-    # (fleet/other/... never reached anyone: the access control drops it on arrival.)
+    # The replay name's traffic reached mission control, refused: counted, named, recorded;
+    # nothing else was refused there (fleet/other/... and the intruders never reached anyone:
+    # the access control drops them on arrival).
     assert set(stats["refused_fleets"]) == {REPLAY_NAME}
     assert stats["refused_fleets"][REPLAY_NAME] >= 100
     assert stats["bad_payloads"] == 0
     assert any(REPLAY_NAME in f and "refused" in f for f in live["faults"]), live["faults"]
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert any(REPLAY_NAME in f for f in summary["faults"])
-    records = [m.record for m in read_recording(tmp_path / "flight.mcap").messages]
     refused = [r for r in records if isinstance(r, BadSample)]
     assert len(refused) == stats["refused_fleets"][REPLAY_NAME]
     assert all(r.key.startswith(f"fleet/{REPLAY_NAME}/") and r.reason.startswith(NOT_ADMITTED)
                for r in refused)
-    assert not [r for r in records if isinstance(r, VehicleState) and r.mode == "FORGED"]
-    assert not [r for r in records if isinstance(r, ObstacleTrack) and r.id == "ghost"]
     assert not (tmp_path / "pki" / "ca.key").exists()
+
+    # And the flight is the flight it would have been.
+    assert live["collisions"] == 0 and live["all_arrived"], json.dumps(live, indent=1)
+    assert all(code == 0 for code in stats["exit_codes"].values())
+    assert stats["basis"]["formation"] >= 0.9 * stats["decisions"]
+    assert stats["infeasible"] <= INFEASIBLE_MAX, stats
+    assert live["min_separation_m"] >= SEPARATION_MIN_M
+    assert_like_offline(live, scenario)

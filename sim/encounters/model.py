@@ -34,8 +34,9 @@ from companion.structs import Strict
 __all__ = ["MAX_COUNT", "Encounter", "EncounterModel", "EncounterModelError", "draw",
            "draw_many", "load_model", "slot_offset", "to_scenario"]
 
-#: Largest number of encounters one run takes: 10^7 (about two days on two cores for
-#: pairwise encounters); more is refused rather than queued for weeks.
+#: Largest number of encounters one run takes: 10^7, so that a typo is refused rather than
+#: queued for weeks (10^7 pairwise encounters at 3.4 encounters/s, measured on two loaded
+#: cores, would take 34 days).
 MAX_COUNT = 10_000_000
 
 

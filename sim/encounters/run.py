@@ -1,7 +1,7 @@
 """Run a Monte Carlo set of encounters on Dask distributed and write what it measured.
 
-Why Dask, not Ray: a :class:`distributed.LocalCluster` of plain processes starts in about a
-second and needs nothing else installed, ``dask scheduler`` / ``dask worker ADDRESS`` join
+Why Dask, not Ray: a :class:`distributed.LocalCluster` is plain Python processes started by
+the command itself, with no daemon or object store to install, ``dask scheduler`` / ``dask worker ADDRESS`` join
 machines with two commands, and a task whose worker dies is resubmitted by the scheduler to
 another worker (up to ``distributed.scheduler.allowed-failures`` times): a lost worker loses
 no encounter. The task is one batch of encounters (:func:`~sim.encounters.flight.fly_batch`),

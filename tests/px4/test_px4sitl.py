@@ -105,8 +105,9 @@ def test_early_exit_and_timeout_quote_the_log(tmp_path: Path) -> None:
         Px4Instance(dead, instance, tmp_path / "w1").start(10.0)
     slow = fake_sitl(tmp_path / "slow", 'echo "INFO still booting"; sleep 1000')
     px4 = Px4Instance(slow, instance, tmp_path / "w2")
-    with pytest.raises(Px4SitlError, match=r"not ready within 0.5 s(.|\n)*still booting"):
-        px4.start(0.5)
+    # 2 s: at load 17 on 2 cores the fake's shell had not printed its line within 0.5 s.
+    with pytest.raises(Px4SitlError, match=r"not ready within 2 s(.|\n)*still booting"):
+        px4.start(2.0)
     assert not px4.alive  # stopped, not left running
 
 

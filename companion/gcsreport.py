@@ -264,13 +264,21 @@ class ComponentSender:
     """A second MAVLink component (pymavlink) with the vehicle's system id."""
 
     def __init__(self, url: str, sysid: int, compid: int) -> None:
+        import os
+
         from pymavlink import mavutil
 
+        # MAVLink 2: pymavlink picks its dialect by this variable when connecting, and PX4
+        # (and the emulator) want MAVLink 2 framing from a MAVLink 2 peer.
+        os.environ["MAVLINK20"] = "1"
         self._conn = mavutil.mavlink_connection(url, source_system=sysid, source_component=compid,
                                                 dialect="common", autoreconnect=True)
+        self._dialect = mavutil.mavlink
 
     def send(self, name: str, fields: dict[str, Any]) -> None:
-        f = dict(fields)
+        """Fields the dialect has (pymavlink's STATUSTEXT may lack MAVLink 2's id, chunk_seq)."""
+        known = getattr(self._dialect, f"MAVLink_{name.lower()}_message").fieldnames
+        f = {k: v for k, v in fields.items() if k in known}
         if name == "STATUSTEXT":
             f["text"] = f["text"].encode()
         getattr(self._conn.mav, f"{name.lower()}_send")(**f)

@@ -108,3 +108,28 @@ def test_settings_are_checked() -> None:
         msgspec.convert({"ttc_threshold_s": 0.0}, GcsSettings)
     with pytest.raises(msgspec.ValidationError, match="component_url"):
         msgspec.convert({"component_url": "127.0.0.1:14580"}, GcsSettings)
+
+
+def test_the_component_sender_speaks_mavlink_with_the_vehicles_ids() -> None:
+    import socket
+
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    from companion.gcsreport import ComponentSender
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        sock.settimeout(2.0)
+        sender = ComponentSender(f"udpout:127.0.0.1:{sock.getsockname()[1]}", 4, 191)
+        try:
+            sender.send("STATUSTEXT", {"severity": 4, "text": "Avoiding x", "id": 0, "chunk_seq": 0})
+            sender.send("COLLISION", {"src": 0, "id": 0xABCDEF, "action": 3, "threat_level": 2,
+                                      "time_to_minimum_delta": 2.5, "altitude_minimum_delta": 1.0,
+                                      "horizontal_minimum_delta": 3.0})
+            mav = mavlink2.MAVLink(None)
+            got = [mav.parse_char(sock.recv(512)) for _ in range(2)]
+        finally:
+            sender.close()
+    assert [m.get_type() for m in got] == ["STATUSTEXT", "COLLISION"]
+    assert all((m.get_srcSystem(), m.get_srcComponent()) == (4, 191) for m in got)
+    assert got[0].text == "Avoiding x" and got[1].id == 0xABCDEF

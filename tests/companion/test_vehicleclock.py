@@ -104,3 +104,20 @@ def test_the_watch_times_its_own_timesync_requests_and_ignores_other_replies() -
     watch._guarded(watch._on_system_time, "not json", 3)  # counted, never raised
     assert watch.jumps.count == 1
     assert math.isfinite(watch.clock.link_delay_s)
+
+
+def test_a_jump_through_the_watch_is_a_counted_log_line_never_an_exception(caplog) -> None:
+    import logging
+    import time as _time
+
+    caplog.set_level(logging.WARNING, logger="companion.clock")
+    watch = ClockWatch(ClockSettings(), vehicle_sysid=1)
+    now = _time.time()
+    for k in range(3):
+        watch.clock.on_system_time(int((now - 3 + k) * 1e6), now - 3 + k + 0.001)
+    watch._on_system_time(json.dumps({"time_unix_usec": int((now - 3600.0) * 1e6),
+                                      "time_boot_ms": 1}), 1)
+    assert watch.jumps.count == 1 and watch.clock.refused == 1
+    lines = [r for r in caplog.records if r.getMessage() == "gps_time_refused"]
+    assert lines and "GPS time jumped by -3599.99" in lines[0].fields["why"]
+    assert abs(watch.clock.offset_s) < 0.01

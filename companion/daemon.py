@@ -61,6 +61,8 @@ RETRY_FIRST_S, RETRY_MAX_S = 0.5, 8.0
 OFFBOARD_LOST_S = 1.5
 #: Positioning is done when this near the start and this slow.
 READY_SPEED_MPS = 1.0
+#: SYSTEM_TIME's interval while the setup measures the clock (PX4's default: 1 s).
+SYSTEM_TIME_SETUP_US = 100_000
 #: A mission go for further ahead than this is refused (a mistaken or hostile clock).
 MAX_GO_AHEAD_S = 60.0
 #: Phases that fly the formation's consensus (a holding formation still decides together).
@@ -468,12 +470,25 @@ class Daemon:
         cfg = self.cfg
         self.clock = ClockWatch(cfg.clock, self.link.system_id)
         self.clock.attach(self.link.direct._plugin)  # noqa: SLF001  (see companion.vehicleclock)
+        self._system_time_interval(SYSTEM_TIME_SETUP_US)  # the estimate in ~0.3 s, not 3 s
         offset_s = await self.clock.wait_known(self._send_direct)
+        self._system_time_interval(0)  # PX4's default again (1 Hz)
         if (why := clock_refusal(offset_s, cfg.clock)) is not None:
             raise LinkError(f"offboard refused: {why}")
         self._poll_clock()
         self.gcs = GcsReport.start(cfg.gcs, self.link.direct._plugin,  # noqa: SLF001
                                    self.link.system_id)
+
+    def _system_time_interval(self, interval_us: int) -> None:
+        """MAV_CMD_SET_MESSAGE_INTERVAL for SYSTEM_TIME (0: PX4's default rate). Best effort:
+        a PX4 that ignores it keeps 1 Hz, and the setup waits the longer for the estimate."""
+        fields = {"target_system": self.link.system_id or 1, "target_component": 1,
+                  "command": 511, "confirmation": 0, "param1": 2.0, "param2": float(interval_us),
+                  "param3": 0.0, "param4": 0.0, "param5": 0.0, "param6": 0.0, "param7": 0.0}
+        try:
+            self._send_direct("COMMAND_LONG", fields)
+        except Exception as exc:  # noqa: BLE001  (MAVSDK's errors): said, the setup goes on
+            event(log, "system_time_rate_unset", logging.WARNING, why=f"{type(exc).__name__}: {exc}")
 
     def _poll_clock(self) -> None:
         """Once a tick: TIMESYNC, the offset's log line, and the GPS time base's offset."""

@@ -74,6 +74,7 @@ nav:
       - Offline, emulator, runner: simulation.md
       - The PX4 emulator: emulator.md
       - Real PX4 SITL: px4.md
+      - "The airframe's response and the margins": airframe-response.md
       - Testing your flight code: testing.md
   - Airspace and traffic:
       - Airspace and separate hosts: airspace.md

@@ -80,8 +80,9 @@ class ClockSettings(Strict):
     #: Refuse offboard (and take-off) when ``|host - GPS|`` exceeds this, or when PX4 sent no
     #: GPS time within ``wait_s``. 0: never refuse (the offset is still measured and published).
     max_offset_s: float = DEFAULT_MAX_OFFSET_S
-    #: How long the setup waits for a clock estimate (PX4 sends SYSTEM_TIME at 1 Hz).
-    wait_s: float = 6.0
+    #: How long the setup measures at most (SYSTEM_TIME at 10 Hz then): for a first estimate,
+    #: and for one beyond the bound to come down (a late sample only makes it look larger).
+    wait_s: float = 4.0
     #: ``host``: states are stamped, and ticks and freshness judged, on the host's clock;
     #: ``gps``: on the vehicle's GPS time (the host clock corrected by the measured offset).
     time_base: Literal["host", "gps"] = "host"
@@ -261,11 +262,18 @@ class ClockWatch:
                   + ("; beyond the bound" if bad else ""))
 
     async def wait_known(self, send: Callable[[str, dict[str, Any]], None]) -> float | None:
-        """Poll until the offset is known or ``wait_s`` passed; the offset, or None."""
+        """Poll until the offset is known and within the bound, or ``wait_s`` passed; the
+        offset, or None. An offset beyond the bound is measured on until the deadline: every
+        sample a starved process received late only makes it look larger, so more samples
+        can only bring it down to the truth (a loaded machine is not refused for its load)."""
         import asyncio
 
+        def settled() -> bool:
+            offset, bound = self.clock.offset_s, self.settings.max_offset_s
+            return offset is not None and (bound <= 0.0 or abs(offset) <= bound)
+
         deadline = time.monotonic() + self.settings.wait_s
-        while self.clock.offset_s is None and time.monotonic() < deadline:
+        while not settled() and time.monotonic() < deadline:
             self.poll(send)
             await asyncio.sleep(0.1)
         self.poll(send)

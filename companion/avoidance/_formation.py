@@ -121,11 +121,14 @@ def fleet_step(planner: Planner, snapshot: FormationState, position_ned_m: Vec,
     m = len(own_pos)
     seen_pos, seen_vel = _extrapolated(planner, snapshot)
     seen = _members_as_seen(planner, snapshot, seen_pos, seen_vel)
-    formations = _formations(labels)
     spheres, visible = planner.scene(own_pos, own_vel, labels, seen, labels, np.arange(m),
                                      obstacles)
     fresh = planner.evaluate(own_pos, own_vel, snapshot.target_ned_m, spheres, visible)
     fresh_choice = planner.choose(fresh)
+    if strategy == "independent" or len(np.unique(labels)) == m:  # every vehicle alone
+        chosen, ok = fresh_choice[0].tolist(), fresh_choice[1].tolist()
+        return [planner.decision(fresh, i, chosen[i], ok[i], group=i) for i in range(m)]
+    formations = _formations(labels)
     groups = [f for f in formations if len(f) > 1 and strategy != "independent"]
     snap_eval, snap_choice = fresh, fresh_choice
     if groups and np.any(snapshot.age_s > 0.0):

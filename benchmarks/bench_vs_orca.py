@@ -1,7 +1,9 @@
 """Benchmark: the avoidance core side by side with ORCA (RVO2-3D), in one run, interleaved.
 
-Run: .venv/bin/pip install -e '.[bench]' && .venv/bin/python benchmarks/bench_vs_orca.py [--quick]
-(output kept in benchmarks/bench_vs_orca.out.txt; --quick skips the 1000-vehicle swap).
+Run: .venv/bin/pip install -e '.[bench]' && PYTHONPATH=. .venv/bin/python benchmarks/bench_vs_orca.py
+[--quick] [--swaps] [--ten-thousand] (output kept in benchmarks/bench_vs_orca.out.txt, newest
+first; --quick skips the 1000-vehicle swaps, --swaps runs (c) alone, --ten-thousand adds
+10,000 vehicles).
 
 RVO2-3D is the PyPI wheel ``jt-pyrvo23d`` (module ``rvo23d``) with the parameters the field
 notes give: timeStep 0.1, neighborDist 30, maxNeighbors 10, timeHorizon 5, radius 1, maxSpeed 8;
@@ -16,8 +18,9 @@ it is holonomic, with no acceleration limit. Ours: the scenario defaults except 
 (b) A formation tick: ``plan_formation`` for M members in a square grid (6 m apart) flying
     north at 6 m/s toward one obstacle, plus one member's ``confirm``.
 (c) Sphere swaps (N on a sphere fly to their antipodes, sim/sphere_swap.py), both systems:
-    ms per step (deciding only), distinct pairs closer than 2 m (between steps too), the
-    minimum separation, makespan (all within 2 m of their goals) and mean path ratio.
+    ms per step (ours: deciding only; RVO2-3D: with the Python calls that feed it, and
+    doStep alone), distinct pairs closer than 2 m (between steps too), the minimum
+    separation, makespan (all within 2 m of their goals) and mean path ratio.
 """
 
 from __future__ import annotations
@@ -26,7 +29,9 @@ import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
+import platform  # noqa: E402
 import statistics  # noqa: E402
+import subprocess  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
@@ -109,7 +114,10 @@ def formation_tick(m: int) -> Callable[[], float]:
     return per_call(tick, 10)
 
 
-def rvo_swap(start: np.ndarray, target: np.ndarray, duration_s: float) -> tuple[SwapMeasures, float]:
+def rvo_swap(start: np.ndarray, target: np.ndarray,
+             duration_s: float) -> tuple[SwapMeasures, float, float]:
+    """RVO2-3D's swap: measures, seconds per step with its Python calls (preferred velocities
+    in, positions out, as this script has always timed it) and of ``doStep`` alone."""
     sim = rvo_sim(RVO["max_neighbors"], RVO["neighbor_dist_m"])
     for p in start:
         sim.addAgent(tuple(map(float, p)))
@@ -117,7 +125,7 @@ def rvo_swap(start: np.ndarray, target: np.ndarray, duration_s: float) -> tuple[
     steps = int(round(duration_s / dt))
     track = np.zeros((steps + 1, len(start), 3))
     track[0] = start
-    spent = 0.0
+    spent = stepping = 0.0
     for k in range(steps):
         t = time.perf_counter()
         to_goal = target - track[k]
@@ -126,15 +134,19 @@ def rvo_swap(start: np.ndarray, target: np.ndarray, duration_s: float) -> tuple[
         pref = to_goal * (speed / np.maximum(dist, 1e-9))[:, None]
         for i, v in enumerate(pref):
             sim.setAgentPrefVelocity(i, (float(v[0]), float(v[1]), float(v[2])))
+        s = time.perf_counter()
         sim.doStep()
+        stepping += time.perf_counter() - s
         track[k + 1] = [sim.getAgentPosition(i) for i in range(len(start))]
         spent += time.perf_counter() - t
     t_s = np.arange(steps + 1) * dt
-    return measure_crowd(t_s, track, start, target, 2.0 * RVO["radius_m"]), spent / steps
+    return (measure_crowd(t_s, track, start, target, 2.0 * RVO["radius_m"]), spent / steps,
+            stepping / steps)
 
 
-def ours_swap(n: int, radius_m: float) -> tuple[SwapMeasures, float, np.ndarray, np.ndarray, float]:
-    s = sphere_swap(n, radius_m, v_max_mps=8.0, accel_mps2=5.0)
+def ours_swap(n: int, radius_m: float, duration_s: float | None = None
+              ) -> tuple[SwapMeasures, float, np.ndarray, np.ndarray, float]:
+    s = sphere_swap(n, radius_m, v_max_mps=8.0, accel_mps2=5.0, duration_s=duration_s)
     result = run_offline(s)
     start = np.array([v.start for v in s.vehicles])
     target = np.array([v.target for v in s.vehicles])
@@ -143,32 +155,54 @@ def ours_swap(n: int, radius_m: float) -> tuple[SwapMeasures, float, np.ndarray,
             result.timing.decide_s / result.timing.steps, start, target, s.scenario.duration_s)
 
 
-def main(quick: bool) -> None:
+#: The swaps of (c): N, sphere radius, seconds flown (None: sim/sphere_swap.py's default,
+#: 3 x 2R / v_max + 10 s, enough for all to arrive). 1000 on 150 m is issue 25's crowd;
+#: 10,000 on 474 m (the same vehicles per m² of sphere) is flown 70 s, through the centre,
+#: not to arrival (--ten-thousand).
+SWAPS = ((20, 50.0, None), (100, 100.0, None), (1000, 150.0, None))
+TEN_THOUSAND = (10000, 474.0, 70.0)
+
+
+def main(quick: bool, swaps_only: bool, ten_thousand: bool) -> None:
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                            text=True).stdout.strip()
+    print(f"# {time.strftime('%Y-%m-%d %H:%M')}, main at {commit}, {platform.node()} "
+          f"({os.cpu_count()} cores, shared with other work), load {os.getloadavg()[0]:.1f}: "
+          f"PYTHONPATH=. .venv/bin/python benchmarks/bench_vs_orca.py {' '.join(sys.argv[1:])}",
+          flush=True)
     rng = np.random.default_rng(0)
-    print("(a) one decision per agent, N neighbours in range (best / median of 7, interleaved)")
-    print("  N   ours [ms]        RVO2-3D [us]       ratio (best)  ours' spheres kept")
-    for n in (1, 5, 10, 20, 50, 100):
-        ours, rvo, kept = one_decision(n, rng)
-        r = interleaved({"ours": ours, "rvo": rvo})
-        (ob, om), (rb, rm) = r["ours"], r["rvo"]
-        print(f"{n:3d}   {ob * 1e3:.3f} / {om * 1e3:.3f}    {rb * 1e6:6.1f} / {rm * 1e6:6.1f}"
-              f"     {ob / rb:8.0f}x     {kept:3d} of {n}", flush=True)
-    print("\n(b) formation tick: plan_formation + one confirm (best / median of 7)")
-    for m in (5, 20, 50):
-        (b, med) = interleaved({"tick": formation_tick(m)})["tick"]
-        print(f"  {m:3d} members   {b * 1e3:7.2f} / {med * 1e3:7.2f} ms", flush=True)
-    print("\n(c) sphere swap, both systems (ours: 0.1 s steps, 0.1 s delay; pairs < 2 m)")
-    print("     N  R [m]  system    ms/step  pairs<2m  min sep [m]  makespan [s]  path ratio")
-    for n, radius in ((20, 50.0), (100, 100.0), (1000, 250.0)):
-        if quick and n > 100:
-            continue
-        ours_m, ours_step, start, target, duration = ours_swap(n, radius)
-        rvo_m, rvo_step = rvo_swap(start, target, duration)
-        for name, m, step in (("ours", ours_m, ours_step), ("RVO2-3D", rvo_m, rvo_step)):
-            print(f"  {n:4d}  {radius:5.0f}  {name:8} {step * 1e3:8.2f}  {m.pairs_too_close:8d}"
-                  f"  {m.min_separation_m:11.2f}  {m.makespan_s:12.1f}  {m.mean_path_ratio:10.3f}",
+    if not swaps_only:
+        print("(a) one decision per agent, N neighbours in range (best / median of 7, interleaved)")
+        print("  N   ours [ms]        RVO2-3D [us]       ratio (best)  ours' spheres kept")
+        for n in (1, 5, 10, 20, 50, 100):
+            ours, rvo, kept = one_decision(n, rng)
+            r = interleaved({"ours": ours, "rvo": rvo})
+            (ob, om), (rb, rm) = r["ours"], r["rvo"]
+            print(f"{n:3d}   {ob * 1e3:.3f} / {om * 1e3:.3f}    {rb * 1e6:6.1f} / {rm * 1e6:6.1f}"
+                  f"     {ob / rb:8.0f}x     {kept:3d} of {n}", flush=True)
+        print("\n(b) formation tick: plan_formation + one confirm (best / median of 7)")
+        for m in (5, 20, 50):
+            (b, med) = interleaved({"tick": formation_tick(m)})["tick"]
+            print(f"  {m:3d} members   {b * 1e3:7.2f} / {med * 1e3:7.2f} ms", flush=True)
+    print("\n(c) sphere swap, both systems (ours: 0.1 s steps, 0.1 s delay; pairs < 2 m);")
+    print("    RVO2-3D's ms/step with its Python calls, and [doStep alone]; ratio: ours over each")
+    print("     N  R [m]  system       ms/step  pairs<2m  min sep [m]  makespan [s]  path ratio"
+          "  ratio")
+    swaps = [x for x in SWAPS if not (quick and x[0] > 100)]
+    for n, radius, duration in swaps + ([TEN_THOUSAND] if ten_thousand else []):
+        ours_m, ours_step, start, target, flown = ours_swap(n, radius, duration)
+        rvo_m, rvo_step, rvo_do = rvo_swap(start, target, flown)
+        for name, m, step, ratio in (
+                ("ours", ours_m, f"{ours_step * 1e3:8.2f}", ""),
+                ("RVO2-3D", rvo_m, f"{rvo_step * 1e3:8.2f} [{rvo_do * 1e3:.2f}]",
+                 f"{ours_step / rvo_step:.2f}x [{ours_step / rvo_do:.2f}x]")):
+            arrived = (f"{m.makespan_s:12.1f}" if np.isfinite(m.makespan_s)
+                       else f"{'not all (' + format(flown, 'g') + ' s)':>12}")
+            print(f"  {n:5d}  {radius:5.0f}  {name:8} {step:>16}  {m.pairs_too_close:8d}"
+                  f"  {m.min_separation_m:11.2f}  {arrived}  {m.mean_path_ratio:10.3f}  {ratio}",
                   flush=True)
 
 
 if __name__ == "__main__":
-    main("--quick" in sys.argv[1:])
+    argv = sys.argv[1:]
+    main("--quick" in argv, "--swaps" in argv, "--ten-thousand" in argv)

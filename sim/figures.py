@@ -18,7 +18,11 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.collections import LineCollection  # noqa: E402
+from mpl_toolkits.mplot3d import Axes3D  # noqa: E402
+from mpl_toolkits.mplot3d.art3d import Line3DCollection  # noqa: E402
 
+from .closepairs import close_pairs  # noqa: E402
 from .track import Track  # noqa: E402
 
 __all__ = ["LEGEND_MAX", "plot_all", "plot_obstacle_distance", "plot_separation",
@@ -68,7 +72,9 @@ def plot_trajectories(track: Track, path: Path, title: str) -> None:
     side = fig.add_subplot(1, 3, 3)
     veh = track.vehicle_ned_m
     few = len(track.vehicle_ids) <= LEGEND_MAX
-    for i, vid in enumerate(track.vehicle_ids):
+    if not few:  # a crowd: one collection per view, not one artist per vehicle and view
+        _crowd_paths(track, ax3, top, side)
+    for i, vid in enumerate(track.vehicle_ids if few else ()):
         n_m, e_m, up_m = veh[:, i, 0], veh[:, i, 1], -veh[:, i, 2]
         (line,) = ax3.plot(e_m, n_m, up_m, lw=1 if few else 0.5)
         top.plot(e_m, n_m, color=line.get_color(), label=_label(vid) if few else None,
@@ -110,6 +116,31 @@ def plot_trajectories(track: Track, path: Path, title: str) -> None:
     plt.close(fig)
 
 
+#: A crowd's paths are drawn from at most this many samples each.
+_CROWD_POINTS = 200
+
+
+def _crowd_paths(track: Track, ax3: Axes3D, top: plt.Axes, side: plt.Axes) -> None:
+    """Every vehicle's path in the three views, coloured from the colour cycle, targets as
+    crosses: as :func:`plot_trajectories` draws a few, in three collections, each path from
+    at most ``_CROWD_POINTS`` of its samples (evenly spaced, and the last): at this size a
+    path's finer detail is below a pixel, and a million 3-D vertices take minutes to draw."""
+    stride = -(-len(track.t_s) // _CROWD_POINTS)  # at most _CROWD_POINTS points a path
+    veh = np.concatenate([track.vehicle_ned_m[::stride], track.vehicle_ned_m[-1:]])
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    colour = [colours[i % len(colours)] for i in range(veh.shape[1])]
+    paths = np.swapaxes(veh, 0, 1)  # (M, T, 3)
+    e_n_up = np.stack([paths[..., 1], paths[..., 0], -paths[..., 2]], axis=-1)
+    ax3.add_collection3d(Line3DCollection(e_n_up, colors=colour, linewidths=0.5))
+    ax3.auto_scale_xyz(*(e_n_up[..., a][np.isfinite(e_n_up[..., a])] for a in range(3)))
+    top.add_collection(LineCollection(e_n_up[..., [0, 1]], colors=colour, linewidths=0.5))
+    side.add_collection(LineCollection(e_n_up[..., [1, 2]], colors=colour, linewidths=0.5))
+    tgt = track.target_ned_m
+    top.scatter(tgt[:, 1], tgt[:, 0], marker="x", c=colour, s=12, linewidths=0.8)
+    for ax in (top, side):
+        ax.autoscale_view()
+
+
 def plot_separation(track: Track, path: Path, title: str, d_safe_m: float) -> None:
     fig, ax = plt.subplots(figsize=(8, 3.6))
     veh = track.vehicle_ned_m
@@ -133,11 +164,20 @@ def plot_separation(track: Track, path: Path, title: str, d_safe_m: float) -> No
     plt.close(fig)
 
 
+#: The smallest distance of a crowd is looked for among the pairs nearer than this first.
+_NEAR_M = 10.0
+
+
 def _smallest_distance(positions: np.ndarray) -> float:
-    """Smallest distance between any two of (M, 3) positions (NaN rows: unobserved)."""
+    """Smallest distance between any two of (M, 3) positions (NaN rows: unobserved): among
+    the pairs a grid finds nearer than ``_NEAR_M`` (:func:`sim.closepairs.close_pairs`), or
+    over every pair when none is."""
     p = positions[~np.isnan(positions).any(axis=1)]
     if len(p) < 2:
         return float("nan")
+    i, j = close_pairs(p, _NEAR_M)
+    if len(i):
+        return float(np.linalg.norm(p[i] - p[j], axis=1).min())
     sq = np.einsum("ij,ij->i", p, p)
     d2 = sq[:, None] + sq[None, :] - 2.0 * p @ p.T
     np.fill_diagonal(d2, np.inf)

@@ -81,17 +81,31 @@ def gaps(t_s: Arr, observed: NDArray[np.bool_]) -> list[list[float]]:
 #: Pair distances are computed this many (step x pair) values at a time: a 1000-vehicle
 #: track has 500,000 pairs, whose (T, pairs) matrix would not fit in memory at once.
 _PAIR_CHUNK = 2_000_000
+#: Up to this many vehicles every pair is measured at every step; above it, only the pairs
+#: near each other (:func:`_near_pairs`).
+ALL_PAIRS_MAX = 64
+#: Pairs nearer than this (beyond d_safe and a step's motion) are measured at each step; a
+#: vehicle whose nearest approach is farther is measured against every other one.
+NEAR_M = 10.0
 
 
 def _pairs(veh: Arr, d_safe_m: float) -> tuple[int, Arr]:
     """Collision events between vehicles and each vehicle's smallest distance to another (inf:
-    never observed together), over every pair, in chunks of pairs."""
+    never observed together), over every pair (:func:`_near_pairs` for a crowd)."""
     m = veh.shape[1]
-    nearest = np.full(m, np.inf)
-    events = 0
     if m < 2:
-        return 0, nearest
-    i_all, j_all = np.triu_indices(m, 1)
+        return 0, np.full(m, np.inf)
+    if m > ALL_PAIRS_MAX:
+        return _near_pairs(veh, d_safe_m)
+    i, j = np.triu_indices(m, 1)
+    return _all_pairs(veh, i, j, d_safe_m)
+
+
+def _all_pairs(veh: Arr, i_all: NDArray[np.intp], j_all: NDArray[np.intp],
+               d_safe_m: float) -> tuple[int, Arr]:
+    """:func:`_pairs` over the pairs ``(i_all, j_all)`` at every step, in chunks of pairs."""
+    nearest = np.full(veh.shape[1], np.inf)
+    events = 0
     step = max(1, _PAIR_CHUNK // max(len(veh), 1))
     for lo in range(0, len(i_all), step):
         i, j = i_all[lo:lo + step], j_all[lo:lo + step]
@@ -100,6 +114,46 @@ def _pairs(veh: Arr, d_safe_m: float) -> tuple[int, Arr]:
         closest = d.min(axis=0)
         np.minimum.at(nearest, i, closest)
         np.minimum.at(nearest, j, closest)
+    return events, nearest
+
+
+def _near_pairs(veh: Arr, d_safe_m: float) -> tuple[int, Arr]:
+    """:func:`_pairs` of a crowd from the pairs near each other at each step, the same
+    numbers as every pair gives.
+
+    Over step k a pair's distance (the segment's closest point, or the sample) is at least its
+    distance at t_k less what the two moved in the step, so a pair farther than
+    ``g + 2 s_k`` at t_k (g = max(d_safe, NEAR_M), s_k the longest step any vehicle made)
+    stays beyond g over the step: it is neither in collision nor anyone's nearest below g.
+    Those nearer (:func:`sim.closepairs.close_pairs`, 1 mm wider) are measured exactly as
+    :func:`_all_pairs` measures them, each step by itself; a vehicle whose nearest is still
+    beyond g is then measured against every other vehicle over the whole track.
+    """
+    t_count, m = veh.shape[0], veh.shape[1]
+    from .closepairs import close_pairs  # numba: compiled (or loaded) when a crowd is judged
+
+    moved = np.nan_to_num(np.linalg.norm(np.diff(veh, axis=0), axis=-1), nan=0.0)
+    longest = np.concatenate([moved.max(axis=1, initial=0.0), [0.0]])
+    near_m = max(d_safe_m, NEAR_M)
+    nearest = np.full(m, np.inf)
+    events = 0
+    before = np.empty(0, dtype=np.intp)
+    for k in range(t_count):
+        i, j = close_pairs(veh[k], near_m + 2.0 * longest[k] + 1e-3)
+        if not len(i):
+            before = np.empty(0, dtype=np.intp)
+            continue
+        d = np.nan_to_num(_per_step(veh[k:k + 2, i, :] - veh[k:k + 2, j, :]), nan=np.inf)[0]
+        hit = d < d_safe_m
+        now = i[hit] * m + j[hit]
+        events += int(np.count_nonzero(~np.isin(now, before, assume_unique=True)))
+        before = now
+        np.minimum.at(nearest, i, d)
+        np.minimum.at(nearest, j, d)
+    for a in np.flatnonzero(~(nearest <= near_m)):
+        others = np.delete(np.arange(m), a)
+        _, alone = _all_pairs(veh, np.full(m - 1, a), others, np.inf)
+        nearest[a] = alone[a]
     return events, nearest
 
 

@@ -26,16 +26,28 @@ TRAJECTORY_COLUMNS = ("t_s", "kind", "id", "n_m", "e_m", "d_m", "vn_mps", "ve_mp
 
 
 def write_trajectory_csv(track: Track, path: Path) -> None:
-    """``trajectory.csv``: one row per object per step (columns in the README)."""
+    """``trajectory.csv``: one row per object per step (columns in the README).
+
+    The vehicles' rows are formatted all at once (one ``%`` per row, no csv module: their
+    fields never need quoting), in the bytes ``csv.writer`` gives; a 1000-vehicle flight has
+    a million of them. The obstacles' rows (few, ids that might need quoting) go through
+    ``csv.writer``."""
+    veh, vel = track.vehicle_ned_m, track.vehicle_vel_ned_mps
+    t_count, m = veh.shape[0], veh.shape[1]
+    seen = ~np.isnan(veh[:, :, 0])  # (T, M)
+    rows = np.concatenate([np.repeat(track.t_s, m)[:, None],
+                           np.tile(np.asarray(track.vehicle_ids, dtype=float), t_count)[:, None],
+                           veh.reshape(-1, 3), vel.reshape(-1, 3)], axis=1)[seen.reshape(-1)]
+    line = "%.3f,vehicle,%d," + ",".join(["%.3f"] * 6) + ",\r\n"
+    lines = [line % tuple(r) for r in rows.tolist()]
+    ends = np.cumsum(seen.sum(axis=1))
     with path.open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(TRAJECTORY_COLUMNS)
+        start = 0
         for k, t in enumerate(track.t_s):
-            for i, vid in enumerate(track.vehicle_ids):
-                if not np.isnan(track.vehicle_ned_m[k, i, 0]):
-                    w.writerow([f"{t:.3f}", "vehicle", vid,
-                                *(f"{x:.3f}" for x in track.vehicle_ned_m[k, i]),
-                                *(f"{x:.3f}" for x in track.vehicle_vel_ned_mps[k, i]), ""])
+            f.write("".join(lines[start:ends[k]]))
+            start = int(ends[k])
             for o, oid in enumerate(track.obstacle_ids):
                 w.writerow([f"{t:.3f}", "obstacle", oid,
                             *(f"{x:.3f}" for x in track.obstacle_ned_m[k, o]),

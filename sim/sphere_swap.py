@@ -15,6 +15,7 @@ from numpy.typing import NDArray
 
 from companion.scenario import Limits, Scenario, ScenarioInfo, VehicleSpec
 
+from .closepairs import close_pairs
 from .metrics import segment_min_distance
 
 __all__ = ["SwapMeasures", "measure_crowd", "sphere_points", "sphere_swap"]
@@ -64,18 +65,16 @@ class SwapMeasures:
 
 def measure_crowd(t_s: Arr, pos: Arr, start: Arr, target: Arr, too_close_m: float,
                   arrival_radius_m: float = 2.0) -> SwapMeasures:
-    """Crowd measures of a (T, N, 3) track; pairs are found per step within reach, then their
-    closest approach over each step's straight segment is checked."""
+    """Crowd measures of a (T, N, 3) track; pairs are found per step within reach (a grid,
+    :func:`sim.closepairs.close_pairs`), then their closest approach over each step's
+    straight segment is checked."""
     steps = np.linalg.norm(np.diff(pos, axis=0), axis=-1)  # (T-1, N)
     reach = too_close_m + 2.0 * float(steps.max(initial=0.0))
     close: set[tuple[int, int]] = set()
     best = np.inf
     n = pos.shape[1]
     for k in range(len(t_s) - 1):
-        p = pos[k]
-        sq = np.einsum("ij,ij->i", p, p)
-        d2 = sq[:, None] + sq[None, :] - 2.0 * p @ p.T
-        i, j = np.nonzero(np.triu(d2 < reach * reach, 1))
+        i, j = close_pairs(pos[k], reach)
         if not len(i):
             continue
         rel = pos[k:k + 2, i, :] - pos[k:k + 2, j, :]

@@ -260,6 +260,10 @@ async def _monitor(args: argparse.Namespace, fleet: str | None, settings: ZenohS
                   "anyone who can read the network's traffic can read the token; prefer "
                   "loopback and an SSH tunnel)", file=sys.stderr, flush=True)
         print(f"monitor page: {web.url}", file=sys.stderr, flush=True)
+    # Said once the subscriptions are declared: what is put from now on is heard (scripts and
+    # tests wait for this line rather than guess a start-up time).
+    print(f"monitor: listening to {'fleet ' + fleet if fleet else 'every fleet'}",
+          file=sys.stderr, flush=True)
     try:
         if args.once:
             try:

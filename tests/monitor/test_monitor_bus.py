@@ -167,6 +167,19 @@ def test_without_a_fleet_the_monitor_lists_every_fleet_with_formations_and_one_l
         (f"fleet/{other}/vehicles/{v}/state", f) for v, f in ((0, "left"), (1, "left"), (2, "right"))}
 
 
+def _wait_listening(monitor: subprocess.Popen[str], timeout_s: float = 30.0) -> None:
+    """Until the monitor says it is subscribed (its first stderr line after start-up)."""
+    assert monitor.stderr is not None
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        line = monitor.stderr.readline()
+        if line.startswith("monitor: listening"):
+            return
+        if not line and monitor.poll() is not None:
+            raise AssertionError(f"the monitor exited ({monitor.returncode}) before listening")
+    raise AssertionError(f"the monitor did not say it listens within {timeout_s} s")
+
+
 def test_garbage_on_the_bus_is_counted_and_shown_never_a_crash(procs, fleet, router):
     monitor = subprocess.Popen(
         [sys.executable, "-m", "companion.cli", "monitor", "--insecure", "--fleet", fleet, "--mode", "client",
@@ -175,7 +188,7 @@ def test_garbage_on_the_bus_is_counted_and_shown_never_a_crash(procs, fleet, rou
     procs.children.append(monitor)
     session = zenoh.open(zenoh_config(ZenohSettings(mode="client", connect=[router], insecure=True)))
     try:
-        time.sleep(1.2)
+        _wait_listening(monitor)
         bad_state = encode(VehicleState(SCHEMA_VERSION, 9, time.time(), (float("nan"), 0.0, 0.0),
                                         (0.0,) * 3, (0.0,) * 3, (0.0,) * 3, 9, "X", False, 0, "flying"))
         for _ in range(3):
@@ -208,6 +221,7 @@ def _record(fleet: str, router: str, path: Path, procs: Processes) -> subprocess
 def test_record_stops_cleanly_on_ctrl_c_into_an_mcap_with_json_schemas(procs, fleet, router, tmp_path):
     path = tmp_path / "flight.mcap"
     recorder = _record(fleet, router, path, procs)
+    _wait_listening(recorder)
     time.sleep(2.5)
     recorder.send_signal(signal.SIGINT)
     _, err = recorder.communicate(timeout=10)
@@ -239,6 +253,7 @@ def test_a_killed_recorder_leaves_every_whole_chunk_readable(procs, fleet, route
     received until at most ~1 s before the kill is still there."""
     path = tmp_path / "killed.mcap"
     recorder = _record(fleet, router, path, procs)
+    _wait_listening(recorder)
     time.sleep(3.5)
     recorder.kill()
     recorder.wait()

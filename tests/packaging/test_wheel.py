@@ -17,6 +17,9 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
+#: The module's venv is built in the first test's set-up, which the suite's 120 s covers too:
+#: 120 s ran out at load 17, and without pip's cache (make test-fresh) it downloads everything.
+pytestmark = pytest.mark.timeout(600)
 
 
 def _run(argv: list[str | Path], cwd: Path, timeout_s: float = 600) -> subprocess.CompletedProcess[str]:

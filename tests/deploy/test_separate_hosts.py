@@ -167,8 +167,11 @@ def test_one_hosts_router_dies_and_comes_back_while_the_others_fly_on(tmp_path: 
 
     def at(what: str, action):  # noqa: ANN001, ANN202
         def run(r: LiveRun) -> None:
+            # When it began: start_router returns once the router answers, which its clients
+            # may notice first (restored 0.13 s before it returned, at load 17).
+            started_s = time.time()
             action(r)
-            done[what] = time.time()
+            done[what] = started_s
         return run
 
     schedule = [(KILL_AT_S, at("kill", lambda r: r.kill_router(f"v{CUT_OFF}"))),

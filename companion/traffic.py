@@ -38,8 +38,10 @@ QUEUE_MAX = 1000
 #: Reports handled per tick at most: the CPU bound of a tick (~20 µs each: 10 ms).
 PER_TICK_MAX = 500
 #: A queued report older than this when the control loop gets to it (a daemon in its setup,
-#: or stalled) is dropped, counted as ``late``: a track published now must be fresh.
-MAX_QUEUED_AGE_S = 0.5
+#: or stalled) is dropped, counted as ``late``: a track published now must be fresh. One
+#: broadcast interval at 1 Hz: at 0.5 s, flights on this loaded 2-core machine dropped 6 of 30
+#: reports a vehicle (0.56-0.58 s old), its control loop that late.
+MAX_QUEUED_AGE_S = 1.0
 #: Counters told as log lines (each a RateLimited event ``adsb_<name>``).
 TOLD = ("refused", "own_fleet", "too_far", "too_many", "dropped", "late")
 

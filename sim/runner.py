@@ -61,6 +61,10 @@ from .tether import Lifeline, tethered
 __all__ = ["PACKED_VEHICLES_PER_PROCESS", "RunOptions", "LiveRun", "run_live", "RunnerStopped"]
 
 STOP_GRACE_S = 8.0
+#: The 95 % bound of a filtered ADS-B track's 3D error per metre of noise per axis: the
+#: companion's filter (``[adsb] position_gain`` 0.3) keeps sqrt(0.3 / 1.7) = 0.42 of the noise
+#: per axis, and 2.8 standard deviations bound 95 % of a 3D Gaussian error: 0.42 x 2.8 = 1.2.
+ADSB_FILTERED_ERROR = 1.2
 #: Mission control writes the summary and figures after its SIGTERM: allow it this long.
 MISSION_GRACE_S = 60.0
 #: Mission control has this long after the flight's end (or the ready timeout) to exit.
@@ -290,9 +294,10 @@ class LiveRun:
             "limits": {k: v for k, v in msgspec.to_builtins(self.flown_limits()).items()
                        if v is not None},
             # ADS-B carries no size and no accuracy: the operator's radius for a UAV is the
-            # scenario's largest, its position error twice the broadcasts' noise per axis
+            # scenario's largest, its position error what the companion's filter leaves of
+            # the broadcasts' noise (ADSB_FILTERED_ERROR per metre of noise per axis)
             **({"adsb": {"radius_unmanned_m": max(o.radius_m for o in s.obstacles),
-                         "position_error_m": 2.0 * self.opt.adsb_noise_m}}
+                         "position_error_m": ADSB_FILTERED_ERROR * self.opt.adsb_noise_m}}
                if self.opt.obstacles == "adsb" and s.obstacles else {}),
             "vehicles": [{"id": v.id, "start": list(v.start), "target": list(v.target),
                           "mavlink_url": self.mavlink_url(v.id),

@@ -222,7 +222,8 @@ def test_reports_queued_while_the_daemon_did_not_tick_are_dropped_not_published(
         feed.on_message(json.dumps(adsb(east_m=22.5 * k)), 100.0 + 0.5 * k)
     out: list[ObstacleTrack] = []
     feed.drain(None, lambda _id: None, out.append, now_s=100.0 + 9.5 + 0.1)
-    assert [t.t_meas_s for t in out] == [109.5] and feed.traffic.counts["late"] == 19
+    # older than MAX_QUEUED_AGE_S (1 s) at the tick: the first 18; 109.0 and 109.5 are fresh
+    assert [t.t_meas_s for t in out] == [109.0, 109.5] and feed.traffic.counts["late"] == 18
 
 
 def test_the_filter_keeps_less_than_half_the_noise_of_a_straight_track() -> None:

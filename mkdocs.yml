@@ -60,8 +60,6 @@ plugins:
             heading_level: 2
 
 # Every page must be in nav (validation.omitted_files: a page left out fails the build).
-# Where the pages being written alongside go, once each exists: clocks-and-gcs.md under
-# Deployment, after operations.md; scale.md after benchmarks.md.
 nav:
   - Home: index.md
   - Getting started: getting-started.md
@@ -85,6 +83,9 @@ nav:
       - Containers and packages: deployment.md
       - On a real airframe: airframe.md
       - "Operating the fleet: routes, shapes": operations.md
-  - Benchmarks: benchmarks.md
+      - "Clocks and the ground station": clocks-and-gcs.md
+  - Benchmarks:
+      - Benchmarks: benchmarks.md
+      - "Crowds at scale": scale.md
   - Development: development.md
   - API reference: api.md

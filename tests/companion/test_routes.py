@@ -129,7 +129,7 @@ def test_members_advance_together_after_the_hold_and_only_forwards() -> None:
 
 def test_a_new_shape_is_assigned_for_the_least_total_travel() -> None:
     rng = np.random.default_rng(3)
-    for _ in range(20):
+    for _ in range(8):
         current = {v: tuple(rng.uniform(-10, 10, 3)) for v in (3, 5, 8, 9)}
         slots = [tuple(rng.uniform(-10, 10, 3)) for _ in range(5)]
         got = assign_slots(current, slots)

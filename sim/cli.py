@@ -77,6 +77,11 @@ def _offline(args: argparse.Namespace) -> int:
         airframe = AIRFRAMES[args.airframe]
         if not args.no_response_model:
             scenario = with_response_model(scenario, airframe)
+    if airframe is not None and scenario.routes:
+        print("fleet-sim offline: --airframe does not fly [[routes]] yet (each vehicle would fly "
+              "straight to its last slot); fly the routed scenario on the point mass (the "
+              "default)", file=sys.stderr)
+        return 2
     with progress_bar(scenario) as progress:
         result = run_offline(scenario, progress, airframe)
     summary = write_outputs(result.track, Path(args.out), scenario.name,

@@ -57,6 +57,10 @@ def run_offline(scenario: Scenario,
     wall_start = time.perf_counter()
     info = scenario.scenario
     planner = Planner(scenario.params())
+    if airframe is not None and scenario.routes:
+        # the airframe's flight flies each vehicle's final target: a route would be cut short
+        raise ValueError("an airframe flight (--airframe) does not fly [[routes]] yet: fly the "
+                         "routed scenario on the point mass (the default)")
     if airframe is not None and info.avoidance:
         flown = fly_airframe(scenario, planner, airframe, progress)
         times = np.arange(len(flown.pos)) * info.dt_s

@@ -425,3 +425,13 @@ async def test_a_daemon_advances_with_its_mate_and_retasks_on_commands(tmp_path:
     assert d.cfg.target == (0.0, 0.0, -10.0) and d.phase == "landing"
     await asyncio.sleep(0)
     assert link.calls == ["stop_offboard", "land"]
+
+
+def test_an_airframe_flight_refuses_a_routed_scenario(tmp_path: Path,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    from sim import cli as sim_cli
+
+    path = _scenario(tmp_path)
+    code = sim_cli.main(["offline", str(path), "--out", str(tmp_path / "o"), "--airframe",
+                         "crisp"])
+    assert code == 2 and "does not fly [[routes]]" in capsys.readouterr().err

@@ -1,6 +1,7 @@
 """Issue 22's clock target on the emulator through MAVSDK: the companion daemon against a vehicle
 whose GPS time is skewed by +-30 ms and +-200 ms (the ``clock_skew`` fault). Expected: +-200 ms
-refused before take-off with the reason; +-30 ms flies, with the offset in its states.
+refused before take-off with the reason; +-30 ms flies, with the offset in its states. Then
+GPS time jumping back an hour in flight: the vehicle flies on, the jump is refused and counted.
 
     .venv/bin/python benchmarks/clock_skew.py     (output: benchmarks/clock_skew.out.txt)
 """
@@ -64,6 +65,30 @@ async def case(url: str, folder: Path, refusals: Refusals) -> dict:
             "refused": refusals.why[-1] if rc == 1 else None}
 
 
+async def jump_in_flight(v, url: str, folder: Path) -> dict:
+    """GPS time jumps back an hour while the vehicle flies (bad input): it flies on, the jump
+    is refused and counted, the published offset keeps its value."""
+    path = folder / "fleet.toml"
+    path.write_text(FLEET.format(url=url))
+    d = Daemon(load_config(path, 0))
+    stop = asyncio.Event()
+    task = asyncio.create_task(d.run(stop))
+    while not task.done() and not d.streaming:
+        await asyncio.sleep(0.1)
+    await asyncio.sleep(2.0)
+    before = d.view.vehicles[("clk", 0)].items[-1].clock_offset_s
+    v.clock_skew(-3600.0)
+    await asyncio.sleep(4.0)  # 4 SYSTEM_TIMEs at 1 Hz: refused (5 would restart the estimate)
+    s = d.view.vehicles[("clk", 0)].items[-1]
+    result = {"streaming": d.streaming, "mode": s.mode, "clock_known": s.clock_known,
+              "offset_ms_before": round(before * 1e3, 2),
+              "offset_ms_after": round(s.clock_offset_s * 1e3, 2),
+              "refused_counted": d.clock.jumps.count}
+    stop.set()
+    await asyncio.wait_for(task, 15.0)
+    return result
+
+
 async def main() -> None:
     refusals = Refusals()
     logging.getLogger("companion.daemon").addHandler(refusals)
@@ -74,6 +99,9 @@ async def main() -> None:
             result = await case(fleet[0].mavsdk_url, Path(folder), refusals)
             print(f"GPS time {skew_s * 1e3:+.0f} ms (host {-skew_s * 1e3:+.0f} ms off): {result}",
                   flush=True)
+        fleet[0].clock_skew(0.0)
+        result = await jump_in_flight(fleet[0], fleet[0].mavsdk_url, Path(folder))
+        print(f"GPS time jumps back 3600 s in flight: {result}", flush=True)
 
 
 if __name__ == "__main__":

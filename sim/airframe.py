@@ -16,7 +16,8 @@ What each step does, as the companion's tick does (``companion/daemon.py``):
 - the state published is the measured one, with the decided acceleration.
 
 Not modelled here: telemetry age and jitter, the bus's own delays beyond ``comm_delay_s``,
-wind and sensor noise.
+wind and sensor noise, companions that freeze or die; and routes (``[[routes]]``): each vehicle
+flies to its final target.
 """
 
 from __future__ import annotations

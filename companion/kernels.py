@@ -650,12 +650,7 @@ def visibility(pos: NDArray[np.float64], vel: NDArray[np.float64], formation: ND
                vehicle_horizon_s: float, reach_mps: float) -> NDArray[np.bool_]:
     """:meth:`companion.avoidance.Planner.scene`'s mask (V, N + 2W): obstacles in range,
     members of one's own formation nearer than ``d_th_m``, vehicles of other formations in
-    range and (``vehicle_horizon_s``, inf: none) reachable within it, a little wide.
-
-    Among many vehicles, who sees whom goes through a uniform grid of the seen vehicles: a
-    decider tests only the vehicles in the cells within its reach, by the same test, so the
-    mask is the same bits as testing every pair (the cells cover more than any pair can pass,
-    see :func:`_reach_bound`); a crowd's step costs its neighbourhoods, not V x W."""
+    range and (``vehicle_horizon_s``, inf: none) reachable within it, a little wide."""
     v_count, n, w = pos.shape[0], obs_centre.shape[0], seen_centre.shape[0]
     out = np.zeros((v_count, n + 2 * w), dtype=np.bool_)
     gram_obs, gram_seen = v_count * n > 4096, v_count * w > 4096
@@ -663,116 +658,20 @@ def visibility(pos: NDArray[np.float64], vel: NDArray[np.float64], formation: ND
         for s in range(n):
             sq = _distance_sq(pos, obs_centre, v, s, gram_obs)
             out[v, s] = sq <= (range_m + obs_radius[s]) ** 2
-    if w == 0:
-        return out
-    if (w <= 64 or v_count <= 8 or not np.all(np.isfinite(seen_centre))
-            or not np.all(np.isfinite(pos))):  # every pair (a grid needs finite positions)
-        for v in range(v_count):
-            for s in range(w):
-                _see(out, v, s, n, w, pos, vel, formation, self_index, seen_centre, seen_vel,
-                     seen_radius, seen_formation, range_m, d_th_m, vehicle_horizon_s,
-                     reach_mps, gram_seen)
-        return out
-    bound = _reach_bound(pos, vel, seen_centre, seen_vel, seen_radius, range_m, d_th_m,
-                         vehicle_horizon_s, reach_mps)
-    lo = np.empty(3)
-    extent = 0.0
-    for a in range(3):
-        lo[a] = seen_centre[:, a].min()
-        extent = max(extent, seen_centre[:, a].max() - lo[a])
-    # Cells of the reach bound, or coarser so that there are at most 64 a side.
-    cell = max(bound, extent / 64.0, 1e-9)
-    dims = np.empty(3, dtype=np.intp)
-    for a in range(3):
-        dims[a] = int((seen_centre[:, a].max() - lo[a]) / cell) + 1
-    key = np.empty(w, dtype=np.intp)
-    for s in range(w):
-        key[s] = _cell_key(seen_centre[s], lo, cell, dims)
-    order = np.argsort(key, kind="mergesort")
-    starts = np.zeros(dims[0] * dims[1] * dims[2] + 1, dtype=np.intp)
-    for s in range(w):
-        starts[key[s] + 1] += 1
-    for c in range(starts.shape[0] - 1):
-        starts[c + 1] += starts[c]
-    first, last = np.empty(3, dtype=np.intp), np.empty(3, dtype=np.intp)
-    for v in range(v_count):
-        for a in range(3):  # the cells within the bound of v, clamped to the grid
-            first[a] = int(min(max(math.floor((pos[v, a] - bound - lo[a]) / cell), 0.0),
-                               float(dims[a])))
-            last[a] = int(min(max(math.floor((pos[v, a] + bound - lo[a]) / cell), -1.0),
-                              float(dims[a] - 1)))
-        for i in range(first[0], last[0] + 1):
-            for j in range(first[1], last[1] + 1):
-                for k in range(first[2], last[2] + 1):
-                    c = (i * dims[1] + j) * dims[2] + k
-                    for q in range(starts[c], starts[c + 1]):
-                        _see(out, v, order[q], n, w, pos, vel, formation, self_index,
-                             seen_centre, seen_vel, seen_radius, seen_formation, range_m,
-                             d_th_m, vehicle_horizon_s, reach_mps, gram_seen)
+        for s in range(w):
+            if s == self_index[v]:
+                continue
+            sq = _distance_sq(pos, seen_centre, v, s, gram_seen)
+            if formation[v] == seen_formation[s]:
+                out[v, n + s] = sq < d_th_m ** 2
+                continue
+            reach_m = range_m
+            if vehicle_horizon_s < np.inf:
+                rel_speed = math.sqrt(_distance_sq(vel, seen_vel, v, s, gram_seen))
+                reach_m = min(reach_m, (rel_speed + 2.0 * reach_mps) * vehicle_horizon_s
+                              * (1.0 + 1e-6) + 1e-3)
+            out[v, n + w + s] = sq <= (reach_m + seen_radius[s]) ** 2
     return out
-
-
-@_inline
-def _cell_key(p: NDArray[np.float64], lo: NDArray[np.float64], cell: float,
-              dims: NDArray[np.intp]) -> int:
-    i = min(int((p[0] - lo[0]) / cell), dims[0] - 1)
-    j = min(int((p[1] - lo[1]) / cell), dims[1] - 1)
-    k = min(int((p[2] - lo[2]) / cell), dims[2] - 1)
-    return (i * dims[1] + j) * dims[2] + k
-
-
-@_inline
-def _reach_bound(pos: NDArray[np.float64], vel: NDArray[np.float64],
-                 seen_centre: NDArray[np.float64], seen_vel: NDArray[np.float64],
-                 seen_radius: NDArray[np.float64], range_m: float, d_th_m: float,
-                 vehicle_horizon_s: float, reach_mps: float) -> float:
-    """A distance no pair :func:`_see` marks is farther apart than: a cell of the grid.
-
-    :func:`_see` marks a pair at most ``reach_m + radius`` apart (or ``d_th``), where
-    ``reach_m`` is at most ``range_m`` and at most ``(|v_v - v_s| + 2 reach) h`` (times
-    1 + 1e-6, plus 1 mm), and ``|v_v - v_s| <= |v_v| + |v_s|``. The bound takes the fastest of
-    each side and the largest radius, then 1e-6 relative and 1 mm more, and 1e-9 of the
-    coordinates' largest magnitude: far more than the rounding of the test's squared distance
-    (whose Gram form errs by ~1e-16 of |p|² + |c|²) and of its speeds can move a pair across.
-    """
-    fastest_own, fastest_seen, widest, biggest = 0.0, 0.0, 0.0, 0.0
-    for v in range(pos.shape[0]):
-        fastest_own = max(fastest_own, math.sqrt(vel[v, 0] ** 2 + vel[v, 1] ** 2 + vel[v, 2] ** 2))
-        biggest = max(biggest, abs(pos[v, 0]), abs(pos[v, 1]), abs(pos[v, 2]))
-    for s in range(seen_centre.shape[0]):
-        fastest_seen = max(fastest_seen, math.sqrt(seen_vel[s, 0] ** 2 + seen_vel[s, 1] ** 2
-                                                   + seen_vel[s, 2] ** 2))
-        widest = max(widest, seen_radius[s])
-        biggest = max(biggest, abs(seen_centre[s, 0]), abs(seen_centre[s, 1]),
-                      abs(seen_centre[s, 2]))
-    reach_m = range_m
-    if vehicle_horizon_s < np.inf:
-        reach_m = min(reach_m, (fastest_own + fastest_seen + 2.0 * reach_mps) * vehicle_horizon_s
-                      * (1.0 + 1e-6) + 1e-3)
-    bound = max(reach_m + widest, d_th_m)
-    return bound * (1.0 + 1e-6) + 1e-3 + 1e-9 * biggest
-
-
-@_inline
-def _see(out: NDArray[np.bool_], v: int, s: int, n: int, w: int, pos: NDArray[np.float64],
-         vel: NDArray[np.float64], formation: NDArray[np.intp], self_index: NDArray[np.intp],
-         seen_centre: NDArray[np.float64], seen_vel: NDArray[np.float64],
-         seen_radius: NDArray[np.float64], seen_formation: NDArray[np.intp], range_m: float,
-         d_th_m: float, vehicle_horizon_s: float, reach_mps: float, gram_seen: bool) -> None:
-    """The mask's test for decider v and seen vehicle s (its plain column n + s, its
-    cooperative one n + w + s)."""
-    if s == self_index[v]:
-        return
-    sq = _distance_sq(pos, seen_centre, v, s, gram_seen)
-    if formation[v] == seen_formation[s]:
-        out[v, n + s] = sq < d_th_m ** 2
-        return
-    reach_m = range_m
-    if vehicle_horizon_s < np.inf:
-        rel_speed = math.sqrt(_distance_sq(vel, seen_vel, v, s, gram_seen))
-        reach_m = min(reach_m, (rel_speed + 2.0 * reach_mps) * vehicle_horizon_s
-                      * (1.0 + 1e-6) + 1e-3)
-    out[v, n + w + s] = sq <= (reach_m + seen_radius[s]) ** 2
 
 
 def warm_up() -> float:

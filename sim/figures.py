@@ -170,14 +170,17 @@ _NEAR_M = 10.0
 
 def _smallest_distance(positions: np.ndarray) -> float:
     """Smallest distance between any two of (M, 3) positions (NaN rows: unobserved): among
-    the pairs a grid finds nearer than ``_NEAR_M`` (:func:`sim.closepairs.close_pairs`), or
-    over every pair when none is."""
+    the pairs a grid finds nearer than ``_NEAR_M``, or twice that, ... until some pair is
+    (:func:`sim.closepairs.close_pairs`); over every pair when none is within 10 km."""
     p = positions[~np.isnan(positions).any(axis=1)]
     if len(p) < 2:
         return float("nan")
-    i, j = close_pairs(p, _NEAR_M)
-    if len(i):
-        return float(np.linalg.norm(p[i] - p[j], axis=1).min())
+    near_m = _NEAR_M
+    while near_m < 1e4:  # the nearest pair is nearer than the first radius that finds a pair
+        i, j = close_pairs(p, near_m)
+        if len(i):
+            return float(np.linalg.norm(p[i] - p[j], axis=1).min())
+        near_m *= 2.0
     sq = np.einsum("ij,ij->i", p, p)
     d2 = sq[:, None] + sq[None, :] - 2.0 * p @ p.T
     np.fill_diagonal(d2, np.inf)

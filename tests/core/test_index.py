@@ -1,9 +1,7 @@
 """The crowd's shortcuts give the same bits as the plain loops they replace.
 
-Three shortcuts make a 1000-vehicle step cheap (docs/scale.md), each claimed exact:
+Two shortcuts make a crowd's step cheaper (docs/scale.md), each claimed exact:
 
-- the grid of who sees whom (:func:`companion.kernels.visibility` with many vehicles) marks the
-  same pairs as testing every pair, which is what a batch of at most 8 deciders does;
 - :func:`companion.kernels.cone_feasible` (the cones on the candidates still feasible, packed)
   gives the feasible and preferred sets of :func:`companion.kernels.cone_flags` on every
   candidate;
@@ -11,13 +9,11 @@ Three shortcuts make a 1000-vehicle step cheap (docs/scale.md), each claimed exa
   :func:`companion.kernels.least_bad` picks row by row; the times to collision skip a pair no
   candidate's cone reaches, and every candidate's time of a skipped pair is inf.
 
-A crowd is where each can go wrong (cells, packing, skipped pairs), so each is checked on
-dense random crowds, and on their edge: mixed formations, pairs inside spheres, the cell size
-clamped by an extent much wider than the reach, and no horizon at all (range-limited).
+A crowd is where each can go wrong (packing, skipped pairs), so each is checked on dense
+random crowds with mixed plain and cooperative spheres and vehicles inside spheres.
 """
 
 import numpy as np
-import pytest
 
 from companion import kernels
 from companion.avoidance import AvoidanceParams, Planner, Spheres
@@ -32,29 +28,6 @@ def _crowd(rng: np.random.Generator, w: int, spread_m: float) -> tuple[np.ndarra
     radius = rng.uniform(2.0, 2.4, w)
     formation = rng.integers(0, w // 3, w).astype(np.intp)
     return centre, vel, radius, formation
-
-
-@pytest.mark.parametrize("horizon_s, spread_m", [(5.0, 40.0), (5.0, 400.0), (2.0, 3000.0),
-                                                 (np.inf, 60.0)])
-def test_the_grid_marks_the_pairs_that_testing_every_pair_marks(horizon_s: float,
-                                                                spread_m: float) -> None:
-    rng = np.random.default_rng(int(spread_m))
-    w = 4200  # V x W > 4096 alone too: both ways take the same (Gram) squared distances
-    centre, vel, radius, formation = _crowd(rng, w, spread_m)
-    centre[:300] = rng.normal(0.0, 20.0, (300, 3)) + [0.0, 0.0, -200.0]  # a dense knot too
-    deciders = np.concatenate([rng.choice(300, 20, replace=False),
-                               rng.choice(np.arange(300, w), 20, replace=False)])
-    pos, own_vel = centre[deciders] + rng.normal(0, 0.5, (40, 3)), vel[deciders]
-    obstacles = np.array([[5.0, 0.0, -200.0]]), np.array([10.0])
-    args = (centre, vel, radius, formation, 500.0, 4.0, horizon_s, PLANNER._reach_mps)
-    batch = kernels.visibility(pos, own_vel, formation[deciders], deciders.astype(np.intp),
-                               *obstacles, *args)
-    for row, v in enumerate(deciders):
-        alone = kernels.visibility(pos[row:row + 1], own_vel[row:row + 1],
-                                   formation[v:v + 1], np.array([v], np.intp), *obstacles,
-                                   *args)
-        assert np.array_equal(batch[row], alone[0]), row
-    assert batch[:20].sum() > 20 * 2  # the knot is seen: the test compares marks, not empty rows
 
 
 def _evaluation(rng: np.random.Generator, v: int, w: int, spread_m: float):  # noqa: ANN202

@@ -35,7 +35,8 @@ from companion.schema import ObstacleTrack  # noqa: E402
 from sim.runner import RunOptions, run_live  # noqa: E402
 
 CASES = {"paper": ROOT / "config/scenarios/paper_keeping.toml",
-         "intruder": ROOT / "benchmarks/adsb_intruder.toml"}
+         "intruder": ROOT / "benchmarks/adsb_intruder.toml",
+         "intruder_late": ROOT / "benchmarks/adsb_intruder_late.toml"}
 
 
 def fly(name: str, drop: float, rate_hz: float, noise_m: float, out: Path) -> dict[str, object]:

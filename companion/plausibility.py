@@ -41,8 +41,11 @@ SLACK_M = 1.0
 SPEED_FACTOR = 2.5
 ACCEL_FACTOR = 3.0
 REORDER_S = 1.0
-#: A tracked obstacle's limits (the fleet file has none for them): a fast intruding drone.
-OBSTACLE_SPEED_MAX_MPS = 40.0
+#: A tracked obstacle's limits (the fleet file has none for them): a fast intruding drone or a
+#: helicopter. A track beyond them is refused, so never avoided: at 40 m/s the 45 m/s intruder
+#: of issue 22 flew through all five vehicles of benchmarks/adsb_intruder.toml on mission
+#: control's own tracks (every track refused, "speed 45.0 m/s > 40.0").
+OBSTACLE_SPEED_MAX_MPS = 100.0
 OBSTACLE_ACCEL_MAX_MPS2 = 20.0
 #: ADS-B tracks (:mod:`companion.adsb`): up to a jet near Mach 1, and positions a few metres
 #: off each report (5 m of noise gives ~15 m between two reports; a refused report of a real

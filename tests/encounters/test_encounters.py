@@ -189,6 +189,7 @@ def test_defaults_load_and_model_files_load() -> None:
     root = Path(__file__).resolve().parents[2] / "config" / "encounters"
     assert load_model(root / "pairwise.toml") == EncounterModel()
     assert load_model(root / "formation.toml").formation_size == 5
+    assert load_model(root / "pairwise_impaired.toml").comm_loss == 0.2
     with pytest.raises(EncounterModelError, match="no such"):
         load_model(root / "missing.toml")
 

@@ -115,7 +115,8 @@ def test_only_the_mission_role_may_put_commands() -> None:
     assert rules["mission@f"]["key_exprs"] == ["fleet/f/mission", "fleet/f/command"]
     for role in ("vehicle-0@f", "vehicle-1@f", "tracker@f"):
         assert not [k for k in rules[role]["key_exprs"] if k.endswith("command")]
-    assert rules["vehicle-1@f"]["key_exprs"] == ["fleet/f/vehicles/1/*"]  # its ack key too
+    # its own keys (the ack key too) and the ADS-B traffic it hears, nothing else
+    assert rules["vehicle-1@f"]["key_exprs"] == ["fleet/f/vehicles/1/*", "fleet/f/obstacles/adsb-$*"]
 
 
 def test_the_cli_refuses_an_unknown_formation_before_joining_the_bus(

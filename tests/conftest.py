@@ -60,10 +60,12 @@ def px4_sitl_dir() -> Path:
 FLIGHT_MODULES = frozenset({
     "tests/companion/test_airspace_live.py",
     "tests/companion/test_chaos.py",
+    "tests/companion/test_clock_gcs_live.py",
     "tests/companion/test_commands_live.py",
     "tests/companion/test_link_clock_live.py",
     "tests/companion/test_live.py",
     "tests/companion/test_pack_live.py",
+    "tests/companion/test_routes_live.py",
     "tests/companion/test_runner_faults.py",
     "tests/deploy/test_compose_flight.py",
     "tests/deploy/test_separate_hosts.py",

@@ -114,21 +114,30 @@ def formation_tick(m: int) -> Callable[[], float]:
     return per_call(tick, 10)
 
 
-def rvo_swap(start: np.ndarray, target: np.ndarray,
-             duration_s: float) -> tuple[SwapMeasures, float, float]:
-    """RVO2-3D's swap: measures, seconds per step with its Python calls (preferred velocities
-    in, positions out, as this script has always timed it) and of ``doStep`` alone."""
-    sim = rvo_sim(RVO["max_neighbors"], RVO["neighbor_dist_m"])
-    for p in start:
-        sim.addAgent(tuple(map(float, p)))
-    dt = RVO["time_step_s"]
-    steps = int(round(duration_s / dt))
-    track = np.zeros((steps + 1, len(start), 3))
-    track[0] = start
-    spent = stepping = 0.0
-    for k in range(steps):
+class RvoSwap:
+    """RVO2-3D's swap, one step at a time (so that it can be flown interleaved with ours, step
+    for step: the machine's load then weighs on both alike)."""
+
+    def __init__(self, start: np.ndarray, target: np.ndarray, duration_s: float) -> None:
+        self.sim = rvo_sim(RVO["max_neighbors"], RVO["neighbor_dist_m"])
+        for p in start:
+            self.sim.addAgent(tuple(map(float, p)))
+        self.start, self.target = start, target
+        self.dt = RVO["time_step_s"]
+        self.steps = int(round(duration_s / self.dt))
+        self.track = np.zeros((self.steps + 1, len(start), 3))
+        self.track[0] = start
+        self.k = 0
+        #: Seconds with the Python calls that feed it (as this script has always timed it),
+        #: and in doStep alone.
+        self.spent = self.stepping = 0.0
+
+    def step(self) -> None:
+        k, sim, dt = self.k, self.sim, self.dt
+        if k >= self.steps:
+            return
         t = time.perf_counter()
-        to_goal = target - track[k]
+        to_goal = self.target - self.track[k]
         dist = np.linalg.norm(to_goal, axis=1)
         speed = np.minimum(RVO["max_speed_mps"], dist / dt)
         pref = to_goal * (speed / np.maximum(dist, 1e-9))[:, None]
@@ -136,31 +145,43 @@ def rvo_swap(start: np.ndarray, target: np.ndarray,
             sim.setAgentPrefVelocity(i, (float(v[0]), float(v[1]), float(v[2])))
         s = time.perf_counter()
         sim.doStep()
-        stepping += time.perf_counter() - s
-        track[k + 1] = [sim.getAgentPosition(i) for i in range(len(start))]
-        spent += time.perf_counter() - t
-    t_s = np.arange(steps + 1) * dt
-    return (measure_crowd(t_s, track, start, target, 2.0 * RVO["radius_m"]), spent / steps,
-            stepping / steps)
+        self.stepping += time.perf_counter() - s
+        self.track[k + 1] = [sim.getAgentPosition(i) for i in range(len(self.start))]
+        self.spent += time.perf_counter() - t
+        self.k += 1
+
+    def result(self) -> tuple[SwapMeasures, float, float]:
+        while self.k < self.steps:
+            self.step()
+        t_s = np.arange(self.steps + 1) * self.dt
+        return (measure_crowd(t_s, self.track, self.start, self.target, 2.0 * RVO["radius_m"]),
+                self.spent / self.steps, self.stepping / self.steps)
 
 
-def ours_swap(n: int, radius_m: float, duration_s: float | None = None
-              ) -> tuple[SwapMeasures, float, np.ndarray, np.ndarray, float]:
+def swap_both(n: int, radius_m: float, duration_s: float | None = None
+              ) -> tuple[SwapMeasures, float, SwapMeasures, float, float, float]:
+    """Both systems' swap, interleaved step for step (RVO2-3D steps in our simulator's progress
+    callback, outside its decide time): ours' measures and ms per step, RVO2-3D's measures,
+    its two per-step times, and the seconds flown."""
     s = sphere_swap(n, radius_m, v_max_mps=8.0, accel_mps2=5.0, duration_s=duration_s)
-    result = run_offline(s)
     start = np.array([v.start for v in s.vehicles])
     target = np.array([v.target for v in s.vehicles])
+    rvo = RvoSwap(start, target, s.scenario.duration_s)
+    result = run_offline(s, lambda done, steps: rvo.step() if done < steps else None)
     tr = result.track
+    rvo_m, rvo_step, rvo_do = rvo.result()
     return (measure_crowd(tr.t_s, tr.vehicle_ned_m, start, target, 2.0),
-            result.timing.decide_s / result.timing.steps, start, target, s.scenario.duration_s)
+            result.timing.decide_s / result.timing.steps, rvo_m, rvo_step, rvo_do,
+            s.scenario.duration_s)
 
 
 #: The swaps of (c): N, sphere radius, seconds flown (None: sim/sphere_swap.py's default,
 #: 3 x 2R / v_max + 10 s, enough for all to arrive). 1000 on 150 m is issue 25's crowd;
-#: 10,000 on 474 m (the same vehicles per m² of sphere) is flown 70 s, through the centre,
-#: not to arrival (--ten-thousand).
+#: 10,000 on 474 m (the same vehicles per m² of sphere) is flown its first 20 s only, the
+#: approach (the centre is 59 s in), not to arrival (--ten-thousand): the scene's mask is
+#: still dense, (V, 2W) bytes, 200 MB a step at this size.
 SWAPS = ((20, 50.0, None), (100, 100.0, None), (1000, 150.0, None))
-TEN_THOUSAND = (10000, 474.0, 70.0)
+TEN_THOUSAND = (10000, 474.0, 20.0)
 
 
 def main(quick: bool, swaps_only: bool, ten_thousand: bool) -> None:
@@ -184,14 +205,14 @@ def main(quick: bool, swaps_only: bool, ten_thousand: bool) -> None:
         for m in (5, 20, 50):
             (b, med) = interleaved({"tick": formation_tick(m)})["tick"]
             print(f"  {m:3d} members   {b * 1e3:7.2f} / {med * 1e3:7.2f} ms", flush=True)
-    print("\n(c) sphere swap, both systems (ours: 0.1 s steps, 0.1 s delay; pairs < 2 m);")
+    print("\n(c) sphere swap, both systems interleaved step for step (ours: 0.1 s steps, 0.1 s"
+          " delay; pairs < 2 m);")
     print("    RVO2-3D's ms/step with its Python calls, and [doStep alone]; ratio: ours over each")
     print("     N  R [m]  system       ms/step  pairs<2m  min sep [m]  makespan [s]  path ratio"
           "  ratio")
     swaps = [x for x in SWAPS if not (quick and x[0] > 100)]
     for n, radius, duration in swaps + ([TEN_THOUSAND] if ten_thousand else []):
-        ours_m, ours_step, start, target, flown = ours_swap(n, radius, duration)
-        rvo_m, rvo_step, rvo_do = rvo_swap(start, target, flown)
+        ours_m, ours_step, rvo_m, rvo_step, rvo_do, flown = swap_both(n, radius, duration)
         for name, m, step, ratio in (
                 ("ours", ours_m, f"{ours_step * 1e3:8.2f}", ""),
                 ("RVO2-3D", rvo_m, f"{rvo_step * 1e3:8.2f} [{rvo_do * 1e3:.2f}]",

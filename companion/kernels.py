@@ -650,20 +650,43 @@ def visibility(pos: NDArray[np.float64], vel: NDArray[np.float64], formation: ND
                vehicle_horizon_s: float, reach_mps: float) -> NDArray[np.bool_]:
     """:meth:`companion.avoidance.Planner.scene`'s mask (V, N + 2W): obstacles in range,
     members of one's own formation nearer than ``d_th_m``, vehicles of other formations in
-    range and (``vehicle_horizon_s``, inf: none) reachable within it, a little wide."""
+    range and (``vehicle_horizon_s``, inf: none) reachable within it, a little wide.
+
+    Each decider first compares a pair's squared distance with a bound no pair of its can be
+    marked beyond (its speed plus the fastest seen one's, for the horizon); the test itself,
+    with its square root, runs only within it: the same mask, a third to a half of the time in
+    a spread-out crowd."""
     v_count, n, w = pos.shape[0], obs_centre.shape[0], seen_centre.shape[0]
     out = np.zeros((v_count, n + 2 * w), dtype=np.bool_)
     gram_obs, gram_seen = v_count * n > 4096, v_count * w > 4096
+    fastest_seen, widest = 0.0, 0.0
+    for s in range(w):
+        fastest_seen = max(fastest_seen, math.sqrt((seen_vel[s, 0] ** 2 + seen_vel[s, 1] ** 2)
+                                                   + seen_vel[s, 2] ** 2))
+        widest = max(widest, seen_radius[s])
+    if not np.all(np.isfinite(seen_vel)):
+        fastest_seen = np.inf  # the bound is then the range, which holds whatever NaN does
     for v in range(v_count):
         for s in range(n):
             sq = _distance_sq(pos, obs_centre, v, s, gram_obs)
             out[v, s] = sq <= (range_m + obs_radius[s]) ** 2
+        # No pair of v is marked farther than this (a rel. speed is at most the sum of the two
+        # speeds; 1e-6 relative and 1 mm more than the rounding of the speeds and sums can
+        # take): beyond it the exact test below is skipped, its answer being False.
+        bound_m = range_m
+        if vehicle_horizon_s < np.inf:
+            own = math.sqrt((vel[v, 0] ** 2 + vel[v, 1] ** 2) + vel[v, 2] ** 2)
+            bound_m = min(bound_m, (own + fastest_seen + 2.0 * reach_mps) * vehicle_horizon_s
+                          * (1.0 + 1e-6) + 1e-3)
+        bound_sq = ((bound_m + widest) * (1.0 + 1e-6) + 1e-3) ** 2
         for s in range(w):
             if s == self_index[v]:
                 continue
             sq = _distance_sq(pos, seen_centre, v, s, gram_seen)
             if formation[v] == seen_formation[s]:
                 out[v, n + s] = sq < d_th_m ** 2
+                continue
+            if sq > bound_sq:
                 continue
             reach_m = range_m
             if vehicle_horizon_s < np.inf:

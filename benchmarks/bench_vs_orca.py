@@ -177,11 +177,11 @@ def swap_both(n: int, radius_m: float, duration_s: float | None = None
 
 #: The swaps of (c): N, sphere radius, seconds flown (None: sim/sphere_swap.py's default,
 #: 3 x 2R / v_max + 10 s, enough for all to arrive). 1000 on 150 m is issue 25's crowd;
-#: 10,000 on 474 m (the same vehicles per m² of sphere) is flown its first 20 s only, the
+#: 10,000 on 474 m (the same vehicles per m² of sphere) is flown its first 10 s only, the
 #: approach (the centre is 59 s in), not to arrival (--ten-thousand): the scene's mask is
 #: still dense, (V, 2W) bytes, 200 MB a step at this size.
 SWAPS = ((20, 50.0, None), (100, 100.0, None), (1000, 150.0, None))
-TEN_THOUSAND = (10000, 474.0, 20.0)
+TEN_THOUSAND = (10000, 474.0, 10.0)
 
 
 def main(quick: bool, swaps_only: bool, ten_thousand: bool) -> None:

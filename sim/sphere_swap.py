@@ -52,6 +52,16 @@ def sphere_swap(n: int, radius_m: float, *, duration_s: float | None = None, dt_
                   for i, (s, t) in enumerate(zip(start, target))])
 
 
+def _smallest(points: Arr, radius_m: float) -> float:
+    """Smallest distance between two of (N, 3) points: among the pairs within the first of
+    ``radius_m``, twice that, ... that holds a pair (a grid, not N² pairs)."""
+    while True:
+        i, j = close_pairs(points, radius_m)
+        if len(i):
+            return float(np.linalg.norm(points[i] - points[j], axis=1).min())
+        radius_m *= 2.0
+
+
 @dataclass(frozen=True)
 class SwapMeasures:
     #: Distinct pairs that came closer than ``too_close_m`` at some time (between steps too).
@@ -82,9 +92,8 @@ def measure_crowd(t_s: Arr, pos: Arr, start: Arr, target: Arr, too_close_m: floa
         best = min(best, float(d.min()))
         hit = d < too_close_m
         close.update(zip(i[hit].tolist(), j[hit].tolist()))
-    if best == np.inf and n > 1:
-        best = float(np.min([np.linalg.norm(pos[:, a] - pos[:, b], axis=-1).min()
-                             for a in range(n) for b in range(a + 1, n)]))
+    if best == np.inf and n > 1:  # no pair ever within reach: the nearest at the samples
+        best = min(_smallest(p, reach) for p in pos)
     arrived = np.linalg.norm(pos - target[None], axis=-1) <= arrival_radius_m  # (T, N)
     first = np.where(arrived.any(axis=0), np.argmax(arrived, axis=0), -1)
     makespan = float(t_s[first].max()) if (first >= 0).all() else float("inf")

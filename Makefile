@@ -9,7 +9,7 @@ $(VENV)/.installed: pyproject.toml
 	$(VENV)/bin/pip install --quiet -e '.[test]'
 	touch $@
 
-.PHONY: demo demo-px4 test test-all test-fresh docs offline bench chromium containers image fleet clean
+.PHONY: demo demo-px4 lint test test-all test-fresh docs offline bench chromium containers image fleet clean
 # The full emulated flight of the paper's §3.2 scenario: emulator, 5 companions, obstacles, Zenoh.
 demo: $(VENV)/.installed
 	$(VENV)/bin/fleet-sim run config/scenarios/paper_keeping.toml --out $(OUT)/paper_keeping_live --show
@@ -26,6 +26,12 @@ demo-px4: $(VENV)/.installed
 offline: $(VENV)/.installed
 	$(VENV)/bin/fleet-sim offline config/scenarios/paper_keeping.toml --out $(OUT)/paper_keeping
 	$(VENV)/bin/fleet-sim offline config/scenarios/paper_splitting.toml --out $(OUT)/paper_splitting
+
+# ruff (pyproject's rules) over the code, mypy strictly over the core (companion/avoidance).
+LINTED := companion sim tests benchmarks examples docs/hooks
+lint: $(VENV)/.installed
+	$(VENV)/bin/ruff check $(LINTED)
+	$(VENV)/bin/mypy companion/avoidance
 
 # Two pytest-xdist workers: one flies the real-time formation flights one after another (the
 # "flights" group of tests/conftest.py: their tolerances were measured with the machine to

@@ -14,7 +14,6 @@ import numpy as np
 
 from companion.avoidance import AvoidanceParams, FormationState, Planner, Spheres, plan_formation
 
-
 ALTITUDE = np.array([0.0, 0.0, -100.0])
 
 

@@ -23,7 +23,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from companion.scenario import (Limits, ObstacleSpec, Scenario, ScenarioInfo, VehicleSpec)
+from companion.scenario import Limits, ObstacleSpec, Scenario, ScenarioInfo, VehicleSpec
 from sim.runner import PACKED_VEHICLES_PER_PROCESS, RunOptions, run_live
 
 

@@ -26,13 +26,14 @@ import argparse
 import os
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections import defaultdict
 from pathlib import Path
-import tempfile
 
 from bench_fleet import Steal, line_abreast
+
 from sim.runner import LiveRun, RunOptions
 
 TICKS_S = os.sysconf("SC_CLK_TCK")
@@ -140,7 +141,8 @@ class Sampler(threading.Thread):
             if self.profile_s and self.profile is None and t0 and time.time() > t0 + 2.0:
                 pid = min(p for p, (kind, _) in sample.items() if kind == "companion")
                 self.profile = subprocess.Popen(
-                    [str(Path(sys.executable).parent / "py-spy"), "record", "--pid", str(pid), "--duration", str(int(self.profile_s)),
+                    [str(Path(sys.executable).parent / "py-spy"), "record", "--pid", str(pid),
+                     "--duration", str(int(self.profile_s)),
                      "--format", "raw", "--threads", "--gil", "--nonblocking", "--output",
                      str(self.profile_file)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 

@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 
 from bench_fleet import Steal, line_abreast
+
 from sim.runner import PACKED_VEHICLES_PER_PROCESS, RunOptions, run_live
 
 CYCLE_S = 0.1

@@ -23,8 +23,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 from sim.metrics import summarize
 from sim.offline import run_offline
 from sim.outputs import figures_available, write_trajectory_csv

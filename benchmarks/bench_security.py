@@ -27,8 +27,8 @@ import zenoh
 from companion import pki
 from companion.bus import zenoh_config
 from companion.scenario import load_scenario
-from companion.security import role_settings
 from companion.schema import SCHEMA_VERSION, VehicleState, encode
+from companion.security import role_settings
 from sim.ports import free_tcp_port
 from sim.runner import RunOptions, run_live
 

@@ -17,7 +17,7 @@ from collections.abc import Callable
 
 import msgspec
 
-from companion.avoidance import AvoidanceParams, Planner, Spheres, confirm, plan_formation
+from companion.avoidance import AvoidanceParams, Planner, confirm, plan_formation
 from companion.fleetview import FleetView
 from companion.plans import decide_shared, own_row, pack
 from companion.schema import SCHEMA_VERSION, ObstacleTrack, VehicleState

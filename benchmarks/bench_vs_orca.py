@@ -39,8 +39,7 @@ from collections.abc import Callable  # noqa: E402
 import numpy as np  # noqa: E402
 import rvo23d  # noqa: E402
 
-from companion.avoidance import (AvoidanceParams, FormationState, Planner, Spheres,  # noqa: E402
-                                 confirm, plan_formation)
+from companion.avoidance import AvoidanceParams, FormationState, Planner, Spheres, confirm, plan_formation  # noqa: E402
 from sim.offline import run_offline  # noqa: E402
 from sim.sphere_swap import SwapMeasures, measure_crowd, sphere_swap  # noqa: E402
 
@@ -83,7 +82,7 @@ def one_decision(n: int, rng: np.random.Generator) -> tuple[Callable[[], float],
     kept = len(planner.evaluate(pos[0], vel[0], target, planner.constraints(pos[0], others)).pairs)
     ours = per_call(lambda: planner.decide(pos[0], vel[0], target, others), 200)
     sim = rvo_sim(n, 1000.0)
-    for p, v in zip(pos, vel):
+    for p in pos:
         sim.addAgent(tuple(map(float, p)))
     for i, v in enumerate(vel):
         sim.setAgentVelocity(i, tuple(map(float, v)))

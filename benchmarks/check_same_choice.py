@@ -21,8 +21,7 @@ import sys
 
 import numpy as np
 
-from companion.avoidance import (AvoidanceParams, FormationState, Planner, Spheres, confirm,
-                                 plan_formation)
+from companion.avoidance import AvoidanceParams, FormationState, Planner, Spheres, confirm, plan_formation
 from sim.offline import run_offline
 from sim.sphere_swap import sphere_swap
 

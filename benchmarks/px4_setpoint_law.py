@@ -13,6 +13,7 @@ second. An ideal vehicle would be at 12 m/s after 4 s of ``law``.
 import math
 import os
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -24,7 +25,7 @@ mode = sys.argv[1] if len(sys.argv) > 1 else "law"
 i = free_instances(1)[0]
 root = Path(__file__).resolve().parents[1]
 sitl = find_px4_sitl(os.environ.get("PX4_SITL_DIR") or root.parent / "shared" / "px4-sitl")
-import tempfile
+
 px4 = Px4Instance(sitl, i, Path(tempfile.mkdtemp(prefix="px4-law-")))
 px4.start(60)
 m = mavutil.mavlink_connection(px4.pymavlink_url, source_system=245)
@@ -38,9 +39,11 @@ def pump(dt):
     end = time.time() + dt
     while time.time() < end:
         msg = m.recv_match(type=["LOCAL_POSITION_NED"], blocking=True, timeout=0.05)
-        if msg: state["lp"] = msg
+        if msg:
+            state["lp"] = msg
 pump(12)
-lp = state["lp"]; print("after takeoff", round(lp.z, 2))
+lp = state["lp"]
+print("after takeoff", round(lp.z, 2))
 h = 0.025
 def send(a):
     lp = state["lp"]
@@ -51,9 +54,11 @@ def send(a):
     # type_mask: ignore yaw and yaw rate only (position, velocity and acceleration all used)
     m.mav.set_position_target_local_ned_send(0, sysid, 1, 1, 0b0000_1100_0000_0000, *p, *v, *a, 0, 0)
 for _ in range(20):
-    pump(0.05); send((0, 0, 0))
+    pump(0.05)
+    send((0, 0, 0))
 m.mav.command_long_send(sysid, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0)  # offboard
-t0 = time.time(); last = 0
+t0 = time.time()
+last = 0
 while time.time() - t0 < 6:
     pump(0.05)
     a = (3.0, 0.0, 0.0) if time.time() - t0 < 4 else (0.0, 0.0, 0.0)
@@ -62,6 +67,7 @@ while time.time() - t0 < 6:
         a = (3.0, 3.0 if k % 2 else -3.0, 3.0 if k % 3 else -3.0) if time.time() - t0 < 4 else (0, 0, 0)
     send(a)
     if time.time() - last > 0.5:
-        lp = state["lp"]; last = time.time()
+        lp = state["lp"]
+        last = time.time()
         print(f"t={time.time()-t0:4.1f} n={lp.x:6.2f} vn={lp.vx:5.2f} ve={lp.vy:5.2f} vd={lp.vz:5.2f}")
 px4.stop()

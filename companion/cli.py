@@ -18,15 +18,13 @@ import os
 import sys
 import threading
 import time
+from collections.abc import Coroutine
 from concurrent.futures import ThreadPoolExecutor
-from typing import Any, Coroutine
+from typing import Any
 
-from . import package_version
-from .config import (ConfigError, Mission, listen_warnings, load_config, load_operator_zenoh,
-                     read_fleet_file)
+from . import mission_cli, package_version, pki_cli
+from .config import ConfigError, Mission, listen_warnings, load_config, load_operator_zenoh, read_fleet_file
 from .logs import event, setup
-from . import pki_cli
-from . import mission_cli
 from .monitor import cli as monitor_cli
 
 
@@ -136,7 +134,9 @@ exit codes:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="companion", description="The flight companion: fly one vehicle of a formation, check a fleet file, watch a fleet.")
+    parser = argparse.ArgumentParser(
+        prog="companion",
+        description="The flight companion: fly one vehicle of a formation, check a fleet file, watch a fleet.")
     parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="fly one vehicle of a fleet",

@@ -20,8 +20,18 @@ import zenoh
 
 from .keys import Keys
 from .scenario import altitude_problems
-from .schema import (SCHEMA_VERSION, Action, BadPayload, CommandAck, MissionCommand, Status,
-                     Vec3, WaypointRow, decode, encode)
+from .schema import (
+    SCHEMA_VERSION,
+    Action,
+    BadPayload,
+    CommandAck,
+    MissionCommand,
+    Status,
+    Vec3,
+    WaypointRow,
+    decode,
+    encode,
+)
 
 __all__ = ["ACTIONS", "ANSWER_TIMEOUT_S", "MAX_AHEAD_S", "MAX_LATE_S", "Answer", "CommandBook",
            "Commander", "addressed", "new_seq", "verdict"]

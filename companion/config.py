@@ -18,12 +18,11 @@ from typing import Annotated, Any, Literal, TypeVar
 import msgspec
 
 from .adsb import AdsbSettings
-from .gcsreport import GcsSettings
-from .vehicleclock import ClockSettings
 from .catalog import not_found, resolve
-from .scenario import (KeyChunk, Limits, RouteSpec, Triple, WaypointSpec, altitude_problems,
-                       bound_hint, bounded)
+from .gcsreport import GcsSettings
+from .scenario import KeyChunk, Limits, RouteSpec, Triple, WaypointSpec, altitude_problems, bound_hint, bounded
 from .structs import Strict as _Strict  # the one strict base of every schema
+from .vehicleclock import ClockSettings
 
 #: A replay's fleet names start with this; the access control lets the ``replay`` role publish
 #: only under them (:mod:`companion.security`), so no live fleet may fly as or admit one.

@@ -42,17 +42,26 @@ from .buslink import DAEMON_POLL_S, BusLink
 from .commands import RETASKS, CommandBook
 from .config import CompanionConfig
 from .fleetview import Added, FleetView, PlanRow, as_obstacles
+from .gcsreport import GcsReport
 from .keys import Keys, fleet_of
 from .link import FrameMap, LinkError, VehicleLink
 from .logs import RateLimited, event, num
 from .plans import Combinations, decide_shared, own_row, plan_lead_s
-from .routes import FormationRoute, retarget
 from .reference import ReferenceLaw, TrackingLag
+from .routes import FormationRoute, retarget
+from .schema import (
+    SCHEMA_VERSION,
+    CommandAck,
+    DecisionMsg,
+    MissionCommand,
+    MissionGo,
+    ObstacleTrack,
+    Payload,
+    Status,
+    VehicleState,
+)
 from .traffic import AdsbFeed
-from .gcsreport import GcsReport
 from .vehicleclock import ClockWatch, clock_refusal
-from .schema import (SCHEMA_VERSION, CommandAck, DecisionMsg, MissionCommand, MissionGo,
-                     ObstacleTrack, Payload, Status, VehicleState)
 
 log = logging.getLogger("companion.daemon")
 #: Offboard retry backoff bounds, seconds.

@@ -26,11 +26,10 @@ from mavsdk import LogLevel, log_subscribe
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkError
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+from mavsdk.asyncio.plugins.offboard import AccelerationNed, OffboardAsync, PositionNedYaw, VelocityNedYaw
 from mavsdk.asyncio.plugins.param import ParamAsync
-from mavsdk.plugins.mavlink_direct import MavlinkMessage
-from mavsdk.asyncio.plugins.offboard import (AccelerationNed, OffboardAsync, PositionNedYaw,
-                                             VelocityNedYaw)
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+from mavsdk.plugins.mavlink_direct import MavlinkMessage
 
 from .logs import RateLimited, event
 
@@ -122,7 +121,8 @@ class BootClock:
     and would pull it down by the whole spell). A sample faster than the line
     lowers it at once. A queued backlog (a frozen companion, a stalled host) arrives as a burst,
     samples whose receipt times advance far less than their boot times: it is mapped through
-    the line but never fits it, so it can neither tilt the line nor pass for fresh. The rate is bounded by ``max_skew`` (a simulation at 0.8-1.2x).
+    the line but never fits it, so it can neither tilt the line nor pass for fresh. The rate is
+    bounded by ``max_skew`` (a simulation at 0.8-1.2x).
     A boot time that jumps back (PX4 rebooted) starts over.
     """
 
@@ -336,7 +336,7 @@ class VehicleLink:
         try:
             value = float(await asyncio.wait_for(self.param.get_param_float("MPC_XY_VEL_MAX"),
                                                  3.0))
-        except (MavsdkError, asyncio.TimeoutError) as exc:
+        except (TimeoutError, MavsdkError) as exc:
             event(log, "param_unread", logging.WARNING, param="MPC_XY_VEL_MAX",
                   why=str(exc) or "timeout")
             return None
@@ -424,7 +424,7 @@ class VehicleLink:
         """Stop streaming; PX4 goes to Hold (or, if the command is lost, its offboard failsafe)."""
         try:
             await asyncio.wait_for(self.offboard.stop(), 3.0)
-        except (MavsdkError, asyncio.TimeoutError) as exc:
+        except (TimeoutError, MavsdkError) as exc:
             event(log, "offboard_stop_failed", logging.WARNING, why=str(exc) or "timeout")
 
     async def land(self) -> None:

@@ -26,8 +26,7 @@ from pathlib import Path
 import msgspec
 
 from .commands import ACTIONS, ANSWER_TIMEOUT_S, Answer, Commander, addressed, unknown_formations
-from .config import (ConfigError, ZenohSettings, formation_route, load_config,
-                     load_operator_zenoh, read_fleet_file)
+from .config import ConfigError, ZenohSettings, formation_route, load_config, load_operator_zenoh, read_fleet_file
 from .keys import Keys
 from .schema import Action, MissionCommand, Vec3, WaypointRow
 
@@ -88,7 +87,8 @@ def goto_offset(target: FleetTarget, formations: list[str], point_ned_m: list[fl
                 ) -> tuple[float, float, float]:
     """The offset that puts the formation's reference point at ``point``: its fleet-file
     route's last waypoint, or (no route) the centroid of its members' targets; every member's
-    target moves by it (the vehicles add it to the same point). Needs one formation: by ``formations`` or, if the fleet has one, that one (ConfigError)."""
+    target moves by it (the vehicles add it to the same point). Needs one formation: by
+    ``formations`` or, if the fleet has one, that one (ConfigError)."""
     names = sorted(set(target.fleet_formations.values()))
     if len(point_ned_m) != 3 or not all(map(math.isfinite, point_ned_m)):
         raise ConfigError(f"goto needs a point N E D (three finite numbers, metres in the fleet "

@@ -121,7 +121,7 @@ def init_ca(directory: Path, fleet: str, days: float = 365.0, force: bool = Fals
         raise PkiError(f"{directory / CA_KEY} exists: an authority is already there "
                        "(use --force to replace it and re-issue every credential)")
     key = _new_key()
-    now = dt.datetime.now(dt.timezone.utc)
+    now = dt.datetime.now(dt.UTC)
     name = _name(f"{fleet} fleet CA", fleet)
     cert = (x509.CertificateBuilder().subject_name(name).issuer_name(name)
             .public_key(key.public_key()).serial_number(x509.random_serial_number())
@@ -169,7 +169,7 @@ def issue(directory: Path, role: str, days: float = 365.0, hosts: tuple[str, ...
                        "first") from exc
     if not isinstance(ca_key, ec.EllipticCurvePrivateKey):
         raise PkiError(f"{directory / CA_KEY}: not an ECDSA key made by `companion pki init`")
-    start = not_before or dt.datetime.now(dt.timezone.utc) - dt.timedelta(minutes=5)
+    start = not_before or dt.datetime.now(dt.UTC) - dt.timedelta(minutes=5)
     org = ca_cert.subject.get_attributes_for_oid(NameOID.ORGANIZATION_NAME)[0].value
     authority = str(org).removeprefix("formation-companion ")
     fleet = authority if fleet is None else fleet

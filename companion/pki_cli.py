@@ -12,8 +12,8 @@ import argparse
 import math
 from pathlib import Path
 
-from .config import ConfigError
 from . import pki
+from .config import ConfigError
 from .pki import PkiError, init_ca, issue
 
 __all__ = ["add_arguments"]

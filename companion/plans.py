@@ -42,8 +42,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .avoidance import (Decision, MemberRow, Planner, Spheres, Strategy, member_rows,
-                        plan_formation)
+from .avoidance import Decision, MemberRow, Planner, Spheres, Strategy, member_rows, plan_formation
 from .fleetview import FleetView, PlanRow, Snapshot
 
 __all__ = ["Combinations", "plan_lead_s", "own_row", "decide_shared", "pack"]

@@ -34,8 +34,7 @@ from pathlib import Path
 import msgspec
 import numpy as np
 
-from .scenario import (MAX_SLOTS, MAX_WAYPOINTS, RouteSpec, Scenario, WaypointSpec,
-                       altitude_problems)
+from .scenario import MAX_SLOTS, MAX_WAYPOINTS, RouteSpec, Scenario, WaypointSpec, altitude_problems
 from .structs import Vec3
 
 __all__ = ["Route", "RouteError", "RouteProgress", "assign_slots", "build_route",

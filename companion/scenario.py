@@ -18,6 +18,7 @@ from .avoidance import AvoidanceParams, Spheres, Strategy
 from .catalog import not_found, resolve
 from .structs import Strict as _Strict  # the one strict base of every schema
 
+
 def bounded(lo: float, hi: float, *, above: bool = False) -> object:
     """A float in ``[lo, hi]`` (``(lo, hi]`` when ``above``): NaN and inf fail every bound."""
     return Annotated[float, msgspec.Meta(gt=lo, le=hi) if above else msgspec.Meta(ge=lo, le=hi)]

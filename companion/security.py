@@ -46,9 +46,9 @@ from typing import Any
 import zenoh
 
 from . import pki
-from .pki import common_name
 from .config import REPLAY_PREFIX, ConfigError, ZenohSettings
 from .logs import event
+from .pki import common_name
 
 __all__ = ["AIRSPACE_MAX_ID", "REPLAY_PREFIX", "ROUTER_ROLE", "acl", "add_credential_arguments",
            "apply", "is_replay_name", "role_settings", "roles"]

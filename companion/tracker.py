@@ -143,7 +143,7 @@ def udp_lines(port: int, stop: Callable[[], bool], host: str = "127.0.0.1") -> I
         while not stop():
             try:
                 data = sock.recv(65535)
-            except socket.timeout:
+            except TimeoutError:
                 continue
             yield from data.decode("utf-8", "replace").splitlines()
 

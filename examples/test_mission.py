@@ -7,7 +7,6 @@ import asyncio
 import math
 
 import pytest
-
 from mission import ARRIVAL_RADIUS_M, WAYPOINTS_NED_M, fly_mission
 
 pytestmark = pytest.mark.asyncio

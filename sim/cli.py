@@ -61,8 +61,8 @@ def _endpoint(text: str) -> str:
 
 
 def _offline(args: argparse.Namespace) -> int:
-    from .outputs import write_outputs
     from .offline import run_offline
+    from .outputs import write_outputs
 
     scenario = load_scenario(args.scenario)
     if args.no_avoidance:
@@ -255,7 +255,9 @@ def _live_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="fleet-sim", description="Simulation side: offline simulator, live emulated flights, PX4-style vehicles, recordings.")
+    parser = argparse.ArgumentParser(
+        prog="fleet-sim",
+        description="Simulation side: offline simulator, live emulated flights, PX4-style vehicles, recordings.")
     parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
     listing = sub.add_parser("scenarios", help="list the bundled scenarios and fleet files")
@@ -354,9 +356,11 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("recording", help="MCAP file from companion monitor --record or fleet-sim run")
     rep.add_argument("--out", required=True, help="output directory")
     rep.add_argument("--name", help="scenario name in the summary (default: the recording's)")
-    rep.add_argument("--d-safe-m", type=bounded_float(0.0, 100.0, above=True), help="vehicle separation limit (default: the "
-                     "recording's, else the [limits] default)")
-    rep.add_argument("--arrival-radius-m", type=bounded_float(0.0, 1000.0, above=True), help="default: the recording's, else 2")
+    rep.add_argument("--d-safe-m", type=bounded_float(0.0, 100.0, above=True),
+                     help="vehicle separation limit (default: the recording's, else the "
+                     "[limits] default)")
+    rep.add_argument("--arrival-radius-m", type=bounded_float(0.0, 1000.0, above=True),
+                     help="default: the recording's, else 2")
     rep.add_argument("--duration-s", type=bounded_float(0.0, 3600.0, above=True),
                      help="scenario time to judge (default: the recording's, else to the last state)")
     rep.set_defaults(func=_report)

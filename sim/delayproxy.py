@@ -85,7 +85,7 @@ class DelayProxy:
         try:
             up_r, up_w = await asyncio.wait_for(
                 asyncio.open_connection(fwd.to_host, fwd.to_port), CONNECT_TIMEOUT_S)
-        except (OSError, asyncio.TimeoutError) as exc:
+        except (TimeoutError, OSError) as exc:
             event(self.log, "proxy_link_refused", logging.WARNING, forward=str(fwd),
                   why=f"{fwd.to_host}:{fwd.to_port} unreachable ({exc or 'timeout'}); "
                   "closed, the connecting side retries")
@@ -154,7 +154,7 @@ async def _serve(proxy: DelayProxy) -> None:
     while not stop.is_set() and not parent_gone():
         try:
             await asyncio.wait_for(stop.wait(), 0.5)
-        except asyncio.TimeoutError:
+        except TimeoutError:
             pass
     await proxy.close()
     event(proxy.log, "proxy_stopped")

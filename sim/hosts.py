@@ -40,7 +40,7 @@ from companion.config import ZenohSettings
 from companion.scenario import Scenario
 
 from .netns import Host, HostNet, NetnsError
-from .runner import RunOptions, LiveRun
+from .runner import LiveRun, RunOptions
 
 __all__ = ["HostsOptions", "HostsRun", "run_hosts", "NetnsError", "GROUND", "ROUTER_PORT"]
 

@@ -31,13 +31,13 @@ import zenoh
 from companion.bus import Keys, zenoh_config
 from companion.buslink import BusLink
 from companion.commands import Answer, Commander
+from companion.keys import fleet_of
 from companion.logs import event, setup
+from companion.monitor.codec import NOT_ADMITTED, BadSample
 from companion.plausibility import Plausibility
 from companion.scenario import Scenario
-from companion.security import add_credential_arguments
-from companion.keys import fleet_of
-from companion.monitor.codec import NOT_ADMITTED, BadSample
 from companion.schema import SCHEMA_VERSION, DecisionMsg, MissionGo, VehicleState, encode
+from companion.security import add_credential_arguments
 
 from .metrics import Timing
 from .obstacles import ObstaclePublisher
@@ -421,7 +421,8 @@ def main_from_args(args: argparse.Namespace) -> int:
                           "listen; it reaches everyone through its router)")
     mission = Mission(scenario, Path(args.out), fleet, endpoints.connect, MissionOptions(
         args.obstacle_rate_hz, args.obstacle_delay_s, args.extra_time_s, args.ready_timeout_s,
-        args.show, not args.no_obstacle_tracks), endpoints.listen, args.credentials, args.airspace, args.mode, args.admit)
+        args.show, not args.no_obstacle_tracks), endpoints.listen, args.credentials, args.airspace,
+        args.mode, args.admit)
     stop = threading.Event()
 
     def note(signum: int) -> None:

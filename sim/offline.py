@@ -20,11 +20,9 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
-
-from dataclasses import replace
 
 from companion.avoidance import Decision, FormationState, Planner, Spheres, fleet_step
 from companion.routes import RouteProgress, scenario_routes

@@ -100,8 +100,14 @@ def progress_bar(scenario: Scenario, every_s: float = HEARTBEAT_S
     print(f"fleet-sim offline: {vehicles} vehicles, {len(scenario.obstacles)} obstacles, "
           f"{steps} steps: a large scenario; progress follows", file=sys.stderr, flush=True)
     if sys.stderr.isatty():
-        from rich.progress import (BarColumn, Progress, TaskProgressColumn, TextColumn,
-                                   TimeElapsedColumn, TimeRemainingColumn)
+        from rich.progress import (
+            BarColumn,
+            Progress,
+            TaskProgressColumn,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
 
         columns = (TextColumn("{task.description}"), BarColumn(), TaskProgressColumn(),
                    TextColumn("step {task.completed}/{task.total}"), TimeElapsedColumn(),

@@ -30,13 +30,12 @@ import msgspec
 import zenoh
 
 from companion.bus import zenoh_config
-from companion.keys import Keys, fleet_of
 from companion.config import ConfigError, ZenohSettings, endpoint_host
+from companion.keys import Keys, fleet_of
 from companion.monitor.cli import add_bus_arguments, bus_settings, fleet_defaults
 from companion.monitor.codec import PAYLOAD_TYPES, BadSample, Liveliness
 from companion.monitor.record import Recording, RecordingError, read_recording
 from companion.schema import encode
-
 
 #: After the last put, how long the witness may go without hearing one more before the count
 #: is final, and how long it waits at most.
@@ -255,9 +254,9 @@ def main_from_args(args: argparse.Namespace) -> int:
           + ("" if rec.complete else " (recording ends early: recorder was killed)")
           + ("" if heard else " - no subscriber was there at the end"))
     if done.heard == 0 and done.puts:
-        print(f"fleet-sim replay: the bus refused every sample: a replay credential may publish "
-              f"only under a replay's name, fleet/replay-*/ (give --fleet replay-NAME); "
-              f"check the router's access control and the credentials", file=sys.stderr)
+        print("fleet-sim replay: the bus refused every sample: a replay credential may publish "
+              "only under a replay's name, fleet/replay-*/ (give --fleet replay-NAME); "
+              "check the router's access control and the credentials", file=sys.stderr)
         return 1
     if done.refused:
         print(f"fleet-sim replay: warning: {done.refused} of {done.puts} samples did not come "

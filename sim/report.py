@@ -23,7 +23,6 @@ import math
 from pathlib import Path
 from typing import Any
 
-
 from companion.keys import fleet_of
 from companion.monitor.codec import BusLink
 from companion.monitor.record import Recording, RecordingError, read_recording

@@ -66,7 +66,7 @@ def settings(listen: list[str], connect: list[str], credentials: Path | None = N
         raise ConfigError(f"fleet-sim: --credentials: {exc}") from exc
     except msgspec.ValidationError as exc:
         raise ConfigError(f"fleet-sim router: {exc} (endpoints look like tcp/127.0.0.1:7447)"
-                          .replace("$.listen", "--listen").replace("$.connect", "--connect"))
+                          .replace("$.listen", "--listen").replace("$.connect", "--connect")) from exc
     problems = check_zenoh(settings)
     if problems:
         raise ConfigError("fleet-sim: " + "; ".join(problems).replace("$.zenoh.", "--"))

@@ -43,15 +43,13 @@ from companion import pki
 from companion.bus import Keys, zenoh_config
 from companion.config import REPLAY_PREFIX, ConfigError, FleetInfo, ZenohSettings
 from companion.plausibility import Plausibility
-from companion.security import role_settings
 from companion.scenario import Scenario, ScenarioError, save_scenario
-from companion.schema import (BadPayload, DecisionMsg, MissionCommand, MissionGo, VehicleState,
-                              decode)
+from companion.schema import BadPayload, DecisionMsg, MissionCommand, MissionGo, VehicleState, decode
+from companion.security import role_settings
 
 from .airframe import AIRFRAMES, airframe_of, with_response_model
 from .emulator.geo import GeoPoint, LocalProjection
 from .emulator.scenario import speed_limits
-
 from .mission import READY_TIMEOUT_S
 from .ports import free_tcp_port, free_udp_block
 from .px4sitl import MAX_INSTANCES, Px4Fleet, Px4SitlError, find_px4_sitl

@@ -16,13 +16,13 @@ import asyncio
 import json
 import math
 import time
+from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
-from typing import Any, AsyncIterator
+from typing import Any
 
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
-from mavsdk.asyncio.plugins.offboard import (AccelerationNed, OffboardAsync, PositionNedYaw,
-                                             VelocityNedYaw)
+from mavsdk.asyncio.plugins.offboard import AccelerationNed, OffboardAsync, PositionNedYaw, VelocityNedYaw
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
@@ -70,7 +70,7 @@ class Recorder:
         self.samples: list[Sample] = []
         self._task: asyncio.Task[None] | None = None
 
-    async def __aenter__(self) -> "Recorder":
+    async def __aenter__(self) -> Recorder:
         self._task = asyncio.create_task(self._run())
         if not await self._wait(lambda: len(self.samples) >= 3, 5.0):
             raise ResponseError("no LOCAL_POSITION_NED within 5 s (mavlink_direct)")

@@ -129,7 +129,7 @@ def fleet_step(planner: Planner, snapshot: FormationState, position_ned_m: Vec,
         chosen, ok = fresh_choice[0].tolist(), fresh_choice[1].tolist()
         return [planner.decision(fresh, i, chosen[i], ok[i], group=i) for i in range(m)]
     formations = _formations(labels)
-    groups = [f for f in formations if len(f) > 1 and strategy != "independent"]
+    groups = [f for f in formations if len(f) > 1]
     snap_eval, snap_choice = fresh, fresh_choice
     if groups and np.any(snapshot.age_s > 0.0):
         members = np.concatenate(groups)
@@ -145,7 +145,7 @@ def fleet_step(planner: Planner, snapshot: FormationState, position_ned_m: Vec,
              else snapshot.accel_ned_mps2)
     out: dict[int, Decision] = {}
     for f in formations:
-        if len(f) == 1 or strategy == "independent":
+        if len(f) == 1:
             for i in f:
                 out[int(i)] = planner.decision(fresh, int(i), int(fresh_choice[0][i]),
                                                bool(fresh_choice[1][i]), group=int(i))
@@ -256,8 +256,9 @@ def _slot_correction(gain: float, members: FormationState, pos: Vec, vel: Vec, i
     if gain == 0.0:
         return np.zeros(3)
     slot = members.target_ned_m[i] - members.target_ned_m.mean(axis=0)
-    return (gain * (pos.mean(axis=0) + slot - position)
-            + 2.0 * np.sqrt(gain) * (vel.mean(axis=0) - velocity))
+    pull: Vec = (gain * (pos.mean(axis=0) + slot - position)
+                 + 2.0 * np.sqrt(gain) * (vel.mean(axis=0) - velocity))
+    return pull
 
 
 def _common(ev: Evaluation, rows: NDArray[np.intp], group: list[int],

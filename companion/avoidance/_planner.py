@@ -244,8 +244,8 @@ class Planner:
             np.concatenate([obs.centre_ned_m, seen.centre_ned_m, seen.centre_ned_m]).reshape(-1, 3),
             np.concatenate([obs.velocity_ned_mps, seen.velocity_ned_mps,
                             seen.velocity_ned_mps]).reshape(-1, 3),
-            np.concatenate([obs.radius_m, radius, radius]), None,
-            np.concatenate([obs.cooperative, np.zeros(w, bool), np.ones(w, bool)]))
+            np.concatenate([obs.radius_m, radius, radius]),
+            cooperative=np.concatenate([obs.cooperative, np.zeros(w, bool), np.ones(w, bool)]))
         pos = np.asarray(position, dtype=float).reshape(-1, 3)
         # vehicle_horizon_s on whole matrices first, a little wide (the exact rule is
         # kernels.gather_pairs), so that only the vehicles near in time are gathered into pairs.
@@ -261,8 +261,8 @@ class Planner:
         """Obstacles extrapolated and inflated, for every position (range is tested per pair)."""
         obstacles = extrapolate(obstacles, self.params)
         return Spheres(obstacles.centre_ned_m, obstacles.velocity_ned_mps,
-                       obstacles.radius_m + self.params.radius_margin_m, None,
-                       obstacles.cooperative)
+                       obstacles.radius_m + self.params.radius_margin_m,
+                       cooperative=obstacles.cooperative)
 
     # -- the candidates ------------------------------------------------------------------------
 
@@ -478,6 +478,6 @@ def _c(x: NDArray, dtype: type = np.float64) -> NDArray:  # type: ignore[type-ar
     """``x`` as the kernels take it: C-contiguous, writeable, of one dtype (no copy when it
     already is). Another layout, or a read-only view, would compile another specialisation in
     the middle of a flight."""
-    a = np.ascontiguousarray(x, dtype=dtype)
+    a: NDArray = np.ascontiguousarray(x, dtype=dtype)  # type: ignore[type-arg]
     return a if a.flags.writeable else a.copy()
 

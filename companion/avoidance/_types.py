@@ -169,7 +169,7 @@ class Part(IntEnum):
     """Where a member passes the engaged obstacle (§2.3); NONE when not split."""
 
     NONE = 0
-    I = 1
+    I = 1  # noqa: E741  (the paper's part I)
     II = 2
     III = 3
     IV = 4
@@ -217,6 +217,6 @@ class MemberRow(NamedTuple):
     #: Which of the planner's candidate accelerations are feasible for this member (K,).
     feasible: NDArray[np.bool_]
     #: The member's own choice on the snapshot (a candidate index) ...
-    index: int
+    index: int  # type: ignore[assignment]  # a NamedTuple field over tuple.index: the wire name
     #: ... and whether it is feasible (False: the least-bad one).
     ok: bool

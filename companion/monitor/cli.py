@@ -2,9 +2,10 @@
 
 ``companion monitor --fleet NAME [--mode client --connect tcp/HOST:PORT]`` shows the live
 table; without ``--fleet`` (or ``--config``) it watches the airspace: every fleet that declares
-tokens on the network, each vehicle with its fleet and formation; ``--once [--json]`` prints one snapshot and exits (for scripts); ``--record FILE.mcap``
-records the bus; ``--web HOST:PORT`` also serves the page. ``--config FLEET.toml`` takes the
-fleet name, Zenoh endpoints and limits from a fleet file; flags override it.
+tokens on the network, each vehicle with its fleet and formation; ``--once [--json]`` prints
+one snapshot and exits (for scripts); ``--record FILE.mcap`` records the bus; ``--web HOST:PORT``
+also serves the page. ``--config FLEET.toml`` takes the fleet name, Zenoh endpoints and limits from
+a fleet file; flags override it.
 """
 
 from __future__ import annotations
@@ -20,8 +21,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from companion.config import (ConfigError, ZenohSettings, check_zenoh, load_config,
-                              load_fleet_zenoh, read_fleet_file)
+from companion.config import ConfigError, ZenohSettings, check_zenoh, load_config, load_fleet_zenoh, read_fleet_file
 from companion.scenario import KEY_CHUNK_PATTERN
 
 from .web import parse_address

@@ -27,8 +27,7 @@ from typing import Any
 import msgspec
 from msgspec import inspect
 
-from companion.schema import (CommandAck, DecisionMsg, MissionCommand, MissionGo, ObstacleTrack,
-                              Payload, VehicleState)
+from companion.schema import CommandAck, DecisionMsg, MissionCommand, MissionGo, ObstacleTrack, Payload, VehicleState
 
 __all__ = ["BadSample", "Liveliness", "PAYLOAD_TYPES", "RECORD_TYPES", "from_json",
            "json_schema", "to_json"]

@@ -24,9 +24,18 @@ from typing import Any
 
 from companion.keys import parse_any
 from companion.plausibility import Plausibility
+from companion.schema import (
+    BadPayload,
+    CommandAck,
+    DecisionMsg,
+    MissionCommand,
+    MissionGo,
+    ObstacleTrack,
+    Payload,
+    VehicleState,
+    decode,
+)
 from companion.vehicleclock import DEFAULT_MAX_OFFSET_S
-from companion.schema import (BadPayload, CommandAck, DecisionMsg, MissionCommand, MissionGo,
-                              ObstacleTrack, Payload, VehicleState, decode)
 
 #: Receive times kept per vehicle for its message rate.
 RATE_WINDOW_S = 2.0

@@ -24,9 +24,10 @@ import queue
 import struct
 import threading
 import time
+from collections.abc import Callable, Collection
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Callable, Collection
+from typing import IO
 
 import zenoh
 from mcap.exceptions import EndOfFile, McapError
@@ -36,8 +37,7 @@ from mcap.writer import IndexType, Writer
 
 from companion.keys import ALL_FLEETS, fleet_of, parse_any, watched_keys
 from companion.plausibility import Plausibility
-from companion.schema import (BadPayload, CommandAck, DecisionMsg, ObstacleTrack, VehicleState,
-                              decode)
+from companion.schema import BadPayload, CommandAck, DecisionMsg, ObstacleTrack, VehicleState, decode
 
 from . import codec
 

@@ -2,9 +2,10 @@
 
 A page that holds ``<!-- config-reference: scenario -->`` or ``<!-- config-reference: fleet -->``
 gets one table per TOML table in its place; ``<!-- config-reference: bus -->`` gets the bus
-payloads of ``companion/schema.py``, field by field in wire order, with the schema version. Types, bounds and defaults are read from the
-schema classes (``companion/scenario.py``, ``companion/config.py``), the meaning of a key from
-the ``#:`` comment above its field there, else from :data:`MEANINGS` below. A field with no
+payloads of ``companion/schema.py``, field by field in wire order, with the schema version.
+Types, bounds and defaults are read from the schema classes (``companion/scenario.py``,
+``companion/config.py``), the meaning of a key from the ``#:`` comment above its field there, else
+from :data:`MEANINGS` below. A field with no
 meaning fails the build, and the fleet file's tables are found from
 :class:`companion.config.CompanionConfig`'s fields, so a new key or table cannot be left out.
 """

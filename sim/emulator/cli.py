@@ -105,7 +105,8 @@ def build_arg_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fault", type=_timed_fault, action="append", default=[], metavar="T_S@VEHICLE:KIND[=ARGS]",
                         help="inject a fault T_S after start (repeatable): link_loss=S, gps_loss[=on|off], "
                              "battery=PCT, low_battery[=low|critical|emergency], wind=N,E,D[,GUST[,TAU]], "
-                             "param=NAME,VALUE, reboot, clock_rate=RATE, clock_skew=SKEW_S; VEHICLE is a number or 'all'")
+                             "param=NAME,VALUE, reboot, clock_rate=RATE, clock_skew=SKEW_S; "
+                             "VEHICLE is a number or 'all'")
     parser.add_argument("--control-stdin", action="store_true",
                         help="read VEHICLE:KIND[=ARGS] fault lines from standard input while running")
     parser.add_argument("--obstacles", choices=("none", "adsb"), default="none",

@@ -11,7 +11,7 @@ yaw and position, reposition speed/yaw/position) are not in the table.
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 from pymavlink.dialects.v20 import common as mavlink2
 

@@ -73,7 +73,7 @@ class Limits:
     tilt_lag_s: float = TILT_LAG_S
 
     @classmethod
-    def from_params(cls, p: Params) -> "Limits":
+    def from_params(cls, p: Params) -> Limits:
         hover = max(p["MPC_THR_HOVER"], 0.05)
         return cls(
             pos_xy_p=p["MPC_XY_P"],

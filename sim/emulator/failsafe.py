@@ -9,8 +9,6 @@ Return because the emulator has no RC).
 
 from __future__ import annotations
 
-from typing import Union
-
 from .modes import FlightMode
 from .params import Params
 
@@ -22,7 +20,7 @@ __all__ = [
 # battery_status_s::BATTERY_WARNING_*
 BATTERY_WARNING_NONE, BATTERY_WARNING_LOW, BATTERY_WARNING_CRITICAL, BATTERY_WARNING_EMERGENCY = 0, 1, 2, 3
 DISARM, TERMINATE = "disarm", "terminate"
-Action = Union[FlightMode, str]  # a mode to switch to, or DISARM / TERMINATE
+Action = FlightMode | str  # a mode to switch to, or DISARM / TERMINATE
 
 _BATTERY_LEVEL_NAMES = {BATTERY_WARNING_LOW: "low", BATTERY_WARNING_CRITICAL: "critical",
                         BATTERY_WARNING_EMERGENCY: "emergency"}

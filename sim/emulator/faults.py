@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import math
 import queue
-from typing import Callable, Protocol
+from collections.abc import Callable
+from typing import Protocol
 
 from companion.structs import Vec3
 

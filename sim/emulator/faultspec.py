@@ -14,8 +14,8 @@ ValueErrors that say what to write instead.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 from .faults import Faults
 

@@ -17,8 +17,8 @@ import asyncio
 import logging
 import threading
 import time
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Callable, Mapping, Sequence
 
 from companion.structs import Vec3
 
@@ -146,7 +146,7 @@ class Fleet:
             self._task = None
         self._close_links()
 
-    async def __aenter__(self) -> "Fleet":
+    async def __aenter__(self) -> Fleet:
         await self.start()
         return self
 

@@ -23,7 +23,7 @@ __all__ = ["forwarded"]
 _NOT_FORWARDED = frozenset({mavlink2.MAVLINK_MSG_ID_TIMESYNC})
 
 
-def forwarded(msg: "mavlink2.MAVLink_message", own_sysid: int) -> bool:
+def forwarded(msg: mavlink2.MAVLink_message, own_sysid: int) -> bool:
     """Whether ``msg``, received on one link of vehicle ``own_sysid``, goes out on the others."""
     if msg.get_msgId() in _NOT_FORWARDED:
         return False

@@ -18,8 +18,8 @@ import asyncio
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, fields
-from typing import Callable
 
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -178,7 +178,7 @@ class Link(asyncio.DatagramProtocol):
         pass
 
     # ---- sending ---------------------------------------------------------
-    def send(self, msg: "mavlink2.MAVLink_message", also_to: Addr | None = None) -> None:
+    def send(self, msg: mavlink2.MAVLink_message, also_to: Addr | None = None) -> None:
         """Send to the partner, and also to also_to when that is someone else."""
         if self._transport is None:
             return
@@ -262,7 +262,7 @@ class Link(asyncio.DatagramProtocol):
         mav.buf_index = 0
         mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
 
-    def _dispatch(self, msg: "mavlink2.MAVLink_message", addr: Addr) -> None:
+    def _dispatch(self, msg: mavlink2.MAVLink_message, addr: Addr) -> None:
         if isinstance(msg, mavlink2.MAVLink_bad_data):
             reason = str(getattr(msg, "reason", ""))
             if "CRC" in reason:

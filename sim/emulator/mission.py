@@ -34,8 +34,8 @@ from __future__ import annotations
 import math
 import struct
 import zlib
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Callable, Iterable
 
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -180,7 +180,7 @@ class _MissionAck(mavlink2.MAVLink_mission_ack_message):
         super().__init__(target_system, target_component, result, mission_type)
         self._opaque = opaque_id
 
-    def pack(self, mav: "mavlink2.MAVLink", force_mavlink1: bool = False) -> bytes:
+    def pack(self, mav: mavlink2.MAVLink, force_mavlink1: bool = False) -> bytes:
         payload = struct.pack("<BBBBI", self.target_system, self.target_component, self.type,
                               self.mission_type, self._opaque)
         return self._pack(mav, self.crc_extra, payload, force_mavlink1=force_mavlink1)
@@ -192,7 +192,7 @@ class _MissionCount(mavlink2.MAVLink_mission_count_message):
         super().__init__(target_system, target_component, count, mission_type)
         self._opaque = opaque_id
 
-    def pack(self, mav: "mavlink2.MAVLink", force_mavlink1: bool = False) -> bytes:
+    def pack(self, mav: mavlink2.MAVLink, force_mavlink1: bool = False) -> bytes:
         payload = struct.pack("<HBBBI", self.count, self.target_system, self.target_component,
                               self.mission_type, self._opaque)
         return self._pack(mav, self.crc_extra, payload, force_mavlink1=force_mavlink1)
@@ -205,7 +205,7 @@ class _MissionCurrent(mavlink2.MAVLink_mission_current_message):
         super().__init__(seq, total, state, _MODE_SUSPENDED)
         self._ids = ids
 
-    def pack(self, mav: "mavlink2.MAVLink", force_mavlink1: bool = False) -> bytes:
+    def pack(self, mav: mavlink2.MAVLink, force_mavlink1: bool = False) -> bytes:
         payload = struct.pack("<HHBBIII", self.seq, self.total, self.mission_state, self.mission_mode,
                               *self._ids)
         return self._pack(mav, self.crc_extra, payload, force_mavlink1=force_mavlink1)
@@ -447,7 +447,7 @@ class MissionManager:
             self.store.clear(msg.mission_type)
         self._ack(src, M.MAV_MISSION_ACCEPTED)
 
-    _HANDLERS: dict[int, Callable[["MissionManager", Message, tuple[int, int], float], None]] = {}
+    _HANDLERS: dict[int, Callable[[MissionManager, Message, tuple[int, int], float], None]] = {}
 
     def _abort(self, result: int) -> None:
         self._ack(self._partner, result)

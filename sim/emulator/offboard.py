@@ -36,7 +36,7 @@ def _any_finite(v: Vec3) -> bool:
     return any(x == x for x in v)
 
 
-def setpoint_from_local(m: "mavlink2.MAVLink_message", yaw_rad: float) -> Setpoint | str | None:
+def setpoint_from_local(m: mavlink2.MAVLink_message, yaw_rad: float) -> Setpoint | str | None:
     if m.target_component not in (0, 1):
         return None
     mask = m.type_mask
@@ -57,7 +57,7 @@ def setpoint_from_local(m: "mavlink2.MAVLink_message", yaw_rad: float) -> Setpoi
     return _finish(pos, vel, acc, mask, m.yaw, m.yaw_rate, "SET_POSITION_TARGET_LOCAL_NED")
 
 
-def setpoint_from_global(m: "mavlink2.MAVLink_message", proj: LocalProjection, origin_alt_m: float,
+def setpoint_from_global(m: mavlink2.MAVLink_message, proj: LocalProjection, origin_alt_m: float,
                          home_alt_m: float) -> Setpoint | str | None:
     if m.target_component not in (0, 1):
         return None

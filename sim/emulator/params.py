@@ -18,9 +18,9 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import Iterator, Mapping
 
 
 class ParamType(IntEnum):

@@ -13,7 +13,8 @@ from __future__ import annotations
 import math
 import struct
 import time
-from typing import Callable, Protocol
+from collections.abc import Callable
+from typing import Protocol
 
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -129,7 +130,7 @@ class _ProtocolVersion(mavlink2.MAVLink_message):
         self._fieldnames = []
         self._payload = struct.pack("<HHH8s8s", 200, 100, 200, bytes(8), bytes(8))
 
-    def pack(self, mav: "mavlink2.MAVLink", force_mavlink1: bool = False) -> bytes:
+    def pack(self, mav: mavlink2.MAVLink, force_mavlink1: bool = False) -> bytes:
         return self._pack(mav, self.crc_extra, self._payload, force_mavlink1=force_mavlink1)
 
 

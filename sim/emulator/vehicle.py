@@ -13,8 +13,8 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Callable, Mapping
 
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -25,8 +25,17 @@ from .battery import Battery
 from .commands import bad_params
 from .disturbances import NoiseConfig, SensorNoise, Wind, WindConfig
 from .dynamics import Body, Controller, Limits, Setpoint
-from .failsafe import (BATTERY_WARNING_CRITICAL, BATTERY_WARNING_NONE, DISARM, TERMINATE, Action,
-                       battery_level_name, battery_warning, low_battery_action, offboard_loss_action)
+from .failsafe import (
+    BATTERY_WARNING_CRITICAL,
+    BATTERY_WARNING_NONE,
+    DISARM,
+    TERMINATE,
+    Action,
+    battery_level_name,
+    battery_warning,
+    low_battery_action,
+    offboard_loss_action,
+)
 from .faults import Faults
 from .forwarding import forwarded
 from .geo import PX4_SITL_HOME, GeoPoint, LocalProjection
@@ -149,7 +158,7 @@ class Vehicle:
         self._mission_managers = {link.name: self._mission_manager(link) for link in self.links}
 
     def _mission_manager(self, link: Link) -> MissionManager:
-        def send(msg: "mavlink2.MAVLink_message") -> None:
+        def send(msg: mavlink2.MAVLink_message) -> None:
             link.send(msg, also_to=self._mission_peer.get(link.name))
 
         def note(severity: int, text: str) -> None:  # PX4 sends these as events, not STATUSTEXT
@@ -538,7 +547,7 @@ class Vehicle:
         self._reset_state()
 
     # ---- MAVLink input -------------------------------------------------------------
-    def handle(self, msg: "mavlink2.MAVLink_message", link: Link, addr: Addr) -> None:
+    def handle(self, msg: mavlink2.MAVLink_message, link: Link, addr: Addr) -> None:
         self.time_s = self._clock() - self._boot_s
         msg_id = msg.get_msgId()
         if forwarded(msg, self.sysid):
@@ -567,10 +576,10 @@ class Vehicle:
             if msg.target_component in (0, 1):
                 link.send(services.ftp_reply(msg), also_to=addr)
 
-    def _ack(self, link: Link, addr: Addr, msg: "mavlink2.MAVLink_message", command: int, result: int) -> None:
+    def _ack(self, link: Link, addr: Addr, msg: mavlink2.MAVLink_message, command: int, result: int) -> None:
         link.send(telemetry.command_ack(command, result, msg.get_srcSystem(), msg.get_srcComponent()), also_to=addr)
 
-    def _handle_command(self, msg: "mavlink2.MAVLink_message", link: Link, addr: Addr) -> None:
+    def _handle_command(self, msg: mavlink2.MAVLink_message, link: Link, addr: Addr) -> None:
         """Every command is answered: DENIED for unusable parameters, FAILED if handling raised."""
         if msg.target_component not in (0, 1):
             self._ack(link, addr, msg, msg.command, FAILED)  # PX4: command for a component it does not know
@@ -705,7 +714,7 @@ class Vehicle:
         self._offboard_sp_time_s = self.time_s
 
     # ---- parameters (mavlink_parameters.cpp) ------------------------------------------------
-    def _handle_param(self, msg: "mavlink2.MAVLink_message", link: Link, addr: Addr) -> None:
+    def _handle_param(self, msg: mavlink2.MAVLink_message, link: Link, addr: Addr) -> None:
         if msg.target_component not in (0, 1):
             return
         msg_id = msg.get_msgId()

@@ -27,8 +27,7 @@ import msgspec
 import numpy as np
 
 from companion.avoidance import Planner, Spheres
-from companion.scenario import (Limits, ObstacleSpec, Scenario, ScenarioError, ScenarioInfo,
-                                VehicleSpec, bound_hint)
+from companion.scenario import Limits, ObstacleSpec, Scenario, ScenarioError, ScenarioInfo, VehicleSpec, bound_hint
 from companion.structs import Strict
 
 __all__ = ["MAX_COUNT", "Encounter", "EncounterModel", "EncounterModelError", "draw",

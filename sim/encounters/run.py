@@ -66,8 +66,7 @@ class _Progress:
         self.bar = None
         self.start = time.monotonic()
         if enabled and sys.stderr.isatty():
-            from rich.progress import (BarColumn, MofNCompleteColumn, Progress,
-                                       TimeElapsedColumn, TimeRemainingColumn)
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn, TimeRemainingColumn
             self.bar = Progress("encounters", BarColumn(), MofNCompleteColumn(),
                                 TimeElapsedColumn(), TimeRemainingColumn(), transient=False)
             self.task = self.bar.add_task("flying", total=total)
@@ -159,7 +158,8 @@ def _write(model: EncounterModel, seed: int, count: int, batch_size: int, n_work
 
     everything = np.ones(count, bool)
     summary: dict[str, object] = {
-        "model": {f: msgspec.to_builtins(getattr(model, f)) for f in model.__struct_fields__}, "seed": seed, "count": count,
+        "model": {f: msgspec.to_builtins(getattr(model, f)) for f in model.__struct_fields__},
+        "seed": seed, "count": count,
         "batch_size": batch_size, "workers": n_workers,
         "definitions": {
             "separation": "smallest distance over the flight (between steps too) between two "

@@ -30,5 +30,5 @@ from .process import ChildError, RequestRefused
 from .px4_backend import EmulatorOnly, Px4VehicleHandle
 from .router import ZenohRouter
 
-__all__ = ["ChildError", "EmulatedFleet", "EmulatorOnly", "Px4VehicleHandle", "FlightResult", "RequestRefused", "VehicleHandle",
-           "VehicleTruth", "ZenohRouter", "fly_scenario"]
+__all__ = ["ChildError", "EmulatedFleet", "EmulatorOnly", "Px4VehicleHandle", "FlightResult",
+           "RequestRefused", "VehicleHandle", "VehicleTruth", "ZenohRouter", "fly_scenario"]

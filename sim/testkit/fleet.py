@@ -29,11 +29,10 @@ from dataclasses import asdict
 from pathlib import Path
 
 from sim.emulator import GeoPoint, NoiseConfig, WindConfig
+from sim.emulator.fleet import SITL_SPACING_M
 from sim.emulator.scenario import load_setup
 from sim.emulator.traffic import TrafficConfig
 from sim.ports import free_udp_block
-
-from sim.emulator.fleet import SITL_SPACING_M
 
 from .handle import Vec3, VehicleHandle
 from .process import ChildError, ChildProcess, Service

@@ -16,7 +16,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from sim.emulator import GeoPoint, PX4_SITL_HOME
+from sim.emulator import PX4_SITL_HOME, GeoPoint
 from sim.emulator.geo import LocalProjection
 from sim.px4sitl import Px4Fleet, Px4Instance, find_px4_sitl, free_instances
 

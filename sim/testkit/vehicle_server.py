@@ -24,8 +24,8 @@ import sys
 from typing import Any
 
 from sim.emulator import Fleet, GeoPoint, NoiseConfig, PortBases, Vehicle, WindConfig
-from sim.emulator.geo import PX4_SITL_HOME
 from sim.emulator.faults import Faults
+from sim.emulator.geo import PX4_SITL_HOME
 
 from .child import reply_line, serve
 

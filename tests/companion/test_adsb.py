@@ -9,8 +9,16 @@ import time
 
 import pytest
 
-from companion.adsb import (ALT_MAX_M, AdsbSettings, AdsbTraffic, Flags, obstacle_id,
-                            parse_fields, radius_for, to_fleet_ned)
+from companion.adsb import (
+    ALT_MAX_M,
+    AdsbSettings,
+    AdsbTraffic,
+    Flags,
+    obstacle_id,
+    parse_fields,
+    radius_for,
+    to_fleet_ned,
+)
 from companion.config import load_config
 from companion.fleetview import Added, FleetView
 from companion.schema import SCHEMA_VERSION, ObstacleTrack
@@ -228,6 +236,7 @@ def test_reports_queued_while_the_daemon_did_not_tick_are_dropped_not_published(
 
 def test_the_filter_keeps_less_than_half_the_noise_of_a_straight_track() -> None:
     import random
+
     import numpy as np
     rng = random.Random(5)
     traffic = AdsbTraffic(AdsbSettings(publish_hz=50.0), ORIGIN)
@@ -270,8 +279,9 @@ def test_the_bus_gate_lets_a_45mps_adsb_track_with_5m_noise_through() -> None:
 
 
 def test_to_fleet_ned_is_the_frame_maps_projection() -> None:
-    from companion.link import FrameMap
     import numpy as np
+
+    from companion.link import FrameMap
     fm = FrameMap.from_fixes(ORIGIN, 47.4, 8.55, 500.0, np.zeros(3))
     assert np.allclose(fm.offset_ned_m, to_fleet_ned(ORIGIN, 47.4, 8.55, 500.0))
 

@@ -15,7 +15,6 @@ from companion.daemon import Daemon
 from companion.link import FrameMap, OwnState
 from companion.schema import SCHEMA_VERSION, ObstacleTrack, VehicleState
 from companion.traffic import AdsbFeed
-
 from tests.companion.test_adsb import adsb
 from tests.companion.test_commands_daemon import EXAMPLE, _Bus, _Link
 

@@ -16,9 +16,9 @@ from companion.config import FleetInfo
 from companion.link import VehicleLink
 from companion.scenario import load_scenario
 from companion.schema import ObstacleTrack
+from companion.traffic import AdsbFeed
 from sim.emulator.traffic import TrafficConfig
 from sim.testkit import EmulatedFleet
-from companion.traffic import AdsbFeed
 
 pytestmark = pytest.mark.timeout(90)
 SCENARIO = "config/scenarios/short_keeping.toml"

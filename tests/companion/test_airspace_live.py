@@ -111,9 +111,10 @@ def test_two_formations_cross_in_one_flight_each_flying_its_own_and_the_monitor_
         tmp_path: Path) -> None:
     """Two formations of one fleet in one ``fleet-sim run`` (~45 s of wall time): pairs
     ``northbound`` (0, 1) and ``eastbound`` (2, 3) of fleet ``two_formations`` cross at right
-    angles, each agreeing on its own plan (bent at the crossing, back in shape on its targets). Judged: the summary (0 collisions, all arrived), the closest approach between the
-    formations (> d_safe), the agreement observed within each formation (>= 99 % of its member
-    ticks, from the recorded decisions) and each pair's spacing back to 6 m (+-0.5 m) at the
+    angles, each agreeing on its own plan (bent at the crossing, back in shape on its targets).
+    Judged: the summary (0 collisions, all arrived), the closest approach between the formations (>
+    d_safe), the agreement observed within each formation (>= 99 % of its member ticks, from the
+    recorded decisions) and each pair's spacing back to 6 m (+-0.5 m) at the
     end; and the monitor, started
     before the flight with no fleet named: mid-flight it lists the four vehicles with their
     fleet and formation, and its recording of the airspace keeps both per vehicle."""

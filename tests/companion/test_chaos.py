@@ -20,8 +20,8 @@ import numpy as np
 import pytest
 
 from companion.monitor.record import read_recording
-from sim.report import report
 from companion.schema import VehicleState
+from sim.report import report
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]

@@ -12,8 +12,7 @@ import pytest
 from companion import cli
 from companion.commands import CommandBook, addressed, verdict
 from companion.keys import Keys
-from companion.schema import (SCHEMA_VERSION, BadPayload, CommandAck, MissionCommand, decode,
-                              encode)
+from companion.schema import SCHEMA_VERSION, BadPayload, CommandAck, MissionCommand, decode, encode
 from companion.security import acl
 
 NOW = 1_000_000.0

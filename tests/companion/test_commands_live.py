@@ -2,7 +2,8 @@
 processes), sent as ``companion mission --config OUT/fleet.toml`` sends them: go while flying
 (refused by every vehicle, with the reason), hold, a replayed hold (refused: duplicate), a land
 put with a vehicle's credential (dropped by the access control: no vehicle answers, nothing
-changes), resume, goto (every target moved by the same offset), land. Every vehicle's answer is checked, and the flight has no collision.
+changes), resume, goto (every target moved by the same offset), land. Every vehicle's answer
+is checked, and the flight has no collision.
 """
 
 from __future__ import annotations

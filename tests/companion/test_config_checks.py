@@ -14,8 +14,7 @@ import pytest
 
 from companion.bus import zenoh_config
 from companion.cli import main
-from companion.config import (ConfigError, ZenohSettings, listen_warnings, load_config,
-                              mavlink_url_problem)
+from companion.config import ConfigError, ZenohSettings, listen_warnings, load_config, mavlink_url_problem
 from companion.scenario import ScenarioError, load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -9,8 +9,7 @@ import msgspec
 import pytest
 
 from companion.config import ConfigError, load_config
-from companion.schema import (SCHEMA_VERSION, BadPayload, DecisionMsg, ObstacleTrack,
-                              VehicleState, decode, encode)
+from companion.schema import SCHEMA_VERSION, BadPayload, DecisionMsg, ObstacleTrack, VehicleState, decode, encode
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "config" / "fleet" / "example.toml"
 

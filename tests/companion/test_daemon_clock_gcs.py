@@ -13,7 +13,6 @@ from companion.gcsreport import GcsReport, GcsSettings
 from companion.link import OwnState
 from companion.schema import SCHEMA_VERSION, ObstacleTrack, VehicleState
 from companion.vehicleclock import ClockSettings, ClockWatch
-
 from tests.companion.test_safety import daemon, fresh
 
 

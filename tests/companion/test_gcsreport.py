@@ -7,9 +7,16 @@ import numpy as np
 import pytest
 
 from companion.fleetview import FleetView
-from companion.gcsreport import (MAV_COLLISION_SRC_ADSB, MAV_COLLISION_SRC_MAVLINK_GPS_GLOBAL_INT,
-                                 STATUSTEXT_PER_S_MAX, GcsReporter, GcsSettings, candidates_from,
-                                 closest_approach, threats_in)
+from companion.gcsreport import (
+    MAV_COLLISION_SRC_ADSB,
+    MAV_COLLISION_SRC_MAVLINK_GPS_GLOBAL_INT,
+    STATUSTEXT_PER_S_MAX,
+    GcsReporter,
+    GcsSettings,
+    candidates_from,
+    closest_approach,
+    threats_in,
+)
 from companion.schema import SCHEMA_VERSION, ObstacleTrack, VehicleState
 
 T = 1000.0

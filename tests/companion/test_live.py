@@ -9,12 +9,11 @@ import sys
 from pathlib import Path
 
 import pytest
+from live_tolerances import assert_like_offline
 
 from companion.scenario import load_scenario
 from companion.schema import encode
 from sim.runner import LiveRun, RunOptions, run_live
-
-from live_tolerances import assert_like_offline
 
 ROOT = Path(__file__).resolve().parents[2]
 SHORT = ROOT / "config" / "scenarios" / "short_keeping.toml"

@@ -12,13 +12,22 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from companion.avoidance import FormationState, Spheres
 from companion.commands import CommandBook
 from companion.config import ConfigError, load_config
 from companion.fleetview import Snapshot
-from companion.avoidance import FormationState, Spheres
-from companion.routes import (FormationRoute, Route, RouteError, RouteProgress, assign_slots,
-                              build_route, load_route_file, load_shape_file, retarget,
-                              waypoint_row)
+from companion.routes import (
+    FormationRoute,
+    Route,
+    RouteError,
+    RouteProgress,
+    assign_slots,
+    build_route,
+    load_route_file,
+    load_shape_file,
+    retarget,
+    waypoint_row,
+)
 from companion.scenario import ScenarioError, WaypointSpec, load_scenario, save_scenario
 from companion.schema import SCHEMA_VERSION, MissionCommand
 from sim.offline import run_offline
@@ -364,9 +373,10 @@ class _Link:
 
 class _Bus:
     def __init__(self, fleet: str) -> None:
+        import logging
+
         from companion.keys import Keys
         from companion.logs import RateLimited
-        import logging
 
         self.keys = Keys(fleet)
         self.puts: list[tuple[str, object]] = []

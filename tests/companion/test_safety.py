@@ -15,7 +15,7 @@ from companion.config import load_config
 from companion.daemon import Daemon, TrackingLag
 from companion.link import FrameMap, OwnState
 from companion.logs import RateLimited
-from companion.schema import DecisionMsg, ObstacleTrack, SCHEMA_VERSION, VehicleState
+from companion.schema import SCHEMA_VERSION, DecisionMsg, ObstacleTrack, VehicleState
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "config" / "fleet" / "example.toml"
 

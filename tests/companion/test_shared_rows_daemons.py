@@ -8,17 +8,14 @@ import time
 
 import msgspec
 import numpy as np
-import pytest
-
-from companion.daemon import Daemon
-from companion.link import OwnState
-from companion.schema import DecisionMsg, ObstacleTrack, SCHEMA_VERSION, VehicleState
-from tests.companion.test_safety import EXAMPLE, FakeBus, FakeLink
 
 from companion.config import load_config
+from companion.daemon import Daemon
 from companion.fleetview import FleetView
-from companion.link import FrameMap
+from companion.link import FrameMap, OwnState
 from companion.plans import Combinations
+from companion.schema import SCHEMA_VERSION, DecisionMsg, ObstacleTrack, VehicleState
+from tests.companion.test_safety import EXAMPLE, FakeBus, FakeLink
 
 PERIOD_S = 0.05
 
@@ -64,7 +61,7 @@ async def fly(monkeypatch, combinations: Combinations | None = None,
             d._on_obstacle(bus.keys.obstacle("o"), obstacle)
             bus.put_log.clear()
             await d._tick(slot)
-        for d, _, bus in daemons:  # the bus: every state reaches every member
+        for _d, _, bus in daemons:  # the bus: every state reaches every member
             for key, payload in bus.put_log:
                 if isinstance(payload, VehicleState):
                     for other, _, _ in daemons:

@@ -10,8 +10,14 @@ import msgspec
 import pytest
 
 from companion.fleetview import FUTURE_TOLERANCE_S
-from companion.vehicleclock import (DEFAULT_MAX_OFFSET_S, RESTART_AFTER, ClockSettings, ClockWatch,
-                                    GpsClock, clock_refusal)
+from companion.vehicleclock import (
+    DEFAULT_MAX_OFFSET_S,
+    RESTART_AFTER,
+    ClockSettings,
+    ClockWatch,
+    GpsClock,
+    clock_refusal,
+)
 
 T0 = 1_797_600_000.0
 

@@ -13,9 +13,9 @@ from __future__ import annotations
 
 import contextlib
 import tempfile
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator, Mapping
 
 from sim.px4sitl import MAX_INSTANCES, Px4Instance, Px4SitlError
 from sim.testkit import EmulatedFleet
@@ -77,7 +77,7 @@ def start_backend(backend: str, sitl_dir: str | Path | None = None,
         raise ValueError(f"unknown backend {backend!r}; one of {BACKENDS}")
 
 
-def mavsdk_configuration() -> "object":
+def mavsdk_configuration() -> object:
     """MAVSDK as a ground station (sysid 245, compid 190, MAVSDK's GCS defaults)."""
     from mavsdk.asyncio import ComponentType, Configuration
 

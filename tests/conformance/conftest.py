@@ -8,7 +8,7 @@ saying why and how to get PX4, where PX4 SITL is absent (tests/conftest.py's px4
 
 from __future__ import annotations
 
-from typing import Iterator
+from collections.abc import Iterator
 
 import pytest
 

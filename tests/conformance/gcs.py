@@ -8,7 +8,8 @@ import os
 import struct
 import threading
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
@@ -49,7 +50,7 @@ class Gcs:
     def close(self) -> None:
         self.conn.close()
 
-    def __enter__(self) -> "Gcs":
+    def __enter__(self) -> Gcs:
         self.wait_heartbeat()
         return self
 
@@ -179,7 +180,7 @@ class SetpointStream:
                            M.MAV_FRAME_LOCAL_NED, mask, 0, 0, 0, *self.vel, 0, 0, 0, 0, 0)
             self._stop.wait(self._period_s)
 
-    def __enter__(self) -> "SetpointStream":
+    def __enter__(self) -> SetpointStream:
         self._thread.start()
         return self
 

@@ -17,8 +17,9 @@ import math
 import os
 import struct
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any
 
 import pytest
 
@@ -311,7 +312,7 @@ def test_an_abandoned_upload_times_out_after_five_seconds(gcs: Gcs) -> None:
     gcs.mav.mission_count_send(gcs.target, 1, 3, 0)
     t0 = time.monotonic()
     last = t0
-    while (r := gcs.recv(REQUESTS, 1.5)) is not None:
+    while gcs.recv(REQUESTS, 1.5) is not None:
         last = time.monotonic()
     assert 4.5 < last - t0 < 6.0, last - t0  # PX4 SITL: requests for 5.0 s, then silence
     count = gcs.count()

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import pytest
 
-from .backends import Vehicle
 from .gcs import Gcs, M, custom_mode, mode_name
 
 pytestmark = pytest.mark.timeout(120)

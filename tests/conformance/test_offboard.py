@@ -15,7 +15,6 @@ import time
 
 import pytest
 
-from .backends import Vehicle
 from .gcs import Gcs, M, SetpointStream, mode_name
 from .test_modes_commands import ACCEPTED, ARM, wait_armable
 

@@ -2,7 +2,8 @@
 the pruning that makes it affordable. Offline flights at 8 m/s and ±5 m/s² with 0.1 s delay."""
 
 import numpy as np
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from companion.avoidance import AvoidanceParams, Planner, Spheres
 from companion.scenario import Limits, ObstacleSpec, Scenario, ScenarioInfo, VehicleSpec

@@ -3,8 +3,16 @@
 import numpy as np
 import pytest
 
-from companion.avoidance import (AvoidanceParams, Decision, FormationState, Part, Planner, Spheres,
-                                 confirm, plan_formation)
+from companion.avoidance import (
+    AvoidanceParams,
+    Decision,
+    FormationState,
+    Part,
+    Planner,
+    Spheres,
+    confirm,
+    plan_formation,
+)
 from companion.avoidance._planner import in_cone
 from companion.avoidance._splitting import split_part
 

@@ -4,6 +4,7 @@ key named, before anything flies (the hostile values of issue 9)."""
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 import pytest
@@ -117,5 +118,5 @@ def test_bounded_float_takes_finite_numbers_in_range_only() -> None:
     parse = bounded_float(0.0, 10.0, above=True)
     assert parse("10") == 10.0 and parse("1e-3") == 1e-3
     for text in ("0", "nan", "inf", "-inf", "10.5", "ten"):
-        with pytest.raises(Exception):
+        with pytest.raises(argparse.ArgumentTypeError):
             parse(text)

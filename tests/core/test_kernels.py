@@ -8,8 +8,7 @@ in the middle of a flight (measured: ~1 s for one kernel on this machine).
 import numpy as np
 
 from companion import kernels
-from companion.avoidance import (AvoidanceParams, FormationState, Planner, Spheres, confirm,
-                                 plan_formation)
+from companion.avoidance import AvoidanceParams, FormationState, Planner, Spheres, confirm, plan_formation
 
 
 def _signatures() -> dict[str, int]:

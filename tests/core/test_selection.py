@@ -1,7 +1,8 @@
 """Acceleration selection (Eqs. 2.7-2.9): the property that matters, and the edge cases."""
 
 import numpy as np
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from companion.avoidance import AvoidanceParams, Planner, Spheres
 from companion.avoidance._planner import in_cone

@@ -9,8 +9,7 @@ members of a live formation would not agree.
 import numpy as np
 import pytest
 
-from companion.avoidance import (AvoidanceParams, FormationState, Planner, Spheres, member_rows,
-                                 plan_formation)
+from companion.avoidance import AvoidanceParams, FormationState, Planner, Spheres, member_rows, plan_formation
 
 PLANNER = Planner(AvoidanceParams(decision_dt_s=0.05, v_max_mps=8.0, formation_release_m=5.0))
 

@@ -19,7 +19,8 @@ inputs. Radii, margins and ages are multiples of 1/16, so that the two ways' sum
 """
 
 import numpy as np
-from hypothesis import event, given, settings, strategies as st
+from hypothesis import event, given, settings
+from hypothesis import strategies as st
 
 from companion.avoidance import AvoidanceParams, Planner, Spheres
 from companion.avoidance._planner import extrapolate

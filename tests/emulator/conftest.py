@@ -7,19 +7,18 @@ import asyncio
 import collections
 import os
 import time
-from typing import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Callable
 
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
-
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
 from mavsdk.asyncio.plugins.offboard import OffboardAsync  # noqa: E402
 from mavsdk.asyncio.plugins.param import ParamAsync  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync  # noqa: E402
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
 from sim.emulator import Fleet, PortBases  # noqa: E402
 from sim.ports import free_udp_block  # noqa: E402
@@ -166,7 +165,7 @@ async def connect(sdk: Mavsdk, port: int) -> Drone:
     return Drone(system)
 
 
-async def wait_for(predicate: "object", timeout_s: float, period_s: float = 0.1) -> bool:
+async def wait_for(predicate: object, timeout_s: float, period_s: float = 0.1) -> bool:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if await predicate():  # type: ignore[operator]

@@ -11,10 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from sim.emulator.cli import build_arg_parser
 from companion.scenario import ScenarioError
+from sim.emulator.cli import build_arg_parser
 from sim.emulator.scenario import load_setup, speed_limits
-
 from sim.ports import free_udp_block
 
 pytestmark = pytest.mark.timeout(30)

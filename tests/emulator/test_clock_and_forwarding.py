@@ -67,8 +67,8 @@ async def test_system_time_skew_timesync_and_forwarding_to_the_gcs_port() -> Non
 def test_the_clock_skew_fault_switch_and_its_bounds() -> None:
     import pytest
 
-    from sim.emulator.faultspec import parse_timed_fault
     from sim.emulator.faults import Faults
+    from sim.emulator.faultspec import parse_timed_fault
 
     spec = parse_timed_fault("10@0:clock_skew=-3600")
     assert (spec.vehicle, spec.kind, spec.at_s) == (0, "clock_skew", 10.0)

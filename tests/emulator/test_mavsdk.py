@@ -7,9 +7,9 @@ import math
 import time
 
 import pytest
-from pymavlink import mavutil
 from mavsdk.asyncio.plugins.offboard import AccelerationNed, VelocityNedYaw
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState
+from pymavlink import mavutil
 
 from sim.emulator import Fleet
 
@@ -99,7 +99,7 @@ async def _mode_is(drone: Drone, mode: FlightMode) -> bool:
     return await drone.telemetry.flight_mode() == mode
 
 
-async def _not(getter: "object") -> bool:
+async def _not(getter: object) -> bool:
     return not await getter()  # type: ignore[operator]
 
 

@@ -11,7 +11,7 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import common as M
 
-from sim.emulator.mission import (MAX_COUNT, RETRY_S, MissionManager, MissionStore, mission_crc32)
+from sim.emulator.mission import MAX_COUNT, RETRY_S, MissionManager, MissionStore, mission_crc32
 
 G = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
 LAT0, LON0 = 473977420, 85455940

@@ -97,7 +97,8 @@ async def test_takeoff_below_current_altitude_and_reposition(client: Client, fle
     v = fleet1.vehicles[0]
     await client.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     assert (await client.command(m.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN)).result == m.MAV_RESULT_ACCEPTED
-    assert await client.arecv("HEARTBEAT", 8.0, cond=lambda h: h.custom_mode == 4 << 16 | 3 << 24 and v.body.pos_ned_m[2] < -2.2)
+    assert await client.arecv("HEARTBEAT", 8.0,
+                              cond=lambda h: h.custom_mode == 4 << 16 | 3 << 24 and v.body.pos_ned_m[2] < -2.2)
     home_amsl = v.home_global()[2]
     # 1 m above home is below the 2.5 m hover: PX4 accepts, complains and does not descend.
     client.texts.clear()
@@ -111,7 +112,8 @@ async def test_takeoff_below_current_altitude_and_reposition(client: Client, fle
     assert "Already higher than takeoff altitude" in client.texts
     assert max(lowest) < -2.2 and v.mode.name == "AUTO_LOITER"
     # DO_REPOSITION without the change-mode flag is unsupported, as in Commander.
-    assert (await client.command(m.MAV_CMD_DO_REPOSITION, -1, 0, 0, NAN, NAN, NAN, NAN)).result == m.MAV_RESULT_UNSUPPORTED
+    repositioned = await client.command(m.MAV_CMD_DO_REPOSITION, -1, 0, 0, NAN, NAN, NAN, NAN)
+    assert repositioned.result == m.MAV_RESULT_UNSUPPORTED
     # QGroundControl's "go to location": COMMAND_INT, 8 m north, 4 m above home.
     lat, lon = LocalProjection(v.origin).to_global(8.0, 0.0)
     client.mav.command_int_send(1, 1, m.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, m.MAV_CMD_DO_REPOSITION, 0, 0,

@@ -21,8 +21,16 @@ pytest.importorskip("distributed", reason="the encounters extra is not installed
 from companion.scenario import load_scenario, save_scenario  # noqa: E402
 from sim.cli import main  # noqa: E402
 from sim.encounters import flight  # noqa: E402
-from sim.encounters.model import (EncounterModel, EncounterModelError, draw, draw_many,  # noqa: E402
-                                  load_model, planner_of, slot_offset, to_scenario)
+from sim.encounters.model import (  # noqa: E402
+    EncounterModel,
+    EncounterModelError,
+    draw,
+    draw_many,
+    load_model,
+    planner_of,
+    slot_offset,
+    to_scenario,
+)
 from sim.encounters.run import run_encounters  # noqa: E402
 from sim.offline import run_offline  # noqa: E402
 

@@ -22,8 +22,7 @@ import zenoh
 
 from companion.bus import Keys, zenoh_config
 from companion.config import ZenohSettings
-from companion.schema import (SCHEMA_VERSION, DecisionMsg, MissionGo, ObstacleTrack, VehicleState,
-                              encode)
+from companion.schema import SCHEMA_VERSION, DecisionMsg, MissionGo, ObstacleTrack, VehicleState, encode
 
 SPEED_MPS = 5.0
 

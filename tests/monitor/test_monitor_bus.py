@@ -31,7 +31,8 @@ from .mcap_check import check_recording
 
 pytestmark = pytest.mark.timeout(60)
 
-ROW_FIELDS = {"fleet", "id", "formation", "status", "last_status", "mode", "armed", "position_ned_m", "speed_mps", "target_ned_m",
+ROW_FIELDS = {"fleet", "id", "formation", "status", "last_status", "mode", "armed",
+              "position_ned_m", "speed_mps", "target_ned_m",
               "distance_to_target_m", "nearest_obstacle", "nearest_neighbour", "decision",
               "age_s", "clock", "link", "alarms"}
 
@@ -239,7 +240,7 @@ def test_record_stops_cleanly_on_ctrl_c_into_an_mcap_with_json_schemas(procs, fl
             "vehicles/0/state", "vehicles/1/state", "vehicles/2/state", "vehicles/0/decision",
             "vehicles/1/decision", "vehicles/2/decision", "obstacles/crosser", "mission",
             "alive/0", "alive/1", "alive/2")}
-        for schema, channel, message in reader.iter_messages(topics=[f"fleet/{fleet}/vehicles/0/state"]):
+        for _schema, _channel, message in reader.iter_messages(topics=[f"fleet/{fleet}/vehicles/0/state"]):
             state = json.loads(message.data)
             assert message.publish_time == int(state["t_meas_s"] * 1e9)  # measurement time
             assert 0 <= message.log_time - message.publish_time < 0.5e9  # receive time, after it

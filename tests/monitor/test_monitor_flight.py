@@ -24,9 +24,9 @@ import zenoh
 
 from companion.bus import zenoh_config
 from companion.config import ZenohSettings
-from sim.report import report
 from companion.scenario import load_scenario
 from sim.ports import free_tcp_port
+from sim.report import report
 from sim.runner import run_live
 
 from .mcap_check import check_recording

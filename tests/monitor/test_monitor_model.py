@@ -9,8 +9,7 @@ from hypothesis import strategies as st
 
 from companion.monitor import codec
 from companion.monitor.model import FleetModel
-from companion.schema import (SCHEMA_VERSION, DecisionMsg, MissionGo, ObstacleTrack, VehicleState,
-                              encode)
+from companion.schema import SCHEMA_VERSION, DecisionMsg, MissionGo, ObstacleTrack, VehicleState, encode
 
 F = "m"
 T = 1000.0

@@ -11,8 +11,15 @@ import msgspec
 import pytest
 
 from companion.monitor import codec
-from companion.schema import (SCHEMA_VERSION, CommandAck, DecisionMsg, MissionCommand, MissionGo,
-                              ObstacleTrack, VehicleState)
+from companion.schema import (
+    SCHEMA_VERSION,
+    CommandAck,
+    DecisionMsg,
+    MissionCommand,
+    MissionGo,
+    ObstacleTrack,
+    VehicleState,
+)
 
 from .foxglove_rules import foxglove_problems
 

@@ -12,8 +12,16 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
-from sim.px4sitl import (PX4_SITL_ENV, Px4Fleet, Px4Instance, Px4SitlError, bound_ports,
-                         find_px4_sitl, free_instances, param_env)
+from sim.px4sitl import (
+    PX4_SITL_ENV,
+    Px4Fleet,
+    Px4Instance,
+    Px4SitlError,
+    bound_ports,
+    find_px4_sitl,
+    free_instances,
+    param_env,
+)
 
 
 def fake_sitl(root: Path, script: str) -> Path:

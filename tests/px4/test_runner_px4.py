@@ -61,7 +61,7 @@ def test_taken_port_and_dead_px4_are_faults_and_the_others_fly_on(px4_sitl_dir: 
                                          schedule=[(4.0, lambda r: r.kill_px4(2))]))
         summary = run.run()
     faults = summary["faults"]
-    assert any(f"vehicle 1 left out of the flight" in f and f"udp {port}" in f for f in faults), faults
+    assert any("vehicle 1 left out of the flight" in f and f"udp {port}" in f for f in faults), faults
     assert any(f.startswith("px4_2 exited with code -9 at t = ") for f in faults), faults
     assert summary["left_out"] == [1] and summary["all_arrived"] is False
     assert summary["vehicles"]["0"]["arrived"], summary["vehicles"]["0"]

@@ -60,7 +60,7 @@ def expired(tmp_path_factory: pytest.TempPathFactory, authority: Path) -> Path:
     for name in (pki.CA_CERT, pki.CA_KEY):
         (directory / name).write_bytes((authority / name).read_bytes())
     pki.issue(directory, "vehicle-1", days=1.0,
-              not_before=dt.datetime.now(dt.timezone.utc) - dt.timedelta(days=2))
+              not_before=dt.datetime.now(dt.UTC) - dt.timedelta(days=2))
     return directory
 
 

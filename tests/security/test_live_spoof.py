@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from live_tolerances import assert_like_offline
 
 from companion.keys import Keys
 from companion.monitor.codec import NOT_ADMITTED, BadSample
@@ -24,8 +25,6 @@ from companion.monitor.record import read_recording
 from companion.scenario import load_scenario
 from companion.schema import SCHEMA_VERSION, MissionGo, ObstacleTrack, VehicleState, encode
 from sim.runner import LiveRun, RunOptions
-
-from live_tolerances import assert_like_offline
 
 ROOT = Path(__file__).resolve().parents[2]
 SHORT = ROOT / "config" / "scenarios" / "short_keeping.toml"

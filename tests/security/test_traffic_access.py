@@ -11,7 +11,7 @@ from companion.schema import decode, encode
 from companion.tracker import Tracker
 
 from .conftest import Inbox, Sessions
-from .test_bus_access import F, FLEET, _no_forged
+from .test_bus_access import FLEET, F, _no_forged
 
 
 def test_a_vehicle_publishes_adsb_traffic_and_no_other_obstacle(sessions: Sessions,

@@ -259,8 +259,9 @@ class Commander:
         now = time.time()
         command = MissionCommand(SCHEMA_VERSION, new_seq(now) if seq is None else seq, action,
                                  now + lead_s if t_effective_s is None else t_effective_s,
-                                 tuple(formations), now, offset_ned_m, tuple(waypoints),
-                                 tuple(slots))
+                                 tuple(formations), now, offset_ned_m,
+                                 tuple(float(x) for row in waypoints for x in row),
+                                 tuple(float(x) for row in slots for x in row))
         self.session.put(self.keys.command, encode(command))
         return command
 

@@ -460,17 +460,24 @@ class FormationRoute:
             point = (r[0] + d[0], r[1] + d[1], r[2] + d[2])
             return Route(now.members, (WaypointSpec(point),), now.slots, seq)
         if command.action == "route":
-            if not command.waypoints:
+            try:
+                rows = command.waypoint_rows()
+            except ValueError as exc:
+                raise RouteError(str(exc)) from None
+            if not rows:
                 raise RouteError("the route has no waypoints")
-            if len(command.waypoints) > MAX_WAYPOINTS:
-                raise RouteError(f"the route has {len(command.waypoints)} waypoints, more "
+            if len(rows) > MAX_WAYPOINTS:
+                raise RouteError(f"the route has {len(rows)} waypoints, more "
                                  f"than {MAX_WAYPOINTS}")
-            return Route(now.members, tuple(map(waypoint_of, command.waypoints)), now.slots,
-                         seq)
+            return Route(now.members, tuple(map(waypoint_of, rows)), now.slots, seq)
         if command.action == "shape":
-            if len(command.slots) > MAX_SLOTS:
+            try:
+                new_slots = command.slot_rows()
+            except ValueError as exc:
+                raise RouteError(str(exc)) from None
+            if len(new_slots) > MAX_SLOTS:
                 raise RouteError(f"the shape has more than {MAX_SLOTS} slots")
-            slots = assign_slots(now.slots, command.slots)
+            slots = assign_slots(now.slots, new_slots)
             return Route(now.members, now.waypoints[self.progress.index:], slots, seq)
         if command.action == "return":
             missing = [v for v in now.members if v not in self.starts]

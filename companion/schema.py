@@ -160,12 +160,29 @@ class MissionCommand(_Payload, tag="command"):
     #: same for every member, so the formation keeps its shape), m.
     offset_ned_m: Vec3 = (0.0, 0.0, 0.0)
     #: ``route``: the new route of the reference point (flown from its first waypoint, in the
-    #: shape in force). Checked by every addressed member alike (finite, above the ground,
-    #: within the altitude limits for every slot), so all accept or all refuse.
-    waypoints: tuple[WaypointRow, ...] = ()
+    #: shape in force), six numbers a waypoint in :data:`WaypointRow`'s order, flat: a
+    #: recording's JSON schema may hold no array of arrays (Foxglove refuses the channel).
+    #: Checked by every addressed member alike (whole rows, finite, above the ground, within
+    #: the altitude limits for every slot), so all accept or all refuse.
+    waypoints: tuple[float, ...] = ()
     #: ``shape``: the new shape's slots (offsets from the reference point, NED m, at least one
-    #: per member); every member assigns them alike for the least total travel.
-    slots: tuple[Vec3, ...] = ()
+    #: per member), three numbers a slot, flat; every member assigns them alike for the least
+    #: total travel.
+    slots: tuple[float, ...] = ()
+
+    def waypoint_rows(self) -> list[WaypointRow]:
+        """:attr:`waypoints` as rows; ValueError if they are not whole rows."""
+        return _rows(self.waypoints, 6, "waypoints")  # type: ignore[return-value]
+
+    def slot_rows(self) -> list[Vec3]:
+        """:attr:`slots` as (n, e, d) rows; ValueError if they are not whole rows."""
+        return _rows(self.slots, 3, "slots")  # type: ignore[return-value]
+
+
+def _rows(flat: tuple[float, ...], width: int, name: str) -> list[tuple[float, ...]]:
+    if len(flat) % width:
+        raise ValueError(f"{name}: {len(flat)} numbers, not whole rows of {width}")
+    return [tuple(flat[k:k + width]) for k in range(0, len(flat), width)]
 
 
 class CommandAck(_Payload, tag="ack"):

@@ -168,8 +168,18 @@ def test_the_snapshot_is_decided_with_every_target_from_the_agreed_progress() ->
     assert retarget(agreed, p) is agreed
 
 
+def _flat(rows: object) -> tuple[float, ...]:
+    """Waypoint or slot rows as the wire carries them (flat); flat ones as they are."""
+    items = tuple(rows)  # type: ignore[call-overload]
+    return tuple(float(x) for row in items for x in row) if items and isinstance(items[0], tuple) \
+        else items
+
+
 def _command(action: str, seq: int = 10, **kw: object) -> MissionCommand:
     now = time.time()
+    for key in ("waypoints", "slots"):
+        if key in kw:
+            kw[key] = _flat(kw[key])
     return MissionCommand(SCHEMA_VERSION, seq, action, now + 0.5, (), now, **kw)  # type: ignore[arg-type]
 
 
@@ -188,6 +198,9 @@ def test_bad_route_and_shape_commands_are_refused_by_every_member_alike() -> Non
     low = _command("route", waypoints=((5.0, 0.0, -1.0, 0, 0, 0),))
     assert any("below the floor" in w for w in fr.problems(low))
     assert "no waypoints" in fr.problems(_command("route"))[0]
+    torn = _command("route", waypoints=(5.0, 0.0, -10.0, 0.0, 0.0, 0.0, 7.0))  # 7 numbers
+    assert "not whole rows of 6" in fr.problems(torn)[0]
+    assert "not whole rows of 3" in fr.problems(_command("shape", slots=(1.0, 2.0)))[0]
     few = _command("shape", 11, slots=((0.0, 0.0, 0.0), (1.0, 0.0, 0.0)))
     assert "2 slots for 3 members" in fr.problems(few)[0]
     assert "no start" in fr.problems(_command("return"))[0]  # vehicle 2 has none
@@ -422,7 +435,7 @@ async def test_a_daemon_advances_with_its_mate_and_retasks_on_commands(tmp_path:
     assert not bus.last(CommandAck).accepted and "under the ground" in bus.last(CommandAck).reason
     now = time.time()
     route = MissionCommand(SCHEMA_VERSION, 2, "route", now, (), now,
-                           waypoints=((5.0, 5.0, -12.0, 0, 0, 0),))
+                           waypoints=(5.0, 5.0, -12.0, 0, 0, 0))
     d._on_command(bus.keys.command, route)
     assert bus.last(CommandAck).accepted
     await tick((0.0, 0.0, -10.0), (0.0, 6.0, -10.0))

@@ -180,7 +180,9 @@ def test_upload_is_acked_with_the_plans_crc_and_downloads_as_px4_keeps_it(gcs: G
     gcs.mav.mission_ack_send(gcs.target, 1, M.MAV_MISSION_ACCEPTED, 0)
     # PX4 flags no item current until its navigator has taken the new mission (measured: a
     # download at once had none, one after the next MISSION_CURRENT had item 0): wait for it.
-    cur = gcs.recv("MISSION_CURRENT", 2.5, cond=lambda m: m.total == len(MISSION))
+    # Under load PX4 also sent one with the new total still at NO_MISSION (1) first.
+    cur = gcs.recv("MISSION_CURRENT", 2.5,
+                   cond=lambda m: m.total == len(MISSION) and m.mission_state != MISSION_STATE_NO_MISSION)
     assert cur is not None and (cur.seq, cur.mission_state) == (0, MISSION_STATE_NOT_STARTED)
     assert current_ids(cur)[0] == crc(MISSION)
     items = gcs.download()

@@ -132,7 +132,8 @@ def test_worker_killed_mid_run_loses_no_encounter(cluster, tmp_path: Path) -> No
     serial = [flight.fly_batch(SMALL, 5, first, batch, batch) for first in range(0, count, batch)]
     from sim.encounters.run import _write
 
-    again = _write(SMALL, 5, count, batch, 1, 1.0, 2, True, serial, serial_out)
+    # RVO2-3D flies where it is installed (the bench extra), as run_encounters decided.
+    again = _write(SMALL, 5, count, batch, 1, 1.0, 2, flight.rvo_available(), serial, serial_out)
     assert _rows(serial_out) == _rows(tmp_path)
     assert again["all"] == summary["all"] and again["worst"][0]["index"] == summary["worst"][0]["index"]
     assert victim not in client.run(os.getpid).values()  # it really died (the nanny restarted it)

@@ -153,12 +153,15 @@ def test_the_access_control_binds_each_role_to_its_certificates_fleet() -> None:
         return out
 
     own = puts(acl("sec", [0, 1], authority="sec"))
-    assert own["vehicle-1@sec"] == ["fleet/sec/vehicles/1/*", "fleet/sec/alive/1"]
+    # its own keys, the ADS-B traffic it hears, its token
+    assert own["vehicle-1@sec"] == ["fleet/sec/vehicles/1/*", "fleet/sec/obstacles/adsb-$*",
+                                    "fleet/sec/alive/1"]
     assert own["replay@sec"] == ["fleet/replay-$*/**"]  # never the fleet's, nor another's
     assert own["router@sec"] == ["fleet/**"]
     assert "monitor@sec" not in own and not [cn for cn in own if not cn.endswith("@sec")]
     shared = puts(acl("north", [0], airspace=True, admit=["south"], authority="airspace"))
-    assert shared["vehicle-3@south"] == ["fleet/south/vehicles/3/*", "fleet/south/alive/3"]
+    assert shared["vehicle-3@south"] == ["fleet/south/vehicles/3/*",
+                                         "fleet/south/obstacles/adsb-$*", "fleet/south/alive/3"]
     assert shared["mission@south"] == ["fleet/south/mission", "fleet/south/command"]
     assert "vehicle-3@north" not in shared  # north's own ids are its fleet file's: 0 only
     assert shared["router@airspace"] == ["fleet/**"]

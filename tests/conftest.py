@@ -52,29 +52,24 @@ def px4_sitl_dir() -> Path:
 
 
 # ---- one flight at a time (make test: -n 2 --dist loadgroup) -----------------------------------
-#: Modules whose tests fly formations in real time: an emulator or real PX4, companions, a
-#: router and mission control as real processes, or the compose fleet in containers. Their
-#: tolerances were measured with the machine to themselves, so ``make test`` runs them one
-#: after another, as one ``xdist_group``, on one pytest-xdist worker, while the other worker
-#: runs everything else (unit tests, single-emulator tests, the conformance suite).
+#: Modules whose tests fly formations of three or more vehicles in real time: an emulator,
+#: companions, a router and mission control as real processes, or the compose fleet in
+#: containers. Their tolerances were measured with the machine to themselves, so ``make test``
+#: runs them one after another, as one ``xdist_group``, on one pytest-xdist worker, while the
+#: other worker runs everything else: unit tests, single-emulator tests, the conformance suite,
+#: and the light flights (one or two vehicles, real PX4's one-vehicle flights, the runner's
+#: stop and kill), which cost that worker a third of a core beside a formation flight.
 FLIGHT_MODULES = frozenset({
     "tests/companion/test_airspace_live.py",
     "tests/companion/test_chaos.py",
-    "tests/companion/test_clock_gcs_live.py",
     "tests/companion/test_commands_live.py",
-    "tests/companion/test_link_clock_live.py",
     "tests/companion/test_live.py",
     "tests/companion/test_pack_live.py",
     "tests/companion/test_routes_live.py",
-    "tests/companion/test_runner_faults.py",
     "tests/deploy/test_compose_flight.py",
     "tests/deploy/test_separate_hosts.py",
     "tests/monitor/test_monitor_flight.py",
-    "tests/px4/test_flight_px4.py",
-    "tests/px4/test_runner_px4.py",
     "tests/security/test_live_spoof.py",
-    "tests/testkit/test_examples.py",
-    "tests/testkit/test_plugin.py",
 })
 FLIGHTS_GROUP = "flights"
 _ROOT = Path(__file__).resolve().parents[1]

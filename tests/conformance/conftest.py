@@ -15,13 +15,10 @@ import pytest
 from .backends import Vehicle, start_backend
 from .gcs import Gcs
 
-#: Each backend's half runs on one pytest-xdist worker of its own (``make test`` runs the suite
-#: with ``-n 2 --dist loadgroup``): both halves mostly wait on real time, so side by side they
-#: take the time of the longer one, and only the PX4 worker starts PX4 instances.
-BACKEND_PARAMS = [pytest.param("emulator", id="emulator",
-                               marks=pytest.mark.xdist_group("conformance-emulator")),
-                  pytest.param("px4-sitl", id="px4-sitl",
-                               marks=[pytest.mark.px4, pytest.mark.xdist_group("conformance-px4")])]
+#: Both backends, emulator first, module by module in file order (``make test``'s second
+#: pytest-xdist worker takes them in that order beside the formation flights).
+BACKEND_PARAMS = [pytest.param("emulator", id="emulator"),
+                  pytest.param("px4-sitl", id="px4-sitl", marks=pytest.mark.px4)]
 
 
 @pytest.fixture(scope="module", params=BACKEND_PARAMS)

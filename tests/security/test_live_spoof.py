@@ -78,9 +78,11 @@ class Intruders:
 
 #: Issue 24's probe, on a baseline flight of short_keeping: 1 infeasible decision and 9.0 m
 #: separation; under the probe's attack before the fix: 79 and 5.4 m (and the go 23 s late).
-#: The README's live runs: separation 8.2-9.4 m. Bounds between the two.
-INFEASIBLE_MAX = 10
-SEPARATION_MIN_M = 7.5
+#: Under both attacks, with nothing heard: 8.2-9.4 m alone on the machine, 7.06 m (5
+#: infeasible) beside make test's other worker, 5.78 m at load 17. Bounds between the attack's
+#: effect and that spread; that no companion heard a thing is asserted directly above them.
+INFEASIBLE_MAX = 15
+SEPARATION_MIN_M = 6.0
 #: A replay's name (the only one the replay role may publish under) that no fleet admits.
 REPLAY_NAME = "replay-probe"
 

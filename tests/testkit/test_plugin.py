@@ -76,15 +76,17 @@ def _run(pytester: pytest.Pytester, *args: str, timeout_s: float = 90) -> pytest
     return pytester.runpytest_subprocess("-p", "no:cacheprovider", *args, timeout=timeout_s)
 
 
-def _testkit_children() -> set[str]:
-    """Command lines of every sim.testkit child process on the machine (leak check)."""
+def _testkit_children(cwd: Path) -> set[str]:
+    """Command lines of the sim.testkit child processes working in ``cwd`` (the inner run's
+    folder; the leak check must not count another pytest-xdist worker's vehicles)."""
     found = set()
     for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
         try:
             argv = cmdline.read_bytes().split(b"\0")
+            where = (cmdline.parent / "cwd").resolve()
         except OSError:
             continue
-        if any(a.startswith(b"sim.testkit.") for a in argv):
+        if any(a.startswith(b"sim.testkit.") for a in argv) and where == cwd.resolve():
             found.add(f"{cmdline.parent.name}: " + b" ".join(argv).decode(errors="replace"))
     return found
 
@@ -145,7 +147,7 @@ def test_an_interrupted_run_leaves_no_process(pytester: pytest.Pytester, sig: si
             record(px4_vehicles(count=2))
             time.sleep(300)
     ''')
-    before = _testkit_children()
+    before = _testkit_children(pytester.path)
     # As at a terminal: a shell's background job (how CI may run us) starts with SIGINT
     # ignored, and Python then never turns ctrl-c into KeyboardInterrupt.
     proc = pytester.popen([*pytester._getpytestargs(), "-p", "no:cacheprovider", "test_user.py"],
@@ -155,14 +157,14 @@ def test_an_interrupted_run_leaves_no_process(pytester: pytest.Pytester, sig: si
     while not ports_file.exists() and time.monotonic() < deadline:
         time.sleep(0.1)
     (ports,) = recorded_ports()
-    assert len(_testkit_children() - before) == 2  # the emulator and the router
+    assert len(_testkit_children(pytester.path) - before) == 2  # the emulator and the router
     assert emulators_alive(ports) == ports
     proc.send_signal(sig)
     proc.wait(30)  # the teardown stops two processes; slow on a loaded 2-core machine
     deadline = time.monotonic() + 10
-    while _testkit_children() - before and time.monotonic() < deadline:
+    while _testkit_children(pytester.path) - before and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert _testkit_children() - before == set()
+    assert _testkit_children(pytester.path) - before == set()
     assert emulators_alive(ports) == []
 
 

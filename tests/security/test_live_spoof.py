@@ -81,7 +81,7 @@ class Intruders:
 #: Under both attacks, with nothing heard: 8.2-9.4 m alone on the machine, 7.06 m (5
 #: infeasible) beside make test's other worker, 5.78 m at load 17. Bounds between the attack's
 #: effect and that spread; that no companion heard a thing is asserted directly above them.
-INFEASIBLE_MAX = 15
+INFEASIBLE_MAX = 10
 SEPARATION_MIN_M = 6.0
 #: A replay's name (the only one the replay role may publish under) that no fleet admits.
 REPLAY_NAME = "replay-probe"

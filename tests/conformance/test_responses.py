@@ -7,7 +7,9 @@ The reference is px4_reference.json: medians and spreads (max - min) of 9 runs o
 ``benchmarks/px4_step_response.py --backend px4-sitl --repeat 3`` (three times) and written with
 ``--reference-from benchmarks/px4_step_response.out.txt``. A backend passes a number within 10 %
 of PX4's median, or within PX4's own run-to-run spread where that is wider (PX4 cannot be held
-to a band it does not keep itself; the test prints which applied)."""
+to a band it does not keep itself; the test prints which applied). One spread is wider than
+its 9 runs: the acceleration step's gain, 0.653-0.941 in them, was 1.170 on PX4 in a make test
+run beside the other worker's formation flights (``notes`` in the file)."""
 
 from __future__ import annotations
 

@@ -128,6 +128,14 @@ def gcs(vehicle: Vehicle) -> Iterator[Gcs]:
     assert g.recv("HEARTBEAT", 10.0) is not None, f"no HEARTBEAT from {vehicle}"
     g.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
     yield g
+    # The module's tests share one vehicle: a transfer a test left open (one lost message on a
+    # loaded machine) must not meet the next test. Cancel it, and wait until the vehicle has
+    # asked for nothing for 1 s (PX4 gives up on a transfer after 5 s).
+    for mission_type in (0, 1, 2):
+        g.mav.mission_ack_send(g.target, 1, M.MAV_MISSION_OPERATION_CANCELLED, mission_type)
+    deadline = time.monotonic() + 6.0
+    while time.monotonic() < deadline and g.recv(REQUESTS, 1.0) is not None:
+        pass
     g.conn.close()
 
 

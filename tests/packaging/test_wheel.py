@@ -2,13 +2,17 @@
 the checkout. Why: an editable install hides what the wheel forgets (package data, extras).
 
 Building the wheel and installing its dependencies from the package index (pip's cache makes
-it quick after the first time) takes about a minute; one module-scoped venv serves every test.
+it quick after the first time) takes about a minute; one module-scoped venv serves every test,
+so the module's tests run on one pytest-xdist worker. The wheel is built from a copy of the
+tree: setuptools writes build/ into the tree it builds, and two builds of one tree at once
+collide there ("File exists: build/bdist...").
 """
 
 from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tomllib
@@ -19,7 +23,11 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 #: The module's venv is built in the first test's set-up, which the suite's 120 s covers too:
 #: 120 s ran out at load 17, and without pip's cache (make test-fresh) it downloads everything.
-pytestmark = pytest.mark.timeout(600)
+pytestmark = [pytest.mark.timeout(600), pytest.mark.xdist_group("wheel")]
+
+#: What the wheel is built from; the rest (the venv, git, outputs, earlier builds) stays behind.
+_SOURCES = ("pyproject.toml", "README.md", "LICENSE", "companion", "sim", "config")
+_LEFT_BEHIND = shutil.ignore_patterns("__pycache__", "*.pyc", "*.egg-info", "build")
 
 
 def _run(argv: list[str | Path], cwd: Path, timeout_s: float = 600) -> subprocess.CompletedProcess[str]:
@@ -34,7 +42,14 @@ def _run(argv: list[str | Path], cwd: Path, timeout_s: float = 600) -> subproces
 def installed(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A fresh venv with only the wheel (and its required dependencies); returns its bin/."""
     work = tmp_path_factory.mktemp("wheel")
-    _run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "-w", work / "dist", ROOT],
+    tree = work / "tree"
+    tree.mkdir()
+    for name in _SOURCES:
+        if (ROOT / name).is_dir():
+            shutil.copytree(ROOT / name, tree / name, symlinks=True, ignore=_LEFT_BEHIND)
+        elif (ROOT / name).exists():
+            shutil.copy2(ROOT / name, tree / name)
+    _run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "-w", work / "dist", tree],
          cwd=work)
     wheels = list((work / "dist").glob("formation_companion-*.whl"))
     assert len(wheels) == 1, wheels

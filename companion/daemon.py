@@ -561,8 +561,10 @@ class Daemon:
 
     def _stalled(self, late_s: float) -> None:
         event(log, "stalled", logging.ERROR, late_s=round(late_s, 3),
-              why="this process did not run (frozen or starved); PX4 has likely "
-              "failed over; queued telemetry is older than what was used and is dropped")
+              why="this process did not run (frozen or starved); meanwhile MAVSDK re-sent the "
+              "last trajectory setpoint, so PX4 flew to its point (or, if MAVSDK stalled too, "
+              "went to its offboard-loss failsafe); queued telemetry older than what was used "
+              "is dropped")
 
     def _own_fleet_state(self) -> tuple[float, np.ndarray, np.ndarray] | None:
         own = self.link.own

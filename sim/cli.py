@@ -212,7 +212,7 @@ def _judged(summary: dict[str, Any], out: str) -> int:
 def _report(args: argparse.Namespace) -> int:
     """Exit 0: a whole recording, no collision, all arrived; 1: otherwise (a truncated one is
     never a pass: its end is unknown); 2: no recording to judge."""
-    from .report import TRUNCATED, ReportError, report
+    from .report import COMMANDS_FILE, TRUNCATED, ReportError, command_line, report
 
     try:
         summary = report(Path(args.recording), Path(args.out), args.name, args.d_safe_m,
@@ -223,10 +223,13 @@ def _report(args: argparse.Namespace) -> int:
     brief = {k: summary[k] for k in ("scenario", "collisions", "min_obstacle_clearance_m",
                                      "min_separation_m", "all_arrived")}
     print(json.dumps(brief))
+    commands = json.loads((Path(args.out) / COMMANDS_FILE).read_text())
+    for command in commands:
+        print(f"command at {command_line(command)}")
     for fault in summary["faults"]:
         print(f"fleet-sim report: {args.recording}: {fault}", file=sys.stderr)
-    _print_wrote(args.out, "summary.json, trajectory.csv and figures",
-                 "summary.json and trajectory.csv")
+    _print_wrote(args.out, f"summary.json, {COMMANDS_FILE}, trajectory.csv and figures",
+                 f"summary.json, {COMMANDS_FILE} and trajectory.csv")
     truncated = any(f.startswith(TRUNCATED) for f in summary["faults"])
     return 0 if summary["collisions"] == 0 and summary["all_arrived"] and not truncated else 1
 

@@ -12,6 +12,12 @@ footer: the recorder was killed; judged up to its last whole chunk) and the reco
 outages (``BusLink`` records: only direct peer links carried samples meanwhile); each
 vehicle's ``gaps_s`` names the times it was not observed.
 
+The operator's commands and every vehicle's answer (``MissionCommand``, ``CommandAck``) are
+listed apart, in ``commands.json`` (:func:`recording_commands`; the summary keeps the keys of a
+live run's): when each was heard, its action, sequence number and formations, and who accepted
+or refused it with the reason; a vehicle of an addressed formation whose answer the recording
+lacks is named under ``unanswered``.
+
 Targets are the ones the vehicles published after the go (before it, a vehicle's target is its
 start). Obstacles are the tracks as the fleet heard them, not the scenario's truth: for a real
 flight there is nothing else.
@@ -19,6 +25,7 @@ flight there is nothing else.
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 from typing import Any
@@ -27,12 +34,14 @@ from companion.keys import fleet_of
 from companion.monitor.codec import BusLink
 from companion.monitor.record import Recording, RecordingError, read_recording
 from companion.scenario import Limits
-from companion.schema import MissionGo, ObstacleTrack, VehicleState
+from companion.schema import CommandAck, MissionCommand, MissionGo, ObstacleTrack, VehicleState
 
 from .outputs import write_outputs
 from .track import GRID_DT_S, Track, time_grid, track_from_states, tracked_obstacles
 
 DEFAULT_ARRIVAL_RADIUS_M = 2.0
+#: The report's list of commands and answers, in its output directory.
+COMMANDS_FILE = "commands.json"
 
 
 class ReportError(ValueError):
@@ -95,6 +104,63 @@ def recording_faults(rec: Recording, t0_s: float | None) -> list[str]:
     return faults
 
 
+def recording_commands(rec: Recording, t0_s: float | None) -> list[dict[str, Any]]:
+    """Every command of the recording by sequence number, with its answers (see the module
+    doc). Times are scenario times (s after the go) when ``t0_s`` is known, else wall clock;
+    ``t_s`` is when the command was received (its first answer's, if the command itself is
+    not in the recording: ``heard`` false)."""
+    def at(t: float) -> float:
+        return round(t - t0_s if t0_s is not None else t, 3)
+
+    formation_of: dict[int, str] = {}
+    for m in rec.messages:
+        if isinstance(m.record, VehicleState):
+            formation_of[m.record.id] = m.record.formation
+    commands: dict[int, tuple[MissionCommand | None, float]] = {}
+    answers: dict[int, dict[int, tuple[CommandAck, float]]] = {}
+    for m in rec.messages:
+        r = m.record
+        if isinstance(r, MissionCommand) and commands.get(r.seq, (None,))[0] is None:
+            commands[r.seq] = (r, m.recv_s)
+        elif isinstance(r, CommandAck):
+            answers.setdefault(r.seq, {}).setdefault(r.id, (r, m.recv_s))  # the first counts
+            commands.setdefault(r.seq, (None, m.recv_s))
+    listed = []
+    for seq in sorted(commands):
+        command, recv_s = commands[seq]
+        got = answers.get(seq, {})
+        action = command.action if command is not None else next(iter(got.values()))[0].action
+        if command is None:
+            addressed = set(got)
+        else:
+            unknown = any(f not in formation_of.values() for f in command.formations)
+            addressed = {v for v, f in formation_of.items()
+                         if not command.formations or unknown or f in command.formations}
+        listed.append({
+            "t_s": at(recv_s), "seq": seq, "action": action, "heard": command is not None,
+            "formations": list(command.formations) if command is not None else None,
+            "t_effective_s": at(command.t_effective_s) if command is not None else None,
+            "answers": [{"vehicle": v, "accepted": a.accepted, "reason": a.reason,
+                         "status": a.status, "t_s": at(t)} for v, (a, t) in sorted(got.items())],
+            "unanswered": sorted(addressed - set(got))})
+    return listed
+
+
+def command_line(c: dict[str, Any]) -> str:
+    """One command of :func:`recording_commands` as a line for the terminal."""
+    formations = "?" if c["formations"] is None else ", ".join(
+        f or "(unnamed)" for f in c["formations"]) or "all"
+    accepted = [str(a["vehicle"]) for a in c["answers"] if a["accepted"]]
+    parts = [f"accepted {','.join(accepted)}"] if accepted else []
+    parts += [f"vehicle {a['vehicle']} REFUSED: {a['reason']}" for a in c["answers"]
+              if not a["accepted"]]
+    parts += [f"no answer recorded from {','.join(map(str, c['unanswered']))}"] \
+        if c["unanswered"] else []
+    return (f"t = {c['t_s']:.1f} s: {c['action']} seq {c['seq']} (formations: {formations})"
+            + ("" if c["heard"] else " (the command itself not recorded)") + ": "
+            + ("; ".join(parts) or "no answer recorded"))
+
+
 def report(path: Path, out_dir: Path, scenario: str | None = None, d_safe_m: float | None = None,
            arrival_radius_m: float | None = None, duration_s: float | None = None) -> dict[str, Any]:
     """Write the report of recording ``path`` into ``out_dir``; returns the summary."""
@@ -109,7 +175,10 @@ def report(path: Path, out_dir: Path, scenario: str | None = None, d_safe_m: flo
 
     track = recording_track(rec, pick(duration_s, "duration_s", None))
     go = next((m.record for m in rec.messages if isinstance(m.record, MissionGo)), None)
-    return write_outputs(track, Path(out_dir), scenario or meta.get("scenario", Path(path).stem),
-                         pick(d_safe_m, "d_safe_m", Limits().d_safe_m),
-                         pick(arrival_radius_m, "arrival_radius_m", DEFAULT_ARRIVAL_RADIUS_M),
-                         faults=recording_faults(rec, go.t0_s if go else None))
+    summary = write_outputs(track, Path(out_dir), scenario or meta.get("scenario", Path(path).stem),
+                            pick(d_safe_m, "d_safe_m", Limits().d_safe_m),
+                            pick(arrival_radius_m, "arrival_radius_m", DEFAULT_ARRIVAL_RADIUS_M),
+                            faults=recording_faults(rec, go.t0_s if go else None))
+    commands = recording_commands(rec, go.t0_s if go else None)
+    (Path(out_dir) / COMMANDS_FILE).write_text(json.dumps(commands, indent=2) + "\n")
+    return summary

@@ -21,7 +21,15 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from companion.config import ConfigError, ZenohSettings, check_zenoh, load_config, load_fleet_zenoh, read_fleet_file
+from companion.config import (
+    ConfigError,
+    ZenohSettings,
+    check_zenoh,
+    formation_route,
+    load_config,
+    load_fleet_zenoh,
+    read_fleet_file,
+)
 from companion.scenario import KEY_CHUNK_PATTERN
 
 from .web import parse_address
@@ -70,7 +78,11 @@ def fleet_defaults(args: argparse.Namespace) -> dict[str, Any]:
     config = load_config(args.config, min(v.id for v in fleet.vehicles))
     from companion.bus import acl_members
 
+    formations = {v.id: v.formation or "" for v in fleet.vehicles}
+    planned = {name: len(formation_route(fleet, name, args.config).waypoints)
+               for name in sorted(set(formations.values()))}
     return {"fleet": config.fleet.name, "zenoh": load_fleet_zenoh(args.config),
+            "fleet_formations": formations, "planned_waypoints": planned,
             "members": acl_members(config), "d_safe_m": config.limits.d_safe_m,
             "v_max": config.limits.v_max, "accel_max": config.limits.accel_max,
             "stale_after_s": config.control.staleness_s, "forget_s": config.control.forget_s}
@@ -238,7 +250,7 @@ async def _monitor(args: argparse.Namespace, fleet: str | None, settings: ZenohS
     from rich.live import Live
 
     from .model import FleetModel
-    from .table import render
+    from .table import render_screen
 
     loop = asyncio.get_running_loop()
     model = FleetModel(
@@ -246,7 +258,9 @@ async def _monitor(args: argparse.Namespace, fleet: str | None, settings: ZenohS
         d_safe_m=args.d_safe_m if args.d_safe_m is not None else defaults.get("d_safe_m", 1.0),
         stale_after_s=args.stale_after_s if args.stale_after_s is not None
         else defaults.get("stale_after_s", 1.5),
-        forget_s=defaults.get("forget_s", 10.0), plausibility=_gate(fleet, defaults))
+        forget_s=defaults.get("forget_s", 10.0), plausibility=_gate(fleet, defaults),
+        planned_waypoints=defaults.get("planned_waypoints") if fleet == defaults.get("fleet") else None,
+        fleet_formations=defaults.get("fleet_formations") if fleet == defaults.get("fleet") else None)
     opened = _open(args, fleet, settings, address, model, loop, defaults)
     web, recorder = opened.web, opened.recorder
     stop = asyncio.Event()
@@ -274,7 +288,7 @@ async def _monitor(args: argparse.Namespace, fleet: str | None, settings: ZenohS
             if args.json:
                 print(json.dumps(snap, indent=1))
             else:
-                console.print(render(snap))
+                console.print(render_screen(snap))
             return 0
         live = None if args.no_table else Live(console=console, auto_refresh=False)
         if live is not None:
@@ -285,7 +299,7 @@ async def _monitor(args: argparse.Namespace, fleet: str | None, settings: ZenohS
                 if web is not None:
                     web.publish(snap)
                 if live is not None:
-                    live.update(render(snap), refresh=True)
+                    live.update(render_screen(snap), refresh=True)
                 try:
                     await asyncio.wait_for(stop.wait(), 1.0 / args.refresh_hz)
                 except TimeoutError:

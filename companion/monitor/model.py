@@ -6,6 +6,29 @@ Pure bookkeeping, no Zenoh and no clock of its own: every input carries its rece
 table, the page and ``--json`` all show the same numbers. Ages are receive-time ages (a replay
 of old samples is as fresh as it is received); geometry compares measurement times only.
 
+Each formation's mission (:meth:`FleetModel.snapshot` ``formations``): the waypoint its
+members fly to as "i of n", the ETA to it, and the last operator command with every member's
+answer. What the bus does not say is None (shown as "—"), never guessed:
+
+- *i* is the waypoint index the members publish (``VehicleState.waypoint``, 1-based here);
+  most members' (route id, index) counts, and ``agree`` says whether all said the same.
+- *n* is the length of the route in force, named by the states' ``route_id``: 0 is the fleet
+  file's route (known only when the monitor is given it, ``--config``); any other id is the
+  sequence number of the command that set it: a ``route`` command's waypoints, 1 for ``goto``
+  and ``return``, and for ``shape`` the waypoints the previous route had left (its n minus the
+  index a member published last under it: the daemon keeps the rest of the route). A command
+  the monitor never heard (it started later) leaves n unknown.
+- *ETA* = distance / closing speed, from the members' own states: the distance from the mean
+  of the members' positions to the mean of their targets (each member's target is the
+  waypoint plus its slot, so this is the reference point's distance to the waypoint), over
+  the mean velocity's component toward it. Only members heard fresh on the majority's route
+  key count; none while a member holds, is before the go or lands (their targets are not the
+  waypoint then), or while the formation closes slower than :data:`MIN_CLOSING_MPS`.
+- *last command*: the newest command (by sequence number) that names the formation, names
+  none (every formation), or that a member answered (a command for an unknown formation is
+  answered by everyone); each member's answer, or None when none was heard. Its age is the
+  receive-time age of the command (of its first answer when the command itself was missed).
+
 Why alarms are judged here and not by the views: "alarming" must mean the same thing in the
 terminal, the browser and a script reading ``--json``.
 
@@ -18,7 +41,8 @@ as gone vehicles do, so an operator sees what left instead of a shorter list.
 from __future__ import annotations
 
 import math
-from collections import Counter, deque
+from collections import Counter, OrderedDict, deque
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -48,6 +72,17 @@ MAX_EXTRAPOLATION_S = 1.0
 #: Distinct keys with errors kept apart; more are pooled (a flood of random keys stays bounded).
 MAX_ERROR_KEYS = 100
 OTHER_KEYS = "(other keys)"
+#: Commands (with their answers) kept per fleet: the last command shown, and the routes the
+#: states' route ids name. Older ones are dropped (a flood of sequence numbers stays bounded).
+MAX_COMMANDS = 64
+#: Answers kept per command (a fleet's vehicle ids are 0..254).
+MAX_ANSWERS = 255
+#: Below this speed toward the waypoint (m/s) the formation is not closing: no ETA.
+MIN_CLOSING_MPS = 0.2
+#: Closer than this (m), the formation is at its waypoint: ETA 0.
+AT_WAYPOINT_M = 0.05
+#: Phases whose published target is the route's waypoint plus the member's slot.
+_ON_ROUTE = frozenset({"flying", "arrived"})
 
 
 @dataclass
@@ -72,6 +107,23 @@ class ObstacleEntry:
     recv_s: float
 
 
+@dataclass
+class CommandEntry:
+    """One command of a fleet as heard: the command (None: only its answers were heard), when
+    it (or its first answer) was received, and every vehicle's answer."""
+
+    seq: int
+    command: MissionCommand | None
+    recv_s: float
+    answers: dict[int, CommandAck] = field(default_factory=dict)
+
+    @property
+    def action(self) -> str:
+        if self.command is not None:
+            return self.command.action
+        return next(iter(self.answers.values())).action
+
+
 def _reason(exc: BadPayload) -> str:
     """A short, low-cardinality reason (the full text stays in ``last_error``)."""
     text = str(exc)
@@ -92,8 +144,15 @@ class FleetModel:
     heard), and the errors seen."""
 
     def __init__(self, fleet: str | None, d_safe_m: float = 1.0, stale_after_s: float = 1.5,
-                 forget_s: float = 10.0, plausibility: Plausibility | None = None) -> None:
+                 forget_s: float = 10.0, plausibility: Plausibility | None = None,
+                 planned_waypoints: Mapping[str, int] | None = None,
+                 fleet_formations: Mapping[int, str] | None = None) -> None:
         self.fleet = fleet
+        #: From the fleet file (``--config``), for ``fleet`` only: the number of waypoints of
+        #: each formation's own route (route id 0), and every vehicle's formation (members
+        #: never heard are listed as not answering).
+        self.planned_waypoints = dict(planned_waypoints or {})
+        self.fleet_formations = dict(fleet_formations or {})
         #: Teleporting states/tracks are counted as errors ("implausible"), not shown as truth.
         self.plausibility = plausibility
         self.d_safe_m, self.stale_after_s, self.forget_s = d_safe_m, stale_after_s, forget_s
@@ -104,6 +163,11 @@ class FleetModel:
         #: Each fleet's last operator command, and each vehicle's last answer.
         self.last_command: dict[str, MissionCommand] = {}
         self.acks: dict[tuple[str, int], CommandAck] = {}
+        #: Each fleet's last MAX_COMMANDS commands by sequence number, with their answers.
+        self.commands: dict[str, OrderedDict[int, CommandEntry]] = {}
+        #: Waypoints of the routes ``shape`` commands set, by (fleet, route id): learned when
+        #: a member's state switches to it (n minus the index it left the old route at).
+        self.route_lengths: dict[tuple[str, int], int] = {}
         self.messages = 0
         self.errors: Counter[tuple[str, str]] = Counter()
         self.last_error: str | None = None
@@ -146,11 +210,19 @@ class FleetModel:
             self.t0_s[fleet] = payload.t0_s
         elif isinstance(payload, MissionCommand):
             self.last_command[fleet] = payload
+            entry = self._command_entry(fleet, payload.seq, recv_s)
+            if entry is not None and entry.command is None:
+                entry.command = payload
+                entry.recv_s = recv_s
         elif isinstance(payload, CommandAck):
             if str(payload.id) != ident:
                 self.error(key, "id does not match key", str(payload.id))
                 return
             self.acks[(fleet, payload.id)] = payload
+            entry = self._command_entry(fleet, payload.seq, recv_s)
+            if entry is not None and (payload.id in entry.answers
+                                      or len(entry.answers) < MAX_ANSWERS):
+                entry.answers.setdefault(payload.id, payload)  # the first answer counts
         elif isinstance(payload, ObstacleTrack):
             if payload.id != ident:
                 self.error(key, "id does not match key", payload.id)
@@ -162,6 +234,49 @@ class FleetModel:
                 return
             self._on_vehicle(fleet, payload, recv_s)
 
+    def _command_entry(self, fleet: str, seq: int, recv_s: float) -> CommandEntry | None:
+        """The entry of command ``seq`` (made when first heard of); None for one older than
+        every command kept once MAX_COMMANDS are (it would be dropped at once)."""
+        book = self.commands.setdefault(fleet, OrderedDict())
+        entry = book.get(seq)
+        if entry is not None:
+            return entry
+        if len(book) >= MAX_COMMANDS and seq < min(book):
+            return None
+        entry = book[seq] = CommandEntry(seq, None, recv_s)
+        if len(book) > MAX_COMMANDS:
+            del book[min(book)]
+        return entry
+
+    def _on_route_switch(self, fleet: str, old: VehicleState, new: VehicleState) -> None:
+        """A member's state names another route than its last one: a ``shape`` command's route
+        is the old route's remaining waypoints (:meth:`companion.routes.FormationRoute.route_for`),
+        so its length is learned here, once."""
+        key = (fleet, new.route_id)
+        entry = self.commands.get(fleet, {}).get(new.route_id)
+        if key in self.route_lengths or entry is None or entry.command is None \
+                or entry.command.action != "shape":
+            return
+        before = self.route_length(fleet, old.formation, old.route_id)
+        if before is not None and before > old.waypoint:
+            self.route_lengths[key] = before - old.waypoint
+
+    def route_length(self, fleet: str, formation: str, route_id: int) -> int | None:
+        """Waypoints of route ``route_id`` of ``formation`` (None: not knowable here)."""
+        if route_id == 0:
+            return self.planned_waypoints.get(formation) if fleet == self.fleet else None
+        if (fleet, route_id) in self.route_lengths:
+            return self.route_lengths[(fleet, route_id)]
+        entry = self.commands.get(fleet, {}).get(route_id)
+        command = entry.command if entry is not None else None
+        if command is None:
+            return None
+        if command.action in ("goto", "return"):
+            return 1
+        if command.action == "route" and command.waypoints and len(command.waypoints) % 6 == 0:
+            return len(command.waypoints) // 6
+        return None
+
     def _on_vehicle(self, fleet: str, payload: VehicleState | DecisionMsg, recv_s: float) -> None:
         entry = self.vehicles.setdefault((fleet, payload.id), VehicleEntry(fleet, payload.id))
         entry.messages += 1
@@ -172,6 +287,9 @@ class FleetModel:
         if isinstance(payload, DecisionMsg):
             entry.decision = payload
             return
+        old = entry.state
+        if old is not None and old.route_id != payload.route_id:
+            self._on_route_switch(fleet, old, payload)
         entry.state = payload
         if payload.t_meas_s >= entry.trail_t_s + TRAIL_EVERY_S:
             entry.trail.append(payload.position_ned_m)
@@ -225,6 +343,7 @@ class FleetModel:
             "time_s": now_s,
             "mission": next((f["mission"] for f in fleets if f["name"] == self.fleet), None),
             "fleets": fleets,
+            "formations": self._formations(now_s),
             "limits": {"d_safe_m": self.d_safe_m, "stale_after_s": self.stale_after_s},
             "vehicles": vehicles,
             "obstacles": [{"fleet": fleet, "id": oid, "centre_ned_m": _rv(o.track.centre_ned_m),
@@ -254,6 +373,62 @@ class FleetModel:
                         "mission": None if t0_s is None else {
                             "t0_s": t0_s, "time_s": self._mission_time_s(name, t0_s)}})
         return out
+
+    # ---- formations: waypoint, ETA, last command ------------------------------------------
+    def _formations(self, now_s: float) -> list[dict[str, Any]]:
+        """One entry per formation heard (or named by the fleet file): see the module doc."""
+        members: dict[tuple[str, str], set[int]] = {}
+        for (fleet, vid), entry in self.vehicles.items():
+            if entry.state is not None:
+                members.setdefault((fleet, entry.state.formation), set()).add(vid)
+        if self.fleet is not None:
+            for vid, formation in self.fleet_formations.items():
+                members.setdefault((self.fleet, formation), set()).add(vid)
+        return [self._formation(fleet, name, sorted(ids), now_s)
+                for (fleet, name), ids in sorted(members.items())]
+
+    def _formation(self, fleet: str, name: str, ids: list[int], now_s: float) -> dict[str, Any]:
+        heard = [(vid, e) for vid in ids if (e := self.vehicles.get((fleet, vid))) is not None
+                 and e.state is not None and e.state.formation == name
+                 and self.health(e, now_s) != "gone"]
+        keys = Counter((e.state.route_id, e.state.waypoint) for _, e in heard)  # type: ignore[union-attr]
+        waypoint = eta = None
+        if keys:
+            (route_id, index), _ = max(keys.items(), key=lambda kv: (kv[1], kv[0]))
+            n = self.route_length(fleet, name, route_id)
+            waypoint = {"route_id": route_id, "index": index, "i": index + 1, "n": n,
+                        "agree": len(keys) == 1,
+                        "members_at": [{"route_id": r, "index": i, "members": c}
+                                       for (r, i), c in sorted(keys.items())]}
+            fresh = [e.state for _, e in heard if self.health(e, now_s) in ("ok", "no token")
+                     and (e.state.route_id, e.state.waypoint) == (route_id, index)]  # type: ignore[union-attr]
+            eta = _eta(fresh)  # type: ignore[arg-type]
+        else:
+            eta = {"s": None, "distance_m": None, "closing_mps": None,
+                   "why": "no member state heard"}
+        return {"fleet": fleet, "name": name, "members": ids, "waypoint": waypoint, "eta": eta,
+                "command": self._last_command(fleet, name, ids, now_s)}
+
+    def _last_command(self, fleet: str, name: str, ids: list[int], now_s: float
+                      ) -> dict[str, Any] | None:
+        mine = set(ids)
+        for seq in sorted(self.commands.get(fleet, {}), reverse=True):
+            entry = self.commands[fleet][seq]
+            c = entry.command
+            if not ((c is not None and (not c.formations or name in c.formations))
+                    or mine & set(entry.answers)):
+                continue
+            answers = [{"id": vid, "accepted": a.accepted if a else None,
+                        "reason": a.reason if a else None, "status": a.status if a else None}
+                       for vid in ids for a in [entry.answers.get(vid)]]
+            return {"seq": seq, "action": entry.action, "heard": c is not None,
+                    "formations": list(c.formations) if c is not None else None,
+                    "age_s": _r(now_s - entry.recv_s),
+                    "accepted": sum(a["accepted"] is True for a in answers),
+                    "refused": sum(a["accepted"] is False for a in answers),
+                    "unanswered": sum(a["accepted"] is None for a in answers),
+                    "answers": answers}
+        return None
 
     def _mission_time_s(self, fleet: str, t0_s: float) -> float | None:
         """Scenario time of the fleet's newest state heard: right live and in a replay at any
@@ -335,6 +510,33 @@ class FleetModel:
                 best = {"fleet": key[0], "id": key[1], "distance_m": _r(dist),
                         "clearance_m": _r(dist - self.d_safe_m)}
         return best
+
+
+def _eta(states: list[VehicleState]) -> dict[str, Any]:
+    """The ETA rule of the module doc over the members' fresh states on one route key."""
+    none: dict[str, Any] = {"s": None, "distance_m": None, "closing_mps": None}
+    if not states:
+        return {**none, "why": "no fresh member state"}
+    off = sorted({s.status for s in states} - _ON_ROUTE)
+    if off:
+        return {**none, "why": f"members {', '.join(off)}: not flying the route"}
+    t_s = max(s.t_meas_s for s in states)
+    k = len(states)
+    pos = [sum(_moved(s.position_ned_m, s.velocity_ned_mps, t_s - s.t_meas_s)[i]
+               for s in states) / k for i in range(3)]
+    target = [sum(s.target_ned_m[i] for s in states) / k for i in range(3)]
+    vel = [sum(s.velocity_ned_mps[i] for s in states) / k for i in range(3)]
+    gap = [a - b for a, b in zip(target, pos)]
+    distance_m = math.hypot(*gap)
+    if distance_m <= AT_WAYPOINT_M:
+        return {"s": 0.0, "distance_m": _r(distance_m), "closing_mps": None,
+                "why": "at the waypoint"}
+    closing = sum(v * g for v, g in zip(vel, gap)) / distance_m
+    if closing < MIN_CLOSING_MPS:
+        return {"s": None, "distance_m": _r(distance_m), "closing_mps": _r(closing),
+                "why": f"not closing (below {MIN_CLOSING_MPS:g} m/s toward it)"}
+    return {"s": _r(distance_m / closing, 1), "distance_m": _r(distance_m),
+            "closing_mps": _r(closing), "why": None}
 
 
 def _moved(p: tuple[float, ...], v: tuple[float, ...], dt_s: float) -> tuple[float, ...]:

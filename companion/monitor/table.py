@@ -6,18 +6,24 @@ the airspace (every fleet), a ``fleet`` column comes first and the title lists e
 (``lost`` once all its vehicles are gone); a neighbour of another fleet is named ``fleet/id``.
 A ``formation`` column follows the id once any vehicle names one (a fleet flying only its
 unnamed formation needs none).
+
+Below it (:func:`render_screen`), one row per formation: the waypoint as "i of n", the ETA,
+the last command and who accepted or refused it. What the bus does not tell is "—"
+(:mod:`companion.monitor.model` says where each number comes from), never a guess.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
+from rich.console import Group
 from rich.table import Table
 from rich.text import Text
 
 COLUMNS = ("id", "status", "mode", "arm", "N E D m", "v m/s", "to tgt m", "obstacle d/clr m",
            "neighbour d/clr m", "decision g/p", "cpu ms", "age s", "clock ms", "link", "alarms")
 NUMERIC = {"N E D m", "v m/s", "to tgt m", "cpu ms", "age s", "clock ms"}
+UNKNOWN = "—"
 
 
 def _num(x: float | None, fmt: str = "{:.1f}") -> str:
@@ -100,3 +106,70 @@ def render(snap: dict[str, Any]) -> Table:
         table.caption = Text(f"{errors['total']} bad samples - " + "; ".join(parts[:6])
                              + (" ..." if len(parts) > 6 else ""), style="yellow")
     return table
+
+
+def waypoint_cell(f: dict[str, Any]) -> str:
+    """``i of n`` (``n`` "—" when the route in force is not known here); ``(members
+    differ)`` when not every member publishes the same route and waypoint."""
+    w = f["waypoint"]
+    if w is None:
+        return UNKNOWN
+    n = UNKNOWN if w["n"] is None else str(w["n"])
+    return f"{w['i']} of {n}" + ("" if w["agree"] else " (members differ)")
+
+
+def eta_cell(f: dict[str, Any]) -> str:
+    eta = f["eta"]
+    if eta["s"] is not None:
+        return f"{eta['s']:.1f} s"
+    return UNKNOWN + (f" ({eta['why']})" if eta["why"] else "")
+
+
+def command_cell(f: dict[str, Any]) -> str:
+    c = f["command"]
+    if c is None:
+        return UNKNOWN
+    return f"{c['action']} seq {c['seq']}, {c['age_s']:.1f} s ago" + (
+        "" if c["heard"] else " (only its answers heard)")
+
+
+def answers_cell(f: dict[str, Any]) -> str:
+    """Who accepted, who refused (grouped by reason) and whose answer was not heard."""
+    c = f["command"]
+    if c is None:
+        return UNKNOWN
+    accepted = [str(a["id"]) for a in c["answers"] if a["accepted"] is True]
+    refused: dict[str, list[str]] = {}
+    for a in c["answers"]:
+        if a["accepted"] is False:
+            refused.setdefault(a["reason"], []).append(str(a["id"]))
+    silent = [str(a["id"]) for a in c["answers"] if a["accepted"] is None]
+    parts = [f"accepted {','.join(accepted)}"] if accepted else []
+    parts += [f"REFUSED {','.join(ids)}: {reason}" for reason, ids in refused.items()]
+    parts += [f"no answer heard {','.join(silent)}"] if silent else []
+    return "; ".join(parts)
+
+
+def render_formations(snap: dict[str, Any]) -> Table | None:
+    """One row per formation (None: no formation heard yet); a refusal makes the row yellow."""
+    formations = snap.get("formations") or []
+    if not formations:
+        return None
+    airspace = snap["fleet"] is None
+    table = Table(title="formations", title_justify="left", expand=False)
+    for name in [*(["fleet"] if airspace else []), "formation", "members", "waypoint", "ETA",
+                 "last command", "answers"]:
+        table.add_column(name, no_wrap=name != "answers", overflow="fold")
+    for f in formations:
+        c = f["command"]
+        table.add_row(*([f["fleet"]] if airspace else []), f["name"] or "(unnamed)",
+                      ",".join(map(str, f["members"])), waypoint_cell(f), eta_cell(f),
+                      command_cell(f), answers_cell(f),
+                      style="yellow" if c is not None and c["refused"] else "")
+    return table
+
+
+def render_screen(snap: dict[str, Any]) -> Group:
+    """The vehicles' table and, below it, the formations'."""
+    formations = render_formations(snap)
+    return Group(render(snap), *([formations] if formations is not None else []))

@@ -4,6 +4,7 @@
 // one is in view (several formations, or the airspace: every fleet), else by status, until the
 // operator picks one. A formation is named within its fleet, so the airspace tells "pair" of
 // fleet north from "pair" of fleet south (`north/pair`); vehicles are `fleet/id` there too.
+// Below, one row per formation: waypoint "i of n", ETA, the last command and its answers.
 "use strict";
 
 const POLL_MS = 250;
@@ -126,6 +127,52 @@ function row(v) {
     v.alarms.join(", ")];
 }
 
+// The formations' table, cell for cell as the terminal's (companion/monitor/table.py): what
+// the bus does not tell is "—", never a guess.
+const UNKNOWN = "\u2014";
+function waypointCell(f) {
+  const w = f.waypoint;
+  if (!w) return UNKNOWN;
+  return `${w.i} of ${w.n === null ? UNKNOWN : w.n}${w.agree ? "" : " (members differ)"}`;
+}
+function etaCell(f) {
+  if (f.eta.s !== null) return `${f.eta.s.toFixed(1)} s`;
+  return UNKNOWN + (f.eta.why ? ` (${f.eta.why})` : "");
+}
+function commandCell(f) {
+  const c = f.command;
+  if (!c) return UNKNOWN;
+  return `${c.action} seq ${c.seq}, ${fmt(c.age_s)} s ago${c.heard ? "" : " (only its answers heard)"}`;
+}
+function answersCell(f) {
+  const c = f.command;
+  if (!c) return UNKNOWN;
+  const accepted = c.answers.filter((a) => a.accepted === true).map((a) => a.id);
+  const refused = new Map();
+  for (const a of c.answers.filter((a) => a.accepted === false)) {
+    if (!refused.has(a.reason)) refused.set(a.reason, []);
+    refused.get(a.reason).push(a.id);
+  }
+  const silent = c.answers.filter((a) => a.accepted === null).map((a) => a.id);
+  const parts = accepted.length ? [`accepted ${accepted.join(",")}`] : [];
+  for (const [reason, ids] of refused) parts.push(`REFUSED ${ids.join(",")}: ${reason}`);
+  if (silent.length) parts.push(`no answer heard ${silent.join(",")}`);
+  return parts.join("; ");
+}
+function formations(snap) {
+  const list = snap.formations || [];
+  const table = document.getElementById("formations");
+  table.hidden = list.length === 0;
+  table.classList.toggle("airspace", snap.fleet === null);
+  document.querySelector("#formations tbody").replaceChildren(...list.map((f) => {
+    const tr = document.createElement("tr");
+    tr.dataset.formation = `${f.fleet}/${f.name}`;
+    tr.className = f.command && f.command.refused ? "refused" : "";
+    return cells(tr, [f.fleet, f.name || "(unnamed)", f.members.join(","), waypointCell(f),
+      etaCell(f), commandCell(f), answersCell(f)]);
+  }));
+}
+
 function cells(tr, values) {
   for (const value of values) { const td = document.createElement("td"); td.textContent = value; tr.append(td); }
   return tr;
@@ -159,6 +206,7 @@ function show(snap) {
     tr.dataset.colour = colourOf(v);  // the colour it is drawn in
     return cells(tr, row(v));
   }));
+  formations(snap);
   document.querySelector("#obstacles tbody").replaceChildren(...snap.obstacles.map((o) => {
     const tr = document.createElement("tr");
     tr.dataset.obstacle = `${o.fleet}/${o.id}`;

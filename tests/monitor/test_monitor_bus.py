@@ -79,6 +79,14 @@ def test_a_late_monitor_in_client_mode_lists_every_vehicle_with_every_field(proc
     assert rows[2]["alarms"] == ["infeasible"] and not rows[1]["alarms"]
     assert snap["mission"]["time_s"] > 1.0 and snap["obstacles"][0]["radius_m"] == 6.0
     assert snap["errors"]["total"] == 0
+    # One unnamed formation on its fleet-file route (its length unknown without --config),
+    # closing at the fleet's 5 m/s north (the gap is north but for 1.5 m of height).
+    (formation,) = snap["formations"]
+    assert (formation["name"], formation["members"], formation["command"]) == ("", [0, 1, 2, 3], None)
+    assert {k: formation["waypoint"][k] for k in ("i", "n", "agree")} == {"i": 1, "n": None, "agree": True}
+    eta = formation["eta"]
+    assert abs(eta["closing_mps"] - 5.0) < 0.01 and eta["s"] > 0
+    assert abs(eta["s"] - eta["distance_m"] / eta["closing_mps"]) < 0.1
 
 
 def test_peer_mode_on_one_machine(procs, fleet):

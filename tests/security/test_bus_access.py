@@ -108,11 +108,17 @@ def test_monitor_receives_everything_and_publishes_nothing(sessions: Sessions, a
     watcher = Inbox(sessions.role(authority, "monitor", connect=[router]), f"{F}/**")
     own = (f"{F}/vehicles/1/state", b"v1")
     assert watcher.wait_for(own, lambda: v1.put(*own))  # read only, but it does read
+    # the operator's commands and the vehicles' answers too (the monitor shows them)
+    mission = sessions.role(authority, "mission", connect=[router])
+    command, answer = (f"{F}/command", b"hold"), (f"{F}/vehicles/1/ack", b"accepted")
+    assert watcher.wait_for(command, lambda: mission.put(*command))
+    assert watcher.wait_for(answer, lambda: v1.put(*answer))
     monitor = sessions.role(authority, "monitor", connect=[router])
     inbox = Inbox(sessions.role(authority, "vehicle-0", connect=[router]), f"{F}/**")
     assert inbox.wait_for(own, lambda: v1.put(*own))
     forged = [(f"{F}/vehicles/1/state", b"monitor"), (f"{F}/mission", b"monitor"),
-              (f"{F}/obstacles/ghost", b"monitor")]
+              (f"{F}/obstacles/ghost", b"monitor"), (f"{F}/command", b"monitor"),
+              (f"{F}/vehicles/1/ack", b"monitor")]
     for _ in range(10):
         for key, data in forged:
             monitor.put(key, data)

@@ -31,6 +31,7 @@ from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from mavsdk.plugins.mavlink_direct import MavlinkMessage
 
+from . import mavsdk_compat
 from .logs import RateLimited, event
 
 log = logging.getLogger("companion.link")
@@ -259,8 +260,8 @@ class VehicleLink:
         def on_message(message: MavlinkMessage, _user_data: object) -> None:
             context.run(self._on_position_message, message)
 
-        self._position_handle = self.direct._plugin.subscribe_message(  # noqa: SLF001
-            "LOCAL_POSITION_NED", on_message)
+        self._position_handle = mavsdk_compat.subscribe_message(
+            self.direct, "LOCAL_POSITION_NED", on_message)
 
     def _on_position_message(self, message: MavlinkMessage) -> None:
         try:
@@ -415,7 +416,8 @@ class VehicleLink:
         Raises ``OffboardError`` (a ``MavsdkError``) as the wrapper."""
         p, v, a = (np.asarray(x, dtype=float) for x in (position_ned_m, velocity_ned_mps,
                                                          accel_ned_mps2))
-        self.offboard._plugin.set_position_velocity_acceleration_ned(  # noqa: SLF001  see above
+        mavsdk_compat.set_position_velocity_acceleration_ned(
+            self.offboard,
             PositionNedYaw(float(p[0]), float(p[1]), float(p[2]), math.nan),
             VelocityNedYaw(float(v[0]), float(v[1]), float(v[2]), math.nan),
             AccelerationNed(float(a[0]), float(a[1]), float(a[2])))
@@ -432,7 +434,7 @@ class VehicleLink:
 
     async def close(self) -> None:
         if self._position_handle is not None:
-            self.direct._plugin.unsubscribe_message(self._position_handle)  # noqa: SLF001
+            mavsdk_compat.unsubscribe_message(self.direct, self._position_handle)
             self._position_handle = None
         for task in self._tasks:
             task.cancel()

@@ -64,7 +64,8 @@ class AdsbFeed:
         self._heard_any = False
 
     def attach(self, direct_plugin: Any) -> None:
-        """Subscribe to ADSB_VEHICLE on a MAVSDK ``MavlinkDirect`` plugin (its ``_plugin``)."""
+        """Subscribe to ADSB_VEHICLE on a MAVSDK ``MavlinkDirect`` plugin (the link's, from
+        :func:`companion.mavsdk_compat.direct_plugin`)."""
         context = contextvars.copy_context()
 
         def on_message(message: Any, _user_data: object) -> None:

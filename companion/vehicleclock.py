@@ -201,7 +201,8 @@ class ClockWatch:
         self._restarts_told = 0
 
     def attach(self, plugin: Any) -> None:
-        """Subscribe on MAVSDK's ``MavlinkDirect`` plugin (the link's ``direct._plugin``)."""
+        """Subscribe on MAVSDK's ``MavlinkDirect`` plugin (the link's, from
+        :func:`companion.mavsdk_compat.direct_plugin`)."""
         self._plugin = plugin
         context = contextvars.copy_context()
         for name, handler in (("SYSTEM_TIME", self._on_system_time),

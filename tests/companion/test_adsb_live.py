@@ -11,6 +11,7 @@ import time
 import numpy as np
 import pytest
 
+from companion import mavsdk_compat
 from companion.adsb import AdsbSettings
 from companion.config import FleetInfo
 from companion.link import VehicleLink
@@ -34,7 +35,7 @@ def test_two_vehicles_hearing_one_aircraft_put_one_track_per_broadcast_on_the_bu
             links = [await VehicleLink.connect(v.mavsdk_url, timeout_s=20.0) for v in fleet]
             feeds = [AdsbFeed(AdsbSettings(), origin, 10.0, (i, 2)) for i in range(2)]
             for feed, link in zip(feeds, links):
-                feed.attach(link.direct._plugin)  # noqa: SLF001  as the daemon does
+                feed.attach(mavsdk_compat.direct_plugin(link.direct))  # as the daemon does
             t0 = time.time()
             fleet.start_traffic(t0)
             bus: dict[str, float] = {}

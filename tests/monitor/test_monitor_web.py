@@ -136,6 +136,10 @@ def test_page_shows_the_fleet_marks_gone_and_stale_and_stays_on_its_origin(
     assert legend[0] == "flying" and "target (its colour)" in legend and any(
         x.startswith("obstacle") for x in legend)
     assert rows(first, "obstacle")[f"{fleet}/crosser"][1][:2] == ["crosser", "live"]
+    # the formations' table, cell for cell as the terminal's: no --config, so n is unknown
+    (_, cells, _), = rows(first, "formation").values()
+    assert cells[1:4] == ["(unnamed)", "0,1,2,7", "1 of \u2014"] and cells[5] == "\u2014", cells
+    assert re.fullmatch(r"\d+\.\d s", cells[4]), cells
     # the views fill their half of the window, whatever its size
     wide, narrow = canvas_width(first, "top"), canvas_width(second, "top")
     assert 700 < wide < 800 and 430 < narrow < 500 and wide - narrow > 250

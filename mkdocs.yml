@@ -18,6 +18,7 @@ validation:
 
 hooks:
   - docs/hooks/config_reference.py
+  - docs/hooks/results.py
 
 theme:
   name: material
@@ -87,5 +88,6 @@ nav:
   - Benchmarks:
       - Benchmarks: benchmarks.md
       - "Crowds at scale": scale.md
+      - "Results from the kept outputs": results.md
   - Development: development.md
   - API reference: api.md

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import timeit
 
+import _header  # benchmarks/_header.py: the run's header and footer
 import numpy as np
 
 from companion.avoidance import AvoidanceParams, FormationState, Planner, Spheres, plan_formation
@@ -42,4 +43,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    run = _header.start()
     main()
+    run.finish()

@@ -23,6 +23,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+import _header  # benchmarks/_header.py: the run's header and footer
+
 from companion.scenario import Limits, ObstacleSpec, Scenario, ScenarioInfo, VehicleSpec
 from sim.runner import PACKED_VEHICLES_PER_PROCESS, RunOptions, run_live
 
@@ -98,4 +100,6 @@ if __name__ == "__main__":
     args = args[1:] if plain else args
     if args[:1] == ["--vehicles-per-process"]:
         k, args = int(args[1]), args[2:]
+    run = _header.start()
     main([int(a) for a in args] or [5, 8, 10, 12, 15], k, plain)
+    run.finish()

@@ -23,6 +23,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import _header  # benchmarks/_header.py: the run's header and footer
+
 from sim.metrics import summarize
 from sim.offline import run_offline
 from sim.outputs import figures_available, write_trajectory_csv
@@ -73,4 +75,6 @@ def main(n: int, radius_m: float) -> None:
 
 if __name__ == "__main__":
     args = sys.argv[1:]
+    run = _header.start()
     main(int(args[0]) if args else 1000, float(args[1]) if len(args) > 1 else 150.0)
+    run.finish()

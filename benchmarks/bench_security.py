@@ -21,6 +21,7 @@ import threading
 import time
 from pathlib import Path
 
+import _header  # benchmarks/_header.py: the run's header and footer
 import numpy as np
 import zenoh
 
@@ -106,4 +107,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run = _header.start()
+    code = main()
+    run.finish()
+    sys.exit(code)

@@ -15,6 +15,7 @@ import sys
 import time
 from collections.abc import Callable
 
+import _header  # benchmarks/_header.py: the run's header and footer
 import msgspec
 
 from companion.avoidance import AvoidanceParams, Planner, confirm, plan_formation
@@ -79,4 +80,6 @@ def main(counts: list[int]) -> None:
 
 
 if __name__ == "__main__":
+    run = _header.start()
     main([int(a) for a in sys.argv[1:]] or [8, 16, 32])
+    run.finish()

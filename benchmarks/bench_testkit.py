@@ -14,6 +14,8 @@ from __future__ import annotations
 import statistics
 import time
 
+import _header  # benchmarks/_header.py: the run's header and footer
+
 from sim.testkit import EmulatedFleet, ZenohRouter
 
 
@@ -53,4 +55,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    run = _header.start()
     main()
+    run.finish()

@@ -36,6 +36,7 @@ import sys  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
 
+import _header  # benchmarks/_header.py: the run's header and footer
 import numpy as np  # noqa: E402
 import rvo23d  # noqa: E402
 
@@ -225,4 +226,6 @@ def main(quick: bool, swaps_only: bool, ten_thousand: bool) -> None:
 
 if __name__ == "__main__":
     argv = sys.argv[1:]
+    run = _header.start()
     main("--quick" in argv, "--swaps" in argv, "--ten-thousand" in argv)
+    run.finish()

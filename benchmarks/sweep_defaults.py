@@ -9,6 +9,7 @@ formation's centre), and how many member decisions broke formation or were infea
 
 from __future__ import annotations
 
+import _header  # benchmarks/_header.py: the run's header and footer
 import msgspec
 import numpy as np
 
@@ -64,4 +65,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    run = _header.start()
     main()
+    run.finish()

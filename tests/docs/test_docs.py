@@ -53,8 +53,7 @@ def test_a_broken_internal_link_fails_the_build(tmp_path: Path) -> None:
     (docs / "bus.md").write_text("# Bus\n\n## Keys\n")
     settings = (ROOT / "mkdocs.yml").read_text()
     settings = settings.split("\nnav:")[0].replace("docs_dir: docs", f"docs_dir: {docs}")
-    settings = settings.replace("  - docs/hooks/config_reference.py",
-                                f"  - {ROOT / 'docs/hooks/config_reference.py'}")
+    settings = settings.replace("  - docs/hooks/", f"  - {ROOT / 'docs/hooks'}/")
     (tmp_path / "mkdocs.yml").write_text(settings)
     done = build(tmp_path / "mkdocs.yml", tmp_path / "site")
     assert done.returncode != 0, "a link to a missing anchor passed the strict build"

@@ -14,7 +14,7 @@ The public face is this module's ``__all__``, one way in for each job:
   member's row evaluated here, or combined from the rows the members shared,
   :func:`member_rows`), then :func:`confirm` on the member's fresh state;
 - **a whole fleet in one process** (a simulator): :func:`fleet_step`;
-- **the data types:** :class:`AvoidanceParams`, :class:`Spheres`, :class:`FormationState`,
+- **the data types:** :class:`AvoidanceParams`, :class:`Fence`, :class:`Spheres`, :class:`FormationState`,
   :class:`MemberRow`, :class:`Decision`, :class:`Part`, ``Strategy``.
 
 The layers live in modules of their own: ``_types`` (the data types), ``_planner`` (the cones,
@@ -57,6 +57,9 @@ The algorithm, in the order the paper gives it:
    when they could be reached within ``vehicle_horizon_s`` (see :meth:`Planner.evaluate`).
 9. **Ground and ceiling (ours).** No candidate's stopping path may cross ``min_altitude_m``
    or ``max_altitude_m``.
+10. **Geofence (ours).** No candidate's stopping path may leave the fence's inclusion zones
+    or enter an exclusion zone, nor come nearer than its margin to their edges
+    (:class:`Fence`, ``AvoidanceParams.fence``; docs/geofence.md).
 
 Beyond the paper, each a switch in :class:`AvoidanceParams`: a time horizon on the cone
 (``horizon_s``), radius inflation for sensing error and for the age of an observation
@@ -68,9 +71,10 @@ formation's release near its goal (``formation_release_m``).
 
 from __future__ import annotations
 
+from ._fence import Circle, Fence
 from ._formation import confirm, fleet_step, member_rows, plan_formation
 from ._planner import Planner
 from ._types import AvoidanceParams, Decision, FormationState, MemberRow, Part, Spheres, Strategy
 
-__all__ = ["AvoidanceParams", "Decision", "FormationState", "MemberRow", "Part", "Planner",
+__all__ = ["AvoidanceParams", "Circle", "Decision", "Fence", "FormationState", "MemberRow", "Part", "Planner",
            "Spheres", "Strategy", "confirm", "fleet_step", "member_rows", "plan_formation"]

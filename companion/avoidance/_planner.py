@@ -187,6 +187,8 @@ class Planner:
         self._limits_d = (np.inf if params.min_altitude_m is None else -params.min_altitude_m,
                           -np.inf if params.max_altitude_m is None else -params.max_altitude_m)
         self._extra_zero = params.accel_samples_per_axis % 2 == 0
+        #: The geofence as the kernels take it (None: no fence).
+        self._fence = self._fence_arrays(params)
         #: Largest change of velocity one step can make: the box's corner.
         self._reach_mps = float(np.linalg.norm(self._brake_mps2) * params.decision_dt_s)
         self.zero_index = int(np.flatnonzero(self._accel_norm == 0.0)[0])
@@ -303,7 +305,7 @@ class Planner:
                           np.count_nonzero(feasible, axis=1) if len(pos) > 1
                           else np.array([np.count_nonzero(feasible)]))
 
-    def limits_and_cost(self, pos: Vec, vel: Vec, tgt: Vec) -> tuple[NDArray[np.bool_], Vec]:
+    def _own_limits_and_cost(self, pos: Vec, vel: Vec, tgt: Vec) -> tuple[NDArray[np.bool_], Vec]:
         """Speed and altitude limits, and the target cost, of every candidate: two (V, K).
 
         Per axis on the n samples, then combined over the grid (:func:`kernels.own_grid`);
@@ -328,6 +330,65 @@ class Planner:
             ok0 &= self._vertical_violation(pos, vel)[:, -1] == 0.0
         return (np.concatenate([ok, ok0[:, None]], axis=1),
                 np.concatenate([cost, np.sqrt(np.einsum("vj,vj->v", d0, d0))[:, None]], axis=1))
+
+    # -- the geofence (docs/geofence.md) -------------------------------------------------------
+
+    def _fence_arrays(self, params: AvoidanceParams) -> tuple | None:  # type: ignore[type-arg]
+        """The fence's zones as :func:`companion.fence_kernels.fence_violation` takes them,
+        with its kernels warmed up; None without a fence (then nothing of it is computed)."""
+        if params.fence is None or not params.fence:
+            return None
+        from .. import fence_kernels
+        fence_kernels.warm_up()
+        self._fence_kernels = fence_kernels
+        return params.fence.packed()
+
+    def fence_violation(self, pos: Vec, vel: Vec) -> Vec:
+        """Metres by which each candidate's stopping path of V vehicles comes nearer than the
+        fence's margin to its edge, beyond where the vehicle already is: (V, K), zero without
+        a fence (:func:`companion.fence_kernels.fence_violation`, where the path is)."""
+        pos, vel = _c(np.reshape(pos, (-1, 3))), _c(np.reshape(vel, (-1, 3)))
+        n, k = self.params.accel_samples_per_axis, len(self.accels)
+        if self._fence is None:
+            return np.zeros((len(pos), k))
+        from ._fence import FENCE_PATH_SAMPLES
+        grid = self._fence_kernels.fence_violation(
+            pos, vel, _c(self._ax_dt[:2]), self._extra_zero, self.params.decision_dt_s,
+            float(self._brake_mps2[0]), float(self._brake_mps2[1]), self.params.fence.margin_m,
+            FENCE_PATH_SAMPLES, *self._fence)
+        tensor = np.broadcast_to(grid[:, :n, :n, None], (len(pos), n, n, n)).reshape(len(pos), -1)
+        if not self._extra_zero:
+            return np.ascontiguousarray(tensor)
+        return np.concatenate([tensor, grid[:, n, n, None]], axis=1)
+
+    def limits_and_cost(self, pos: Vec, vel: Vec, tgt: Vec) -> tuple[NDArray[np.bool_], Vec]:
+        """Speed, altitude and fence limits, and the target cost, of every candidate: two
+        (V, K). The fence is tested only when there is one (:meth:`fence_violation`)."""
+        ok, cost = self._own_limits_and_cost(pos, vel, tgt)
+        if self._fence is not None:
+            ok &= self.fence_violation(pos, vel) == 0.0
+        return ok, cost
+
+    def _least_bad_fenced(self, evaluation: Evaluation, rows: NDArray[np.intp]) -> NDArray[np.intp]:
+        """:meth:`least_bad` with a fence: the least violation of the altitude limits and the
+        fence together (metres, summed), then the same order as without one. Candidates
+        whose violation is above the row's least are given a time to collision of -inf, last
+        in the kernel's order, so that its order decides among the least violating."""
+        p, ev = self.params, evaluation
+        n, extra = p.accel_samples_per_axis, self._extra_zero
+        out = np.empty(len(rows), dtype=np.intp)
+        for i, row in enumerate(np.asarray(rows, dtype=np.intp)):
+            pos, vel = ev.position[row:row + 1], ev.velocity[row:row + 1]
+            violation = self.fence_violation(pos, vel)[0]
+            if self._altitude_limited:
+                vertical = self._vertical_violation(pos, vel)[0]
+                per = np.tile(vertical[:n], n * n)
+                violation = violation + (np.concatenate([per, vertical[n:]]) if extra else per)
+            ttc = np.array(self.time_to_collision(ev, int(row)), dtype=float)
+            ttc[violation > violation.min()] = -np.inf
+            out[i] = self._kernels.least_bad(_c(vel[0]), self._a_dt, n, p.v_max_mps, p.v_min_mps,
+                                             np.zeros(n + extra), _c(ttc), _c(ev.cost[row]))
+        return out
 
     def _vertical_violation(self, pos: Vec, vel: Vec) -> Vec:
         """Metres by which each vertical sample's stopping path goes below the floor or above
@@ -432,6 +493,8 @@ class Planner:
     def least_bad(self, evaluation: Evaluation, row: int) -> int:
         """No feasible candidate: the ground and ceiling first (the least altitude violation),
         then the latest predicted collision, the least speed-limit violation, the target."""
+        if self._fence is not None:
+            return int(self._least_bad_fenced(evaluation, np.array([row]))[0])
         p = self.params
         pos, vel = evaluation.position[row:row + 1], evaluation.velocity[row:row + 1]
         vertical = (self._vertical_violation(pos, vel)[0] if self._altitude_limited
@@ -443,6 +506,8 @@ class Planner:
 
     def least_bad_rows(self, evaluation: Evaluation, rows: NDArray[np.intp]) -> NDArray[np.intp]:
         """:meth:`least_bad` of each of ``rows``, in one compiled call."""
+        if self._fence is not None:
+            return self._least_bad_fenced(evaluation, rows)
         p = self.params
         ev = evaluation
         pos, vel = ev.position[rows], ev.velocity[rows]

@@ -12,6 +12,8 @@ from typing import Literal, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from ._fence import Fence
+
 __all__ = ["AvoidanceParams", "Decision", "FormationState", "MemberRow", "Part", "Spheres",
            "Strategy", "Vec"]
 
@@ -64,6 +66,9 @@ class AvoidanceParams:
     min_altitude_m: float | None = 2.0
     #: Altitude no candidate's stopping path may go above; ``None``: no ceiling.
     max_altitude_m: float | None = None
+    #: Where the vehicles may fly horizontally (:class:`Fence`): no candidate's stopping path
+    #: may leave it; ``None``: no fence.
+    fence: Fence | None = None
 
     def __post_init__(self) -> None:
         problems = []
@@ -96,6 +101,8 @@ class AvoidanceParams:
                     if x is not None))
         if not all(np.isfinite(values)):
             problems.append("every limit must be a finite number")
+        if self.fence is not None and not isinstance(self.fence, Fence):
+            problems.append(f"fence must be a Fence or None, got {type(self.fence).__name__}")
         if problems:
             raise ValueError("invalid avoidance parameters: " + "; ".join(problems))
 

@@ -10,7 +10,7 @@ from pathlib import Path
 import companion.avoidance as avoidance
 
 ROOT = Path(__file__).resolve().parents[2]
-PUBLIC = {"AvoidanceParams", "Decision", "FormationState", "MemberRow", "Part", "Planner",
+PUBLIC = {"AvoidanceParams", "Circle", "Decision", "Fence", "FormationState", "MemberRow", "Part", "Planner",
           "Spheres", "Strategy", "confirm", "fleet_step", "member_rows", "plan_formation"}
 
 

@@ -289,3 +289,21 @@ def test_report_names_addressed_vehicles_whose_answer_the_recording_lacks(tmp_pa
     (c,) = recording_commands(read_recording(path), None)
     assert c["unanswered"] == [0, 1] and c["answers"] == []
     assert command_line(c).endswith("(formations: all): no answer recorded from 0,1")
+
+
+def test_the_fleet_file_gives_every_formations_route_length_and_members(tmp_path):
+    import argparse
+
+    from companion.monitor.cli import fleet_defaults
+
+    path = tmp_path / "fleet.toml"
+    path.write_text('[fleet]\nname = "f"\norigin = [47.4, 8.5, 488.0]\n'
+                    '[zenoh]\nconnect = ["tcp/127.0.0.1:7447"]\ninsecure = true\n'
+                    '[[vehicles]]\nid = 0\nformation = "a"\n[[vehicles]]\nid = 1\nformation = "a"\n'
+                    '[[vehicles]]\nid = 2\ntarget = [10.0, 0.0, -10.0]\n'
+                    '[[routes]]\nformation = "a"\nshape = [[0.0, -5.0, 0.0], [0.0, 5.0, 0.0]]\n'
+                    '[[routes.waypoints]]\nned_m = [50.0, 0.0, -10.0]\n'
+                    '[[routes.waypoints]]\nned_m = [100.0, 0.0, -10.0]\n')
+    d = fleet_defaults(argparse.Namespace(config=str(path)))
+    assert d["planned_waypoints"] == {"a": 2, "": 1}  # the unnamed one: its target, one leg
+    assert d["fleet_formations"] == {0: "a", 1: "a", 2: ""}

@@ -84,8 +84,8 @@ _DATE = re.compile(r"(\d{4}-\d\d-\d\d[ T]\d\d:\d\d(?::\d\d)?Z?)|"
                    r"(\w{3} \w{3} +\d+ \d\d:\d\d:\d\d UTC \d{4})")
 _CORES = re.compile(r"(\d+)[- ]core")
 _CPU = re.compile(r"(AMD EPYC[\w .-]*|Intel\(R\)[^,;)]*|Intel Xeon[^,;)]*)")
-_STEAL = re.compile(r"(?:steal|stolen)[ \t]*:?[ \t]*(\d+(?:\.\d+)?)[ \t]*%|"
-                    r"(\d+(?:\.\d+)?) % (?:of the CPU )?st")
+_STEAL = re.compile(r"(?:steal|stolen)[ \t]*:?[ \t]*(\d+(?:\.\d+)?(?:-\d+(?:\.\d+)?)?)[ \t]*%|"
+                    r"(\d+(?:\.\d+)?(?:-\d+(?:\.\d+)?)?) % (?:of the CPU )?st")
 _LOAD = re.compile(r"load(?: average)?s?:?\s*(\d+(?:\.\d+)?(?:(?:,? |-)\d+(?:\.\d+)?)*)")
 
 
@@ -158,7 +158,10 @@ def _legacy_facts(run: RunText, preamble: str) -> dict[str, str]:
               or _recorded(_COMMIT_LEAD, own))
     date = _DATE.search(first) or _DATE.search(own)
     cores, cpu = _recorded(_CORES, both, first=first), _recorded(_CPU, both, first=first)
-    steal = _recorded(_STEAL, "\n".join(run.lines), 0)
+    steals = sorted({float(x) for m in _STEAL.finditer("\n".join(run.lines))
+                     for x in next(g for g in m.groups() if g).split("-")})
+    steal = (None if not steals else f"{steals[0]:g}" if len(steals) == 1
+             else f"{steals[0]:g}-{steals[-1]:g}")
     load = _recorded(_LOAD, own, first=first)
     return {
         "command": f"`{command}`" if command else NOT_RECORDED,
@@ -167,7 +170,8 @@ def _legacy_facts(run: RunText, preamble: str) -> dict[str, str]:
         "machine": ", ".join(x for x in (f"{cores} cores" if cores else None, cpu) if x)
                    or NOT_RECORDED,
         "load": load or NOT_RECORDED,
-        "CPU stolen": f"{steal} % (as printed in the run)" if steal else NOT_RECORDED,
+        "CPU stolen": f"{steal} % (as printed in the run: the range of its lines)" if steal
+                      else NOT_RECORDED,
     }
 
 
@@ -369,7 +373,7 @@ def _is_json_line(line: str) -> bool:
 def _body(path: str, section: Section) -> list[str]:
     """The run's lines: text as it was printed, JSON lines as a table."""
     if section.body and section.body[0].startswith("|"):
-        return section.body
+        return [*section.body, ""]
     out: list[str] = []
     block: list[str] = []
     kind = ""

@@ -84,6 +84,7 @@ nav:
       - Containers and packages: deployment.md
       - On a real airframe: airframe.md
       - "Operating the fleet: routes, shapes": operations.md
+      - "The geofence": geofence.md
       - "Clocks and the ground station": clocks-and-gcs.md
   - Benchmarks:
       - Benchmarks: benchmarks.md

@@ -20,6 +20,7 @@ import msgspec
 from .adsb import AdsbSettings
 from .catalog import not_found, resolve
 from .gcsreport import GcsSettings
+from .geofence import FenceSpec
 from .scenario import KeyChunk, Limits, RouteSpec, Triple, WaypointSpec, altitude_problems, bound_hint, bounded
 from .structs import Strict as _Strict  # the one strict base of every schema
 from .vehicleclock import ClockSettings
@@ -167,6 +168,8 @@ class FleetFile(_Strict):
     clock: dict[str, Any] = {}
     #: ``[gcs]``: threats told to the ground station (:class:`companion.gcsreport.GcsSettings`).
     gcs: dict[str, Any] = {}
+    #: ``[fence]``: where the vehicles may fly (docs/geofence.md), the same for every vehicle.
+    fence: FenceSpec = FenceSpec()
 
 
 class CompanionConfig(_Strict):
@@ -200,6 +203,8 @@ class CompanionConfig(_Strict):
     waypoints: list[WaypointSpec] = []
     slots: dict[int, Triple] = {}
     member_starts: dict[int, Triple] = {}
+    #: The fleet's geofence (docs/geofence.md): no stopping path leaves it.
+    fence: FenceSpec = FenceSpec()
 
     @property
     def index(self) -> int:
@@ -265,6 +270,7 @@ def load_config(path: str | Path, vehicle_id: int) -> CompanionConfig:
         "member_starts": {v.id: list(v.start) for v in fleet.vehicles
                           if v.start is not None and v.id in route.members},
         "mavlink_url": entry.mavlink_url or default_mavlink_url(vehicle_id),
+        "fence": msgspec.to_builtins(fleet.fence),
         **{table: {**getattr(fleet, table), **getattr(entry, table)}
            for table in ("zenoh", "control", "mission", "limits", "adsb", "clock", "gcs")},
     }
@@ -393,7 +399,16 @@ def check(c: CompanionConfig) -> list[str]:
 
         route = Route(tuple(sorted(c.slots)), tuple(c.waypoints), c.slots)
         problems += [f"{why} - at `$.routes`" for why in route_problems(
-            route, c.limits.min_altitude_m, c.limits.max_altitude_m)]
+            route, c.limits.min_altitude_m, c.limits.max_altitude_m,
+            fence=None if c.fence.problems() else c.fence.to_fence())]
+    problems += [f"{why.partition(': ')[2]} - at `{why.partition(': ')[0]}`"
+                 for why in c.fence.problems()]
+    if not c.fence.problems():
+        from .geofence import fence_refusal
+
+        for key in ("start", "target"):
+            if (why := fence_refusal(c.fence.to_fence(), {key: getattr(c, key)})) is not None:
+                problems.append(f"{why} - at `$.{key}`")
     problems += check_zenoh(c.zenoh)
     if c.zenoh.mode == "client" and not c.zenoh.connect:
         problems.append("client mode needs at least one endpoint - at `$.zenoh.connect`")
@@ -402,6 +417,13 @@ def check(c: CompanionConfig) -> list[str]:
     except ValueError as exc:
         problems.append(f"{exc} - at `$.limits`")
     return problems
+
+
+def avoidance_params(c: CompanionConfig):  # type: ignore[no-untyped-def]
+    """The core's parameters of a checked config: its ``[limits]`` and its ``[fence]``."""
+    from dataclasses import replace
+
+    return replace(c.limits.to_params(c.period_s), fence=c.fence.to_fence())
 
 
 #: MAVSDK's connection strings (``add_any_connection``): network links take a host and a port,

@@ -36,19 +36,20 @@ import msgspec
 import numpy as np
 
 from . import kernels
-from .avoidance import Decision, Planner, Spheres, confirm
+from .avoidance import Decision, Fence, Planner, Spheres, confirm
 from .bus import Bus
 from .buslink import DAEMON_POLL_S, BusLink
 from .commands import RETASKS, CommandBook
-from .config import CompanionConfig
+from .config import CompanionConfig, avoidance_params
 from .fleetview import Added, FleetView, PlanRow, as_obstacles
 from .gcsreport import GcsReport
+from .geofence import FenceRefused, download_px4_fence, fence_refusal
 from .keys import Keys, fleet_of
 from .link import FrameMap, LinkError, VehicleLink
 from .logs import RateLimited, event, num
 from .plans import Combinations, decide_shared, own_row, plan_lead_s
 from .reference import ReferenceLaw, TrackingLag
-from .routes import FormationRoute, retarget
+from .routes import FormationRoute, retarget, route_problems
 from .schema import (
     SCHEMA_VERSION,
     CommandAck,
@@ -91,6 +92,10 @@ def speed_limit_advice(limit_mps: float | None, v_max_mps: float) -> str | None:
             f"{v_max_mps:g} on the vehicle (PX4 allows up to 20)")
 
 
+#: Longest wait for PX4's geofence plan at setup (MAVSDK retries each message itself).
+FENCE_DOWNLOAD_TIMEOUT_S = 10.0
+
+
 class Daemon:
     def __init__(self, config: CompanionConfig, combinations: Combinations | None = None,
                  views: dict[bytes, FleetView] | None = None) -> None:
@@ -98,7 +103,7 @@ class Daemon:
         :class:`companion.plans.Combinations`, :func:`view_key`); None: this daemon's own."""
         self.cfg = config
         self.combinations = combinations
-        self.planner = Planner(config.limits.to_params(config.period_s))
+        self.planner = Planner(avoidance_params(config))
         c = config.control
         views, key = {} if views is None else views, view_key(config)
         if key not in views:
@@ -383,6 +388,7 @@ class Daemon:
             self.adsb.attach(self.link.direct._plugin)  # noqa: SLF001  (see companion.traffic)
         event(log, "frame", offset_ned_m=self.frame.offset_ned_m.round(3).tolist(),
               why="vehicle local frame -> fleet frame from one global/local fix")
+        await self._setup_fence()
         await self._check_clock()
         limit_mps = await self.link.horizontal_speed_limit()
         if (why := speed_limit_advice(limit_mps, cfg.limits.v_max)) is not None:
@@ -396,6 +402,61 @@ class Daemon:
         going = self.t0_s is not None or not cfg.mission.wait_for_go
         self._set_phase("flying" if going else "positioning",
                         "mission already under way" if going else "flying to the start point")
+
+    # ---- the geofence (docs/geofence.md) ------------------------------------------------
+    async def _setup_fence(self) -> None:
+        """The fence at start: with ``[fence] from_px4``, PX4's geofence plan in place of the
+        fleet file's (refused, the fleet file's kept, when it is no fence or excludes this
+        vehicle); then a fence that excludes this vehicle's own position fails the setup,
+        before take-off: the vehicle could only fly to get no farther out."""
+        cfg = self.cfg
+        if cfg.fence.from_px4:
+            from mavsdk.plugins.mission_raw import MissionRawError
+
+            try:
+                system = await self.link.sdk.first_autopilot(timeout_s=0)
+                fence = await asyncio.wait_for(download_px4_fence(
+                    system, cfg.fleet.origin, cfg.fence.margin_m), FENCE_DOWNLOAD_TIMEOUT_S)
+            except (FenceRefused, MissionRawError, TimeoutError) as exc:
+                event(log, "fence_refused", logging.WARNING, source="px4",
+                      why=str(exc) or type(exc).__name__, kept="the fleet file's [fence]")
+            else:
+                if fence is None:
+                    event(log, "fence_px4_empty", why="PX4 holds no geofence plan: the fleet "
+                                                      "file's [fence] is flown")
+                else:
+                    self.take_fence(fence, "px4")
+        own = self._own_fleet_state()
+        why = fence_refusal(self._planners[None].params.fence,
+                            {"the vehicle's own position": None if own is None else own[1]})
+        if why is not None:
+            raise LinkError(f"the fence excludes this vehicle, it does not take off: {why}; "
+                            f"move the vehicle inside the fence or change [fence]")
+
+    def take_fence(self, fence: Fence | None, source: str) -> tuple[bool, str]:
+        """Fly ``fence`` (None: none) from now on, unless it excludes this vehicle's own
+        position or a target of the route in force: then it is refused with the reason and
+        nothing changes. Returns (accepted, why)."""
+        own = self._own_fleet_state()
+        why = ("the vehicle's own position is not known yet: the fence cannot be checked"
+               if own is None and fence is not None else
+               fence_refusal(fence, {"the vehicle's own position": None if own is None else own[1]}))
+        if why is None and fence is not None:
+            route = self.route
+            why = "; ".join(route_problems(route.route, route.floor_m, route.ceiling_m,
+                                           first=route.progress.index, fence=fence)) or None
+        if why is not None:
+            event(log, "fence_refused", logging.WARNING, source=source, why=why,
+                  kept="the fence in force")
+            return False, why
+        self._planners = {None: Planner(replace(self._planners[None].params, fence=fence))}
+        self.planner = self._planners[None]
+        self.route.fence = fence
+        self._route_changed()
+        event(log, "fence", source=source, zones=0 if fence is None else len(
+            fence.inclusion) + len(fence.exclusion) + len(fence.inclusion_circles)
+            + len(fence.exclusion_circles), why="no stopping path may leave it")
+        return True, "accepted"
 
     def _tell_counts(self, tell: Callable[[RateLimited], None]) -> None:
         """``tell`` (poll: when due; flush: now) every count of this daemon, its link and its

@@ -34,6 +34,7 @@ from pathlib import Path
 import msgspec
 import numpy as np
 
+from .avoidance import Fence
 from .scenario import MAX_SLOTS, MAX_WAYPOINTS, RouteSpec, Scenario, WaypointSpec, altitude_problems
 from .structs import Vec3
 
@@ -135,9 +136,10 @@ def build_route(spec: RouteSpec | None, members: Sequence[int],
 
 
 def route_problems(route: Route, floor_m: float | None, ceiling_m: float | None,
-                   first: int = 0) -> list[str]:
+                   first: int = 0, fence: Fence | None = None) -> list[str]:
     """Why the route cannot be flown from waypoint ``first`` on (empty: it can): a number not
-    finite, a member's target on or under the ground (d >= 0) or beyond the altitude limits."""
+    finite, a member's target on or under the ground (d >= 0), beyond the altitude limits
+    or outside the ``fence`` (nearer its edge than its margin: never reached)."""
     problems = []
     if not route.waypoints:
         return ["the route has no waypoints"]
@@ -165,7 +167,22 @@ def route_problems(route: Route, floor_m: float | None, ceiling_m: float | None,
                                 f"on or under the ground")
             problems += [f"waypoint {k}: vehicle {v}: {why}" for _, why in
                          altitude_problems({"target": t}, floor_m, ceiling_m)]
+            if fence is not None:
+                problems += [f"waypoint {k}: vehicle {v}: {why}" for why in _fence_problems(fence, t)]
     return problems
+
+
+def _fence_problems(fence: Fence, target: Sequence[float]) -> list[str]:
+    """Why a slot target cannot be flown to inside ``fence`` (empty: it can): outside it, or
+    nearer its edge than its margin, where no stopping path may go."""
+    clearance = float(fence.clearance_m(np.asarray(target[:2], dtype=float)[None])[0])
+    if clearance >= fence.margin_m:
+        return []
+    where = (f"{-clearance:.1f} m outside the fence" if clearance < 0 else
+             f"{clearance:.1f} m inside the fence's edge, nearer than its margin "
+             f"{fence.margin_m:g} m")
+    return [f"target {[round(x, 3) for x in target]} is {where}: the vehicle could never "
+            f"reach it; move the waypoint (or the slot) inside the fence"]
 
 
 def scenario_routes(s: Scenario) -> dict[str, Route]:
@@ -188,7 +205,8 @@ def scenario_routes(s: Scenario) -> dict[str, Route]:
         i = next((k for k, r in enumerate(s.routes) if r.formation == name), None)
         where = f"$.routes[{i}]" if i is not None else "$.vehicles"
         routes[name] = build_route(specs.get(name), ids, targets, starts, where)
-        problems = route_problems(routes[name], s.limits.min_altitude_m, s.limits.max_altitude_m)
+        problems = route_problems(routes[name], s.limits.min_altitude_m, s.limits.max_altitude_m,
+                                  fence=s.params().fence)
         if problems:
             raise RouteError(f"{where}: " + "; ".join(problems))
     return routes
@@ -427,7 +445,10 @@ class FormationRoute:
     same, so every rule here gives every member the same answer."""
 
     def __init__(self, planned: Route, starts: Mapping[int, Sequence[float]],
-                 floor_m: float | None, ceiling_m: float | None) -> None:
+                 floor_m: float | None, ceiling_m: float | None,
+                 fence: Fence | None = None) -> None:
+        #: The geofence every new route's targets must be inside (None: none).
+        self.fence = fence
         self.planned = planned
         self.progress = RouteProgress(planned)
         self.starts = dict(starts)
@@ -446,7 +467,7 @@ class FormationRoute:
             planned = Route((cfg.vehicle_id,), (WaypointSpec(tuple(cfg.target)),),
                             {cfg.vehicle_id: (0.0, 0.0, 0.0)})
         return cls(planned, cfg.member_starts, cfg.limits.min_altitude_m,
-                   cfg.limits.max_altitude_m)
+                   cfg.limits.max_altitude_m, cfg.fence.to_fence())
 
     @property
     def route(self) -> Route:
@@ -495,7 +516,7 @@ class FormationRoute:
             route = self.route_for(command)
         except RouteError as exc:
             return [str(exc)]
-        return route_problems(route, self.floor_m, self.ceiling_m)
+        return route_problems(route, self.floor_m, self.ceiling_m, fence=self.fence)
 
     def apply(self, command) -> Route:  # type: ignore[no-untyped-def]
         """Fly the route ``command`` sets from its first waypoint (at its effective tick)."""

@@ -8,6 +8,7 @@ in the README; positions are local NED metres as PX4 uses them.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -16,6 +17,7 @@ import numpy as np
 
 from .avoidance import AvoidanceParams, Spheres, Strategy
 from .catalog import not_found, resolve
+from .geofence import FenceSpec
 from .structs import Strict as _Strict  # the one strict base of every schema
 
 
@@ -193,13 +195,18 @@ class Scenario(_Strict):
     obstacles: list[ObstacleSpec] = []
     environment: Environment = Environment()
     routes: list[RouteSpec] = []
+    #: Where the vehicles may fly (docs/geofence.md): no stopping path leaves it.
+    fence: FenceSpec = FenceSpec()
 
     @property
     def name(self) -> str:
         return self.scenario.name
 
     def params(self) -> AvoidanceParams:
-        return self.limits.to_params(self.scenario.dt_s)
+        """The core's parameters: the ``[limits]`` and the ``[fence]`` (left out while it
+        has a problem, which the scenario's check names)."""
+        fence = None if self.fence.problems() else self.fence.to_fence()
+        return replace(self.limits.to_params(self.scenario.dt_s), fence=fence)
 
     def formation_labels(self) -> np.ndarray:
         """Each vehicle's formation as an integer, in vehicle order: the ``formation`` names
@@ -335,6 +342,16 @@ def _check(s: Scenario) -> list[str]:
         if v.target is None and (v.formation or "") not in routed:
             problems.append(f"$.vehicles[{i}].target: needed (or a [[routes]] entry for its "
                             f"formation {v.formation or ''!r})")
+    problems += s.fence.problems()
+    fence = None if s.fence.problems() else s.fence.to_fence()
+    if fence is not None:
+        from .geofence import fence_refusal
+
+        for i, v in enumerate(s.vehicles):
+            for key in ("start", "target"):
+                why = fence_refusal(fence, {key: getattr(v, key)})
+                if why is not None:
+                    problems.append(f"$.vehicles[{i}].{key}: {why}")
     if any(v.formation is not None and not v.formation.strip() for v in s.vehicles):
         problems.append("$.vehicles: formation must be a non-empty name (or left out)")
     return problems

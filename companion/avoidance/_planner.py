@@ -336,6 +336,8 @@ class Planner:
     def _fence_arrays(self, params: AvoidanceParams) -> tuple | None:  # type: ignore[type-arg]
         """The fence's zones as :func:`companion.fence_kernels.fence_violation` takes them,
         with its kernels warmed up; None without a fence (then nothing of it is computed)."""
+        #: The fence's margin, m (0 without a fence).
+        self._fence_margin_m = 0.0 if params.fence is None else params.fence.margin_m
         if params.fence is None or not params.fence:
             return None
         from .. import fence_kernels
@@ -354,7 +356,7 @@ class Planner:
         from ._fence import FENCE_PATH_SAMPLES
         grid = self._fence_kernels.fence_violation(
             pos, vel, _c(self._ax_dt[:2]), self._extra_zero, self.params.decision_dt_s,
-            float(self._brake_mps2[0]), float(self._brake_mps2[1]), self.params.fence.margin_m,
+            float(self._brake_mps2[0]), float(self._brake_mps2[1]), self._fence_margin_m,
             FENCE_PATH_SAMPLES, *self._fence)
         tensor = np.broadcast_to(grid[:, :n, :n, None], (len(pos), n, n, n)).reshape(len(pos), -1)
         if not self._extra_zero:
@@ -366,7 +368,12 @@ class Planner:
         (V, K). The fence is tested only when there is one (:meth:`fence_violation`)."""
         ok, cost = self._own_limits_and_cost(pos, vel, tgt)
         if self._fence is not None:
-            ok &= self.fence_violation(pos, vel) == 0.0
+            from ._fence import FENCE_PATH_SAMPLES
+            self._fence_kernels.fence_feasible(
+                ok, _c(np.reshape(pos, (-1, 3))), _c(np.reshape(vel, (-1, 3))),
+                _c(self._ax_dt[:2]), self._extra_zero, self.params.decision_dt_s,
+                float(self._brake_mps2[0]), float(self._brake_mps2[1]),
+                self._fence_margin_m, FENCE_PATH_SAMPLES, *self._fence)
         return ok, cost
 
     def _least_bad_fenced(self, evaluation: Evaluation, rows: NDArray[np.intp]) -> NDArray[np.intp]:

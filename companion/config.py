@@ -115,6 +115,11 @@ class Mission(_Strict):
     wait_for_go: bool = True
     #: Give up waiting for the vehicle's health / takeoff after this long.
     setup_timeout_s: bounded(0.0, 3600.0, above=True) = 60.0
+    #: Where the formation's route comes from: ``fleet``, the fleet file (and operator
+    #: commands); ``px4``, also the mission a ground station uploads to the formation's leader's
+    #: PX4, which the leader publishes as a ``route`` command (docs/operations.md). The same
+    #: for every member of a formation; ``px4`` needs ``[operator]``'s mission credentials.
+    source: Literal["fleet", "px4"] = "fleet"
 
 
 class Overrides(_Strict):
@@ -205,6 +210,9 @@ class CompanionConfig(_Strict):
     member_starts: dict[int, Triple] = {}
     #: The fleet's geofence (docs/geofence.md): no stopping path leaves it.
     fence: FenceSpec = FenceSpec()
+    #: With ``[mission] source = "px4"``: the bus as the fleet file's ``[operator]`` (the
+    #: mission role) joins it, which the formation's leader publishes its PX4's mission with.
+    operator_zenoh: ZenohSettings | None = None
 
     @property
     def index(self) -> int:
@@ -281,7 +289,37 @@ def load_config(path: str | Path, vehicle_id: int) -> CompanionConfig:
         if isinstance(given, list):  # else left for the check to name
             adsb[key] = [*given, *(x for x in own if x is not None)]
     _resolve_tls_paths(merged["zenoh"], path.parent)
+    sources = {v.id: {**fleet.mission, **v.mission}.get("source", "fleet")
+               for v in fleet.vehicles if v.id in merged["members"]}
+    if len(set(sources.values())) > 1:
+        raise ConfigError(f"{where}: the members of formation {merged['formation']!r} differ "
+                          f"in [mission] source ({sources}): a formation has one route, so "
+                          f"give every member the same - at `$.mission.source`")
+    if sources[vehicle_id] == "px4":
+        merged["operator_zenoh"] = msgspec.to_builtins(_leader_zenoh(path, fleet, where))
     return _checked(merged, CompanionConfig, check, where)
+
+
+def _leader_zenoh(path: Path, fleet: FleetFile, where: str) -> ZenohSettings:
+    """``[operator]``'s bus for a leader that publishes its PX4's mission: only the mission
+    role may put a command (the access control), so its credentials must be the mission
+    role's, not a vehicle's (ConfigError saying what to give)."""
+    table = {**fleet.zenoh, **fleet.operator.zenoh}
+    _resolve_tls_paths(table, path.parent)
+    settings = _checked(table, ZenohSettings, check_zenoh, f"{where} [operator]")
+    if not settings.insecure:
+        from .pki import role_of
+
+        cert = Path(settings.tls_certificate)
+        role = role_of(cert) if cert.is_file() else None
+        if role != "mission":
+            raise ConfigError(
+                f"{where}: [mission] source = \"px4\": the leader publishes its PX4's mission "
+                f"as a command, which only the mission role may put; [operator] zenoh names "
+                f"{'no readable certificate' if role is None else f'a {role!r} certificate'} "
+                f"({cert}); give it the mission role's (`companion pki issue mission`) "
+                f"- at `$.operator.zenoh.tls_certificate`")
+    return settings
 
 
 def formation_route(fleet: FleetFile, formation: str, where: str):  # type: ignore[no-untyped-def]

@@ -173,6 +173,9 @@ class Daemon:
         self._planners: dict[float | None, Planner] = {None: self.planner}
         if len(self.route.route.waypoints) > 1:  # a one-leg route's target is the config's
             self._route_changed()
+        #: ``[mission] source = "px4"``: reads the PX4's mission while this vehicle leads its
+        #: formation, and publishes it as the route (:mod:`companion.px4mission`).
+        self.px4_mission = None
 
     # ---- bus input (runs on the loop, never blocks) -------------------------------------
     def _on_state(self, key: str, payload: Payload) -> None:
@@ -399,6 +402,11 @@ class Daemon:
         await self.link.take_off(cfg.mission.takeoff_alt_m, timeout_s)
         await self.link.start_offboard()
         self.streaming = True
+        if cfg.mission.source == "px4":
+            from .px4mission import Px4MissionWatcher
+
+            self.px4_mission = Px4MissionWatcher(self)
+            self.px4_mission.start()
         going = self.t0_s is not None or not cfg.mission.wait_for_go
         self._set_phase("flying" if going else "positioning",
                         "mission already under way" if going else "flying to the start point")
@@ -477,6 +485,8 @@ class Daemon:
             event(log, "land_cancelled", logging.WARNING, why="shutting down while landing")
         if self._land_task is not None:
             await asyncio.gather(self._land_task, return_exceptions=True)
+        if self.px4_mission is not None:
+            await self.px4_mission.close()
         if self.link is not None:
             if self.streaming:
                 event(log, "offboard_stop", why="shutting down; PX4 goes to Hold")

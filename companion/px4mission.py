@@ -28,8 +28,8 @@ published, nothing changes in flight): any item but NAV_WAYPOINT, NAV_LOITER_TIM
 and NAV_RETURN_TO_LAUNCH (a DO_JUMP, a takeoff, ...); a land or return before the last item;
 more than :data:`MAX_ITEMS` items; a number that is not finite; a frame other than global
 (AMSL) or global-relative; a waypoint farther than :data:`MAX_RANGE_M` from the fleet origin;
-a slot target on or under the ground or beyond the altitude limits (:func:`route_problems`,
-the check every member runs again on the command).
+a slot target on or under the ground, beyond the altitude limits or outside the fence in
+force (:func:`route_problems`, the check every member runs again on the command).
 """
 
 from __future__ import annotations
@@ -126,11 +126,13 @@ def _name(command: int) -> str:
 
 def mission_route(items: Sequence[RawItem], origin: Sequence[float], home_amsl_m: float | None,
                   slots: Mapping[int, Sequence[float]], floor_m: float | None = None,
-                  ceiling_m: float | None = None) -> MissionRoute | None:
+                  ceiling_m: float | None = None, fence: Any = None) -> MissionRoute | None:
     """The route of a downloaded mission in the fleet frame (local NED around ``origin``, the
     fleet file's ``[fleet] origin``; relative altitudes above ``home_amsl_m``, the vehicle's
-    home), checked for every member's slot in ``slots``. None: an empty mission (nothing to
-    fly, nothing to refuse). :class:`Refused` with the reason for anything it will not fly."""
+    home), checked for every member's slot in ``slots`` against the altitude limits and the
+    ``fence`` in force (a :class:`companion.avoidance.Fence`, or None). None: an empty mission
+    (nothing to fly, nothing to refuse). :class:`Refused` with the reason for anything it will
+    not fly."""
     if not items:
         return None
     if len(items) > MAX_ITEMS:
@@ -169,7 +171,7 @@ def mission_route(items: Sequence[RawItem], origin: Sequence[float], home_amsl_m
     if waypoints:
         route = Route(tuple(sorted(slots)), tuple(waypoints),
                       {v: tuple(map(float, s)) for v, s in slots.items()})  # type: ignore[misc]
-        problems = route_problems(route, floor_m, ceiling_m)
+        problems = route_problems(route, floor_m, ceiling_m, fence=fence)
         if problems:
             raise Refused(f"{problems[0]}: mission refused" + (
                 f" ({len(problems) - 1} more problems)" if len(problems) > 1 else ""))
@@ -340,7 +342,8 @@ class Px4MissionWatcher:
         in_force = daemon.route.route
         try:
             mission = mission_route(items, cfg.fleet.origin, home, in_force.slots,
-                                    cfg.limits.min_altitude_m, cfg.limits.max_altitude_m)
+                                    cfg.limits.min_altitude_m, cfg.limits.max_altitude_m,
+                                    getattr(daemon.route, "fence", None))
         except Refused as exc:
             self.refused += 1
             event(log, "px4_mission_refused", logging.WARNING, items=len(items), why=str(exc),

@@ -389,3 +389,14 @@ async def test_a_mission_the_members_refuse_is_told_and_gets_no_follow_up(
     assert [a for a, _ in sent] == ["route"] and watcher._follow_up is None
     assert daemon.link.direct.texts == ["Mission refused: vehicle 0"]
     await watcher.close()
+
+
+def test_a_waypoint_outside_the_fence_in_force_refuses_the_mission() -> None:
+    from companion.geofence import FenceSpec
+
+    fence = FenceSpec(inclusion_ne_m=[(-20.0, -20.0), (-20.0, 20.0), (20.0, 20.0),
+                                      (20.0, -20.0)]).to_fence()
+    inside = [item(0, north_m=10.0)]
+    assert mission_route(inside, ORIGIN, HOME_M, SLOTS, fence=fence) is not None
+    with pytest.raises(Refused, match=r"waypoint 1: vehicle 0.*fence"):
+        mission_route([*inside, item(1, north_m=30.0)], ORIGIN, HOME_M, SLOTS, fence=fence)

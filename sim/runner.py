@@ -305,6 +305,8 @@ class LiveRun:
                          for v in s.vehicles],
             # the scenario's routes (shapes written out on load): the companions fly them
             **({"routes": msgspec.to_builtins(s.routes)} if s.routes else {}),
+            # the scenario's geofence: every companion flies it (docs/geofence.md)
+            **({"fence": msgspec.to_builtins(s.fence)} if s.params().fence is not None else {}),
         }
         self.fleet_file.write_bytes(msgspec.toml.encode(fleet))
 

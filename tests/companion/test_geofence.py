@@ -200,3 +200,12 @@ def test_px4_geofence_plan_items_become_a_fence_in_the_fleet_frame() -> None:
         fence_from_items(items[:3], ORIGIN, 1.0)
     with pytest.raises(FenceRefused, match="command 16 is no fence item"):
         fence_from_items([_item(16, 0, 0)], ORIGIN, 1.0)
+
+
+def test_a_live_run_gives_the_scenarios_fence_to_every_companion(tmp_path: Path) -> None:
+    from sim.runner import LiveRun, RunOptions
+
+    s = load_scenario(_write(tmp_path, "s.toml", SCENARIO))
+    run = LiveRun(s, tmp_path / "out", RunOptions(insecure=True))
+    run.write_files()
+    assert load_config(run.fleet_file, 0).fence.to_fence() == s.params().fence

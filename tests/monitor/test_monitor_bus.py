@@ -189,6 +189,19 @@ def _wait_listening(monitor: subprocess.Popen[str], timeout_s: float = 30.0) -> 
     raise AssertionError(f"the monitor did not say it listens within {timeout_s} s")
 
 
+def _matched_publisher(session: zenoh.Session, key: str, timeout_s: float = 10.0) -> zenoh.Publisher:
+    """A publisher on ``key`` once the router routes it to a subscriber (the monitor: nothing
+    else here subscribes). Why: the monitor's "listening" means it declared its subscriber,
+    and on a loaded machine the router may learn of it after a put that follows at once."""
+    publisher = session.declare_publisher(key)
+    deadline = time.monotonic() + timeout_s
+    while not publisher.matching_status.matching:
+        if time.monotonic() > deadline:
+            raise AssertionError(f"no subscriber of {key} within {timeout_s} s")
+        time.sleep(0.02)
+    return publisher
+
+
 def test_garbage_on_the_bus_is_counted_and_shown_never_a_crash(procs, fleet, router):
     monitor = subprocess.Popen(
         [sys.executable, "-m", "companion.cli", "monitor", "--insecure", "--fleet", fleet, "--mode", "client",
@@ -200,13 +213,13 @@ def test_garbage_on_the_bus_is_counted_and_shown_never_a_crash(procs, fleet, rou
         _wait_listening(monitor)
         bad_state = encode(VehicleState(SCHEMA_VERSION, 9, time.time(), (float("nan"), 0.0, 0.0),
                                         (0.0,) * 3, (0.0,) * 3, (0.0,) * 3, 9, "X", False, 0, "flying"))
-        for _ in range(3):
-            session.put(f"fleet/{fleet}/vehicles/1/state", b"\x00\xff garbage")
-        session.put(f"fleet/{fleet}/vehicles/9/state", bad_state)
-        session.put(f"fleet/{fleet}/vehicles/1/decision", encode(VehicleState(
-            SCHEMA_VERSION, 1, time.time(), (0.0,) * 3, (0.0,) * 3, (0.0,) * 3, (0.0,) * 3, 1, "X",
-            False, 0, "flying")))
-        session.put(f"fleet/{fleet}/mission", b"")
+        wrong_type = encode(VehicleState(SCHEMA_VERSION, 1, time.time(), (0.0,) * 3, (0.0,) * 3,
+                                         (0.0,) * 3, (0.0,) * 3, 1, "X", False, 0, "flying"))
+        sent = [("vehicles/1/state", b"\x00\xff garbage")] * 3 + [
+            ("vehicles/9/state", bad_state), ("vehicles/1/decision", wrong_type), ("mission", b"")]
+        publishers = {key: _matched_publisher(session, f"fleet/{fleet}/{key}") for key, _ in sent}
+        for key, payload in sent:
+            publishers[key].put(payload)
         out, err = monitor.communicate(timeout=20)
     finally:
         session.close()

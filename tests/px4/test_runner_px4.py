@@ -63,7 +63,7 @@ def test_taken_port_and_dead_px4_are_faults_and_the_others_fly_on(px4_sitl_dir: 
     faults = summary["faults"]
     assert any("vehicle 1 left out of the flight" in f and f"udp {port}" in f for f in faults), faults
     assert any(f.startswith("px4_2 exited with code -9 at t = ") for f in faults), faults
-    assert summary["left_out"] == [1] and summary["all_arrived"] is False
+    assert summary["left_out"] == [1] and summary["all_arrived"] is False, faults
     assert summary["vehicles"]["0"]["arrived"], summary["vehicles"]["0"]
     assert not summary["vehicles"]["2"]["arrived"]
     assert summary["collisions"] == 0

@@ -28,6 +28,8 @@ ROOT = HERE.parents[1]
 pytestmark = pytest.mark.timeout(420)
 #: After a restart a companion needs MAVSDK's connect, health and offboard before it publishes.
 REJOIN_S = 10.0
+#: How long before a fault a vehicle's last state may have been sent (below).
+STATE_LEAD_S = 0.5
 
 
 def _netns(tmp_path: Path) -> str:
@@ -60,7 +62,9 @@ def test_a_flight_through_every_fault_in_sequence_ends_safe_and_says_what_it_mis
     assert all(codes[f"companion_{i}"] == 0 for i in range(5)), codes
     assert codes["mission"] == 0 and codes["router"] == 0 and codes["emulator"] == 0, codes
 
-    # The bus outage is named, and each vehicle's gaps lie inside a fault's window.
+    # The bus outage is named, and each vehicle's gaps lie inside a fault's window. A gap starts
+    # at the last state heard, which may come up to STATE_LEAD_S before the fault (a starved
+    # process publishes late: one run at load 11 failed the earlier 0.1 s).
     outages = [f for f in summary["faults"] if f.startswith("bus lost at")]
     assert len(outages) == 1, summary["faults"]
     windows = {0: [], 1: [(when["freeze"], when["thaw"] + 1.0)],
@@ -69,7 +73,8 @@ def test_a_flight_through_every_fault_in_sequence_ends_safe_and_says_what_it_mis
     for vid, v in summary["vehicles"].items():
         allowed = windows.get(int(vid), []) + [router_window]
         for start, end in v["gaps_s"]:
-            assert any(a - 0.1 <= start and end <= b for a, b in allowed), (vid, v["gaps_s"])
+            assert any(a - STATE_LEAD_S <= start and end <= b for a, b in allowed), \
+                (vid, v["gaps_s"], allowed)
     assert summary["vehicles"]["4"]["gaps_s"], "the killed companion left no gap?"
 
     # The recording is complete (footer) and marks the router outage; its report names it.

@@ -642,14 +642,29 @@ def _distance_sq(p: NDArray[np.float64], c: NDArray[np.float64], v: int, s: int,
 
 
 @_kernel
+def neighbour_range_m(d_th_m: float, d_th_lead_s: float, rel_speed_mps: float) -> float:
+    """How near a member of one's own formation is seen (§2.4's ``d_th``, grown): within
+    ``d_th_m``, or within the distance the pair closes in ``d_th_lead_s`` at their relative
+    speed when that is farther.
+
+    Why: a neighbour first seen at ``d_th`` (4 m) at 6.8 m/s leaves 0.6 s, and an airframe
+    that lags its setpoints by 0.3-0.4 s (PX4's) cannot turn away in what is left
+    (docs/airframe-response.md). The one rule for :meth:`companion.avoidance.Planner.scene`
+    (this module's :func:`visibility`) and :meth:`~companion.avoidance.Planner.neighbours_as_obstacles`."""
+    return max(d_th_m, rel_speed_mps * d_th_lead_s)
+
+
+@_kernel
 def visibility(pos: NDArray[np.float64], vel: NDArray[np.float64], formation: NDArray[np.intp],
                self_index: NDArray[np.intp], obs_centre: NDArray[np.float64],
                obs_radius: NDArray[np.float64], seen_centre: NDArray[np.float64],
                seen_vel: NDArray[np.float64], seen_radius: NDArray[np.float64],
                seen_formation: NDArray[np.intp], range_m: float, d_th_m: float,
-               vehicle_horizon_s: float, reach_mps: float) -> NDArray[np.bool_]:
+               vehicle_horizon_s: float, reach_mps: float,
+               d_th_lead_s: float) -> NDArray[np.bool_]:
     """:meth:`companion.avoidance.Planner.scene`'s mask (V, N + 2W): obstacles in range,
-    members of one's own formation nearer than ``d_th_m``, vehicles of other formations in
+    members of one's own formation nearer than ``d_th_m`` (with ``d_th_lead_s`` > 0: than
+    :func:`neighbour_range_m` of their relative speed), vehicles of other formations in
     range and (``vehicle_horizon_s``, inf: none) reachable within it, a little wide.
 
     Each decider first compares a pair's squared distance with a bound no pair of its can be
@@ -684,7 +699,12 @@ def visibility(pos: NDArray[np.float64], vel: NDArray[np.float64], formation: ND
                 continue
             sq = _distance_sq(pos, seen_centre, v, s, gram_seen)
             if formation[v] == seen_formation[s]:
-                out[v, n + s] = sq < d_th_m ** 2
+                if d_th_lead_s > 0.0:
+                    near_m = neighbour_range_m(d_th_m, d_th_lead_s, math.sqrt(
+                        _distance_sq(vel, seen_vel, v, s, False)))
+                    out[v, n + s] = sq < near_m * near_m
+                else:
+                    out[v, n + s] = sq < d_th_m ** 2
                 continue
             if sq > bound_sq:
                 continue
@@ -728,7 +748,9 @@ def warm_up() -> float:
     gather_pairs(np.ones((1, 1), bool), three, three, three, three, one, no, 1.0, 2.0, math.inf,
                  math.inf, True)
     index = np.zeros(1, np.intp)
-    visibility(three, three, index, index, three, one, three, three, one, index, 1.0, 1.0, 1.0, 1.0)
+    visibility(three, three, index, index, three, one, three, three, one, index, 1.0, 1.0, 1.0, 1.0,
+               0.0)
+    neighbour_range_m(1.0, 0.0, 0.0)
     _warm_s = time.perf_counter() - start
     return _warm_s
 

@@ -90,6 +90,10 @@ class Limits(_Strict):
     #: Ours: added to ``radius_margin_m``: how far the airframe misses the reference its
     #: setpoints fly, identified from its response (docs/airframe-response.md).
     tracking_margin_m: bounded(0.0, 100.0) = 0.0
+    #: Ours: a member of one's own formation is seen within ``max(d_th_m, relative speed x
+    #: d_th_lead_s)``: how long the airframe needs, lag included, to get out of a fast
+    #: neighbour's way (docs/airframe-response.md). 0: ``d_th_m`` alone, as the paper.
+    d_th_lead_s: bounded(0.0, 100.0) = _DEFAULT.d_th_lead_s
     radius_growth_mps: bounded(0.0, 100.0) = _DEFAULT.radius_growth_mps
     target_point: Literal["paper", "stopping"] = _DEFAULT.target_point
     extrapolate: bool = _DEFAULT.extrapolate
@@ -119,7 +123,7 @@ class Limits(_Strict):
             target_point=self.target_point, extrapolate=self.extrapolate,
             formation_release_m=self.formation_release_m, shape_gain=self.shape_gain,
             vehicle_horizon_s=self.vehicle_horizon_s, min_altitude_m=self.min_altitude_m,
-            max_altitude_m=self.max_altitude_m)
+            max_altitude_m=self.max_altitude_m, d_th_lead_s=self.d_th_lead_s)
 
 
 class VehicleSpec(_Strict):

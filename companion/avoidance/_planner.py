@@ -208,22 +208,47 @@ class Planner:
         return Spheres(seen.centre_ned_m, seen.velocity_ned_mps,
                        seen.radius_m + self.params.radius_margin_m, seen.age_s, seen.cooperative)
 
-    def neighbours_as_obstacles(self, position: Vec, neighbours: Spheres) -> Spheres:
-        """§2.4: neighbours nearer than ``d_th`` become spheres of radius ``d_safe``."""
+    def neighbours_as_obstacles(self, position: Vec, neighbours: Spheres,
+                                velocity: Vec | None = None) -> Spheres:
+        """§2.4: neighbours nearer than ``d_th`` become spheres of radius ``d_safe``.
+
+        With ``d_th_lead_s`` > 0 the range grows with each neighbour's speed relative to
+        ``velocity`` (this vehicle's, then required): :meth:`near_neighbours`."""
         neighbours = extrapolate(neighbours, self.params)
-        near = np.linalg.norm(neighbours.centre_ned_m - position, axis=1) < self.params.d_th_m
-        close = neighbours.select(near)
+        close = neighbours.select(self.near_neighbours(position, velocity, neighbours))
         return Spheres(close.centre_ned_m, close.velocity_ned_mps,
                        np.full(len(close), self.params.d_safe_m) + self.params.radius_margin_m
                        + (close.radius_m if len(close) else 0.0), close.age_s)
 
+    def near_neighbours(self, position: Vec, velocity: Vec | None,
+                        neighbours: Spheres) -> NDArray[np.bool_]:
+        """Which (extrapolated) neighbours are seen: nearer than ``d_th``, or with
+        ``d_th_lead_s`` > 0 than :func:`companion.kernels.neighbour_range_m` of their speed
+        relative to ``velocity`` (as :meth:`scene`'s mask, term for term)."""
+        p = self.params
+        offset = neighbours.centre_ned_m - position
+        if p.d_th_lead_s <= 0.0:
+            near: NDArray[np.bool_] = np.linalg.norm(offset, axis=1) < p.d_th_m
+            return near
+        if velocity is None:
+            raise ValueError("d_th_lead_s > 0: the neighbours' range needs this vehicle's "
+                             "velocity (pass velocity=)")
+        sq = (offset[:, 0] ** 2 + offset[:, 2] ** 2) + offset[:, 1] ** 2
+        rel = neighbours.velocity_ned_mps - np.asarray(velocity, dtype=float).reshape(3)
+        rel_sq = (rel[:, 0] ** 2 + rel[:, 2] ** 2) + rel[:, 1] ** 2
+        reach = np.array([self._kernels.neighbour_range_m(p.d_th_m, p.d_th_lead_s, float(r))
+                          for r in np.sqrt(rel_sq)])
+        return np.asarray(sq < reach * reach, dtype=bool)
+
     def constraints(self, position: Vec, obstacles: Spheres,
-                    neighbours: Spheres | None = None) -> Spheres:
+                    neighbours: Spheres | None = None, velocity: Vec | None = None) -> Spheres:
         """Every sphere this vehicle must stay out of: seen obstacles and other vehicles (both
-        at ``detection_range_m``, other vehicles cooperative) and near formation neighbours."""
+        at ``detection_range_m``, other vehicles cooperative) and near formation neighbours
+        (``velocity``: this vehicle's, needed when ``d_th_lead_s`` > 0)."""
         spheres = self.relevant(position, obstacles)
         if neighbours is not None and len(neighbours):
-            spheres = Spheres.concat(spheres, self.neighbours_as_obstacles(position, neighbours))
+            spheres = Spheres.concat(spheres, self.neighbours_as_obstacles(position, neighbours,
+                                                                           velocity))
         return spheres
 
     def scene(self, position: Vec, velocity: Vec, formation: NDArray[np.intp], seen: Spheres,
@@ -256,7 +281,8 @@ class Planner:
             _c(np.broadcast_to(self_index, len(pos)), np.intp), _c(obs.centre_ned_m),
             _c(obs.radius_m), _c(seen.centre_ned_m), _c(seen.velocity_ned_mps), _c(radius),
             _c(seen_formation, np.intp), p.detection_range_m, p.d_th_m,
-            np.inf if p.vehicle_horizon_s is None else p.vehicle_horizon_s, self._reach_mps)
+            np.inf if p.vehicle_horizon_s is None else p.vehicle_horizon_s, self._reach_mps,
+            p.d_th_lead_s)
         return spheres, visible
 
     def relevant_all(self, obstacles: Spheres) -> Spheres:
@@ -541,7 +567,7 @@ class Planner:
                neighbours: Spheres | None = None) -> Decision:
         """The single-vehicle selection of §2.2 (with §2.4 when neighbours are given)."""
         ev = self.evaluate(position, velocity, target, self.constraints(position, obstacles,
-                                                                         neighbours))
+                                                                         neighbours, velocity))
         index, ok = self.choose(ev)
         return self.decision(ev, 0, int(index[0]), bool(ok[0]))
 

@@ -66,6 +66,11 @@ class AvoidanceParams:
     min_altitude_m: float | None = 2.0
     #: Altitude no candidate's stopping path may go above; ``None``: no ceiling.
     max_altitude_m: float | None = None
+    #: Beyond the paper: a member of one's own formation is seen (§2.4) within
+    #: ``max(d_th_m, relative speed x d_th_lead_s)`` (:func:`companion.kernels.neighbour_range_m`),
+    #: so that a neighbour closing fast is seen while an airframe that lags its setpoints can
+    #: still get out of its way (0: the paper's ``d_th_m`` alone).
+    d_th_lead_s: float = 0.0
     #: Where the vehicles may fly horizontally (:class:`Fence`): no candidate's stopping path
     #: may leave it; ``None``: no fence.
     fence: Fence | None = None
@@ -86,8 +91,8 @@ class AvoidanceParams:
             problems.append("horizon_s must be positive or None")
         if self.vehicle_horizon_s is not None and self.vehicle_horizon_s <= 0.0:
             problems.append("vehicle_horizon_s must be positive or None")
-        if min(self.radius_margin_m, self.radius_growth_mps, self.shape_gain) < 0.0:
-            problems.append("radius_margin_m, radius_growth_mps and shape_gain must be >= 0")
+        if min(self.radius_margin_m, self.radius_growth_mps, self.shape_gain, self.d_th_lead_s) < 0.0:
+            problems.append("radius_margin_m, radius_growth_mps, shape_gain and d_th_lead_s must be >= 0")
         if self.target_point not in ("paper", "stopping"):
             problems.append("target_point must be 'paper' or 'stopping', "
                             f"got {self.target_point!r}")
@@ -96,7 +101,7 @@ class AvoidanceParams:
             problems.append(f"need min_altitude_m ({floor}) < max_altitude_m ({ceiling})")
         values = (self.v_min_mps, self.v_max_mps, self.decision_dt_s, self.detection_range_m,
                   self.d_safe_m, self.d_th_m, self.radius_margin_m, self.radius_growth_mps,
-                  self.formation_release_m, *self.accel_max_mps2,
+                  self.formation_release_m, self.d_th_lead_s, *self.accel_max_mps2,
                   *(x for x in (self.horizon_s, self.vehicle_horizon_s, floor, ceiling)
                     if x is not None))
         if not all(np.isfinite(values)):

@@ -15,9 +15,17 @@ What each step does, as the companion's tick does (``companion/daemon.py``):
   for the period while the dynamics run at the emulator's 250 Hz, with the airframe's drag;
 - the state published is the measured one, with the decided acceleration.
 
+A companion may be frozen for a while (``frozen``, as the chaos flight's SIGSTOP): its
+vehicle holds (PX4's offboard-loss Hold, in outline: a position setpoint where it stops
+braking at ``accel_max``),
+the others see its last published state, older every step (fleetview's classes: older than
+three periods it is *missing* and, in a fleet of one formation, every member avoids on its
+own that step; older than ``staleness_s`` it has left the formation and is avoided braking to
+a stop, not cooperative); thawed, it decides again from its measured state.
+
 Not modelled here: telemetry age and jitter, the bus's own delays beyond ``comm_delay_s``,
-wind and sensor noise, companions that freeze or die; and routes (``[[routes]]``): each vehicle
-flies to its final target.
+wind and sensor noise, companions that die; PX4's own Hold law (its braking; here the
+emulator's position loop); and routes (``[[routes]]``): each vehicle flies to its final target.
 """
 
 from __future__ import annotations
@@ -29,6 +37,7 @@ import msgspec
 import numpy as np
 
 from companion.avoidance import Decision, FormationState, Planner, Spheres, fleet_step
+from companion.fleetview import SILENT_GROWTH_CAP_S
 from companion.reference import ReferenceLaw, TrackingError, TrackingLag
 from companion.scenario import Scenario
 
@@ -66,20 +75,25 @@ AIRFRAMES: dict[str, Airframe] = {
 @dataclass(frozen=True)
 class ResponseModel:
     """What the selection knows of an airframe's response (``[limits]``): the acceleration it
-    tracks (``accel_tracked``, per axis; None: ``accel_max``) and how far it misses its
-    reference (``tracking_margin_m``, added to every radius)."""
+    tracks (``accel_tracked``, per axis; None: ``accel_max``), how far it misses its
+    reference (``tracking_margin_m``, added to every radius) and how long it needs to get out
+    of a formation neighbour's way (``d_th_lead_s``: the neighbours' range grows with their
+    relative speed)."""
 
     accel_tracked_mps2: float | None
     tracking_margin_m: float
+    d_th_lead_s: float = 0.0
 
 
 #: Identified per airframe with benchmarks/airframe_margins.py (its output:
 #: airframe_margins.out.txt): on PX4 SIH's fit, with 3 m/s^2 some crossings collided, and
 #: neither a smaller box alone (obstacles then hit: less authority to dodge) nor a larger
 #: radius alone (the crossings' reciprocal swerves) held every crossing at every delay; both
-#: together did.
+#: together did. The lead (2 s: the 0.3-0.4 s lag and about 1.4 s to move a 2.5 m radius
+#: aside at 2.5 m/s^2) is what the chaos flight's late member needed offline: 1 s left it
+#: under 1 m at one delay, 3 s collided elsewhere (benchmarks/airframe_margins.py's chaos rows).
 RESPONSE_MODELS: dict[str, ResponseModel] = {"crisp": ResponseModel(None, 0.0),
-                                             "sih-fit": ResponseModel(2.5, 0.5)}
+                                             "sih-fit": ResponseModel(2.5, 0.5, 2.0)}
 
 
 #: The parameters that make an airframe's response (the rest are PX4's controller's).
@@ -99,15 +113,26 @@ def airframe_of(params: Mapping[str, float]) -> Airframe | None:
 
 def with_response_model(scenario: Scenario, airframe: Airframe) -> Scenario:
     """``scenario`` with the selection's model of ``airframe``'s response, unless the scenario
-    sets its own (``accel_tracked`` or ``tracking_margin_m``)."""
+    sets its own (``accel_tracked``, ``tracking_margin_m`` or ``d_th_lead_s``)."""
     model = RESPONSE_MODELS.get(airframe.name)
-    own = scenario.limits.accel_tracked is not None or scenario.limits.tracking_margin_m > 0.0
+    own = (scenario.limits.accel_tracked is not None or scenario.limits.tracking_margin_m > 0.0
+           or scenario.limits.d_th_lead_s > 0.0)
     if model is None or own:
         return scenario
     tracked = None if model.accel_tracked_mps2 is None else (model.accel_tracked_mps2,) * 3
     limits = msgspec.structs.replace(scenario.limits, accel_tracked=tracked,
-                                     tracking_margin_m=model.tracking_margin_m)
+                                     tracking_margin_m=model.tracking_margin_m,
+                                     d_th_lead_s=model.d_th_lead_s)
     return msgspec.structs.replace(scenario, limits=limits)
+
+
+def _rows_with_silent(decided: list[Decision], deciding: list[int], m: int) -> list[Decision]:
+    """Every vehicle's row: the decided ones in place, a frozen companion's a hold (zero)."""
+    hold = Decision(np.zeros(3), False, 0)
+    out = [hold] * m
+    for d, i in zip(decided, deciding):
+        out[i] = d
+    return out
 
 
 @dataclass(frozen=True)
@@ -122,8 +147,14 @@ class AirframeRun:
 
 
 def fly_airframe(scenario: Scenario, planner: Planner, airframe: Airframe,
-                 progress: Callable[[int, int], None] | None = None) -> AirframeRun:
-    """Fly ``scenario`` on ``airframe``; positions and velocities on the step grid."""
+                 progress: Callable[[int, int], None] | None = None,
+                 frozen: Mapping[int, tuple[float, float]] | None = None,
+                 staleness_s: float = 1.5) -> AirframeRun:
+    """Fly ``scenario`` on ``airframe``; positions and velocities on the step grid.
+
+    ``frozen``: vehicle index -> (from, to) scenario seconds its companion is frozen;
+    ``staleness_s``: the companions' ``[control] staleness_s`` (a member silent this long
+    leaves the formation)."""
     import time
 
     info = scenario.scenario
@@ -153,12 +184,21 @@ def fly_airframe(scenario: Scenario, planner: Planner, airframe: Airframe,
     vel[0] = [b.vel_ned_mps for b in bodies]
     decisions: list[list[Decision]] = []
     decide_s = 0.0
+    #: Step each frozen companion froze at, and the vehicle's hold point.
+    freeze_steps = {i: (int(round(a / dt)), int(round(b / dt))) for i, (a, b) in
+                    (frozen or {}).items()}
+    hold_at: dict[int, np.ndarray] = {}
+    lone = int(labels.max()) + 1 if m else 0  # labels of no formation, for stale members
     for k in range(steps):
         if progress is not None:
             progress(k, steps)
+        asleep = {i for i, (a, b) in freeze_steps.items() if a <= k < b}
         lag = np.array([t.lag_s for t in lags])
         plan_pos, plan_vel = np.empty((m, 3)), np.empty((m, 3))
         for i in range(m):
+            if i in asleep:
+                plan_pos[i], plan_vel[i] = pos[k, i], vel[k, i]
+                continue
             plan_pos[i], plan_vel[i], _ = law.planned_state(refs[i], pos[k, i], vel[k, i],
                                                             float(lag[i]))
             lags[i].observe(plan_pos[i] - pos[k, i], vel[k, i])
@@ -169,18 +209,56 @@ def fly_airframe(scenario: Scenario, planner: Planner, airframe: Airframe,
         seen_now = scenario.obstacles_at(times[seen])
         delayed = Spheres(seen_now.centre_ned_m, seen_now.velocity_ned_mps, seen_now.radius_m,
                           np.full(len(seen_now), look_s))
+        snap_pos, snap_vel, snap_acc = pos[seen].copy(), vel[seen].copy(), accel[seen].copy()
+        ages, step_labels = np.full(m, look_s), labels.copy()
+        silent: list[int] = []
+        for i, (a, b) in freeze_steps.items():
+            last = max(a - 1, 0)  # the last state its companion published
+            if last < seen < b + delay_steps:
+                snap_pos[i], snap_vel[i], snap_acc[i] = pos[last, i], vel[last, i], accel[last, i]
+                ages[i] = look_s + (seen - last) * dt
+                if ages[i] > staleness_s:
+                    step_labels[i] = lone + i  # out of the formation
+                    if i in asleep:
+                        silent.append(i)
+        # fleetview's member classes: older than 3 periods (and not yet stale) is *missing*,
+        # and this step every member of its formation avoids on its own
+        missing = [i for i in freeze_steps if 3.0 * dt < ages[i] <= staleness_s]
+        strategy = info.strategy
+        if missing:
+            strategy = "independent" if len(set(labels.tolist())) == 1 else strategy
+        deciding = [i for i in range(m) if i not in silent]
+        if silent:  # as fleetview.FleetView.neighbours: braking to a stop, not cooperative
+            brake = np.asarray(scenario.limits.accel_max, dtype=float)
+            stop = snap_pos[silent] + snap_vel[silent] * np.abs(snap_vel[silent]) / (2.0 * brake)
+            delayed = Spheres.concat(delayed, Spheres(
+                stop, np.zeros((len(silent), 3)), np.full(len(silent), scenario.limits.d_safe_m),
+                np.minimum(ages[silent], SILENT_GROWTH_CAP_S)))
         tick = time.perf_counter()
-        snapshot = FormationState(pos[seen], vel[seen], target, np.full(m, look_s), accel[seen])
-        row = fleet_step(planner, snapshot, plan_pos, plan_vel, labels, delayed, info.strategy)
+        snapshot = FormationState(snap_pos[deciding], snap_vel[deciding], target[deciding],
+                                  ages[deciding], snap_acc[deciding])
+        decided = fleet_step(planner, snapshot, plan_pos[deciding], plan_vel[deciding],
+                             step_labels[deciding], delayed, strategy)
         decide_s += time.perf_counter() - tick
+        row = list(decided) if not silent else _rows_with_silent(decided, deciding, m)
         decisions.append(row)
         for i, d in enumerate(row):
-            a = np.asarray(d.accel_ned_mps2, dtype=float)
-            accel[k, i] = a
-            sp_pos, sp_vel, sp_acc = law.setpoint(plan_pos[i], plan_vel[i], a)
-            refs[i] = law.advance(plan_pos[i], plan_vel[i], a)
-            sp = dynamics.Setpoint(tuple(map(float, sp_pos)), tuple(map(float, sp_vel)),
-                                   tuple(map(float, sp_acc)))
+            if i in asleep:
+                if i not in hold_at:  # where it stops, braking at accel_max (fleetview's too)
+                    brake = np.asarray(scenario.limits.accel_max, dtype=float)
+                    hold_at[i] = pos[k, i] + vel[k, i] * np.abs(vel[k, i]) / (2.0 * brake)
+                hold = hold_at[i]
+                accel[k, i] = 0.0
+                refs[i] = None
+                sp = dynamics.Setpoint(tuple(map(float, hold)), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+            else:
+                hold_at.pop(i, None)
+                a = np.asarray(d.accel_ned_mps2, dtype=float)
+                accel[k, i] = a
+                sp_pos, sp_vel, sp_acc = law.setpoint(plan_pos[i], plan_vel[i], a)
+                refs[i] = law.advance(plan_pos[i], plan_vel[i], a)
+                sp = dynamics.Setpoint(tuple(map(float, sp_pos)), tuple(map(float, sp_vel)),
+                                       tuple(map(float, sp_acc)))
             body = bodies[i]
             for _ in range(substeps):
                 drag = tuple(-limits.drag_per_s * x for x in body.vel_ned_mps)

@@ -19,7 +19,7 @@ speed is planned with ``v_max`` at that speed.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -47,11 +47,13 @@ class OfflineResult:
 
 def run_offline(scenario: Scenario,
                 progress: Callable[[int, int], None] | None = None,
-                airframe: Airframe | None = None) -> OfflineResult:
+                airframe: Airframe | None = None,
+                frozen: Mapping[int, tuple[float, float]] | None = None) -> OfflineResult:
     """Fly ``scenario`` and return the track on the step grid; ``progress(done, steps)`` is
     called before the first step and after each one. ``airframe`` None: the point mass (the
     planner's own prediction); else each vehicle flies the companion's reference law through
-    that PX4-like airframe (:mod:`sim.airframe`)."""
+    that PX4-like airframe (:mod:`sim.airframe`; ``frozen``: companions frozen for a while,
+    by vehicle index, see :func:`sim.airframe.fly_airframe`)."""
     wall_start = time.perf_counter()
     info = scenario.scenario
     planner = Planner(scenario.params())
@@ -59,8 +61,10 @@ def run_offline(scenario: Scenario,
         # the airframe's flight flies each vehicle's final target: a route would be cut short
         raise ValueError("an airframe flight (--airframe) does not fly [[routes]] yet: fly the "
                          "routed scenario on the point mass (the default)")
+    if frozen and (airframe is None or not info.avoidance):
+        raise ValueError("frozen companions are flown on an airframe (--airframe) only")
     if airframe is not None and info.avoidance:
-        flown = fly_airframe(scenario, planner, airframe, progress)
+        flown = fly_airframe(scenario, planner, airframe, progress, frozen)
         times = np.arange(len(flown.pos)) * info.dt_s
         target = np.array([v.target for v in scenario.vehicles], dtype=float).reshape(-1, 3)
         track = Track(times, [v.id for v in scenario.vehicles], flown.pos, flown.vel, target,

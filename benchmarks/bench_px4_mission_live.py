@@ -198,6 +198,9 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
+    import _header  # benchmarks/_header.py: the run's command, commit, machine, load
+
+    header = _header.start()
     out = args.out or Path(tempfile.mkdtemp(prefix="px4mission_"))
     run, gcs, live, wall_s = fly(out, 22.0)
     sent = published(run)
@@ -228,6 +231,7 @@ def main() -> int:
                                           for e in ends.values())
     print(f"wall {wall_s:.1f} s; load average {os.getloadavg()[0]:.1f}; out {out}")
     print("TARGET MET" if ok else "TARGET MISSED")
+    header.finish()
     return 0 if ok else 1
 
 

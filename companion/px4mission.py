@@ -151,8 +151,8 @@ def mission_route(items: Sequence[RawItem], origin: Sequence[float], home_amsl_m
         if item.command == NAV_LAND and item.x == 0 and item.y == 0:
             then = "land"  # land where the formation is (MAVLink: 0, 0 is "here")
             continue
-        point = _point(item, where, origin, home_amsl_m)
-        if item.command == NAV_LAND:
+        if item.command == NAV_LAND:  # its altitude is the ground's: never flown to
+            point = _point(item._replace(z=0.0), where, origin, home_amsl_m)
             if not waypoints:
                 raise Refused(f"{where}: a NAV_LAND with a position needs a waypoint before it "
                               f"(its altitude): mission refused")
@@ -160,6 +160,7 @@ def mission_route(items: Sequence[RawItem], origin: Sequence[float], home_amsl_m
             waypoints.append(WaypointSpec(point))
             then = "land"
             continue
+        point = _point(item, where, origin, home_amsl_m)
         hold, radius = item.param1, item.param2
         if not (math.isfinite(hold) and 0.0 <= hold <= 3600.0):
             raise Refused(f"{where}: hold {hold} s is not in 0-3600: mission refused")

@@ -109,9 +109,11 @@ def test_a_return_at_the_end_is_the_formations_return_and_a_land_with_a_position
         ) -> None:
     got = route(square(20))
     assert got is not None and got.then == "return" and len(got.waypoints) == 4
-    land_there = route([item(0, north_m=10.0, alt_m=15.0), item(1, 21, north_m=20.0, alt_m=0.0)])
-    assert land_there is not None and land_there.then == "land"
-    assert land_there.waypoints[-1].ned_m == pytest.approx((20.0, 0.0, -15.0), abs=0.01)
+    for ground_m in (0.0, math.nan):  # a land's altitude is not flown to: any, or none
+        land_there = route([item(0, north_m=10.0, alt_m=15.0),
+                            item(1, 21, north_m=20.0, alt_m=ground_m)])
+        assert land_there is not None and land_there.then == "land"
+        assert land_there.waypoints[-1].ned_m == pytest.approx((20.0, 0.0, -15.0), abs=0.01)
     alone = route([here(0, 20)])
     assert alone is not None and alone.waypoints == () and alone.then == "return"
 

@@ -23,13 +23,15 @@ mission: an empty one (the usual case: the ground station uploaded to the old le
 nothing, so the route already published stays and the formation flies on; a mission equal to
 the route in force is not published again (that would restart it from its first waypoint).
 
-What is refused, as a whole mission (a STATUSTEXT to the ground station, a log line, nothing
-published, nothing changes in flight): any item but NAV_WAYPOINT, NAV_LOITER_TIME, NAV_LAND
-and NAV_RETURN_TO_LAUNCH (a DO_JUMP, a takeoff, ...); a land or return before the last item;
-more than :data:`MAX_ITEMS` items; a number that is not finite; a frame other than global
-(AMSL) or global-relative; a waypoint farther than :data:`MAX_RANGE_M` from the fleet origin;
-a slot target on or under the ground, beyond the altitude limits or outside the fence in
-force (:func:`route_problems`, the check every member runs again on the command).
+A first NAV_TAKEOFF (a ground station starts every plan with one) is passed over: the
+formation is in the air already. What is refused, as a whole mission (a STATUSTEXT to the
+ground station, a log line, nothing published, nothing changes in flight): any other item but
+NAV_WAYPOINT, NAV_LOITER_TIME, NAV_LAND and NAV_RETURN_TO_LAUNCH (a DO_JUMP, a later takeoff,
+...); a land or return before the last item; more than :data:`MAX_ITEMS` items; a number
+that is not finite; a frame other than global (AMSL) or global-relative; a waypoint farther
+than :data:`MAX_RANGE_M` from the fleet origin; a slot target on or under the ground, beyond
+the altitude limits or outside the fence in force (:func:`route_problems`, the check every
+member runs again on the command).
 """
 
 from __future__ import annotations
@@ -53,7 +55,7 @@ __all__ = ["MAX_ITEMS", "MAX_RANGE_M", "MissionRoute", "Px4MissionWatcher", "Raw
 log = logging.getLogger("companion.px4mission")
 
 #: MAV_CMD values taken (common.xml).
-NAV_WAYPOINT, NAV_LOITER_TIME, NAV_RETURN_TO_LAUNCH, NAV_LAND = 16, 19, 20, 21
+NAV_WAYPOINT, NAV_LOITER_TIME, NAV_RETURN_TO_LAUNCH, NAV_LAND, NAV_TAKEOFF = 16, 19, 20, 21, 22
 _NAMES = {16: "NAV_WAYPOINT", 19: "NAV_LOITER_TIME", 20: "NAV_RETURN_TO_LAUNCH", 21: "NAV_LAND",
           22: "NAV_TAKEOFF", 17: "NAV_LOITER_UNLIM", 18: "NAV_LOITER_TURNS", 177: "DO_JUMP",
           178: "DO_CHANGE_SPEED", 201: "DO_SET_ROI", 189: "DO_LAND_START", 206: "DO_SET_CAM_TRIGG_DIST",
@@ -141,6 +143,8 @@ def mission_route(items: Sequence[RawItem], origin: Sequence[float], home_amsl_m
     then: Then = "arrive"
     for k, item in enumerate(items):
         where = f"item {k}"
+        if k == 0 and item.command == NAV_TAKEOFF:
+            continue  # a ground station's first item: the formation is in the air already
         if item.command not in (NAV_WAYPOINT, NAV_LOITER_TIME, NAV_LAND, NAV_RETURN_TO_LAUNCH):
             raise Refused(f"{where}: {_name(item.command)} is not flown: mission refused")
         if then != "arrive":

@@ -259,8 +259,10 @@ def load_shape_file(path: str | Path) -> list[Vec3]:
 
 
 #: QGroundControl .plan commands a route takes: MAV_CMD_NAV_WAYPOINT (param1 hold s, param2
-#: acceptance radius m) and MAV_CMD_NAV_LOITER_TIME (param1 loiter s).
-NAV_WAYPOINT, NAV_LOITER_TIME = 16, 19
+#: acceptance radius m) and MAV_CMD_NAV_LOITER_TIME (param1 loiter s); a first
+#: MAV_CMD_NAV_TAKEOFF (QGroundControl starts every plan with one) is passed over, as the
+#: formation a route is sent to is in the air already.
+NAV_WAYPOINT, NAV_LOITER_TIME, NAV_TAKEOFF = 16, 19, 22
 
 
 def load_route_file(path: str | Path, origin: Sequence[float]) -> list[WaypointSpec]:
@@ -296,13 +298,15 @@ def _plan_waypoints(path: Path, data: bytes, origin: Sequence[float]) -> list[Wa
                          f"{exc}") from exc
     if not isinstance(items, list) or not items or len(items) > MAX_WAYPOINTS:
         raise RouteError(f"{path}: mission.items must list 1..{MAX_WAYPOINTS} items")
-    waypoints = []
+    waypoints: list[WaypointSpec] = []
     for k, item in enumerate(items):
         where = f"{path}: mission.items[{k}]"
         if not isinstance(item, dict) or item.get("type") != "SimpleItem":
             raise RouteError(f"{where}: only SimpleItem items (no surveys or patterns) are "
                              f"flown as a route; the whole plan is refused")
         command, frame, params = item.get("command"), item.get("frame"), item.get("params")
+        if k == 0 and command == NAV_TAKEOFF:
+            continue
         if command not in (NAV_WAYPOINT, NAV_LOITER_TIME):
             raise RouteError(f"{where}: command {command} is not a waypoint (16) or a timed "
                              f"loiter (19); the whole plan is refused")
@@ -322,6 +326,8 @@ def _plan_waypoints(path: Path, data: bytes, origin: Sequence[float]) -> list[Wa
         hold = p[0] if math.isfinite(p[0]) and p[0] > 0 else 0.0
         radius = p[1] if command == NAV_WAYPOINT and math.isfinite(p[1]) and p[1] > 0 else None
         waypoints.append(WaypointSpec((n, e, -alt), hold_s=hold, acceptance_radius_m=radius))
+    if not waypoints:
+        raise RouteError(f"{path}: no waypoint after the takeoff: nothing to fly")
     return waypoints
 
 

@@ -120,12 +120,21 @@ def test_a_return_at_the_end_is_the_formations_return_and_a_land_with_a_position
 
 def test_an_empty_mission_is_nothing_to_fly_not_a_refusal() -> None:
     assert route([]) is None
+    assert route([RawItem(0, 6, 22, 0, 0, 0, 0, 0, 0, 10)]) is None  # a takeoff alone
+
+
+def test_a_first_takeoff_as_ground_stations_write_it_is_passed_over() -> None:
+    plain = route(square(20))
+    qgc = route([RawItem(0, 6, 22, 0, 0, 0, 0, 0, 0, 10),
+                 *(i._replace(seq=i.seq + 1) for i in square(20))])
+    assert plain is not None and qgc == plain
 
 
 # ---- refusals: the whole mission, with the reason -----------------------------------------
 @pytest.mark.parametrize("items, why", [
     ([item(0), RawItem(1, 2, 177, 0, 3, 0, 0, 0, 0, 0)], r"item 1: DO_JUMP is not flown"),
-    ([RawItem(0, 6, 22, 0, 0, 0, 0, 0, 0, 10), item(1)], r"item 0: NAV_TAKEOFF is not flown"),
+    ([item(0), RawItem(1, 6, 22, 0, 0, 0, 0, 0, 0, 10), item(2)], r"item 1: NAV_TAKEOFF is not "
+                                                                  r"flown"),
     ([item(k, north_m=k) for k in range(MAX_ITEMS + 1)], rf"{MAX_ITEMS + 1} items, more than "
                                                           rf"{MAX_ITEMS}"),
     ([item(0, alt_m=math.nan)], r"item 0: position .* not a finite"),

@@ -252,6 +252,15 @@ def test_route_and_shape_files(tmp_path: Path) -> None:
     plan.write_text(json.dumps({"mission": {"items": [item, jump]}}))
     with pytest.raises(RouteError, match="command 177 .* whole plan is refused"):
         load_route_file(plan, (47.0, 8.0, 400.0))
+    # QGroundControl's first item is a takeoff: passed over (the formation flies already); a
+    # later one, or a takeoff alone, is refused.
+    takeoff = {**item, "command": 22, "params": [0, 0, 0, None, 47.0, 8.0, 10]}
+    plan.write_text(json.dumps({"mission": {"items": [takeoff, item]}}))
+    assert load_route_file(plan, (47.0, 8.0, 400.0)) == [w]
+    for items, why in (([item, takeoff], "command 22"), ([takeoff], "no waypoint after the takeoff")):
+        plan.write_text(json.dumps({"mission": {"items": items}}))
+        with pytest.raises(RouteError, match=why):
+            load_route_file(plan, (47.0, 8.0, 400.0))
     shape = tmp_path / "s.toml"
     shape.write_text("slots = [[0.0, 0.0, 0.0], [0.0, 5.0, 0.0]]\n")
     assert load_shape_file(shape) == [(0.0, 0.0, 0.0), (0.0, 5.0, 0.0)]

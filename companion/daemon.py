@@ -35,7 +35,7 @@ from dataclasses import replace
 import msgspec
 import numpy as np
 
-from . import kernels
+from . import kernels, mavsdk_compat
 from .avoidance import Decision, Fence, Planner, Spheres, confirm
 from .bus import Bus
 from .buslink import DAEMON_POLL_S, BusLink
@@ -388,7 +388,7 @@ class Daemon:
             fleet_ids = sorted(cfg.fleet_formations)
             self.adsb = AdsbFeed(cfg.adsb, cfg.fleet.origin, cfg.control.forget_s,
                                  (fleet_ids.index(cfg.vehicle_id), len(fleet_ids)))
-            self.adsb.attach(self.link.direct._plugin)  # noqa: SLF001  (see companion.traffic)
+            self.adsb.attach(mavsdk_compat.direct_plugin(self.link.direct))
         event(log, "frame", offset_ned_m=self.frame.offset_ned_m.round(3).tolist(),
               why="vehicle local frame -> fleet frame from one global/local fix")
         await self._setup_fence()
@@ -540,7 +540,7 @@ class Daemon:
         MAVSDK; returns at once)."""
         from mavsdk.plugins.mavlink_direct import MavlinkMessage
 
-        self.link.direct._plugin.send_message(  # noqa: SLF001  as the link's own streams
+        mavsdk_compat.direct_plugin(self.link.direct).send_message(  # as the link's own streams
             MavlinkMessage(name, 0, 0, self.link.system_id or 1, 1, json.dumps(fields)))
 
     async def _check_clock(self) -> None:
@@ -549,14 +549,14 @@ class Daemon:
         start telling the ground station about threats (:mod:`companion.gcsreport`)."""
         cfg = self.cfg
         self.clock = ClockWatch(cfg.clock, self.link.system_id)
-        self.clock.attach(self.link.direct._plugin)  # noqa: SLF001  (see companion.vehicleclock)
+        self.clock.attach(mavsdk_compat.direct_plugin(self.link.direct))
         self._system_time_interval(SYSTEM_TIME_SETUP_US)  # the estimate in ~0.3 s, not 3 s
         offset_s = await self.clock.wait_known(self._send_direct)
         self._system_time_interval(0)  # PX4's default again (1 Hz)
         if (why := clock_refusal(offset_s, cfg.clock)) is not None:
             raise LinkError(f"offboard refused: {why}")
         self._poll_clock()
-        self.gcs = GcsReport.start(cfg.gcs, self.link.direct._plugin,  # noqa: SLF001
+        self.gcs = GcsReport.start(cfg.gcs, mavsdk_compat.direct_plugin(self.link.direct),
                                    self.link.system_id)
 
     def _system_time_interval(self, interval_us: int) -> None:

@@ -90,8 +90,8 @@ class ResponseModel:
 #: neither a smaller box alone (obstacles then hit: less authority to dodge) nor a larger
 #: radius alone (the crossings' reciprocal swerves) held every crossing at every delay; both
 #: together did. The lead (2 s: the 0.3-0.4 s lag and about 1.4 s to move a 2.5 m radius
-#: aside at 2.5 m/s^2) is what the chaos flight's late member needed offline: 1 s left it
-#: under 1 m at one delay, 3 s collided elsewhere (benchmarks/airframe_margins.py's chaos rows).
+#: aside at 2.5 m/s^2) held the chaos flight's late member apart offline (2.47 m at worst in
+#: benchmarks/airframe_margins.py's chaos rows; 1 s: 2.31 m, 3 s: 0.87 m) and live.
 RESPONSE_MODELS: dict[str, ResponseModel] = {"crisp": ResponseModel(None, 0.0),
                                              "sih-fit": ResponseModel(2.5, 0.5, 2.0)}
 

@@ -112,6 +112,10 @@ def verdict(action: Action, phase: Status, go_set: bool) -> tuple[bool, str]:
                           f"flying the new {what}") if phase in _FLYING else \
                 f"the new {what} is flown after the go"
         return False, f"cannot change the {what} while {phase}"
+    if action == "fence":
+        if phase in _FLYING or phase in ("positioning", "ready"):
+            return True, "the new fence is flown from the effective time"
+        return False, f"cannot change the fence while {phase}"
     if action == "return":
         if phase in _FLYING:
             return True, "flying back to the start slots, still avoiding"
@@ -144,6 +148,9 @@ class CommandBook:
     #: More reasons to refuse a command that retasks the formation (goto, route, shape,
     #: return): the route rules (:mod:`companion.routes`), the same for every member.
     retask_problems: Callable[[MissionCommand], list[str]] | None = None
+    #: Reasons to refuse a ``fence`` command: its zones, this vehicle's own position and the
+    #: targets in force (:meth:`companion.daemon.Daemon.fence_problems`).
+    fence_problems: Callable[[MissionCommand], list[str]] | None = None
 
     def is_for_me(self, command: MissionCommand) -> bool:
         """Whether the command addresses this vehicle's formation; a command naming a
@@ -183,6 +190,10 @@ class CommandBook:
                 return False, "; ".join(problems)
         if ok and command.action in RETASKS and self.retask_problems is not None:
             problems = self.retask_problems(command)
+            if problems:
+                return False, "; ".join(problems)
+        if ok and command.action == "fence" and self.fence_problems is not None:
+            problems = self.fence_problems(command)
             if problems:
                 return False, "; ".join(problems)
         if ok and command.action != "go":  # a go only sets the mission's t0
@@ -253,15 +264,17 @@ class Commander:
     def send(self, action: Action, formations: Iterable[str] = (), lead_s: float = 0.5,
              t_effective_s: float | None = None, seq: int | None = None,
              offset_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
-             waypoints: Iterable[WaypointRow] = (), slots: Iterable[Vec3] = ()
-             ) -> MissionCommand:
-        """Publish a command acting ``lead_s`` from now (or at ``t_effective_s``)."""
+             waypoints: Iterable[WaypointRow] = (), slots: Iterable[Vec3] = (),
+             fence: Iterable[float] = ()) -> MissionCommand:
+        """Publish a command acting ``lead_s`` from now (or at ``t_effective_s``); ``fence``:
+        a ``fence`` command's zones, flat (:func:`companion.geofence.fence_to_flat`)."""
         now = time.time()
         command = MissionCommand(SCHEMA_VERSION, new_seq(now) if seq is None else seq, action,
                                  now + lead_s if t_effective_s is None else t_effective_s,
                                  tuple(formations), now, offset_ned_m,
                                  tuple(float(x) for row in waypoints for x in row),
-                                 tuple(float(x) for row in slots for x in row))
+                                 tuple(float(x) for row in slots for x in row),
+                                 tuple(float(x) for x in fence))
         self.session.put(self.keys.command, encode(command))
         return command
 

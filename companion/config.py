@@ -297,10 +297,15 @@ def load_config(path: str | Path, vehicle_id: int) -> CompanionConfig:
                           f"give every member the same - at `$.mission.source`")
     if sources[vehicle_id] == "px4":
         merged["operator_zenoh"] = msgspec.to_builtins(_leader_zenoh(path, fleet, where))
+    elif isinstance(merged.get("fence"), dict) and merged["fence"].get("from_px4") is True:
+        merged["operator_zenoh"] = msgspec.to_builtins(_leader_zenoh(
+            path, fleet, where, "[fence] from_px4: the leader publishes its PX4's new fence"))
     return _checked(merged, CompanionConfig, check, where)
 
 
-def _leader_zenoh(path: Path, fleet: FleetFile, where: str) -> ZenohSettings:
+def _leader_zenoh(path: Path, fleet: FleetFile, where: str,
+                  what: str = "[mission] source = \"px4\": the leader publishes its PX4's "
+                              "mission") -> ZenohSettings:
     """``[operator]``'s bus for a leader that publishes its PX4's mission: only the mission
     role may put a command (the access control), so its credentials must be the mission
     role's, not a vehicle's (ConfigError saying what to give)."""
@@ -314,8 +319,7 @@ def _leader_zenoh(path: Path, fleet: FleetFile, where: str) -> ZenohSettings:
         role = role_of(cert) if cert.is_file() else None
         if role != "mission":
             raise ConfigError(
-                f"{where}: [mission] source = \"px4\": the leader publishes its PX4's mission "
-                f"as a command, which only the mission role may put; [operator] zenoh names "
+                f"{where}: {what} as a command, which only the mission role may put; [operator] zenoh names "
                 f"{'no readable certificate' if role is None else f'a {role!r} certificate'} "
                 f"({cert}); give it the mission role's (`companion pki issue mission`) "
                 f"- at `$.operator.zenoh.tls_certificate`")

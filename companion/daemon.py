@@ -43,7 +43,7 @@ from .commands import RETASKS, CommandBook
 from .config import CompanionConfig, avoidance_params
 from .fleetview import Added, FleetView, PlanRow, as_obstacles
 from .gcsreport import GcsReport
-from .geofence import FenceRefused, download_px4_fence, fence_refusal
+from .geofence import FenceRefused, download_px4_fence, fence_from_flat, fence_refusal
 from .keys import Keys, fleet_of
 from .link import FrameMap, LinkError, VehicleLink
 from .logs import RateLimited, event, num
@@ -170,12 +170,16 @@ class Daemon:
         #: planner per leg speed (``v_max`` at the waypoint's ``speed_mps``).
         self.route = FormationRoute.from_config(config)
         self.commands.retask_problems = self.route.problems
+        self.commands.fence_problems = self.fence_problems
         self._planners: dict[float | None, Planner] = {None: self.planner}
         if len(self.route.route.waypoints) > 1:  # a one-leg route's target is the config's
             self._route_changed()
         #: ``[mission] source = "px4"``: reads the PX4's mission while this vehicle leads its
         #: formation, and publishes it as the route (:mod:`companion.px4mission`).
         self.px4_mission = None
+        #: ``[fence] from_px4``: watches the PX4's geofence plan in flight; the leader publishes
+        #: a new one as the formation's fence command (:mod:`companion.fencewatch`).
+        self.fence_watch = None
 
     # ---- bus input (runs on the loop, never blocks) -------------------------------------
     def _on_state(self, key: str, payload: Payload) -> None:
@@ -292,6 +296,8 @@ class Daemon:
                     await self.link.action.hold()
             except Exception as exc:  # noqa: BLE001  (MAVSDK's errors): said, flight goes on
                 event(log, "abort_failed", logging.ERROR, why=f"{type(exc).__name__}: {exc}")
+        elif action == "fence" and phase not in ("landing", "aborted", "stopped"):
+            self._install_fence(fence_from_flat(command.fence), f"command {command.seq}")
         elif (action, phase) not in (("hold", "holding"), ("land", "landing"),
                                      ("abort", "aborted")):
             event(log, "command_not_applied", logging.WARNING, seq=command.seq, action=action,
@@ -407,6 +413,8 @@ class Daemon:
 
             self.px4_mission = Px4MissionWatcher(self)
             self.px4_mission.start()
+        if self.fence_watch is not None:
+            self.fence_watch.start()
         going = self.t0_s is not None or not cfg.mission.wait_for_go
         self._set_phase("flying" if going else "positioning",
                         "mission already under way" if going else "flying to the start point")
@@ -420,6 +428,11 @@ class Daemon:
         cfg = self.cfg
         if cfg.fence.from_px4:
             from mavsdk.plugins.mission_raw import MissionRawError
+
+            from .fencewatch import FenceWatcher
+
+            self.fence_watch = FenceWatcher(self)
+            self.fence_watch.attach()  # hears PX4's fence id from before this download on
 
             try:
                 system = await self.link.sdk.first_autopilot(timeout_s=0)
@@ -441,10 +454,14 @@ class Daemon:
             raise LinkError(f"the fence excludes this vehicle, it does not take off: {why}; "
                             f"move the vehicle inside the fence or change [fence]")
 
-    def take_fence(self, fence: Fence | None, source: str) -> tuple[bool, str]:
-        """Fly ``fence`` (None: none) from now on, unless it excludes this vehicle's own
-        position or a target of the route in force: then it is refused with the reason and
-        nothing changes. Returns (accepted, why)."""
+    @property
+    def fence(self) -> Fence | None:
+        """The fence in force (None: none)."""
+        return self._planners[None].params.fence
+
+    def fence_problem(self, fence: Fence | None) -> str | None:
+        """Why ``fence`` may not be flown here (None: it may): it excludes this vehicle's own
+        position or a target of the route in force from the current waypoint on."""
         own = self._own_fleet_state()
         why = ("the vehicle's own position is not known yet: the fence cannot be checked"
                if own is None and fence is not None else
@@ -453,10 +470,39 @@ class Daemon:
             route = self.route
             why = "; ".join(route_problems(route.route, route.floor_m, route.ceiling_m,
                                            first=route.progress.index, fence=fence)) or None
+        return why
+
+    def fence_problems(self, command: MissionCommand) -> list[str]:
+        """Why a ``fence`` command is refused by this member (empty: accepted): its zones are
+        no fence, or the fence excludes this vehicle or a target in force. Said in the log and
+        to the ground station; the answer carries it to the sender."""
+        try:
+            why = self.fence_problem(fence_from_flat(command.fence))
+        except ValueError as exc:
+            why = str(exc)
+        if why is None:
+            return []
+        event(log, "fence_refused", logging.WARNING, source=f"command {command.seq}", why=why,
+              kept="the fence in force")
+        if self.gcs is not None:
+            self.gcs.tell(4, f"Fence refused: {why}")  # MAV_SEVERITY_WARNING
+        return [why]
+
+    def take_fence(self, fence: Fence | None, source: str) -> tuple[bool, str]:
+        """Fly ``fence`` (None: none) from now on, unless it excludes this vehicle's own
+        position or a target of the route in force: then it is refused with the reason and
+        nothing changes. Returns (accepted, why)."""
+        why = self.fence_problem(fence)
         if why is not None:
             event(log, "fence_refused", logging.WARNING, source=source, why=why,
                   kept="the fence in force")
             return False, why
+        self._install_fence(fence, source)
+        return True, "accepted"
+
+    def _install_fence(self, fence: Fence | None, source: str) -> None:
+        """Fly ``fence`` from this tick on (checked already: at the take, or when the command
+        was answered)."""
         self._planners = {None: Planner(replace(self._planners[None].params, fence=fence))}
         self.planner = self._planners[None]
         self.route.fence = fence
@@ -464,7 +510,6 @@ class Daemon:
         event(log, "fence", source=source, zones=0 if fence is None else len(
             fence.inclusion) + len(fence.exclusion) + len(fence.inclusion_circles)
             + len(fence.exclusion_circles), why="no stopping path may leave it")
-        return True, "accepted"
 
     def _tell_counts(self, tell: Callable[[RateLimited], None]) -> None:
         """``tell`` (poll: when due; flush: now) every count of this daemon, its link and its
@@ -487,6 +532,8 @@ class Daemon:
             await asyncio.gather(self._land_task, return_exceptions=True)
         if self.px4_mission is not None:
             await self.px4_mission.close()
+        if self.fence_watch is not None:
+            await self.fence_watch.close()
         if self.link is not None:
             if self.streaming:
                 event(log, "offboard_stop", why="shutting down; PX4 goes to Hold")

@@ -354,6 +354,21 @@ class GcsReport:
             if name == "STATUSTEXT":
                 event(log, "gcs_told", text=fields["text"])
 
+    def tell(self, severity: int, text: str) -> bool:
+        """One STATUSTEXT of the companion's own (a refusal, a change taken), through the same
+        sender as the threats; cut to :data:`STATUSTEXT_LEN`. False: it could not be sent (said
+        in the log; telling never stops the flight)."""
+        fields = {"severity": severity, "text": text[:STATUSTEXT_LEN], "id": 0, "chunk_seq": 0}
+        try:
+            self.sender.send("STATUSTEXT", fields)
+        except Exception as exc:  # noqa: BLE001  reporting never stops the control loop
+            self.failed += 1
+            event(log, "gcs_send_failed", logging.WARNING, message="STATUSTEXT",
+                  why=f"{type(exc).__name__}: {exc}"[:200])
+            return False
+        event(log, "gcs_told", text=fields["text"])
+        return True
+
     def close(self) -> None:
         event(log, "gcs_summary", **{k.lower(): v for k, v in self.reporter.sent.items()},
               failed=self.failed)

@@ -20,7 +20,7 @@ from .avoidance import Circle, Fence
 from .structs import Strict as _Strict
 
 __all__ = ["CircleSpec", "FenceRefused", "FenceSpec", "PolygonSpec", "download_px4_fence",
-           "fence_from_items", "fence_refusal"]
+           "fence_from_flat", "fence_from_items", "fence_refusal", "fence_summary", "fence_to_flat"]
 
 log = logging.getLogger(__name__)
 
@@ -197,3 +197,75 @@ async def download_px4_fence(system: Any, origin: Sequence[float], margin_m: flo
                         DOWNLOAD_ATTEMPTS)
             await asyncio.sleep(DOWNLOAD_RETRY_S)
     return fence_from_items(list(items), origin, margin_m)
+
+
+# ---- the fence on the bus (a ``fence`` command) ------------------------------------------------
+#: Zone kinds of the flat form: polygons (count vertices, then north, east of each) and circles
+#: (count 1, then north, east, radius).
+INCLUSION_POLYGON, EXCLUSION_POLYGON, INCLUSION_CIRCLE, EXCLUSION_CIRCLE = 1, 2, 3, 4
+#: The flat form is at most this many numbers (64 zones of 1000 vertices would be 128,000; a
+#: fence that large is not meant to cross the bus in one command).
+MAX_FLAT = 20_000
+
+
+def fence_to_flat(fence: Fence | None) -> tuple[float, ...]:
+    """``fence`` as the flat numbers of :attr:`companion.schema.MissionCommand.fence` (a
+    recording's JSON schema may hold no array of arrays): the margin, then each zone as kind,
+    count and its numbers. No fence: empty."""
+    if fence is None or not fence:
+        return ()
+    flat: list[float] = [float(fence.margin_m)]
+    for kind, polygons in ((INCLUSION_POLYGON, fence.inclusion), (EXCLUSION_POLYGON, fence.exclusion)):
+        for polygon in polygons:
+            flat += [float(kind), float(len(polygon)), *(float(x) for vertex in polygon for x in vertex)]
+    for kind, circles in ((INCLUSION_CIRCLE, fence.inclusion_circles),
+                          (EXCLUSION_CIRCLE, fence.exclusion_circles)):
+        for c in circles:
+            flat += [float(kind), 1.0, float(c.centre_ne_m[0]), float(c.centre_ne_m[1]), float(c.radius_m)]
+    return tuple(flat)
+
+
+def fence_from_flat(flat: Sequence[float]) -> Fence | None:
+    """The fence of :func:`fence_to_flat`'s numbers (empty: None, no fence); ValueError naming
+    what is wrong (a bad kind or count, numbers missing, or a zone :class:`Fence` refuses)."""
+    if not flat:
+        return None
+    if len(flat) > MAX_FLAT:
+        raise ValueError(f"fence: {len(flat)} numbers, more than {MAX_FLAT}")
+    if not all(math.isfinite(x) for x in flat):
+        raise ValueError("fence: a number is not finite")
+    margin, zones, k = float(flat[0]), {1: [], 2: [], 3: [], 4: []}, 1
+    while k < len(flat):
+        if k + 2 > len(flat):
+            raise ValueError(f"fence: zone at {k}: no kind and count")
+        kind, count = flat[k], flat[k + 1]
+        if kind not in zones or count != int(count) or count < 1:
+            raise ValueError(f"fence: zone at {k}: kind {kind:g}, count {count:g} (kinds 1-4)")
+        width = 3 if kind >= INCLUSION_CIRCLE else 2 * int(count)
+        if kind >= INCLUSION_CIRCLE and count != 1:
+            raise ValueError(f"fence: zone at {k}: a circle's count is 1, got {count:g}")
+        values = flat[k + 2:k + 2 + width]
+        if len(values) != width:
+            raise ValueError(f"fence: zone at {k}: {len(values)} numbers of {width}")
+        if kind >= INCLUSION_CIRCLE:
+            zones[int(kind)].append(Circle((float(values[0]), float(values[1])), float(values[2])))
+        else:
+            zones[int(kind)].append(tuple((float(values[i]), float(values[i + 1]))
+                                          for i in range(0, width, 2)))
+        k += 2 + width
+    fence = Fence(tuple(zones[1]), tuple(zones[2]), tuple(zones[3]), tuple(zones[4]), margin)
+    return fence if fence else None
+
+
+def fence_summary(fence: Fence | None) -> dict[str, Any]:
+    """What an operator reads of a fence (the monitor's line): the inclusion zones (polygon
+    vertices, circles), the exclusion zones, the margin."""
+    if fence is None or not fence:
+        return {"zones": 0, "inclusion_vertices": [], "inclusion_circles": 0, "exclusions": 0,
+                "margin_m": None}
+    return {"zones": len(fence.inclusion) + len(fence.exclusion) + len(fence.inclusion_circles)
+            + len(fence.exclusion_circles),
+            "inclusion_vertices": [len(p) for p in fence.inclusion],
+            "inclusion_circles": len(fence.inclusion_circles),
+            "exclusions": len(fence.exclusion) + len(fence.exclusion_circles),
+            "margin_m": fence.margin_m}

@@ -128,7 +128,8 @@ class MissionGo(_Payload, tag="mission"):
 
 
 #: What a :class:`MissionCommand` asks for (README "Commanding a flight").
-Action = Literal["go", "hold", "resume", "land", "abort", "goto", "route", "shape", "return"]
+Action = Literal["go", "hold", "resume", "land", "abort", "goto", "route", "shape", "return",
+                 "fence"]
 
 
 #: One waypoint of a ``route`` command, flat (recordings keep plain arrays): the reference
@@ -169,6 +170,10 @@ class MissionCommand(_Payload, tag="command"):
     #: per member), three numbers a slot, flat; every member assigns them alike for the least
     #: total travel.
     slots: tuple[float, ...] = ()
+    #: ``fence``: the formation's new geofence, flat (:func:`companion.geofence.fence_from_flat`:
+    #: the margin, then each zone as kind, count, numbers); empty: no fence. Every addressed
+    #: member checks it against its own position and the targets in force.
+    fence: tuple[float, ...] = ()
 
     def waypoint_rows(self) -> list[WaypointRow]:
         """:attr:`waypoints` as rows; ValueError if they are not whole rows."""

@@ -83,6 +83,7 @@ def fleet_defaults(args: argparse.Namespace) -> dict[str, Any]:
                for name in sorted(set(formations.values()))}
     return {"fleet": config.fleet.name, "zenoh": load_fleet_zenoh(args.config),
             "fleet_formations": formations, "planned_waypoints": planned,
+            "fence": (config.fence.to_fence(), config.fence.from_px4),
             "members": acl_members(config), "d_safe_m": config.limits.d_safe_m,
             "v_max": config.limits.v_max, "accel_max": config.limits.accel_max,
             "stale_after_s": config.control.staleness_s, "forget_s": config.control.forget_s}
@@ -260,7 +261,8 @@ async def _monitor(args: argparse.Namespace, fleet: str | None, settings: ZenohS
         else defaults.get("stale_after_s", 1.5),
         forget_s=defaults.get("forget_s", 10.0), plausibility=_gate(fleet, defaults),
         planned_waypoints=defaults.get("planned_waypoints") if fleet == defaults.get("fleet") else None,
-        fleet_formations=defaults.get("fleet_formations") if fleet == defaults.get("fleet") else None)
+        fleet_formations=defaults.get("fleet_formations") if fleet == defaults.get("fleet") else None,
+        fleet_fence=defaults.get("fence") if fleet == defaults.get("fleet") else None)
     opened = _open(args, fleet, settings, address, model, loop, defaults)
     web, recorder = opened.web, opened.recorder
     stop = asyncio.Event()

@@ -29,6 +29,16 @@ answer. What the bus does not say is None (shown as "—"), never guessed:
   answered by everyone); each member's answer, or None when none was heard. Its age is the
   receive-time age of the command (of its first answer when the command itself was missed).
 
+Each formation's fence (``formations[].fence``) and each vehicle's distance to its edge
+(``vehicles[].fence``): the fence a vehicle flies is the newest ``fence`` command it accepted
+(heard with its answer), else the fleet file's ``[fence]`` (known only with ``--config``;
+with ``from_px4`` the PX4 plan a companion took at setup is not on the bus, so the fleet
+file's is shown marked so), else unknown (None). A formation whose members fly different
+fences (one refused a fence command) is shown with ``agree`` false and every member's source.
+The distance is the signed horizontal clearance to the nearest edge of the allowed area
+(:meth:`companion.avoidance.Fence.clearance_m`: positive inside, negative outside, an alarm),
+from the member's last state.
+
 Why alarms are judged here and not by the views: "alarming" must mean the same thing in the
 terminal, the browser and a script reading ``--json``.
 
@@ -46,6 +56,10 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
+from companion.avoidance import Fence
+from companion.geofence import fence_from_flat, fence_summary
 from companion.keys import parse_any
 from companion.plausibility import Plausibility
 from companion.schema import (
@@ -146,13 +160,19 @@ class FleetModel:
     def __init__(self, fleet: str | None, d_safe_m: float = 1.0, stale_after_s: float = 1.5,
                  forget_s: float = 10.0, plausibility: Plausibility | None = None,
                  planned_waypoints: Mapping[str, int] | None = None,
-                 fleet_formations: Mapping[int, str] | None = None) -> None:
+                 fleet_formations: Mapping[int, str] | None = None,
+                 fleet_fence: tuple[Fence | None, bool] | None = None) -> None:
         self.fleet = fleet
         #: From the fleet file (``--config``), for ``fleet`` only: the number of waypoints of
         #: each formation's own route (route id 0), and every vehicle's formation (members
         #: never heard are listed as not answering).
         self.planned_waypoints = dict(planned_waypoints or {})
         self.fleet_formations = dict(fleet_formations or {})
+        #: The fleet file's ``[fence]`` and its ``from_px4`` (None: no fleet file given).
+        self.fleet_fence = fleet_fence
+        #: Fences of the ``fence`` commands heard, decoded once, by (fleet, seq); None: the
+        #: command's zones are no fence (every member refuses it).
+        self._fences: dict[tuple[str, int], Fence | None | ValueError] = {}
         #: Teleporting states/tracks are counted as errors ("implausible"), not shown as truth.
         self.plausibility = plausibility
         self.d_safe_m, self.stale_after_s, self.forget_s = d_safe_m, stale_after_s, forget_s
@@ -407,7 +427,62 @@ class FleetModel:
             eta = {"s": None, "distance_m": None, "closing_mps": None,
                    "why": "no member state heard"}
         return {"fleet": fleet, "name": name, "members": ids, "waypoint": waypoint, "eta": eta,
-                "command": self._last_command(fleet, name, ids, now_s)}
+                "command": self._last_command(fleet, name, ids, now_s),
+                "fence": self._formation_fence(fleet, name, ids)}
+
+    # ---- the fence ---------------------------------------------------------------------------
+    def _command_fence(self, fleet: str, command: MissionCommand) -> Fence | None | ValueError:
+        key = (fleet, command.seq)
+        if key not in self._fences:
+            try:
+                self._fences[key] = fence_from_flat(command.fence)
+            except ValueError as exc:
+                self._fences[key] = exc
+            if len(self._fences) > 4 * MAX_COMMANDS:  # bounded as the commands kept
+                del self._fences[next(iter(self._fences))]
+        return self._fences[key]
+
+    def fence_of(self, fleet: str, formation: str, vid: int) -> tuple[Fence | None, str] | None:
+        """The fence vehicle ``vid`` flies as far as the bus and the fleet file tell, and where
+        it comes from (``command <seq>``, ``fleet file``); None: not knowable here."""
+        for seq in sorted(self.commands.get(fleet, {}), reverse=True):
+            entry = self.commands[fleet][seq]
+            c, answer = entry.command, entry.answers.get(vid)
+            if c is None or c.action != "fence" or (c.formations and formation not in c.formations) \
+                    or answer is None or not answer.accepted:
+                continue
+            fence = self._command_fence(fleet, c)
+            if not isinstance(fence, ValueError):
+                return fence, f"command {seq}"
+        if fleet == self.fleet and self.fleet_fence is not None:
+            return self.fleet_fence[0], "fleet file"
+        return None
+
+    def _formation_fence(self, fleet: str, name: str, ids: list[int]) -> dict[str, Any] | None:
+        """The formation's fence line: the members' fence (the most members' when they differ),
+        its zones and margin, where it comes from, and whether every member flies it."""
+        flown = {vid: f for vid in ids if (f := self.fence_of(fleet, name, vid)) is not None}
+        if not flown:
+            return None
+        sources = Counter(source for _, source in flown.values())
+        source, _ = max(sources.items(), key=lambda kv: (kv[1], kv[0]))
+        fence = next(f for f, s in flown.values() if s == source)
+        px4 = source == "fleet file" and self.fleet_fence is not None and self.fleet_fence[1]
+        return {**fence_summary(fence), "source": source, "agree": len(sources) == 1,
+                "from_px4": bool(px4),
+                "members": [{"id": vid, "source": flown[vid][1] if vid in flown else None}
+                            for vid in ids]}
+
+    def _fence_clearance(self, entry: VehicleEntry) -> dict[str, Any] | None:
+        s = entry.state
+        if s is None:
+            return None
+        flown = self.fence_of(entry.fleet, s.formation, entry.id)
+        if flown is None or flown[0] is None:
+            return None
+        fence, source = flown
+        clearance = float(fence.clearance_m(np.asarray(s.position_ned_m[:2], dtype=float))[0])
+        return {"clearance_m": _r(clearance), "margin_m": fence.margin_m, "source": source}
 
     def _last_command(self, fleet: str, name: str, ids: list[int], now_s: float
                       ) -> dict[str, Any] | None:
@@ -454,6 +529,7 @@ class FleetModel:
             "distance_to_target_m": _r(math.dist(s.position_ned_m, s.target_ned_m)) if s else None,
             "nearest_obstacle": self._nearest_obstacle(s, now_s) if s else None,
             "nearest_neighbour": self._nearest_neighbour(entry, now_s) if s else None,
+            "fence": self._fence_clearance(entry),
             "decision": None if d is None else {
                 "feasible": d.feasible, "group": d.group, "part": d.part, "basis": d.basis,
                 "missing": list(d.missing), "compute_ms": _r(d.compute_s * 1e3),
@@ -476,6 +552,9 @@ class FleetModel:
             near = row[what]
             if near is not None and near["clearance_m"] < 0.0:
                 alarms.append(f"{what.split('_')[1]} clearance")
+        if row["fence"] is not None and row["fence"]["clearance_m"] is not None \
+                and row["fence"]["clearance_m"] < 0.0:
+            alarms.append("outside fence")
         row["alarms"] = alarms
         if trails:
             row["trail_ned_m"] = [_rv(p) for p in entry.trail]

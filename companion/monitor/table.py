@@ -7,8 +7,12 @@ the airspace (every fleet), a ``fleet`` column comes first and the title lists e
 A ``formation`` column follows the id once any vehicle names one (a fleet flying only its
 unnamed formation needs none).
 
+Once any vehicle's fence is known, a ``fence clr m`` column follows the neighbour's: the
+signed distance to the nearest edge of the fence it flies (negative: outside, an alarm).
+
 Below it (:func:`render_screen`), one row per formation: the waypoint as "i of n", the ETA,
-the last command and who accepted or refused it. What the bus does not tell is "—"
+the last command and who accepted or refused it, and the fence ("inclusion 4 vertices,
+1 exclusion, margin 1 m" and where it comes from). What the bus does not tell is "—"
 (:mod:`companion.monitor.model` says where each number comes from), never a guess.
 """
 
@@ -22,7 +26,7 @@ from rich.text import Text
 
 COLUMNS = ("id", "status", "mode", "arm", "N E D m", "v m/s", "to tgt m", "obstacle d/clr m",
            "neighbour d/clr m", "decision g/p", "cpu ms", "age s", "clock ms", "link", "alarms")
-NUMERIC = {"N E D m", "v m/s", "to tgt m", "cpu ms", "age s", "clock ms"}
+NUMERIC = {"N E D m", "v m/s", "to tgt m", "cpu ms", "age s", "clock ms", "fence clr m"}
 UNKNOWN = "—"
 
 
@@ -90,13 +94,17 @@ def render(snap: dict[str, Any]) -> Table:
     table = Table(title=_title(snap), title_justify="left", caption_justify="left", expand=False)
     airspace = snap["fleet"] is None
     named = any(v["formation"] for v in snap["vehicles"])
+    fenced = any(v.get("fence") for v in snap["vehicles"])
+    at = COLUMNS.index("neighbour d/clr m") + 1
     columns = [*(["fleet"] if airspace else []), "id", *(["formation"] if named else []),
-               *COLUMNS[1:]]
+               *COLUMNS[1:at], *(["fence clr m"] if fenced else []), *COLUMNS[at:]]
     for name in columns:
         table.add_column(name, no_wrap=True, justify="right" if name in NUMERIC else "left")
     for v in snap["vehicles"]:
         style = "dim red" if v["link"]["health"] == "gone" else "bold red" if v["alarms"] else ""
         cells = _row(v)
+        if fenced:
+            cells.insert(at, fence_clearance_cell(v.get("fence")))
         table.add_row(*([v["fleet"]] if airspace else []), cells[0],
                       *([_formation(v)] if named else []), *cells[1:], style=style)
     errors = snap["errors"]
@@ -150,6 +158,38 @@ def answers_cell(f: dict[str, Any]) -> str:
     return "; ".join(parts)
 
 
+def fence_clearance_cell(fence: dict[str, Any] | None) -> str:
+    """Signed distance to the fence's nearest edge (``-``: no fence known or none)."""
+    if fence is None or fence["clearance_m"] is None:
+        return "-"
+    return f"{fence['clearance_m']:+.1f}"
+
+
+def fence_cell(f: dict[str, Any]) -> str:
+    """``inclusion 4 vertices, 1 exclusion, margin 1 m (command 7)``; ``no fence``; "—" when
+    unknown; ``members differ`` with each member's source when they fly different fences."""
+    fence = f.get("fence")
+    if fence is None:
+        return UNKNOWN
+    if not fence["zones"]:
+        text = "no fence"
+    else:
+        parts = [f"inclusion {'+'.join(map(str, fence['inclusion_vertices']))} vertices"
+                 ] if fence["inclusion_vertices"] else []
+        if fence["inclusion_circles"]:
+            parts.append(f"{fence['inclusion_circles']} inclusion circles")
+        n = fence["exclusions"]
+        parts.append(f"{n} exclusion{'' if n == 1 else 's'}")
+        parts.append(f"margin {fence['margin_m']:g} m")
+        text = ", ".join(parts)
+    text += f" ({fence['source']}" + (", from_px4: PX4's plan at setup not on the bus"
+                                      if fence["from_px4"] else "") + ")"
+    if not fence["agree"]:
+        text += "; MEMBERS DIFFER: " + ", ".join(
+            f"{m['id']} {m['source'] or UNKNOWN}" for m in fence["members"])
+    return text
+
+
 def render_formations(snap: dict[str, Any]) -> Table | None:
     """One row per formation (None: no formation heard yet); a refusal makes the row yellow."""
     formations = snap.get("formations") or []
@@ -158,14 +198,15 @@ def render_formations(snap: dict[str, Any]) -> Table | None:
     airspace = snap["fleet"] is None
     table = Table(title="formations", title_justify="left", expand=False)
     for name in [*(["fleet"] if airspace else []), "formation", "members", "waypoint", "ETA",
-                 "last command", "answers"]:
-        table.add_column(name, no_wrap=name != "answers", overflow="fold")
+                 "last command", "answers", "fence"]:
+        table.add_column(name, no_wrap=name not in ("answers", "fence"), overflow="fold")
     for f in formations:
         c = f["command"]
         table.add_row(*([f["fleet"]] if airspace else []), f["name"] or "(unnamed)",
                       ",".join(map(str, f["members"])), waypoint_cell(f), eta_cell(f),
-                      command_cell(f), answers_cell(f),
-                      style="yellow" if c is not None and c["refused"] else "")
+                      command_cell(f), answers_cell(f), fence_cell(f),
+                      style="yellow" if (c is not None and c["refused"])
+                      or (f.get("fence") is not None and not f["fence"]["agree"]) else "")
     return table
 
 

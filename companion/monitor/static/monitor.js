@@ -4,7 +4,8 @@
 // one is in view (several formations, or the airspace: every fleet), else by status, until the
 // operator picks one. A formation is named within its fleet, so the airspace tells "pair" of
 // fleet north from "pair" of fleet south (`north/pair`); vehicles are `fleet/id` there too.
-// Below, one row per formation: waypoint "i of n", ETA, the last command and its answers.
+// Below, one row per formation: waypoint "i of n", ETA, the last command and its answers, the
+// fence; a "fence clr m" column (distance to the fence's nearest edge) once a fence is known.
 "use strict";
 
 const POLL_MS = 250;
@@ -121,7 +122,7 @@ function row(v) {
   const status = v.link.health === "gone" && v.last_status ? `gone (was ${v.last_status})` : v.status || "-";
   return [v.id, v.fleet, v.formation === null ? "-" : v.formation || "(unnamed)", status, v.mode || "-", v.armed === null ? "-" : v.armed ? "yes" : "no",
     p ? p.map((x) => fmt(x)).join(" ") : "-", fmt(v.speed_mps), fmt(v.distance_to_target_m),
-    near(v.nearest_obstacle, v), near(v.nearest_neighbour, v),
+    near(v.nearest_obstacle, v), near(v.nearest_neighbour, v), fenceClearanceCell(v.fence),
     d ? `${d.feasible ? "ok" : "INFEASIBLE"} ${d.group}/${d.part}` : "-",
     d ? fmt(d.compute_ms, 2) : "-", fmt(v.age_s), clockCell(v.clock), `${v.link.health} ${fmt(v.link.rate_hz, 0)} Hz`,
     v.alarms.join(", ")];
@@ -159,6 +160,26 @@ function answersCell(f) {
   if (silent.length) parts.push(`no answer heard ${silent.join(",")}`);
   return parts.join("; ");
 }
+function fenceClearanceCell(fence) {
+  if (!fence || fence.clearance_m === null) return "-";
+  return `${fence.clearance_m >= 0 ? "+" : ""}${fence.clearance_m.toFixed(1)}`;
+}
+function fenceCell(f) {
+  const fence = f.fence;
+  if (!fence) return UNKNOWN;
+  let text;
+  if (!fence.zones) text = "no fence";
+  else {
+    const parts = fence.inclusion_vertices.length ? [`inclusion ${fence.inclusion_vertices.join("+")} vertices`] : [];
+    if (fence.inclusion_circles) parts.push(`${fence.inclusion_circles} inclusion circles`);
+    parts.push(`${fence.exclusions} exclusion${fence.exclusions === 1 ? "" : "s"}`);
+    parts.push(`margin ${fence.margin_m} m`);
+    text = parts.join(", ");
+  }
+  text += ` (${fence.source}${fence.from_px4 ? ", from_px4: PX4's plan at setup not on the bus" : ""})`;
+  if (!fence.agree) text += "; MEMBERS DIFFER: " + fence.members.map((m) => `${m.id} ${m.source || UNKNOWN}`).join(", ");
+  return text;
+}
 function formations(snap) {
   const list = snap.formations || [];
   const table = document.getElementById("formations");
@@ -167,9 +188,9 @@ function formations(snap) {
   document.querySelector("#formations tbody").replaceChildren(...list.map((f) => {
     const tr = document.createElement("tr");
     tr.dataset.formation = `${f.fleet}/${f.name}`;
-    tr.className = f.command && f.command.refused ? "refused" : "";
+    tr.className = (f.command && f.command.refused) || (f.fence && !f.fence.agree) ? "refused" : "";
     return cells(tr, [f.fleet, f.name || "(unnamed)", f.members.join(","), waypointCell(f),
-      etaCell(f), commandCell(f), answersCell(f)]);
+      etaCell(f), commandCell(f), answersCell(f), fenceCell(f)]);
   }));
 }
 
@@ -199,6 +220,7 @@ function show(snap) {
   const table = document.getElementById("vehicles");
   table.classList.toggle("airspace", snap.fleet === null);
   table.classList.toggle("named", snap.vehicles.some((v) => v.formation));
+  table.classList.toggle("fenced", snap.vehicles.some((v) => v.fence));
   document.querySelector("#vehicles tbody").replaceChildren(...snap.vehicles.map((v) => {
     const tr = document.createElement("tr");
     tr.dataset.vehicle = `${v.fleet}/${v.id}`;

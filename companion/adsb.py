@@ -48,7 +48,7 @@ from .schema import SCHEMA_VERSION, ObstacleTrack
 from .structs import Strict, Vec3
 
 __all__ = ["ADSB_SOURCE", "AdsbSettings", "AdsbTraffic", "Flags", "Refused", "obstacle_id",
-           "parse_fields", "radius_for", "to_fleet_ned"]
+           "parse_fields", "predict", "radius_for", "speed_margin_m", "to_fleet_ned"]
 
 #: ObstacleTrack.source of a track made from ADS-B.
 ADSB_SOURCE = "adsb"
@@ -107,6 +107,13 @@ class AdsbSettings(Strict):
     #: The reported position's error (ADSB_VEHICLE carries no NACp; 10 m is NACp 10's bound,
     #: 95 %), added to every radius.
     position_error_m: Metres = 10.0
+    #: How far off in time a reported position may be (s): the report's uncompensated
+    #: latency (14 CFR 91.227 allows ADS-B Out 0.6 s), the receiver's and PX4's forwarding,
+    #: and the fleet's clocks (:mod:`companion.vehicleclock`'s bound). A position that old is
+    #: ``speed x time_error_s`` behind along the aircraft's track, so that is added to its
+    #: radius (:func:`radius_for`): 0.6 s x 45 m/s = 27 m. The runner's simulated ADS-B writes
+    #: what its own chain needs.
+    time_error_s: Annotated[float, msgspec.Meta(ge=0.0, le=10.0)] = 0.6
     #: Each report moves the track this share of the way from its prediction to the reported
     #: position (1: the raw report). 0.3 keeps ~0.4 of a report's noise (a constant-velocity
     #: alpha filter on the reported velocity); a report that jumps is refused, not smoothed.
@@ -225,7 +232,10 @@ def to_fleet_ned(origin: tuple[float, float, float], lat_deg: float, lon_deg: fl
 
 
 def radius_for(report: Report, settings: AdsbSettings) -> float:
-    """The sphere an aircraft is avoided as (see :class:`AdsbSettings`)."""
+    """The sphere an aircraft is avoided as (see :class:`AdsbSettings`): the emitter type's
+    size, the position error, and ``speed x time_error_s`` (a fast aircraft's position is
+    that far off along its track when the report's time is that far off; every receiver
+    then avoids the same sphere, as published)."""
     if report.emitter_type == UAV_EMITTER:
         radius = settings.radius_unmanned_m
     elif report.emitter_type in MANNED_EMITTERS:
@@ -235,9 +245,28 @@ def radius_for(report: Report, settings: AdsbSettings) -> float:
     radius += settings.position_error_m
     if not report.flags & Flags.VALID_HEADING or not report.flags & Flags.VALID_VELOCITY:
         radius += settings.no_velocity_margin_m
+    else:
+        radius += speed_margin_m(report.speed_mps, report.climb_mps, settings.time_error_s)
     if report.altitude_type == PRESSURE_ALTITUDE:
         radius += settings.pressure_altitude_margin_m
     return radius
+
+
+def speed_margin_m(speed_mps: float, climb_mps: float, time_error_s: float) -> float:
+    """How far an aircraft at ``speed_mps`` across and ``climb_mps`` up moves in
+    ``time_error_s``: the along-track error of a position whose time is that uncertain."""
+    return math.hypot(speed_mps, climb_mps) * time_error_s
+
+
+def predict(centre: Vec3, velocity_before: Vec3, velocity_now: Vec3, dt_s: float) -> Vec3:
+    """Where a track at ``centre`` with ``velocity_before`` is ``dt_s`` later, when the next
+    report says ``velocity_now``: moved at the mean of the two (exact for a steady change of
+    velocity between the reports). With the old velocity alone, an aircraft that sped up
+    between two reports (one that starts moving, or turns) leaves the filtered track behind
+    by ``(1 - position_gain)`` of the change's distance for several reports: 31 m, then 22,
+    15, ... for a 45 m/s start at 1 Hz."""
+    return tuple(p + 0.5 * (v0 + v1) * dt_s for p, v0, v1 in
+                 zip(centre, velocity_before, velocity_now))  # type: ignore[return-value]
 
 
 def obstacle_id(icao: int) -> str:
@@ -316,7 +345,7 @@ class AdsbTraffic:
             dt = t_meas - known.t_s
             if dt < 0.0:
                 return self._refuse("out_of_order", f"{-dt:.2f} s older than the last report")
-            predicted = tuple(p + v * dt for p, v in zip(known.centre, known.velocity))  # type: ignore[assignment]
+            predicted = predict(known.centre, known.velocity, velocity, dt)
             miss = math.dist(centre, predicted)
             allowed = s.jump_m + 0.5 * MANOEUVRE_MPS2 * dt * dt
             if miss > allowed:

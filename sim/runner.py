@@ -63,6 +63,13 @@ STOP_GRACE_S = 8.0
 #: companion's filter (``[adsb] position_gain`` 0.3) keeps sqrt(0.3 / 1.7) = 0.42 of the noise
 #: per axis, and 2.8 standard deviations bound 95 % of a 3D Gaussian error: 0.42 x 2.8 = 1.2.
 ADSB_FILTERED_ERROR = 1.2
+#: ``[adsb] time_error_s`` of the emulated chain (the default, 0.6 s, is a real ADS-B Out's
+#: uncompensated latency bound): the emulator broadcasts each position as of its sending, so
+#: what is left is the forwarding, the receipt's stamp on a loaded host and the vehicles' own
+#: response. Not a measured latency: twice the smallest value (0.1 s) with which every
+#: offline flight of benchmarks/adsb_intruder.toml on the crisp airframe through the filter
+#: cleared (10 seeds, 1 Hz, 5 m noise; benchmarks/bench_adsb.out.txt).
+ADSB_TIME_ERROR_S = 0.2
 #: Mission control writes the summary and figures after its SIGTERM: allow it this long.
 MISSION_GRACE_S = 60.0
 #: Mission control has this long after the flight's end (or the ready timeout) to exit.
@@ -293,9 +300,11 @@ class LiveRun:
                        if v is not None},
             # ADS-B carries no size and no accuracy: the operator's radius for a UAV is the
             # scenario's largest, its position error what the companion's filter leaves of
-            # the broadcasts' noise (ADSB_FILTERED_ERROR per metre of noise per axis)
+            # the broadcasts' noise (ADSB_FILTERED_ERROR per metre of noise per axis), its
+            # time error the emulated chain's (ADSB_TIME_ERROR_S)
             **({"adsb": {"radius_unmanned_m": max(o.radius_m for o in s.obstacles),
-                         "position_error_m": ADSB_FILTERED_ERROR * self.opt.adsb_noise_m}}
+                         "position_error_m": ADSB_FILTERED_ERROR * self.opt.adsb_noise_m,
+                         "time_error_s": ADSB_TIME_ERROR_S}}
                if self.opt.obstacles == "adsb" and s.obstacles else {}),
             "vehicles": [{"id": v.id, "start": list(v.start), "target": list(v.target),
                           "mavlink_url": self.mavlink_url(v.id),

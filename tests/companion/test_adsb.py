@@ -16,7 +16,9 @@ from companion.adsb import (
     Flags,
     obstacle_id,
     parse_fields,
+    predict,
     radius_for,
+    speed_margin_m,
     to_fleet_ned,
 )
 from companion.config import load_config
@@ -51,7 +53,9 @@ def test_a_report_becomes_a_track_in_the_fleet_frame() -> None:
     assert abs(n - 100.0) < 0.02 and abs(e - 50.0) < 0.02 and abs(d - (-50.0)) < 1e-6
     vn, ve, vd = track.velocity_ned_mps
     assert abs(vn) < 1e-9 and abs(ve - 45.0) < 1e-9 and vd == -1.0  # climbing: up is -down
-    assert track.t_meas_s == 1000.0 and track.radius_m == 5.0 + 10.0  # a UAV, its error
+    # a UAV, its position error, and how far it moves in the report's time error (0.6 s)
+    assert track.t_meas_s == 1000.0
+    assert track.radius_m == pytest.approx(5.0 + 10.0 + math.hypot(45.0, 1.0) * 0.6)
     assert traffic.counts["published"] == 1
 
 
@@ -63,16 +67,65 @@ def test_heading_north_is_north_and_tslc_ages_the_measurement() -> None:
 
 def test_radius_by_emitter_type_and_the_margins() -> None:
     s = AdsbSettings()
-    e = s.position_error_m
-    assert radius_for(parse_fields(adsb(emitter=14)), s) == s.radius_unmanned_m + e
-    assert radius_for(parse_fields(adsb(emitter=1)), s) == s.radius_manned_m + e  # light aircraft
-    assert radius_for(parse_fields(adsb(emitter=0)), s) == s.radius_unknown_m + e
-    no_velocity = adsb(flags=Flags.VALID_COORDS | Flags.VALID_ALTITUDE)
+    e = s.position_error_m + speed_margin_m(45.0, 1.0, s.time_error_s)
+    assert radius_for(parse_fields(adsb(emitter=14)), s) == pytest.approx(s.radius_unmanned_m + e)
+    assert radius_for(parse_fields(adsb(emitter=1)), s) == pytest.approx(s.radius_manned_m + e)  # light aircraft
+    assert radius_for(parse_fields(adsb(emitter=0)), s) == pytest.approx(s.radius_unknown_m + e)
+    no_velocity = adsb(flags=Flags.VALID_COORDS | Flags.VALID_ALTITUDE)  # avoided at rest
     assert radius_for(parse_fields(no_velocity), s) == \
-        s.radius_unmanned_m + e + s.no_velocity_margin_m
+        s.radius_unmanned_m + s.position_error_m + s.no_velocity_margin_m
     baro = adsb(altitude_type=0)
     assert radius_for(parse_fields(baro), s) == \
-        s.radius_unmanned_m + e + s.pressure_altitude_margin_m
+        pytest.approx(s.radius_unmanned_m + e + s.pressure_altitude_margin_m)
+
+
+def test_the_radius_grows_with_the_speed_times_the_time_error() -> None:
+    """A position whose time is off by time_error_s is speed x time_error_s off along the
+    track: a fast aircraft's sphere grows by that, a hovering one's not at all."""
+    s = AdsbSettings(position_error_m=6.0, time_error_s=0.2)
+    base = s.radius_unmanned_m + 6.0
+    assert radius_for(parse_fields(adsb(speed_mps=0.0, climb_mps=0.0)), s) == base
+    assert radius_for(parse_fields(adsb(speed_mps=45.0, climb_mps=0.0)), s) == \
+        pytest.approx(base + 9.0)
+    assert radius_for(parse_fields(adsb(speed_mps=30.0, climb_mps=-40.0)), s) == \
+        pytest.approx(base + 10.0)  # the speed in 3D: 50 m/s
+    off = AdsbSettings(position_error_m=6.0, time_error_s=0.0)
+    assert radius_for(parse_fields(adsb(speed_mps=45.0)), off) == base
+    # every receiver gets the radius in the track: it is the same sphere in every view
+    track = AdsbTraffic(s, ORIGIN).offer(adsb(speed_mps=45.0, climb_mps=0.0), 5.0)
+    assert track is not None and track.radius_m == pytest.approx(base + 9.0)
+
+
+def test_the_time_error_is_checked_where_it_is_declared() -> None:
+    import msgspec
+    for bad in (-0.1, 11.0):
+        with pytest.raises(msgspec.ValidationError):
+            msgspec.convert({"time_error_s": bad}, AdsbSettings)
+
+
+def test_the_prediction_moves_at_the_mean_of_the_two_velocities() -> None:
+    assert predict((0.0, 10.0, -5.0), (0.0, 0.0, 0.0), (0.0, -45.0, 0.0), 1.0) == \
+        (0.0, 10.0 - 22.5, -5.0)
+    assert predict((1.0, 2.0, 3.0), (4.0, 0.0, -2.0), (4.0, 0.0, -2.0), 0.5) == (3.0, 2.0, 2.0)
+
+
+def test_a_track_keeps_up_with_an_aircraft_that_starts_moving() -> None:
+    """An aircraft at rest that starts at 45 m/s between two reports: predicted at its old
+    velocity (0), the filter (gain 0.3) left the track 0.7 of the distance behind and took
+    several reports to catch up (31 m, 22, 15 ...); at the mean velocity it is off by at most
+    half the start's timing error, and exact from the next report on."""
+    traffic = AdsbTraffic(AdsbSettings(), ORIGIN)
+    for t in range(5):  # at rest at (100, 50)
+        traffic.offer(adsb(speed_mps=0.0, climb_mps=0.0), float(t))
+    behind = []
+    for k, t in enumerate((5.0, 6.0, 7.0, 8.0)):  # started at t = 4.5, westwards
+        east_m = 50.0 - 45.0 * (t - 4.5)
+        track = traffic.offer(adsb(east_m=east_m, heading_deg=270.0, speed_mps=45.0,
+                                   climb_mps=0.0), t)
+        assert track is not None
+        behind.append(track.centre_ned_m[1] - east_m)
+    assert abs(behind[0]) <= 0.7 * 0.5 * 45.0 * 0.5 + 0.1  # half the half second, filtered
+    assert all(abs(b) < abs(behind[0]) for b in behind[1:]) and abs(behind[-1]) < 2.0
 
 
 def test_without_valid_velocity_the_aircraft_is_kept_at_rest() -> None:
@@ -296,3 +349,21 @@ def test_one_broadcast_published_by_two_vehicles_at_once_is_one_track_in_every_v
     now = tracks[0].t_meas_s + 0.01
     assert [view.add_obstacle(t, now) for t in tracks] == [Added.ADDED, Added.DUPLICATE]
     assert view.refused == 0
+
+
+def test_a_live_run_with_adsb_obstacles_writes_the_emulated_chains_time_error(tmp_path) -> None:
+    """The companions of ``fleet-sim run --obstacles adsb`` avoid the intruder as the runner
+    declares it: its radius, the filter's position error, and the emulated chain's time error
+    (so a 45 m/s intruder of radius 15 m at 5 m noise is a sphere of 15 + 6 + 9 m)."""
+    from sim.runner import ADSB_TIME_ERROR_S, LiveRun, RunOptions
+    from companion.scenario import load_scenario
+
+    scenario = load_scenario("benchmarks/adsb_intruder.toml")
+    run = LiveRun(scenario, tmp_path / "out", RunOptions(insecure=True, obstacles="adsb",
+                                                         adsb_noise_m=5.0))
+    run.write_files()
+    settings = load_config(run.fleet_file, 0).adsb
+    assert settings.time_error_s == ADSB_TIME_ERROR_S
+    fields = adsb(speed_mps=45.0, climb_mps=0.0)
+    assert radius_for(parse_fields(fields), settings) == pytest.approx(
+        15.0 + 1.2 * 5.0 + 45.0 * ADSB_TIME_ERROR_S)

@@ -10,7 +10,7 @@ measurement times, how many published twice by two vehicles, the gaps between me
 times: one track per broadcast, not one per receiver), and the bad payloads mission control's
 recorder counted (vehicle states as well as tracks).
 
-    .venv/bin/python benchmarks/bench_adsb.py [--only paper|intruder] [--drops 0,0.3]
+    .venv/bin/python benchmarks/bench_adsb.py [--only paper|intruder] [--drops 0,0.3] [--repeat N]
 
 Output kept in benchmarks/bench_adsb.out.txt. Each flight ~1-1.5 min on this 2-core machine.
 """
@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import time
@@ -29,6 +30,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+import _header  # noqa: E402
 from companion.monitor.record import read_recording  # noqa: E402
 from companion.scenario import load_scenario  # noqa: E402
 from companion.schema import ObstacleTrack  # noqa: E402
@@ -70,7 +72,7 @@ def fly(name: str, drop: float, rate_hz: float, noise_m: float, out: Path) -> di
             "min_separation_m": round(summary["min_separation_m"], 3),
             "all_arrived": summary["all_arrived"], "obstacles_on_bus": per_key,
             "bad_payloads": live.get("bad_payloads"), "faults": live.get("faults"),
-            "wall_s": round(wall_s, 1)}
+            "wall_s": round(wall_s, 1), "load_1min": round(os.getloadavg()[0], 1)}
 
 
 def main() -> int:
@@ -79,17 +81,20 @@ def main() -> int:
     parser.add_argument("--drops", default="0,0.3")
     parser.add_argument("--rate-hz", type=float, default=1.0)
     parser.add_argument("--noise-m", type=float, default=5.0)
+    parser.add_argument("--repeat", type=int, default=1, help="flights of each case and drop")
     parser.add_argument("--keep", type=Path, help="keep each flight's folder under this")
     args = parser.parse_args()
+    run = _header.start()
     for name in [args.only] if args.only else list(CASES):
-        for drop in (float(d) for d in args.drops.split(",")):
+        for drop, k in ((float(d), k) for d in args.drops.split(",") for k in range(args.repeat)):
             with tempfile.TemporaryDirectory(prefix="bench-adsb-") as tmp:
-                out = (args.keep / f"{name}-{drop:g}") if args.keep else Path(tmp)
+                out = (args.keep / f"{name}-{drop:g}-{k}") if args.keep else Path(tmp)
                 try:
                     result = fly(name, drop, args.rate_hz, args.noise_m, out)
                 except Exception as exc:  # noqa: BLE001  one flight's failure, said; go on
                     result = {"case": name, "drop": drop, "failed": f"{type(exc).__name__}: {exc}"}
                 print(json.dumps(result), flush=True)
+    run.finish()
     return 0
 
 

@@ -39,6 +39,8 @@ import threading
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+import numpy as np
+
 from .avoidance import Fence
 from .geofence import (
     FenceRefused,
@@ -87,6 +89,18 @@ def leader_problems(fence: Fence | None, positions: Mapping[str, Sequence[float]
         problems += route_problems(route.route, route.floor_m, route.ceiling_m,
                                    first=route.progress.index, fence=fence)
     return problems
+
+
+def short_reason(fence: Fence | None, positions: Mapping[int, Sequence[float]]) -> str:
+    """The leader's refusal in a STATUSTEXT's few characters: the member farthest out, or
+    that a target in force is outside."""
+    if fence is not None and positions:
+        ids = sorted(positions)
+        clearance = fence.clearance_m(np.array([positions[v][:2] for v in ids], dtype=float))
+        worst = int(np.argmin(clearance))
+        if clearance[worst] < 0.0:
+            return f"vehicle {ids[worst]} would be {-clearance[worst]:.1f} m out"
+    return "a target in force is outside it"
 
 
 def describe(fence: Fence | None) -> str:
@@ -222,15 +236,18 @@ class FenceWatcher:
                                            for v, p in sorted(positions.items())}, daemon.route)
         if problems:
             await self._refuse(fence_id, problems[0] + (
-                f" ({len(problems) - 1} more problems)" if len(problems) > 1 else ""))
+                f" ({len(problems) - 1} more problems)" if len(problems) > 1 else ""),
+                short_reason(fence, positions))
             return
         await self._publish(fence_id, fence)
 
-    async def _refuse(self, fence_id: int, why: str) -> None:
+    async def _refuse(self, fence_id: int, why: str, short: str | None = None) -> None:
+        """Said in the log in full, to the ground station in ``short`` (a STATUSTEXT holds 50
+        characters)."""
         self.refused += 1
         event(log, "fence_refused", logging.WARNING, source="px4", fence_id=fence_id, why=why,
               kept="the fence in force", next="upload a corrected fence")
-        self._tell(MAV_SEVERITY_WARNING, f"Fence refused: {why}")
+        self._tell(MAV_SEVERITY_WARNING, f"Fence refused: {short or why}")
 
     async def _publish(self, fence_id: int, fence: Fence | None) -> None:
         cfg = self.cfg

@@ -200,7 +200,7 @@ def test_a_fence_that_excludes_a_live_member_is_refused_by_the_leader(
     asyncio.run(w.changed(42))
     assert not w.sent and w.refused == 1
     (severity, text), = w.told
-    assert severity == 4 and text.startswith("Fence refused: vehicle 1's position [10.0, 70.0]")
+    assert (severity, text) == (4, "Fence refused: vehicle 1 would be 10.0 m out")
 
 
 def test_no_fence_plan_is_refused_with_its_reason(tmp_path: Path,

@@ -352,7 +352,8 @@ class FleetModel:
 
     def snapshot(self, now_s: float, trails: bool = False) -> dict[str, Any]:
         """Everything a view shows, as JSON-able builtins (the ``--json`` document)."""
-        vehicles = [self._vehicle_row(self.vehicles[key], now_s, trails)
+        clearances = self._fence_clearances()
+        vehicles = [self._vehicle_row(self.vehicles[key], now_s, trails, clearances.get(key))
                     for key in sorted(self.vehicles)]
         by_key: dict[str, dict[str, int]] = {}
         for (key, reason), count in sorted(self.errors.items()):
@@ -473,16 +474,23 @@ class FleetModel:
                 "members": [{"id": vid, "source": flown[vid][1] if vid in flown else None}
                             for vid in ids]}
 
-    def _fence_clearance(self, entry: VehicleEntry) -> dict[str, Any] | None:
-        s = entry.state
-        if s is None:
-            return None
-        flown = self.fence_of(entry.fleet, s.formation, entry.id)
-        if flown is None or flown[0] is None:
-            return None
-        fence, source = flown
-        clearance = float(fence.clearance_m(np.asarray(s.position_ned_m[:2], dtype=float))[0])
-        return {"clearance_m": _r(clearance), "margin_m": fence.margin_m, "source": source}
+    def _fence_clearances(self) -> dict[tuple[str, int], dict[str, Any]]:
+        """Each vehicle's distance to the edge of the fence it flies, one numpy pass per fence
+        (a call costs about as much for one point as for a hundred)."""
+        groups: dict[tuple[str, str], tuple[Fence, list[tuple[str, int]]]] = {}
+        for key, entry in self.vehicles.items():
+            s = entry.state
+            flown = None if s is None else self.fence_of(entry.fleet, s.formation, entry.id)
+            if flown is not None and flown[0] is not None:
+                groups.setdefault((entry.fleet, flown[1]), (flown[0], []))[1].append(key)
+        out = {}
+        for (_, source), (fence, keys) in groups.items():
+            points = np.array([self.vehicles[k].state.position_ned_m[:2] for k in keys],  # type: ignore[union-attr]
+                              dtype=float)
+            for k, clearance in zip(keys, fence.clearance_m(points)):
+                out[k] = {"clearance_m": _r(float(clearance)), "margin_m": fence.margin_m,
+                          "source": source}
+        return out
 
     def _last_command(self, fleet: str, name: str, ids: list[int], now_s: float
                       ) -> dict[str, Any] | None:
@@ -512,7 +520,8 @@ class FleetModel:
                   if v.state is not None and v.fleet == fleet]
         return _r(max(newest) - t0_s) if newest else None
 
-    def _vehicle_row(self, entry: VehicleEntry, now_s: float, trails: bool) -> dict[str, Any]:
+    def _vehicle_row(self, entry: VehicleEntry, now_s: float, trails: bool,
+                     fence: dict[str, Any] | None = None) -> dict[str, Any]:
         health = self.health(entry, now_s)
         s, d = entry.state, entry.decision
         # A gone vehicle's process left: its last mode and arming are history, not its state.
@@ -529,7 +538,7 @@ class FleetModel:
             "distance_to_target_m": _r(math.dist(s.position_ned_m, s.target_ned_m)) if s else None,
             "nearest_obstacle": self._nearest_obstacle(s, now_s) if s else None,
             "nearest_neighbour": self._nearest_neighbour(entry, now_s) if s else None,
-            "fence": self._fence_clearance(entry),
+            "fence": fence,
             "decision": None if d is None else {
                 "feasible": d.feasible, "group": d.group, "part": d.part, "basis": d.basis,
                 "missing": list(d.missing), "compute_ms": _r(d.compute_s * 1e3),

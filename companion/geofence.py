@@ -78,7 +78,9 @@ class FenceSpec(_Strict):
     #: and how far it may miss its setpoints).
     margin_m: Annotated[float, msgspec.Meta(ge=0.0, le=1000.0)] = 1.0
     #: Also take the geofence plan stored in the vehicle's PX4 (uploaded by a ground station)
-    #: at setup, in place of these zones: refused (these kept) if it excludes the vehicle.
+    #: at setup, in place of these zones: refused (these kept) if it excludes the vehicle; and
+    #: in flight, the leader's new plan as the formation's fence command (needs
+    #: ``[operator]``, the mission role's credential; docs/geofence.md).
     from_px4: bool = False
 
     def problems(self) -> list[str]:

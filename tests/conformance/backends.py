@@ -2,7 +2,11 @@
 
 Either is one vehicle with system id ``sysid`` whose onboard (API) link a client reaches at
 ``mavsdk_url`` (MAVSDK) or ``pymavlink_url`` (pymavlink). Use one client at a time: both listen
-on the one port the vehicle sends to.
+on the one port the vehicle sends to. ``gcs_master`` is its GCS link for a ground station
+(pymavlink/MAVProxy syntax): PX4 SITL's binds 18570+i and sends to 14550, which every PX4 on the
+machine shares, so a ground station sends to 18570+i from a port of its own and PX4 answers there
+(it locks onto the first peer, for its lifetime: one ground station per vehicle); the emulator's,
+opened only with ``gcs=True``, sends to a free port of its own, where the ground station listens.
 
 PX4 SITL's ports are fixed by its instance number, and only instances 0-9 have ports of their
 own (sim.px4sitl), so the suite takes the highest free one (9 down), leaving the low numbers to
@@ -17,7 +21,7 @@ from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-from sim.px4sitl import MAX_INSTANCES, Px4Instance, Px4SitlError
+from sim.px4sitl import MAX_INSTANCES, Px4Instance, Px4SitlError, bound_ports
 from sim.testkit import EmulatedFleet
 
 BACKENDS = ("emulator", "px4-sitl")
@@ -31,6 +35,7 @@ class Vehicle:
     mavsdk_url: str
     pymavlink_url: str
     log_path: Path | None = None
+    gcs_master: str | None = None
 
 
 @contextlib.contextmanager
@@ -46,7 +51,8 @@ def _px4(sitl_dir: str | Path, params: Mapping[str, float]) -> Iterator[Vehicle]
             continue
         px4.start(ready_timeout_s=PX4_READY_TIMEOUT_S)
         try:
-            yield Vehicle("px4-sitl", px4.system_id, px4.mavsdk_url, px4.pymavlink_url, px4.log_path)
+            yield Vehicle("px4-sitl", px4.system_id, px4.mavsdk_url, px4.pymavlink_url, px4.log_path,
+                          f"udpout:127.0.0.1:{bound_ports(instance)['gcs']}")
         finally:
             px4.stop()
         return
@@ -54,19 +60,21 @@ def _px4(sitl_dir: str | Path, params: Mapping[str, float]) -> Iterator[Vehicle]
 
 
 @contextlib.contextmanager
-def _emulator(params: Mapping[str, float]) -> Iterator[Vehicle]:
-    with EmulatedFleet(count=1, params=dict(params), gcs=False) as fleet:
+def _emulator(params: Mapping[str, float], gcs: bool) -> Iterator[Vehicle]:
+    with EmulatedFleet(count=1, params=dict(params), gcs=gcs) as fleet:
         v = fleet[0]
-        yield Vehicle("emulator", 1, v.mavsdk_url, v.pymavlink_url, fleet.log_path)
+        yield Vehicle("emulator", 1, v.mavsdk_url, v.pymavlink_url, fleet.log_path,
+                      None if v.gcs_port is None else f"udpin:127.0.0.1:{v.gcs_port}")
 
 
 @contextlib.contextmanager
 def start_backend(backend: str, sitl_dir: str | Path | None = None,
-                  params: Mapping[str, float] | None = None) -> Iterator[Vehicle]:
+                  params: Mapping[str, float] | None = None, gcs: bool = False) -> Iterator[Vehicle]:
     """One fresh vehicle on the given backend, stopped on exit. params: PX4 parameters set at
-    start (PX4: PX4_PARAM_<NAME> in its environment; the emulator: its parameter table)."""
+    start (PX4: PX4_PARAM_<NAME> in its environment; the emulator: its parameter table). gcs:
+    the emulator opens its GCS link too (PX4 SITL always has one)."""
     if backend == "emulator":
-        with _emulator(params or {}) as v:
+        with _emulator(params or {}, gcs) as v:
             yield v
     elif backend == "px4-sitl":
         if sitl_dir is None:

@@ -23,10 +23,12 @@ BACKEND_PARAMS = [pytest.param("emulator", id="emulator"),
 
 @pytest.fixture(scope="module", params=BACKEND_PARAMS)
 def vehicle(request: pytest.FixtureRequest) -> Iterator[Vehicle]:
-    """A fresh vehicle for this module; VEHICLE_PARAMS in the module sets PX4 parameters."""
+    """A fresh vehicle for this module; VEHICLE_PARAMS in the module sets PX4 parameters, and
+    VEHICLE_GCS_LINK = True opens the emulator's GCS link (Vehicle.gcs_master)."""
     sitl = request.getfixturevalue("px4_sitl_dir") if request.param == "px4-sitl" else None
     params = getattr(request.module, "VEHICLE_PARAMS", {})
-    with start_backend(request.param, sitl, params) as v:
+    gcs = bool(getattr(request.module, "VEHICLE_GCS_LINK", False))
+    with start_backend(request.param, sitl, params, gcs) as v:
         yield v
 
 

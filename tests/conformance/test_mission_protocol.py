@@ -1,21 +1,29 @@
 """The MAVLink mission protocol, the same tests on the emulator and on real PX4 SITL.
 
-Two independent clients: pymavlink as a ground station speaking the raw protocol (retries,
-bad sequence, capacity, refusal codes, timeout), and MAVSDK 4's ``mission_raw`` plugin
-(upload, download, clear, set current, geofence, a QGroundControl .plan import). The expected
+Three independent clients: pymavlink as a ground station speaking the raw protocol (retries,
+bad sequence, capacity, refusal codes, timeout), MAVSDK 4's ``mission_raw`` plugin
+(upload, download, clear, set current, geofence, a QGroundControl .plan import), and MAVProxy,
+a real ground station on the vehicle's GCS link (``wp load`` of a QGC WPL file, ``wp list``). The expected
 values are what PX4 SITL v1.17.0-alpha1 answered (measured; see sim/emulator/README.md).
 
 Backends: the suite's ``vehicle`` fixture (conftest.py), one vehicle per module and backend
-on its onboard (API) link, as the companion uses it; the tests run in file order.
+on its onboard (API) link, as the companion uses it, and MAVProxy on its GCS link; the tests
+run in file order.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import math
 import os
+import queue
+import signal
 import struct
+import subprocess
+import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -32,6 +40,7 @@ from sim.emulator.mission import mission_crc32  # noqa: E402
 from .backends import Vehicle, mavsdk_configuration  # noqa: E402
 
 pytestmark = pytest.mark.timeout(120)
+VEHICLE_GCS_LINK = True  # MAVProxy's link (conftest.py)
 
 G = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
 LAT0, LON0 = 473977420, 85455940  # PX4 SITL's home, 1e-7 deg
@@ -87,6 +96,15 @@ class Gcs:
         end = time.monotonic() + duration_s
         while time.monotonic() < end:
             self.conn.recv_match(blocking=True, timeout=0.05)
+
+    def flush(self) -> None:
+        """Throw away what queued up unread. The onboard link streams some 300 messages a
+        second: left unread for a few seconds the socket's buffer is full, the kernel drops
+        what comes next, and the answer to the next request is lost with it."""
+        sock = self.conn.port  # non-blocking (pymavlink's udp)
+        with contextlib.suppress(BlockingIOError):
+            while True:
+                sock.recv(65536)
 
     def item(self, seq: int, it: tuple, mission_type: int = 0, current: int = 0) -> None:
         frame, cmd, p1, p2, p3, p4, x, y, z = it
@@ -415,3 +433,149 @@ async def test_mavsdk_mission_raw_uploads_downloads_sets_current_and_clears(vehi
     finally:
         await sdk.__aexit__(None, None, None)
         await asyncio.sleep(0.1)
+
+
+# ---- MAVProxy on the GCS link ----------------------------------------------------------------
+# A QGC WPL 110 file as MAVProxy's `wp load` takes it: seq, current, frame, command, param1-4,
+# lat, lon, alt, autocontinue. MAVProxy sends every row, the first too (ArduPilot's home row),
+# so PX4 stores it as item 0: here a takeoff.
+WPL_ROWS = [
+    (3, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 47.397742, 8.545594, 10),
+    (3, M.MAV_CMD_NAV_WAYPOINT, 0, 0, 0, 0, 47.398100, 8.545594, 10),
+    (3, M.MAV_CMD_NAV_WAYPOINT, 0, 0, 0, 0, 47.398100, 8.546100, 12),
+    (3, M.MAV_CMD_NAV_WAYPOINT, 0, 0, 0, 0, 47.397742, 8.546100, 12),
+    (3, M.MAV_CMD_NAV_WAYPOINT, 0, 0, 0, 0, 47.397900, 8.545800, 11),
+    (3, M.MAV_CMD_NAV_LOITER_TIME, 5, 0, 0, 0, 47.397900, 8.545800, 11),
+    (2, M.MAV_CMD_NAV_RETURN_TO_LAUNCH, 0, 0, 0, 0, 0, 0, 0),
+]
+MAVPROXY_BUDGET_S = 20.0
+
+
+def _write_wpl(path: Path) -> None:
+    rows = [f"{i}\t{int(i == 0)}\t{f}\t{c}\t{p1}\t{p2}\t{p3}\t{p4}\t{lat:.7f}\t{lon:.7f}\t{alt}\t1"
+            for i, (f, c, p1, p2, p3, p4, lat, lon, alt) in enumerate(WPL_ROWS)]
+    path.write_text("QGC WPL 110\n" + "\n".join(rows) + "\n")
+
+
+class MavProxy:
+    """MAVProxy (mavproxy.py) as a child in a process group of its own, driven through its
+    stdin as a user types; every output line is kept, so a failure shows what MAVProxy said.
+
+    Only the link and wp modules: the default set also fetches PX4's ~900 parameters, asks for
+    FTP and streams, which on a loaded 2-core machine stretched an upload to 9 s. HOME and the
+    working directory are the test's, so no ~/.mavinit.scr or aircraft state is read or left."""
+
+    def __init__(self, master: str, target_sysid: int, workdir: Path) -> None:
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", "HOME": str(workdir), "MAVLINK20": "1"}
+        env.pop("DISPLAY", None)
+        self.t0 = time.monotonic()
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "MAVProxy.mavproxy", f"--master={master}", "--no-state",
+             f"--target-system={target_sysid}", "--default-modules=wp", "--streamrate=-1"],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            cwd=workdir, env=env, start_new_session=True)
+        self.lines: list[str] = []
+        self._new: queue.Queue[str] = queue.Queue()
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            line = f"{time.monotonic() - self.t0:6.2f} {line.rstrip()}"
+            self.lines.append(line)
+            self._new.put(line)
+
+    def output(self) -> str:
+        return "MAVProxy said:\n" + "\n".join(self.lines)
+
+    def send(self, command: str) -> None:
+        assert self.proc.stdin is not None
+        self.lines.append(f"{time.monotonic() - self.t0:6.2f} >>> {command}")
+        self.proc.stdin.write(command + "\n")
+        self.proc.stdin.flush()
+
+    def wait_for(self, text: str, timeout_s: float) -> list[str]:
+        """Every line up to the first one holding text; AssertionError with MAVProxy's output
+        when none comes within timeout_s or MAVProxy exits."""
+        seen = []
+        deadline = time.monotonic() + timeout_s
+        while (left := deadline - time.monotonic()) > 0:
+            try:
+                line = self._new.get(timeout=min(left, 0.2))
+            except queue.Empty:
+                if self.proc.poll() is not None:
+                    break
+                continue
+            seen.append(line)
+            if text in line:
+                return seen
+        raise AssertionError(f"no {text!r} from MAVProxy within {timeout_s} s "
+                             f"(exit code {self.proc.poll()}). {self.output()}")
+
+    def close(self) -> None:
+        """SIGTERM to the group, stdin closed (its input thread waits on it), SIGKILL if it
+        has not gone in 5 s."""
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGTERM)
+        if self.proc.stdin is not None:
+            with contextlib.suppress(OSError):
+                self.proc.stdin.close()
+        try:
+            self.proc.wait(5.0)
+        except subprocess.TimeoutExpired:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            self.proc.wait(5.0)
+
+
+def _wp_list_row(line: str) -> tuple | None:
+    """(command, frame, lat_deg, lon_deg, alt_m, param1) from a `wp list` line such as
+    '16 6 47.3981000000 8.5455940000 10.000000 p1=0.0 p2=0.0 p3=0.0 p4=0.0 cur=0 auto=1'."""
+    words = line.split()
+    for i in range(len(words) - 6):
+        if words[i + 5].startswith("p1="):
+            try:
+                return (int(words[i]), int(words[i + 1]), float(words[i + 2]), float(words[i + 3]),
+                        float(words[i + 4]), float(words[i + 5][3:]))
+            except ValueError:
+                return None
+    return None
+
+
+def test_mavproxy_wp_load_is_stored_as_sent_and_listed_back(vehicle: Vehicle, gcs: Gcs,
+                                                             tmp_path: Path) -> None:
+    """MAVProxy's `wp load` of a QGC WPL 110 file over the GCS link; the vehicle keeps exactly
+    those items (read back over the onboard link with pymavlink and by MAVProxy's `wp list`)."""
+    assert vehicle.gcs_master is not None, "the vehicle fixture opened no GCS link"
+    wpl = tmp_path / "route.txt"
+    _write_wpl(wpl)
+    t0 = time.monotonic()
+    mp = MavProxy(vehicle.gcs_master, vehicle.sysid, tmp_path)
+    try:
+        mp.wait_for(f"Detected vehicle {vehicle.sysid}:", 12.0)
+        mp.send(f"wp load {wpl}")
+        mp.wait_for(f"Sent all {len(WPL_ROWS)} waypoints", 8.0)
+        mp.wait_for("Got MISSION_ACK: TYPE_MISSION: ACCEPTED", 3.0)
+
+        gcs.flush()  # unread while MAVProxy started
+        stored = gcs.download()
+        assert len(stored) == len(WPL_ROWS), mp.output()
+        for got, (frame, cmd, p1, _p2, _p3, _p4, lat, lon, alt) in zip(stored, WPL_ROWS, strict=True):
+            # MAVProxy sends MISSION_ITEM_INT with the file's frame (3, relative altitude) and
+            # int(deg * 1e7), truncated: 1e-7 deg either way. PX4 answers in the _INT frame.
+            assert got.command == cmd and got.param1 == p1, (got, mp.output())
+            assert got.frame == {3: G, 2: M.MAV_FRAME_MISSION}[frame], (got, mp.output())
+            assert abs(got.x - lat * 1e7) <= 1 and abs(got.y - lon * 1e7) <= 1, (got, mp.output())
+            assert got.z == pytest.approx(alt), (got, mp.output())
+
+        mp.send("wp list")
+        seen = mp.wait_for(f"Requesting {len(WPL_ROWS)} waypoints", 5.0)
+        while sum(_wp_list_row(line) is not None for line in seen) < len(WPL_ROWS):
+            seen += mp.wait_for(" p1=", 5.0)
+        listed = [row for row in map(_wp_list_row, seen) if row is not None]
+        assert [(c, lat, lon, alt, p1) for c, _f, lat, lon, alt, p1 in listed] == [
+            (c, pytest.approx(lat, abs=2e-7), pytest.approx(lon, abs=2e-7), pytest.approx(alt), p1)
+            for _f, c, p1, _p2, _p3, _p4, lat, lon, alt in WPL_ROWS], mp.output()
+        elapsed_s = time.monotonic() - t0
+        assert elapsed_s < MAVPROXY_BUDGET_S, (elapsed_s, mp.output())
+    finally:
+        mp.close()

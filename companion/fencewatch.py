@@ -58,6 +58,9 @@ log = logging.getLogger("companion.fencewatch")
 
 #: How often the watcher looks for a new ``fence_id`` (it arrives at 1 Hz).
 LOOK_EVERY_S = 0.25
+#: A download that failed (every try of :func:`download_px4_fence`) is started again this
+#: much later, for as long as the plan is not taken.
+RETRY_S = 2.0
 #: The longest wait for a geofence download (MAVSDK retries each message itself).
 DOWNLOAD_TIMEOUT_S = 10.0
 #: The fence command acts this long after it is sent; answers are awaited this long (as the
@@ -213,9 +216,10 @@ class FenceWatcher:
             await self._refuse(fence_id, str(exc))
             return
         except (MissionRawError, TimeoutError) as exc:
-            self._handled = None  # looked at again at the next MISSION_CURRENT
             event(log, "fence_download_failed", logging.WARNING, fence_id=fence_id,
-                  why=str(exc) or type(exc).__name__, next="tried again in a second")
+                  why=str(exc) or type(exc).__name__, next=f"tried again in {RETRY_S:g} s")
+            await asyncio.sleep(RETRY_S)
+            self._handled = None  # looked at again
             return
         if fence is None:  # cleared: the fleet file's, as at setup
             fence = cfg.fence.to_fence()

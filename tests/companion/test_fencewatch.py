@@ -233,3 +233,19 @@ def test_a_cleared_plan_means_the_fleet_files_fence_and_the_fence_in_force_is_no
     d.take_fence(WIDE, "test")
     asyncio.run(w.changed(0))  # cleared while another is in force: the fleet file's again
     assert w.sent == [(0, d.cfg.fence.to_fence())]
+
+
+def test_a_failed_download_is_tried_again_and_changes_nothing(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from mavsdk.plugins.mission_raw import MissionRawError
+    from mavsdk.plugins.mission_raw.mission_raw import MissionRawResult
+
+    d = _flying(tmp_path)
+    before = d.fence
+    w = _watch(d, monkeypatch, MissionRawError(MissionRawResult.TIMEOUT, "download_geofence()"),
+               {0: (10.0, 0.0, -10.0)})
+    monkeypatch.setattr(fencewatch, "RETRY_S", 0.0)
+    w._handled = 45
+    asyncio.run(w.changed(45))
+    assert w._handled is None  # the loop looks at fence id 45 again
+    assert not w.sent and not w.told and d.fence == before

@@ -37,7 +37,7 @@ __all__ = ["ACTIONS", "ANSWER_TIMEOUT_S", "MAX_AHEAD_S", "MAX_LATE_S", "Answer",
            "Commander", "addressed", "new_seq", "verdict"]
 
 ACTIONS: tuple[Action, ...] = ("go", "hold", "resume", "land", "abort", "goto", "route", "shape",
-                               "return")
+                               "return", "fence")
 #: Commands that give the formation new targets (checked by the route rules as well).
 RETASKS: frozenset[Action] = frozenset({"goto", "route", "shape", "return"})
 #: The CLI's wait for every addressed vehicle's answer, seconds.
@@ -299,11 +299,11 @@ class Commander:
     def command(self, action: Action, formations: Iterable[str] = (), lead_s: float = 0.5,
                 timeout_s: float = ANSWER_TIMEOUT_S, t_effective_s: float | None = None,
                 offset_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
-                waypoints: Iterable[WaypointRow] = (), slots: Iterable[Vec3] = ()
-                ) -> tuple[MissionCommand, list[Answer]]:
+                waypoints: Iterable[WaypointRow] = (), slots: Iterable[Vec3] = (),
+                fence: Iterable[float] = ()) -> tuple[MissionCommand, list[Answer]]:
         """Send a command and wait for its answers (what ``companion mission`` does)."""
         command = self.send(action, formations, lead_s, t_effective_s, offset_ned_m=offset_ned_m,
-                            waypoints=waypoints, slots=slots)
+                            waypoints=waypoints, slots=slots, fence=fence)
         return command, self.answers(command, timeout_s)
 
     def close(self) -> None:

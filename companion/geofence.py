@@ -12,6 +12,7 @@ import asyncio
 import logging
 import math
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Annotated, Any
 
 import msgspec
@@ -20,7 +21,8 @@ from .avoidance import Circle, Fence
 from .structs import Strict as _Strict
 
 __all__ = ["CircleSpec", "FenceRefused", "FenceSpec", "PolygonSpec", "download_px4_fence",
-           "fence_from_flat", "fence_from_items", "fence_refusal", "fence_summary", "fence_to_flat"]
+           "fence_from_flat", "fence_from_items", "fence_refusal", "fence_summary", "fence_to_flat",
+           "load_fence_file"]
 
 log = logging.getLogger(__name__)
 
@@ -271,3 +273,26 @@ def fence_summary(fence: Fence | None) -> dict[str, Any]:
             "inclusion_circles": len(fence.inclusion_circles),
             "exclusions": len(fence.exclusion) + len(fence.exclusion_circles),
             "margin_m": fence.margin_m}
+
+
+class _FenceFile(_Strict):
+    fence: FenceSpec
+
+
+def load_fence_file(path: str | Path) -> Fence | None:
+    """A fence file for ``companion mission fence FILE``: a ``[fence]`` table with the fleet
+    file's keys (an empty table: no fence). FenceRefused naming the key."""
+    try:
+        spec = msgspec.toml.decode(Path(path).read_bytes(), type=_FenceFile).fence
+    except OSError as exc:
+        raise FenceRefused(f"{path}: cannot read it ({exc.strerror})") from exc
+    except (msgspec.ValidationError, msgspec.DecodeError) as exc:
+        raise FenceRefused(f"{path}: {exc} (a fence file is a [fence] table with the keys of "
+                           f"a fleet file's, docs/geofence.md)") from exc
+    if spec.from_px4:
+        raise FenceRefused(f"{path}: from_px4 is a fleet file's key; a fence file gives the "
+                           f"zones - at `$.fence.from_px4`")
+    problems = spec.problems()
+    if problems:
+        raise FenceRefused(f"{path}: " + "; ".join(problems))
+    return spec.to_fence()

@@ -1,12 +1,14 @@
 """``companion mission ACTION --config FLEET.toml [--formation NAME]``: command a live flight.
 
 ACTION is ``go``, ``hold``, ``resume``, ``land``, ``abort``, ``goto N E D``, ``route FILE``,
-``shape FILE`` or ``return`` (docs/operations.md); ``goto`` moves the formation's reference
-point (its route's last waypoint; without a route the centroid of its members' fleet-file
-targets) to N E D, every member's target by the same offset; ``route`` flies the waypoints of
-FILE (the project's TOML, or a QGroundControl .plan) in the shape in force; ``shape`` re-forms
-into FILE's slots (``slots = [[n, e, d], ...]``, each member to the slot that makes the total
-travel least); ``return`` flies back to the start slots, then lands or holds (``on_return``).
+``shape FILE``, ``return`` or ``fence FILE`` (docs/operations.md, docs/geofence.md); ``goto``
+moves the formation's reference point (its route's last waypoint; without a route the centroid
+of its members' fleet-file targets) to N E D, every member's target by the same offset;
+``route`` flies the waypoints of FILE (the project's TOML, or a QGroundControl .plan) in the
+shape in force; ``shape`` re-forms into FILE's slots (``slots = [[n, e, d], ...]``, each member
+to the slot that makes the total travel least); ``return`` flies back to the start slots, then
+lands or holds (``on_return``); ``fence`` gives the addressed formations FILE's ``[fence]``
+(the fleet file's keys).
 It joins the bus as the fleet file's ``[operator]`` (the ``mission`` role: only it may put
 ``fleet/<f>/command``), waits until it hears the addressed vehicles (so the command reaches
 them: peers link directly), sends one :class:`~companion.schema.MissionCommand` and prints every
@@ -182,8 +184,8 @@ def send_command(commander: Commander, action: Action, formations: list[str],
                  lead_s: float = 0.5, timeout_s: float = ANSWER_TIMEOUT_S,
                  hear_timeout_s: float = HEAR_TIMEOUT_S, t_effective_s: float | None = None,
                  offset_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
-                 waypoints: list[WaypointRow] | None = None, slots: list[Vec3] | None = None
-                 ) -> tuple[MissionCommand, list[Answer]]:
+                 waypoints: list[WaypointRow] | None = None, slots: list[Vec3] | None = None,
+                 fence: tuple[float, ...] = ()) -> tuple[MissionCommand, list[Answer]]:
     """The CLI's path: refuse an unknown formation (ConfigError, nothing sent), wait to hear
     the addressed vehicles, send, and collect every addressed vehicle's answer."""
     unknown = unknown_formations(formations, commander.fleet_formations)
@@ -194,7 +196,7 @@ def send_command(commander: Commander, action: Action, formations: list[str],
                           f"{', '.join(repr(n) for n in names)}; '' is the unnamed one)")
     wait_to_hear(commander, addressed(formations, commander.fleet_formations), hear_timeout_s)
     return commander.command(action, formations, lead_s, timeout_s, t_effective_s, offset_ned_m,
-                             waypoints or (), slots or ())
+                             waypoints or (), slots or (), fence)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -207,10 +209,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "move the formation's reference point there; route FILE: fly "
                              "FILE's waypoints (TOML or QGroundControl .plan); shape FILE: "
                              "re-form into FILE's slots; return: back to the start slots, "
-                             "then land or hold (on_return)")
+                             "then land or hold (on_return); fence FILE: fly FILE's [fence] "
+                             "(an empty table: none), checked by every member")
     parser.add_argument("point", nargs="*", metavar="N E D | FILE",
                         help="goto: the reference point, metres (fleet frame, NED); route, "
-                             "shape: the file")
+                             "shape, fence: the file")
     parser.add_argument("--config", required=True, metavar="FLEET_FILE",
                         help="fleet file: fleet, formations, [zenoh] and [operator] (the "
                              "mission role's credentials), e.g. OUT/fleet.toml of fleet-sim run")
@@ -235,6 +238,7 @@ def main_from_args(args: argparse.Namespace) -> int:
     offset = (0.0, 0.0, 0.0)
     waypoints: list[WaypointRow] = []
     slots: list[Vec3] = []
+    fence: tuple[float, ...] = ()
     if args.action == "goto":
         try:
             point = [float(x) for x in args.point]
@@ -250,9 +254,18 @@ def main_from_args(args: argparse.Namespace) -> int:
             waypoints = route_rows(target, args.point[0])
         else:
             slots = shape_slots(target, formation, args.point[0])
+    elif args.action == "fence":
+        if len(args.point) != 1:
+            raise ConfigError(f"fence takes one FILE, got {args.point or 'none'}")
+        from .geofence import FenceRefused, fence_to_flat, load_fence_file
+
+        try:
+            fence = fence_to_flat(load_fence_file(args.point[0]))
+        except FenceRefused as exc:
+            raise ConfigError(str(exc)) from exc
     elif args.point:
-        raise ConfigError(f"{args.action} takes no point or file (goto N E D, route FILE and "
-                          f"shape FILE do)")
+        raise ConfigError(f"{args.action} takes no point or file (goto N E D, route FILE, "
+                          f"shape FILE and fence FILE do)")
     unknown = unknown_formations(args.formation, target.fleet_formations)
     if unknown:  # before joining the bus: nothing is sent
         names = sorted(set(target.fleet_formations.values()))
@@ -267,7 +280,7 @@ def main_from_args(args: argparse.Namespace) -> int:
     try:
         command, answers = send_command(commander, args.action, args.formation, args.lead_s,
                                         args.timeout_s, offset_ned_m=offset,
-                                        waypoints=waypoints, slots=slots)
+                                        waypoints=waypoints, slots=slots, fence=fence)
     finally:
         commander.close()
         commander.session.close()

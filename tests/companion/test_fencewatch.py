@@ -249,3 +249,40 @@ def test_a_failed_download_is_tried_again_and_changes_nothing(
     asyncio.run(w.changed(45))
     assert w._handled is None  # the loop looks at fence id 45 again
     assert not w.sent and not w.told and d.fence == before
+
+
+# ---- companion mission fence FILE -------------------------------------------------------------
+def test_a_fence_file_gives_the_zones_and_a_bad_one_is_refused_naming_the_key(
+        tmp_path: Path) -> None:
+    from companion.geofence import load_fence_file
+
+    good = tmp_path / "fence.toml"
+    good.write_text(FENCE_TOML + "margin_m = 2.0\n[[fence.exclusion_circles]]\n"
+                                 "centre_ne_m = [50.0, 40.0]\nradius_m = 5.0\n")
+    fence = load_fence_file(good)
+    assert fence is not None and fence.margin_m == 2.0 and len(fence.exclusion_circles) == 1
+    empty = tmp_path / "none.toml"
+    empty.write_text("[fence]\n")
+    assert load_fence_file(empty) is None  # an empty table: no fence
+    bow_tie = tmp_path / "bow.toml"
+    bow_tie.write_text("[fence]\ninclusion_ne_m = [[0.0, 0.0], [10.0, 10.0], [0.0, 10.0], "
+                       "[10.0, 0.0]]\n")
+    with pytest.raises(FenceRefused, match=r"\$\.fence\.inclusion_ne_m: .*cross"):
+        load_fence_file(bow_tie)
+    px4 = tmp_path / "px4.toml"
+    px4.write_text("[fence]\nfrom_px4 = true\n")
+    with pytest.raises(FenceRefused, match=r"from_px4 is a fleet file's key"):
+        load_fence_file(px4)
+
+
+def test_companion_mission_fence_refuses_a_bad_file_before_sending(tmp_path: Path) -> None:
+    from argparse import Namespace
+
+    from companion.mission_cli import main_from_args
+
+    bad = tmp_path / "fence.toml"
+    bad.write_text("[fence]\ninclusion_ne_m = [[0.0, 0.0], [1.0, 1.0]]\n")  # 2 vertices
+    args = Namespace(action="fence", point=[str(bad)], config=str(EXAMPLE), credentials=None,
+                     connect=None, formation=[], lead_s=0.5, timeout_s=1.0)
+    with pytest.raises(ConfigError, match=r"fence\.toml: \$\.fence\.inclusion_ne_m"):
+        main_from_args(args)

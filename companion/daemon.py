@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import asyncio
 import contextvars
+import functools
 import json
 import logging
 import math
@@ -190,7 +191,7 @@ class Daemon:
             return
         fleet = fleet_of(key)
         if not (isinstance(payload, VehicleState) and fleet is not None
-                and key == Keys(fleet).state(payload.id)):
+                and key == _keys(fleet).state(payload.id)):
             self.bus.bad.hit(key=key, why="payload does not match its key")
             return
         if fleet not in self.fleets_heard:
@@ -212,7 +213,7 @@ class Daemon:
             return
         fleet = fleet_of(key)
         if isinstance(payload, ObstacleTrack) and fleet is not None \
-                and key == Keys(fleet).obstacle(payload.id):
+                and key == _keys(fleet).obstacle(payload.id):
             self._count_refused(key, self.view.add_obstacle(payload, self._now(), fleet))
         else:
             self.bus.bad.hit(key=key, why="payload does not match its key")
@@ -633,8 +634,10 @@ class Daemon:
     def _drain_adsb(self) -> None:
         """The ADS-B reports PX4 forwarded since the last tick: each aircraft into this
         view and onto the bus (:mod:`companion.traffic`), unless the view already holds as
-        recent a measurement of it (another vehicle heard it) or refuses it."""
-        if self.adsb is None:
+        recent a measurement of it (another vehicle heard it) or refuses it. Nothing queued:
+        nothing to do (the rank below serves only the reports; every tick it cost a pass
+        over every vehicle heard)."""
+        if self.adsb is None or not (self.adsb.queue or self.adsb.dropped):
             return
         own, fleet = self._own_fleet_state(), self.cfg.fleet.name
         now, me, fresh_s = time.time(), self.cfg.vehicle_id, self.cfg.control.staleness_s
@@ -924,6 +927,12 @@ class Daemon:
                              *self._clock_fields())
         self.view.add_state(state, self._now())
         self.bus.put(self.bus.keys.state(self.cfg.vehicle_id), state)
+
+
+@functools.lru_cache(maxsize=64)
+def _keys(fleet: str) -> Keys:
+    """The keys of ``fleet``, made once: every bus sample's key is checked against them."""
+    return Keys(fleet)
 
 
 def view_key(config: CompanionConfig) -> bytes:

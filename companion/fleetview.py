@@ -237,8 +237,9 @@ class FleetView:
             return self._refuse(Added.WRONG_INDEX)
         if (why := self.plausible.check(state, fleet)) is not None:
             return self._refuse(Added.IMPLAUSIBLE, why)
-        added = _added(self.vehicles.setdefault((fleet, state.id), _History()).add(
-            state.t_meas_s, state, self.history_s))
+        if history is None:  # not setdefault(key, _History()): that built one every sample
+            history = self.vehicles[(fleet, state.id)] = _History()
+        added = _added(history.add(state.t_meas_s, state, self.history_s))
         self.taken = state
         if added:
             _forget_from(self._snapshots, state.t_meas_s)
@@ -251,14 +252,25 @@ class FleetView:
                 0 <= state.plan_index < self.candidates):
             self.refused += 1  # a row of another grid: computed locally instead
             return
+        # unpackbits gives 0 and 1 bytes: viewed as bool, they are the mask without a copy
         mask = np.unpackbits(np.frombuffer(state.plan_feasible, dtype=np.uint8),
-                             count=self.candidates).astype(bool)
+                             count=self.candidates).view(bool)
         rows = self.plans.setdefault(state.id, {})
-        rows[self.slot(state.plan_t_s)] = PlanRow(mask, state.plan_index, state.plan_ok,
-                                                  state.plan_feasible)
+        slot, row = self.slot(state.plan_t_s), PlanRow(mask, state.plan_index, state.plan_ok,
+                                                       state.plan_feasible)
+        # The rows are kept in slot order (a row for an earlier slot than the newest is sorted
+        # in), so the rows older than the history are the first ones: dropped from the front,
+        # not by a pass over the ~40 kept (every state of every member carries a row).
+        if rows and slot not in rows and slot < next(reversed(rows)):
+            rows[slot] = row
+            ordered = sorted(rows.items())
+            rows.clear()
+            rows.update(ordered)
+        else:
+            rows[slot] = row
         oldest = self.slot(state.plan_t_s - self.history_s)
-        for k in [k for k in rows if k < oldest]:
-            del rows[k]
+        while (first := next(iter(rows))) < oldest:  # ends at ``slot`` at the latest
+            del rows[first]
 
     def slot(self, time_s: float) -> int:
         """The snapshot slot of a snapshot time (times are multiples of the period)."""
@@ -289,8 +301,9 @@ class FleetView:
         if (why := self.plausible.check(track, fleet)) is not None:
             return self._refuse(Added.IMPLAUSIBLE, why)
         self.taken = track
-        added = _added(self.obstacles.setdefault(key, _History()).add(
-            track.t_meas_s, track, self.history_s))
+        if history is None:
+            history = self.obstacles[key] = _History()
+        added = _added(history.add(track.t_meas_s, track, self.history_s))
         if added:
             _forget_from(self._snapshots, track.t_meas_s)
         return added

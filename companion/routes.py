@@ -407,16 +407,39 @@ _RETARGETED: OrderedDict[tuple[int, bytes], tuple[object, object]] = OrderedDict
 _KEEP = 64
 
 
+_ROUTE_TARGETS: OrderedDict[tuple[int, int, tuple[int, ...]], tuple[Route, np.ndarray, np.ndarray]] \
+    = OrderedDict()
+
+
+def _route_targets(route: Route, index: int, ids: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+    """The targets ``route`` gives members ``ids`` at waypoint ``index`` (rows of zeros for
+    members without a slot) and which have a slot: computed once per route, waypoint and
+    member set, not twice a tick (retarget runs on the decided and on the planned snapshot,
+    and ``Route.target`` per member was a tenth of a formation tick at 32). Kept with the
+    route, so its id is not reused while kept; never written into."""
+    key = (id(route), index, tuple(ids))
+    kept = _ROUTE_TARGETS.get(key)
+    if kept is not None and kept[0] is route:
+        return kept[1], kept[2]
+    has = np.array([v in route.slots for v in ids], dtype=bool)
+    at = np.array([route.target(index, v) if v in route.slots else (0.0, 0.0, 0.0) for v in ids],
+                  dtype=float).reshape(-1, 3)
+    at.flags.writeable = has.flags.writeable = False
+    _ROUTE_TARGETS[key] = (route, at, has)
+    while len(_ROUTE_TARGETS) > _KEEP:
+        _ROUTE_TARGETS.popitem(last=False)
+    return at, has
+
+
 def retarget(snap, progress: RouteProgress):  # type: ignore[no-untyped-def]
     """``snap`` (a :class:`companion.fleetview.Snapshot`) with every member's target from
     ``progress`` (members without a slot keep what they published). The same object for the
     same snapshot and targets in this process (the daemons of a pack share one), which is what
     :class:`companion.plans.Combinations` keeps its work by; ``snap`` itself when nothing
     changes."""
-    route = progress.route
     published = snap.state.target_ned_m
-    targets = np.array([route.target(progress.index, v) if v in route.slots else published[i]
-                        for i, v in enumerate(snap.ids)], dtype=float).reshape(-1, 3)
+    at, has = _route_targets(progress.route, progress.index, snap.ids)
+    targets = at.copy() if has.all() else np.where(has[:, None], at, published)
     if np.array_equal(targets, published):
         return snap
     key = (id(snap), targets.tobytes())

@@ -13,7 +13,9 @@ in a real fleet.
 
 from __future__ import annotations
 
+import functools
 import math
+import typing
 from typing import Literal
 
 import msgspec
@@ -231,7 +233,53 @@ def decode(data: bytes) -> Payload:
     return payload
 
 
+#: Field types that hold no float once decoded (msgspec rejects a float for them).
+_NO_FLOAT = (int, bool, str, bytes, tuple[int, ...], tuple[str, ...])
+
+
+@functools.cache
+def _float_fields(cls: type) -> tuple[tuple[str, ...], tuple[str, ...]] | None:
+    """The fields :func:`_finite` looks at in a ``cls``: its float fields and its tuple-of-
+    float fields (``time_to_collision_s`` left out); None when a field's type is none of
+    these nor one of :data:`_NO_FLOAT` (then every field is looked at, one by one)."""
+    scalars, vectors = [], []
+    for f in msgspec.structs.fields(cls):
+        args = typing.get_args(f.type)
+        if f.name == "time_to_collision_s" or f.type in _NO_FLOAT or (
+                typing.get_origin(f.type) is Literal and all(isinstance(a, str) for a in args)):
+            continue
+        if f.type is float:
+            scalars.append(f.name)
+        elif typing.get_origin(f.type) is tuple and args and all(
+                a is float or a is Ellipsis for a in args):
+            vectors.append(f.name)
+        else:
+            return None
+    return tuple(scalars), tuple(vectors)
+
+
 def _finite(payload: Payload) -> bool:
+    """Whether every float of ``payload`` is finite. The sum of its floats is finite only if
+    each of them is (a NaN or an infinity makes any sum NaN or infinite), so one sum answers
+    for all of them at ~a tenth of the cost of looking at each field (every bus sample is
+    checked: 620 a second at 32 vehicles); a sum that is not finite, as for finite numbers
+    too large to add, is answered field by field."""
+    fields = _float_fields(type(payload))
+    if fields is not None:
+        total = 0.0
+        try:
+            for name in fields[0]:
+                total += getattr(payload, name)
+            for name in fields[1]:
+                total += sum(getattr(payload, name))
+        except (OverflowError, TypeError):
+            return _finite_each(payload)
+        if math.isfinite(total):
+            return True
+    return _finite_each(payload)
+
+
+def _finite_each(payload: Payload) -> bool:
     for name in payload.__struct_fields__:
         value = getattr(payload, name)
         if name == "time_to_collision_s":  # inf is its "no collision predicted"

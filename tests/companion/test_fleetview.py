@@ -209,3 +209,31 @@ def test_neighbours_exclude_the_vehicle_asking():
     assert len(view.neighbours(1000.01)) == 2
     east = view.neighbours(1000.01, own_id=2).centre_ned_m[:, 1]
     assert sorted(east) == [0.0, 10.0]
+
+
+def test_plan_rows_kept_are_those_of_the_history_in_any_arrival_order():
+    """The rows a member's states carry are kept for the slots within ``history_s`` of the
+    newest row's (the rule the old pass over every kept row applied), whatever order they
+    arrive in: in order, late, repeated; and each is the mask as sent."""
+    import msgspec
+
+    candidates = 20
+    view = FleetView([0, 1, 2], 0, PERIOD_S, snapshot_lag_s=0.1, staleness_s=1.0,
+                     history_s=2.0, candidates=candidates)
+    rng = np.random.default_rng(7)
+    expected: dict[int, np.ndarray] = {}
+    slots = list(range(200)) + [150, 120, 199, 60, 201, 190, 203, 202]
+    for n, slot in enumerate(slots):
+        mask = rng.random(candidates) < 0.5
+        plan_t = slot * PERIOD_S
+        state = msgspec.structs.replace(
+            _state(1, 0.001 * n), plan_t_s=plan_t, plan_feasible=np.packbits(mask).tobytes(),
+            plan_index=3, plan_ok=True)
+        assert view.add_state(state, now_s=10.0)
+        expected[slot] = mask
+        oldest = view.slot(plan_t - view.history_s)
+        expected = {k: m for k, m in expected.items() if k >= oldest}
+        rows = view.plans[1]
+        assert sorted(rows) == sorted(expected)
+        assert all(np.array_equal(rows[k].feasible, m) and rows[k].feasible.dtype == bool
+                   for k, m in expected.items())

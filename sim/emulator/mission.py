@@ -216,10 +216,10 @@ class MissionManager:
 
     handle() takes each mission message, service() runs the retries, the timeout and the
     MISSION_CURRENT stream. send(msg) goes out on this link; text(severity, text) gets PX4's
-    complaints ("Operation timeout", "IGN MISSION_ITEM: Invalid item"): PX4 marks them with a
-    trailing tab, which means "an event, not a STATUSTEXT", and none reached a pymavlink
-    client of PX4 SITL (measured), so the vehicle logs them only. Cheap when idle: service()
-    is three comparisons.
+    complaints ("Operation timeout", "IGN MISSION_ITEM: Invalid item"): PX4 SITL sent them as
+    STATUSTEXT to MAVProxy on its GCS link and none to a pymavlink client of its onboard link
+    (measured), so the vehicle logs them and sends them on its GCS link only. Cheap when idle:
+    service() is three comparisons.
     """
 
     def __init__(self, store: MissionStore, sysid: int, send: Send, text: Text) -> None:

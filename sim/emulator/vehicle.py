@@ -161,8 +161,13 @@ class Vehicle:
         def send(msg: mavlink2.MAVLink_message) -> None:
             link.send(msg, also_to=self._mission_peer.get(link.name))
 
-        def note(severity: int, text: str) -> None:  # PX4 sends these as events, not STATUSTEXT
+        def note(severity: int, text: str) -> None:
+            # PX4 SITL sent these ("Operation timeout", "WPM: IGN CLEAR CMD: Busy") to MAVProxy
+            # on its GCS link, and none to a client of its onboard link (measured): STATUSTEXT
+            # on the GCS link alone, with the trailing tab of PX4's strings.
             self.log.info("vehicle%d: %s", self.config.instance, text)
+            if link is self.gcs_link:
+                link.send(telemetry.statustext(severity, text + "\t"))
         return MissionManager(self.missions, self.sysid, send, note)
 
     def _reset_state(self) -> None:

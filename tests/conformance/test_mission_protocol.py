@@ -544,7 +544,9 @@ def _wp_list_row(line: str) -> tuple | None:
 def test_mavproxy_wp_load_is_stored_as_sent_and_listed_back(vehicle: Vehicle, gcs: Gcs,
                                                              tmp_path: Path) -> None:
     """MAVProxy's `wp load` of a QGC WPL 110 file over the GCS link; the vehicle keeps exactly
-    those items (read back over the onboard link with pymavlink and by MAVProxy's `wp list`)."""
+    those items (read back over the onboard link with pymavlink and by MAVProxy's `wp list`),
+    and a `wp clear` while MAVProxy's unacknowledged `wp list` holds the link is refused as PX4
+    refuses it."""
     assert vehicle.gcs_master is not None, "the vehicle fixture opened no GCS link"
     wpl = tmp_path / "route.txt"
     _write_wpl(wpl)
@@ -575,6 +577,15 @@ def test_mavproxy_wp_load_is_stored_as_sent_and_listed_back(vehicle: Vehicle, gc
         assert [(c, lat, lon, alt, p1) for c, _f, lat, lon, alt, p1 in listed] == [
             (c, pytest.approx(lat, abs=2e-7), pytest.approx(lon, abs=2e-7), pytest.approx(alt), p1)
             for _f, c, p1, _p2, _p3, _p4, lat, lon, alt in WPL_ROWS], mp.output()
+
+        # MAVProxy ends a `wp list` without a MISSION_ACK: the link stays busy until PX4's 5 s
+        # timeout, and a `wp clear` now is refused, with a STATUSTEXT MAVProxy shows.
+        mp.send("wp clear")
+        mp.wait_for("AP: WPM: IGN CLEAR CMD: Busy", 3.0)
+        gcs.flush()
+        count = gcs.count()
+        assert count is not None and count.count == len(WPL_ROWS), mp.output()
+        gcs.mav.mission_ack_send(gcs.target, 1, M.MAV_MISSION_ACCEPTED, 0)
         elapsed_s = time.monotonic() - t0
         assert elapsed_s < MAVPROXY_BUDGET_S, (elapsed_s, mp.output())
     finally:

@@ -88,10 +88,15 @@ def test_takeoff_hold_rtl_land_and_auto_disarm(gcs: Gcs) -> None:
     assert gcs.wait_mode("AUTO.LOITER", 20.0) is not None, "takeoff never ended in Hold"
     # PX4's navigator hands over to Hold before the altitude is reached (at 1.3-2.0 m, measured),
     # and Hold climbs on towards it: 3 s later PX4 was at 2.1-2.9 m, once only at 2.00 m (from
-    # 1.73 m, in a full make test run), so the bound is the takeoff's, not the climb's.
-    first_z = gcs.position().z
-    gcs.recv("HEARTBEAT", 3.0, cond=lambda m: False)  # let 3 s pass on the link
-    z = gcs.position().z
+    # 1.73 m, in a full make test run), so the bound is the takeoff's, not the climb's. The 3 s
+    # are the vehicle's (time_boot_ms): PX4 SITL's lockstep clock runs slow when starved (1.79 m
+    # 3 s of wall clock after 1.39 m at load 15).
+    first = gcs.position()
+    first_z = first.z
+    later = gcs.recv("LOCAL_POSITION_NED", 20.0,
+                     cond=lambda m: m.time_boot_ms - first.time_boot_ms >= 3000)
+    assert later is not None, "the vehicle's clock did not advance 3 s within 20 s"
+    z = later.z
     assert -2.9 < z < -1.8, f"held at {-z:.2f} m (Hold began at {-first_z:.2f} m), MIS_TAKEOFF_ALT 2.5 m"
     assert gcs.command(ARM, 0).result == TEMPORARILY_REJECTED  # not landed
     assert gcs.command(M.MAV_CMD_NAV_RETURN_TO_LAUNCH).result == ACCEPTED

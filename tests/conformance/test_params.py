@@ -75,8 +75,11 @@ def test_out_of_range_enum_is_stored_and_echoed(gcs: Gcs) -> None:
 
 
 def test_wrong_type_is_ignored_without_an_answer(gcs: Gcs) -> None:
-    """mavlink_parameters.cpp: "param types mismatch", nothing set, nothing sent."""
-    assert gcs.param_set("COM_OBL_RC_ACT", 3.0, M.MAV_PARAM_TYPE_REAL32, timeout_s=1.5) is None
+    """mavlink_parameters.cpp: "param types mismatch", nothing set, nothing sent in answer. A
+    PARAM_VALUE of the name may still come, carrying the value it has (PX4's change broadcast of
+    an earlier test's write, late on a loaded machine), never the one written."""
+    answer = gcs.param_set("COM_OBL_RC_ACT", 3.0, M.MAV_PARAM_TYPE_REAL32, timeout_s=1.5)
+    assert answer is None or _int(answer) == 0, (answer, _int(answer))
     assert _int(gcs.param("COM_OBL_RC_ACT")) == 0
 
 

@@ -51,6 +51,49 @@ def px4_sitl_dir() -> Path:
                     f"{DEFAULT_PX4_SITL_DIR} is not a PX4 SITL folder. {HOW_TO_GET_PX4}")
 
 
+# ---- the SITL's fixed ports, one user at a time ---------------------------------------------------
+import contextlib  # noqa: E402
+import fcntl  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Callable, Iterator  # noqa: E402
+from contextlib import AbstractContextManager as ContextManager  # noqa: E402
+
+#: Held by every test that flies on the SITL layout's fixed UDP ports (PX4 SITL instance i's
+#: 14540+i, 14580+i and 18570+i; the compose fleet on the host's network): two of them on the
+#: two pytest-xdist workers at once took each other's ports (``fleet-sim run --px4-sitl``'s
+#: vehicle 0 was left out, "udp 14580 ... is taken", while the compose fleet flew). Everything
+#: else takes free ports (sim.ports) or free PX4 instances from 9 down, and needs no lock.
+SITL_PORTS_LOCK = Path(tempfile.gettempdir()) / "formation-companion-sitl-ports.lock"
+#: Longer than a compose flight holds the ports (``up`` to ``down``: about 3 minutes).
+SITL_PORTS_WAIT_S = 420.0
+
+
+@contextlib.contextmanager
+def _holding_sitl_ports(wait_s: float = SITL_PORTS_WAIT_S) -> Iterator[None]:
+    with SITL_PORTS_LOCK.open("a") as lock:
+        deadline = time.monotonic() + wait_s
+        while True:
+            try:
+                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() > deadline:
+                    pytest.fail(f"the SITL's fixed ports stayed in use by another test for "
+                                f"{wait_s:g} s ({SITL_PORTS_LOCK} is locked)")
+                time.sleep(0.5)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+@pytest.fixture(scope="session")
+def sitl_ports() -> Callable[[], ContextManager[None]]:
+    """``with sitl_ports():`` around whatever uses the SITL's fixed ports (above)."""
+    return _holding_sitl_ports
+
+
 # ---- one flight at a time (make test: -n 2 --dist loadgroup) -----------------------------------
 #: Modules whose tests fly formations of three or more vehicles in real time: an emulator,
 #: companions, a router and mission control as real processes, or the compose fleet in

@@ -15,6 +15,7 @@ reuse them from the engine's data root. Fixed host ports (the fleet file's): TCP
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -22,7 +23,8 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager as ContextManager
 from pathlib import Path
 from typing import Any
 
@@ -87,9 +89,13 @@ def _save_logs(env: dict[str, str], path: Path) -> None:
 
 
 @pytest.fixture(scope="module")
-def flight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
-    """Engine, image, ``up -d``, and mission control's verdict; always ``down`` at the end."""
+def flight(tmp_path_factory: pytest.TempPathFactory,
+           sitl_ports: Callable[[], ContextManager[None]]) -> Iterator[dict[str, Any]]:
+    """Engine, image, ``up -d``, and mission control's verdict; always ``down`` at the end.
+    From the port check to ``down`` it holds the SITL's fixed ports (the host network's
+    14540+i / 14580+i), which real PX4 SITL's tests fly on too (tests/conftest.py)."""
     tmp = tmp_path_factory.mktemp("compose")
+    ports = contextlib.ExitStack()
     start = subprocess.run([ENGINE, "start"], capture_output=True, text=True, timeout=900)
     if start.returncode != 0:
         pytest.fail("no container engine can run here, so the compose fleet cannot be "
@@ -106,6 +112,7 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]
         t = time.monotonic()
         _run([BUILD], env, 1200, "docker/build.sh")
         timings["build_s"] = time.monotonic() - t
+        ports.enter_context(sitl_ports())
         busy = _busy_ports()
         if busy:
             pytest.fail(f"the compose fleet's host ports are taken: {busy} (another fleet "
@@ -131,6 +138,7 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]
             _save_logs(env, tmp / "compose.log")
             subprocess.run([COMPOSE, "down", "--timeout", "15"], env=env, cwd=ROOT,
                            capture_output=True, timeout=300)
+        ports.close()
         if started_engine:
             subprocess.run([ENGINE, "stop"], capture_output=True, timeout=120)
 

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import json
 import socket
+from collections.abc import Callable
+from contextlib import AbstractContextManager as ContextManager
 from pathlib import Path
 
 import pytest
@@ -42,9 +44,9 @@ def test_px4_ids_beyond_the_ports_are_refused(px4_sitl_dir: Path, tmp_path: Path
 
 
 @pytest.mark.px4
-@pytest.mark.timeout(300)
-def test_taken_port_and_dead_px4_are_faults_and_the_others_fly_on(px4_sitl_dir: Path,
-                                                                  tmp_path: Path) -> None:
+@pytest.mark.timeout(720)  # 300 s, and up to 420 s waiting for the SITL ports (conftest)
+def test_taken_port_and_dead_px4_are_faults_and_the_others_fly_on(
+        px4_sitl_dir: Path, tmp_path: Path, sitl_ports: Callable[[], ContextManager[None]]) -> None:
     import msgspec
 
     s = load_scenario(SHORT)
@@ -55,7 +57,7 @@ def test_taken_port_and_dead_px4_are_faults_and_the_others_fly_on(px4_sitl_dir: 
                   for v in s.vehicles[:3]])
     port = bound_ports(1)["onboard"]
     out = tmp_path / "flight"
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as holder:
+    with sitl_ports(), socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as holder:
         holder.bind(("0.0.0.0", port))
         run = LiveRun(s, out, RunOptions(px4_sitl=px4_sitl_dir, insecure=True,
                                          schedule=[(4.0, lambda r: r.kill_px4(2))]))

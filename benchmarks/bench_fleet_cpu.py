@@ -46,6 +46,7 @@ from collections import defaultdict
 from pathlib import Path
 
 import _header  # benchmarks/_header.py: the run's header and footer
+import msgspec
 import numpy as np
 from bench_fleet import Steal, line_abreast
 
@@ -167,9 +168,16 @@ class SoloRun(LiveRun):
     them on the code under ``before`` (None: this checkout's)."""
 
     def __init__(self, *args: object, solo: int = 0, before: Path | None = None,
-                 after: Path | None = None) -> None:
+                 after: Path | None = None, clock_check: bool = True) -> None:
         super().__init__(*args)  # type: ignore[arg-type]
-        self.solo, self.before, self.after = solo, before, after
+        self.solo, self.before, self.after, self.clock_check = solo, before, after, clock_check
+
+    def write_files(self) -> None:
+        super().write_files()
+        if not self.clock_check:  # [clock] max_offset_s = 0: "every host is synchronised"
+            fleet = msgspec.toml.decode(self.fleet_file.read_bytes())
+            fleet.setdefault("clock", {})["max_offset_s"] = 0.0
+            self.fleet_file.write_bytes(msgspec.toml.encode(fleet))
 
     def companion_groups(self) -> dict[str, list[int]]:
         k, alone = self.opt.vehicles_per_process, self.ids[:self.solo]
@@ -301,6 +309,10 @@ def main() -> None:
     parser.add_argument("--before", type=Path,
                         help="a folder holding an older companion package: the first solo "
                              "vehicle flies on it (a before/after in one flight)")
+    parser.add_argument("--no-clock-check", action="store_true",
+                        help="[clock] max_offset_s = 0 for every companion (they share this "
+                             "host's clock): at load 12-22 the setup's check against the "
+                             "starved emulator's GPS time refused every companion")
     parser.add_argument("--after", type=Path,
                         help="a folder holding the companion package every other companion "
                              "process flies on (default: this checkout's)")
@@ -315,7 +327,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or tmp
         run = SoloRun(line_abreast(args.n), Path(out), options, solo=args.solo,
-                      before=args.before, after=args.after)
+                      before=args.before, after=args.after,
+                      clock_check=not args.no_clock_check)
         sampler = Sampler(run, args.profile_s, Path(out) / "companion_profile.txt")
         sampler.start()
         started, steal = time.time(), Steal()

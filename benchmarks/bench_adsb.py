@@ -31,6 +31,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 import _header  # noqa: E402
+
 from companion.monitor.record import read_recording  # noqa: E402
 from companion.scenario import load_scenario  # noqa: E402
 from companion.schema import ObstacleTrack  # noqa: E402

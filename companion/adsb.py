@@ -31,7 +31,9 @@ raises. The rules (docs/adsb.md):
   which every view keeps the first (a duplicate, not counted).
 
 The radius comes from the emitter type (ADSB_VEHICLE carries no NIC/NACp): ``radius_manned_m``
-for crewed categories, ``radius_unmanned_m`` for UAVs, ``radius_unknown_m`` for the rest.
+for crewed categories, ``radius_unmanned_m`` for UAVs, ``radius_unknown_m`` for the rest; plus
+the position error and ``speed x time_error_s`` (:func:`radius_for`), in the track, so every
+receiver avoids the same sphere.
 """
 
 from __future__ import annotations
@@ -96,8 +98,9 @@ class AdsbSettings(Strict):
     enabled: bool = True
     #: Sphere radius by emitter type. PX4's NAV_TRAFF_A_RADM (500 m) and NAV_TRAFF_A_RADU (10 m)
     #: are distances at which PX4 *warns or returns*; these are spheres the planner keeps out
-    #: of (plus ``d_safe``), with ``position_error_m`` added: a UAV 5 m (a large drone and its
-    #: own position error), 15 m in all by default; a crewed aircraft 150 m (500 ft, the
+    #: of (plus ``d_safe``), with ``position_error_m`` and the speed term (``time_error_s``)
+    #: added: a UAV 5 m (a large drone and its own position error), 15 m in all by default
+    #: when hovering; a crewed aircraft 150 m (500 ft, the
     #: near-mid-air-collision distance; it cannot see a small drone and will not give way).
     radius_manned_m: Annotated[float, msgspec.Meta(gt=0.0, le=1e4)] = 150.0
     radius_unmanned_m: Annotated[float, msgspec.Meta(gt=0.0, le=1e4)] = 5.0

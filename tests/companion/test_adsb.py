@@ -118,7 +118,7 @@ def test_a_track_keeps_up_with_an_aircraft_that_starts_moving() -> None:
     for t in range(5):  # at rest at (100, 50)
         traffic.offer(adsb(speed_mps=0.0, climb_mps=0.0), float(t))
     behind = []
-    for k, t in enumerate((5.0, 6.0, 7.0, 8.0)):  # started at t = 4.5, westwards
+    for t in (5.0, 6.0, 7.0, 8.0):  # started at t = 4.5, westwards
         east_m = 50.0 - 45.0 * (t - 4.5)
         track = traffic.offer(adsb(east_m=east_m, heading_deg=270.0, speed_mps=45.0,
                                    climb_mps=0.0), t)
@@ -355,8 +355,8 @@ def test_a_live_run_with_adsb_obstacles_writes_the_emulated_chains_time_error(tm
     """The companions of ``fleet-sim run --obstacles adsb`` avoid the intruder as the runner
     declares it: its radius, the filter's position error, and the emulated chain's time error
     (so a 45 m/s intruder of radius 15 m at 5 m noise is a sphere of 15 + 6 + 9 m)."""
-    from sim.runner import ADSB_TIME_ERROR_S, LiveRun, RunOptions
     from companion.scenario import load_scenario
+    from sim.runner import ADSB_TIME_ERROR_S, LiveRun, RunOptions
 
     scenario = load_scenario("benchmarks/adsb_intruder.toml")
     run = LiveRun(scenario, tmp_path / "out", RunOptions(insecure=True, obstacles="adsb",

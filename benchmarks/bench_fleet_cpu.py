@@ -313,6 +313,9 @@ def main() -> None:
                         help="[clock] max_offset_s = 0 for every companion (they share this "
                              "host's clock): at load 12-22 the setup's check against the "
                              "starved emulator's GPS time refused every companion")
+    parser.add_argument("--ready-timeout-s", type=float, default=None,
+                        help="how long the vehicles have to settle at their starts "
+                             "(default: fleet-sim run's)")
     parser.add_argument("--after", type=Path,
                         help="a folder holding the companion package every other companion "
                              "process flies on (default: this checkout's)")
@@ -323,7 +326,9 @@ def main() -> None:
         parser.error("--after DIR needs a companion package in DIR")
     header = _header.start()
     options = RunOptions(extra_time_s=EXTRA_S, vehicles_per_process=args.vehicles_per_process,
-                         insecure=args.insecure, hear_vehicles=bool(args.solo))
+                         insecure=args.insecure, hear_vehicles=bool(args.solo),
+                         **({"ready_timeout_s": args.ready_timeout_s}
+                            if args.ready_timeout_s is not None else {}))
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or tmp
         run = SoloRun(line_abreast(args.n), Path(out), options, solo=args.solo,

@@ -74,9 +74,20 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("scenarios", nargs="*", default=SCENARIOS)
     parser.add_argument("--backend", action="append", choices=["px4-sitl", "emulator"])
+    parser.add_argument("--extra-time-s", action="append", default=[], metavar="NAME=S",
+                        help="fly scenario NAME S seconds beyond its duration (default: "
+                             + ", ".join(f"{k}={v:g}" for k, v in EXTRA_S.items()) + ")")
     args = parser.parse_args()
+    extra_s = dict(EXTRA_S)
+    for given in args.extra_time_s:
+        name, _, seconds = given.partition("=")
+        try:
+            extra_s[name] = float(seconds)
+        except ValueError:
+            parser.error(f"--extra-time-s {given}: give NAME=SECONDS")
     backends = args.backend or ["px4-sitl", "emulator"]
-    px4_dir = find_px4_sitl(None) if "px4-sitl" in backends else None
+    px4_dir = (find_px4_sitl(os.environ.get("PX4_SITL_DIR") or ROOT.parent / "shared" / "px4-sitl")
+               if "px4-sitl" in backends else None)
     print(f"# bench_px4_flights: {_machine()}")
     print("| scenario | backend | load avg | collisions | arrived | arrival vs offline (s) | "
           "path vs offline | clearance m (offline) | separation m (offline) | ticks taken | "
@@ -84,7 +95,7 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for name in args.scenarios:
         for backend in backends:
-            print(_fly(name, backend, EXTRA_S.get(name, 0.0), px4_dir), flush=True)
+            print(_fly(name, backend, extra_s.get(name, 0.0), px4_dir), flush=True)
 
 
 if __name__ == "__main__":

@@ -35,6 +35,7 @@ from dataclasses import replace
 
 import msgspec
 import numpy as np
+from mavsdk.asyncio import MavsdkError
 
 from . import kernels, mavsdk_compat
 from .avoidance import Decision, Fence, Planner, Spheres, confirm
@@ -374,7 +375,10 @@ class Daemon:
                 setup.cancel()
                 event(log, "stopped_during_setup", why="signal")
                 return 0
-            setup.result()
+            try:
+                setup.result()
+            except MavsdkError as exc:  # MAVSDK's own refusal (arm, takeoff, a parameter)
+                raise LinkError(f"{type(exc).__name__}: {exc}") from exc
             await self._control(stop)
             return 0
         except LinkError as exc:

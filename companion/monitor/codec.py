@@ -65,9 +65,12 @@ class BusLink(msgspec.Struct):
 
 
 def _reader(cls: type[msgspec.Struct]) -> type[msgspec.Struct]:
-    """The type a recorded object decodes as: the bus fields by name, inf when absent/null."""
-    fields: list[Any] = [(f.name, f.type) if f.name != _ABSENT_MEANS_INF
-                         else (f.name, float | None, math.inf)
+    """The type a recorded object decodes as: the bus fields by name, inf when absent/null, a
+    field's own default when absent (a recording made before the field was added reads)."""
+    fields: list[Any] = [(f.name, float | None, math.inf) if f.name == _ABSENT_MEANS_INF
+                         else (f.name, f.type) if f.required
+                         else (f.name, f.type, f.default if f.default is not msgspec.NODEFAULT
+                               else msgspec.field(default_factory=f.default_factory))
                          for f in msgspec.structs.fields(cls)]
     # fields with a default must come last in a defstruct; kw_only keeps any order legal
     return msgspec.defstruct(cls.__name__, fields, kw_only=True)

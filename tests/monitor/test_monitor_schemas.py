@@ -81,6 +81,21 @@ def test_no_collision_predicted_is_left_out_and_reads_back_as_inf():
     assert codec.from_json("DecisionMsg", json.dumps(old).encode()) == endless
 
 
+@pytest.mark.parametrize("name", sorted(codec.PAYLOAD_TYPES))
+def test_a_record_from_before_a_defaulted_field_reads_with_its_default(name):
+    """A field added with a default (MissionCommand.fence, say) leaves older recordings
+    readable: the field takes its default, as the bus decoder gives it."""
+    cls = codec.PAYLOAD_TYPES[name]
+    record = RECORDS[name]
+    obj = json.loads(codec.to_json(record))
+    optional = [f for f in msgspec.structs.fields(cls) if not f.required and f.name in obj]
+    for f in optional:
+        older = {k: v for k, v in obj.items() if k != f.name}
+        got = codec.from_json(name, json.dumps(older).encode())
+        default = f.default if f.default is not msgspec.NODEFAULT else f.default_factory()
+        assert getattr(got, f.name) == default or f.name == "time_to_collision_s", (f.name, got)
+
+
 def test_a_wrong_vector_length_or_status_fails_validation():
     schema = json.loads(codec.json_schema("VehicleState"))
     obj = json.loads(codec.to_json(STATE))

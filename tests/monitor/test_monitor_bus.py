@@ -34,7 +34,7 @@ pytestmark = pytest.mark.timeout(60)
 ROW_FIELDS = {"fleet", "id", "formation", "status", "last_status", "mode", "armed",
               "position_ned_m", "speed_mps", "target_ned_m",
               "distance_to_target_m", "nearest_obstacle", "nearest_neighbour", "decision",
-              "age_s", "clock", "link", "alarms"}
+              "age_s", "clock", "link", "alarms", "fence"}
 
 
 async def until(predicate, timeout_s: float, what: str) -> None:
@@ -76,6 +76,7 @@ def test_a_late_monitor_in_client_mode_lists_every_vehicle_with_every_field(proc
         assert v["nearest_obstacle"]["id"] == "crosser" and v["nearest_neighbour"] is not None
         assert set(v["decision"]) >= {"feasible", "group", "part", "compute_ms"}
         assert v["position_ned_m"] and v["mode"] == "OFFBOARD" and v["armed"] is True
+        assert v["fence"] is None  # this fleet has none
     assert rows[2]["alarms"] == ["infeasible"] and not rows[1]["alarms"]
     assert snap["mission"]["time_s"] > 1.0 and snap["obstacles"][0]["radius_m"] == 6.0
     assert snap["errors"]["total"] == 0

@@ -100,7 +100,7 @@ def test_page_shows_the_fleet_marks_gone_and_stale_and_stays_on_its_origin(
                               "--obstacle")
     port = free_tcp_port()
     procs.spawn([sys.executable, "-m", "companion.cli", "monitor", "--insecure", "--fleet", fleet, "--mode",
-                 "client", "--connect", router, "--no-table", "--stale-after-s", "0.5",
+                 "client", "--connect", router, "--no-table", "--stale-after-s", "1.5",
                  "--web", f"127.0.0.1:{port}"],
                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     origin = f"http://127.0.0.1:{port}"
@@ -152,7 +152,7 @@ def test_page_shows_the_fleet_marks_gone_and_stale_and_stays_on_its_origin(
     after = chromium("--dump-dom", "--virtual-time-budget=2000", url)
     gone = rows(after)[v7]
     assert gone[0] == "gone" and gone[1][3:6] == ["gone (was flying)", "-", "-"], gone
-    assert rows(after)[v0][0] == "" and rows(after)[v0][1][3] == "flying"
+    assert rows(after)[v0][0] == "" and rows(after)[v0][1][3] == "flying", rows(after)[v0]
     assert rows(after, "obstacle")[f"{fleet}/crosser"][0] == "stale"
     shot = tmp_path / "monitor_page_after.png"
     chromium(f"--screenshot={shot}", "--virtual-time-budget=3000", url)

@@ -158,10 +158,10 @@ class FenceWatcher:
             unsubscribe_message(self.daemon.link.direct, self._handle)
             self._handle = None
         if self._commander is not None:
-            from .px4mission import _close_commander
+            from .px4mission import close_commander
 
             commander, self._commander = self._commander, None
-            await asyncio.to_thread(_close_commander, commander)
+            await asyncio.to_thread(close_commander, commander)
         event(log, "fence_watch_summary", published=self.published, refused=self.refused,
               not_leading=self.not_leading)
 
@@ -256,10 +256,10 @@ class FenceWatcher:
     async def _publish(self, fence_id: int, fence: Fence | None) -> None:
         cfg = self.cfg
         try:
-            from .px4mission import _open_commander
+            from .px4mission import open_commander
 
             if self._commander is None:
-                self._commander = await asyncio.to_thread(_open_commander, cfg)
+                self._commander = await asyncio.to_thread(open_commander, cfg)
             command, answers = await asyncio.to_thread(_send_fence, self._commander,
                                                        cfg.formation, fence_to_flat(fence))
         except Exception as exc:  # noqa: BLE001  (Zenoh's errors): said, nothing sent

@@ -50,7 +50,7 @@ from .scenario import WaypointSpec
 from .schema import WaypointRow
 
 __all__ = ["MAX_ITEMS", "MAX_RANGE_M", "MissionRoute", "Px4MissionWatcher", "RawItem",
-           "leader_of", "mission_route"]
+           "close_commander", "leader_of", "mission_route", "open_commander"]
 
 log = logging.getLogger("companion.px4mission")
 
@@ -255,7 +255,7 @@ class Px4MissionWatcher:
             await asyncio.gather(self._task, return_exceptions=True)
         if self._commander is not None:
             commander, self._commander = self._commander, None
-            await asyncio.to_thread(_close_commander, commander)
+            await asyncio.to_thread(close_commander, commander)
         event(log, "px4_mission_summary", published=self.published, refused=self.refused)
 
     # ---- what the daemon knows -----------------------------------------------------------
@@ -395,7 +395,7 @@ class Px4MissionWatcher:
         member's answer (logged)."""
         try:
             if self._commander is None:
-                self._commander = await asyncio.to_thread(_open_commander, self.cfg)
+                self._commander = await asyncio.to_thread(open_commander, self.cfg)
             command, answers = await asyncio.to_thread(
                 _send_and_wait, self._commander, action, self.cfg.formation, rows)
         except Exception as exc:  # noqa: BLE001  (Zenoh's errors): said, nothing sent
@@ -437,7 +437,7 @@ class Px4MissionWatcher:
 LEAD_S, ANSWER_S = 1.0, 2.0
 
 
-def _open_commander(cfg: Any) -> Any:
+def open_commander(cfg: Any) -> Any:
     """The mission role's commander on the fleet's bus (``[operator]``'s credentials)."""
     import zenoh
 
@@ -461,6 +461,6 @@ def _send_and_wait(commander: Any, action: str, formation: str, rows: list[Waypo
                         timeout_s=ANSWER_S, waypoints=rows)
 
 
-def _close_commander(commander: Any) -> None:
+def close_commander(commander: Any) -> None:
     commander.close()
     commander.session.close()

@@ -317,7 +317,7 @@ async def _watch(daemon: SimpleNamespace, items: list[RawItem], monkeypatch: pyt
         return SimpleNamespace(seq=42 + len(sent)), answers
 
     monkeypatch.setattr(px4mission, "_send_and_wait", send)
-    monkeypatch.setattr(px4mission, "_open_commander", lambda cfg: None)
+    monkeypatch.setattr(px4mission, "open_commander", lambda cfg: None)
     monkeypatch.setattr(px4mission, "LOOK_EVERY_S", 0.02)
     watcher = Px4MissionWatcher(daemon)
     watcher._mission = FakeMissionRaw(items)
